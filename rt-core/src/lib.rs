@@ -1,0 +1,14 @@
+pub mod analysis;
+pub mod beam;
+pub mod controller;
+pub mod error;
+pub mod filter;
+pub mod metrics;
+pub mod model;
+pub mod observer;
+pub mod params;
+pub mod rng;
+pub mod runner;
+pub mod sample;
+pub mod sim;
+pub mod trajectory;
