@@ -56,7 +56,11 @@ fn modes_1_and_2_attenuated_by_10db_and_dc_gains() {
         for m in [0.0, 0.3] {
             let md = model(preset, m);
             let irc = frf::model_frf(&md, ControllerKind::Irc, &g, &d, nk, 0.1, 50.0, 200).unwrap();
-            assert!(irc.attenuation_db[0] >= 10.0 && irc.attenuation_db[1] >= 10.0, "{preset:?} {m}: {:?}", irc.attenuation_db);
+            assert!(
+                irc.attenuation_db[0] >= 10.0 && irc.attenuation_db[1] >= 10.0,
+                "{preset:?} {m}: {:?}",
+                irc.attenuation_db
+            );
             assert!((irc.tip_dc_gain - 1.0).abs() < 1e-6, "irc DC gain {}", irc.tip_dc_gain);
             let classic = frf::model_frf(&md, ControllerKind::IrcClassic, &g, &d, nk, 0.1, 50.0, 20).unwrap();
             assert!(classic.tip_dc_gain.abs() < 1e-4, "irc-classic DC gain {}", classic.tip_dc_gain);
@@ -89,9 +93,17 @@ fn closed_loop_is_stable_over_the_payload_range_and_a_bad_design_is_not() {
     assert!(sw.iter().flat_map(|v| &v.poles).all(|p| p.re < 0.0));
     // A PD gain far beyond what 2 ms sampling allows is unstable.
     let hot = Gains { kp: Some(9000.0), kv: Some(200.0), ..Gains::default() };
-    let sw =
-        closed_loop::sweep(PlantPreset::Table1, &arm, &s, 0.0, ControllerKind::Irc, &hot, &DesignModel::default(), &[0.0])
-            .unwrap();
+    let sw = closed_loop::sweep(
+        PlantPreset::Table1,
+        &arm,
+        &s,
+        0.0,
+        ControllerKind::Irc,
+        &hot,
+        &DesignModel::default(),
+        &[0.0],
+    )
+    .unwrap();
     assert!(!sw[0].stable && sw[0].max_z_abs > 1.0);
     // Payload outside the rig's range is a typed error.
     let e = closed_loop::sweep(
@@ -132,7 +144,11 @@ fn sec5_time_response_irc_damps_what_pd_leaves_ringing() {
         // stiffness: error = Gamma_f / (n K Kp).
         let arm = ArmParams::default();
         let band = arm.coulomb_nm / (arm.nk() * 1000.0 / 3.0);
-        assert!((p.steady_state_error_m_rad.abs() - band).abs() < 0.3 * band, "{} vs {band}", p.steady_state_error_m_rad);
+        assert!(
+            (p.steady_state_error_m_rad.abs() - band).abs() < 0.3 * band,
+            "{} vs {band}",
+            p.steady_state_error_m_rad
+        );
         // The observer follows the true tip.
         let obs = i.observer_error_rms_rad.unwrap();
         assert!(obs < 1e-3, "observer RMS error {obs}");
@@ -150,7 +166,9 @@ fn same_seed_same_samples_bit_for_bit() {
     let bits = |r: &ExperimentRun| -> Vec<u64> {
         r.samples
             .iter()
-            .flat_map(|s| [s.t, s.theta_m, s.theta_t, s.theta_t_est, s.gamma_c, s.voltage, s.theta_m_ref].map(f64::to_bits))
+            .flat_map(|s| {
+                [s.t, s.theta_m, s.theta_t, s.theta_t_est, s.gamma_c, s.voltage, s.theta_m_ref].map(f64::to_bits)
+            })
             .collect()
     };
     assert_eq!(bits(&a), bits(&b));
@@ -226,6 +244,11 @@ fn identification_experiment_reproduces_fig5() {
             .unwrap();
         let f_mode = md.modes[i].frequency_hz();
         let df = est.frequency_hz[1];
-        assert!((est.frequency_hz[k] - f_mode).abs() <= 1.5 * df, "mode {}: peak at {} vs {f_mode}", i + 1, est.frequency_hz[k]);
+        assert!(
+            (est.frequency_hz[k] - f_mode).abs() <= 1.5 * df,
+            "mode {}: peak at {} vs {f_mode}",
+            i + 1,
+            est.frequency_hz[k]
+        );
     }
 }
