@@ -8,6 +8,7 @@ pub mod model;
 pub mod observer;
 pub mod params;
 pub mod rng;
+pub mod rt;
 pub mod runner;
 pub mod sample;
 pub mod sim;

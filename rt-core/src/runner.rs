@@ -75,6 +75,9 @@ pub struct Pipeline {
     pub controller: Controller,
     pub trajectory: Trajectory,
     pub observer: Observer,
+    /// Added to the trajectory: the joint angle the experiment started from (a real rig
+    /// starts wherever it is; a fresh simulated arm starts at 0).
+    pub offset: f64,
     v_max: f64,
 }
 
@@ -84,6 +87,7 @@ impl Pipeline {
             controller: Controller::new(spec.controller, &spec.gains, &spec.design)?,
             trajectory: Trajectory::new(spec.trajectory, spec.seed)?,
             observer: Observer::new(model, &spec.arm, &spec.sensors),
+            offset: 0.0,
             v_max: spec.arm.v_max,
         })
     }
@@ -91,7 +95,8 @@ impl Pipeline {
     /// Controller step at tick `seq` for measurement `m`.
     #[inline]
     pub fn control(&mut self, seq: u64, m: &Measurement) -> (Reference, Command) {
-        let r = self.trajectory.eval(seq as f64 * TS);
+        let mut r = self.trajectory.eval(seq as f64 * TS);
+        r.theta += self.offset;
         (r, self.controller.step(m, &r))
     }
 
