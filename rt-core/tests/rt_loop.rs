@@ -139,7 +139,7 @@ fn the_real_thread_paced_and_unpaced_match_the_headless_run() {
     for pacing in [Pacing::Paced, Pacing::Unpaced] {
         let (lp, mut ports) =
             RtLoop::new(idle_backend(pacing), Payload::default(), LoopConfig::default(), MonotonicClock);
-        let th = RtThread::spawn(lp, ThreadConfig { fifo_priority: None, lock_memory: false }).unwrap();
+        let th = RtThread::spawn(lp, ThreadConfig { fifo_priority: None, lock_memory: false, cpu: None }).unwrap();
         ports.send(RtCommand::Start(Experiment::simulated(7, &spec, pacing).unwrap())).unwrap();
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
         let mut got = Vec::new();

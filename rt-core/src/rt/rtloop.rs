@@ -235,6 +235,8 @@ pub struct RtSched {
     pub fifo: bool,
     pub priority: i32,
     pub mlock: bool,
+    /// Pinned to the configured CPU.
+    pub pinned: bool,
     /// Why not, when not (errno text).
     pub fifo_error: Option<&'static str>,
     pub mlock_error: Option<&'static str>,

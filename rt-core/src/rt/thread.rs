@@ -15,11 +15,13 @@ pub struct ThreadConfig {
     /// SCHED_FIFO priority (1..=99); None: do not ask for real-time scheduling.
     pub fifo_priority: Option<i32>,
     pub lock_memory: bool,
+    /// Pin the thread to this CPU (e.g. an isolated core); None: let the OS choose.
+    pub cpu: Option<usize>,
 }
 
 impl Default for ThreadConfig {
     fn default() -> Self {
-        Self { fifo_priority: Some(50), lock_memory: true }
+        Self { fifo_priority: Some(50), lock_memory: true, cpu: None }
     }
 }
 
@@ -36,6 +38,14 @@ fn errno_text(e: i32) -> &'static str {
 /// Asks for SCHED_FIFO and mlockall for the calling thread; reports what it got.
 pub fn make_realtime(cfg: &ThreadConfig) -> RtSched {
     let mut st = RtSched::default();
+    if let Some(cpu) = cfg.cpu {
+        // SAFETY: a zeroed cpu_set_t is valid; CPU_SET writes inside it.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            st.pinned = libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0;
+        }
+    }
     if let Some(prio) = cfg.fifo_priority {
         let param = libc::sched_param { sched_priority: prio };
         // SAFETY: plain syscall on the calling thread with a valid sched_param.
