@@ -139,13 +139,17 @@ pub struct ExperimentRun {
 pub fn run_experiment(spec: &ExperimentSpec) -> Result<ExperimentRun, ParamError> {
     spec.validate()?;
     let mut samples = Vec::with_capacity(spec.ticks() as usize);
-    let derived = run_with(spec, |s| samples.push(*s))?;
+    let derived = run_with(spec, |s| {
+        samples.push(*s);
+        true
+    })?;
     let metrics = metrics::compute(&samples, spec.trajectory.target());
     Ok(ExperimentRun { samples, metrics, derived })
 }
 
-/// Runs one simulated experiment, handing each sample to `sink` as it is made.
-pub fn run_with(spec: &ExperimentSpec, mut sink: impl FnMut(&Sample)) -> Result<DerivedGains, ParamError> {
+/// Runs one simulated experiment, handing each sample to `sink` as it is made; the run
+/// stops early when `sink` returns false (cancellation).
+pub fn run_with(spec: &ExperimentSpec, mut sink: impl FnMut(&Sample) -> bool) -> Result<DerivedGains, ParamError> {
     spec.validate()?;
     let model = spec.model();
     let mut arm = SimArm::from_model(&model, &spec.arm, &spec.sensors, spec.seed, DEFAULT_SUBSTEPS);
@@ -155,7 +159,9 @@ pub fn run_with(spec: &ExperimentSpec, mut sink: impl FnMut(&Sample)) -> Result<
         let theta_t = arm.truth().theta_t;
         let (r, cmd) = pipe.control(seq, &m);
         let applied = arm.apply(cmd.voltage);
-        sink(&pipe.finish(seq, &m, &r, &cmd, applied, theta_t));
+        if !sink(&pipe.finish(seq, &m, &r, &cmd, applied, theta_t)) {
+            break;
+        }
     }
     Ok(spec.gains.derive(&spec.design))
 }

@@ -1,1 +1,43 @@
-fn main() {}
+//! `rig-gateway`: serve (default), `run` one simulated experiment, or `submit` one to a
+//! running gateway.
+
+#![allow(clippy::print_stdout)]
+
+use anyhow::Context;
+use clap::Parser;
+use server::config::{Cli, Command, Config};
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("RIG_GATEWAY_LOG")
+                .unwrap_or_else(|_| "info,tower_http=warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match cli.command {
+        Some(Command::Run(args)) => std::process::exit(server::cli::run(&args)?),
+        Some(Command::Submit(args)) => {
+            let rt = tokio::runtime::Runtime::new()?;
+            std::process::exit(rt.block_on(server::cli::submit(&args))?)
+        }
+        Some(Command::Serve(args)) => serve(&args),
+        None => serve(&cli.serve),
+    }
+}
+
+fn serve(args: &server::config::ServeArgs) -> anyhow::Result<()> {
+    let config = Config::load(args)?;
+    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    rt.block_on(async move {
+        let listener =
+            tokio::net::TcpListener::bind(config.listen).await.with_context(|| format!("cannot listen on {}", config.listen))?;
+        let addr = listener.local_addr()?;
+        let state = server::AppState::start(config.clone()).await?;
+        tracing::info!(%addr, data_dir = %config.data_dir.display(), rigs = config.rigs.len(), workers = config.workers, "rig-gateway ready");
+        // One line on stdout for scripts and tests: the address really bound.
+        println!("listening on http://{addr}");
+        server::run(listener, state, server::shutdown_signal()).await
+    })
+}

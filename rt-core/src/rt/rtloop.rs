@@ -232,6 +232,8 @@ impl std::fmt::Debug for Garbage {
 /// Whether the thread got real-time scheduling and locked memory.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RtSched {
+    /// The thread has applied its configuration (the fields below are final).
+    pub applied: bool,
     pub fifo: bool,
     pub priority: i32,
     pub mlock: bool,

@@ -37,7 +37,7 @@ fn errno_text(e: i32) -> &'static str {
 
 /// Asks for SCHED_FIFO and mlockall for the calling thread; reports what it got.
 pub fn make_realtime(cfg: &ThreadConfig) -> RtSched {
-    let mut st = RtSched::default();
+    let mut st = RtSched { applied: true, ..RtSched::default() };
     if let Some(cpu) = cfg.cpu {
         // SAFETY: a zeroed cpu_set_t is valid; CPU_SET writes inside it.
         unsafe {

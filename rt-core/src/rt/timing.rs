@@ -75,6 +75,25 @@ impl Histogram {
         }
     }
 
+    /// What was recorded since `before` (an earlier copy of this histogram). Min and max
+    /// are bucket bounds; the sum is exact.
+    pub fn since(&self, before: &Histogram) -> Histogram {
+        let mut h = Histogram {
+            count: self.count.saturating_sub(before.count),
+            sum: self.sum.saturating_sub(before.sum),
+            ..Histogram::default()
+        };
+        for (i, (a, b)) in self.counts.iter().zip(&before.counts).enumerate() {
+            let c = a.saturating_sub(*b);
+            h.counts[i] = c;
+            if c > 0 {
+                h.min = h.min.min(if i == 0 { 0 } else { bucket_upper(i - 1) }.max(self.min));
+                h.max = h.max.max(bucket_upper(i).min(self.max));
+            }
+        }
+        h
+    }
+
     /// Non-empty buckets as (lower bound ns, upper bound ns, count), for reports.
     pub fn buckets(&self) -> impl Iterator<Item = (u64, u64, u32)> + '_ {
         self.counts

@@ -1,0 +1,704 @@
+//! Wire types of the HTTP API (serde + OpenAPI schemas), and their conversion to and from
+//! rt-core's types. Only this module knows both sides; nothing serialisable goes deeper.
+//!
+//! Every request field but `rig` has the paper's default, so `{"rig": "sim"}` is the
+//! paper's experiment. Unknown fields are refused.
+
+use rt_core::analysis::closed_loop::{LoopStability, Pole};
+use rt_core::analysis::eq23::Eq23;
+use rt_core::controller::{ControllerKind, DerivedGains, Gains};
+use rt_core::metrics::Metrics;
+use rt_core::params::{Payload, PlantPreset};
+use rt_core::runner::ExperimentSpec;
+use rt_core::sample::Sample;
+use rt_core::trajectory::TrajectorySpec;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+pub enum ControllerDto {
+    #[default]
+    #[serde(rename = "irc")]
+    Irc,
+    #[serde(rename = "pd")]
+    Pd,
+    #[serde(rename = "irc-classic")]
+    IrcClassic,
+}
+
+impl From<ControllerDto> for ControllerKind {
+    fn from(c: ControllerDto) -> Self {
+        match c {
+            ControllerDto::Irc => Self::Irc,
+            ControllerDto::Pd => Self::Pd,
+            ControllerDto::IrcClassic => Self::IrcClassic,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum PlantDto {
+    /// Physics from Table I.
+    #[default]
+    Table1,
+    /// The identified model of Eq. (24).
+    Eq24,
+}
+
+impl From<PlantDto> for PlantPreset {
+    fn from(p: PlantDto) -> Self {
+        match p {
+            PlantDto::Table1 => Self::Table1,
+            PlantDto::Eq24 => Self::Eq24,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum PacingDto {
+    /// As fast as the CPU allows, concurrently with other batch jobs (simulated rigs).
+    #[default]
+    Batch,
+    /// Paced at 500 Hz through the rig's real-time loop, one at a time, like the real arm.
+    Realtime,
+}
+
+fn d_alpha() -> f64 {
+    0.01
+}
+fn d_beta() -> f64 {
+    0.001
+}
+fn d_kc() -> f64 {
+    0.7
+}
+fn d_df() -> f64 {
+    1.0
+}
+
+/// Controller gains (Sec. V defaults). `kp`/`kv` come from Eq. (14) unless given.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GainsDto {
+    /// s, in (0, 0.1].
+    #[serde(default = "d_alpha")]
+    pub alpha: f64,
+    /// s, in (0, 0.1].
+    #[serde(default = "d_alpha")]
+    pub alpha_hat: f64,
+    /// s, in (0, 0.1].
+    #[serde(default = "d_beta")]
+    pub beta: f64,
+    /// in (0, 100].
+    #[serde(default = "d_kc")]
+    pub kc: f64,
+    /// N m/rad, in (0, 100].
+    #[serde(default = "d_df")]
+    pub df: f64,
+    /// V/rad, in (0, 10000].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kp: Option<f64>,
+    /// V s/rad, in [0, 1000].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kv: Option<f64>,
+}
+
+impl Default for GainsDto {
+    fn default() -> Self {
+        Self { alpha: 0.01, alpha_hat: 0.01, beta: 0.001, kc: 0.7, df: 1.0, kp: None, kv: None }
+    }
+}
+
+impl From<GainsDto> for Gains {
+    fn from(g: GainsDto) -> Self {
+        Self { alpha: g.alpha, alpha_hat: g.alpha_hat, beta: g.beta, kc: g.kc, df: g.df, kp: g.kp, kv: g.kv }
+    }
+}
+
+fn d_order() -> u32 {
+    4
+}
+fn d_target() -> f64 {
+    0.5
+}
+fn d_tdur() -> f64 {
+    1.0
+}
+
+/// The reference trajectory, by `kind`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum TrajectoryDto {
+    /// Rest-to-rest Bezier polynomial (order 3..=15).
+    Bezier {
+        #[serde(default = "d_order")]
+        order: u32,
+        #[serde(default = "d_target")]
+        target_rad: f64,
+        #[serde(default = "d_tdur")]
+        duration_s: f64,
+    },
+    MinJerk {
+        #[serde(default = "d_target")]
+        target_rad: f64,
+        #[serde(default = "d_tdur")]
+        duration_s: f64,
+    },
+    Step {
+        #[serde(default = "d_target")]
+        target_rad: f64,
+    },
+    Chirp {
+        amplitude_rad: f64,
+        f0_hz: f64,
+        f1_hz: f64,
+        duration_s: f64,
+    },
+    /// Band-limited noise for identification (Fig. 5: 0.3-25 Hz).
+    Noise {
+        rms_rad: f64,
+        f_lo_hz: f64,
+        f_hi_hz: f64,
+    },
+}
+
+impl Default for TrajectoryDto {
+    fn default() -> Self {
+        Self::Bezier { order: 4, target_rad: 0.5, duration_s: 1.0 }
+    }
+}
+
+impl From<TrajectoryDto> for TrajectorySpec {
+    fn from(t: TrajectoryDto) -> Self {
+        match t {
+            TrajectoryDto::Bezier { order, target_rad, duration_s } => Self::Bezier { order, target_rad, duration_s },
+            TrajectoryDto::MinJerk { target_rad, duration_s } => Self::MinJerk { target_rad, duration_s },
+            TrajectoryDto::Step { target_rad } => Self::Step { target_rad },
+            TrajectoryDto::Chirp { amplitude_rad, f0_hz, f1_hz, duration_s } => {
+                Self::Chirp { amplitude_rad, f0_hz, f1_hz, duration_s }
+            }
+            TrajectoryDto::Noise { rms_rad, f_lo_hz, f_hi_hz } => Self::Noise { rms_rad, f_lo_hz, f_hi_hz },
+        }
+    }
+}
+
+/// Payload at the tip.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PayloadDto {
+    /// kg, in [0, 0.3].
+    #[serde(default)]
+    pub mass_kg: f64,
+    /// kg m^2, in [0, 0.01].
+    #[serde(default)]
+    pub inertia_kgm2: f64,
+}
+
+impl From<PayloadDto> for Payload {
+    fn from(p: PayloadDto) -> Self {
+        Self { mass_kg: p.mass_kg, inertia_kgm2: p.inertia_kgm2 }
+    }
+}
+impl From<Payload> for PayloadDto {
+    fn from(p: Payload) -> Self {
+        Self { mass_kg: p.mass_kg, inertia_kgm2: p.inertia_kgm2 }
+    }
+}
+
+fn d_duration() -> f64 {
+    5.0
+}
+fn d_seed() -> u64 {
+    1
+}
+
+/// `POST /api/v1/experiments` body. Every field but `rig` has the paper's default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentRequest {
+    /// A rig id from `GET /api/v1/rigs`.
+    pub rig: String,
+    #[serde(default)]
+    pub controller: ControllerDto,
+    #[serde(default)]
+    pub gains: GainsDto,
+    #[serde(default)]
+    pub trajectory: TrajectoryDto,
+    #[serde(default)]
+    pub payload: PayloadDto,
+    /// s, in [0.002, 600].
+    #[serde(default = "d_duration")]
+    pub duration_s: f64,
+    #[serde(default)]
+    pub plant: PlantDto,
+    #[serde(default = "d_seed")]
+    pub seed: u64,
+    #[serde(default)]
+    pub pacing: PacingDto,
+    /// Who submits (free text, <= 64 characters); "anonymous" if absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub owner: Option<String>,
+    /// Run even if the stability analysis refuses the design (simulated rigs only).
+    #[serde(default)]
+    pub allow_unstable: bool,
+}
+
+impl ExperimentRequest {
+    /// The rt-core spec (not validated yet).
+    pub fn spec(&self) -> ExperimentSpec {
+        ExperimentSpec {
+            controller: self.controller.into(),
+            gains: self.gains.into(),
+            trajectory: self.trajectory.into(),
+            payload: self.payload.into(),
+            duration_s: self.duration_s,
+            plant: self.plant.into(),
+            seed: self.seed,
+            ..ExperimentSpec::default()
+        }
+    }
+}
+
+/// Analysis request bodies share the experiment's model fields.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StabilityRequest {
+    #[serde(default)]
+    pub controller: ControllerDto,
+    #[serde(default)]
+    pub gains: GainsDto,
+    #[serde(default)]
+    pub payload: PayloadDto,
+    #[serde(default)]
+    pub plant: PlantDto,
+    /// Payload range for the sweep, kg (default [0, 0.3]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub payload_range_kg: Option<[f64; 2]>,
+    /// Points in the sweep, 2..=31 (default 7).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub points: Option<u32>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FrfRequest {
+    #[serde(default)]
+    pub controller: ControllerDto,
+    #[serde(default)]
+    pub gains: GainsDto,
+    #[serde(default)]
+    pub payload: PayloadDto,
+    #[serde(default)]
+    pub plant: PlantDto,
+    /// Hz, default 0.1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub f_min_hz: Option<f64>,
+    /// Hz, default 50 (at most 240: below Nyquist).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub f_max_hz: Option<f64>,
+    /// Grid points, 2..=2000, default 400.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub points: Option<u32>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct DerivedGainsDto {
+    pub kp: f64,
+    pub kv: f64,
+    /// 1/(Kc Df).
+    pub gamma: f64,
+    /// Kp and Kv were derived by Eq. (14).
+    pub from_eq14: bool,
+}
+
+impl From<DerivedGains> for DerivedGainsDto {
+    fn from(d: DerivedGains) -> Self {
+        Self { kp: d.kp, kv: d.kv, gamma: d.gamma, from_eq14: d.from_eq14 }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Eq23Dto {
+    pub holds: bool,
+    /// Open interval of alpha allowed with the other gains fixed; null if none.
+    pub alpha_interval: Option<[f64; 2]>,
+    pub c1: f64,
+    pub c2: f64,
+}
+
+impl From<Eq23> for Eq23Dto {
+    fn from(e: Eq23) -> Self {
+        Self { holds: e.holds, alpha_interval: e.alpha_interval.map(|(a, b)| [a, b]), c1: e.c1, c2: e.c2 }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct PoleDto {
+    /// rad/s (s = ln(z)/Ts).
+    pub re: f64,
+    pub im: f64,
+    pub z_abs: f64,
+}
+
+impl From<&Pole> for PoleDto {
+    fn from(p: &Pole) -> Self {
+        Self { re: p.re, im: p.im, z_abs: p.z_abs }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SweepPointDto {
+    pub payload_kg: f64,
+    pub stable: bool,
+    pub max_z_abs: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ClosedLoopDto {
+    /// Stable at the requested payload and at every payload of the sweep.
+    pub stable: bool,
+    /// Poles at the requested payload.
+    pub poles: Vec<PoleDto>,
+    pub max_z_abs: f64,
+    pub sweep: Vec<SweepPointDto>,
+}
+
+impl ClosedLoopDto {
+    pub fn new(at: &LoopStability, sweep: &[LoopStability]) -> Self {
+        Self {
+            stable: at.stable && sweep.iter().all(|s| s.stable),
+            poles: at.poles.iter().map(PoleDto::from).collect(),
+            max_z_abs: at.max_z_abs,
+            sweep: sweep
+                .iter()
+                .map(|s| SweepPointDto { payload_kg: s.payload_kg, stable: s.stable, max_z_abs: s.max_z_abs })
+                .collect(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct StabilityDto {
+    pub eq23: Eq23Dto,
+    pub closed_loop: ClosedLoopDto,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ModeDto {
+    pub frequency_hz: f64,
+    pub damping_ratio: f64,
+    /// Residue of Gamma_coup/theta_m, N m/rad.
+    pub residue: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ModelDto {
+    pub plant: PlantDto,
+    pub payload_kg: f64,
+    pub modes: Vec<ModeDto>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct FrfDto {
+    pub frequency_hz: Vec<f64>,
+    pub open_loop_db: Vec<f64>,
+    pub closed_loop_db: Vec<f64>,
+    /// Per mode, dB.
+    pub attenuation_db: Vec<f64>,
+    pub tip_dc_gain: f64,
+}
+
+/// Metrics of a finished experiment (SI units).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct MetricsDto {
+    pub settling_time_s: Option<f64>,
+    pub overshoot_pct: f64,
+    pub steady_state_error_m_rad: f64,
+    pub steady_state_error_t_rad: f64,
+    pub residual_vibration_rms_rad: f64,
+    pub peak_gamma_c_nm: f64,
+    pub peak_voltage_v: f64,
+    pub saturated_s: f64,
+    pub observer_error_rms_rad: Option<f64>,
+}
+
+impl From<Metrics> for MetricsDto {
+    fn from(m: Metrics) -> Self {
+        Self {
+            settling_time_s: m.settling_time_s,
+            overshoot_pct: m.overshoot_pct,
+            steady_state_error_m_rad: m.steady_state_error_m_rad,
+            steady_state_error_t_rad: m.steady_state_error_t_rad,
+            residual_vibration_rms_rad: m.residual_vibration_rms_rad,
+            peak_gamma_c_nm: m.peak_gamma_c_nm,
+            peak_voltage_v: m.peak_voltage_v,
+            saturated_s: m.saturated_s,
+            observer_error_rms_rad: m.observer_error_rms_rad,
+        }
+    }
+}
+
+/// One sample as JSON (CSV has the same fields in this order). NaN (e.g. the ground truth on
+/// a real rig) is written as null.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SampleDto {
+    pub t: f64,
+    pub seq: u64,
+    pub theta_t_ref: Option<f64>,
+    pub theta_m_ref: Option<f64>,
+    pub theta_m: Option<f64>,
+    pub theta_t: Option<f64>,
+    pub theta_t_est: Option<f64>,
+    pub gamma_c: Option<f64>,
+    pub voltage: Option<f64>,
+    pub flags: u32,
+}
+
+fn fin(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+impl From<&Sample> for SampleDto {
+    fn from(s: &Sample) -> Self {
+        Self {
+            t: s.t,
+            seq: s.seq,
+            theta_t_ref: fin(s.theta_t_ref),
+            theta_m_ref: fin(s.theta_m_ref),
+            theta_m: fin(s.theta_m),
+            theta_t: fin(s.theta_t),
+            theta_t_est: fin(s.theta_t_est),
+            gamma_c: fin(s.gamma_c),
+            voltage: fin(s.voltage),
+            flags: s.flags,
+        }
+    }
+}
+
+/// Status of an experiment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Status {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+    Aborted,
+}
+
+impl Status {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Queued => "queued",
+            Self::Running => "running",
+            Self::Succeeded => "succeeded",
+            Self::Failed => "failed",
+            Self::Cancelled => "cancelled",
+            Self::Aborted => "aborted",
+        }
+    }
+    pub fn parse(s: &str) -> Option<Self> {
+        Some(match s {
+            "queued" => Self::Queued,
+            "running" => Self::Running,
+            "succeeded" => Self::Succeeded,
+            "failed" => Self::Failed,
+            "cancelled" => Self::Cancelled,
+            "aborted" => Self::Aborted,
+            _ => return None,
+        })
+    }
+    pub fn is_terminal(self) -> bool {
+        !matches!(self, Self::Queued | Self::Running)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct StatusChangeDto {
+    pub status: Status,
+    /// RFC 3339.
+    pub at: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct LinksDto {
+    #[serde(rename = "self")]
+    pub this: String,
+    pub samples_csv: String,
+    pub samples_json: String,
+}
+
+impl LinksDto {
+    pub fn new(id: i64) -> Self {
+        Self {
+            this: format!("/api/v1/experiments/{id}"),
+            samples_csv: format!("/api/v1/experiments/{id}/samples?format=csv"),
+            samples_json: format!("/api/v1/experiments/{id}/samples?format=json"),
+        }
+    }
+}
+
+/// Timing figures of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TimingDto {
+    /// "batch" (headless worker) or "realtime" (the rig's loop).
+    pub mode: String,
+    pub ticks: u64,
+    /// Wall-clock time of the run, s.
+    pub wall_s: f64,
+    /// Simulated seconds per wall-clock second.
+    pub realtime_factor: f64,
+    /// Realtime runs: the loop's figures over the run, microseconds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wake_latency_us: Option<DistDto>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub compute_us: Option<DistDto>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub overruns: Option<u64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct DistDto {
+    pub min: f64,
+    pub p50: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+}
+
+impl From<rt_core::rt::timing::Summary> for DistDto {
+    fn from(s: rt_core::rt::timing::Summary) -> Self {
+        let us = |v: u64| v as f64 / 1e3;
+        Self { min: us(s.min), p50: us(s.p50), p99: us(s.p99), p999: us(s.p999), max: us(s.max) }
+    }
+}
+
+/// An experiment as the API shows it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ExperimentView {
+    pub id: i64,
+    pub rig: String,
+    pub owner: String,
+    pub status: Status,
+    /// 0..=1.
+    pub progress: f64,
+    /// Jobs ahead of this one in its queue (queued only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub queue_position: Option<u64>,
+    /// Estimated seconds until it ends (queued or running).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eta_s: Option<f64>,
+    pub created_at: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub started_at: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub finished_at: Option<String>,
+    /// The request with every default filled in.
+    pub request: ExperimentRequest,
+    pub derived: DerivedGainsDto,
+    pub stability: StabilityDto,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub metrics: Option<MetricsDto>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timing: Option<TimingDto>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// Samples stored so far.
+    pub sample_count: u64,
+    pub status_history: Vec<StatusChangeDto>,
+    pub links: LinksDto,
+}
+
+/// `GET /api/v1/experiments` page.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ExperimentPage {
+    pub items: Vec<ExperimentView>,
+    /// Pass as `cursor` for the next page; null on the last.
+    pub next_cursor: Option<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct FaultDto {
+    pub cause: String,
+    pub tick: u64,
+    pub value: Option<f64>,
+    pub experiment: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}
+
+impl From<rt_core::rt::Trip> for FaultDto {
+    fn from(t: rt_core::rt::Trip) -> Self {
+        Self {
+            cause: t.cause.as_str().to_string(),
+            tick: t.tick,
+            value: fin(t.value),
+            experiment: (t.experiment != 0).then_some(t.experiment),
+            detail: (!t.detail.is_empty()).then(|| t.detail.to_string()),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RigView {
+    pub id: String,
+    /// "sim" or "hardware".
+    pub backend: String,
+    /// idle, arming, running, settling, stopping, faulted.
+    pub state: String,
+    pub mounted_payload: PayloadDto,
+    pub current_job: Option<i64>,
+    pub fault: Option<FaultDto>,
+    /// Realtime jobs waiting.
+    pub queue_length: u64,
+    /// Whether the loop thread got SCHED_FIFO and mlockall.
+    pub realtime_scheduling: bool,
+    pub memory_locked: bool,
+    pub overruns: u64,
+    pub ticks: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct AcceptedDto {
+    pub id: i64,
+    pub status: Status,
+    pub queue_position: u64,
+    pub links: LinksDto,
+    pub stability: StabilityDto,
+    pub derived: DerivedGainsDto,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RigActionDto {
+    pub rig: String,
+    pub state: String,
+    pub detail: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_papers_and_round_trip() {
+        let r: ExperimentRequest = serde_json::from_str(r#"{"rig":"sim"}"#).unwrap();
+        assert_eq!(r.spec().controller, ControllerKind::Irc);
+        assert_eq!(r.spec().gains, Gains::default());
+        assert_eq!(r.spec().trajectory, TrajectorySpec::default());
+        assert_eq!(r.duration_s, 5.0);
+        let back: ExperimentRequest = serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
+        assert_eq!(back, r);
+        let t: TrajectoryDto =
+            serde_json::from_str(r#"{"kind":"noise","rms_rad":0.01,"f_lo_hz":0.3,"f_hi_hz":25}"#).unwrap();
+        assert!(matches!(t, TrajectoryDto::Noise { .. }));
+        assert!(serde_json::from_str::<ExperimentRequest>(r#"{"rig":"sim","colour":"red"}"#).is_err());
+        let s = Sample { theta_t: f64::NAN, ..Sample::default() };
+        let j = serde_json::to_value(SampleDto::from(&s)).unwrap();
+        assert!(j["theta_t"].is_null());
+    }
+}

@@ -1,0 +1,89 @@
+//! The JSON body extractor: malformed JSON is a 400, a well-formed body with a wrong field
+//! (type, unknown field, unknown variant, missing field) is a 422 naming the field path,
+//! a body over the limit is a 413, anything but `application/json` is a 415. All as
+//! problem+json.
+
+use axum::body::Bytes;
+use axum::extract::{FromRequest, Request};
+use axum::http::header::CONTENT_TYPE;
+use serde::de::DeserializeOwned;
+
+use crate::error::ApiError;
+
+#[derive(Debug)]
+pub struct ApiJson<T>(pub T);
+
+/// Field path of a serde error. The path of an unknown field already ends with the key;
+/// a missing field's path is its parent, so the key is appended.
+fn field_path(path: &str, msg: &str) -> String {
+    let base = if path == "." { "" } else { path };
+    let missing = msg.strip_prefix("missing field `").and_then(|r| r.split_once('`')).map(|(k, _)| k);
+    let unknown = msg.strip_prefix("unknown field `").and_then(|r| r.split_once('`')).map(|(k, _)| k);
+    match (missing, unknown) {
+        (Some(k), _) if base.is_empty() => k.to_string(),
+        (Some(k), _) => format!("{base}.{k}"),
+        (None, Some(k)) if base.is_empty() => k.to_string(),
+        _ if base.is_empty() => "body".to_string(),
+        _ => base.to_string(),
+    }
+}
+
+/// Parses JSON bytes into `T` with the API's error mapping.
+pub fn parse<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    let de = &mut serde_json::Deserializer::from_slice(bytes);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let msg = inner.to_string();
+        match inner.classify() {
+            serde_json::error::Category::Data => {
+                let msg = msg.split(" at line ").next().unwrap_or(&msg).to_string();
+                ApiError::invalid(field_path(&path, &msg), msg)
+            }
+            _ => ApiError::BadRequest(format!("malformed JSON: {msg}")),
+        }
+    })
+}
+
+impl<S, T> FromRequest<S> for ApiJson<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let ct = req.headers().get(CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
+        if !ct.split(';').next().unwrap_or("").trim().eq_ignore_ascii_case("application/json") {
+            return Err(ApiError::Unsupported("the body must be JSON (Content-Type: application/json)".into()));
+        }
+        let bytes = Bytes::from_request(req, state).await.map_err(|e| {
+            if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::PayloadTooLarge("the request body is larger than the gateway accepts".into())
+            } else {
+                ApiError::BadRequest(format!("cannot read the body: {e}"))
+            }
+        })?;
+        Ok(Self(parse(&bytes)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dto::ExperimentRequest;
+
+    #[test]
+    fn errors_name_the_field() {
+        let e = parse::<ExperimentRequest>(br#"{"rig":"sim","gains":{"alpha":"x"}}"#).unwrap_err();
+        assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "gains.alpha"), "{e:?}");
+        let e = parse::<ExperimentRequest>(br#"{"rig":"sim","gains":{"alhpa":0.1}}"#).unwrap_err();
+        assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "gains.alhpa"), "{e:?}");
+        let e = parse::<ExperimentRequest>(br#"{"controller":"irc"}"#).unwrap_err();
+        assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "rig"), "{e:?}");
+        let e = parse::<ExperimentRequest>(br#"{"rig":"sim","controller":"lqr"}"#).unwrap_err();
+        assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "controller"), "{e:?}");
+        let e = parse::<ExperimentRequest>(br#"{"rig":"sim","#).unwrap_err();
+        assert!(matches!(e, ApiError::BadRequest(_)));
+    }
+}

@@ -1,0 +1,561 @@
+//! Experiments as jobs: validation, queues, workers, cancellation, and the record of how
+//! each one ended.
+//!
+//! * Batch jobs (simulated rigs) run unpaced on a pool of `workers` tasks, concurrently,
+//!   each in `spawn_blocking`, streaming samples to the store in batches.
+//! * Realtime jobs go to their rig's queue and run one at a time through its 500 Hz loop.
+//!
+//! A job's live state (progress, cancel flag, status channel for long-polls) lives here
+//! while it is queued or running; everything else is in the store.
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use rt_core::analysis::{closed_loop, eq23};
+use rt_core::controller::ControllerKind;
+use rt_core::metrics;
+use rt_core::rt::timing::Summary;
+use rt_core::rt::{Experiment, Outcome, Pacing};
+use rt_core::runner::{run_with, ExperimentSpec};
+use tokio::sync::{watch, Notify};
+
+use crate::dto::{
+    ClosedLoopDto, DerivedGainsDto, ExperimentRequest, MetricsDto, PacingDto, StabilityDto, Status, TimingDto,
+};
+use crate::error::{ApiError, ApiResult};
+use crate::rig::Rig;
+use crate::store::{Finish, NewExperiment, Store};
+
+/// Samples per store batch from a batch worker.
+const BATCH: usize = 1000;
+
+/// Live state of a queued or running job.
+#[derive(Debug)]
+pub struct JobHandle {
+    pub id: i64,
+    pub rig: String,
+    pub pacing: PacingDto,
+    pub spec: ExperimentSpec,
+    pub ticks: u64,
+    pub progress: Arc<AtomicU64>,
+    pub cancel: AtomicBool,
+    pub status: watch::Sender<Status>,
+    pub started: Mutex<Option<Instant>>,
+}
+
+/// The verdict on a design: Eq. (23) and the closed-loop poles over the payload range.
+pub fn stability(spec: &ExperimentSpec, range: [f64; 2], points: u32) -> ApiResult<StabilityDto> {
+    let e = eq23::check(&spec.gains);
+    let model = spec.model();
+    let at = closed_loop::stability(
+        &closed_loop::ClosedLoop::new(&model, spec.controller, &spec.gains, &spec.design, spec.arm.nk())?,
+        spec.payload.mass_kg,
+    );
+    let n = points.max(2);
+    let payloads: Vec<f64> =
+        (0..n).map(|k| range[0] + (range[1] - range[0]) * f64::from(k) / f64::from(n - 1)).collect();
+    let sweep = closed_loop::sweep(
+        spec.plant,
+        &spec.arm,
+        &spec.sensors,
+        spec.payload.inertia_kgm2,
+        spec.controller,
+        &spec.gains,
+        &spec.design,
+        &payloads,
+    )?;
+    Ok(StabilityDto { eq23: e.into(), closed_loop: ClosedLoopDto::new(&at, &sweep) })
+}
+
+/// Why a design is refused, if it is.
+pub fn refusal(spec: &ExperimentSpec, s: &StabilityDto) -> Option<String> {
+    let mut why = Vec::new();
+    // Eq. (23) is the outer loop's condition; the inner loop alone has none.
+    if spec.controller != ControllerKind::Pd && !s.eq23.holds {
+        match s.eq23.alpha_interval {
+            Some([lo, hi]) => why.push(format!(
+                "Eq. (23) fails: with these alpha_hat, beta, kc, df, alpha must be in ({lo:.5}, {hi:.5}), got {}",
+                spec.gains.alpha
+            )),
+            None => why.push("Eq. (23) fails for every alpha with these alpha_hat, beta, kc, df".to_string()),
+        }
+    }
+    if !s.closed_loop.stable {
+        let worst = s.closed_loop.sweep.iter().filter(|p| !p.stable).map(|p| p.payload_kg).collect::<Vec<_>>();
+        why.push(format!(
+            "the closed loop is unstable (largest |z| = {:.4} at the requested payload; unstable at payloads {worst:?} kg)",
+            s.closed_loop.max_z_abs
+        ));
+    }
+    (!why.is_empty()).then(|| why.join("; "))
+}
+
+/// All jobs.
+#[derive(Debug)]
+pub struct Jobs {
+    store: Store,
+    rigs: HashMap<String, Arc<Rig>>,
+    live: Mutex<HashMap<i64, Arc<JobHandle>>>,
+    batch: Mutex<VecDeque<i64>>,
+    batch_notify: Notify,
+    workers: usize,
+    /// Mean wall seconds per simulated second of batch jobs (f64 bits), for ETAs.
+    batch_rate: AtomicU64,
+    shutting_down: AtomicBool,
+    /// Batch jobs running now.
+    running_batch: AtomicU64,
+}
+
+impl Jobs {
+    pub fn new(store: Store, rigs: HashMap<String, Arc<Rig>>, workers: usize) -> Arc<Self> {
+        Arc::new(Self {
+            store,
+            rigs,
+            live: Mutex::new(HashMap::new()),
+            batch: Mutex::new(VecDeque::new()),
+            batch_notify: Notify::new(),
+            workers,
+            batch_rate: AtomicU64::new((0.0006f64).to_bits()),
+            shutting_down: AtomicBool::new(false),
+            running_batch: AtomicU64::new(0),
+        })
+    }
+
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+    pub fn rigs(&self) -> &HashMap<String, Arc<Rig>> {
+        &self.rigs
+    }
+    pub fn workers(&self) -> usize {
+        self.workers
+    }
+
+    /// Starts the worker pool and the rigs' runners; resumes what the store says is queued.
+    pub async fn start(self: &Arc<Self>) -> Result<(), sqlx::Error> {
+        let (aborted, queued) = self.store.recover().await?;
+        if !aborted.is_empty() {
+            tracing::warn!(?aborted, "experiments that were running when the gateway stopped are marked aborted");
+        }
+        for _ in 0..self.workers {
+            let me = self.clone();
+            tokio::spawn(async move { me.batch_worker().await });
+        }
+        for rig in self.rigs.values() {
+            let (me, rig) = (self.clone(), rig.clone());
+            tokio::spawn(async move { me.rig_runner(rig).await });
+        }
+        for row in queued {
+            let Ok(req) = serde_json::from_str::<ExperimentRequest>(&row.request) else {
+                tracing::error!(id = row.id, "stored request does not parse; failing it");
+                let _ = self.store.finish(row.id, fail("the stored request could not be read")).await;
+                continue;
+            };
+            if !self.rigs.contains_key(&req.rig) {
+                let _ = self.store.finish(row.id, fail(&format!("rig {:?} is no longer configured", req.rig))).await;
+                continue;
+            }
+            self.enqueue(row.id, &req);
+        }
+        Ok(())
+    }
+
+    /// Validates, stores and queues a request.
+    pub async fn submit(&self, req: ExperimentRequest) -> ApiResult<(i64, u64, StabilityDto, DerivedGainsDto)> {
+        if self.shutting_down.load(Ordering::Acquire) {
+            return Err(ApiError::Unavailable("the gateway is shutting down".into()));
+        }
+        let Some(rig) = self.rigs.get(&req.rig) else {
+            let mut ids: Vec<&String> = self.rigs.keys().collect();
+            ids.sort();
+            return Err(ApiError::invalid("rig", format!("must be one of {ids:?}, got {:?}", req.rig)));
+        };
+        if let Some(o) = &req.owner {
+            if o.is_empty() || o.chars().count() > 64 || o.chars().any(char::is_control) {
+                return Err(ApiError::invalid("owner", "must be 1-64 printable characters"));
+            }
+        }
+        let spec = req.spec();
+        spec.validate()?;
+        if req.pacing == PacingDto::Realtime {
+            // Realtime runs use the arm as mounted, exactly like the real rig.
+            let mounted = rig.mounted_payload();
+            if mounted != spec.payload {
+                return Err(ApiError::Conflict(format!(
+                    "rig {:?} has {} kg ({} kg m^2) mounted; a realtime experiment must use the mounted payload \
+                     (change it with PUT /api/v1/rigs/{}/payload, or run it as a batch job)",
+                    rig.id, mounted.mass_kg, mounted.inertia_kgm2, rig.id
+                )));
+            }
+        }
+        let stab = {
+            let spec = spec.clone();
+            tokio::task::spawn_blocking(move || stability(&spec, [0.0, rt_core::params::MAX_PAYLOAD_KG], 7))
+                .await
+                .map_err(|e| ApiError::Internal(e.to_string()))??
+        };
+        if let Some(why) = refusal(&spec, &stab) {
+            if !(req.allow_unstable && rig.kind == "sim") {
+                return Err(ApiError::invalid(
+                    "gains",
+                    format!(
+                        "unstable design refused: {why}. Set allow_unstable: true to run it on a simulated rig anyway"
+                    ),
+                ));
+            }
+        }
+        let derived: DerivedGainsDto = spec.gains.derive(&spec.design).into();
+        let new = NewExperiment {
+            rig: req.rig.clone(),
+            owner: req.owner.clone().unwrap_or_else(|| "anonymous".into()),
+            pacing: if req.pacing == PacingDto::Batch { "batch" } else { "realtime" }.into(),
+            request: serde_json::to_string(&req).map_err(|e| ApiError::Internal(e.to_string()))?,
+            derived: serde_json::to_string(&derived).map_err(|e| ApiError::Internal(e.to_string()))?,
+            stability: serde_json::to_string(&stab).map_err(|e| ApiError::Internal(e.to_string()))?,
+            ticks: spec.ticks(),
+        };
+        let id = self.store.insert(new).await?;
+        let pos = self.enqueue(id, &req);
+        Ok((id, pos, stab, derived))
+    }
+
+    fn enqueue(&self, id: i64, req: &ExperimentRequest) -> u64 {
+        let spec = req.spec();
+        let (status, _) = watch::channel(Status::Queued);
+        let h = Arc::new(JobHandle {
+            id,
+            rig: req.rig.clone(),
+            pacing: req.pacing,
+            ticks: spec.ticks(),
+            spec,
+            progress: Arc::new(AtomicU64::new(0)),
+            cancel: AtomicBool::new(false),
+            status,
+            started: Mutex::new(None),
+        });
+        self.live.lock().expect("live lock").insert(id, h);
+        match req.pacing {
+            PacingDto::Batch => {
+                let mut q = self.batch.lock().expect("batch lock");
+                q.push_back(id);
+                drop(q);
+                self.batch_notify.notify_one();
+                self.position(id).unwrap_or(0)
+            }
+            PacingDto::Realtime => {
+                let rig = &self.rigs[&req.rig];
+                rig.queue.lock().expect("queue lock").push_back(id);
+                rig.notify.notify_one();
+                self.position(id).unwrap_or(0)
+            }
+        }
+    }
+
+    pub fn handle(&self, id: i64) -> Option<Arc<JobHandle>> {
+        self.live.lock().expect("live lock").get(&id).cloned()
+    }
+
+    /// Jobs ahead of `id` in its queue (None unless queued).
+    pub fn position(&self, id: i64) -> Option<u64> {
+        let h = self.handle(id)?;
+        if *h.status.borrow() != Status::Queued {
+            return None;
+        }
+        let pos = match h.pacing {
+            PacingDto::Batch => self.batch.lock().expect("batch lock").iter().position(|x| *x == id),
+            PacingDto::Realtime => self.rigs[&h.rig].queue.lock().expect("queue lock").iter().position(|x| *x == id),
+        };
+        pos.map(|p| p as u64)
+    }
+
+    /// Seconds until the job should end.
+    pub fn eta(&self, id: i64) -> Option<f64> {
+        let h = self.handle(id)?;
+        let status = *h.status.borrow();
+        match h.pacing {
+            PacingDto::Batch => {
+                let rate = f64::from_bits(self.batch_rate.load(Ordering::Relaxed));
+                let own = h.spec.duration_s * rate;
+                match status {
+                    Status::Running => {
+                        Some(own * (1.0 - h.progress.load(Ordering::Relaxed) as f64 / h.ticks.max(1) as f64))
+                    }
+                    Status::Queued => {
+                        let ahead = self.position(id).unwrap_or(0) as f64;
+                        Some(own * (1.0 + ahead / self.workers as f64))
+                    }
+                    _ => None,
+                }
+            }
+            PacingDto::Realtime => {
+                let rig = &self.rigs[&h.rig];
+                let remaining = |j: &JobHandle| {
+                    (j.ticks.saturating_sub(j.progress.load(Ordering::Relaxed))) as f64 * rt_core::params::TS
+                };
+                match status {
+                    Status::Running => Some(remaining(&h)),
+                    Status::Queued => {
+                        let q: Vec<i64> = rig.queue.lock().expect("queue lock").iter().copied().collect();
+                        let mut t = 0.0;
+                        if let Some(cur) = *rig.current.lock().expect("current lock") {
+                            if let Some(c) = self.handle(cur) {
+                                t += remaining(&c);
+                            }
+                        }
+                        for j in q.iter().take_while(|x| **x != id) {
+                            if let Some(jh) = self.handle(*j) {
+                                t += jh.spec.duration_s;
+                            }
+                        }
+                        Some(t + h.spec.duration_s)
+                    }
+                    _ => None,
+                }
+            }
+        }
+    }
+
+    /// Cancels a queued or running job. Returns false if it is not live (already ended).
+    pub async fn cancel(&self, id: i64) -> ApiResult<bool> {
+        let Some(h) = self.handle(id) else { return Ok(false) };
+        h.cancel.store(true, Ordering::Release);
+        let removed = match h.pacing {
+            PacingDto::Batch => remove(&self.batch, id),
+            PacingDto::Realtime => remove(&self.rigs[&h.rig].queue, id),
+        };
+        if removed {
+            self.end(&h, finish(Status::Cancelled, "cancelled while queued", None, None, None)).await?;
+        } else if h.pacing == PacingDto::Realtime {
+            // Running on the rig: the loop stops the arm safely; the runner records the end.
+            let _ = self.rigs[&h.rig].send(rt_core::rt::RtCommand::Abort { id: id as u64 });
+        }
+        Ok(true)
+    }
+
+    /// Stops taking jobs, aborts the running ones and waits (bounded) until they are recorded.
+    pub async fn shutdown(&self) {
+        self.shutting_down.store(true, Ordering::Release);
+        let running: Vec<Arc<JobHandle>> = self
+            .live
+            .lock()
+            .expect("live lock")
+            .values()
+            .filter(|h| *h.status.borrow() == Status::Running)
+            .cloned()
+            .collect();
+        for h in &running {
+            h.cancel.store(true, Ordering::Release);
+            if h.pacing == PacingDto::Realtime {
+                let _ = self.rigs[&h.rig].send(rt_core::rt::RtCommand::Abort { id: h.id as u64 });
+            }
+        }
+        let deadline = Instant::now() + std::time::Duration::from_secs(10);
+        for h in running {
+            let mut rx = h.status.subscribe();
+            let left = deadline.saturating_duration_since(Instant::now());
+            let _ = tokio::time::timeout(left, rx.wait_for(|s| s.is_terminal())).await;
+        }
+        let _ = self.store.flush().await;
+    }
+
+    async fn end(&self, h: &JobHandle, f: Finish) -> ApiResult<()> {
+        let status = f.status;
+        self.store.finish(h.id, f).await?;
+        self.live.lock().expect("live lock").remove(&h.id);
+        h.status.send_replace(status);
+        Ok(())
+    }
+
+    async fn batch_worker(self: Arc<Self>) {
+        loop {
+            let next = self.batch.lock().expect("batch lock").pop_front();
+            let Some(id) = next else {
+                self.batch_notify.notified().await;
+                continue;
+            };
+            if self.batch.lock().expect("batch lock").front().is_some() {
+                self.batch_notify.notify_one();
+            }
+            let Some(h) = self.handle(id) else { continue };
+            if let Err(e) = self.run_batch(&h).await {
+                tracing::error!(id, error = %e, "batch job failed to record");
+            }
+        }
+    }
+
+    async fn run_batch(&self, h: &Arc<JobHandle>) -> ApiResult<()> {
+        if self.shutting_down.load(Ordering::Acquire) {
+            return Ok(()); // stays queued; resumes after a restart
+        }
+        self.store.set_running(h.id).await?;
+        h.status.send_replace(Status::Running);
+        *h.started.lock().expect("started lock") = Some(Instant::now());
+        self.running_batch.fetch_add(1, Ordering::Relaxed);
+        let sink = self.store.sink();
+        let job = h.clone();
+        let t0 = Instant::now();
+        let result = tokio::task::spawn_blocking(move || {
+            let mut all = Vec::with_capacity(job.ticks as usize);
+            let mut buf = Vec::with_capacity(BATCH);
+            let mut store_error = None;
+            let r = run_with(&job.spec, |s| {
+                all.push(*s);
+                buf.push(*s);
+                if buf.len() == BATCH {
+                    if let Err(e) = sink.blocking_send(job.id, std::mem::replace(&mut buf, Vec::with_capacity(BATCH))) {
+                        store_error = Some(e);
+                        return false;
+                    }
+                    job.progress.store(s.seq + 1, Ordering::Relaxed);
+                }
+                !job.cancel.load(Ordering::Relaxed)
+            });
+            if !buf.is_empty() && store_error.is_none() {
+                if let Err(e) = sink.blocking_send(job.id, buf) {
+                    store_error = Some(e);
+                }
+            }
+            job.progress.store(all.len() as u64, Ordering::Relaxed);
+            (r, all, store_error)
+        })
+        .await;
+        self.running_batch.fetch_sub(1, Ordering::Relaxed);
+        let wall = t0.elapsed().as_secs_f64();
+        let f = match result {
+            Err(e) => fail(&format!("the simulation panicked: {e}")),
+            Ok((Err(e), _, _)) => fail(&e.to_string()),
+            Ok((_, _, Some(e))) => fail(&format!("samples could not be stored: {e}")),
+            Ok((Ok(_), all, None)) => {
+                let ticks = all.len() as u64;
+                let timing = TimingDto {
+                    mode: "batch".into(),
+                    ticks,
+                    wall_s: wall,
+                    realtime_factor: ticks as f64 * rt_core::params::TS / wall.max(1e-9),
+                    wake_latency_us: None,
+                    compute_us: None,
+                    overruns: None,
+                };
+                if ticks == h.ticks {
+                    let rate = wall / h.spec.duration_s.max(1e-9);
+                    let old = f64::from_bits(self.batch_rate.load(Ordering::Relaxed));
+                    self.batch_rate.store((0.8 * old + 0.2 * rate).to_bits(), Ordering::Relaxed);
+                    let m: MetricsDto = metrics::compute(&all, h.spec.trajectory.target()).into();
+                    finish(Status::Succeeded, "", Some(m), Some(timing), None)
+                } else if self.shutting_down.load(Ordering::Acquire) {
+                    finish(Status::Aborted, "the gateway shut down", None, Some(timing), Some("aborted by shutdown"))
+                } else {
+                    finish(Status::Cancelled, "cancelled while running", None, Some(timing), None)
+                }
+            }
+        };
+        self.end(h, f).await
+    }
+
+    async fn rig_runner(self: Arc<Self>, rig: Arc<Rig>) {
+        loop {
+            let next = rig.queue.lock().expect("queue lock").pop_front();
+            let Some(id) = next else {
+                rig.notify.notified().await;
+                continue;
+            };
+            let Some(h) = self.handle(id) else { continue };
+            if self.shutting_down.load(Ordering::Acquire) {
+                continue;
+            }
+            *rig.current.lock().expect("current lock") = Some(id);
+            if let Err(e) = self.run_realtime(&rig, &h).await {
+                tracing::error!(id, error = %e, "realtime job failed to record");
+            }
+            *rig.current.lock().expect("current lock") = None;
+        }
+    }
+
+    async fn run_realtime(&self, rig: &Rig, h: &Arc<JobHandle>) -> ApiResult<()> {
+        let spec = h.spec.clone();
+        let id = h.id;
+        let exp = tokio::task::spawn_blocking(move || Experiment::simulated(id as u64, &spec, Pacing::Paced))
+            .await
+            .map_err(|e| ApiError::Internal(e.to_string()))??;
+        let before = rig.snapshot().timing;
+        self.store.set_running(h.id).await?;
+        h.status.send_replace(Status::Running);
+        *h.started.lock().expect("started lock") = Some(Instant::now());
+        let t0 = Instant::now();
+        let rx = match rig.run(exp, h.progress.clone()) {
+            Ok(rx) => rx,
+            Err(e) => return self.end(h, fail(e)).await,
+        };
+        let res = rx.await.map_err(|_| ApiError::Internal("the rig's drain stopped".into()))?;
+        let wall = t0.elapsed().as_secs_f64();
+        let after = rig.snapshot().timing;
+        let wake = after.wake_latency.since(&before.wake_latency);
+        let comp = after.compute.since(&before.compute);
+        let timing = TimingDto {
+            mode: "realtime".into(),
+            ticks: res.recorded,
+            wall_s: wall,
+            realtime_factor: res.recorded as f64 * rt_core::params::TS / wall.max(1e-9),
+            wake_latency_us: Some(Summary::from(&wake).into()),
+            compute_us: Some(Summary::from(&comp).into()),
+            overruns: Some(after.overruns - before.overruns),
+        };
+        let f = match res.outcome {
+            Ok(Outcome::Succeeded) => {
+                let m: MetricsDto = metrics::compute(&res.samples, h.spec.trajectory.target()).into();
+                finish(Status::Succeeded, "", Some(m), Some(timing), None)
+            }
+            Ok(Outcome::Aborted) if self.shutting_down.load(Ordering::Acquire) => finish(
+                Status::Aborted,
+                "the gateway shut down; the arm was stopped safely",
+                None,
+                Some(timing),
+                Some("aborted by shutdown"),
+            ),
+            Ok(Outcome::Aborted) => finish(
+                Status::Cancelled,
+                "cancelled while running; the arm was stopped safely",
+                None,
+                Some(timing),
+                None,
+            ),
+            Ok(Outcome::Failed(reason)) => finish(Status::Failed, reason, None, Some(timing), Some(reason)),
+            Err(reason) => {
+                finish(Status::Failed, reason, None, None, Some(&format!("the rig refused to start: {reason}")))
+            }
+        };
+        self.end(h, f).await
+    }
+
+    /// Batch jobs running now.
+    pub fn running_batch(&self) -> u64 {
+        self.running_batch.load(Ordering::Relaxed)
+    }
+}
+
+fn remove(q: &Mutex<VecDeque<i64>>, id: i64) -> bool {
+    let mut q = q.lock().expect("queue lock");
+    match q.iter().position(|x| *x == id) {
+        Some(p) => {
+            q.remove(p);
+            true
+        }
+        None => false,
+    }
+}
+
+fn fail(reason: &str) -> Finish {
+    finish(Status::Failed, reason, None, None, Some(reason))
+}
+
+fn finish(status: Status, detail: &str, m: Option<MetricsDto>, t: Option<TimingDto>, error: Option<&str>) -> Finish {
+    Finish {
+        status,
+        detail: (!detail.is_empty()).then(|| detail.to_string()),
+        metrics: m.and_then(|m| serde_json::to_string(&m).ok()),
+        timing: t.and_then(|t| serde_json::to_string(&t).ok()),
+        error: error.map(str::to_string),
+    }
+}

@@ -1,0 +1,257 @@
+//! A rig: its real-time loop thread, the drain thread that empties the loop's rings, and
+//! the queue of realtime jobs it runs one at a time.
+//!
+//! The drain thread is the only consumer of the loop's sample and event rings. It beats the
+//! heartbeat, routes a running experiment's recorded samples to the store in batches (and
+//! keeps them for the metrics), hands finished boxes back for dropping, and reports the
+//! end of an experiment to whoever waits for it. It is an ordinary thread: it may block on
+//! the store; the 16 s ring in front of it absorbs that, and if it ever does not, the loop
+//! fails the experiment loudly rather than losing samples.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use rt_core::params::Payload;
+use rt_core::rt::clock::monotonic_ns;
+use rt_core::rt::thread::{RtThread, ThreadConfig};
+use rt_core::rt::{
+    Experiment, LoopConfig, MonotonicClock, Outcome, Pacing, RtCommand, RtEvent, RtLoop, RtPorts, SafetyLimits,
+    SimBackend, Snapshot, Trip,
+};
+use rt_core::runner::ExperimentSpec;
+use rt_core::sample::Sample;
+use rt_core::sim::SimArm;
+use tokio::sync::{oneshot, Notify};
+
+use crate::config::RigConfig;
+use crate::store::SampleSink;
+
+/// Samples per store batch from the drain.
+const BATCH: usize = 500;
+
+/// What the drain reports when a realtime experiment ends.
+#[derive(Debug)]
+pub struct RtResult {
+    pub outcome: Result<Outcome, &'static str>,
+    pub samples: Vec<Sample>,
+    pub recorded: u64,
+}
+
+struct Active {
+    id: i64,
+    buf: Vec<Sample>,
+    all: Vec<Sample>,
+    progress: Arc<AtomicU64>,
+    done: Option<oneshot::Sender<RtResult>>,
+}
+
+/// One rig.
+pub struct Rig {
+    pub id: String,
+    pub kind: String,
+    commands: Mutex<rtrb::Producer<RtCommand>>,
+    snapshot: Mutex<triple_buffer::Output<Snapshot>>,
+    active: Arc<Mutex<Option<Active>>>,
+    pub queue: Mutex<VecDeque<i64>>,
+    pub notify: Notify,
+    pub current: Mutex<Option<i64>>,
+    payload: Mutex<Payload>,
+    thread: Mutex<Option<RtThread<MonotonicClock>>>,
+    drain: Mutex<Option<JoinHandle<()>>>,
+    stop_drain: Arc<AtomicBool>,
+    last_trip: Arc<Mutex<Option<Trip>>>,
+}
+
+impl std::fmt::Debug for Rig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Rig").field("id", &self.id).finish_non_exhaustive()
+    }
+}
+
+fn idle_arm(payload: &Payload) -> Box<SimBackend> {
+    let spec = ExperimentSpec { payload: *payload, ..ExperimentSpec::default() };
+    let arm = SimArm::from_model(&spec.model(), &spec.arm, &spec.sensors, 0, rt_core::sim::DEFAULT_SUBSTEPS);
+    Box::new(SimBackend::new(arm, Pacing::Paced))
+}
+
+impl Rig {
+    /// Starts the rig's loop and drain threads.
+    pub fn start(
+        cfg: &RigConfig,
+        rt_priority: Option<i32>,
+        heartbeat_ms: u64,
+        sink: SampleSink,
+    ) -> std::io::Result<Arc<Self>> {
+        let limits = SafetyLimits { heartbeat_timeout_ns: heartbeat_ms * 1_000_000, ..SafetyLimits::default() };
+        let lcfg = LoopConfig { limits, ..LoopConfig::default() };
+        let (lp, ports) = RtLoop::new(idle_arm(&cfg.payload), cfg.payload, lcfg, MonotonicClock);
+        let RtPorts { commands, samples, events, garbage, snapshot, heartbeat } = ports;
+        let th = RtThread::spawn(
+            lp,
+            ThreadConfig { fifo_priority: rt_priority, lock_memory: rt_priority.is_some(), cpu: None },
+        )?;
+        let active: Arc<Mutex<Option<Active>>> = Arc::new(Mutex::new(None));
+        let stop = Arc::new(AtomicBool::new(false));
+        let last_trip = Arc::new(Mutex::new(None));
+        let drain = {
+            let (active, stop, last_trip, rig) = (active.clone(), stop.clone(), last_trip.clone(), cfg.id.clone());
+            std::thread::Builder::new()
+                .name(format!("drain-{}", cfg.id))
+                .spawn(move || drain_loop(rig, samples, events, garbage, heartbeat, active, sink, stop, last_trip))?
+        };
+        let rig = Arc::new(Self {
+            id: cfg.id.clone(),
+            kind: cfg.kind.clone(),
+            commands: Mutex::new(commands),
+            snapshot: Mutex::new(snapshot),
+            active,
+            queue: Mutex::new(VecDeque::new()),
+            notify: Notify::new(),
+            current: Mutex::new(None),
+            payload: Mutex::new(cfg.payload),
+            thread: Mutex::new(Some(th)),
+            drain: Mutex::new(Some(drain)),
+            stop_drain: stop,
+            last_trip,
+        });
+        // Wait (bounded) until the loop thread says what scheduling it got.
+        let deadline = std::time::Instant::now() + Duration::from_secs(2);
+        while !rig.snapshot().rt.applied && std::time::Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(rig)
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        *self.snapshot.lock().expect("snapshot lock").read()
+    }
+
+    pub fn mounted_payload(&self) -> Payload {
+        *self.payload.lock().expect("payload lock")
+    }
+
+    /// Sends a command to the loop.
+    pub fn send(&self, cmd: RtCommand) -> Result<(), &'static str> {
+        self.commands.lock().expect("command lock").push(cmd).map_err(|_| "the rig's command queue is full")
+    }
+
+    /// Starts a realtime experiment; the receiver resolves when its record is final.
+    pub fn run(
+        &self,
+        exp: Box<Experiment>,
+        progress: Arc<AtomicU64>,
+    ) -> Result<oneshot::Receiver<RtResult>, &'static str> {
+        let (tx, rx) = oneshot::channel();
+        let id = exp.id as i64;
+        {
+            let mut a = self.active.lock().expect("active lock");
+            *a = Some(Active { id, buf: Vec::with_capacity(BATCH), all: Vec::new(), progress, done: Some(tx) });
+        }
+        if let Err(e) = self.send(RtCommand::Start(exp)) {
+            *self.active.lock().expect("active lock") = None;
+            return Err(e);
+        }
+        Ok(rx)
+    }
+
+    /// Mounts a payload (the loop refuses unless idle).
+    pub fn set_payload(&self, p: Payload) -> Result<(), &'static str> {
+        self.send(RtCommand::SetPayload { payload: p, backend: Some(idle_arm(&p)) })?;
+        *self.payload.lock().expect("payload lock") = p;
+        Ok(())
+    }
+
+    pub fn last_trip(&self) -> Option<Trip> {
+        *self.last_trip.lock().expect("trip lock")
+    }
+
+    /// Stops the loop safely (a running experiment is aborted first), then the drain.
+    pub fn shutdown(&self) {
+        if let Some(th) = self.thread.lock().expect("thread lock").take() {
+            let _ = th.stop();
+        }
+        // Let the drain see the final events, then stop it.
+        std::thread::sleep(Duration::from_millis(20));
+        self.stop_drain.store(true, Ordering::Release);
+        if let Some(d) = self.drain.lock().expect("drain lock").take() {
+            let _ = d.join();
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn drain_loop(
+    rig: String,
+    mut samples: rtrb::Consumer<rt_core::rt::LoopSample>,
+    mut events: rtrb::Consumer<RtEvent>,
+    mut garbage: rtrb::Consumer<rt_core::rt::Garbage>,
+    heartbeat: Arc<AtomicU64>,
+    active: Arc<Mutex<Option<Active>>>,
+    sink: SampleSink,
+    stop: Arc<AtomicBool>,
+    last_trip: Arc<Mutex<Option<Trip>>>,
+) {
+    loop {
+        let stopping = stop.load(Ordering::Acquire);
+        heartbeat.store(monotonic_ns(), Ordering::Release);
+        while let Ok(ls) = samples.pop() {
+            if ls.phase.recorded() {
+                let mut a = active.lock().expect("active lock");
+                if let Some(a) = a.as_mut().filter(|a| a.id as u64 == ls.experiment) {
+                    a.buf.push(ls.sample);
+                    a.all.push(ls.sample);
+                    a.progress.store(ls.sample.seq + 1, Ordering::Relaxed);
+                    if a.buf.len() >= BATCH {
+                        let batch = std::mem::replace(&mut a.buf, Vec::with_capacity(BATCH));
+                        if let Err(e) = sink.blocking_send(a.id, batch) {
+                            tracing::error!(rig, error = %e, "cannot store samples");
+                        }
+                    }
+                }
+            }
+        }
+        while let Ok(ev) = events.pop() {
+            match ev {
+                RtEvent::Ended { id, outcome, samples: n, .. } => finish(&active, &sink, id, Ok(outcome), n),
+                RtEvent::Rejected { what: "start", id, reason } => finish(&active, &sink, id, Err(reason), 0),
+                RtEvent::Trip(t) => {
+                    tracing::warn!(
+                        rig,
+                        cause = t.cause.as_str(),
+                        tick = t.tick,
+                        value = t.value,
+                        detail = t.detail,
+                        "safety trip"
+                    );
+                    *last_trip.lock().expect("trip lock") = Some(t);
+                }
+                RtEvent::Rejected { what, id, reason } => {
+                    tracing::info!(rig, what, id, reason, "command refused by the loop")
+                }
+                RtEvent::Phase { phase, experiment, .. } => {
+                    tracing::debug!(rig, phase = phase.as_str(), experiment, "phase")
+                }
+                _ => {}
+            }
+        }
+        while garbage.pop().is_ok() {}
+        if stopping {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+fn finish(active: &Mutex<Option<Active>>, sink: &SampleSink, id: u64, outcome: Result<Outcome, &'static str>, n: u64) {
+    let mut guard = active.lock().expect("active lock");
+    let Some(mut a) = guard.take_if(|a| a.id as u64 == id) else { return };
+    if !a.buf.is_empty() {
+        let _ = sink.blocking_send(a.id, std::mem::take(&mut a.buf));
+    }
+    if let Some(done) = a.done.take() {
+        let _ = done.send(RtResult { outcome, samples: std::mem::take(&mut a.all), recorded: n });
+    }
+}

@@ -1,0 +1,514 @@
+//! SQLite storage (sqlx, WAL): experiments, their status history and every sample.
+//!
+//! All writes go through one writer task that owns one connection and commits whatever
+//! is waiting in one transaction (group commit): many concurrent jobs' sample batches cost
+//! one fsync. Writes are ordered, so an experiment's final status is committed only after
+//! all its samples are. Reads use a separate pool (WAL lets them run during writes).
+//!
+//! Crash safety: sample batches are committed as they come, so a kill loses at most the
+//! batch in flight; the final status, metrics and timing of an experiment are written in a
+//! single transaction (never half a record); `recover` marks experiments that were running
+//! when the gateway died as `aborted` and returns the queue to resume.
+
+use std::path::Path;
+use std::str::FromStr;
+use std::time::Duration;
+
+use futures::Stream;
+use rt_core::sample::Sample;
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::{Connection, Row, SqliteConnection, SqlitePool};
+use tokio::sync::{mpsc, oneshot};
+
+use crate::dto::Status;
+use crate::time::now_rfc3339;
+
+/// Rows per INSERT statement (11 parameters each).
+const ROWS_PER_INSERT: usize = 200;
+/// Writes the writer commits together at most.
+const GROUP: usize = 256;
+
+/// A new experiment row.
+#[derive(Debug, Clone)]
+pub struct NewExperiment {
+    pub rig: String,
+    pub owner: String,
+    pub pacing: String,
+    pub request: String,
+    pub derived: String,
+    pub stability: String,
+    pub ticks: u64,
+}
+
+/// An experiment row.
+#[derive(Debug, Clone)]
+pub struct ExperimentRow {
+    pub id: i64,
+    pub rig: String,
+    pub owner: String,
+    pub pacing: String,
+    pub status: Status,
+    pub request: String,
+    pub derived: String,
+    pub stability: String,
+    pub metrics: Option<String>,
+    pub timing: Option<String>,
+    pub error: Option<String>,
+    pub ticks: u64,
+    pub sample_count: u64,
+    pub created_at: String,
+    pub started_at: Option<String>,
+    pub finished_at: Option<String>,
+}
+
+/// The end of an experiment, written in one transaction.
+#[derive(Debug, Clone)]
+pub struct Finish {
+    pub status: Status,
+    pub detail: Option<String>,
+    pub metrics: Option<String>,
+    pub timing: Option<String>,
+    pub error: Option<String>,
+}
+
+/// List filters.
+#[derive(Debug, Clone, Default)]
+pub struct ListFilter {
+    pub rig: Option<String>,
+    pub status: Option<Status>,
+    pub owner: Option<String>,
+    pub since: Option<String>,
+    pub until: Option<String>,
+    /// Only ids below this (cursor).
+    pub before_id: Option<i64>,
+    pub limit: u32,
+}
+
+type Ack<T> = oneshot::Sender<Result<T, String>>;
+
+enum WriteOp {
+    Insert(NewExperiment, Ack<i64>),
+    Running(i64),
+    Samples(i64, Vec<Sample>),
+    Finish(i64, Finish, Ack<()>),
+    Barrier(Ack<()>),
+}
+
+/// Handle to the store; cheap to clone.
+#[derive(Debug, Clone)]
+pub struct Store {
+    pool: SqlitePool,
+    writer: mpsc::Sender<WriteOp>,
+}
+
+impl std::fmt::Debug for WriteOp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("WriteOp")
+    }
+}
+
+/// A sender of sample batches usable from blocking threads.
+#[derive(Debug, Clone)]
+pub struct SampleSink {
+    tx: mpsc::Sender<WriteOp>,
+}
+
+impl SampleSink {
+    /// Queues a batch (waits while the writer is behind: back-pressure on batch jobs only).
+    pub fn blocking_send(&self, id: i64, batch: Vec<Sample>) -> Result<(), String> {
+        self.tx.blocking_send(WriteOp::Samples(id, batch)).map_err(|_| "the store is closed".to_string())
+    }
+    pub async fn send(&self, id: i64, batch: Vec<Sample>) -> Result<(), String> {
+        self.tx.send(WriteOp::Samples(id, batch)).await.map_err(|_| "the store is closed".to_string())
+    }
+}
+
+fn options(path: &Path) -> Result<SqliteConnectOptions, sqlx::Error> {
+    Ok(SqliteConnectOptions::from_str(&format!("sqlite://{}", path.display()))?
+        .create_if_missing(true)
+        .journal_mode(SqliteJournalMode::Wal)
+        .synchronous(SqliteSynchronous::Normal)
+        .busy_timeout(Duration::from_secs(10))
+        .foreign_keys(true))
+}
+
+impl Store {
+    /// Opens (creating and migrating) `dir/gateway.sqlite`.
+    pub async fn open(dir: &Path) -> Result<Self, sqlx::Error> {
+        std::fs::create_dir_all(dir).map_err(sqlx::Error::Io)?;
+        let path = dir.join("gateway.sqlite");
+        let opts = options(&path)?;
+        let mut conn = SqliteConnection::connect_with(&opts).await?;
+        sqlx::migrate!("../migrations").run(&mut conn).await?;
+        let pool = SqlitePoolOptions::new().max_connections(8).connect_with(opts.clone().read_only(true)).await?;
+        let (tx, rx) = mpsc::channel(1024);
+        tokio::spawn(writer(conn, rx));
+        Ok(Self { pool, writer: tx })
+    }
+
+    pub fn sink(&self) -> SampleSink {
+        SampleSink { tx: self.writer.clone() }
+    }
+
+    async fn call<T>(&self, make: impl FnOnce(Ack<T>) -> WriteOp) -> Result<T, sqlx::Error> {
+        let (tx, rx) = oneshot::channel();
+        self.writer.send(make(tx)).await.map_err(|_| sqlx::Error::PoolClosed)?;
+        rx.await.map_err(|_| sqlx::Error::PoolClosed)?.map_err(sqlx::Error::Protocol)
+    }
+
+    pub async fn insert(&self, e: NewExperiment) -> Result<i64, sqlx::Error> {
+        self.call(|ack| WriteOp::Insert(e, ack)).await
+    }
+
+    pub async fn set_running(&self, id: i64) -> Result<(), sqlx::Error> {
+        self.writer.send(WriteOp::Running(id)).await.map_err(|_| sqlx::Error::PoolClosed)
+    }
+
+    pub async fn finish(&self, id: i64, f: Finish) -> Result<(), sqlx::Error> {
+        self.call(|ack| WriteOp::Finish(id, f, ack)).await
+    }
+
+    /// Waits until everything queued before it is committed.
+    pub async fn flush(&self) -> Result<(), sqlx::Error> {
+        self.call(WriteOp::Barrier).await
+    }
+
+    pub async fn get(&self, id: i64) -> Result<Option<ExperimentRow>, sqlx::Error> {
+        let row = sqlx::query("SELECT * FROM experiments WHERE id = ?").bind(id).fetch_optional(&self.pool).await?;
+        row.map(|r| to_row(&r)).transpose()
+    }
+
+    pub async fn history(&self, id: i64) -> Result<Vec<(Status, String, Option<String>)>, sqlx::Error> {
+        let rows = sqlx::query("SELECT status, at, detail FROM status_history WHERE experiment_id = ? ORDER BY rowid")
+            .bind(id)
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows
+            .iter()
+            .map(|r| {
+                let s: String = r.get("status");
+                (Status::parse(&s).unwrap_or(Status::Failed), r.get("at"), r.get("detail"))
+            })
+            .collect())
+    }
+
+    pub async fn list(&self, f: &ListFilter) -> Result<Vec<ExperimentRow>, sqlx::Error> {
+        let mut q = sqlx::QueryBuilder::new("SELECT * FROM experiments WHERE 1 = 1");
+        if let Some(r) = &f.rig {
+            q.push(" AND rig = ").push_bind(r.clone());
+        }
+        if let Some(s) = f.status {
+            q.push(" AND status = ").push_bind(s.as_str());
+        }
+        if let Some(o) = &f.owner {
+            q.push(" AND owner = ").push_bind(o.clone());
+        }
+        if let Some(s) = &f.since {
+            q.push(" AND created_at >= ").push_bind(s.clone());
+        }
+        if let Some(u) = &f.until {
+            q.push(" AND created_at < ").push_bind(u.clone());
+        }
+        if let Some(b) = f.before_id {
+            q.push(" AND id < ").push_bind(b);
+        }
+        q.push(" ORDER BY id DESC LIMIT ").push_bind(i64::from(f.limit));
+        let rows = q.build().fetch_all(&self.pool).await?;
+        rows.iter().map(to_row).collect()
+    }
+
+    /// At start-up: experiments left `running` by a crash become `aborted`; returns the
+    /// ids marked and the queued experiments (oldest first) to resume.
+    pub async fn recover(&self) -> Result<(Vec<i64>, Vec<ExperimentRow>), sqlx::Error> {
+        let running = sqlx::query("SELECT id FROM experiments WHERE status = 'running' ORDER BY id")
+            .fetch_all(&self.pool)
+            .await?;
+        let mut aborted = Vec::new();
+        for r in running {
+            let id: i64 = r.get("id");
+            self.finish(
+                id,
+                Finish {
+                    status: Status::Aborted,
+                    detail: Some("the gateway stopped while it was running; committed samples kept".into()),
+                    metrics: None,
+                    timing: None,
+                    error: Some("aborted: the gateway stopped while the experiment was running".into()),
+                },
+            )
+            .await?;
+            aborted.push(id);
+        }
+        let queued = sqlx::query("SELECT * FROM experiments WHERE status = 'queued' ORDER BY id")
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(to_row)
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok((aborted, queued))
+    }
+
+    /// Streams an experiment's samples in order, a page at a time (no whole-record buffer).
+    pub fn samples(&self, id: i64) -> impl Stream<Item = Result<Vec<Sample>, sqlx::Error>> + Send + 'static {
+        const PAGE: i64 = 2000;
+        let pool = self.pool.clone();
+        futures::stream::try_unfold(Some(-1i64), move |after| {
+            let pool = pool.clone();
+            async move {
+                let Some(after) = after else { return Ok(None) };
+                let rows = sqlx::query(
+                    "SELECT seq, t, theta_t_ref, theta_m_ref, theta_m, theta_t, theta_t_est, gamma_c, voltage, flags \
+                     FROM samples WHERE experiment_id = ? AND seq > ? ORDER BY seq LIMIT ?",
+                )
+                .bind(id)
+                .bind(after)
+                .bind(PAGE)
+                .fetch_all(&pool)
+                .await?;
+                if rows.is_empty() {
+                    return Ok(None);
+                }
+                let page: Vec<Sample> = rows.iter().map(to_sample).collect();
+                let last = page.last().map(|s| s.seq as i64).unwrap_or(after);
+                let next = (rows.len() as i64 == PAGE).then_some(last);
+                Ok(Some((page, next)))
+            }
+        })
+    }
+
+    pub async fn sample_count(&self, id: i64) -> Result<u64, sqlx::Error> {
+        let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM samples WHERE experiment_id = ?")
+            .bind(id)
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(n as u64)
+    }
+}
+
+fn opt_f(r: &sqlx::sqlite::SqliteRow, c: &str) -> f64 {
+    r.get::<Option<f64>, _>(c).unwrap_or(f64::NAN)
+}
+
+fn to_sample(r: &sqlx::sqlite::SqliteRow) -> Sample {
+    Sample {
+        t: r.get("t"),
+        seq: r.get::<i64, _>("seq") as u64,
+        theta_t_ref: opt_f(r, "theta_t_ref"),
+        theta_m_ref: opt_f(r, "theta_m_ref"),
+        theta_m: opt_f(r, "theta_m"),
+        theta_t: opt_f(r, "theta_t"),
+        theta_t_est: opt_f(r, "theta_t_est"),
+        gamma_c: opt_f(r, "gamma_c"),
+        voltage: opt_f(r, "voltage"),
+        flags: r.get::<i64, _>("flags") as u32,
+    }
+}
+
+fn to_row(r: &sqlx::sqlite::SqliteRow) -> Result<ExperimentRow, sqlx::Error> {
+    let status: String = r.try_get("status")?;
+    Ok(ExperimentRow {
+        id: r.try_get("id")?,
+        rig: r.try_get("rig")?,
+        owner: r.try_get("owner")?,
+        pacing: r.try_get("pacing")?,
+        status: Status::parse(&status).ok_or_else(|| sqlx::Error::Decode(format!("status {status:?}").into()))?,
+        request: r.try_get("request")?,
+        derived: r.try_get("derived")?,
+        stability: r.try_get("stability")?,
+        metrics: r.try_get("metrics")?,
+        timing: r.try_get("timing")?,
+        error: r.try_get("error")?,
+        ticks: r.try_get::<i64, _>("ticks")? as u64,
+        sample_count: r.try_get::<i64, _>("sample_count")? as u64,
+        created_at: r.try_get("created_at")?,
+        started_at: r.try_get("started_at")?,
+        finished_at: r.try_get("finished_at")?,
+    })
+}
+
+fn insert_sql(rows: usize) -> String {
+    let mut s = String::from(
+        "INSERT INTO samples (experiment_id, seq, t, theta_t_ref, theta_m_ref, theta_m, theta_t, theta_t_est, gamma_c, voltage, flags) VALUES ",
+    );
+    for i in 0..rows {
+        if i > 0 {
+            s.push(',');
+        }
+        s.push_str("(?,?,?,?,?,?,?,?,?,?,?)");
+    }
+    s
+}
+
+async fn insert_samples(
+    conn: &mut SqliteConnection,
+    id: i64,
+    samples: &[Sample],
+    full: &str,
+) -> Result<(), sqlx::Error> {
+    for chunk in samples.chunks(ROWS_PER_INSERT) {
+        let partial;
+        let sql = if chunk.len() == ROWS_PER_INSERT {
+            full
+        } else {
+            partial = insert_sql(chunk.len());
+            &partial
+        };
+        let mut q = sqlx::query(sql);
+        for s in chunk {
+            let f = |v: f64| v.is_finite().then_some(v);
+            q = q
+                .bind(id)
+                .bind(s.seq as i64)
+                .bind(s.t)
+                .bind(f(s.theta_t_ref))
+                .bind(f(s.theta_m_ref))
+                .bind(f(s.theta_m))
+                .bind(f(s.theta_t))
+                .bind(f(s.theta_t_est))
+                .bind(f(s.gamma_c))
+                .bind(f(s.voltage))
+                .bind(i64::from(s.flags));
+        }
+        q.execute(&mut *conn).await?;
+    }
+    sqlx::query("UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?")
+        .bind(samples.len() as i64)
+        .bind(id)
+        .execute(&mut *conn)
+        .await?;
+    Ok(())
+}
+
+async fn history(
+    conn: &mut SqliteConnection,
+    id: i64,
+    status: Status,
+    detail: Option<&str>,
+) -> Result<(), sqlx::Error> {
+    sqlx::query("INSERT INTO status_history (experiment_id, at, status, detail) VALUES (?, ?, ?, ?)")
+        .bind(id)
+        .bind(now_rfc3339())
+        .bind(status.as_str())
+        .bind(detail)
+        .execute(&mut *conn)
+        .await?;
+    Ok(())
+}
+
+/// Applies one op inside the current transaction; returns what to acknowledge with.
+async fn apply(conn: &mut SqliteConnection, op: &WriteOp, full: &str) -> Result<Option<i64>, sqlx::Error> {
+    match op {
+        WriteOp::Insert(e, _) => {
+            let now = now_rfc3339();
+            let id: i64 = sqlx::query_scalar(
+                "INSERT INTO experiments (rig, owner, pacing, status, request, derived, stability, ticks, version, created_at) \
+                 VALUES (?, ?, ?, 'queued', ?, ?, ?, ?, ?, ?) RETURNING id",
+            )
+            .bind(&e.rig)
+            .bind(&e.owner)
+            .bind(&e.pacing)
+            .bind(&e.request)
+            .bind(&e.derived)
+            .bind(&e.stability)
+            .bind(e.ticks as i64)
+            .bind(env!("CARGO_PKG_VERSION"))
+            .bind(&now)
+            .fetch_one(&mut *conn)
+            .await?;
+            history(conn, id, Status::Queued, None).await?;
+            Ok(Some(id))
+        }
+        WriteOp::Running(id) => {
+            sqlx::query("UPDATE experiments SET status = 'running', started_at = ? WHERE id = ? AND status = 'queued'")
+                .bind(now_rfc3339())
+                .bind(id)
+                .execute(&mut *conn)
+                .await?;
+            history(conn, *id, Status::Running, None).await?;
+            Ok(None)
+        }
+        WriteOp::Samples(id, s) => {
+            insert_samples(conn, *id, s, full).await?;
+            Ok(None)
+        }
+        WriteOp::Finish(id, f, _) => {
+            sqlx::query(
+                "UPDATE experiments SET status = ?, metrics = ?, timing = ?, error = ?, finished_at = ?, \
+                 started_at = COALESCE(started_at, ?) WHERE id = ?",
+            )
+            .bind(f.status.as_str())
+            .bind(&f.metrics)
+            .bind(&f.timing)
+            .bind(&f.error)
+            .bind(now_rfc3339())
+            .bind(now_rfc3339())
+            .bind(id)
+            .execute(&mut *conn)
+            .await?;
+            history(conn, *id, f.status, f.detail.as_deref()).await?;
+            Ok(None)
+        }
+        WriteOp::Barrier(_) => Ok(None),
+    }
+}
+
+fn ack(op: WriteOp, r: Result<Option<i64>, String>) {
+    match op {
+        WriteOp::Insert(_, a) => {
+            let _ = a.send(r.and_then(|id| id.ok_or_else(|| "no id".to_string())));
+        }
+        WriteOp::Finish(_, _, a) | WriteOp::Barrier(a) => {
+            let _ = a.send(r.map(|_| ()));
+        }
+        WriteOp::Running(_) | WriteOp::Samples(..) => {
+            if let Err(e) = r {
+                tracing::error!(error = %e, "a background write failed");
+            }
+        }
+    }
+}
+
+async fn writer(mut conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>) {
+    let full = insert_sql(ROWS_PER_INSERT);
+    let mut ops = Vec::with_capacity(GROUP);
+    while let Some(first) = rx.recv().await {
+        ops.push(first);
+        while ops.len() < GROUP {
+            match rx.try_recv() {
+                Ok(op) => ops.push(op),
+                Err(_) => break,
+            }
+        }
+        let group: Result<Vec<Option<i64>>, sqlx::Error> = async {
+            let mut tx = conn.begin().await?;
+            let mut out = Vec::with_capacity(ops.len());
+            for op in &ops {
+                out.push(apply(&mut tx, op, &full).await?);
+            }
+            tx.commit().await?;
+            Ok(out)
+        }
+        .await;
+        match group {
+            Ok(results) => {
+                for (op, r) in ops.drain(..).zip(results) {
+                    ack(op, Ok(r));
+                }
+            }
+            Err(e) => {
+                // One bad op must not sink the others: redo them one transaction each.
+                tracing::warn!(error = %e, "group commit failed; retrying one by one");
+                for op in ops.drain(..) {
+                    let r = async {
+                        let mut tx = conn.begin().await?;
+                        let r = apply(&mut tx, &op, &full).await?;
+                        tx.commit().await?;
+                        Ok::<_, sqlx::Error>(r)
+                    }
+                    .await;
+                    ack(op, r.map_err(|e| e.to_string()));
+                }
+            }
+        }
+    }
+}
