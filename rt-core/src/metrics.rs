@@ -1,7 +1,8 @@
 //! Experiment metrics (DESIGN.md section 2), computed from the samples.
 //!
 //! The tip angle is the simulator's ground truth where it exists and the observer's
-//! estimate on a real rig.
+//! estimate on a real rig. [`Accumulator`] computes them in one pass with constant memory
+//! (a ring of the last 2 s), so a 600 s record never has to be held to be scored.
 
 use crate::params::TS;
 use crate::sample::{flags, Sample};
@@ -26,49 +27,142 @@ pub struct Metrics {
     pub observer_error_rms_rad: Option<f64>,
 }
 
+/// Ticks in the last 2 s and the last 0.5 s.
+const TAIL_2S: usize = 1000;
+const TAIL_HALF: usize = 250;
+
+/// Per tip signal (ground truth, estimate): what the metrics need of it.
+#[derive(Debug, Clone, Copy, Default)]
+struct Tip {
+    /// Time of the sample after the last one outside the 2 % band; None if the last was outside.
+    settled_at: Option<f64>,
+    ever_outside: bool,
+    past: f64,
+}
+
+/// One-pass metrics.
+#[derive(Debug, Clone)]
+pub struct Accumulator {
+    target: f64,
+    band: f64,
+    n: u64,
+    truth: Tip,
+    est: Tip,
+    has_truth: bool,
+    obs_sq: f64,
+    peak_gamma: f64,
+    peak_v: f64,
+    saturated: u64,
+    /// Ring of the last 2 s: (theta_m, theta_t, theta_t_est).
+    tail: Vec<(f64, f64, f64)>,
+    head: usize,
+}
+
+impl Accumulator {
+    /// For a reference that ends at `target`.
+    pub fn new(target: f64) -> Self {
+        Self {
+            target,
+            band: 0.02 * target.abs(),
+            n: 0,
+            truth: Tip::default(),
+            est: Tip::default(),
+            has_truth: true,
+            obs_sq: 0.0,
+            peak_gamma: 0.0,
+            peak_v: 0.0,
+            saturated: 0,
+            tail: Vec::with_capacity(TAIL_2S),
+            head: 0,
+        }
+    }
+
+    fn tip(&self, t: &mut Tip, v: f64, time: f64) {
+        if (v - self.target).abs() > self.band {
+            t.ever_outside = true;
+            t.settled_at = None;
+        } else if t.settled_at.is_none() {
+            t.settled_at = Some(time);
+        }
+        if self.target != 0.0 {
+            t.past = t.past.max((v - self.target) * self.target.signum());
+        }
+    }
+
+    pub fn push(&mut self, s: &Sample) {
+        let mut truth = self.truth;
+        let mut est = self.est;
+        if s.theta_t.is_finite() {
+            self.tip(&mut truth, s.theta_t, s.t);
+            self.obs_sq += (s.theta_t_est - s.theta_t).powi(2);
+        } else {
+            self.has_truth = false;
+        }
+        self.tip(&mut est, s.theta_t_est, s.t);
+        self.truth = truth;
+        self.est = est;
+        self.peak_gamma = self.peak_gamma.max(s.gamma_c.abs());
+        self.peak_v = self.peak_v.max(s.voltage.abs());
+        self.saturated += u64::from(s.flags & flags::SATURATED != 0);
+        let row = (s.theta_m, s.theta_t, s.theta_t_est);
+        if self.tail.len() < TAIL_2S {
+            self.tail.push(row);
+        } else {
+            self.tail[self.head] = row;
+            self.head = (self.head + 1) % TAIL_2S;
+        }
+        self.n += 1;
+    }
+
+    pub fn finish(&self) -> Metrics {
+        if self.n == 0 {
+            return Metrics::default();
+        }
+        let tip = if self.has_truth { &self.truth } else { &self.est };
+        let settling_time_s = if self.band > 0.0 {
+            if tip.ever_outside {
+                tip.settled_at
+            } else {
+                Some(0.0)
+            }
+        } else {
+            None
+        };
+        let overshoot_pct = if self.target != 0.0 { 100.0 * tip.past / self.target.abs() } else { 0.0 };
+        // The ring in time order.
+        let ordered = || self.tail[self.head..].iter().chain(&self.tail[..self.head]);
+        let len = self.tail.len();
+        let half = TAIL_HALF.min(len);
+        let pick = |r: &(f64, f64, f64)| if self.has_truth { r.1 } else { r.2 };
+        let (mut em, mut et) = (0.0, 0.0);
+        for r in ordered().skip(len - half) {
+            em += r.0 - self.target;
+            et += pick(r) - self.target;
+        }
+        let rms = (ordered().map(|r| (pick(r) - self.target).powi(2)).sum::<f64>() / len as f64).sqrt();
+        let observer_error_rms_rad =
+            if self.has_truth { Some((self.obs_sq / self.n as f64).sqrt()).filter(|v| v.is_finite()) } else { None };
+        Metrics {
+            settling_time_s,
+            overshoot_pct,
+            steady_state_error_m_rad: em / half as f64,
+            steady_state_error_t_rad: et / half as f64,
+            residual_vibration_rms_rad: rms,
+            peak_gamma_c_nm: self.peak_gamma,
+            peak_voltage_v: self.peak_v,
+            saturated_s: self.saturated as f64 * TS,
+            observer_error_rms_rad,
+        }
+    }
+}
+
 /// Computes the metrics of a finished experiment whose reference ends at `target`.
 pub fn compute(samples: &[Sample], target: f64) -> Metrics {
-    if samples.is_empty() {
-        return Metrics::default();
+    let mut a = Accumulator::new(target);
+    for s in samples {
+        a.push(s);
     }
-    let has_truth = samples.iter().all(|s| s.theta_t.is_finite());
-    let tip = |s: &Sample| if has_truth { s.theta_t } else { s.theta_t_est };
-    let band = 0.02 * target.abs();
-    let settling_time_s = if band > 0.0 {
-        match samples.iter().rposition(|s| (tip(s) - target).abs() > band) {
-            None => Some(0.0),
-            Some(i) if i + 1 < samples.len() => Some(samples[i + 1].t),
-            Some(_) => None,
-        }
-    } else {
-        None
-    };
-    let overshoot_pct = if target != 0.0 {
-        let past = samples.iter().map(|s| (tip(s) - target) * target.signum()).fold(0.0, f64::max);
-        100.0 * past / target.abs()
-    } else {
-        0.0
-    };
-    let tail = |secs: f64| {
-        let n = ((secs / TS).round() as usize).clamp(1, samples.len());
-        &samples[samples.len() - n..]
-    };
-    let mean = |xs: &[Sample], f: &dyn Fn(&Sample) -> f64| xs.iter().map(f).sum::<f64>() / xs.len() as f64;
-    let last_half = tail(0.5);
-    let last_two = tail(2.0);
-    let observer_error_rms_rad =
-        has_truth.then(|| (mean(samples, &|s| (s.theta_t_est - s.theta_t).powi(2))).sqrt()).filter(|v| v.is_finite());
-    Metrics {
-        settling_time_s,
-        overshoot_pct,
-        steady_state_error_m_rad: mean(last_half, &|s| s.theta_m - target),
-        steady_state_error_t_rad: mean(last_half, &|s| tip(s) - target),
-        residual_vibration_rms_rad: mean(last_two, &|s| (tip(s) - target).powi(2)).sqrt(),
-        peak_gamma_c_nm: samples.iter().map(|s| s.gamma_c.abs()).fold(0.0, f64::max),
-        peak_voltage_v: samples.iter().map(|s| s.voltage.abs()).fold(0.0, f64::max),
-        saturated_s: samples.iter().filter(|s| s.flags & flags::SATURATED != 0).count() as f64 * TS,
-        observer_error_rms_rad,
-    }
+    a.finish()
 }
 
 #[cfg(test)]
@@ -106,5 +200,19 @@ mod tests {
         assert_eq!(m.observer_error_rms_rad, Some(0.0));
         // Never inside the band at the end -> None.
         assert_eq!(compute(&ramp(100, |_| 0.5), 1.0).settling_time_s, None);
+        // Inside from the start -> 0.
+        assert_eq!(compute(&ramp(100, |_| 1.0), 1.0).settling_time_s, Some(0.0));
+    }
+
+    #[test]
+    fn a_real_rig_scores_the_estimate() {
+        let mut s = ramp(3000, |t| (t / 2.0).min(1.0));
+        for x in &mut s {
+            x.theta_t = f64::NAN;
+        }
+        let m = compute(&s, 1.0);
+        assert_eq!(m.observer_error_rms_rad, None);
+        assert!(m.settling_time_s.unwrap() > 1.9);
+        assert!(m.residual_vibration_rms_rad < 1e-12);
     }
 }

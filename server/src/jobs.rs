@@ -397,11 +397,13 @@ impl Jobs {
         let job = h.clone();
         let t0 = Instant::now();
         let result = tokio::task::spawn_blocking(move || {
-            let mut all = Vec::with_capacity(job.ticks as usize);
+            let mut acc = metrics::Accumulator::new(job.spec.trajectory.target());
+            let mut n = 0u64;
             let mut buf = Vec::with_capacity(BATCH);
             let mut store_error = None;
             let r = run_with(&job.spec, |s| {
-                all.push(*s);
+                acc.push(s);
+                n += 1;
                 buf.push(*s);
                 if buf.len() == BATCH {
                     if let Err(e) = sink.blocking_send(job.id, std::mem::replace(&mut buf, Vec::with_capacity(BATCH))) {
@@ -417,8 +419,8 @@ impl Jobs {
                     store_error = Some(e);
                 }
             }
-            job.progress.store(all.len() as u64, Ordering::Relaxed);
-            (r, all, store_error)
+            job.progress.store(n, Ordering::Relaxed);
+            (r, (n, acc.finish()), store_error)
         })
         .await;
         self.running_batch.fetch_sub(1, Ordering::Relaxed);
@@ -427,8 +429,7 @@ impl Jobs {
             Err(e) => fail(&format!("the simulation panicked: {e}")),
             Ok((Err(e), _, _)) => fail(&e.to_string()),
             Ok((_, _, Some(e))) => fail(&format!("samples could not be stored: {e}")),
-            Ok((Ok(_), all, None)) => {
-                let ticks = all.len() as u64;
+            Ok((Ok(_), (ticks, m), None)) => {
                 let timing = TimingDto {
                     mode: "batch".into(),
                     ticks,
@@ -442,8 +443,7 @@ impl Jobs {
                     let rate = wall / h.spec.duration_s.max(1e-9);
                     let old = f64::from_bits(self.batch_rate.load(Ordering::Relaxed));
                     self.batch_rate.store((0.8 * old + 0.2 * rate).to_bits(), Ordering::Relaxed);
-                    let m: MetricsDto = metrics::compute(&all, h.spec.trajectory.target()).into();
-                    finish(Status::Succeeded, "", Some(m), Some(timing), None)
+                    finish(Status::Succeeded, "", Some(m.into()), Some(timing), None)
                 } else if self.shutting_down.load(Ordering::Acquire) {
                     finish(Status::Aborted, "the gateway shut down", None, Some(timing), Some("aborted by shutdown"))
                 } else {
@@ -484,7 +484,8 @@ impl Jobs {
         h.status.send_replace(Status::Running);
         *h.started.lock().expect("started lock") = Some(Instant::now());
         let t0 = Instant::now();
-        let rx = match rig.run(exp, h.progress.clone()) {
+        let target = h.spec.trajectory.target();
+        let rx = match rig.run(exp, h.progress.clone(), target) {
             Ok(rx) => rx,
             Err(e) => return self.end(h, fail(e)).await,
         };
@@ -503,10 +504,7 @@ impl Jobs {
             overruns: Some(after.overruns - before.overruns),
         };
         let f = match res.outcome {
-            Ok(Outcome::Succeeded) => {
-                let m: MetricsDto = metrics::compute(&res.samples, h.spec.trajectory.target()).into();
-                finish(Status::Succeeded, "", Some(m), Some(timing), None)
-            }
+            Ok(Outcome::Succeeded) => finish(Status::Succeeded, "", Some(res.metrics.into()), Some(timing), None),
             Ok(Outcome::Aborted) if self.shutting_down.load(Ordering::Acquire) => finish(
                 Status::Aborted,
                 "the gateway shut down; the arm was stopped safely",

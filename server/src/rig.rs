@@ -14,6 +14,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use rt_core::metrics::{Accumulator, Metrics};
 use rt_core::params::Payload;
 use rt_core::rt::clock::monotonic_ns;
 use rt_core::rt::thread::{RtThread, ThreadConfig};
@@ -36,14 +37,14 @@ const BATCH: usize = 500;
 #[derive(Debug)]
 pub struct RtResult {
     pub outcome: Result<Outcome, &'static str>,
-    pub samples: Vec<Sample>,
+    pub metrics: Metrics,
     pub recorded: u64,
 }
 
 struct Active {
     id: i64,
     buf: Vec<Sample>,
-    all: Vec<Sample>,
+    acc: Accumulator,
     progress: Arc<AtomicU64>,
     done: Option<oneshot::Sender<RtResult>>,
 }
@@ -143,12 +144,19 @@ impl Rig {
         &self,
         exp: Box<Experiment>,
         progress: Arc<AtomicU64>,
+        target: f64,
     ) -> Result<oneshot::Receiver<RtResult>, &'static str> {
         let (tx, rx) = oneshot::channel();
         let id = exp.id as i64;
         {
             let mut a = self.active.lock().expect("active lock");
-            *a = Some(Active { id, buf: Vec::with_capacity(BATCH), all: Vec::new(), progress, done: Some(tx) });
+            *a = Some(Active {
+                id,
+                buf: Vec::with_capacity(BATCH),
+                acc: Accumulator::new(target),
+                progress,
+                done: Some(tx),
+            });
         }
         if let Err(e) = self.send(RtCommand::Start(exp)) {
             *self.active.lock().expect("active lock") = None;
@@ -202,7 +210,7 @@ fn drain_loop(
                 let mut a = active.lock().expect("active lock");
                 if let Some(a) = a.as_mut().filter(|a| a.id as u64 == ls.experiment) {
                     a.buf.push(ls.sample);
-                    a.all.push(ls.sample);
+                    a.acc.push(&ls.sample);
                     a.progress.store(ls.sample.seq + 1, Ordering::Relaxed);
                     if a.buf.len() >= BATCH {
                         let batch = std::mem::replace(&mut a.buf, Vec::with_capacity(BATCH));
@@ -252,6 +260,6 @@ fn finish(active: &Mutex<Option<Active>>, sink: &SampleSink, id: u64, outcome: R
         let _ = sink.blocking_send(a.id, std::mem::take(&mut a.buf));
     }
     if let Some(done) = a.done.take() {
-        let _ = done.send(RtResult { outcome, samples: std::mem::take(&mut a.all), recorded: n });
+        let _ = done.send(RtResult { outcome, metrics: a.acc.finish(), recorded: n });
     }
 }
