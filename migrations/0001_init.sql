@@ -30,17 +30,15 @@ CREATE TABLE status_history (
 );
 CREATE INDEX status_history_experiment ON status_history (experiment_id);
 
-CREATE TABLE samples (
+-- The 500 Hz samples, in blocks of consecutive samples (one row per block, committed as the
+-- experiment runs). `data` is `count` records of 76 bytes, little-endian:
+--   t f64, seq u64, theta_t_ref f64, theta_m_ref f64, theta_m f64, theta_t f64,
+--   theta_t_est f64, gamma_c f64, voltage f64, flags u32
+-- (bit-exact: NaN, the ground truth on a real rig, and signed zeros survive).
+CREATE TABLE sample_blocks (
     experiment_id INTEGER NOT NULL,
-    seq           INTEGER NOT NULL,
-    t             REAL    NOT NULL,
-    theta_t_ref   REAL,
-    theta_m_ref   REAL,
-    theta_m       REAL,
-    theta_t       REAL,
-    theta_t_est   REAL,
-    gamma_c       REAL,
-    voltage       REAL,
-    flags         INTEGER NOT NULL,
-    PRIMARY KEY (experiment_id, seq)
-) WITHOUT ROWID;
+    first_seq     INTEGER NOT NULL,
+    count         INTEGER NOT NULL,
+    data          BLOB    NOT NULL
+);
+CREATE UNIQUE INDEX sample_blocks_key ON sample_blocks (experiment_id, first_seq);

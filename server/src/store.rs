@@ -23,8 +23,10 @@ use tokio::sync::{mpsc, oneshot};
 use crate::dto::Status;
 use crate::time::now_rfc3339;
 
-/// Rows per INSERT statement (11 parameters each).
-const ROWS_PER_INSERT: usize = 200;
+/// Samples per stored block.
+const BLOCK: usize = 1000;
+/// Bytes per sample in a block.
+pub const RECORD: usize = 76;
 /// Writes the writer commits together at most.
 const GROUP: usize = 256;
 
@@ -129,7 +131,9 @@ fn options(path: &Path) -> Result<SqliteConnectOptions, sqlx::Error> {
         .journal_mode(SqliteJournalMode::Wal)
         .synchronous(SqliteSynchronous::Normal)
         .busy_timeout(Duration::from_secs(10))
-        .foreign_keys(true))
+        .foreign_keys(true)
+        // Checkpoint every ~40 MB of WAL instead of every 4 MB.
+        .pragma("wal_autocheckpoint", "10000"))
 }
 
 impl Store {
@@ -248,17 +252,18 @@ impl Store {
         Ok((aborted, queued))
     }
 
-    /// Streams an experiment's samples in order, a page at a time (no whole-record buffer).
+    /// Streams an experiment's samples in order, a page of blocks at a time (no
+    /// whole-record buffer).
     pub fn samples(&self, id: i64) -> impl Stream<Item = Result<Vec<Sample>, sqlx::Error>> + Send + 'static {
-        const PAGE: i64 = 2000;
+        const PAGE: i64 = 8;
         let pool = self.pool.clone();
         futures::stream::try_unfold(Some(-1i64), move |after| {
             let pool = pool.clone();
             async move {
                 let Some(after) = after else { return Ok(None) };
                 let rows = sqlx::query(
-                    "SELECT seq, t, theta_t_ref, theta_m_ref, theta_m, theta_t, theta_t_est, gamma_c, voltage, flags \
-                     FROM samples WHERE experiment_id = ? AND seq > ? ORDER BY seq LIMIT ?",
+                    "SELECT first_seq, data FROM sample_blocks WHERE experiment_id = ? AND first_seq > ? \
+                     ORDER BY first_seq LIMIT ?",
                 )
                 .bind(id)
                 .bind(after)
@@ -268,8 +273,12 @@ impl Store {
                 if rows.is_empty() {
                     return Ok(None);
                 }
-                let page: Vec<Sample> = rows.iter().map(to_sample).collect();
-                let last = page.last().map(|s| s.seq as i64).unwrap_or(after);
+                let mut page = Vec::with_capacity(rows.len() * BLOCK);
+                let mut last = after;
+                for r in &rows {
+                    last = r.get(0);
+                    decode(r.get::<&[u8], _>(1), &mut page);
+                }
                 let next = (rows.len() as i64 == PAGE).then_some(last);
                 Ok(Some((page, next)))
             }
@@ -277,7 +286,7 @@ impl Store {
     }
 
     pub async fn sample_count(&self, id: i64) -> Result<u64, sqlx::Error> {
-        let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM samples WHERE experiment_id = ?")
+        let n: i64 = sqlx::query_scalar("SELECT COALESCE(SUM(count), 0) FROM sample_blocks WHERE experiment_id = ?")
             .bind(id)
             .fetch_one(&self.pool)
             .await?;
@@ -285,23 +294,37 @@ impl Store {
     }
 }
 
-fn opt_f(r: &sqlx::sqlite::SqliteRow, c: &str) -> f64 {
-    r.get::<Option<f64>, _>(c).unwrap_or(f64::NAN)
+/// Appends the records of a block to `out`.
+pub fn decode(data: &[u8], out: &mut Vec<Sample>) {
+    let f = |b: &[u8], i: usize| f64::from_le_bytes(b[i..i + 8].try_into().expect("8 bytes"));
+    for b in data.chunks_exact(RECORD) {
+        out.push(Sample {
+            t: f(b, 0),
+            seq: u64::from_le_bytes(b[8..16].try_into().expect("8 bytes")),
+            theta_t_ref: f(b, 16),
+            theta_m_ref: f(b, 24),
+            theta_m: f(b, 32),
+            theta_t: f(b, 40),
+            theta_t_est: f(b, 48),
+            gamma_c: f(b, 56),
+            voltage: f(b, 64),
+            flags: u32::from_le_bytes(b[72..76].try_into().expect("4 bytes")),
+        });
+    }
 }
 
-fn to_sample(r: &sqlx::sqlite::SqliteRow) -> Sample {
-    Sample {
-        t: r.get("t"),
-        seq: r.get::<i64, _>("seq") as u64,
-        theta_t_ref: opt_f(r, "theta_t_ref"),
-        theta_m_ref: opt_f(r, "theta_m_ref"),
-        theta_m: opt_f(r, "theta_m"),
-        theta_t: opt_f(r, "theta_t"),
-        theta_t_est: opt_f(r, "theta_t_est"),
-        gamma_c: opt_f(r, "gamma_c"),
-        voltage: opt_f(r, "voltage"),
-        flags: r.get::<i64, _>("flags") as u32,
+/// Encodes samples as one block.
+pub fn encode(samples: &[Sample]) -> Vec<u8> {
+    let mut v = Vec::with_capacity(samples.len() * RECORD);
+    for s in samples {
+        v.extend_from_slice(&s.t.to_le_bytes());
+        v.extend_from_slice(&s.seq.to_le_bytes());
+        for x in [s.theta_t_ref, s.theta_m_ref, s.theta_m, s.theta_t, s.theta_t_est, s.gamma_c, s.voltage] {
+            v.extend_from_slice(&x.to_le_bytes());
+        }
+        v.extend_from_slice(&s.flags.to_le_bytes());
     }
+    v
 }
 
 fn to_row(r: &sqlx::sqlite::SqliteRow) -> Result<ExperimentRow, sqlx::Error> {
@@ -326,50 +349,15 @@ fn to_row(r: &sqlx::sqlite::SqliteRow) -> Result<ExperimentRow, sqlx::Error> {
     })
 }
 
-fn insert_sql(rows: usize) -> String {
-    let mut s = String::from(
-        "INSERT INTO samples (experiment_id, seq, t, theta_t_ref, theta_m_ref, theta_m, theta_t, theta_t_est, gamma_c, voltage, flags) VALUES ",
-    );
-    for i in 0..rows {
-        if i > 0 {
-            s.push(',');
-        }
-        s.push_str("(?,?,?,?,?,?,?,?,?,?,?)");
-    }
-    s
-}
-
-async fn insert_samples(
-    conn: &mut SqliteConnection,
-    id: i64,
-    samples: &[Sample],
-    full: &str,
-) -> Result<(), sqlx::Error> {
-    for chunk in samples.chunks(ROWS_PER_INSERT) {
-        let partial;
-        let sql = if chunk.len() == ROWS_PER_INSERT {
-            full
-        } else {
-            partial = insert_sql(chunk.len());
-            &partial
-        };
-        let mut q = sqlx::query(sql);
-        for s in chunk {
-            let f = |v: f64| v.is_finite().then_some(v);
-            q = q
-                .bind(id)
-                .bind(s.seq as i64)
-                .bind(s.t)
-                .bind(f(s.theta_t_ref))
-                .bind(f(s.theta_m_ref))
-                .bind(f(s.theta_m))
-                .bind(f(s.theta_t))
-                .bind(f(s.theta_t_est))
-                .bind(f(s.gamma_c))
-                .bind(f(s.voltage))
-                .bind(i64::from(s.flags));
-        }
-        q.execute(&mut *conn).await?;
+async fn insert_samples(conn: &mut SqliteConnection, id: i64, samples: &[Sample]) -> Result<(), sqlx::Error> {
+    for block in samples.chunks(BLOCK) {
+        sqlx::query("INSERT INTO sample_blocks (experiment_id, first_seq, count, data) VALUES (?, ?, ?, ?)")
+            .bind(id)
+            .bind(block[0].seq as i64)
+            .bind(block.len() as i64)
+            .bind(encode(block))
+            .execute(&mut *conn)
+            .await?;
     }
     sqlx::query("UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?")
         .bind(samples.len() as i64)
@@ -396,7 +384,7 @@ async fn history(
 }
 
 /// Applies one op inside the current transaction; returns what to acknowledge with.
-async fn apply(conn: &mut SqliteConnection, op: &WriteOp, full: &str) -> Result<Option<i64>, sqlx::Error> {
+async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>, sqlx::Error> {
     match op {
         WriteOp::Insert(e, _) => {
             let now = now_rfc3339();
@@ -428,7 +416,7 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp, full: &str) -> Result<
             Ok(None)
         }
         WriteOp::Samples(id, s) => {
-            insert_samples(conn, *id, s, full).await?;
+            insert_samples(conn, *id, s).await?;
             Ok(None)
         }
         WriteOp::Finish(id, f, _) => {
@@ -469,7 +457,6 @@ fn ack(op: WriteOp, r: Result<Option<i64>, String>) {
 }
 
 async fn writer(mut conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>) {
-    let full = insert_sql(ROWS_PER_INSERT);
     let mut ops = Vec::with_capacity(GROUP);
     while let Some(first) = rx.recv().await {
         ops.push(first);
@@ -483,7 +470,7 @@ async fn writer(mut conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>) {
             let mut tx = conn.begin().await?;
             let mut out = Vec::with_capacity(ops.len());
             for op in &ops {
-                out.push(apply(&mut tx, op, &full).await?);
+                out.push(apply(&mut tx, op).await?);
             }
             tx.commit().await?;
             Ok(out)
@@ -501,7 +488,7 @@ async fn writer(mut conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>) {
                 for op in ops.drain(..) {
                     let r = async {
                         let mut tx = conn.begin().await?;
-                        let r = apply(&mut tx, &op, &full).await?;
+                        let r = apply(&mut tx, &op).await?;
                         tx.commit().await?;
                         Ok::<_, sqlx::Error>(r)
                     }
@@ -509,6 +496,41 @@ async fn writer(mut conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>) {
                     ack(op, r.map_err(|e| e.to_string()));
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blocks_round_trip_bit_for_bit() {
+        let s: Vec<Sample> = (0..7)
+            .map(|k| Sample {
+                t: k as f64 * 0.002,
+                seq: k,
+                theta_t_ref: -0.0,
+                theta_m_ref: f64::NAN,
+                theta_m: 1.0 / 3.0,
+                theta_t: -1e-300,
+                theta_t_est: f64::INFINITY,
+                gamma_c: 2.5,
+                voltage: -10.0,
+                flags: 0xdead_beef,
+            })
+            .collect();
+        let b = encode(&s);
+        assert_eq!(b.len(), 7 * RECORD);
+        let mut out = Vec::new();
+        decode(&b, &mut out);
+        let bits = |x: &Sample| {
+            [x.t, x.theta_t_ref, x.theta_m_ref, x.theta_m, x.theta_t, x.theta_t_est, x.gamma_c, x.voltage]
+                .map(f64::to_bits)
+        };
+        for (a, b) in s.iter().zip(&out) {
+            assert_eq!(bits(a), bits(b));
+            assert_eq!((a.seq, a.flags), (b.seq, b.flags));
         }
     }
 }

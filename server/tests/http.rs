@@ -48,14 +48,12 @@ async fn the_papers_experiment_over_http_matches_the_headless_runner() {
             assert!(meta.iter().any(|l| l.starts_with(&format!("{key}: "))), "metadata has {key}: {meta:?}");
         }
         let headless = run_experiment(&spec).unwrap().samples;
-        // Exact values (SQLite keeps every bit of a REAL except the sign of a zero).
+        // Bit for bit, every field of every sample.
         for (row, s) in rows.iter().zip(&headless) {
-            assert_eq!(row[1].parse::<u64>().unwrap(), s.seq);
-            assert_eq!(row[4].parse::<f64>().unwrap(), s.theta_m);
-            assert_eq!(row[5].parse::<f64>().unwrap(), s.theta_t);
-            assert_eq!(row[6].parse::<f64>().unwrap(), s.theta_t_est);
-            assert_eq!(row[7].parse::<f64>().unwrap(), s.gamma_c);
-            assert_eq!(row[8].parse::<f64>().unwrap(), s.voltage);
+            let want = [s.t, s.theta_t_ref, s.theta_m_ref, s.theta_m, s.theta_t, s.theta_t_est, s.gamma_c, s.voltage];
+            let got: Vec<f64> = [0, 2, 3, 4, 5, 6, 7, 8].iter().map(|&i| row[i].parse::<f64>().unwrap()).collect();
+            assert_eq!(got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), want.map(f64::to_bits), "sample {}", s.seq);
+            assert_eq!((row[1].parse::<u64>().unwrap(), row[9].parse::<u32>().unwrap()), (s.seq, s.flags));
         }
         let j: Value = c
             .get(format!("{}/api/v1/experiments/{id}/samples?format=json", gw.url))
