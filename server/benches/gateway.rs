@@ -88,6 +88,8 @@ async fn main() {
         rt_priority: None,
         heartbeat_ms: 1000,
         rigs: vec![RigConfig { id: "sim".into(), kind: "sim".into(), payload: Default::default() }],
+        zenoh: server::zenoh_io::ZenohMode::Off,
+        zenoh_prefix: "lab".into(),
     };
     let listener = tokio::net::TcpListener::bind(config.listen).await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());

@@ -33,6 +33,8 @@ pub fn routes() -> Router<AppState> {
         .route("/api/v1/rigs/{id}/clear-fault", post(clear_fault))
         .route("/api/v1/rigs/{id}/payload", axum::routing::put(set_payload))
         .route("/api/v1/openapi.json", get(openapi))
+        .route("/api/v1/ws", get(crate::ws::handler))
+        .route("/metrics", get(crate::prom::handler))
 }
 
 #[derive(Debug, OpenApi)]
@@ -73,7 +75,8 @@ async fn load(state: &AppState, id: i64) -> ApiResult<ExperimentRow> {
     state.jobs.store().get(id).await?.ok_or_else(|| ApiError::NotFound(format!("no experiment {id}")))
 }
 
-async fn view(state: &AppState, row: ExperimentRow) -> ApiResult<ExperimentView> {
+/// The API's view of a stored experiment (also served over Zenoh).
+pub async fn view_of(state: &AppState, row: ExperimentRow) -> ApiResult<ExperimentView> {
     let history = state.jobs.store().history(row.id).await?;
     let live = state.jobs.handle(row.id);
     let progress = match (&live, row.status) {
@@ -177,7 +180,7 @@ async fn list(State(state): State<AppState>, Query(q): Query<ListQuery>) -> ApiR
     let next_cursor = (rows.len() == limit as usize).then(|| rows.last().map(|r| r.id.to_string())).flatten();
     let mut items = Vec::with_capacity(rows.len());
     for r in rows {
-        items.push(view(&state, r).await?);
+        items.push(view_of(&state, r).await?);
     }
     Ok(Json(ExperimentPage { items, next_cursor }))
 }
@@ -208,10 +211,10 @@ async fn get_one(
                 let mut rx = h.status.subscribe();
                 let _ = tokio::time::timeout(Duration::from_secs_f64(w), rx.wait_for(|s| s.is_terminal())).await;
             }
-            return Ok(Json(view(&state, load(&state, id).await?).await?));
+            return Ok(Json(view_of(&state, load(&state, id).await?).await?));
         }
     }
-    Ok(Json(view(&state, row).await?))
+    Ok(Json(view_of(&state, row).await?))
 }
 
 /// Cancel an experiment (a running one is stopped safely).
@@ -229,7 +232,7 @@ async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> ApiRes
             let _ = tokio::time::timeout(Duration::from_secs(5), rx.wait_for(|s| s.is_terminal())).await;
         }
     }
-    Ok(Json(view(&state, load(&state, id).await?).await?))
+    Ok(Json(view_of(&state, load(&state, id).await?).await?))
 }
 
 #[derive(Debug, Deserialize, IntoParams)]

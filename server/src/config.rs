@@ -38,7 +38,8 @@ pub struct ServeArgs {
     #[arg(long, env = "RIG_GATEWAY_DATA_DIR")]
     pub data_dir: Option<PathBuf>,
     /// Optional TOML file with the same keys (listen, data_dir, workers, max_body_bytes,
-    /// rt_priority, heartbeat_ms, [[rigs]] with id, kind = "sim", payload_kg).
+    /// rt_priority, heartbeat_ms, zenoh_listen, zenoh_connect, zenoh_prefix, [[rigs]] with id,
+    /// kind = "sim", payload_kg).
     #[arg(long, env = "RIG_GATEWAY_CONFIG")]
     pub config: Option<PathBuf>,
     /// Worker threads for batch simulations [default: the machine's cores].
@@ -54,6 +55,15 @@ pub struct ServeArgs {
     /// The loop stops the arm if the server's heartbeat is older than this, ms [default: 1000].
     #[arg(long, env = "RIG_GATEWAY_HEARTBEAT_MS")]
     pub heartbeat_ms: Option<u64>,
+    /// Zenoh peer mode: listen on this endpoint [default: tcp/127.0.0.1:7447]; "off" disables Zenoh.
+    #[arg(long, env = "RIG_GATEWAY_ZENOH_LISTEN", conflicts_with = "zenoh_connect")]
+    pub zenoh_listen: Option<String>,
+    /// Zenoh client mode: connect to a zenohd router at this endpoint (e.g. tcp/127.0.0.1:7447).
+    #[arg(long, env = "RIG_GATEWAY_ZENOH_CONNECT")]
+    pub zenoh_connect: Option<String>,
+    /// Prefix of every Zenoh key [default: lab].
+    #[arg(long, env = "RIG_GATEWAY_ZENOH_PREFIX")]
+    pub zenoh_prefix: Option<String>,
 }
 
 /// Experiment flags shared by `run` and `submit`.
@@ -136,6 +146,8 @@ pub struct Config {
     pub rt_priority: Option<i32>,
     pub heartbeat_ms: u64,
     pub rigs: Vec<RigConfig>,
+    pub zenoh: crate::zenoh_io::ZenohMode,
+    pub zenoh_prefix: String,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -148,6 +160,9 @@ struct FileConfig {
     rt_priority: Option<i32>,
     heartbeat_ms: Option<u64>,
     rigs: Option<Vec<FileRig>>,
+    zenoh_listen: Option<String>,
+    zenoh_connect: Option<String>,
+    zenoh_prefix: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -191,6 +206,19 @@ impl Config {
             None => vec![RigConfig { id: "sim".into(), kind: "sim".into(), payload: Payload::default() }],
         };
         let prio = args.rt_priority.or(file.rt_priority).unwrap_or(50);
+        use crate::zenoh_io::ZenohMode;
+        let zenoh = match (
+            args.zenoh_connect.clone().or(file.zenoh_connect),
+            args.zenoh_listen.clone().or(file.zenoh_listen),
+        ) {
+            (Some(c), None) => ZenohMode::Connect(vec![c]),
+            (Some(_), Some(_)) => {
+                return Err(ConfigError::Invalid("zenoh_listen and zenoh_connect: give one or the other".into()))
+            }
+            (None, Some(l)) if l == "off" => ZenohMode::Off,
+            (None, Some(l)) => ZenohMode::Listen(vec![l]),
+            (None, None) => ZenohMode::Listen(vec!["tcp/127.0.0.1:7447".into()]),
+        };
         let cfg = Self {
             listen: args.listen.or(file.listen).unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080))),
             data_dir: args.data_dir.clone().or(file.data_dir).unwrap_or_else(|| PathBuf::from("./data")),
@@ -199,6 +227,8 @@ impl Config {
             rt_priority: (prio != 0).then_some(prio),
             heartbeat_ms: args.heartbeat_ms.or(file.heartbeat_ms).unwrap_or(1000),
             rigs,
+            zenoh,
+            zenoh_prefix: args.zenoh_prefix.clone().or(file.zenoh_prefix).unwrap_or_else(|| "lab".into()),
         };
         cfg.validate()?;
         Ok(cfg)
@@ -219,6 +249,18 @@ impl Config {
         }
         if !(100..=60_000).contains(&self.heartbeat_ms) {
             return bad(format!("heartbeat_ms: must be in [100, 60000], got {}", self.heartbeat_ms));
+        }
+        if let crate::zenoh_io::ZenohMode::Listen(eps) | crate::zenoh_io::ZenohMode::Connect(eps) = &self.zenoh {
+            for e in eps {
+                if !e.starts_with("tcp/") {
+                    return bad(format!(
+                        "zenoh endpoint: must be tcp/HOST:PORT (this build has only the TCP transport), got {e:?}"
+                    ));
+                }
+            }
+        }
+        if self.zenoh_prefix.is_empty() || self.zenoh_prefix.contains(['*', '$', '?', '#']) {
+            return bad(format!("zenoh_prefix: must be a plain key expression, got {:?}", self.zenoh_prefix));
         }
         if self.rigs.is_empty() {
             return bad("rigs: at least one rig is needed".into());

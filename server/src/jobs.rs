@@ -27,6 +27,7 @@ use crate::dto::{
 use crate::error::{ApiError, ApiResult};
 use crate::rig::Rig;
 use crate::store::{Finish, NewExperiment, Store};
+use crate::wire::EventFrame;
 
 /// Samples per store batch from a batch worker.
 const BATCH: usize = 1000;
@@ -106,10 +107,17 @@ pub struct Jobs {
     shutting_down: AtomicBool,
     /// Batch jobs running now.
     running_batch: AtomicU64,
+    /// Live events for WebSocket viewers and Zenoh.
+    bus: Arc<crate::telemetry::Live>,
 }
 
 impl Jobs {
-    pub fn new(store: Store, rigs: HashMap<String, Arc<Rig>>, workers: usize) -> Arc<Self> {
+    pub fn new(
+        store: Store,
+        rigs: HashMap<String, Arc<Rig>>,
+        workers: usize,
+        live: Arc<crate::telemetry::Live>,
+    ) -> Arc<Self> {
         Arc::new(Self {
             store,
             rigs,
@@ -120,6 +128,7 @@ impl Jobs {
             batch_rate: AtomicU64::new((0.0006f64).to_bits()),
             shutting_down: AtomicBool::new(false),
             running_batch: AtomicU64::new(0),
+            bus: live,
         })
     }
 
@@ -147,6 +156,8 @@ impl Jobs {
             let (me, rig) = (self.clone(), rig.clone());
             tokio::spawn(async move { me.rig_runner(rig).await });
         }
+        let me = self.clone();
+        tokio::spawn(async move { me.progress_events().await });
         for row in queued {
             let Ok(req) = serde_json::from_str::<ExperimentRequest>(&row.request) else {
                 tracing::error!(id = row.id, "stored request does not parse; failing it");
@@ -218,6 +229,10 @@ impl Jobs {
         };
         let id = self.store.insert(new).await?;
         let pos = self.enqueue(id, &req);
+        let mut e = EventFrame::new(&req.rig, "queued", Some(id));
+        e.status = Some("queued".into());
+        e.detail = serde_json::json!({"queue_position": pos, "pacing": req.pacing});
+        self.bus.event(e);
         Ok((id, pos, stab, derived))
     }
 
@@ -362,7 +377,15 @@ impl Jobs {
 
     async fn end(&self, h: &JobHandle, f: Finish) -> ApiResult<()> {
         let status = f.status;
+        let mut e = EventFrame::new(&h.rig, "finished", Some(h.id));
+        e.status = Some(status.as_str().into());
+        e.progress = Some(h.progress.load(Ordering::Relaxed) as f64 / h.ticks.max(1) as f64);
+        e.detail = serde_json::json!({
+            "metrics": f.metrics.as_deref().and_then(|m| serde_json::from_str::<serde_json::Value>(m).ok()),
+            "error": f.error,
+        });
         self.store.finish(h.id, f).await?;
+        self.bus.event(e);
         self.live.lock().expect("live lock").remove(&h.id);
         h.status.send_replace(status);
         Ok(())
@@ -392,6 +415,7 @@ impl Jobs {
         self.store.set_running(h.id).await?;
         h.status.send_replace(Status::Running);
         *h.started.lock().expect("started lock") = Some(Instant::now());
+        self.started_event(h);
         self.running_batch.fetch_add(1, Ordering::Relaxed);
         let sink = self.store.sink();
         let job = h.clone();
@@ -483,6 +507,7 @@ impl Jobs {
         self.store.set_running(h.id).await?;
         h.status.send_replace(Status::Running);
         *h.started.lock().expect("started lock") = Some(Instant::now());
+        self.started_event(h);
         let t0 = Instant::now();
         let target = h.spec.trajectory.target();
         let rx = match rig.run(exp, h.progress.clone(), target) {
@@ -525,6 +550,36 @@ impl Jobs {
             }
         };
         self.end(h, f).await
+    }
+
+    fn started_event(&self, h: &JobHandle) {
+        let mut e = EventFrame::new(&h.rig, "started", Some(h.id));
+        e.status = Some("running".into());
+        e.progress = Some(0.0);
+        self.bus.event(e);
+    }
+
+    /// A progress event per running job every second.
+    async fn progress_events(self: Arc<Self>) {
+        let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
+        loop {
+            tick.tick().await;
+            let running: Vec<Arc<JobHandle>> = self
+                .live
+                .lock()
+                .expect("live lock")
+                .values()
+                .filter(|h| *h.status.borrow() == Status::Running)
+                .cloned()
+                .collect();
+            for h in running {
+                let mut e = EventFrame::new(&h.rig, "progress", Some(h.id));
+                e.status = Some("running".into());
+                e.progress = Some(h.progress.load(Ordering::Relaxed) as f64 / h.ticks.max(1) as f64);
+                e.detail = serde_json::json!({"eta_s": self.eta(h.id)});
+                self.bus.event(e);
+            }
+        }
     }
 
     /// Batch jobs running now.

@@ -12,9 +12,15 @@ pub mod error;
 pub mod export;
 pub mod extract;
 pub mod jobs;
+pub mod keys;
+pub mod prom;
 pub mod rig;
 pub mod store;
+pub mod telemetry;
 pub mod time;
+pub mod wire;
+pub mod ws;
+pub mod zenoh_io;
 
 use std::collections::HashMap;
 use std::future::Future;
@@ -35,15 +41,22 @@ use crate::store::Store;
 pub struct AppState {
     pub jobs: Arc<Jobs>,
     pub config: Arc<Config>,
+    pub live: Arc<telemetry::Live>,
+    zenoh: Arc<tokio::sync::Mutex<Option<zenoh_io::ZenohIo>>>,
 }
 
 impl AppState {
     /// Opens the store, starts the rigs and the job workers.
     pub async fn start(config: Config) -> anyhow::Result<Self> {
         let store = Store::open(&config.data_dir).await?;
+        let ids: Vec<String> = config.rigs.iter().map(|r| r.id.clone()).collect();
+        let live = telemetry::Live::new(&ids);
+        let zenoh = zenoh_io::open(&config.zenoh).await?;
+        let feed = zenoh.as_ref().map(|z| z.1.clone());
         let mut rigs = HashMap::new();
         for rc in &config.rigs {
-            let rig = Rig::start(rc, config.rt_priority, config.heartbeat_ms, store.sink())?;
+            let tx = live.start_hub(&rc.id, feed.clone());
+            let rig = Rig::start(rc, config.rt_priority, config.heartbeat_ms, store.sink(), tx, live.clone())?;
             let rt = rig.snapshot().rt;
             if config.rt_priority.is_some() && !(rt.fifo && rt.mlock) {
                 tracing::warn!(
@@ -57,14 +70,23 @@ impl AppState {
             }
             rigs.insert(rc.id.clone(), rig);
         }
-        let jobs = Jobs::new(store, rigs, config.workers);
+        let jobs = Jobs::new(store, rigs, config.workers, live.clone());
         jobs.start().await?;
-        Ok(Self { jobs, config: Arc::new(config) })
+        let state = Self { jobs, config: Arc::new(config), live, zenoh: Arc::new(tokio::sync::Mutex::new(None)) };
+        if let Some((session, _, rx)) = zenoh {
+            let io = zenoh_io::ZenohIo::serve(session, rx, keys::Keys::new(&state.config.zenoh_prefix), state.clone())
+                .await?;
+            *state.zenoh.lock().await = Some(io);
+        }
+        Ok(state)
     }
 
     /// Aborts running experiments, records them, stops the rigs.
     pub async fn shutdown(&self) {
         self.jobs.shutdown().await;
+        if let Some(z) = self.zenoh.lock().await.take() {
+            z.close().await;
+        }
         let rigs: Vec<Arc<Rig>> = self.jobs.rigs().values().cloned().collect();
         let _ = tokio::task::spawn_blocking(move || {
             for r in rigs {
@@ -86,12 +108,36 @@ pub fn app(state: AppState) -> Router {
         .with_state(state)
 }
 
+/// Kernel send buffer of every client connection. A fixed size turns off the kernel's
+/// autotuning (up to 4 MB per socket): a viewer that stops reading holds at most this much
+/// kernel memory before its frames start to drop (counted), and 1 000 viewers cannot pin
+/// gigabytes. 128 KiB still streams a CSV export at loopback speed.
+pub const SEND_BUFFER_BYTES: i32 = 128 * 1024;
+
+fn tune(tcp: &mut tokio::net::TcpStream) {
+    use std::os::fd::AsRawFd;
+    let _ = tcp.set_nodelay(true);
+    let v: libc::c_int = SEND_BUFFER_BYTES;
+    // SAFETY: setsockopt on a valid socket fd with a pointer to a c_int of the given size.
+    unsafe {
+        libc::setsockopt(
+            tcp.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_SNDBUF,
+            (&v as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        );
+    }
+}
+
 /// Serves `app` on `listener` until `shutdown` resolves, then shuts the gateway down safely.
 pub async fn run(
     listener: TcpListener,
     state: AppState,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
+    use axum::serve::ListenerExt;
+    let listener = listener.tap_io(tune);
     axum::serve(listener, app(state.clone())).with_graceful_shutdown(shutdown).await?;
     tracing::info!("shutting down: stopping experiments safely");
     state.shutdown().await;

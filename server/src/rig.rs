@@ -29,6 +29,8 @@ use tokio::sync::{oneshot, Notify};
 
 use crate::config::RigConfig;
 use crate::store::SampleSink;
+use crate::telemetry::{Live, LiveTx};
+use crate::wire::EventFrame;
 
 /// Samples per store batch from the drain.
 const BATCH: usize = 500;
@@ -85,6 +87,8 @@ impl Rig {
         rt_priority: Option<i32>,
         heartbeat_ms: u64,
         sink: SampleSink,
+        live_tx: LiveTx,
+        live: Arc<Live>,
     ) -> std::io::Result<Arc<Self>> {
         let limits = SafetyLimits { heartbeat_timeout_ns: heartbeat_ms * 1_000_000, ..SafetyLimits::default() };
         let lcfg = LoopConfig { limits, ..LoopConfig::default() };
@@ -99,9 +103,21 @@ impl Rig {
         let last_trip = Arc::new(Mutex::new(None));
         let drain = {
             let (active, stop, last_trip, rig) = (active.clone(), stop.clone(), last_trip.clone(), cfg.id.clone());
-            std::thread::Builder::new()
-                .name(format!("drain-{}", cfg.id))
-                .spawn(move || drain_loop(rig, samples, events, garbage, heartbeat, active, sink, stop, last_trip))?
+            std::thread::Builder::new().name(format!("drain-{}", cfg.id)).spawn(move || {
+                drain_loop(Drain {
+                    rig,
+                    samples,
+                    events,
+                    garbage,
+                    heartbeat,
+                    active,
+                    sink,
+                    stop,
+                    last_trip,
+                    live_tx,
+                    live,
+                })
+            })?
         };
         let rig = Arc::new(Self {
             id: cfg.id.clone(),
@@ -190,41 +206,53 @@ impl Rig {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn drain_loop(
+struct Drain {
     rig: String,
-    mut samples: rtrb::Consumer<rt_core::rt::LoopSample>,
-    mut events: rtrb::Consumer<RtEvent>,
-    mut garbage: rtrb::Consumer<rt_core::rt::Garbage>,
+    samples: rtrb::Consumer<rt_core::rt::LoopSample>,
+    events: rtrb::Consumer<RtEvent>,
+    garbage: rtrb::Consumer<rt_core::rt::Garbage>,
     heartbeat: Arc<AtomicU64>,
     active: Arc<Mutex<Option<Active>>>,
     sink: SampleSink,
     stop: Arc<AtomicBool>,
     last_trip: Arc<Mutex<Option<Trip>>>,
-) {
+    live_tx: LiveTx,
+    live: Arc<Live>,
+}
+
+fn drain_loop(mut d: Drain) {
+    let rig = d.rig.clone();
     loop {
-        let stopping = stop.load(Ordering::Acquire);
-        heartbeat.store(monotonic_ns(), Ordering::Release);
-        while let Ok(ls) = samples.pop() {
-            if ls.phase.recorded() {
-                let mut a = active.lock().expect("active lock");
-                if let Some(a) = a.as_mut().filter(|a| a.id as u64 == ls.experiment) {
+        let stopping = d.stop.load(Ordering::Acquire);
+        d.heartbeat.store(monotonic_ns(), Ordering::Release);
+        let n = d.samples.slots();
+        if n > 0 {
+            let mut batch = Vec::with_capacity(n);
+            while let Ok(ls) = d.samples.pop() {
+                batch.push(ls);
+            }
+            let mut guard = d.active.lock().expect("active lock");
+            if let Some(a) = guard.as_mut() {
+                for ls in batch.iter().filter(|ls| ls.phase.recorded() && ls.experiment == a.id as u64) {
                     a.buf.push(ls.sample);
                     a.acc.push(&ls.sample);
                     a.progress.store(ls.sample.seq + 1, Ordering::Relaxed);
                     if a.buf.len() >= BATCH {
-                        let batch = std::mem::replace(&mut a.buf, Vec::with_capacity(BATCH));
-                        if let Err(e) = sink.blocking_send(a.id, batch) {
+                        let b = std::mem::replace(&mut a.buf, Vec::with_capacity(BATCH));
+                        if let Err(e) = d.sink.blocking_send(a.id, b) {
                             tracing::error!(rig, error = %e, "cannot store samples");
                         }
                     }
                 }
             }
+            drop(guard);
+            // Live viewers get everything, through a channel that never blocks the drain.
+            d.live_tx.offer(batch);
         }
-        while let Ok(ev) = events.pop() {
+        while let Ok(ev) = d.events.pop() {
             match ev {
-                RtEvent::Ended { id, outcome, samples: n, .. } => finish(&active, &sink, id, Ok(outcome), n),
-                RtEvent::Rejected { what: "start", id, reason } => finish(&active, &sink, id, Err(reason), 0),
+                RtEvent::Ended { id, outcome, samples: n, .. } => finish(&d.active, &d.sink, id, Ok(outcome), n),
+                RtEvent::Rejected { what: "start", id, reason } => finish(&d.active, &d.sink, id, Err(reason), 0),
                 RtEvent::Trip(t) => {
                     tracing::warn!(
                         rig,
@@ -234,18 +262,24 @@ fn drain_loop(
                         detail = t.detail,
                         "safety trip"
                     );
-                    *last_trip.lock().expect("trip lock") = Some(t);
+                    *d.last_trip.lock().expect("trip lock") = Some(t);
+                    let mut e = EventFrame::new(&rig, "trip", (t.experiment != 0).then_some(t.experiment as i64));
+                    e.detail = serde_json::to_value(crate::dto::FaultDto::from(t)).unwrap_or_default();
+                    d.live.event(e);
                 }
                 RtEvent::Rejected { what, id, reason } => {
                     tracing::info!(rig, what, id, reason, "command refused by the loop")
                 }
-                RtEvent::Phase { phase, experiment, .. } => {
-                    tracing::debug!(rig, phase = phase.as_str(), experiment, "phase")
+                RtEvent::Phase { phase, experiment, tick } => {
+                    let mut e = EventFrame::new(&rig, "rig-state", None);
+                    e.status = Some(phase.as_str().into());
+                    e.detail = serde_json::json!({"tick": tick, "experiment": (experiment != 0).then_some(experiment)});
+                    d.live.event(e);
                 }
                 _ => {}
             }
         }
-        while garbage.pop().is_ok() {}
+        while d.garbage.pop().is_ok() {}
         if stopping {
             break;
         }

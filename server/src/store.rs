@@ -12,7 +12,9 @@
 
 use std::path::Path;
 use std::str::FromStr;
-use std::time::Duration;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use futures::Stream;
 use rt_core::sample::Sample;
@@ -101,6 +103,15 @@ enum WriteOp {
 pub struct Store {
     pool: SqlitePool,
     writer: mpsc::Sender<WriteOp>,
+    stats: Arc<WriteStats>,
+}
+
+/// Group-commit durations, for /metrics.
+#[derive(Debug, Default)]
+pub struct WriteStats {
+    pub sum_ns: AtomicU64,
+    pub count: AtomicU64,
+    pub max_ns: AtomicU64,
 }
 
 impl std::fmt::Debug for WriteOp {
@@ -146,8 +157,22 @@ impl Store {
         sqlx::migrate!("../migrations").run(&mut conn).await?;
         let pool = SqlitePoolOptions::new().max_connections(8).connect_with(opts.clone().read_only(true)).await?;
         let (tx, rx) = mpsc::channel(1024);
-        tokio::spawn(writer(conn, rx));
-        Ok(Self { pool, writer: tx })
+        let stats = Arc::new(WriteStats::default());
+        tokio::spawn(writer(conn, rx, stats.clone()));
+        Ok(Self { pool, writer: tx, stats })
+    }
+
+    /// (sum ns, count, max ns) of group commits.
+    pub fn write_stats(&self) -> (u64, u64, u64) {
+        let s = &self.stats;
+        (s.sum_ns.load(Ordering::Relaxed), s.count.load(Ordering::Relaxed), s.max_ns.load(Ordering::Relaxed))
+    }
+
+    pub async fn counts_by_status(&self) -> Result<Vec<(String, i64)>, sqlx::Error> {
+        let rows = sqlx::query("SELECT status, COUNT(*) FROM experiments GROUP BY status ORDER BY status")
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows.iter().map(|r| (r.get(0), r.get(1))).collect())
     }
 
     pub fn sink(&self) -> SampleSink {
@@ -456,7 +481,7 @@ fn ack(op: WriteOp, r: Result<Option<i64>, String>) {
     }
 }
 
-async fn writer(mut conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>) {
+async fn writer(mut conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>, stats: Arc<WriteStats>) {
     let mut ops = Vec::with_capacity(GROUP);
     while let Some(first) = rx.recv().await {
         ops.push(first);
@@ -466,6 +491,7 @@ async fn writer(mut conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>) {
                 Err(_) => break,
             }
         }
+        let t0 = Instant::now();
         let group: Result<Vec<Option<i64>>, sqlx::Error> = async {
             let mut tx = conn.begin().await?;
             let mut out = Vec::with_capacity(ops.len());
@@ -476,6 +502,10 @@ async fn writer(mut conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>) {
             Ok(out)
         }
         .await;
+        let ns = t0.elapsed().as_nanos() as u64;
+        stats.sum_ns.fetch_add(ns, Ordering::Relaxed);
+        stats.count.fetch_add(1, Ordering::Relaxed);
+        stats.max_ns.fetch_max(ns, Ordering::Relaxed);
         match group {
             Ok(results) => {
                 for (op, r) in ops.drain(..).zip(results) {

@@ -206,6 +206,8 @@ pub enum RtEvent {
 pub struct LoopSample {
     /// Global tick counter.
     pub tick: u64,
+    /// Monotonic time the tick woke at, ns (for end-to-end latency figures).
+    pub wake_ns: u64,
     /// Experiment the sample belongs to (0: none).
     pub experiment: u64,
     pub phase: Phase,
@@ -595,7 +597,7 @@ impl<C: Clock> RtLoop<C> {
             },
         };
         let experiment = if recorded { self.exp.as_ref().map_or(0, |e| e.id) } else { 0 };
-        let ls = LoopSample { tick: self.tick, experiment, phase: self.phase, sample };
+        let ls = LoopSample { tick: self.tick, wake_ns: now, experiment, phase: self.phase, sample };
         self.snap.last = sample;
         if recorded {
             if self.samples.push(ls).is_err() {

@@ -32,11 +32,15 @@ impl Gateway {
         Self::start_with(dir, &[])
     }
 
+    /// Zenoh is off unless `extra` configures it (tests run gateways side by side).
     pub fn start_with(dir: &Path, extra: &[&str]) -> Self {
+        let zenoh_off: &[&str] =
+            if extra.iter().any(|a| a.starts_with("--zenoh")) { &[] } else { &["--zenoh-listen", "off"] };
         let mut child = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
             .args(["--listen", "127.0.0.1:0", "--data-dir"])
             .arg(dir)
             .args(extra)
+            .args(zenoh_off)
             .env("RIG_GATEWAY_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -148,4 +152,28 @@ pub fn parse_csv(text: &str) -> (Vec<String>, Vec<String>, Vec<Vec<String>>) {
     }
     let rows = lines.map(|l| l.split(',').map(str::to_string).collect()).collect();
     (meta, header, rows)
+}
+
+/// A loopback TCP port that was free a moment ago (for Zenoh endpoints).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// Resident memory of a process, kB.
+pub fn rss_kb(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmRSS:")).and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
+        })
+        .unwrap_or(0)
+}
+
+impl Gateway {
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().unwrap().id()
+    }
+    pub fn ws_url(&self) -> String {
+        self.url.replace("http://", "ws://") + "/api/v1/ws"
+    }
 }

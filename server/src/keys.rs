@@ -1,0 +1,59 @@
+//! Every Zenoh key expression the gateway uses (DESIGN.md section 2), built in one place.
+//! The prefix is configurable (default `lab`).
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Keys {
+    prefix: String,
+}
+
+impl Keys {
+    pub fn new(prefix: &str) -> Self {
+        Self { prefix: prefix.trim_end_matches('/').to_string() }
+    }
+    /// Live samples of a rig (JSON frames).
+    pub fn telemetry(&self, rig: &str) -> String {
+        format!("{}/rigs/{rig}/telemetry", self.prefix)
+    }
+    /// Rig state changes.
+    pub fn status(&self, rig: &str) -> String {
+        format!("{}/rigs/{rig}/status", self.prefix)
+    }
+    /// An experiment's lifecycle events.
+    pub fn events(&self, rig: &str, id: i64) -> String {
+        format!("{}/rigs/{rig}/experiments/{id}/events", self.prefix)
+    }
+    /// Liveliness token while the rig is online.
+    pub fn alive(&self, rig: &str) -> String {
+        format!("{}/rigs/{rig}/alive", self.prefix)
+    }
+    /// Queryable over stored experiments: `.../experiments/{id}` (the record) and
+    /// `.../experiments/{id}/samples` (every sample, JSON).
+    pub fn experiments_queryable(&self, rig: &str) -> String {
+        format!("{}/rigs/{rig}/experiments/**", self.prefix)
+    }
+    /// Parses a queried key: (experiment id, wants samples).
+    pub fn parse_experiment(&self, rig: &str, key: &str) -> Option<(i64, bool)> {
+        let rest = key.strip_prefix(&format!("{}/rigs/{rig}/experiments/", self.prefix))?;
+        let mut parts = rest.split('/');
+        let id = parts.next()?.parse().ok()?;
+        match (parts.next(), parts.next()) {
+            (None, _) => Some((id, false)),
+            (Some("samples"), None) => Some((id, true)),
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn keys() {
+        let k = super::Keys::new("lab/");
+        assert_eq!(k.telemetry("sim"), "lab/rigs/sim/telemetry");
+        assert_eq!(k.events("sim", 4), "lab/rigs/sim/experiments/4/events");
+        assert_eq!(k.parse_experiment("sim", "lab/rigs/sim/experiments/12"), Some((12, false)));
+        assert_eq!(k.parse_experiment("sim", "lab/rigs/sim/experiments/12/samples"), Some((12, true)));
+        assert_eq!(k.parse_experiment("sim", "lab/rigs/sim/experiments/12/events"), None);
+        assert_eq!(k.parse_experiment("sim", "lab/rigs/other/experiments/12"), None);
+    }
+}

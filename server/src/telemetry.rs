@@ -1,0 +1,176 @@
+//! Live telemetry: from the drain thread to every viewer, without ever pushing back.
+//!
+//! The drain hands each batch of loop samples to its rig's hub over a bounded channel
+//! (`try_send`: a full channel drops the batch for live viewers and counts it; the stored
+//! record is written separately and is never affected). The hub encodes each frame once per
+//! format (JSON, binary) and publishes it on a `tokio::sync::broadcast` per stream (full
+//! rate, 100/50/10 Hz min/max windows); each viewer holds a receiver, so a slow viewer lags
+//! (drop-oldest, with a lag notice) and memory stays bounded by the broadcast capacity.
+//! Full-rate JSON frames also go to Zenoh over another bounded channel.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use axum::body::Bytes;
+use axum::extract::ws::Utf8Bytes;
+use rt_core::rt::LoopSample;
+use tokio::sync::{broadcast, mpsc};
+
+use crate::wire::{self, EventFrame, Window};
+
+/// Decimated rates offered, Hz (500 Hz = full rate).
+pub const RATES: [u32; 3] = [100, 50, 10];
+/// Frames a viewer may fall behind before it loses the oldest.
+const CAPACITY: usize = 256;
+/// Samples at most per full-rate frame.
+const MAX_FRAME: usize = 50;
+
+/// One encoded frame, shared by every viewer.
+#[derive(Debug)]
+pub struct Frame {
+    pub json: Utf8Bytes,
+    pub binary: Bytes,
+    pub mono_ns: u64,
+}
+
+/// An event, encoded once.
+#[derive(Debug)]
+pub struct Event {
+    pub rig: String,
+    pub experiment: Option<i64>,
+    pub frame: EventFrame,
+    pub json: Utf8Bytes,
+}
+
+/// Counters for /metrics.
+#[derive(Debug, Default)]
+pub struct Counters {
+    pub ws_clients: AtomicU64,
+    pub ws_frames_sent: AtomicU64,
+    pub ws_frames_dropped: AtomicU64,
+    pub live_batches_dropped: AtomicU64,
+    pub zenoh_publications: AtomicU64,
+    pub zenoh_dropped: AtomicU64,
+    pub zenoh_queries: AtomicU64,
+    pub events: AtomicU64,
+}
+
+/// A rig's live streams.
+#[derive(Debug)]
+pub struct RigLive {
+    pub full: broadcast::Sender<Arc<Frame>>,
+    pub decimated: HashMap<u32, broadcast::Sender<Arc<Frame>>>,
+}
+
+/// All live streams of the gateway.
+#[derive(Debug)]
+pub struct Live {
+    pub rigs: HashMap<String, RigLive>,
+    pub events: broadcast::Sender<Arc<Event>>,
+    pub counters: Arc<Counters>,
+}
+
+/// The drain's end of a rig's hub.
+#[derive(Debug, Clone)]
+pub struct LiveTx {
+    tx: mpsc::Sender<Vec<LoopSample>>,
+    counters: Arc<Counters>,
+}
+
+impl LiveTx {
+    /// Never blocks: a full hub drops the batch (counted).
+    pub fn offer(&self, batch: Vec<LoopSample>) {
+        if self.tx.try_send(batch).is_err() {
+            self.counters.live_batches_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+/// Full-rate JSON frames on their way to Zenoh: (rig, payload).
+pub type ZenohFeed = mpsc::Sender<(Arc<str>, Bytes)>;
+
+impl Live {
+    pub fn new(rigs: &[String]) -> Arc<Self> {
+        let rigs = rigs
+            .iter()
+            .map(|r| {
+                let decimated = RATES.iter().map(|&hz| (hz, broadcast::channel(CAPACITY).0)).collect();
+                (r.clone(), RigLive { full: broadcast::channel(CAPACITY).0, decimated })
+            })
+            .collect();
+        Arc::new(Self { rigs, events: broadcast::channel(4096).0, counters: Arc::new(Counters::default()) })
+    }
+
+    /// Starts the hub of `rig`; returns the drain's sender.
+    pub fn start_hub(self: &Arc<Self>, rig: &str, zenoh: Option<ZenohFeed>) -> LiveTx {
+        let (tx, rx) = mpsc::channel(1024);
+        let me = self.clone();
+        let rig: Arc<str> = rig.into();
+        tokio::spawn(async move { me.hub(rig, rx, zenoh).await });
+        LiveTx { tx, counters: self.counters.clone() }
+    }
+
+    async fn hub(self: Arc<Self>, rig: Arc<str>, mut rx: mpsc::Receiver<Vec<LoopSample>>, zenoh: Option<ZenohFeed>) {
+        let Some(streams) = self.rigs.get(&*rig) else { return };
+        let mut windows: HashMap<u32, Option<Window>> = RATES.iter().map(|&hz| (hz, None)).collect();
+        while let Some(batch) = rx.recv().await {
+            for chunk in batch.chunks(MAX_FRAME) {
+                let json = wire::json_full(&rig, chunk);
+                let mono_ns = chunk[0].wake_ns;
+                if let Some(z) = &zenoh {
+                    if z.try_send((rig.clone(), Bytes::from(json.clone()))).is_err() {
+                        self.counters.zenoh_dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                if streams.full.receiver_count() > 0 {
+                    let f = Frame { json: json.into(), binary: Bytes::from(wire::binary_full(chunk)), mono_ns };
+                    let _ = streams.full.send(Arc::new(f));
+                }
+            }
+            for (&hz, slot) in windows.iter_mut() {
+                let factor = u64::from(500 / hz);
+                let tx = &streams.decimated[&hz];
+                for l in &batch {
+                    // Windows are aligned on the tick counter, so every viewer sees the same ones.
+                    match slot {
+                        Some(w) if l.tick / factor == w.tick / factor && l.experiment == w.experiment => w.add(l),
+                        _ => {
+                            if let Some(done) = slot.take() {
+                                emit(tx, &rig, &done, l.wake_ns);
+                            }
+                            *slot = Some(Window::start(l));
+                        }
+                    }
+                    if let Some(w) = slot {
+                        if u64::from(w.n) == factor {
+                            emit(tx, &rig, w, l.wake_ns);
+                            *slot = None;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Publishes an event to WebSocket viewers (and, through its subscriber, Zenoh).
+    pub fn event(&self, frame: EventFrame) {
+        self.counters.events.fetch_add(1, Ordering::Relaxed);
+        let json = serde_json::to_string(&frame).unwrap_or_default();
+        let e = Event { rig: frame.rig.clone(), experiment: frame.experiment, json: json.into(), frame };
+        let _ = self.events.send(Arc::new(e));
+    }
+}
+
+fn emit(tx: &broadcast::Sender<Arc<Frame>>, rig: &str, w: &Window, mono_ns: u64) {
+    if tx.receiver_count() == 0 {
+        return;
+    }
+    let ws = std::slice::from_ref(w);
+    let f = Frame {
+        json: wire::json_decimated(rig, ws, mono_ns).into(),
+        binary: Bytes::from(wire::binary_decimated(ws, mono_ns)),
+        mono_ns,
+    };
+    let _ = tx.send(Arc::new(f));
+}

@@ -1,0 +1,181 @@
+//! WebSocket `/api/v1/ws`: live samples of a rig and experiment events.
+//!
+//! Client messages (JSON text):
+//!
+//! ```text
+//!     {"op": "subscribe", "rig": "sim", "rate_hz": 500 | 100 | 50 | 10,
+//!      "format": "json" | "binary", "events": true}
+//!     {"op": "unsubscribe"}
+//! ```
+//!
+//! Server messages: `{"type": "subscribed", ...}`, telemetry frames (see [`crate::wire`]; as
+//! binary messages with `"format": "binary"`), event frames `{"type": "event", ...}`,
+//! `{"type": "lag", "dropped_frames": n}` when this client fell behind and lost the oldest
+//! frames, and `{"type": "error", "detail": ...}` for a bad request. The server pings every
+//! 15 s and closes a connection that has said nothing for 60 s.
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::State;
+use axum::response::Response;
+use serde::Deserialize;
+use serde_json::json;
+use tokio::sync::broadcast::{self, error::RecvError};
+
+use crate::telemetry::{Event, Frame, RATES};
+use crate::AppState;
+
+#[derive(Debug, Deserialize)]
+#[serde(tag = "op", rename_all = "lowercase", deny_unknown_fields)]
+enum ClientMsg {
+    Subscribe {
+        rig: String,
+        #[serde(default)]
+        rate_hz: Option<u32>,
+        #[serde(default)]
+        format: Option<String>,
+        #[serde(default)]
+        events: Option<bool>,
+    },
+    Unsubscribe,
+}
+
+pub async fn handler(ws: WebSocketUpgrade, State(state): State<AppState>) -> Response {
+    ws.on_upgrade(move |socket| session(socket, state))
+}
+
+struct Sub {
+    frames: Option<broadcast::Receiver<Arc<Frame>>>,
+    binary: bool,
+    rig: String,
+    events: Option<broadcast::Receiver<Arc<Event>>>,
+}
+
+async fn recv_frame(s: &mut Option<broadcast::Receiver<Arc<Frame>>>) -> Result<Arc<Frame>, RecvError> {
+    match s {
+        Some(rx) => rx.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+async fn recv_event(s: &mut Option<broadcast::Receiver<Arc<Event>>>) -> Result<Arc<Event>, RecvError> {
+    match s {
+        Some(rx) => rx.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+async fn session(mut socket: WebSocket, state: AppState) {
+    let counters = state.live.counters.clone();
+    counters.ws_clients.fetch_add(1, Ordering::Relaxed);
+    let mut sub = Sub { frames: None, binary: false, rig: String::new(), events: None };
+    let mut ping = tokio::time::interval(Duration::from_secs(15));
+    ping.tick().await;
+    let mut last_heard = tokio::time::Instant::now();
+    loop {
+        tokio::select! {
+            msg = socket.recv() => {
+                let Some(Ok(msg)) = msg else { break };
+                last_heard = tokio::time::Instant::now();
+                match msg {
+                    Message::Text(t) => {
+                        let reply = handle(&state, &mut sub, t.as_str());
+                        if socket.send(Message::Text(reply.to_string().into())).await.is_err() {
+                            break;
+                        }
+                    }
+                    Message::Close(_) => break,
+                    _ => {}
+                }
+            }
+            f = recv_frame(&mut sub.frames) => {
+                let msg = match f {
+                    Ok(f) if sub.binary => Message::Binary(f.binary.clone()),
+                    Ok(f) => Message::Text(f.json.clone()),
+                    Err(RecvError::Lagged(n)) => {
+                        counters.ws_frames_dropped.fetch_add(n, Ordering::Relaxed);
+                        Message::Text(json!({"type": "lag", "v": 1, "dropped_frames": n}).to_string().into())
+                    }
+                    Err(RecvError::Closed) => break,
+                };
+                // A client that takes nothing for 30 s is gone: close it.
+                match tokio::time::timeout(Duration::from_secs(30), socket.send(msg)).await {
+                    Ok(Ok(())) => {}
+                    _ => break,
+                }
+                counters.ws_frames_sent.fetch_add(1, Ordering::Relaxed);
+            }
+            e = recv_event(&mut sub.events) => {
+                match e {
+                    Ok(e) if sub.rig.is_empty() || e.rig == sub.rig => {
+                        if socket.send(Message::Text(e.json.clone())).await.is_err() {
+                            break;
+                        }
+                    }
+                    Ok(_) => {}
+                    Err(RecvError::Lagged(n)) => {
+                        let m = json!({"type": "lag", "v": 1, "dropped_events": n}).to_string();
+                        if socket.send(Message::Text(m.into())).await.is_err() {
+                            break;
+                        }
+                    }
+                    Err(RecvError::Closed) => break,
+                }
+            }
+            _ = ping.tick() => {
+                if last_heard.elapsed() > Duration::from_secs(60) {
+                    let _ = socket.send(Message::Close(None)).await;
+                    break;
+                }
+                if socket.send(Message::Ping(axum::body::Bytes::from_static(b"rg"))).await.is_err() {
+                    break;
+                }
+            }
+        }
+    }
+    counters.ws_clients.fetch_sub(1, Ordering::Relaxed);
+}
+
+fn handle(state: &AppState, sub: &mut Sub, text: &str) -> serde_json::Value {
+    let msg: ClientMsg = match serde_json::from_str(text) {
+        Ok(m) => m,
+        Err(e) => return json!({"type": "error", "v": 1, "detail": format!("bad message: {e}")}),
+    };
+    match msg {
+        ClientMsg::Unsubscribe => {
+            sub.frames = None;
+            sub.events = None;
+            json!({"type": "unsubscribed", "v": 1})
+        }
+        ClientMsg::Subscribe { rig, rate_hz, format, events } => {
+            let Some(live) = state.live.rigs.get(&rig) else {
+                let mut ids: Vec<&String> = state.live.rigs.keys().collect();
+                ids.sort();
+                return json!({"type": "error", "v": 1, "field": "rig", "detail": format!("rig: must be one of {ids:?}, got {rig:?}")});
+            };
+            let rate = rate_hz.unwrap_or(500);
+            let rx = if rate == 500 {
+                live.full.subscribe()
+            } else if let Some(tx) = live.decimated.get(&rate) {
+                tx.subscribe()
+            } else {
+                return json!({"type": "error", "v": 1, "field": "rate_hz", "detail": format!("rate_hz: must be one of 500, {RATES:?}, got {rate}")});
+            };
+            let binary = match format.as_deref().unwrap_or("json") {
+                "json" => false,
+                "binary" => true,
+                other => {
+                    return json!({"type": "error", "v": 1, "field": "format", "detail": format!("format: must be \"json\" or \"binary\", got {other:?}")})
+                }
+            };
+            sub.frames = Some(rx);
+            sub.binary = binary;
+            sub.rig = rig.clone();
+            sub.events = events.unwrap_or(true).then(|| state.live.events.subscribe());
+            json!({"type": "subscribed", "v": 1, "rig": rig, "rate_hz": rate, "format": if binary { "binary" } else { "json" }})
+        }
+    }
+}

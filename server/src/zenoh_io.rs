@@ -1,0 +1,199 @@
+//! The gateway's Zenoh side: one session, publishing telemetry, rig status and experiment
+//! events; a liveliness token per rig while it is online; a queryable per rig serving stored
+//! experiment records and samples.
+//!
+//! Peer mode listening on `tcp/127.0.0.1:7447` by default, or client mode connecting to a
+//! `zenohd` router. Multicast scouting is always off: endpoints are explicit.
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+
+use axum::body::Bytes;
+use futures::StreamExt;
+use tokio::sync::mpsc;
+use zenoh::qos::CongestionControl;
+
+use crate::keys::Keys;
+use crate::telemetry::{Live, ZenohFeed};
+use crate::AppState;
+
+/// How to join the Zenoh network.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ZenohMode {
+    /// Peer, listening on these endpoints.
+    Listen(Vec<String>),
+    /// Client of a router at these endpoints.
+    Connect(Vec<String>),
+    /// No Zenoh at all.
+    Off,
+}
+
+/// Builds the session configuration (multicast scouting off, explicit endpoints).
+pub fn config(mode: &ZenohMode) -> zenoh::Result<zenoh::Config> {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("scouting/multicast/enabled", "false")?;
+    match mode {
+        ZenohMode::Listen(eps) => {
+            c.insert_json5("mode", "\"peer\"")?;
+            c.insert_json5("listen/endpoints", &serde_json::to_string(eps).unwrap_or_default())?;
+        }
+        ZenohMode::Connect(eps) => {
+            c.insert_json5("mode", "\"client\"")?;
+            c.insert_json5("connect/endpoints", &serde_json::to_string(eps).unwrap_or_default())?;
+            c.insert_json5("listen/endpoints", "[]")?;
+        }
+        ZenohMode::Off => {}
+    }
+    Ok(c)
+}
+
+/// The running Zenoh side.
+pub struct ZenohIo {
+    session: zenoh::Session,
+    tokens: Vec<zenoh::liveliness::LivelinessToken>,
+}
+
+impl std::fmt::Debug for ZenohIo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohIo").finish_non_exhaustive()
+    }
+}
+
+/// Opens the session and the telemetry feed; the rest starts with [`ZenohIo::serve`].
+pub async fn open(
+    mode: &ZenohMode,
+) -> anyhow::Result<Option<(zenoh::Session, ZenohFeed, mpsc::Receiver<(Arc<str>, Bytes)>)>> {
+    if *mode == ZenohMode::Off {
+        return Ok(None);
+    }
+    let session = zenoh::open(config(mode).map_err(|e| anyhow::anyhow!("zenoh config: {e}"))?)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
+    let (tx, rx) = mpsc::channel(1024);
+    Ok(Some((session, tx, rx)))
+}
+
+impl ZenohIo {
+    /// Declares publishers, tokens and queryables, and starts their tasks.
+    pub async fn serve(
+        session: zenoh::Session,
+        mut feed: mpsc::Receiver<(Arc<str>, Bytes)>,
+        keys: Keys,
+        state: AppState,
+    ) -> anyhow::Result<Self> {
+        let live: Arc<Live> = state.live.clone();
+        let err = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+        let mut publishers = std::collections::HashMap::new();
+        let mut tokens = Vec::new();
+        let rigs: Vec<String> = state.jobs.rigs().keys().cloned().collect();
+        for rig in &rigs {
+            let p = session
+                .declare_publisher(keys.telemetry(rig))
+                .congestion_control(CongestionControl::Drop)
+                .express(true)
+                .await
+                .map_err(err)?;
+            publishers.insert(rig.clone(), p);
+            tokens.push(session.liveliness().declare_token(keys.alive(rig)).await.map_err(err)?);
+        }
+        // Telemetry.
+        let counters = live.counters.clone();
+        tokio::spawn(async move {
+            while let Some((rig, payload)) = feed.recv().await {
+                if let Some(p) = publishers.get(&*rig) {
+                    if p.put(payload.to_vec()).await.is_ok() {
+                        counters.zenoh_publications.fetch_add(1, Ordering::Relaxed);
+                    } else {
+                        counters.zenoh_dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+        });
+        // Events and rig status.
+        let (s2, k2, mut events, counters) =
+            (session.clone(), keys.clone(), live.events.subscribe(), live.counters.clone());
+        tokio::spawn(async move {
+            loop {
+                match events.recv().await {
+                    Ok(e) => {
+                        let key = match e.experiment {
+                            Some(id) => k2.events(&e.rig, id),
+                            None => k2.status(&e.rig),
+                        };
+                        if s2
+                            .put(key, e.json.as_str().to_string())
+                            .congestion_control(CongestionControl::Block)
+                            .await
+                            .is_ok()
+                        {
+                            counters.zenoh_publications.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                        counters.zenoh_dropped.fetch_add(n, Ordering::Relaxed);
+                    }
+                    Err(_) => break,
+                }
+            }
+        });
+        // Stored records and samples.
+        for rig in rigs {
+            let q = session.declare_queryable(keys.experiments_queryable(&rig)).await.map_err(err)?;
+            let (keys, state) = (keys.clone(), state.clone());
+            tokio::spawn(async move {
+                while let Ok(query) = q.recv_async().await {
+                    state.live.counters.zenoh_queries.fetch_add(1, Ordering::Relaxed);
+                    let key = query.key_expr().as_str().to_string();
+                    match answer(&state, &keys, &rig, &key).await {
+                        Ok(Some(body)) => {
+                            let _ = query.reply(key, body).await;
+                        }
+                        Ok(None) => {}
+                        Err(e) => {
+                            let _ = query.reply_err(e).await;
+                        }
+                    }
+                }
+            });
+        }
+        Ok(Self { session, tokens })
+    }
+
+    /// Withdraws the liveliness tokens and closes the session.
+    pub async fn close(self) {
+        for t in self.tokens {
+            let _ = t.undeclare().await;
+        }
+        let _ = self.session.close().await;
+    }
+}
+
+/// The reply to a query on `key`: the experiment record, or its samples as JSON.
+async fn answer(state: &AppState, keys: &Keys, rig: &str, key: &str) -> Result<Option<String>, String> {
+    let Some((id, samples)) = keys.parse_experiment(rig, key) else {
+        return Err(format!("unknown key {key:?}: ask for .../experiments/{{id}} or .../experiments/{{id}}/samples"));
+    };
+    let Some(row) = state.jobs.store().get(id).await.map_err(|e| e.to_string())? else { return Ok(None) };
+    if row.rig != rig {
+        return Ok(None);
+    }
+    if !samples {
+        let v = crate::api::view_of(state, row).await.map_err(|e| e.to_string())?;
+        return serde_json::to_string(&v).map(Some).map_err(|e| e.to_string());
+    }
+    let meta = crate::export::metadata(&row);
+    let mut out = format!("{{\"metadata\":{meta},\"samples\":[");
+    let mut first = true;
+    let mut pages = Box::pin(state.jobs.store().samples(id));
+    while let Some(page) = pages.next().await {
+        for s in page.map_err(|e| e.to_string())? {
+            if !first {
+                out.push(',');
+            }
+            first = false;
+            out.push_str(&serde_json::to_string(&crate::dto::SampleDto::from(&s)).unwrap_or_default());
+        }
+    }
+    out.push_str("]}");
+    Ok(Some(out))
+}

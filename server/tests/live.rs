@@ -1,0 +1,291 @@
+//! Live telemetry over WebSocket with a real client (tokio-tungstenite), and over Zenoh with
+//! a real Zenoh session acting as the router a lab would run.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::*;
+use futures::{SinkExt, StreamExt};
+use serde_json::{json, Value};
+use server::wire::{decode_binary, BinaryFrame};
+use tokio_tungstenite::tungstenite::Message;
+
+type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+async fn subscribe(url: &str, msg: Value) -> Ws {
+    let (ws, _) = tokio_tungstenite::connect_async(url).await.expect("ws connect");
+    handshake(ws, msg).await
+}
+
+/// A client with a tiny receive buffer, so that not reading stalls it quickly.
+async fn subscribe_small_buffer(url: &str, msg: Value) -> Ws {
+    let addr: std::net::SocketAddr = url.trim_start_matches("ws://").split('/').next().unwrap().parse().unwrap();
+    let sock = tokio::net::TcpSocket::new_v4().unwrap();
+    sock.set_recv_buffer_size(4096).unwrap();
+    let stream = sock.connect(addr).await.unwrap();
+    let (ws, _) = tokio_tungstenite::client_async(url, tokio_tungstenite::MaybeTlsStream::Plain(stream)).await.unwrap();
+    handshake(ws, msg).await
+}
+
+async fn handshake(mut ws: Ws, msg: Value) -> Ws {
+    ws.send(Message::Text(msg.to_string().into())).await.unwrap();
+    loop {
+        let m = ws.next().await.unwrap().unwrap();
+        if let Message::Text(t) = m {
+            let v: Value = serde_json::from_str(&t).unwrap();
+            if v["type"] == "subscribed" {
+                return ws;
+            }
+            assert_ne!(v["type"], "error", "{v}");
+        }
+    }
+}
+
+#[derive(Default)]
+struct Seen {
+    samples: Vec<Value>,
+    windows: Vec<(u64, u32, [f64; 7], [f64; 7])>,
+    finished: Option<Value>,
+    lag: u64,
+}
+
+/// Reads until experiment `id` has finished (bounded), keeping what belongs to it.
+async fn collect(ws: &mut Ws, id: i64, secs: u64) -> Seen {
+    let mut seen = Seen::default();
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    while seen.finished.is_none() {
+        let left = deadline.saturating_duration_since(Instant::now());
+        assert!(!left.is_zero(), "experiment {id} not finished on the stream within {secs} s");
+        let Ok(Some(Ok(m))) = tokio::time::timeout(left, ws.next()).await else { panic!("stream ended") };
+        match m {
+            Message::Text(t) => {
+                let v: Value = serde_json::from_str(&t).unwrap();
+                match v["type"].as_str().unwrap() {
+                    "samples" => {
+                        assert_eq!(v["v"], 1);
+                        for s in v["samples"].as_array().into_iter().flatten() {
+                            if s["experiment"] == id {
+                                seen.samples.push(s.clone());
+                            }
+                        }
+                    }
+                    "event" if v["event"] == "finished" && v["experiment"] == id => seen.finished = Some(v),
+                    "lag" => seen.lag += v["dropped_frames"].as_u64().unwrap_or(0),
+                    _ => {}
+                }
+            }
+            Message::Binary(b) => match decode_binary(&b).expect("a valid binary frame") {
+                BinaryFrame::Decimated { windows, .. } => {
+                    for w in windows.iter().filter(|w| w.experiment == id as u64) {
+                        seen.windows.push((w.tick, w.n, w.min, w.max));
+                    }
+                }
+                BinaryFrame::Full { .. } => {}
+            },
+            _ => {}
+        }
+    }
+    seen
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn websocket_full_rate_is_complete_and_decimated_keeps_the_envelope() {
+    let dir = temp_dir("ws");
+    let gw = Gateway::start_with(&dir, &["--zenoh-listen", "off"]);
+    let c = client();
+    let mut full = subscribe(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await;
+    let mut dec =
+        subscribe(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": 50, "format": "binary"})).await;
+    let (s, v) = post(
+        &c,
+        &format!("{}/api/v1/experiments", gw.url),
+        &json!({"rig": "sim", "pacing": "realtime", "duration_s": 2}),
+    )
+    .await;
+    assert_eq!(s, 202, "{v}");
+    let id = v["id"].as_i64().unwrap();
+    let (a, b) = tokio::join!(collect(&mut full, id, 60), collect(&mut dec, id, 60));
+    // Every sample, in order, identical to the stored record.
+    let seqs: Vec<u64> = a.samples.iter().map(|s| s["seq"].as_u64().unwrap()).collect();
+    assert_eq!(seqs, (0..1000).collect::<Vec<_>>());
+    assert_eq!(a.lag, 0);
+    assert_eq!(a.finished.as_ref().unwrap()["status"], "succeeded");
+    assert!(a.finished.as_ref().unwrap()["detail"]["metrics"]["residual_vibration_rms_rad"].is_number());
+    let text = c.get(format!("{}/api/v1/experiments/{id}/samples", gw.url)).send().await.unwrap().text().await.unwrap();
+    let (_, _, rows) = parse_csv(&text);
+    for (s, r) in a.samples.iter().zip(&rows) {
+        assert_eq!(s["theta_m"].as_f64().unwrap().to_bits(), r[4].parse::<f64>().unwrap().to_bits());
+        assert_eq!(s["gamma_c"].as_f64().unwrap().to_bits(), r[7].parse::<f64>().unwrap().to_bits());
+    }
+    // The 50 Hz min/max windows are exactly the envelope of the full stream.
+    assert!(b.windows.len() >= 95, "{} windows", b.windows.len());
+    let signal = |s: &Value, i: usize| {
+        let k = ["theta_t_ref", "theta_m_ref", "theta_m", "theta_t", "theta_t_est", "gamma_c", "voltage"][i];
+        s[k].as_f64().unwrap()
+    };
+    let mut checked = 0;
+    for (tick, n, min, max) in &b.windows {
+        let inside: Vec<&Value> = a
+            .samples
+            .iter()
+            .filter(|s| (*tick..*tick + u64::from(*n)).contains(&s["tick"].as_u64().unwrap()))
+            .collect();
+        if inside.len() != *n as usize {
+            continue; // a window straddling the start or the end of the experiment
+        }
+        for i in 0..7 {
+            let lo = inside.iter().map(|s| signal(s, i)).fold(f64::INFINITY, f64::min);
+            let hi = inside.iter().map(|s| signal(s, i)).fold(f64::NEG_INFINITY, f64::max);
+            assert_eq!((min[i], max[i]), (lo, hi), "window at tick {tick}, signal {i}");
+        }
+        checked += 1;
+    }
+    assert!(checked >= 95, "{checked} windows checked");
+    // A bad subscription is answered, not dropped.
+    let (mut ws, _) = tokio_tungstenite::connect_async(gw.ws_url()).await.unwrap();
+    ws.send(Message::Text(json!({"op": "subscribe", "rig": "sim", "rate_hz": 7}).to_string().into())).await.unwrap();
+    let Some(Ok(Message::Text(t))) = ws.next().await else { panic!() };
+    let v: Value = serde_json::from_str(&t).unwrap();
+    assert_eq!((v["type"].as_str(), v["field"].as_str()), (Some("error"), Some("rate_hz")));
+    ws.close(None).await.unwrap();
+    gw.stop();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn two_hundred_clients_ten_stalled_readers_still_get_everything() {
+    let dir = temp_dir("fanout");
+    let gw = Gateway::start_with(&dir, &["--zenoh-listen", "off"]);
+    let c = client();
+    // 10 clients that subscribe at full rate and then never read.
+    let mut stalled: Vec<Ws> = Vec::new();
+    for _ in 0..10 {
+        stalled
+            .push(subscribe_small_buffer(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await);
+    }
+    // 190 readers: 180 at 50 Hz, 10 at full rate.
+    let mut readers = Vec::new();
+    for k in 0..190 {
+        let rate = if k < 10 { 500 } else { 50 };
+        readers.push(
+            subscribe(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": rate, "format": "binary"}))
+                .await,
+        );
+    }
+    let rss0 = rss_kb(gw.pid());
+    let (_, v) = post(
+        &c,
+        &format!("{}/api/v1/experiments", gw.url),
+        &json!({"rig": "sim", "pacing": "realtime", "duration_s": 8}),
+    )
+    .await;
+    let id = v["id"].as_i64().unwrap();
+    let tasks: Vec<_> =
+        readers.into_iter().map(|mut ws| tokio::spawn(async move { collect(&mut ws, id, 90).await })).collect();
+    let mut full_rate_samples = Vec::new();
+    for (k, t) in tasks.into_iter().enumerate() {
+        let seen = t.await.unwrap();
+        assert_eq!(seen.finished.as_ref().unwrap()["status"], "succeeded");
+        if k >= 10 {
+            assert!(seen.windows.len() >= 390, "reader {k}: {} windows", seen.windows.len());
+        } else {
+            full_rate_samples.push(seen.lag);
+        }
+    }
+    let rss1 = rss_kb(gw.pid());
+    assert!(rss1 < rss0 + 200 * 1024, "memory stays bounded: {rss0} kB -> {rss1} kB");
+    // A stalled client that resumes reading is told what it lost (drop-oldest), then goes on.
+    for ws in stalled.iter_mut() {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let mut lost = 0;
+        while lost == 0 {
+            assert!(Instant::now() < deadline, "no lag notice for a stalled client");
+            if let Some(Ok(Message::Text(t))) = tokio::time::timeout(Duration::from_secs(5), ws.next()).await.unwrap() {
+                let v: Value = serde_json::from_str(&t).unwrap();
+                if v["type"] == "lag" {
+                    lost = v["dropped_frames"].as_u64().unwrap();
+                }
+            }
+        }
+        assert!(lost > 100, "lost {lost} frames");
+    }
+    // The stored record is complete, and the stalled clients cost counted drops, nothing else.
+    let (_, v) = get(&c, &format!("{}/api/v1/experiments/{id}", gw.url)).await;
+    assert_eq!(v["sample_count"], 4000);
+    let m = c.get(format!("{}/metrics", gw.url)).send().await.unwrap().text().await.unwrap();
+    let val = |name: &str| -> f64 {
+        m.lines().find(|l| l.starts_with(name)).and_then(|l| l.rsplit(' ').next()?.parse().ok()).unwrap_or(-1.0)
+    };
+    // The readers have closed their connections; the stalled ones are still open.
+    assert_eq!(val("gateway_ws_clients "), 10.0, "{m}");
+    assert!(val("gateway_ws_frames_dropped_total ") > 0.0, "stalled clients lose frames: {m}");
+    assert_eq!(val("gateway_live_batches_dropped_total "), 0.0);
+    assert!(m.contains("rig_loop_wake_latency_seconds{rig=\"sim\",quantile=\"0.99\"}"));
+    assert!(m.contains("gateway_jobs{status=\"succeeded\"} 1"));
+    drop(stalled);
+    gw.stop();
+}
+
+fn router(port: u16) -> zenoh::Config {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"router\"").unwrap();
+    c.insert_json5("listen/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]")).unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    c
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
+    let port = free_port();
+    let session = zenoh::open(router(port)).await.unwrap();
+    let alive = session.liveliness().declare_subscriber("lab/rigs/*/alive").await.unwrap();
+    let telemetry = session.declare_subscriber("lab/rigs/sim/telemetry").await.unwrap();
+    let dir = temp_dir("zenoh");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let gw = Gateway::start_with(&dir, &["--zenoh-connect", &endpoint]);
+    let appear = tokio::time::timeout(Duration::from_secs(20), alive.recv_async()).await.expect("rig appears").unwrap();
+    assert_eq!(appear.key_expr().as_str(), "lab/rigs/sim/alive");
+    assert_eq!(appear.kind(), zenoh::sample::SampleKind::Put);
+
+    let c = client();
+    let (_, v) = post(
+        &c,
+        &format!("{}/api/v1/experiments", gw.url),
+        &json!({"rig": "sim", "pacing": "realtime", "duration_s": 1}),
+    )
+    .await;
+    let id = v["id"].as_i64().unwrap();
+    let mut seqs = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while seqs.len() < 500 && Instant::now() < deadline {
+        let Ok(Ok(s)) = tokio::time::timeout(Duration::from_secs(5), telemetry.recv_async()).await else { continue };
+        let f: Value = serde_json::from_slice(&s.payload().to_bytes()).unwrap();
+        assert_eq!(f["v"], 1);
+        seqs.extend(
+            f["samples"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter(|x| x["experiment"] == id)
+                .map(|x| x["seq"].as_u64().unwrap()),
+        );
+    }
+    assert_eq!(seqs, (0..500).collect::<Vec<_>>(), "every sample over Zenoh, in order");
+    wait_done(&c, &gw.url, id).await;
+    let replies = session.get(format!("lab/rigs/sim/experiments/{id}")).await.unwrap();
+    let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
+    let rec: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
+    assert_eq!(rec["status"], "succeeded");
+    assert_eq!(rec["sample_count"], 500);
+    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples")).await.unwrap();
+    let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
+    let all: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
+    assert_eq!(all["samples"].as_array().unwrap().len(), 500);
+
+    assert!(gw.stop().success());
+    let gone =
+        tokio::time::timeout(Duration::from_secs(20), alive.recv_async()).await.expect("rig disappears").unwrap();
+    assert_eq!(gone.kind(), zenoh::sample::SampleKind::Delete);
+    assert_eq!(gone.key_expr().as_str(), "lab/rigs/sim/alive");
+    session.close().await.unwrap();
+}

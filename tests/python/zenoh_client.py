@@ -1,0 +1,107 @@
+#!/usr/bin/env python3
+"""Interop check with a Zenoh client nobody here wrote: eclipse-zenoh (PyPI).
+
+Subscribes to <prefix>/rigs/<rig>/telemetry, runs a realtime experiment through the HTTP API,
+checks that it receives the experiment's samples live, then fetches the stored record and
+its samples through the queryable <prefix>/rigs/<rig>/experiments/**.
+Prints one JSON line with what it saw; exit code 0 only if everything checked out.
+"""
+import argparse
+import json
+import queue
+import sys
+import time
+import urllib.request
+
+import zenoh
+
+
+def http(method, url, body=None):
+    data = json.dumps(body).encode() if body is not None else None
+    req = urllib.request.Request(url, data=data, method=method, headers={"content-type": "application/json"})
+    with urllib.request.urlopen(req, timeout=60) as r:
+        return json.loads(r.read())
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--endpoint", required=True, help="tcp/127.0.0.1:PORT of the gateway's Zenoh listener")
+    ap.add_argument("--url", required=True, help="the gateway's HTTP base URL")
+    ap.add_argument("--rig", default="sim")
+    ap.add_argument("--prefix", default="lab")
+    ap.add_argument("--duration", type=float, default=1.0)
+    a = ap.parse_args()
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", json.dumps([a.endpoint]))
+    conf.insert_json5("listen/endpoints", "[]")
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(conf)
+
+    frames = queue.Queue()
+    sub = session.declare_subscriber(f"{a.prefix}/rigs/{a.rig}/telemetry", lambda s: frames.put(s.payload.to_bytes()))
+    # Wait until live frames flow (the rig streams idle samples too).
+    deadline = time.time() + 20
+    first = None
+    while first is None and time.time() < deadline:
+        try:
+            first = json.loads(frames.get(timeout=1.0))
+        except queue.Empty:
+            pass
+    if first is None:
+        print(json.dumps({"ok": False, "why": "no telemetry frame within 20 s"}))
+        return 1
+
+    acc = http("POST", f"{a.url}/api/v1/experiments", {"rig": a.rig, "pacing": "realtime", "duration_s": a.duration})
+    exp = acc["id"]
+    want = round(a.duration / 0.002)
+    seqs = []
+    deadline = time.time() + a.duration + 30
+    while len(seqs) < want and time.time() < deadline:
+        try:
+            f = json.loads(frames.get(timeout=1.0))
+        except queue.Empty:
+            continue
+        assert f["v"] == 1 and f["type"] == "samples" and f["rig"] == a.rig, f
+        seqs.extend(s["seq"] for s in f["samples"] if s["experiment"] == exp)
+
+    # Wait for the experiment to be stored, then fetch it through the queryable.
+    deadline = time.time() + 30
+    rec = None
+    while time.time() < deadline:
+        replies = list(session.get(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}", timeout=10.0))
+        oks = [r.ok for r in replies if r.ok is not None]
+        if oks:
+            rec = json.loads(oks[0].payload.to_string())
+            if rec["status"] not in ("queued", "running"):
+                break
+        time.sleep(0.2)
+    replies = list(session.get(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}/samples", timeout=30.0))
+    oks = [r.ok for r in replies if r.ok is not None]
+    stored = json.loads(oks[0].payload.to_string()) if oks else {"samples": [], "metadata": {}}
+    sub.undeclare()
+    session.close()
+
+    ok = (
+        len(seqs) >= want
+        and sorted(set(seqs))[:want] == list(range(want))
+        and rec is not None
+        and rec["status"] == "succeeded"
+        and len(stored["samples"]) == want
+        and [s["seq"] for s in stored["samples"]] == list(range(want))
+        and stored["metadata"].get("experiment") == exp
+    )
+    print(json.dumps({
+        "ok": ok,
+        "experiment": exp,
+        "live_samples": len(seqs),
+        "status": rec and rec["status"],
+        "stored_samples": len(stored["samples"]),
+        "settling_time_s": rec and rec.get("metrics", {}).get("settling_time_s"),
+    }))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
