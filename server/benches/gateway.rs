@@ -87,7 +87,7 @@ async fn main() {
         max_body_bytes: 65536,
         rt_priority: None,
         heartbeat_ms: 1000,
-        rigs: vec![RigConfig { id: "sim".into(), kind: "sim".into(), payload: Default::default() }],
+        rigs: vec![RigConfig { id: "sim".into(), kind: "sim".into(), payload: Default::default(), unpaced: false }],
         zenoh: server::zenoh_io::ZenohMode::Off,
         zenoh_prefix: "lab".into(),
     };

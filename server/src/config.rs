@@ -134,6 +134,9 @@ pub struct RigConfig {
     /// Only "sim" in this build (the hardware backend needs the `hw` crate).
     pub kind: String,
     pub payload: Payload,
+    /// Realtime jobs of a simulated rig: paced at 500 Hz (the default, like the real arm) or
+    /// unpaced (as fast as the CPU allows, still through the loop: live replays and tests).
+    pub unpaced: bool,
 }
 
 /// The whole configuration of a serving gateway.
@@ -173,6 +176,9 @@ struct FileRig {
     kind: String,
     #[serde(default)]
     payload_kg: f64,
+    /// "paced" (default) or "unpaced".
+    #[serde(default)]
+    pacing: Option<String>,
 }
 
 fn sim() -> String {
@@ -201,9 +207,16 @@ impl Config {
         let rigs = match file.rigs {
             Some(rs) => rs
                 .into_iter()
-                .map(|r| RigConfig { id: r.id, kind: r.kind, payload: Payload::new(r.payload_kg) })
+                .map(|r| RigConfig {
+                    unpaced: r.pacing.as_deref() == Some("unpaced"),
+                    id: r.id,
+                    kind: r.kind,
+                    payload: Payload::new(r.payload_kg),
+                })
                 .collect(),
-            None => vec![RigConfig { id: "sim".into(), kind: "sim".into(), payload: Payload::default() }],
+            None => {
+                vec![RigConfig { id: "sim".into(), kind: "sim".into(), payload: Payload::default(), unpaced: false }]
+            }
         };
         let prio = args.rt_priority.or(file.rt_priority).unwrap_or(50);
         use crate::zenoh_io::ZenohMode;

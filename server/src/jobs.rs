@@ -500,7 +500,8 @@ impl Jobs {
     async fn run_realtime(&self, rig: &Rig, h: &Arc<JobHandle>) -> ApiResult<()> {
         let spec = h.spec.clone();
         let id = h.id;
-        let exp = tokio::task::spawn_blocking(move || Experiment::simulated(id as u64, &spec, Pacing::Paced))
+        let pacing = if rig.unpaced { Pacing::Unpaced } else { Pacing::Paced };
+        let exp = tokio::task::spawn_blocking(move || Experiment::simulated(id as u64, &spec, pacing))
             .await
             .map_err(|e| ApiError::Internal(e.to_string()))??;
         let before = rig.snapshot().timing;

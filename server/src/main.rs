@@ -27,8 +27,21 @@ fn main() -> anyhow::Result<()> {
     }
 }
 
+/// Lets the gateway hold as many connections as the hard limit allows (one per viewer).
+fn raise_fd_limit() {
+    let mut l = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: getrlimit/setrlimit with a valid rlimit struct.
+    unsafe {
+        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut l) == 0 && l.rlim_cur < l.rlim_max {
+            l.rlim_cur = l.rlim_max;
+            libc::setrlimit(libc::RLIMIT_NOFILE, &l);
+        }
+    }
+}
+
 fn serve(args: &server::config::ServeArgs) -> anyhow::Result<()> {
     let config = Config::load(args)?;
+    raise_fd_limit();
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     rt.block_on(async move {
         let listener =

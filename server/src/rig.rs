@@ -55,6 +55,8 @@ struct Active {
 pub struct Rig {
     pub id: String,
     pub kind: String,
+    /// Realtime jobs run unpaced (see [`RigConfig::unpaced`]).
+    pub unpaced: bool,
     commands: Mutex<rtrb::Producer<RtCommand>>,
     snapshot: Mutex<triple_buffer::Output<Snapshot>>,
     active: Arc<Mutex<Option<Active>>>,
@@ -122,6 +124,7 @@ impl Rig {
         let rig = Arc::new(Self {
             id: cfg.id.clone(),
             kind: cfg.kind.clone(),
+            unpaced: cfg.unpaced,
             commands: Mutex::new(commands),
             snapshot: Mutex::new(snapshot),
             active,

@@ -1,0 +1,254 @@
+//! Live telemetry figures (issue: live telemetry). Prints a table; no assertions.
+//!
+//!     cargo bench -p server --bench live -- [--seconds 10] [--max-clients 2000]
+//!
+//! Starts the real `rig-gateway` binary (release) on loopback ports, with the `sim` rig
+//! (paced, SCHED_FIFO 50 if allowed) and a `fast` rig whose realtime jobs run unpaced.
+//! * latency tick -> client: a WebSocket client (tokio-tungstenite, full rate, JSON) and a
+//!   Zenoh subscriber (peer session connected to the gateway) during a paced experiment;
+//!   latency = CLOCK_MONOTONIC at receipt - `mono_ns` of the frame's first sample's tick;
+//! * fan-out: N WebSocket clients at 50 Hz decimated plus one at full rate, N doubling until
+//!   the p99 latency passes 50 ms; the loop's overruns during each step (from /metrics);
+//! * Zenoh throughput: a 60 s experiment on the unpaced rig to one subscriber, samples/s.
+#![allow(clippy::print_stdout)]
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use futures::{SinkExt, StreamExt};
+use serde_json::{json, Value};
+use tokio_tungstenite::tungstenite::Message;
+
+fn arg(name: &str, default: u64) -> u64 {
+    let a: Vec<String> = std::env::args().collect();
+    a.iter().position(|x| x == name).and_then(|i| a.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+fn mono_ns() -> u64 {
+    rt_core::rt::clock::monotonic_ns()
+}
+
+fn pct(v: &mut [u64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_unstable();
+    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    v[rank - 1] as f64 / 1e6
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+async fn overruns(c: &reqwest::Client, base: &str) -> u64 {
+    let m = c.get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
+    m.lines()
+        .find(|l| l.starts_with("rig_loop_overruns_total{rig=\"sim\"}"))
+        .and_then(|l| l.rsplit(' ').next()?.parse().ok())
+        .unwrap_or(0)
+}
+
+async fn run_exp(c: &reqwest::Client, base: &str, rig: &str, secs: f64) -> i64 {
+    let r: Value = c
+        .post(format!("{base}/api/v1/experiments"))
+        .json(&json!({"rig": rig, "pacing": "realtime", "duration_s": secs}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    r["id"].as_i64().unwrap_or_else(|| panic!("{r}"))
+}
+
+async fn wait(c: &reqwest::Client, base: &str, id: i64) {
+    loop {
+        let v: Value =
+            c.get(format!("{base}/api/v1/experiments/{id}?wait=30")).send().await.unwrap().json().await.unwrap();
+        if !matches!(v["status"].as_str(), Some("queued" | "running")) {
+            return;
+        }
+    }
+}
+
+/// A client at `rate_hz` recording (receipt - tick) latencies until `stop`.
+async fn ws_client(url: String, rate_hz: u32, lat: Arc<Mutex<Vec<u64>>>, stop: Arc<std::sync::atomic::AtomicBool>) {
+    let Ok((mut ws, _)) = tokio_tungstenite::connect_async(&url).await else { return };
+    let sub = json!({"op": "subscribe", "rig": "sim", "rate_hz": rate_hz, "events": false});
+    if ws.send(Message::Text(sub.to_string().into())).await.is_err() {
+        return;
+    }
+    let mut mine = Vec::new();
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        match tokio::time::timeout(Duration::from_millis(200), ws.next()).await {
+            Ok(Some(Ok(Message::Text(t)))) => {
+                let now = mono_ns();
+                if let Some(i) = t.find("\"mono_ns\":") {
+                    let rest = &t[i + 10..];
+                    let end = rest.find([',', '}']).unwrap_or(rest.len());
+                    if let Ok(m) = rest[..end].parse::<u64>() {
+                        if m > 0 {
+                            mine.push(now.saturating_sub(m));
+                        }
+                    }
+                }
+            }
+            Ok(Some(Ok(_))) | Err(_) => {}
+            _ => break,
+        }
+    }
+    lat.lock().unwrap().extend(mine);
+    let _ = ws.close(None).await;
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() {
+    let secs = arg("--seconds", 10);
+    let max_clients = arg("--max-clients", 2000);
+    let dir = std::env::temp_dir().join(format!("rig-gw-live-bench-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let zport = free_port();
+    let cfg = dir.join("gw.toml");
+    std::fs::write(&cfg, "[[rigs]]\nid = \"sim\"\n[[rigs]]\nid = \"fast\"\npacing = \"unpaced\"\n").unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
+        .args(["--listen", "127.0.0.1:0", "--zenoh-listen", &format!("tcp/127.0.0.1:{zport}"), "--data-dir"])
+        .arg(&dir)
+        .arg("--config")
+        .arg(&cfg)
+        .env("RIG_GATEWAY_LOG", "error")
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("start the gateway");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let base = line.trim().strip_prefix("listening on ").unwrap().to_string();
+    let ws_url = base.replace("http://", "ws://") + "/api/v1/ws";
+    let c = reqwest::Client::new();
+    println!("# live telemetry benchmarks (gateway pid {}, release)", child.id());
+    println!();
+
+    // Latency: one WebSocket client and one Zenoh subscriber during a paced experiment.
+    let mut zc = zenoh::Config::default();
+    zc.insert_json5("mode", "\"peer\"").unwrap();
+    zc.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{zport}\"]")).unwrap();
+    zc.insert_json5("listen/endpoints", "[]").unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    let z = zenoh::open(zc).await.unwrap();
+    let zlat = Arc::new(Mutex::new(Vec::new()));
+    let zl = zlat.clone();
+    let zsamples = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let zs = zsamples.clone();
+    let _sub = z
+        .declare_subscriber("lab/rigs/*/telemetry")
+        .callback(move |s| {
+            let now = mono_ns();
+            let b = s.payload().to_bytes();
+            if let Ok(v) = serde_json::from_slice::<Value>(&b) {
+                if v["rig"] == "sim" {
+                    zl.lock().unwrap().push(now.saturating_sub(v["mono_ns"].as_u64().unwrap_or(now)));
+                } else {
+                    // Only the experiment's samples: the unpaced rig streams its idle ticks too.
+                    let n =
+                        v["samples"].as_array().map_or(0, |a| a.iter().filter(|x| !x["experiment"].is_null()).count());
+                    zs.fetch_add(n as u64, std::sync::atomic::Ordering::Relaxed);
+                }
+            }
+        })
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    zlat.lock().unwrap().clear();
+    let wlat = Arc::new(Mutex::new(Vec::new()));
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let t = tokio::spawn(ws_client(ws_url.clone(), 500, wlat.clone(), stop.clone()));
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let id = run_exp(&c, &base, "sim", secs as f64).await;
+    wait(&c, &base, id).await;
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    t.await.unwrap();
+    let mut w = std::mem::take(&mut *wlat.lock().unwrap());
+    let mut zv = std::mem::take(&mut *zlat.lock().unwrap());
+    println!("| latency tick -> client ({secs} s paced experiment) | frames | p50 ms | p99 ms | max ms | target p99 |");
+    println!("|---|---|---|---|---|---|");
+    let (wn, zn) = (w.len(), zv.len());
+    println!(
+        "| WebSocket, full rate, JSON | {wn} | {:.3} | {:.3} | {:.3} | <= 5 ms |",
+        pct(&mut w, 0.5),
+        pct(&mut w, 0.99),
+        pct(&mut w, 1.0)
+    );
+    println!(
+        "| Zenoh subscriber (peer) | {zn} | {:.3} | {:.3} | {:.3} | <= 2 ms |",
+        pct(&mut zv, 0.5),
+        pct(&mut zv, 0.99),
+        pct(&mut zv, 1.0)
+    );
+
+    // Fan-out.
+    println!();
+    println!("| fan-out: clients at 50 Hz + 1 at 500 Hz | frames | p50 ms | p99 ms | max ms | loop overruns during the run |");
+    println!("|---|---|---|---|---|---|");
+    let mut n = 250u64;
+    loop {
+        let lat = Arc::new(Mutex::new(Vec::new()));
+        let full = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let mut tasks = Vec::new();
+        for _ in 0..n {
+            tasks.push(tokio::spawn(ws_client(ws_url.clone(), 50, lat.clone(), stop.clone())));
+        }
+        tasks.push(tokio::spawn(ws_client(ws_url.clone(), 500, full.clone(), stop.clone())));
+        tokio::time::sleep(Duration::from_secs(2)).await; // all connected and subscribed
+        let before = overruns(&c, &base).await;
+        let t0 = Instant::now();
+        let id = run_exp(&c, &base, "sim", secs as f64).await;
+        wait(&c, &base, id).await;
+        let during = overruns(&c, &base).await - before;
+        let dt = t0.elapsed().as_secs_f64();
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in tasks {
+            let _ = t.await;
+        }
+        let mut v = std::mem::take(&mut *lat.lock().unwrap());
+        let frames = v.len();
+        let p99 = pct(&mut v, 0.99);
+        println!(
+            "| {n} + 1 | {frames} ({:.0}/s) | {:.3} | {p99:.3} | {:.3} | {during} |",
+            frames as f64 / dt,
+            pct(&mut v, 0.5),
+            pct(&mut v, 1.0)
+        );
+        if p99 > 50.0 || n * 2 > max_clients {
+            break;
+        }
+        n *= 2;
+    }
+
+    // Zenoh throughput, unpaced.
+    zsamples.store(0, std::sync::atomic::Ordering::Relaxed);
+    let t0 = Instant::now();
+    let id = run_exp(&c, &base, "fast", 60.0).await;
+    wait(&c, &base, id).await;
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while zsamples.load(std::sync::atomic::Ordering::Relaxed) < 30_000 && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let dt = t0.elapsed().as_secs_f64();
+    let got = zsamples.load(std::sync::atomic::Ordering::Relaxed);
+    println!();
+    println!(
+        "Zenoh throughput, one subscriber, 60 s experiment on the unpaced rig: {got} samples in {:.0} ms = **{:.0} samples/s** ({:.0}x the 500 Hz rate; target >= 100x)",
+        dt * 1e3,
+        got as f64 / dt,
+        got as f64 / dt / 500.0
+    );
+    // SAFETY: kill(2) on our child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let _ = child.wait();
+    let _ = z.close().await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
