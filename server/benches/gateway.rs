@@ -90,6 +90,7 @@ async fn main() {
         rigs: vec![RigConfig { id: "sim".into(), kind: "sim".into(), payload: Default::default(), unpaced: false }],
         zenoh: server::zenoh_io::ZenohMode::Off,
         zenoh_prefix: "lab".into(),
+        limits: Default::default(),
     };
     let listener = tokio::net::TcpListener::bind(config.listen).await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());

@@ -38,8 +38,10 @@ pub struct ServeArgs {
     #[arg(long, env = "RIG_GATEWAY_DATA_DIR")]
     pub data_dir: Option<PathBuf>,
     /// Optional TOML file with the same keys (listen, data_dir, workers, max_body_bytes,
-    /// rt_priority, heartbeat_ms, zenoh_listen, zenoh_connect, zenoh_prefix, [[rigs]] with id,
-    /// kind = "sim", payload_kg).
+    /// rt_priority, heartbeat_ms, zenoh_listen, zenoh_connect, zenoh_prefix; [[rigs]] with
+    /// id, kind = "sim", payload_kg, pacing = "paced" | "unpaced"; [limits] with
+    /// joint_limit_rad, gamma_limit_nm, velocity_limit_rad_s, max_overrun_streak, hold_s,
+    /// ramp_s, hold_v_max).
     #[arg(long, env = "RIG_GATEWAY_CONFIG")]
     pub config: Option<PathBuf>,
     /// Worker threads for batch simulations [default: the machine's cores].
@@ -151,6 +153,21 @@ pub struct Config {
     pub rigs: Vec<RigConfig>,
     pub zenoh: crate::zenoh_io::ZenohMode,
     pub zenoh_prefix: String,
+    /// Safety limits of every rig's loop (TOML `[limits]`).
+    pub limits: rt_core::rt::SafetyLimits,
+}
+
+/// `[limits]` in the TOML file; every key optional.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileLimits {
+    joint_limit_rad: Option<f64>,
+    gamma_limit_nm: Option<f64>,
+    velocity_limit_rad_s: Option<f64>,
+    max_overrun_streak: Option<u64>,
+    hold_s: Option<f64>,
+    ramp_s: Option<f64>,
+    hold_v_max: Option<f64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -166,6 +183,7 @@ struct FileConfig {
     zenoh_listen: Option<String>,
     zenoh_connect: Option<String>,
     zenoh_prefix: Option<String>,
+    limits: Option<FileLimits>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -242,6 +260,20 @@ impl Config {
             rigs,
             zenoh,
             zenoh_prefix: args.zenoh_prefix.clone().or(file.zenoh_prefix).unwrap_or_else(|| "lab".into()),
+            limits: {
+                let d = rt_core::rt::SafetyLimits::default();
+                let f = file.limits.unwrap_or_default();
+                rt_core::rt::SafetyLimits {
+                    joint_limit_rad: f.joint_limit_rad.unwrap_or(d.joint_limit_rad),
+                    gamma_limit_nm: f.gamma_limit_nm.unwrap_or(d.gamma_limit_nm),
+                    velocity_limit_rad_s: f.velocity_limit_rad_s.unwrap_or(d.velocity_limit_rad_s),
+                    max_overrun_streak: f.max_overrun_streak.unwrap_or(d.max_overrun_streak),
+                    hold_s: f.hold_s.unwrap_or(d.hold_s),
+                    ramp_s: f.ramp_s.unwrap_or(d.ramp_s),
+                    hold_v_max: f.hold_v_max.unwrap_or(d.hold_v_max),
+                    ..d
+                }
+            },
         };
         cfg.validate()?;
         Ok(cfg)
@@ -274,6 +306,22 @@ impl Config {
         }
         if self.zenoh_prefix.is_empty() || self.zenoh_prefix.contains(['*', '$', '?', '#']) {
             return bad(format!("zenoh_prefix: must be a plain key expression, got {:?}", self.zenoh_prefix));
+        }
+        let l = &self.limits;
+        for (name, v, lo, hi) in [
+            ("limits.joint_limit_rad", l.joint_limit_rad, 0.01, 3.2),
+            ("limits.gamma_limit_nm", l.gamma_limit_nm, 0.01, 100.0),
+            ("limits.velocity_limit_rad_s", l.velocity_limit_rad_s, 0.01, 100.0),
+            ("limits.hold_s", l.hold_s, 0.0, 10.0),
+            ("limits.ramp_s", l.ramp_s, 0.002, 10.0),
+            ("limits.hold_v_max", l.hold_v_max, 0.0, 10.0),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return bad(format!("{name}: must be in [{lo}, {hi}], got {v}"));
+            }
+        }
+        if !(1..=10_000).contains(&l.max_overrun_streak) {
+            return bad(format!("limits.max_overrun_streak: must be in [1, 10000], got {}", l.max_overrun_streak));
         }
         if self.rigs.is_empty() {
             return bad("rigs: at least one rig is needed".into());

@@ -56,7 +56,8 @@ impl AppState {
         let mut rigs = HashMap::new();
         for rc in &config.rigs {
             let tx = live.start_hub(&rc.id, feed.clone());
-            let rig = Rig::start(rc, config.rt_priority, config.heartbeat_ms, store.sink(), tx, live.clone())?;
+            let rig =
+                Rig::start(rc, config.rt_priority, config.heartbeat_ms, config.limits, store.sink(), tx, live.clone())?;
             let rt = rig.snapshot().rt;
             if config.rt_priority.is_some() && !(rt.fifo && rt.mlock) {
                 tracing::warn!(
@@ -84,6 +85,8 @@ impl AppState {
     /// Aborts running experiments, records them, stops the rigs.
     pub async fn shutdown(&self) {
         self.jobs.shutdown().await;
+        // Viewers get a proper close (1001 going away).
+        self.live.closing.send_replace(true);
         if let Some(z) = self.zenoh.lock().await.take() {
             z.close().await;
         }

@@ -88,11 +88,12 @@ impl Rig {
         cfg: &RigConfig,
         rt_priority: Option<i32>,
         heartbeat_ms: u64,
+        limits: SafetyLimits,
         sink: SampleSink,
         live_tx: LiveTx,
         live: Arc<Live>,
     ) -> std::io::Result<Arc<Self>> {
-        let limits = SafetyLimits { heartbeat_timeout_ns: heartbeat_ms * 1_000_000, ..SafetyLimits::default() };
+        let limits = SafetyLimits { heartbeat_timeout_ns: heartbeat_ms * 1_000_000, ..limits };
         let lcfg = LoopConfig { limits, ..LoopConfig::default() };
         let (lp, ports) = RtLoop::new(idle_arm(&cfg.payload), cfg.payload, lcfg, MonotonicClock);
         let RtPorts { commands, samples, events, garbage, snapshot, heartbeat } = ports;

@@ -69,6 +69,8 @@ pub struct Live {
     pub rigs: HashMap<String, RigLive>,
     pub events: broadcast::Sender<Arc<Event>>,
     pub counters: Arc<Counters>,
+    /// Turns true when the gateway shuts down.
+    pub closing: tokio::sync::watch::Sender<bool>,
 }
 
 /// The drain's end of a rig's hub.
@@ -99,7 +101,12 @@ impl Live {
                 (r.clone(), RigLive { full: broadcast::channel(CAPACITY).0, decimated })
             })
             .collect();
-        Arc::new(Self { rigs, events: broadcast::channel(4096).0, counters: Arc::new(Counters::default()) })
+        Arc::new(Self {
+            rigs,
+            events: broadcast::channel(4096).0,
+            counters: Arc::new(Counters::default()),
+            closing: tokio::sync::watch::channel(false).0,
+        })
     }
 
     /// Starts the hub of `rig`; returns the drain's sender.

@@ -75,8 +75,18 @@ async fn session(mut socket: WebSocket, state: AppState) {
     let mut ping = tokio::time::interval(Duration::from_secs(15));
     ping.tick().await;
     let mut last_heard = tokio::time::Instant::now();
+    let mut closing = state.live.closing.subscribe();
     loop {
         tokio::select! {
+            res = closing.changed() => {
+                let shutting = res.is_err() || *closing.borrow_and_update();
+                if !shutting {
+                    continue;
+                }
+                let frame = axum::extract::ws::CloseFrame { code: 1001, reason: "the gateway is shutting down".into() };
+                let _ = socket.send(Message::Close(Some(frame))).await;
+                break;
+            }
             msg = socket.recv() => {
                 let Some(Ok(msg)) = msg else { break };
                 last_heard = tokio::time::Instant::now();

@@ -58,7 +58,7 @@ def main():
     want = round(a.duration / 0.002)
     seqs = []
     deadline = time.time() + a.duration + 30
-    while len(seqs) < want and time.time() < deadline:
+    while (not seqs or seqs[-1] < want - 1) and time.time() < deadline:
         try:
             f = json.loads(frames.get(timeout=1.0))
         except queue.Empty:
@@ -83,9 +83,11 @@ def main():
     sub.undeclare()
     session.close()
 
+    # Live telemetry may drop under load (congestion control Drop); it must arrive in order,
+    # and the stored record, fetched through the queryable, must be complete.
     ok = (
-        len(seqs) >= want
-        and sorted(set(seqs))[:want] == list(range(want))
+        len(seqs) >= want // 2
+        and all(a < b for a, b in zip(seqs, seqs[1:]))
         and rec is not None
         and rec["status"] == "succeeded"
         and len(stored["samples"]) == want
