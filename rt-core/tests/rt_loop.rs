@@ -419,3 +419,20 @@ fn sequencing_and_timing_figures() {
     assert_eq!(snap.experiment, 2);
     assert!((snap.progress() - 0.5).abs() < 0.01, "progress {}", snap.progress());
 }
+
+#[test]
+fn after_an_experiment_the_rig_gets_its_own_backend_back() {
+    let mut h = Harness::new(LoopConfig::default(), Pacing::Paced);
+    h.start(1, &ExperimentSpec { duration_s: 0.2, ..ExperimentSpec::default() }, Pacing::Unpaced);
+    h.tick();
+    h.tick();
+    h.tick();
+    h.tick();
+    h.tick();
+    h.tick();
+    assert_eq!(h.lp.pacing(), Pacing::Unpaced, "the experiment runs on the arm it brought");
+    assert_eq!(h.run_until_ended(1, 500, |_| 0).0, Outcome::Succeeded);
+    h.tick();
+    assert_eq!(h.lp.pacing(), Pacing::Paced, "and the rig's own (paced) arm is back once idle");
+    assert_eq!(h.ports.snapshot.read().pacing, Some(Pacing::Paced));
+}

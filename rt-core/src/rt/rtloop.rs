@@ -351,6 +351,8 @@ const COMMANDS_PER_TICK: usize = 8;
 pub struct RtLoop<C: Clock> {
     clock: C,
     backend: Box<dyn Backend>,
+    /// The rig's own backend while an experiment runs on the one it brought.
+    parked: Option<Box<dyn Backend>>,
     cfg: LoopConfig,
     sup: Supervisor,
     phase: Phase,
@@ -396,6 +398,7 @@ impl<C: Clock> RtLoop<C> {
             sup: Supervisor::new(cfg.limits, TS),
             clock,
             backend,
+            parked: None,
             cfg,
             phase: Phase::Idle,
             exp: None,
@@ -732,14 +735,13 @@ impl<C: Clock> RtLoop<C> {
     fn begin_running(&mut self) {
         let Some(exp) = self.exp.as_mut() else { return };
         if let Some(b) = exp.backend.take() {
-            let old = std::mem::replace(&mut self.backend, b);
+            // The rig's own backend waits aside and comes back when the arm is at rest again
+            // (a simulated experiment's arm, perhaps unpaced, never outlives it).
+            let own = std::mem::replace(&mut self.backend, b);
+            self.parked = Some(own);
             self.snap.backend_kind = self.backend.kind();
             self.snap.pacing = Some(self.backend.pacing());
             self.sup.reset_history();
-            let _ = self.garbage.push(Garbage::Backend(old)).map_err(|e| {
-                std::mem::forget(e);
-                self.snap.garbage_leaked += 1;
-            });
         }
         let offset = if exp.relative { self.last_meas.theta_m } else { 0.0 };
         exp.pipeline.offset = offset;
@@ -810,6 +812,17 @@ impl<C: Clock> RtLoop<C> {
     }
 
     fn set_phase(&mut self, phase: Phase) {
+        if matches!(phase, Phase::Idle | Phase::Faulted) {
+            if let Some(own) = self.parked.take() {
+                let used = std::mem::replace(&mut self.backend, own);
+                self.discard(Garbage::Backend(used));
+                self.snap.backend_kind = self.backend.kind();
+                self.snap.pacing = Some(self.backend.pacing());
+                self.sup.reset_history();
+                self.last_wake = None;
+                self.deadline = None;
+            }
+        }
         if self.phase != phase {
             self.phase = phase;
             self.snap.phase = phase;

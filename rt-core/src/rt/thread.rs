@@ -122,6 +122,11 @@ fn run<C: Clock>(lp: &mut RtLoop<C>, stop: &AtomicBool) {
                     lp.clock().sleep_until(d);
                 }
             }
+            Pacing::Unpaced if lp.quiescent() => {
+                // Nothing to hurry for: idle ticks of an unpaced backend keep the 2 ms period
+                // (a real-time thread must never spin).
+                lp.clock().sleep_until(lp.clock().now_ns() + super::rtloop::TICK_NS);
+            }
             Pacing::Unpaced => {
                 // Batch simulation: no arm waits, so wait for room instead of failing a record.
                 while lp.sample_room() < 64 && !stop.load(Ordering::Acquire) {
