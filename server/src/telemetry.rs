@@ -23,8 +23,10 @@ use crate::wire::{self, EventFrame, Window};
 pub const RATES: [u32; 3] = [100, 50, 10];
 /// Frames a viewer may fall behind before it loses the oldest.
 const CAPACITY: usize = 256;
-/// Samples at most per full-rate frame.
+/// Samples at most per full-rate frame (WebSocket).
 const MAX_FRAME: usize = 50;
+/// Samples at most per Zenoh telemetry message.
+const MAX_ZENOH_FRAME: usize = 1000;
 
 /// One encoded frame, shared by every viewer.
 #[derive(Debug)]
@@ -122,15 +124,20 @@ impl Live {
         let Some(streams) = self.rigs.get(&*rig) else { return };
         let mut windows: HashMap<u32, Option<Window>> = RATES.iter().map(|&hz| (hz, None)).collect();
         while let Some(batch) = rx.recv().await {
-            for chunk in batch.chunks(MAX_FRAME) {
-                let json = wire::json_full(&rig, chunk);
-                let mono_ns = chunk[0].wake_ns;
-                if let Some(z) = &zenoh {
-                    if z.try_send((rig.clone(), Bytes::from(json.clone()))).is_err() {
+            if let Some(z) = &zenoh {
+                // Zenoh gets fewer, larger frames in a burst (an unpaced run): a few messages
+                // fit its transmission queue where hundreds would overflow it.
+                for chunk in batch.chunks(MAX_ZENOH_FRAME) {
+                    let json = wire::json_full(&rig, chunk);
+                    if z.try_send((rig.clone(), Bytes::from(json))).is_err() {
                         self.counters.zenoh_dropped.fetch_add(1, Ordering::Relaxed);
                     }
                 }
+            }
+            for chunk in batch.chunks(MAX_FRAME) {
                 if streams.full.receiver_count() > 0 {
+                    let mono_ns = chunk[0].wake_ns;
+                    let json = wire::json_full(&rig, chunk);
                     let f = Frame { json: json.into(), binary: Bytes::from(wire::binary_full(chunk)), mono_ns };
                     let _ = streams.full.send(Arc::new(f));
                 }
