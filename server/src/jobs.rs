@@ -268,6 +268,12 @@ impl Jobs {
         }
     }
 
+    /// Jobs running now.
+    fn running(&self) -> Vec<Arc<JobHandle>> {
+        let live = self.live.lock().expect("live lock");
+        live.values().filter(|h| *h.status.borrow() == Status::Running).cloned().collect()
+    }
+
     pub fn handle(&self, id: i64) -> Option<Arc<JobHandle>> {
         self.live.lock().expect("live lock").get(&id).cloned()
     }
@@ -352,14 +358,7 @@ impl Jobs {
     /// Stops taking jobs, aborts the running ones and waits (bounded) until they are recorded.
     pub async fn shutdown(&self) {
         self.shutting_down.store(true, Ordering::Release);
-        let running: Vec<Arc<JobHandle>> = self
-            .live
-            .lock()
-            .expect("live lock")
-            .values()
-            .filter(|h| *h.status.borrow() == Status::Running)
-            .cloned()
-            .collect();
+        let running = self.running();
         for h in &running {
             h.cancel.store(true, Ordering::Release);
             if h.pacing == PacingDto::Realtime {
@@ -565,14 +564,7 @@ impl Jobs {
         let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
         loop {
             tick.tick().await;
-            let running: Vec<Arc<JobHandle>> = self
-                .live
-                .lock()
-                .expect("live lock")
-                .values()
-                .filter(|h| *h.status.borrow() == Status::Running)
-                .cloned()
-                .collect();
+            let running = self.running();
             for h in running {
                 let mut e = EventFrame::new(&h.rig, "progress", Some(h.id));
                 e.status = Some("running".into());
