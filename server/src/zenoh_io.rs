@@ -17,6 +17,11 @@ use crate::keys::Keys;
 use crate::telemetry::{Live, ZenohFeed};
 use crate::AppState;
 
+/// Telemetry messages larger than this come from a burst (paced ones carry 1-2 samples).
+const BURST_BYTES: usize = 64 * 1024;
+/// Pause after each burst message (~300 kB): caps a burst at ~150 MB/s, ~500 k samples/s.
+const BURST_PAUSE_US: u64 = 2000;
+
 /// How to join the Zenoh network.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ZenohMode {
@@ -101,10 +106,17 @@ impl ZenohIo {
         tokio::spawn(async move {
             while let Some((rig, payload)) = feed.recv().await {
                 if let Some(p) = publishers.get(&*rig) {
+                    let big = payload.len() > BURST_BYTES;
                     if p.put(payload.to_vec()).await.is_ok() {
                         counters.zenoh_publications.fetch_add(1, Ordering::Relaxed);
                     } else {
                         counters.zenoh_dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                    if big {
+                        // A burst (an unpaced run): let the transmission queue drain between
+                        // large messages, so that Drop discards only for a stalled peer. The
+                        // feed in front of this task absorbs the wait (or counts its drops).
+                        tokio::time::sleep(std::time::Duration::from_micros(BURST_PAUSE_US)).await;
                     }
                 }
             }
