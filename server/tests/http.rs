@@ -322,6 +322,12 @@ async fn rigs_estop_clear_fault_payload_and_cancel() {
     // A realtime job must use the mounted payload.
     let (s, p) = post(&c, &exp, &json!({"rig": "sim", "pacing": "realtime", "payload": {"mass_kg": 0.3}})).await;
     assert_eq!(s, 409, "{p}");
+    // The payload changes only once the cancelled run's safe stop is over (409 until then).
+    poll("idle rig", 10, || {
+        let (c, url) = (c.clone(), gw.url.clone());
+        async move { (get(&c, &format!("{url}/api/v1/rigs")).await.1[0]["state"] == "idle").then_some(()) }
+    })
+    .await;
     let r = c.put(format!("{}/api/v1/rigs/sim/payload", gw.url)).json(&json!({"mass_kg": 0.3})).send().await.unwrap();
     assert_eq!(r.status(), 200);
     let v: Value = r.json().await.unwrap();
