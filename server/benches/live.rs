@@ -1,6 +1,6 @@
 //! Live telemetry figures (issue: live telemetry). Prints a table; no assertions.
 //!
-//!     cargo bench -p server --bench live -- [--seconds 10] [--max-clients 2000]
+//!     cargo bench -p server --bench live -- [--seconds 10] [--min-clients 250] [--max-clients 8000]
 //!
 //! Starts the real `rig-gateway` binary (release) on loopback ports, with the `sim` rig
 //! (paced, SCHED_FIFO 50 if allowed) and a `fast` rig whose realtime jobs run unpaced.
@@ -8,7 +8,8 @@
 //!   Zenoh subscriber (peer session connected to the gateway) during a paced experiment;
 //!   latency = CLOCK_MONOTONIC at receipt - `mono_ns` of the frame's first sample's tick;
 //! * fan-out: N WebSocket clients at 50 Hz decimated plus one at full rate, N doubling until
-//!   the p99 latency passes 50 ms; the loop's overruns during each step (from /metrics);
+//!   the p99 latency passes 50 ms, then bisected to 250 clients; the loop's overruns during
+//!   each step (from /metrics);
 //! * Zenoh throughput: a 60 s experiment on the unpaced rig to one subscriber, samples/s.
 #![allow(clippy::print_stdout)]
 
@@ -19,6 +20,7 @@ use std::time::{Duration, Instant};
 
 use futures::{SinkExt, StreamExt};
 use serde_json::{json, Value};
+use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 use tokio_tungstenite::tungstenite::Message;
 
 fn arg(name: &str, default: u64) -> u64 {
@@ -74,18 +76,36 @@ async fn wait(c: &reqwest::Client, base: &str, id: i64) {
     }
 }
 
-/// A client at `rate_hz` recording (receipt - tick) latencies until `stop`.
-async fn ws_client(url: String, rate_hz: u32, lat: Arc<Mutex<Vec<u64>>>, stop: Arc<std::sync::atomic::AtomicBool>) {
-    let Ok((mut ws, _)) = tokio_tungstenite::connect_async(&url).await else { return };
+/// What the clients of one step share: how many are subscribed, and the phase
+/// (0 = connecting, 1 = recording, 2 = stop).
+#[derive(Debug, Default)]
+struct Step {
+    ready: std::sync::atomic::AtomicUsize,
+    phase: std::sync::atomic::AtomicU8,
+}
+
+/// A client at `rate_hz` recording (receipt - tick) latencies while the step records.
+async fn ws_client(url: String, rate_hz: u32, lat: Arc<Mutex<Vec<u64>>>, step: Arc<Step>) {
+    use std::sync::atomic::Ordering::Relaxed;
+    // tungstenite zero-fills its whole read buffer (128 KiB by default) before every read;
+    // 1 000 clients in this process would spend a core on memset. A browser has no such cost.
+    let cfg = WebSocketConfig::default().read_buffer_size(4096);
+    let Ok((mut ws, _)) = tokio_tungstenite::connect_async_with_config(&url, Some(cfg), false).await else { return };
     let sub = json!({"op": "subscribe", "rig": "sim", "rate_hz": rate_hz, "events": false});
     if ws.send(Message::Text(sub.to_string().into())).await.is_err() {
         return;
     }
     let mut mine = Vec::new();
-    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+    while step.phase.load(Relaxed) < 2 {
         match tokio::time::timeout(Duration::from_millis(200), ws.next()).await {
             Ok(Some(Ok(Message::Text(t)))) => {
                 let now = mono_ns();
+                if t.contains("\"type\":\"subscribed\"") {
+                    step.ready.fetch_add(1, Relaxed);
+                }
+                if step.phase.load(Relaxed) != 1 {
+                    continue;
+                }
                 if let Some(i) = t.find("\"mono_ns\":") {
                     let rest = &t[i + 10..];
                     let end = rest.find([',', '}']).unwrap_or(rest.len());
@@ -104,10 +124,43 @@ async fn ws_client(url: String, rate_hz: u32, lat: Arc<Mutex<Vec<u64>>>, stop: A
     let _ = ws.close(None).await;
 }
 
+/// One fan-out step: `n` clients at 50 Hz plus one at full rate, during a paced experiment
+/// of `secs`. Returns (frames, frames/s, p50, p99, max, overruns) over the experiment.
+async fn fan_out(c: &reqwest::Client, base: &str, ws_url: &str, n: u64, secs: u64) -> (usize, f64, f64, f64, f64, u64) {
+    let lat = Arc::new(Mutex::new(Vec::new()));
+    let full = Arc::new(Mutex::new(Vec::new()));
+    let step = Arc::new(Step::default());
+    let mut tasks = Vec::new();
+    for _ in 0..n {
+        tasks.push(tokio::spawn(ws_client(ws_url.to_string(), 50, lat.clone(), step.clone())));
+    }
+    tasks.push(tokio::spawn(ws_client(ws_url.to_string(), 500, full.clone(), step.clone())));
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while step.ready.load(std::sync::atomic::Ordering::Relaxed) < n as usize + 1 && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let before = overruns(c, base).await;
+    let t0 = Instant::now();
+    step.phase.store(1, std::sync::atomic::Ordering::Relaxed);
+    let id = run_exp(c, base, "sim", secs as f64).await;
+    wait(c, base, id).await;
+    step.phase.store(2, std::sync::atomic::Ordering::Relaxed);
+    let dt = t0.elapsed().as_secs_f64();
+    let during = overruns(c, base).await - before;
+    for t in tasks {
+        let _ = t.await;
+    }
+    let mut v = std::mem::take(&mut *lat.lock().unwrap());
+    let mut f = std::mem::take(&mut *full.lock().unwrap());
+    v.append(&mut f);
+    let frames = v.len();
+    (frames, frames as f64 / dt, pct(&mut v, 0.5), pct(&mut v, 0.99), pct(&mut v, 1.0), during)
+}
+
 #[tokio::main(flavor = "multi_thread")]
 async fn main() {
     let secs = arg("--seconds", 10);
-    let max_clients = arg("--max-clients", 2000);
+    let max_clients = arg("--max-clients", 8000);
     let dir = std::env::temp_dir().join(format!("rig-gw-live-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -172,12 +225,17 @@ async fn main() {
     tokio::time::sleep(Duration::from_secs(1)).await;
     zlat.lock().unwrap().clear();
     let wlat = Arc::new(Mutex::new(Vec::new()));
-    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let t = tokio::spawn(ws_client(ws_url.clone(), 500, wlat.clone(), stop.clone()));
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    let step = Arc::new(Step::default());
+    let t = tokio::spawn(ws_client(ws_url.clone(), 500, wlat.clone(), step.clone()));
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while step.ready.load(std::sync::atomic::Ordering::Relaxed) < 1 && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    step.phase.store(1, std::sync::atomic::Ordering::Relaxed);
+    zlat.lock().unwrap().clear();
     let id = run_exp(&c, &base, "sim", secs as f64).await;
     wait(&c, &base, id).await;
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    step.phase.store(2, std::sync::atomic::Ordering::Relaxed);
     t.await.unwrap();
     let mut w = std::mem::take(&mut *wlat.lock().unwrap());
     let mut zv = std::mem::take(&mut *zlat.lock().unwrap());
@@ -201,40 +259,42 @@ async fn main() {
     println!();
     println!("| fan-out: clients at 50 Hz + 1 at 500 Hz | frames | p50 ms | p99 ms | max ms | loop overruns during the run |");
     println!("|---|---|---|---|---|---|");
-    let mut n = 250u64;
+    // Double N until p99 passes 50 ms, then bisect down to a step of 250 clients.
+    let row = |n: u64, r: (usize, f64, f64, f64, f64, u64)| {
+        println!("| {n} + 1 | {} ({:.0}/s) | {:.3} | {:.3} | {:.3} | {} |", r.0, r.1, r.2, r.3, r.4, r.5);
+        r.3 <= 50.0
+    };
+    // Baseline: the full-rate client alone, for the loop's overruns on this machine.
+    row(0, fan_out(&c, &base, &ws_url, 0, secs).await);
+    let mut n = arg("--min-clients", 250);
+    let (mut pass, mut fail) = (0u64, None);
     loop {
-        let lat = Arc::new(Mutex::new(Vec::new()));
-        let full = Arc::new(Mutex::new(Vec::new()));
-        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let mut tasks = Vec::new();
-        for _ in 0..n {
-            tasks.push(tokio::spawn(ws_client(ws_url.clone(), 50, lat.clone(), stop.clone())));
+        if row(n, fan_out(&c, &base, &ws_url, n, secs).await) {
+            pass = n;
+        } else {
+            fail = Some(n);
+            break;
         }
-        tasks.push(tokio::spawn(ws_client(ws_url.clone(), 500, full.clone(), stop.clone())));
-        tokio::time::sleep(Duration::from_secs(2)).await; // all connected and subscribed
-        let before = overruns(&c, &base).await;
-        let t0 = Instant::now();
-        let id = run_exp(&c, &base, "sim", secs as f64).await;
-        wait(&c, &base, id).await;
-        let during = overruns(&c, &base).await - before;
-        let dt = t0.elapsed().as_secs_f64();
-        stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        for t in tasks {
-            let _ = t.await;
-        }
-        let mut v = std::mem::take(&mut *lat.lock().unwrap());
-        let frames = v.len();
-        let p99 = pct(&mut v, 0.99);
-        println!(
-            "| {n} + 1 | {frames} ({:.0}/s) | {:.3} | {p99:.3} | {:.3} | {during} |",
-            frames as f64 / dt,
-            pct(&mut v, 0.5),
-            pct(&mut v, 1.0)
-        );
-        if p99 > 50.0 || n * 2 > max_clients {
+        if n * 2 > max_clients {
             break;
         }
         n *= 2;
+    }
+    while let Some(f) = fail {
+        if f - pass <= 250 {
+            break;
+        }
+        let mid = (pass + f) / 2 / 250 * 250;
+        if row(mid, fan_out(&c, &base, &ws_url, mid, secs).await) {
+            pass = mid;
+        } else {
+            fail = Some(mid);
+        }
+    }
+    println!();
+    match fail {
+        Some(f) => println!("Largest N with p99 <= 50 ms: **{pass} + 1** ({f} + 1 failed)."),
+        None => println!("Largest N with p99 <= 50 ms: **>= {pass} + 1** (stopped at --max-clients {max_clients})."),
     }
 
     // Zenoh throughput, unpaced.

@@ -43,8 +43,14 @@ enum ClientMsg {
     Unsubscribe,
 }
 
+/// Bytes tungstenite zero-fills before every read attempt. Its default (128 KiB) is memset
+/// each time the session polls the socket, once per frame sent: at 1 000 viewers that was
+/// half the gateway's CPU. Clients send only small control messages; larger ones still
+/// arrive, in several reads.
+const READ_BUFFER: usize = 4096;
+
 pub async fn handler(ws: WebSocketUpgrade, State(state): State<AppState>) -> Response {
-    ws.on_upgrade(move |socket| session(socket, state))
+    ws.read_buffer_size(READ_BUFFER).on_upgrade(move |socket| session(socket, state))
 }
 
 struct Sub {
