@@ -47,6 +47,8 @@ struct Active {
     id: i64,
     buf: Vec<Sample>,
     acc: Accumulator,
+    /// Samples routed to the store.
+    count: u64,
     progress: Arc<AtomicU64>,
     done: Option<oneshot::Sender<RtResult>>,
 }
@@ -174,6 +176,7 @@ impl Rig {
                 id,
                 buf: Vec::with_capacity(BATCH),
                 acc: Accumulator::new(target),
+                count: 0,
                 progress,
                 done: Some(tx),
             });
@@ -224,70 +227,87 @@ struct Drain {
     live: Arc<Live>,
 }
 
+/// Moves every sample the loop has pushed so far to the store (a running experiment's) and
+/// to the live hub.
+fn pump_samples(d: &mut Drain) {
+    let n = d.samples.slots();
+    if n == 0 {
+        return;
+    }
+    let mut batch = Vec::with_capacity(n);
+    while let Ok(ls) = d.samples.pop() {
+        batch.push(ls);
+    }
+    let mut guard = d.active.lock().expect("active lock");
+    if let Some(a) = guard.as_mut() {
+        for ls in batch.iter().filter(|ls| ls.phase.recorded() && ls.experiment == a.id as u64) {
+            a.buf.push(ls.sample);
+            a.acc.push(&ls.sample);
+            a.count += 1;
+            a.progress.store(ls.sample.seq + 1, Ordering::Relaxed);
+            if a.buf.len() >= BATCH {
+                let b = std::mem::replace(&mut a.buf, Vec::with_capacity(BATCH));
+                if let Err(e) = d.sink.blocking_send(a.id, b) {
+                    tracing::error!(rig = d.rig, error = %e, "cannot store samples");
+                }
+            }
+        }
+    }
+    drop(guard);
+    // Live viewers get everything, through a channel that never blocks the drain.
+    d.live_tx.offer(batch);
+}
+
 fn drain_loop(mut d: Drain) {
-    let rig = d.rig.clone();
     loop {
         let stopping = d.stop.load(Ordering::Acquire);
         d.heartbeat.store(monotonic_ns(), Ordering::Release);
-        let n = d.samples.slots();
-        if n > 0 {
-            let mut batch = Vec::with_capacity(n);
-            while let Ok(ls) = d.samples.pop() {
-                batch.push(ls);
-            }
-            let mut guard = d.active.lock().expect("active lock");
-            if let Some(a) = guard.as_mut() {
-                for ls in batch.iter().filter(|ls| ls.phase.recorded() && ls.experiment == a.id as u64) {
-                    a.buf.push(ls.sample);
-                    a.acc.push(&ls.sample);
-                    a.progress.store(ls.sample.seq + 1, Ordering::Relaxed);
-                    if a.buf.len() >= BATCH {
-                        let b = std::mem::replace(&mut a.buf, Vec::with_capacity(BATCH));
-                        if let Err(e) = d.sink.blocking_send(a.id, b) {
-                            tracing::error!(rig, error = %e, "cannot store samples");
-                        }
-                    }
-                }
-            }
-            drop(guard);
-            // Live viewers get everything, through a channel that never blocks the drain.
-            d.live_tx.offer(batch);
-        }
-        while let Ok(ev) = d.events.pop() {
-            match ev {
-                RtEvent::Ended { id, outcome, samples: n, .. } => finish(&d.active, &d.sink, id, Ok(outcome), n),
-                RtEvent::Rejected { what: "start", id, reason } => finish(&d.active, &d.sink, id, Err(reason), 0),
-                RtEvent::Trip(t) => {
-                    tracing::warn!(
-                        rig,
-                        cause = t.cause.as_str(),
-                        tick = t.tick,
-                        value = t.value,
-                        detail = t.detail,
-                        "safety trip"
-                    );
-                    *d.last_trip.lock().expect("trip lock") = Some(t);
-                    let mut e = EventFrame::new(&rig, "trip", (t.experiment != 0).then_some(t.experiment as i64));
-                    e.detail = serde_json::to_value(crate::dto::FaultDto::from(t)).unwrap_or_default();
-                    d.live.event(e);
-                }
-                RtEvent::Rejected { what, id, reason } => {
-                    tracing::info!(rig, what, id, reason, "command refused by the loop")
-                }
-                RtEvent::Phase { phase, experiment, tick } => {
-                    let mut e = EventFrame::new(&rig, "rig-state", None);
-                    e.status = Some(phase.as_str().into());
-                    e.detail = serde_json::json!({"tick": tick, "experiment": (experiment != 0).then_some(experiment)});
-                    d.live.event(e);
-                }
-                _ => {}
-            }
-        }
+        pump_samples(&mut d);
+        handle_events(&mut d);
         while d.garbage.pop().is_ok() {}
         if stopping {
             break;
         }
         std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// Acts on the loop's events, in order.
+fn handle_events(d: &mut Drain) {
+    while let Ok(ev) = d.events.pop() {
+        match ev {
+            RtEvent::Ended { id, outcome, samples: n, .. } => {
+                // The loop pushed the experiment's last samples before this event, maybe
+                // after the pump above: take them first, or the record would lose its tail.
+                pump_samples(d);
+                finish(&d.active, &d.sink, id, Ok(outcome), n)
+            }
+            RtEvent::Rejected { what: "start", id, reason } => finish(&d.active, &d.sink, id, Err(reason), 0),
+            RtEvent::Trip(t) => {
+                tracing::warn!(
+                    rig = d.rig,
+                    cause = t.cause.as_str(),
+                    tick = t.tick,
+                    value = t.value,
+                    detail = t.detail,
+                    "safety trip"
+                );
+                *d.last_trip.lock().expect("trip lock") = Some(t);
+                let mut e = EventFrame::new(&d.rig, "trip", (t.experiment != 0).then_some(t.experiment as i64));
+                e.detail = serde_json::to_value(crate::dto::FaultDto::from(t)).unwrap_or_default();
+                d.live.event(e);
+            }
+            RtEvent::Rejected { what, id, reason } => {
+                tracing::info!(rig = d.rig, what, id, reason, "command refused by the loop")
+            }
+            RtEvent::Phase { phase, experiment, tick } => {
+                let mut e = EventFrame::new(&d.rig, "rig-state", None);
+                e.status = Some(phase.as_str().into());
+                e.detail = serde_json::json!({"tick": tick, "experiment": (experiment != 0).then_some(experiment)});
+                d.live.event(e);
+            }
+            _ => {}
+        }
     }
 }
 
@@ -297,7 +317,95 @@ fn finish(active: &Mutex<Option<Active>>, sink: &SampleSink, id: u64, outcome: R
     if !a.buf.is_empty() {
         let _ = sink.blocking_send(a.id, std::mem::take(&mut a.buf));
     }
+    // Never report success on a record with a gap.
+    let outcome = match outcome {
+        Ok(Outcome::Succeeded) if a.count != n => {
+            tracing::error!(id, stored = a.count, pushed = n, "the record of a realtime experiment is incomplete");
+            Ok(Outcome::Failed("the stored record is incomplete: samples were lost between the loop and the store"))
+        }
+        o => o,
+    };
     if let Some(done) = a.done.take() {
         let _ = done.send(RtResult { outcome, metrics: a.acc.finish(), recorded: n });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::{NewExperiment, Store};
+    use rt_core::rt::{Clock, ManualClock, TICK_NS};
+
+    /// The loop may push an experiment's last samples and then its end between two pumps of
+    /// the drain. Here the whole experiment happens between two pumps: handling its end must
+    /// still store every sample (this once lost the tail of unpaced runs).
+    #[tokio::test(flavor = "multi_thread")]
+    async fn an_experiment_that_ends_between_two_pumps_keeps_every_sample() {
+        let dir = std::env::temp_dir().join(format!("rig-gw-drain-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir).await.unwrap();
+        let spec = ExperimentSpec { duration_s: 0.2, ..ExperimentSpec::default() };
+        let new = NewExperiment {
+            rig: "sim".into(),
+            owner: "test".into(),
+            pacing: "realtime".into(),
+            request: "{}".into(),
+            derived: "{}".into(),
+            stability: "{}".into(),
+            ticks: spec.ticks(),
+        };
+        let id = store.insert(new).await.unwrap();
+
+        // Run the whole experiment by hand, reading nothing.
+        let clock = ManualClock::new(1_000_000_000);
+        let payload = Payload::default();
+        let (mut lp, ports) = RtLoop::new(idle_arm(&payload), payload, LoopConfig::default(), clock.clone());
+        let RtPorts { mut commands, samples, events, garbage, heartbeat, .. } = ports;
+        let exp = Experiment::simulated(id as u64, &spec, Pacing::Unpaced).unwrap();
+        let (done, result) = oneshot::channel();
+        let active = Arc::new(Mutex::new(Some(Active {
+            id,
+            buf: Vec::new(),
+            acc: Accumulator::new(spec.trajectory.target()),
+            count: 0,
+            progress: Arc::new(AtomicU64::new(0)),
+            done: Some(done),
+        })));
+        assert!(commands.push(RtCommand::Start(exp)).is_ok());
+        let mut ticks = 0;
+        while ticks < 5 || lp.phase() != rt_core::rt::Phase::Idle {
+            clock.advance(TICK_NS);
+            heartbeat.store(clock.now_ns(), Ordering::Release);
+            lp.step(clock.now_ns());
+            ticks += 1;
+            assert!(ticks < 10_000, "the experiment never ended");
+        }
+
+        let live = Live::new(&["sim".to_string()]);
+        let mut d = Drain {
+            rig: "sim".into(),
+            samples,
+            events,
+            garbage,
+            heartbeat,
+            active,
+            sink: store.sink(),
+            stop: Arc::new(AtomicBool::new(false)),
+            last_trip: Arc::new(Mutex::new(None)),
+            live_tx: live.start_hub("sim", None),
+            live: live.clone(),
+        };
+        // The events first, as if the pump before them had found the ring empty.
+        tokio::task::spawn_blocking(move || handle_events(&mut d)).await.unwrap();
+        let r = result.await.unwrap();
+        assert!(matches!(r.outcome, Ok(Outcome::Succeeded)), "{:?}", r.outcome);
+        assert_eq!(r.recorded, spec.ticks());
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        while store.sample_count(id).await.unwrap() < spec.ticks() {
+            assert!(std::time::Instant::now() < deadline, "samples not stored");
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        assert_eq!(store.sample_count(id).await.unwrap(), spec.ticks());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

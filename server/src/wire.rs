@@ -27,6 +27,12 @@
 //! ```
 //!
 //! The rig name is not repeated in binary frames: a connection subscribes to one rig.
+//!
+//! Live telemetry is lossy by design (WebSocket drop-oldest, Zenoh congestion control Drop);
+//! the stored record never is. `tick` counts every loop period of a rig, so a subscriber
+//! finds what it lost as a gap in `tick` between consecutive samples (full rate) or windows
+//! (decimated: consecutive windows differ by `n`). WebSocket viewers are also told with a
+//! lag notice; Zenoh, which discards inside its transport, tells no one, so count the gaps.
 
 use rt_core::rt::{LoopSample, Phase};
 use serde::{Deserialize, Serialize};

@@ -271,7 +271,7 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
         );
     }
     // Telemetry is a live, lossy path (congestion control Drop): samples arrive in order; a
-    // loaded machine may drop some (counted in /metrics). The stored record is complete.
+    // loaded machine may drop some (a gap in `tick` shows them). The stored record is complete.
     assert!(seqs.len() >= 250, "{} of 500 samples live over Zenoh", seqs.len());
     assert!(seqs.windows(2).all(|w| w[0] < w[1]), "in order");
     wait_done(&c, &gw.url, id).await;
@@ -291,4 +291,104 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
     assert_eq!(gone.kind(), zenoh::sample::SampleKind::Delete);
     assert_eq!(gone.key_expr().as_str(), "lab/rigs/sim/alive");
     session.close().await.unwrap();
+}
+
+/// Counts the experiment samples in a telemetry payload without parsing it (every sample has
+/// `"experiment":` followed by its id, or null for an idle tick).
+fn experiment_samples(text: &str) -> (u64, u64) {
+    let all = text.matches("\"experiment\":").count() as u64;
+    let idle = text.matches("\"experiment\":null").count() as u64;
+    (all - idle, idle)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_stalled_zenoh_peer_costs_dropped_telemetry_nothing_else() {
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::SeqCst};
+    use std::sync::{Arc, Mutex};
+    let port = free_port();
+    let dir = temp_dir("zenoh-stall");
+    let cfg = dir.join("gw.toml");
+    std::fs::write(&cfg, "[[rigs]]\nid = \"sim\"\n[[rigs]]\nid = \"fast\"\npacing = \"unpaced\"\n").unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let gw = Gateway::start_with(&dir, &["--zenoh-listen", &endpoint, "--config", cfg.to_str().unwrap()]);
+
+    // A peer whose subscriber stops reading at its first message: its transport stops
+    // reading the socket, so the gateway's queue towards it fills.
+    let mut zc = zenoh::Config::default();
+    zc.insert_json5("mode", "\"peer\"").unwrap();
+    zc.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
+    zc.insert_json5("listen/endpoints", "[]").unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    let peer = zenoh::open(zc).await.unwrap();
+    let (release, released) = std::sync::mpsc::channel::<()>();
+    let released = Mutex::new(Some(released));
+    let stalled = Arc::new(AtomicBool::new(false));
+    let (got, idle_after) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+    let (st, g, ia) = (stalled.clone(), got.clone(), idle_after.clone());
+    let _sub = peer
+        .declare_subscriber("lab/rigs/fast/telemetry")
+        .callback(move |s| {
+            if let Some(rx) = released.lock().unwrap().take() {
+                st.store(true, SeqCst);
+                let _ = rx.recv_timeout(Duration::from_secs(300));
+            }
+            let (n, idle) = experiment_samples(&String::from_utf8_lossy(&s.payload().to_bytes()));
+            // A message of idle ticks only, after experiment samples: the burst has passed.
+            if n == 0 && g.load(SeqCst) > 0 {
+                ia.fetch_add(idle, SeqCst);
+            }
+            g.fetch_add(n, SeqCst);
+        })
+        .await
+        .unwrap();
+    poll("the peer to stall", 30, || {
+        let s = stalled.load(SeqCst);
+        async move { s.then_some(()) }
+    })
+    .await;
+
+    // ~100 MB of telemetry towards the stalled peer: a 600 s experiment on the unpaced rig.
+    let c = client();
+    let (s, v) = post(
+        &c,
+        &format!("{}/api/v1/experiments", gw.url),
+        &json!({"rig": "fast", "pacing": "realtime", "duration_s": 600}),
+    )
+    .await;
+    assert_eq!(s, 202, "{v}");
+    let burst = v["id"].as_i64().unwrap();
+    let v = wait_done(&c, &gw.url, burst).await;
+    assert_eq!(v["status"], "succeeded", "{v}");
+    assert_eq!(v["sample_count"], 300_000, "the stored record is complete");
+
+    // Meanwhile a WebSocket viewer of the paced rig misses nothing.
+    let mut ws = subscribe(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await;
+    let (_, v) = post(
+        &c,
+        &format!("{}/api/v1/experiments", gw.url),
+        &json!({"rig": "sim", "pacing": "realtime", "duration_s": 2}),
+    )
+    .await;
+    let id = v["id"].as_i64().unwrap();
+    let seen = collect(&mut ws, id, 60).await;
+    let seqs: Vec<u64> = seen.samples.iter().map(|s| s["seq"].as_u64().unwrap()).collect();
+    assert_eq!(seqs, (0..1000).collect::<Vec<_>>());
+    assert_eq!(seen.lag, 0);
+    let (_, v) = get(&c, &format!("{}/api/v1/experiments/{id}", gw.url)).await;
+    assert_eq!(v["sample_count"], 1000);
+
+    // Released, the peer gets what its queues held, then the live idle stream again: the
+    // gateway dropped the rest (congestion control Drop) instead of blocking or buffering it.
+    release.send(()).unwrap();
+    poll("live telemetry after the burst", 120, || {
+        let n = idle_after.load(SeqCst);
+        async move { (n > 0).then_some(()) }
+    })
+    .await;
+    let n = got.load(SeqCst);
+    assert!(n < 300_000, "the stalled peer got {n} of 300000 samples: nothing was dropped");
+    let m = c.get(format!("{}/metrics", gw.url)).send().await.unwrap().text().await.unwrap();
+    assert!(m.contains("gateway_live_batches_dropped_total 0"), "the drain never waited: {m}");
+    peer.close().await.unwrap();
+    assert!(gw.stop().success());
 }
