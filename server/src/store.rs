@@ -280,18 +280,30 @@ impl Store {
     /// Streams an experiment's samples in order, a page of blocks at a time (no
     /// whole-record buffer).
     pub fn samples(&self, id: i64) -> impl Stream<Item = Result<Vec<Sample>, sqlx::Error>> + Send + 'static {
+        self.samples_from(id, 0)
+    }
+
+    /// Like [`Store::samples`], from the block holding sample `from` on (the first page may
+    /// start up to one block earlier: callers skip `seq < from`).
+    pub fn samples_from(
+        &self,
+        id: i64,
+        from: u64,
+    ) -> impl Stream<Item = Result<Vec<Sample>, sqlx::Error>> + Send + 'static {
         const PAGE: i64 = 8;
         let pool = self.pool.clone();
+        let from = i64::try_from(from).unwrap_or(i64::MAX);
         futures::stream::try_unfold(Some(-1i64), move |after| {
             let pool = pool.clone();
             async move {
                 let Some(after) = after else { return Ok(None) };
                 let rows = sqlx::query(
                     "SELECT first_seq, data FROM sample_blocks WHERE experiment_id = ? AND first_seq > ? \
-                     ORDER BY first_seq LIMIT ?",
+                     AND first_seq + count > ? ORDER BY first_seq LIMIT ?",
                 )
                 .bind(id)
                 .bind(after)
+                .bind(from)
                 .bind(PAGE)
                 .fetch_all(&pool)
                 .await?;

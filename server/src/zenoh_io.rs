@@ -156,7 +156,12 @@ impl ZenohIo {
                 while let Ok(query) = q.recv_async().await {
                     state.live.counters.zenoh_queries.fetch_add(1, Ordering::Relaxed);
                     let key = query.key_expr().as_str().to_string();
-                    match answer(&state, &keys, &rig, &key).await {
+                    let page = Page::parse(|k| query.parameters().get(k).map(str::to_string));
+                    let reply = match page {
+                        Ok(page) => answer(&state, &keys, &rig, &key, page).await,
+                        Err(e) => Err(e),
+                    };
+                    match reply {
                         Ok(Some(body)) => {
                             let _ = query.reply(key, body).await;
                         }
@@ -180,8 +185,37 @@ impl ZenohIo {
     }
 }
 
-/// The reply to a query on `key`: the experiment record, or its samples as JSON.
-async fn answer(state: &AppState, keys: &Keys, rig: &str, key: &str) -> Result<Option<String>, String> {
+/// Which samples a query on `.../experiments/{id}/samples` asks for: selector parameters
+/// `offset` (first `seq`, default 0) and `limit` (how many, default all), e.g.
+/// `lab/rigs/sim/experiments/7/samples?offset=100000;limit=50000`. A 600 s experiment is
+/// 300 000 samples (~65 MB of JSON in one reply); paging keeps each reply small.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Page {
+    pub offset: u64,
+    pub limit: Option<u64>,
+}
+
+/// Largest `limit` (~100 MB of JSON).
+pub const MAX_LIMIT: u64 = 500_000;
+
+impl Page {
+    pub fn parse(get: impl Fn(&str) -> Option<String>) -> Result<Self, String> {
+        let num = |k: &str, lo: u64, hi: u64| -> Result<Option<u64>, String> {
+            match get(k) {
+                None => Ok(None),
+                Some(v) => match v.parse::<u64>() {
+                    Ok(n) if (lo..=hi).contains(&n) => Ok(Some(n)),
+                    _ => Err(format!("{k}: must be an integer in [{lo}, {hi}], got {v:?}")),
+                },
+            }
+        };
+        Ok(Self { offset: num("offset", 0, u64::from(u32::MAX))?.unwrap_or(0), limit: num("limit", 1, MAX_LIMIT)? })
+    }
+}
+
+/// The reply to a query on `key`: the experiment record, or (a page of) its samples as JSON:
+/// `{"metadata": {...}, "offset": n, "total": n, "next_offset": n | null, "samples": [...]}`.
+async fn answer(state: &AppState, keys: &Keys, rig: &str, key: &str, page: Page) -> Result<Option<String>, String> {
     let Some((id, samples)) = keys.parse_experiment(rig, key) else {
         return Err(format!("unknown key {key:?}: ask for .../experiments/{{id}} or .../experiments/{{id}}/samples"));
     };
@@ -194,11 +228,24 @@ async fn answer(state: &AppState, keys: &Keys, rig: &str, key: &str) -> Result<O
         return serde_json::to_string(&v).map(Some).map_err(|e| e.to_string());
     }
     let meta = crate::export::metadata(&row);
-    let mut out = format!("{{\"metadata\":{meta},\"samples\":[");
+    let total = state.jobs.store().sample_count(id).await.map_err(|e| e.to_string())?;
+    let end = page.limit.map_or(total, |l| total.min(page.offset.saturating_add(l)));
+    let next = (end < total).then_some(end);
+    let next = next.map_or("null".to_string(), |n| n.to_string());
+    let mut out = format!(
+        "{{\"metadata\":{meta},\"offset\":{},\"total\":{total},\"next_offset\":{next},\"samples\":[",
+        page.offset
+    );
     let mut first = true;
-    let mut pages = Box::pin(state.jobs.store().samples(id));
-    while let Some(page) = pages.next().await {
-        for s in page.map_err(|e| e.to_string())? {
+    let mut pages = Box::pin(state.jobs.store().samples_from(id, page.offset));
+    'pages: while let Some(p) = pages.next().await {
+        for s in p.map_err(|e| e.to_string())? {
+            if s.seq < page.offset {
+                continue;
+            }
+            if s.seq >= end {
+                break 'pages;
+            }
             if !first {
                 out.push(',');
             }
@@ -208,4 +255,22 @@ async fn answer(state: &AppState, keys: &Keys, rig: &str, key: &str) -> Result<O
     }
     out.push_str("]}");
     Ok(Some(out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(pairs: &[(&str, &str)]) -> Result<Page, String> {
+        Page::parse(|k| pairs.iter().find(|(n, _)| *n == k).map(|(_, v)| v.to_string()))
+    }
+
+    #[test]
+    fn paging_parameters_are_checked_by_name_and_range() {
+        assert_eq!(parse(&[]), Ok(Page { offset: 0, limit: None }));
+        assert_eq!(parse(&[("offset", "100"), ("limit", "50")]), Ok(Page { offset: 100, limit: Some(50) }));
+        assert_eq!(parse(&[("limit", "0")]), Err("limit: must be an integer in [1, 500000], got \"0\"".into()));
+        assert_eq!(parse(&[("offset", "-1")]), Err("offset: must be an integer in [0, 4294967295], got \"-1\"".into()));
+        assert!(parse(&[("limit", "500001")]).unwrap_err().starts_with("limit: "));
+    }
 }

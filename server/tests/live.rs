@@ -284,6 +284,19 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
     let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
     let all: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
     assert_eq!(all["samples"].as_array().unwrap().len(), 500);
+    assert_eq!((all["total"].as_u64(), all["next_offset"].as_u64()), (Some(500), None));
+    // A page: selector parameters offset and limit.
+    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples?offset=120;limit=50")).await.unwrap();
+    let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
+    let page: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
+    let seqs: Vec<u64> = page["samples"].as_array().unwrap().iter().map(|s| s["seq"].as_u64().unwrap()).collect();
+    assert_eq!(seqs, (120..170).collect::<Vec<_>>());
+    assert_eq!(page["samples"][0], all["samples"][120]);
+    assert_eq!((page["offset"].as_u64(), page["next_offset"].as_u64()), (Some(120), Some(170)));
+    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples?limit=x")).await.unwrap();
+    let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
+    let err = r.result().unwrap_err().payload().try_to_string().unwrap().to_string();
+    assert!(err.starts_with("limit: must be an integer in [1, "), "{err}");
 
     assert!(gw.stop().success());
     let gone =

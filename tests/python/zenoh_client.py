@@ -80,6 +80,21 @@ def main():
     replies = list(session.get(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}/samples", timeout=30.0))
     oks = [r.ok for r in replies if r.ok is not None]
     stored = json.loads(oks[0].payload.to_string()) if oks else {"samples": [], "metadata": {}}
+    # The same record a page at a time (selector parameters offset and limit).
+    paged, offset = [], 0
+    while offset is not None and len(paged) <= want:
+        page_size = max(1, want // 3)
+        replies = list(session.get(
+            f"{a.prefix}/rigs/{a.rig}/experiments/{exp}/samples?offset={offset};limit={page_size}", timeout=30.0))
+        oks = [r.ok for r in replies if r.ok is not None]
+        if not oks:
+            break
+        page = json.loads(oks[0].payload.to_string())
+        paged.extend(page["samples"])
+        offset = page["next_offset"]
+    # A bad parameter is answered with an error naming it.
+    replies = list(session.get(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}/samples?limit=0", timeout=30.0))
+    errs = [r.err.payload.to_string() for r in replies if r.err is not None]
     sub.undeclare()
     session.close()
 
@@ -93,6 +108,8 @@ def main():
         and len(stored["samples"]) == want
         and [s["seq"] for s in stored["samples"]] == list(range(want))
         and stored["metadata"].get("experiment") == exp
+        and paged == stored["samples"]
+        and len(errs) == 1 and errs[0].startswith("limit: must be an integer in [1, ")
     )
     print(json.dumps({
         "ok": ok,
@@ -100,6 +117,8 @@ def main():
         "live_samples": len(seqs),
         "status": rec and rec["status"],
         "stored_samples": len(stored["samples"]),
+        "paged_samples": len(paged),
+        "errors": errs,
         "settling_time_s": rec and rec.get("metrics", {}).get("settling_time_s"),
     }))
     return 0 if ok else 1
