@@ -76,47 +76,20 @@ fn closed_loop_is_stable_over_the_payload_range_and_a_bad_design_is_not() {
     let arm = ArmParams::default();
     let s = SensorParams::default();
     let payloads = [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3];
-    let sw = closed_loop::sweep(
-        PlantPreset::Table1,
-        &arm,
-        &s,
-        0.0,
-        ControllerKind::Irc,
-        &Gains::default(),
-        &DesignModel::default(),
-        &payloads,
-    )
-    .unwrap();
+    let sweep = |g: &Gains, p: &[f64]| {
+        closed_loop::sweep(PlantPreset::Table1, &arm, &s, 0.0, ControllerKind::Irc, g, &DesignModel::default(), p)
+    };
+    let sw = sweep(&Gains::default(), &payloads).unwrap();
     assert_eq!(sw.len(), 7);
     assert!(sw.iter().all(|v| v.stable && v.max_z_abs < 1.0), "{sw:?}");
     // Every pole in the left half plane.
     assert!(sw.iter().flat_map(|v| &v.poles).all(|p| p.re < 0.0));
     // A PD gain far beyond what 2 ms sampling allows is unstable.
     let hot = Gains { kp: Some(9000.0), kv: Some(200.0), ..Gains::default() };
-    let sw = closed_loop::sweep(
-        PlantPreset::Table1,
-        &arm,
-        &s,
-        0.0,
-        ControllerKind::Irc,
-        &hot,
-        &DesignModel::default(),
-        &[0.0],
-    )
-    .unwrap();
+    let sw = sweep(&hot, &[0.0]).unwrap();
     assert!(!sw[0].stable && sw[0].max_z_abs > 1.0);
     // Payload outside the rig's range is a typed error.
-    let e = closed_loop::sweep(
-        PlantPreset::Table1,
-        &arm,
-        &s,
-        0.0,
-        ControllerKind::Irc,
-        &Gains::default(),
-        &DesignModel::default(),
-        &[0.4],
-    )
-    .unwrap_err();
+    let e = sweep(&Gains::default(), &[0.4]).unwrap_err();
     assert_eq!(e.field, "payload.mass_kg");
 }
 

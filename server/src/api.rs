@@ -58,7 +58,8 @@ pub fn routes() -> Router<AppState> {
         RigView,
         RigActionDto,
         PayloadDto,
-        SampleDto
+        SampleDto,
+        crate::wire::Signals
     ))
 )]
 pub struct ApiDoc;

@@ -15,6 +15,8 @@ use rt_core::trajectory::TrajectorySpec;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use crate::wire::{sample_signals, Signals};
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 pub enum ControllerDto {
     #[default]
@@ -446,13 +448,8 @@ impl From<Metrics> for MetricsDto {
 pub struct SampleDto {
     pub t: f64,
     pub seq: u64,
-    pub theta_t_ref: Option<f64>,
-    pub theta_m_ref: Option<f64>,
-    pub theta_m: Option<f64>,
-    pub theta_t: Option<f64>,
-    pub theta_t_est: Option<f64>,
-    pub gamma_c: Option<f64>,
-    pub voltage: Option<f64>,
+    #[serde(flatten)]
+    pub signals: Signals,
     pub flags: u32,
 }
 
@@ -462,18 +459,7 @@ fn fin(v: f64) -> Option<f64> {
 
 impl From<&Sample> for SampleDto {
     fn from(s: &Sample) -> Self {
-        Self {
-            t: s.t,
-            seq: s.seq,
-            theta_t_ref: fin(s.theta_t_ref),
-            theta_m_ref: fin(s.theta_m_ref),
-            theta_m: fin(s.theta_m),
-            theta_t: fin(s.theta_t),
-            theta_t_est: fin(s.theta_t_est),
-            gamma_c: fin(s.gamma_c),
-            voltage: fin(s.voltage),
-            flags: s.flags,
-        }
+        Self { t: s.t, seq: s.seq, signals: sample_signals(s).into(), flags: s.flags }
     }
 }
 

@@ -35,7 +35,9 @@
 //! lag notice; Zenoh, which discards inside its transport, tells no one, so count the gaps.
 
 use rt_core::rt::{LoopSample, Phase};
+use rt_core::sample::Sample;
 use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
 
 pub const VERSION: u32 = 1;
 pub const MAGIC: &[u8; 4] = b"RGT1";
@@ -67,13 +69,8 @@ pub struct WireSample {
     pub phase: String,
     pub t: f64,
     pub seq: u64,
-    pub theta_t_ref: Option<f64>,
-    pub theta_m_ref: Option<f64>,
-    pub theta_m: Option<f64>,
-    pub theta_t: Option<f64>,
-    pub theta_t_est: Option<f64>,
-    pub gamma_c: Option<f64>,
-    pub voltage: Option<f64>,
+    #[serde(flatten)]
+    pub signals: Signals,
     pub flags: u32,
 }
 
@@ -86,25 +83,24 @@ impl From<&LoopSample> for WireSample {
             phase: l.phase.as_str().into(),
             t: s.t,
             seq: s.seq,
-            theta_t_ref: opt(s.theta_t_ref),
-            theta_m_ref: opt(s.theta_m_ref),
-            theta_m: opt(s.theta_m),
-            theta_t: opt(s.theta_t),
-            theta_t_est: opt(s.theta_t_est),
-            gamma_c: opt(s.gamma_c),
-            voltage: opt(s.voltage),
+            signals: signals(l).into(),
             flags: s.flags,
         }
     }
 }
 
-/// The 7 signals of a sample, in wire order.
+/// The 7 signals of a loop sample, in wire order.
 pub fn signals(l: &LoopSample) -> [f64; SIGNALS] {
-    let s = &l.sample;
+    sample_signals(&l.sample)
+}
+
+/// The 7 signals of a sample, in wire order.
+pub fn sample_signals(s: &Sample) -> [f64; SIGNALS] {
     [s.theta_t_ref, s.theta_m_ref, s.theta_m, s.theta_t, s.theta_t_est, s.gamma_c, s.voltage]
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// The 7 signals as JSON fields (every sample format: live, stored, exported); NaN is null.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Signals {
     pub theta_t_ref: Option<f64>,
     pub theta_m_ref: Option<f64>,
@@ -423,8 +419,8 @@ mod tests {
         assert_eq!(f.mono_ns, 5_000);
         let s = f.samples.clone().unwrap();
         assert_eq!(s.len(), 3);
-        assert_eq!(s[2].theta_m, Some(0.2f64));
-        assert_eq!(s[2].gamma_c, None);
+        assert_eq!(s[2].signals.theta_m, Some(0.2f64));
+        assert_eq!(s[2].signals.gamma_c, None);
         assert_eq!(s[0].experiment, Some(7));
         assert_eq!(
             serde_json::from_str::<JsonFrame>(

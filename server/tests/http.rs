@@ -149,21 +149,8 @@ async fn restart_keeps_everything_and_kill9_mid_run_gives_aborted_with_committed
     assert_eq!(after["sample_count"], 2500);
 
     // A 20 s realtime run, and one queued behind it; kill -9 once samples are committed.
-    let (s, v) = post(
-        &c,
-        &format!("{}/api/v1/experiments", gw.url),
-        &json!({"rig": "sim", "pacing": "realtime", "duration_s": 20}),
-    )
-    .await;
-    assert_eq!(s, 202, "{v}");
-    let long = v["id"].as_i64().unwrap();
-    let (_, v) = post(
-        &c,
-        &format!("{}/api/v1/experiments", gw.url),
-        &json!({"rig": "sim", "pacing": "realtime", "duration_s": 0.5}),
-    )
-    .await;
-    let queued = v["id"].as_i64().unwrap();
+    let long = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 20})).await;
+    let queued = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 0.5})).await;
     let (_, q) = get(&c, &format!("{}/api/v1/experiments/{queued}", gw.url)).await;
     assert_eq!(q["queue_position"], 0);
     assert!(q["eta_s"].as_f64().unwrap() > 10.0, "{q}");
@@ -192,13 +179,7 @@ async fn restart_keeps_everything_and_kill9_mid_run_gives_aborted_with_committed
     assert_eq!(v["timing"]["mode"], "realtime");
 
     // SIGTERM during a realtime run: stopped safely and recorded as aborted.
-    let (_, v) = post(
-        &c,
-        &format!("{}/api/v1/experiments", gw.url),
-        &json!({"rig": "sim", "pacing": "realtime", "duration_s": 30}),
-    )
-    .await;
-    let cut = v["id"].as_i64().unwrap();
+    let cut = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 30})).await;
     poll("running", 30, || {
         let (c, url) = (c.clone(), gw.url.clone());
         async move { (get(&c, &format!("{url}/api/v1/experiments/{cut}")).await.1["status"] == "running").then_some(()) }

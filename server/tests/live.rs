@@ -97,14 +97,7 @@ async fn websocket_full_rate_is_complete_and_decimated_keeps_the_envelope() {
     let mut full = subscribe(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await;
     let mut dec =
         subscribe(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": 50, "format": "binary"})).await;
-    let (s, v) = post(
-        &c,
-        &format!("{}/api/v1/experiments", gw.url),
-        &json!({"rig": "sim", "pacing": "realtime", "duration_s": 2}),
-    )
-    .await;
-    assert_eq!(s, 202, "{v}");
-    let id = v["id"].as_i64().unwrap();
+    let id = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 2})).await;
     let (a, b) = tokio::join!(collect(&mut full, id, 60), collect(&mut dec, id, 60));
     // Every sample, in order, identical to the stored record.
     let seqs: Vec<u64> = a.samples.iter().map(|s| s["seq"].as_u64().unwrap()).collect();
@@ -173,13 +166,7 @@ async fn two_hundred_clients_ten_stalled_readers_still_get_everything() {
         );
     }
     let rss0 = rss_kb(gw.pid());
-    let (_, v) = post(
-        &c,
-        &format!("{}/api/v1/experiments", gw.url),
-        &json!({"rig": "sim", "pacing": "realtime", "duration_s": 8}),
-    )
-    .await;
-    let id = v["id"].as_i64().unwrap();
+    let id = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 8})).await;
     let tasks: Vec<_> =
         readers.into_iter().map(|mut ws| tokio::spawn(async move { collect(&mut ws, id, 90).await })).collect();
     let mut full_rate_samples = Vec::new();
@@ -248,13 +235,7 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
     assert_eq!(appear.kind(), zenoh::sample::SampleKind::Put);
 
     let c = client();
-    let (_, v) = post(
-        &c,
-        &format!("{}/api/v1/experiments", gw.url),
-        &json!({"rig": "sim", "pacing": "realtime", "duration_s": 1}),
-    )
-    .await;
-    let id = v["id"].as_i64().unwrap();
+    let id = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 1})).await;
     let mut seqs = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(30);
     while seqs.last() != Some(&499) && Instant::now() < deadline {
@@ -362,27 +343,14 @@ async fn a_stalled_zenoh_peer_costs_dropped_telemetry_nothing_else() {
 
     // ~100 MB of telemetry towards the stalled peer: a 600 s experiment on the unpaced rig.
     let c = client();
-    let (s, v) = post(
-        &c,
-        &format!("{}/api/v1/experiments", gw.url),
-        &json!({"rig": "fast", "pacing": "realtime", "duration_s": 600}),
-    )
-    .await;
-    assert_eq!(s, 202, "{v}");
-    let burst = v["id"].as_i64().unwrap();
+    let burst = submit(&c, &gw.url, &json!({"rig": "fast", "pacing": "realtime", "duration_s": 600})).await;
     let v = wait_done(&c, &gw.url, burst).await;
     assert_eq!(v["status"], "succeeded", "{v}");
     assert_eq!(v["sample_count"], 300_000, "the stored record is complete");
 
     // Meanwhile a WebSocket viewer of the paced rig misses nothing.
     let mut ws = subscribe(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await;
-    let (_, v) = post(
-        &c,
-        &format!("{}/api/v1/experiments", gw.url),
-        &json!({"rig": "sim", "pacing": "realtime", "duration_s": 2}),
-    )
-    .await;
-    let id = v["id"].as_i64().unwrap();
+    let id = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 2})).await;
     let seen = collect(&mut ws, id, 60).await;
     let seqs: Vec<u64> = seen.samples.iter().map(|s| s["seq"].as_u64().unwrap()).collect();
     assert_eq!(seqs, (0..1000).collect::<Vec<_>>());

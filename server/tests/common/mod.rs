@@ -107,6 +107,13 @@ pub async fn get(c: &reqwest::Client, url: &str) -> (u16, Value) {
     (s, r.json().await.unwrap_or(Value::Null))
 }
 
+/// Submits an experiment (must be accepted) and returns its id.
+pub async fn submit(c: &reqwest::Client, base: &str, body: &Value) -> i64 {
+    let (s, v) = post(c, &format!("{base}/api/v1/experiments"), body).await;
+    assert_eq!(s, 202, "{v}");
+    v["id"].as_i64().unwrap()
+}
+
 /// Long-polls an experiment until it ends (bounded).
 pub async fn wait_done(c: &reqwest::Client, base: &str, id: i64) -> Value {
     let deadline = Instant::now() + Duration::from_secs(120);
