@@ -8,7 +8,8 @@ pub mod flags {
     pub const OVERRUN: u32 = 1 << 1;
     /// The safety supervisor overrode the controller.
     pub const SAFETY: u32 = 1 << 2;
-    /// Samples were dropped just before this one on a live stream.
+    /// Live streams only: the gateway lost samples just before this one (set by its hub on
+    /// a jump in `tick`; never in a stored record).
     pub const GAP: u32 = 1 << 3;
 }
 

@@ -15,6 +15,7 @@ use std::sync::Arc;
 use axum::body::Bytes;
 use axum::extract::ws::Utf8Bytes;
 use rt_core::rt::LoopSample;
+use rt_core::sample::flags;
 use tokio::sync::{broadcast, mpsc};
 
 use crate::wire::{self, EventFrame, Window};
@@ -123,7 +124,17 @@ impl Live {
     async fn hub(self: Arc<Self>, rig: Arc<str>, mut rx: mpsc::Receiver<Vec<LoopSample>>, zenoh: Option<ZenohFeed>) {
         let Some(streams) = self.rigs.get(&*rig) else { return };
         let mut windows: HashMap<u32, Option<Window>> = RATES.iter().map(|&hz| (hz, None)).collect();
-        while let Some(batch) = rx.recv().await {
+        let mut last_tick: Option<u64> = None;
+        while let Some(mut batch) = rx.recv().await {
+            // Every tick has a sample: a jump in `tick` means the live path lost samples
+            // (the loop skipped live-only ones, or a batch was dropped here). Say so on the
+            // first sample after the gap (live copies only; the stored record is separate).
+            for l in batch.iter_mut() {
+                if last_tick.is_some_and(|t| l.tick != t + 1) {
+                    l.sample.flags |= flags::GAP;
+                }
+                last_tick = Some(l.tick);
+            }
             if let Some(z) = &zenoh {
                 // Zenoh gets fewer, larger frames in a burst (an unpaced run): a few messages
                 // fit its transmission queue where hundreds would overflow it.
@@ -187,4 +198,33 @@ fn emit(tx: &broadcast::Sender<Arc<Frame>>, rig: &str, w: &Window, mono_ns: u64)
         mono_ns,
     };
     let _ = tx.send(Arc::new(f));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rt_core::rt::Phase;
+    use rt_core::sample::Sample;
+
+    fn ls(tick: u64) -> LoopSample {
+        LoopSample { tick, wake_ns: tick, experiment: 0, phase: Phase::Idle, sample: Sample::default() }
+    }
+
+    #[tokio::test]
+    async fn a_jump_in_tick_is_flagged_on_the_live_stream() {
+        let live = Live::new(&["sim".to_string()]);
+        let mut rx = live.rigs["sim"].full.subscribe();
+        let tx = live.start_hub("sim", None);
+        tx.offer((10..13).map(ls).collect());
+        tx.offer((20..22).map(ls).collect()); // ticks 13-19 never reached the hub
+        let mut seen = Vec::new();
+        while seen.len() < 5 {
+            let f = tokio::time::timeout(std::time::Duration::from_secs(10), rx.recv()).await.unwrap().unwrap();
+            let j: serde_json::Value = serde_json::from_str(f.json.as_str()).unwrap();
+            for s in j["samples"].as_array().unwrap() {
+                seen.push((s["tick"].as_u64().unwrap(), s["flags"].as_u64().unwrap() as u32 & flags::GAP));
+            }
+        }
+        assert_eq!(seen, vec![(10, 0), (11, 0), (12, 0), (20, flags::GAP), (21, 0)]);
+    }
 }

@@ -28,11 +28,16 @@
 //!
 //! The rig name is not repeated in binary frames: a connection subscribes to one rig.
 //!
+//! `flags` bits: 1 saturated (|V| > V_max), 2 overrun (the tick woke late), 4 safety (the
+//! supervisor overrode the controller), 8 gap (the gateway's live path lost samples just
+//! before this one; live frames only, never in a stored record).
+//!
 //! Live telemetry is lossy by design (WebSocket drop-oldest, Zenoh congestion control Drop);
 //! the stored record never is. `tick` counts every loop period of a rig, so a subscriber
 //! finds what it lost as a gap in `tick` between consecutive samples (full rate) or windows
-//! (decimated: consecutive windows differ by `n`). WebSocket viewers are also told with a
-//! lag notice; Zenoh, which discards inside its transport, tells no one, so count the gaps.
+//! (decimated: consecutive windows differ by `n`). Losses inside the gateway also set the
+//! gap flag; a WebSocket viewer that fell behind gets a lag notice; Zenoh, which discards
+//! inside its transport, tells no one: count the gaps in `tick`.
 
 use rt_core::rt::{LoopSample, Phase};
 use rt_core::sample::Sample;
