@@ -152,6 +152,9 @@ async fn session(mut socket: WebSocket, state: AppState) {
             }
         }
     }
+    // Finish the closing handshake (tungstenite queues the reply to a client's close frame
+    // until the next write), bounded for a client that takes nothing.
+    let _ = tokio::time::timeout(Duration::from_secs(1), futures::SinkExt::close(&mut socket)).await;
     counters.ws_clients.fetch_sub(1, Ordering::Relaxed);
 }
 

@@ -141,7 +141,18 @@ async fn websocket_full_rate_is_complete_and_decimated_keeps_the_envelope() {
     let Some(Ok(Message::Text(t))) = ws.next().await else { panic!() };
     let v: Value = serde_json::from_str(&t).unwrap();
     assert_eq!((v["type"].as_str(), v["field"].as_str()), (Some("error"), Some("rate_hz")));
-    ws.close(None).await.unwrap();
+    // Keep-alive: a ping is answered; a close is answered with a close.
+    ws.send(Message::Ping(b"still there?".to_vec().into())).await.unwrap();
+    let Some(Ok(Message::Pong(p))) = tokio::time::timeout(Duration::from_secs(10), ws.next()).await.unwrap() else {
+        panic!("no pong")
+    };
+    assert_eq!(&p[..], b"still there?");
+    ws.send(Message::Close(None)).await.unwrap();
+    let mut closed = false;
+    while let Some(m) = tokio::time::timeout(Duration::from_secs(10), ws.next()).await.unwrap() {
+        closed |= matches!(m, Ok(Message::Close(_)));
+    }
+    assert!(closed, "the gateway answers a close");
     gw.stop();
 }
 
