@@ -12,7 +12,8 @@
 //! binary messages with `"format": "binary"`), event frames `{"type": "event", ...}`,
 //! `{"type": "lag", "dropped_frames": n}` when this client fell behind and lost the oldest
 //! frames, and `{"type": "error", "detail": ...}` for a bad request. The server pings every
-//! 15 s and closes a connection that has said nothing for 60 s.
+//! 15 s and closes a connection that has said nothing for 60 s, or that sends a message over
+//! 64 KiB.
 
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -48,9 +49,15 @@ enum ClientMsg {
 /// half the gateway's CPU. Clients send only small control messages; larger ones still
 /// arrive, in several reads.
 const READ_BUFFER: usize = 4096;
+/// Largest message a client may send (subscriptions are ~100 bytes; tungstenite's default,
+/// 64 MiB, would let one client make the gateway buffer that much).
+const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
 
 pub async fn handler(ws: WebSocketUpgrade, State(state): State<AppState>) -> Response {
-    ws.read_buffer_size(READ_BUFFER).on_upgrade(move |socket| session(socket, state))
+    ws.read_buffer_size(READ_BUFFER)
+        .max_message_size(MAX_CLIENT_MESSAGE)
+        .max_frame_size(MAX_CLIENT_MESSAGE)
+        .on_upgrade(move |socket| session(socket, state))
 }
 
 struct Sub {

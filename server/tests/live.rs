@@ -153,7 +153,17 @@ async fn websocket_full_rate_is_complete_and_decimated_keeps_the_envelope() {
         closed |= matches!(m, Ok(Message::Close(_)));
     }
     assert!(closed, "the gateway answers a close");
-    gw.stop();
+    // A client message over 64 KiB ends the connection (the gateway does not buffer it).
+    let (mut ws, _) = tokio_tungstenite::connect_async(gw.ws_url()).await.unwrap();
+    let _ = ws.send(Message::Text("x".repeat(100 * 1024).into())).await;
+    let mut ended = false;
+    while !ended {
+        match tokio::time::timeout(Duration::from_secs(10), ws.next()).await.expect("the gateway closes it") {
+            None | Some(Err(_)) | Some(Ok(Message::Close(_))) => ended = true,
+            Some(Ok(m)) => panic!("unexpected {m:?}"),
+        }
+    }
+    assert!(gw.stop().success());
 }
 
 #[tokio::test(flavor = "multi_thread")]
