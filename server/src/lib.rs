@@ -43,6 +43,8 @@ pub struct AppState {
     pub config: Arc<Config>,
     pub live: Arc<telemetry::Live>,
     zenoh: Arc<tokio::sync::Mutex<Option<zenoh_io::ZenohIo>>>,
+    /// Opens the session in client mode (waits for the router).
+    zenoh_task: Arc<std::sync::Mutex<Option<tokio::task::JoinHandle<()>>>>,
 }
 
 impl AppState {
@@ -51,8 +53,8 @@ impl AppState {
         let store = Store::open(&config.data_dir).await?;
         let ids: Vec<String> = config.rigs.iter().map(|r| r.id.clone()).collect();
         let live = telemetry::Live::new(&ids);
-        let zenoh = zenoh_io::open(&config.zenoh).await?;
-        let feed = zenoh.as_ref().map(|z| z.1.clone());
+        let zenoh = (config.zenoh != zenoh_io::ZenohMode::Off).then(zenoh_io::feed);
+        let feed = zenoh.as_ref().map(|z| z.0.clone());
         let mut rigs = HashMap::new();
         for rc in &config.rigs {
             let tx = live.start_hub(&rc.id, feed.clone());
@@ -73,13 +75,60 @@ impl AppState {
         }
         let jobs = Jobs::new(store, rigs, config.workers, live.clone());
         jobs.start().await?;
-        let state = Self { jobs, config: Arc::new(config), live, zenoh: Arc::new(tokio::sync::Mutex::new(None)) };
-        if let Some((session, _, rx)) = zenoh {
-            let io = zenoh_io::ZenohIo::serve(session, rx, keys::Keys::new(&state.config.zenoh_prefix), state.clone())
-                .await?;
-            *state.zenoh.lock().await = Some(io);
+        let state = Self {
+            jobs,
+            config: Arc::new(config),
+            live,
+            zenoh: Arc::new(tokio::sync::Mutex::new(None)),
+            zenoh_task: Arc::new(std::sync::Mutex::new(None)),
+        };
+        if let Some((_, rx)) = zenoh {
+            match &state.config.zenoh {
+                // Our own listener: a failure is a configuration error, said at once.
+                zenoh_io::ZenohMode::Listen(_) => {
+                    let session = zenoh_io::open_session(&state.config.zenoh).await?;
+                    state.serve_zenoh(session, rx).await?;
+                }
+                // A router may start after us, or restart: the rig and the HTTP API do not
+                // wait for it; Zenoh comes up when the router answers.
+                _ => {
+                    let st = state.clone();
+                    let task = tokio::spawn(async move {
+                        let session = match zenoh_io::open_session(&st.config.zenoh).await {
+                            Ok(s) => s,
+                            Err(e) => return tracing::error!(error = %e, "zenoh is off"),
+                        };
+                        if let Err(e) = st.serve_zenoh(session, rx).await {
+                            tracing::error!(error = %e, "zenoh is off");
+                        }
+                    });
+                    *state.zenoh_task.lock().expect("zenoh task lock") = Some(task);
+                }
+            }
         }
         Ok(state)
+    }
+
+    async fn serve_zenoh(
+        &self,
+        session: zenoh::Session,
+        mut feed: tokio::sync::mpsc::Receiver<(Arc<str>, axum::body::Bytes)>,
+    ) -> anyhow::Result<()> {
+        // What queued while there was no session is stale: live means now.
+        while feed.try_recv().is_ok() {}
+        let io =
+            zenoh_io::ZenohIo::serve(session, feed, keys::Keys::new(&self.config.zenoh_prefix), self.clone()).await?;
+        tracing::info!("zenoh session up");
+        *self.zenoh.lock().await = Some(io);
+        Ok(())
+    }
+
+    /// Routers and peers of the Zenoh session, if it is up.
+    pub async fn zenoh_links(&self) -> Option<(usize, usize)> {
+        match self.zenoh.lock().await.as_ref() {
+            Some(z) => Some(z.links().await),
+            None => None,
+        }
     }
 
     /// Aborts running experiments, records them, stops the rigs.
@@ -87,6 +136,11 @@ impl AppState {
         self.jobs.shutdown().await;
         // Viewers get a proper close (1001 going away).
         self.live.closing.send_replace(true);
+        let task = self.zenoh_task.lock().expect("zenoh task lock").take();
+        if let Some(t) = task {
+            t.abort();
+            let _ = t.await;
+        }
         if let Some(z) = self.zenoh.lock().await.take() {
             z.close().await;
         }

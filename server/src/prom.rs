@@ -98,6 +98,19 @@ pub async fn handler(State(state): State<AppState>) -> impl IntoResponse {
     ] {
         let _ = writeln!(body, "# HELP {name} {help}\n# TYPE {name} {kind}\n{name} {v}");
     }
+    if state.config.zenoh != crate::zenoh_io::ZenohMode::Off {
+        let links = state.zenoh_links().await;
+        let (up, (routers, peers)) = (u8::from(links.is_some()), links.unwrap_or((0, 0)));
+        let _ = writeln!(
+            body,
+            "# HELP gateway_zenoh_session 1 once the Zenoh session is open (client mode: the router answered).\n\
+             # TYPE gateway_zenoh_session gauge\ngateway_zenoh_session {up}\n\
+             # HELP gateway_zenoh_routers Zenoh routers connected now.\n# TYPE gateway_zenoh_routers gauge\n\
+             gateway_zenoh_routers {routers}\n\
+             # HELP gateway_zenoh_peers Zenoh peers connected now.\n# TYPE gateway_zenoh_peers gauge\n\
+             gateway_zenoh_peers {peers}"
+        );
+    }
     let _ = writeln!(body, "# HELP gateway_jobs Experiments by status.\n# TYPE gateway_jobs gauge");
     if let Ok(counts) = state.jobs.store().counts_by_status().await {
         for (status, n) in counts {

@@ -46,6 +46,10 @@ pub fn config(mode: &ZenohMode) -> zenoh::Result<zenoh::Config> {
             c.insert_json5("mode", "\"client\"")?;
             c.insert_json5("connect/endpoints", &serde_json::to_string(eps).unwrap_or_default())?;
             c.insert_json5("listen/endpoints", "[]")?;
+            // Wait for the router however long it takes (retrying 1 s, 2 s, 4 s, 4 s ...)
+            // instead of failing: the gateway opens its session in the background.
+            c.insert_json5("connect/timeout_ms", "-1")?;
+            c.insert_json5("connect/exit_on_failure", "false")?;
         }
         ZenohMode::Off => {}
     }
@@ -64,21 +68,25 @@ impl std::fmt::Debug for ZenohIo {
     }
 }
 
-/// Opens the session and the telemetry feed; the rest starts with [`ZenohIo::serve`].
-pub async fn open(
-    mode: &ZenohMode,
-) -> anyhow::Result<Option<(zenoh::Session, ZenohFeed, mpsc::Receiver<(Arc<str>, Bytes)>)>> {
-    if *mode == ZenohMode::Off {
-        return Ok(None);
-    }
-    let session = zenoh::open(config(mode).map_err(|e| anyhow::anyhow!("zenoh config: {e}"))?)
+/// The telemetry feed from the hubs to the Zenoh publisher (bounded: a full feed drops).
+pub fn feed() -> (ZenohFeed, mpsc::Receiver<(Arc<str>, Bytes)>) {
+    mpsc::channel(1024)
+}
+
+/// Opens the session. In client mode this waits until the router answers (see [`config`]).
+pub async fn open_session(mode: &ZenohMode) -> anyhow::Result<zenoh::Session> {
+    zenoh::open(config(mode).map_err(|e| anyhow::anyhow!("zenoh config: {e}"))?)
         .await
-        .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
-    let (tx, rx) = mpsc::channel(1024);
-    Ok(Some((session, tx, rx)))
+        .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))
 }
 
 impl ZenohIo {
+    /// Routers and peers this session is connected to now.
+    pub async fn links(&self) -> (usize, usize) {
+        let info = self.session.info();
+        (info.routers_zid().await.count(), info.peers_zid().await.count())
+    }
+
     /// Declares publishers, tokens and queryables, and starts their tasks.
     pub async fn serve(
         session: zenoh::Session,

@@ -394,3 +394,52 @@ async fn a_stalled_zenoh_peer_costs_dropped_telemetry_nothing_else() {
     peer.close().await.unwrap();
     assert!(gw.stop().success());
 }
+
+fn metric(m: &str, name: &str) -> Option<f64> {
+    m.lines().find(|l| l.starts_with(&format!("{name} "))).and_then(|l| l.rsplit(' ').next()?.parse().ok())
+}
+
+async fn zenoh_gauges(c: &reqwest::Client, url: &str) -> (f64, f64) {
+    let m = c.get(format!("{url}/metrics")).send().await.unwrap().text().await.unwrap();
+    (metric(&m, "gateway_zenoh_session").unwrap(), metric(&m, "gateway_zenoh_routers").unwrap())
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_gateway_started_before_its_router_joins_it_and_rejoins_after_a_restart() {
+    let port = free_port();
+    let dir = temp_dir("zenoh-late-router");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    // No router yet: the rig and the HTTP API work all the same.
+    let gw = Gateway::start_with(&dir, &["--zenoh-connect", &endpoint]);
+    let c = client();
+    assert_eq!(zenoh_gauges(&c, &gw.url).await, (0.0, 0.0));
+    let id = submit(&c, &gw.url, &json!({"rig": "sim", "duration_s": 0.5})).await;
+    assert_eq!(wait_done(&c, &gw.url, id).await["status"], "succeeded");
+
+    for round in 0..2 {
+        // The router comes up (the second time: restarts on the same port).
+        let router_session = zenoh::open(router(port)).await.unwrap();
+        let alive = router_session.liveliness().declare_subscriber("lab/rigs/sim/alive").history(true).await.unwrap();
+        let telemetry = router_session.declare_subscriber("lab/rigs/sim/telemetry").await.unwrap();
+        let a = tokio::time::timeout(Duration::from_secs(30), alive.recv_async()).await.expect("rig appears").unwrap();
+        assert_eq!(a.kind(), zenoh::sample::SampleKind::Put, "round {round}");
+        let s =
+            tokio::time::timeout(Duration::from_secs(30), telemetry.recv_async()).await.expect("telemetry").unwrap();
+        let f: Value = serde_json::from_slice(&s.payload().to_bytes()).unwrap();
+        assert_eq!((f["type"].as_str(), f["rig"].as_str()), (Some("samples"), Some("sim")));
+        let url = gw.url.clone();
+        poll("the router counted in /metrics", 30, || {
+            let (c, url) = (c.clone(), url.clone());
+            async move { (zenoh_gauges(&c, &url).await == (1.0, 1.0)).then_some(()) }
+        })
+        .await;
+        router_session.close().await.unwrap();
+        // The router went away: the session stays, with no router until it is back.
+        poll("the router gone from /metrics", 30, || {
+            let (c, url) = (c.clone(), url.clone());
+            async move { (zenoh_gauges(&c, &url).await == (1.0, 0.0)).then_some(()) }
+        })
+        .await;
+    }
+    assert!(gw.stop().success());
+}
