@@ -61,6 +61,7 @@ pub struct ServeArgs {
     #[arg(long, env = "RIG_GATEWAY_ZENOH_LISTEN", conflicts_with = "zenoh_connect")]
     pub zenoh_listen: Option<String>,
     /// Zenoh client mode: connect to a zenohd router at this endpoint (e.g. tcp/127.0.0.1:7447).
+    /// The gateway does not wait for it: Zenoh comes up when the router answers.
     #[arg(long, env = "RIG_GATEWAY_ZENOH_CONNECT")]
     pub zenoh_connect: Option<String>,
     /// Prefix of every Zenoh key [default: lab].
