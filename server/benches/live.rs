@@ -309,16 +309,24 @@ async fn main() {
     }
     let total = t0.elapsed().as_secs_f64();
     let got = zsamples.load(std::sync::atomic::Ordering::Relaxed);
+    let rec: Value = c.get(format!("{base}/api/v1/experiments/{id}")).send().await.unwrap().json().await.unwrap();
+    let m = c.get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
+    let counter =
+        |name: &str| m.lines().find(|l| l.starts_with(name)).and_then(|l| l.rsplit(' ').next()).unwrap_or("?");
     let (first, last) = *zspan.lock().unwrap();
     let dt = (last.saturating_sub(first)) as f64 * 1e-9;
     println!();
     println!(
         "Zenoh throughput, one subscriber, 60 s experiment (30 000 samples) on the unpaced rig: {got} samples received, \
-         first to last in {:.1} ms = **{:.0} samples/s** ({:.0}x the 500 Hz rate; target >= 100x); submit to stored {:.0} ms",
+         first to last in {:.1} ms = **{:.0} samples/s** ({:.0}x the 500 Hz rate; target >= 100x); submit to the last \
+         sample received (or 5 s after the end) {:.0} ms; stored {} samples; gateway drops: feed {}, hub {}",
         dt * 1e3,
         got as f64 / dt.max(1e-9),
         got as f64 / dt.max(1e-9) / 500.0,
-        total * 1e3
+        total * 1e3,
+        rec["sample_count"],
+        counter("gateway_zenoh_dropped_total "),
+        counter("gateway_live_batches_dropped_total "),
     );
     // SAFETY: kill(2) on our child.
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
