@@ -15,7 +15,7 @@ use rt_core::trajectory::TrajectorySpec;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::wire::{sample_signals, Signals};
+use crate::wire::{opt, sample_signals, Signals};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 pub enum ControllerDto {
@@ -453,10 +453,6 @@ pub struct SampleDto {
     pub flags: u32,
 }
 
-fn fin(v: f64) -> Option<f64> {
-    v.is_finite().then_some(v)
-}
-
 impl From<&Sample> for SampleDto {
     fn from(s: &Sample) -> Self {
         Self { t: s.t, seq: s.seq, signals: sample_signals(s).into(), flags: s.flags }
@@ -623,7 +619,7 @@ impl From<rt_core::rt::Trip> for FaultDto {
         Self {
             cause: t.cause.as_str().to_string(),
             tick: t.tick,
-            value: fin(t.value),
+            value: opt(t.value),
             experiment: (t.experiment != 0).then_some(t.experiment),
             detail: (!t.detail.is_empty()).then(|| t.detail.to_string()),
         }

@@ -91,7 +91,7 @@ impl AppState {
                 }
                 // A router may start after us, or restart: the rig and the HTTP API do not
                 // wait for it; Zenoh comes up when the router answers.
-                _ => {
+                zenoh_io::ZenohMode::Connect(_) => {
                     let st = state.clone();
                     let task = tokio::spawn(async move {
                         let session = match zenoh_io::open_session(&st.config.zenoh).await {
@@ -104,6 +104,7 @@ impl AppState {
                     });
                     *state.zenoh_task.lock().expect("zenoh task lock") = Some(task);
                 }
+                zenoh_io::ZenohMode::Off => {}
             }
         }
         Ok(state)

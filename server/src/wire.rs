@@ -51,7 +51,8 @@ pub const WINDOW_RECORD: usize = 152;
 /// Signals carried per sample (the f64 fields after t and seq).
 pub const SIGNALS: usize = 7;
 
-fn opt(v: f64) -> Option<f64> {
+/// A signal as JSON: NaN (no value) is null.
+pub fn opt(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
 }
 

@@ -238,8 +238,7 @@ async fn answer(state: &AppState, keys: &Keys, rig: &str, key: &str, page: Page)
     let meta = crate::export::metadata(&row);
     let total = state.jobs.store().sample_count(id).await.map_err(|e| e.to_string())?;
     let end = page.limit.map_or(total, |l| total.min(page.offset.saturating_add(l)));
-    let next = (end < total).then_some(end);
-    let next = next.map_or("null".to_string(), |n| n.to_string());
+    let next = if end < total { end.to_string() } else { "null".to_string() };
     let mut out = format!(
         "{{\"metadata\":{meta},\"offset\":{},\"total\":{total},\"next_offset\":{next},\"samples\":[",
         page.offset
