@@ -15,12 +15,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use rt_core::experiment::ExperimentSpec;
 use rt_core::params::Payload;
 use rt_core::rt::clock::monotonic_ns;
 use rt_core::rt::thread::{RtThread, ThreadConfig};
 use rt_core::rt::timing::Summary;
 use rt_core::rt::*;
-use rt_core::runner::ExperimentSpec;
 use rt_core::sim::SimArm;
 
 fn arg(name: &str, default: u64) -> u64 {

@@ -7,9 +7,11 @@
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use rt_core::controller::{Controller, ControllerKind, DesignModel, Gains, Reference};
-use rt_core::runner::{run_experiment, ExperimentSpec, Pipeline};
-use rt_core::sim::{Measurement, SimArm, DEFAULT_SUBSTEPS};
+use rt_core::controller::{Controller, ControllerKind, DesignModel, Gains};
+use rt_core::experiment::{ExperimentSpec, Pipeline};
+use rt_core::runner::run_experiment;
+use rt_core::signals::{Measurement, Reference};
+use rt_core::sim::{SimArm, DEFAULT_SUBSTEPS};
 
 fn bench(c: &mut Criterion) {
     let spec = ExperimentSpec::default();

@@ -4,8 +4,9 @@
 #![allow(clippy::print_stdout)]
 
 use rt_core::controller::ControllerKind;
+use rt_core::experiment::ExperimentSpec;
 use rt_core::params::Payload;
-use rt_core::runner::{run_experiment, ExperimentSpec};
+use rt_core::runner::run_experiment;
 
 fn opt(v: Option<f64>) -> String {
     v.map_or("null".into(), |x| format!("{x}"))

@@ -23,7 +23,7 @@
 use crate::error::{ParamError, Range};
 use crate::filter::Biquad;
 use crate::params::TS;
-use crate::sim::Measurement;
+use crate::signals::{Command, Measurement, Reference};
 
 /// Which controller runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -38,17 +38,6 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
-    pub fn parse(s: &str) -> Result<Self, ParamError> {
-        match s {
-            "pd" => Ok(Self::Pd),
-            "irc" => Ok(Self::Irc),
-            "irc-classic" => Ok(Self::IrcClassic),
-            other => Err(ParamError::new(
-                "controller",
-                format!("must be one of \"irc\", \"pd\", \"irc-classic\", got {other:?}"),
-            )),
-        }
-    }
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Pd => "pd",
@@ -146,21 +135,6 @@ impl Gains {
             from_eq14: self.kp.is_none() && self.kv.is_none(),
         }
     }
-}
-
-/// Reference from the trajectory: value and its exact first two derivatives.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Reference {
-    pub theta: f64,
-    pub dtheta: f64,
-    pub ddtheta: f64,
-}
-
-/// What the controller asks for.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Command {
-    pub voltage: f64,
-    pub theta_m_ref: f64,
 }
 
 /// The discretised controller.
@@ -281,7 +255,6 @@ mod tests {
             assert_eq!(e.field, field);
             assert!(e.reason.contains("must be"), "{e}");
         }
-        assert_eq!(ControllerKind::parse("lqr").unwrap_err().field, "controller");
     }
 
     #[test]

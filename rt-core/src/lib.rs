@@ -1,7 +1,28 @@
+//! rt-core: the flexible arm, the paper's two-loop controller and the 500 Hz loop, as pure
+//! computation. No I/O but the loop thread's clock and scheduling; no tokio, sqlx, zenoh,
+//! axum or serde, so a firmware, a test or a benchmark can use any part of it alone.
+//!
+//! # Layout
+//!
+//! * The arm: [`params`] (Table I, sensors, limits), [`beam`] (finite-element modes of the
+//!   link), [`model`] (the one modal model every consumer shares), [`sim`] (the simulated
+//!   arm: plant, friction, sensors, actuator), [`rng`] (bit-stable noise).
+//! * One tick's signals: [`signals`] (`Measurement`, `Reference`, `Command`) and
+//!   [`sample`] (the record every consumer stores or streams).
+//! * Control: [`trajectory`] (references with exact derivatives), [`filter`],
+//!   [`controller`] (PD, IRC, IRC-classic; Eq. 10, 14, 19), [`observer`] (tip estimate).
+//! * Experiments: [`experiment`] (`ExperimentSpec`, the per-tick `Pipeline`),
+//!   [`runner`] (headless runs), [`metrics`] (settling, overshoot, residual vibration).
+//! * Analysis: [`analysis`] (modes, Eq. 23, closed-loop poles and FRFs, Welch H1).
+//! * Real time: [`rt`] (the loop, its messages, the `Backend` trait, clock, doorbell, safety
+//!   supervisor, timing histograms, the loop thread).
+//! * [`error`]: `ParamError` naming the field and the allowed range.
+
 pub mod analysis;
 pub mod beam;
 pub mod controller;
 pub mod error;
+pub mod experiment;
 pub mod filter;
 pub mod metrics;
 pub mod model;
@@ -11,5 +32,6 @@ pub mod rng;
 pub mod rt;
 pub mod runner;
 pub mod sample;
+pub mod signals;
 pub mod sim;
 pub mod trajectory;

@@ -13,7 +13,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::model::ModalModel;
 use crate::params::{ArmParams, SensorParams, TS};
-use crate::sim::Measurement;
+use crate::signals::Measurement;
 
 /// Random-walk intensity of the disturbance torque per step, N m (lets the estimate follow a
 /// friction reversal within a few ticks).

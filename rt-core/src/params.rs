@@ -28,13 +28,6 @@ pub enum PlantPreset {
 }
 
 impl PlantPreset {
-    pub fn parse(s: &str) -> Result<Self, ParamError> {
-        match s {
-            "table1" => Ok(Self::Table1),
-            "eq24" => Ok(Self::Eq24),
-            other => Err(ParamError::new("plant", format!("must be one of \"table1\", \"eq24\", got {other:?}"))),
-        }
-    }
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Table1 => "table1",

@@ -14,15 +14,7 @@ use crate::error::ParamError;
 use crate::model::ModalModel;
 use crate::params::{ArmParams, Payload, PlantPreset, SensorParams, TS};
 use crate::rng::Rng;
-
-/// What the controller reads each tick (SI units, after quantisation).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Measurement {
-    /// Joint angle from the encoder, rad.
-    pub theta_m: f64,
-    /// Coupling torque from the strain bridge, N m.
-    pub gamma_c: f64,
-}
+use crate::signals::Measurement;
 
 /// Simulation ground truth (not available on the real rig).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

@@ -15,10 +15,10 @@
 //!   seeded multisine of 96 components at random frequencies in the band with random phases,
 //!   scaled to the requested RMS; not periodic over any practical record length.
 
-use crate::controller::Reference;
 use crate::error::{ParamError, Range};
 use crate::params::MAX_DURATION_S;
 use crate::rng::Rng;
+use crate::signals::Reference;
 
 /// Largest commanded joint/tip target, rad (the rig's travel is +-1.6 rad).
 pub const MAX_TARGET_RAD: f64 = 1.5;

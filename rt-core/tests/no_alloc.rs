@@ -43,9 +43,9 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static A: Counting = Counting;
 
+use rt_core::experiment::ExperimentSpec;
 use rt_core::params::Payload;
 use rt_core::rt::*;
-use rt_core::runner::ExperimentSpec;
 use rt_core::sim::SimArm;
 use rt_core::trajectory::TrajectorySpec;
 
@@ -83,6 +83,20 @@ fn the_tick_does_not_allocate() {
             lp.step(d + 50_000);
         }
     };
+    // A consumer parked on the doorbell, so the tick's ring really wakes a thread.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let consumer = {
+        let (bell, stop) = (ports.doorbell.clone(), stop.clone());
+        std::thread::spawn(move || {
+            assert!(bell.register_current());
+            let mut wakes = 0u64;
+            while !stop.load(Ordering::Acquire) {
+                bell.wait(std::time::Duration::from_secs(5));
+                wakes += 1;
+            }
+            wakes
+        })
+    };
     let (allocs, frees) = counted(|| step(&mut lp, &ports, 3000));
     assert_eq!((allocs, frees), (0, 0), "a 5 s experiment from idle to done");
     assert_eq!(lp.phase(), Phase::Idle);
@@ -94,6 +108,9 @@ fn the_tick_does_not_allocate() {
     let (allocs, frees) = counted(|| step(&mut lp, &ports, 600));
     assert_eq!((allocs, frees), (0, 0), "a noise experiment");
     assert_eq!(lp.phase(), Phase::Idle);
+    stop.store(true, Ordering::Release);
+    ports.doorbell.ring();
+    assert!(consumer.join().unwrap() > 0, "the doorbell woke its consumer");
 }
 
 #[test]

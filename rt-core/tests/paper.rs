@@ -3,9 +3,10 @@
 
 use rt_core::analysis::{closed_loop, eq23, frf, modes, welch};
 use rt_core::controller::{eq14, ControllerKind, DesignModel, Gains};
+use rt_core::experiment::ExperimentSpec;
 use rt_core::model::ModalModel;
 use rt_core::params::{ArmParams, Payload, PlantPreset, SensorParams, EQ24_OMEGA_SQ, TS};
-use rt_core::runner::{run_experiment, ExperimentRun, ExperimentSpec};
+use rt_core::runner::{run_experiment, ExperimentRun};
 use rt_core::trajectory::TrajectorySpec;
 
 fn model(preset: PlantPreset, m: f64) -> ModalModel {

@@ -2,10 +2,11 @@
 //! and safety"). Most tests step the loop by hand with a ManualClock; faults are injected.
 
 use rt_core::controller::ControllerKind;
+use rt_core::experiment::ExperimentSpec;
 use rt_core::params::Payload;
 use rt_core::rt::thread::{RtThread, ThreadConfig};
 use rt_core::rt::*;
-use rt_core::runner::{run_experiment, ExperimentSpec};
+use rt_core::runner::run_experiment;
 use rt_core::sample::{flags, Sample};
 use rt_core::sim::SimArm;
 
@@ -239,7 +240,7 @@ fn assert_safe_stop(h: &mut Harness, cause: TripCause) {
     // Refuses new experiments until cleared.
     h.start(2, &ExperimentSpec::default(), Pacing::Paced);
     h.tick();
-    assert!(h.events.iter().any(|e| matches!(e, RtEvent::Rejected { what: "start", id: 2, .. })));
+    assert!(h.events.iter().any(|e| matches!(e, RtEvent::Rejected { what: CommandKind::Start, id: 2, .. })));
     h.ports.send(RtCommand::ClearFault).unwrap();
     h.tick();
     assert_eq!(h.lp.phase(), Phase::Idle);
@@ -365,7 +366,7 @@ fn abort_stops_safely_without_latching_and_payload_changes_only_when_idle() {
     h.ports.send(RtCommand::SetPayload { payload: Payload::new(0.3), backend: None }).unwrap();
     h.ports.send(RtCommand::Abort { id: 1 }).unwrap();
     h.tick();
-    assert!(h.events.iter().any(|e| matches!(e, RtEvent::Rejected { what: "set-payload", .. })));
+    assert!(h.events.iter().any(|e| matches!(e, RtEvent::Rejected { what: CommandKind::SetPayload, .. })));
     assert_eq!(h.ended(1).unwrap().0, Outcome::Aborted);
     for _ in 0..500 {
         h.tick();

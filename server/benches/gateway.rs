@@ -87,8 +87,13 @@ async fn main() {
         max_body_bytes: 65536,
         rt_priority: None,
         heartbeat_ms: 1000,
-        rigs: vec![RigConfig { id: "sim".into(), kind: "sim".into(), payload: Default::default(), unpaced: false }],
-        zenoh: server::zenoh_io::ZenohMode::Off,
+        rigs: vec![RigConfig {
+            id: "sim".into(),
+            kind: server::config::RigKind::Sim,
+            payload: Default::default(),
+            pacing: server::config::RigPacing::Paced,
+        }],
+        zenoh: server::config::ZenohMode::Off,
         zenoh_prefix: "lab".into(),
         limits: Default::default(),
     };

@@ -48,7 +48,7 @@ fn free_port() -> u16 {
 async fn overruns(c: &reqwest::Client, base: &str) -> u64 {
     let m = c.get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
     m.lines()
-        .find(|l| l.starts_with("rig_loop_overruns_total{rig=\"sim\"}"))
+        .find(|l| l.starts_with("rig_gateway_loop_overruns_total{rig=\"sim\"}"))
         .and_then(|l| l.rsplit(' ').next()?.parse().ok())
         .unwrap_or(0)
 }
@@ -325,8 +325,8 @@ async fn main() {
         got as f64 / dt.max(1e-9) / 500.0,
         total * 1e3,
         rec["sample_count"],
-        counter("gateway_zenoh_dropped_total "),
-        counter("gateway_live_batches_dropped_total "),
+        counter("rig_gateway_zenoh_dropped_total "),
+        counter("rig_gateway_live_batches_dropped_total "),
     );
     // SAFETY: kill(2) on our child.
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };

@@ -1,145 +1,65 @@
-//! Configuration, parsed once: command-line flags, then `RIG_GATEWAY_*` environment
-//! variables (clap reads both), then an optional TOML file, then defaults.
+//! Configuration, parsed once into [`Config`]: defaults, then an optional TOML file, then
+//! `RIG_GATEWAY_*` environment variables (nested keys with `__`, e.g.
+//! `RIG_GATEWAY_LIMITS__HOLD_S`), then command-line flags, merged by figment and validated
+//! in one place. Every choice is an enum, so a typo (`pacing = "pacde"`) is an error naming
+//! the key and the allowed values, never a silent default.
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use clap::{Args, Parser, Subcommand};
+use figment::providers::{Env, Format, Serialized, Toml};
+use figment::Figment;
 use rt_core::params::Payload;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
-/// rig-gateway: remote experiments on a single-link flexible arm (simulated or real).
-#[derive(Debug, Parser)]
-#[command(name = "rig-gateway", version, about, long_about = None)]
-pub struct Cli {
-    #[command(subcommand)]
-    pub command: Option<Command>,
-    #[command(flatten)]
-    pub serve: ServeArgs,
+use crate::cli::args::ServeArgs;
+
+/// What drives a rig's arm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RigKind {
+    /// The simulated arm (rt-core's plant).
+    #[default]
+    Sim,
 }
 
-#[derive(Debug, Subcommand)]
-pub enum Command {
-    /// Run the gateway (the default).
-    Serve(ServeArgs),
-    /// Run one simulated experiment without a server; print its metrics as JSON.
-    Run(RunArgs),
-    /// Submit an experiment to a running gateway; with --wait, wait for it and exit non-zero
-    /// unless it succeeded.
-    Submit(SubmitArgs),
+impl RigKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Sim => "sim",
+        }
+    }
 }
 
-#[derive(Debug, Clone, Default, Args)]
-pub struct ServeArgs {
-    /// Address to listen on [default: 127.0.0.1:8080].
-    #[arg(long, env = "RIG_GATEWAY_LISTEN")]
-    pub listen: Option<SocketAddr>,
-    /// Directory of the SQLite database [default: ./data].
-    #[arg(long, env = "RIG_GATEWAY_DATA_DIR")]
-    pub data_dir: Option<PathBuf>,
-    /// Optional TOML file with the same keys (listen, data_dir, workers, max_body_bytes,
-    /// rt_priority, heartbeat_ms, zenoh_listen, zenoh_connect, zenoh_prefix; [[rigs]] with
-    /// id, kind = "sim", payload_kg, pacing = "paced" | "unpaced"; [limits] with
-    /// joint_limit_rad, gamma_limit_nm, velocity_limit_rad_s, max_overrun_streak, hold_s,
-    /// ramp_s, hold_v_max).
-    #[arg(long, env = "RIG_GATEWAY_CONFIG")]
-    pub config: Option<PathBuf>,
-    /// Worker threads for batch simulations [default: the machine's cores].
-    #[arg(long, env = "RIG_GATEWAY_WORKERS")]
-    pub workers: Option<usize>,
-    /// Largest accepted request body in bytes [default: 65536].
-    #[arg(long, env = "RIG_GATEWAY_MAX_BODY_BYTES")]
-    pub max_body_bytes: Option<usize>,
-    /// SCHED_FIFO priority of the rigs' loop threads, 1-99; 0 disables real-time scheduling
-    /// [default: 50].
-    #[arg(long, env = "RIG_GATEWAY_RT_PRIORITY")]
-    pub rt_priority: Option<i32>,
-    /// The loop stops the arm if the server's heartbeat is older than this, ms [default: 1000].
-    #[arg(long, env = "RIG_GATEWAY_HEARTBEAT_MS")]
-    pub heartbeat_ms: Option<u64>,
-    /// Zenoh peer mode: listen on this endpoint [default: tcp/127.0.0.1:7447]; "off" disables Zenoh.
-    #[arg(long, env = "RIG_GATEWAY_ZENOH_LISTEN", conflicts_with = "zenoh_connect")]
-    pub zenoh_listen: Option<String>,
-    /// Zenoh client mode: connect to a zenohd router at this endpoint (e.g. tcp/127.0.0.1:7447).
-    /// The gateway does not wait for it: Zenoh comes up when the router answers.
-    #[arg(long, env = "RIG_GATEWAY_ZENOH_CONNECT")]
-    pub zenoh_connect: Option<String>,
-    /// Prefix of every Zenoh key [default: lab].
-    #[arg(long, env = "RIG_GATEWAY_ZENOH_PREFIX")]
-    pub zenoh_prefix: Option<String>,
-}
-
-/// Experiment flags shared by `run` and `submit`.
-#[derive(Debug, Clone, Args)]
-pub struct ExperimentArgs {
-    /// irc | pd | irc-classic.
-    #[arg(long, default_value = "irc")]
-    pub controller: String,
-    /// Gains as JSON, e.g. '{"kc":0.7,"df":1.0}' (missing keys take the paper's values).
-    #[arg(long)]
-    pub gains_json: Option<String>,
-    /// Payload mass, kg (0..=0.3).
-    #[arg(long, default_value_t = 0.0)]
-    pub payload_kg: f64,
-    /// Payload inertia, kg m^2.
-    #[arg(long, default_value_t = 0.0)]
-    pub payload_inertia: f64,
-    /// table1 | eq24.
-    #[arg(long, default_value = "table1")]
-    pub plant: String,
-    /// Trajectory as JSON, e.g. '{"kind":"bezier","order":4,"target_rad":0.5,"duration_s":1}'.
-    #[arg(long)]
-    pub trajectory_json: Option<String>,
-    /// Record length, s.
-    #[arg(long, default_value_t = 5.0)]
-    pub duration_s: f64,
-    /// Seed of the simulated sensor noise.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-}
-
-#[derive(Debug, Clone, Args)]
-pub struct RunArgs {
-    #[command(flatten)]
-    pub experiment: ExperimentArgs,
-    /// Write every sample as CSV (with the metadata header) to this file.
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-}
-
-#[derive(Debug, Clone, Args)]
-pub struct SubmitArgs {
-    /// Gateway URL.
-    #[arg(long, env = "RIG_GATEWAY_URL", default_value = "http://127.0.0.1:8080")]
-    pub url: String,
-    /// Rig id.
-    #[arg(long, default_value = "sim")]
-    pub rig: String,
-    /// batch | realtime.
-    #[arg(long, default_value = "batch")]
-    pub pacing: String,
-    #[arg(long)]
-    pub owner: Option<String>,
-    #[command(flatten)]
-    pub experiment: ExperimentArgs,
-    /// Wait for the experiment to end; exit code 0 only if it succeeded.
-    #[arg(long)]
-    pub wait: bool,
-    /// Write the samples as CSV to this file once it has ended (implies --wait).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
+/// How a simulated rig paces its realtime jobs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RigPacing {
+    /// 500 Hz, like the real arm.
+    #[default]
+    Paced,
+    /// As fast as the CPU allows, still through the loop (live replays and tests).
+    Unpaced,
 }
 
 /// One rig of the gateway.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RigConfig {
     pub id: String,
-    /// Only "sim" in this build (the hardware backend needs the `hw` crate).
-    pub kind: String,
+    pub kind: RigKind,
     pub payload: Payload,
-    /// Realtime jobs of a simulated rig: paced at 500 Hz (the default, like the real arm) or
-    /// unpaced (as fast as the CPU allows, still through the loop: live replays and tests).
-    pub unpaced: bool,
+    pub pacing: RigPacing,
+}
+
+/// How to join the Zenoh network.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ZenohMode {
+    /// Peer, listening on these endpoints.
+    Listen(Vec<String>),
+    /// Client of a router at these endpoints.
+    Connect(Vec<String>),
+    /// No Zenoh at all.
+    Off,
 }
 
 /// The whole configuration of a serving gateway.
@@ -152,14 +72,14 @@ pub struct Config {
     pub rt_priority: Option<i32>,
     pub heartbeat_ms: u64,
     pub rigs: Vec<RigConfig>,
-    pub zenoh: crate::zenoh_io::ZenohMode,
+    pub zenoh: ZenohMode,
     pub zenoh_prefix: String,
     /// Safety limits of every rig's loop (TOML `[limits]`).
     pub limits: rt_core::rt::SafetyLimits,
 }
 
-/// `[limits]` in the TOML file; every key optional.
-#[derive(Debug, Default, Deserialize)]
+/// `[limits]`; every key optional.
+#[derive(Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FileLimits {
     joint_limit_rad: Option<f64>,
@@ -171,78 +91,127 @@ struct FileLimits {
     hold_v_max: Option<f64>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The merged layers, before defaults and validation. The key names are the TOML file's.
+#[derive(Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct FileConfig {
+struct Layers {
+    #[serde(skip_serializing_if = "Option::is_none")]
     listen: Option<SocketAddr>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     data_dir: Option<PathBuf>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     workers: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     max_body_bytes: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     rt_priority: Option<i32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     heartbeat_ms: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     rigs: Option<Vec<FileRig>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     zenoh_listen: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     zenoh_connect: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     zenoh_prefix: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     limits: Option<FileLimits>,
 }
 
-#[derive(Debug, Deserialize)]
+/// Top-level keys, the only environment variables the config layer reads.
+const KEYS: [&str; 11] = [
+    "listen",
+    "data_dir",
+    "workers",
+    "max_body_bytes",
+    "rt_priority",
+    "heartbeat_ms",
+    "rigs",
+    "zenoh_listen",
+    "zenoh_connect",
+    "zenoh_prefix",
+    "limits",
+];
+
+#[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FileRig {
     id: String,
-    #[serde(default = "sim")]
-    kind: String,
+    #[serde(default)]
+    kind: RigKind,
     #[serde(default)]
     payload_kg: f64,
-    /// "paced" (default) or "unpaced".
     #[serde(default)]
-    pacing: Option<String>,
-}
-
-fn sim() -> String {
-    "sim".into()
+    pacing: RigPacing,
 }
 
 /// A configuration problem, named precisely.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read config file {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
-    #[error("config file {path}: {message}")]
-    Parse { path: PathBuf, message: String },
+    #[error("config file {0}: no such file")]
+    Missing(PathBuf),
+    #[error("configuration: {0}")]
+    Parse(Box<figment::Error>),
     #[error("{0}")]
     Invalid(String),
 }
 
+impl Layers {
+    fn from_args(a: &ServeArgs) -> Self {
+        Self {
+            listen: a.listen,
+            data_dir: a.data_dir.clone(),
+            workers: a.workers,
+            max_body_bytes: a.max_body_bytes,
+            rt_priority: a.rt_priority,
+            heartbeat_ms: a.heartbeat_ms,
+            zenoh_listen: a.zenoh_listen.clone(),
+            zenoh_connect: a.zenoh_connect.clone(),
+            zenoh_prefix: a.zenoh_prefix.clone(),
+            ..Self::default()
+        }
+    }
+}
+
 impl Config {
-    /// Merges flags/env over the TOML file over defaults, and validates.
+    /// Merges flags over the environment over the TOML file over defaults, and validates.
     pub fn load(args: &ServeArgs) -> Result<Self, ConfigError> {
-        let file = match &args.config {
-            Some(p) => read_file(p)?,
-            None => FileConfig::default(),
-        };
+        let mut fig = Figment::new();
+        if let Some(p) = &args.config {
+            if !p.is_file() {
+                return Err(ConfigError::Missing(p.clone()));
+            }
+            fig = fig.merge(Toml::file_exact(p));
+        }
+        let env = Env::prefixed("RIG_GATEWAY_").split("__").filter(|k| {
+            let top = k.as_str().split('.').next().unwrap_or("");
+            KEYS.iter().any(|x| x.eq_ignore_ascii_case(top))
+        });
+        let layers: Layers = fig
+            .merge(env)
+            .merge(Serialized::defaults(Layers::from_args(args)))
+            .extract()
+            .map_err(|e| ConfigError::Parse(Box::new(e)))?;
+        Self::from_layers(layers)
+    }
+
+    fn from_layers(l: Layers) -> Result<Self, ConfigError> {
         let workers_default = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
-        let rigs = match file.rigs {
+        let rigs = match l.rigs {
             Some(rs) => rs
                 .into_iter()
-                .map(|r| RigConfig {
-                    unpaced: r.pacing.as_deref() == Some("unpaced"),
-                    id: r.id,
-                    kind: r.kind,
-                    payload: Payload::new(r.payload_kg),
-                })
+                .map(|r| RigConfig { id: r.id, kind: r.kind, payload: Payload::new(r.payload_kg), pacing: r.pacing })
                 .collect(),
-            None => {
-                vec![RigConfig { id: "sim".into(), kind: "sim".into(), payload: Payload::default(), unpaced: false }]
-            }
+            None => vec![RigConfig {
+                id: "sim".into(),
+                kind: RigKind::Sim,
+                payload: Payload::default(),
+                pacing: RigPacing::Paced,
+            }],
         };
-        let prio = args.rt_priority.or(file.rt_priority).unwrap_or(50);
-        use crate::zenoh_io::ZenohMode;
-        let zenoh = match (
-            args.zenoh_connect.clone().or(file.zenoh_connect),
-            args.zenoh_listen.clone().or(file.zenoh_listen),
-        ) {
+        let prio = l.rt_priority.unwrap_or(50);
+        let zenoh = match (l.zenoh_connect, l.zenoh_listen) {
             (Some(c), None) => ZenohMode::Connect(vec![c]),
             (Some(_), Some(_)) => {
                 return Err(ConfigError::Invalid("zenoh_listen and zenoh_connect: give one or the other".into()))
@@ -251,29 +220,27 @@ impl Config {
             (None, Some(l)) => ZenohMode::Listen(vec![l]),
             (None, None) => ZenohMode::Listen(vec!["tcp/127.0.0.1:7447".into()]),
         };
+        let d = rt_core::rt::SafetyLimits::default();
+        let f = l.limits.unwrap_or_default();
         let cfg = Self {
-            listen: args.listen.or(file.listen).unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080))),
-            data_dir: args.data_dir.clone().or(file.data_dir).unwrap_or_else(|| PathBuf::from("./data")),
-            workers: args.workers.or(file.workers).unwrap_or(workers_default),
-            max_body_bytes: args.max_body_bytes.or(file.max_body_bytes).unwrap_or(64 * 1024),
+            listen: l.listen.unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080))),
+            data_dir: l.data_dir.unwrap_or_else(|| PathBuf::from("./data")),
+            workers: l.workers.unwrap_or(workers_default),
+            max_body_bytes: l.max_body_bytes.unwrap_or(64 * 1024),
             rt_priority: (prio != 0).then_some(prio),
-            heartbeat_ms: args.heartbeat_ms.or(file.heartbeat_ms).unwrap_or(1000),
+            heartbeat_ms: l.heartbeat_ms.unwrap_or(1000),
             rigs,
             zenoh,
-            zenoh_prefix: args.zenoh_prefix.clone().or(file.zenoh_prefix).unwrap_or_else(|| "lab".into()),
-            limits: {
-                let d = rt_core::rt::SafetyLimits::default();
-                let f = file.limits.unwrap_or_default();
-                rt_core::rt::SafetyLimits {
-                    joint_limit_rad: f.joint_limit_rad.unwrap_or(d.joint_limit_rad),
-                    gamma_limit_nm: f.gamma_limit_nm.unwrap_or(d.gamma_limit_nm),
-                    velocity_limit_rad_s: f.velocity_limit_rad_s.unwrap_or(d.velocity_limit_rad_s),
-                    max_overrun_streak: f.max_overrun_streak.unwrap_or(d.max_overrun_streak),
-                    hold_s: f.hold_s.unwrap_or(d.hold_s),
-                    ramp_s: f.ramp_s.unwrap_or(d.ramp_s),
-                    hold_v_max: f.hold_v_max.unwrap_or(d.hold_v_max),
-                    ..d
-                }
+            zenoh_prefix: l.zenoh_prefix.unwrap_or_else(|| "lab".into()),
+            limits: rt_core::rt::SafetyLimits {
+                joint_limit_rad: f.joint_limit_rad.unwrap_or(d.joint_limit_rad),
+                gamma_limit_nm: f.gamma_limit_nm.unwrap_or(d.gamma_limit_nm),
+                velocity_limit_rad_s: f.velocity_limit_rad_s.unwrap_or(d.velocity_limit_rad_s),
+                max_overrun_streak: f.max_overrun_streak.unwrap_or(d.max_overrun_streak),
+                hold_s: f.hold_s.unwrap_or(d.hold_s),
+                ramp_s: f.ramp_s.unwrap_or(d.ramp_s),
+                hold_v_max: f.hold_v_max.unwrap_or(d.hold_v_max),
+                ..d
             },
         };
         cfg.validate()?;
@@ -296,7 +263,7 @@ impl Config {
         if !(100..=60_000).contains(&self.heartbeat_ms) {
             return bad(format!("heartbeat_ms: must be in [100, 60000], got {}", self.heartbeat_ms));
         }
-        if let crate::zenoh_io::ZenohMode::Listen(eps) | crate::zenoh_io::ZenohMode::Connect(eps) = &self.zenoh {
+        if let ZenohMode::Listen(eps) | ZenohMode::Connect(eps) = &self.zenoh {
             for e in eps {
                 if !e.starts_with("tcp/") {
                     return bad(format!(
@@ -338,23 +305,12 @@ impl Config {
             if !seen.insert(r.id.clone()) {
                 return bad(format!("rigs[{i}].id: {:?} is used twice", r.id));
             }
-            if r.kind != "sim" {
-                return bad(format!(
-                    "rigs[{i}].kind: must be \"sim\" (the hardware backend is not part of this build), got {:?}",
-                    r.kind
-                ));
-            }
             if let Err(e) = r.payload.validate() {
                 return bad(format!("rigs[{i}].{e}"));
             }
         }
         Ok(())
     }
-}
-
-fn read_file(path: &Path) -> Result<FileConfig, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
-    toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })
 }
 
 #[cfg(test)]
@@ -368,7 +324,8 @@ mod tests {
         let f = dir.join("gw.toml");
         std::fs::write(
             &f,
-            "listen = \"127.0.0.1:9000\"\nworkers = 3\n[[rigs]]\nid = \"a\"\n[[rigs]]\nid = \"b\"\npayload_kg = 0.3\n",
+            "listen = \"127.0.0.1:9000\"\nworkers = 3\n[[rigs]]\nid = \"a\"\n[[rigs]]\nid = \"b\"\npayload_kg = 0.3\n\
+             pacing = \"unpaced\"\n[limits]\nhold_s = 0.25\n",
         )
         .unwrap();
         let args = ServeArgs { config: Some(f.clone()), workers: Some(5), ..ServeArgs::default() };
@@ -377,16 +334,41 @@ mod tests {
         assert_eq!(c.workers, 5);
         assert_eq!(c.rigs.len(), 2);
         assert_eq!(c.rigs[1].payload.mass_kg, 0.3);
+        assert_eq!(c.rigs[1].pacing, RigPacing::Unpaced);
+        assert_eq!(c.limits.hold_s, 0.25);
         assert_eq!(c.data_dir, PathBuf::from("./data"));
+        // A typo in an enum is an error naming the allowed values, never a silent default.
+        std::fs::write(&f, "[[rigs]]\nid = \"x\"\npacing = \"pacde\"\n").unwrap();
+        let e = Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap_err();
+        assert!(e.to_string().contains("paced") && e.to_string().contains("unpaced"), "{e}");
         std::fs::write(&f, "[[rigs]]\nid = \"x\"\nkind = \"hardware\"\n").unwrap();
         let e = Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap_err();
-        assert!(e.to_string().contains("rigs[0].kind"), "{e}");
+        assert!(e.to_string().contains("kind") || e.to_string().contains("sim"), "{e}");
         std::fs::write(&f, "colour = 1\n").unwrap();
         assert!(matches!(
             Config::load(&ServeArgs { config: Some(f), ..ServeArgs::default() }),
-            Err(ConfigError::Parse { .. })
+            Err(ConfigError::Parse(_))
         ));
         let e = Config::load(&ServeArgs { workers: Some(0), ..ServeArgs::default() }).unwrap_err();
         assert!(e.to_string().starts_with("workers"), "{e}");
+        assert!(matches!(
+            Config::load(&ServeArgs { config: Some(dir.join("nope.toml")), ..ServeArgs::default() }),
+            Err(ConfigError::Missing(_))
+        ));
+    }
+
+    #[test]
+    fn nested_keys_come_from_the_environment() {
+        #[allow(clippy::result_large_err)]
+        figment::Jail::expect_with(|jail| {
+            jail.set_env("RIG_GATEWAY_LIMITS__HOLD_S", "0.3");
+            jail.set_env("RIG_GATEWAY_WORKERS", "3");
+            // Variables of other parts of the product are not config keys.
+            jail.set_env("RIG_GATEWAY_LOG", "debug");
+            let c = Config::load(&ServeArgs::default()).map_err(|e| e.to_string())?;
+            assert_eq!(c.limits.hold_s, 0.3);
+            assert_eq!(c.workers, 3);
+            Ok(())
+        });
     }
 }

@@ -7,24 +7,24 @@
 use rt_core::analysis::closed_loop::{LoopStability, Pole};
 use rt_core::analysis::eq23::Eq23;
 use rt_core::controller::{ControllerKind, DerivedGains, Gains};
+use rt_core::experiment::ExperimentSpec;
 use rt_core::metrics::Metrics;
 use rt_core::params::{Payload, PlantPreset};
-use rt_core::runner::ExperimentSpec;
 use rt_core::sample::Sample;
 use rt_core::trajectory::TrajectorySpec;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::wire::{opt, sample_signals, Signals};
+use crate::live::wire::{opt, sample_signals, Signals};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+/// The controller: the modified IRC of Fig. 3(b) (default), the inner PD loop alone, or
+/// the classic IRC of Fig. 3(a).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
 pub enum ControllerDto {
     #[default]
-    #[serde(rename = "irc")]
     Irc,
-    #[serde(rename = "pd")]
     Pd,
-    #[serde(rename = "irc-classic")]
     IrcClassic,
 }
 
@@ -38,7 +38,8 @@ impl From<ControllerDto> for ControllerKind {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+/// The simulated arm's model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum PlantDto {
     /// Physics from Table I.
@@ -57,7 +58,8 @@ impl From<PlantDto> for PlantPreset {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+/// How an experiment runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum PacingDto {
     /// As fast as the CPU allows, concurrently with other batch jobs (simulated rigs).
@@ -65,6 +67,15 @@ pub enum PacingDto {
     Batch,
     /// Paced at 500 Hz through the rig's real-time loop, one at a time, like the real arm.
     Realtime,
+}
+
+impl PacingDto {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Batch => "batch",
+            Self::Realtime => "realtime",
+        }
+    }
 }
 
 fn d_alpha() -> f64 {
@@ -84,26 +95,33 @@ fn d_df() -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct GainsDto {
-    /// s, in (0, 0.1].
+    /// Inner-loop time constant, s, in (0, 0.1] (Eq. 14 derives Kp, Kv from it).
     #[serde(default = "d_alpha")]
+    #[schema(exclusive_minimum = 0.0, maximum = 0.1, default = 0.01)]
     pub alpha: f64,
-    /// s, in (0, 0.1].
+    /// The controller's estimate of alpha for the G_m inversion, s, in (0, 0.1].
     #[serde(default = "d_alpha")]
+    #[schema(exclusive_minimum = 0.0, maximum = 0.1, default = 0.01)]
     pub alpha_hat: f64,
-    /// s, in (0, 0.1].
+    /// Low-pass time constant of the outer loop, s, in (0, 0.1].
     #[serde(default = "d_beta")]
+    #[schema(exclusive_minimum = 0.0, maximum = 0.1, default = 0.001)]
     pub beta: f64,
-    /// in (0, 100].
+    /// IRC gain, in (0, 100].
     #[serde(default = "d_kc")]
+    #[schema(exclusive_minimum = 0.0, maximum = 100.0, default = 0.7)]
     pub kc: f64,
-    /// N m/rad, in (0, 100].
+    /// IRC feed-through, N m/rad, in (0, 100].
     #[serde(default = "d_df")]
+    #[schema(exclusive_minimum = 0.0, maximum = 100.0, default = 1.0)]
     pub df: f64,
-    /// V/rad, in (0, 10000].
+    /// Joint stiffness gain, V/rad, in (0, 10000]; from Eq. (14) if absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0, maximum = 10000.0)]
     pub kp: Option<f64>,
-    /// V s/rad, in [0, 1000].
+    /// Joint damping gain, V s/rad, in [0, 1000]; from Eq. (14) if absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0, maximum = 1000.0)]
     pub kv: Option<f64>,
 }
 
@@ -133,35 +151,64 @@ fn d_tdur() -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum TrajectoryDto {
-    /// Rest-to-rest Bezier polynomial (order 3..=15).
+    /// Rest-to-rest Bezier polynomial (the paper's, order 4).
     Bezier {
+        /// Order, 3..=15.
         #[serde(default = "d_order")]
+        #[schema(minimum = 3, maximum = 15, default = 4)]
         order: u32,
+        /// Final joint angle, rad, in [-1.5, 1.5].
         #[serde(default = "d_target")]
+        #[schema(minimum = -1.5, maximum = 1.5, default = 0.5)]
         target_rad: f64,
+        /// Time to reach it, s, in [0.01, 600].
         #[serde(default = "d_tdur")]
+        #[schema(minimum = 0.01, maximum = 600.0, default = 1.0)]
         duration_s: f64,
     },
+    /// Minimum-jerk move.
     MinJerk {
+        /// rad, in [-1.5, 1.5].
         #[serde(default = "d_target")]
+        #[schema(minimum = -1.5, maximum = 1.5, default = 0.5)]
         target_rad: f64,
+        /// s, in [0.01, 600].
         #[serde(default = "d_tdur")]
+        #[schema(minimum = 0.01, maximum = 600.0, default = 1.0)]
         duration_s: f64,
     },
+    /// A step (its derivatives are zero: the controller sees a jump).
     Step {
+        /// rad, in [-1.5, 1.5].
         #[serde(default = "d_target")]
+        #[schema(minimum = -1.5, maximum = 1.5, default = 0.5)]
         target_rad: f64,
     },
+    /// Linear sweep from f0 to f1.
     Chirp {
+        /// rad, in (0, 0.5].
+        #[schema(exclusive_minimum = 0.0, maximum = 0.5)]
         amplitude_rad: f64,
+        /// Hz, in [0.01, 100].
+        #[schema(minimum = 0.01, maximum = 100.0)]
         f0_hz: f64,
+        /// Hz, in [0.01, 100].
+        #[schema(minimum = 0.01, maximum = 100.0)]
         f1_hz: f64,
+        /// s, in [0.01, 600].
+        #[schema(minimum = 0.01, maximum = 600.0)]
         duration_s: f64,
     },
-    /// Band-limited noise for identification (Fig. 5: 0.3-25 Hz).
+    /// Band-limited multisine noise for identification (Fig. 5: 0.3-25 Hz).
     Noise {
+        /// rad, in (0, 0.5].
+        #[schema(exclusive_minimum = 0.0, maximum = 0.5)]
         rms_rad: f64,
+        /// Hz, in [0.01, 100].
+        #[schema(minimum = 0.01, maximum = 100.0)]
         f_lo_hz: f64,
+        /// Hz, in (f_lo_hz, 100].
+        #[schema(exclusive_minimum = 0.01, maximum = 100.0)]
         f_hi_hz: f64,
     },
 }
@@ -192,9 +239,11 @@ impl From<TrajectoryDto> for TrajectorySpec {
 pub struct PayloadDto {
     /// kg, in [0, 0.3].
     #[serde(default)]
+    #[schema(minimum = 0.0, maximum = 0.3, default = 0.0)]
     pub mass_kg: f64,
     /// kg m^2, in [0, 0.01].
     #[serde(default)]
+    #[schema(minimum = 0.0, maximum = 0.01, default = 0.0)]
     pub inertia_kgm2: f64,
 }
 
@@ -221,6 +270,7 @@ fn d_seed() -> u64 {
 #[serde(deny_unknown_fields)]
 pub struct ExperimentRequest {
     /// A rig id from `GET /api/v1/rigs`.
+    #[schema(min_length = 1, max_length = 32, pattern = "^[A-Za-z0-9_-]+$")]
     pub rig: String,
     #[serde(default)]
     pub controller: ControllerDto,
@@ -230,17 +280,21 @@ pub struct ExperimentRequest {
     pub trajectory: TrajectoryDto,
     #[serde(default)]
     pub payload: PayloadDto,
-    /// s, in [0.002, 600].
+    /// Length of the record, s, in [0.002, 600].
     #[serde(default = "d_duration")]
+    #[schema(minimum = 0.002, maximum = 600.0, default = 5.0)]
     pub duration_s: f64,
     #[serde(default)]
     pub plant: PlantDto,
+    /// Seed of the simulated sensor noise (and the noise trajectory).
     #[serde(default = "d_seed")]
+    #[schema(default = 1)]
     pub seed: u64,
     #[serde(default)]
     pub pacing: PacingDto,
-    /// Who submits (free text, <= 64 characters); "anonymous" if absent.
+    /// Who submits (free text, 1-64 printable characters); "anonymous" if absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_length = 1, max_length = 64, pattern = "^[^\\x00-\\x1f\\x7f]+$")]
     pub owner: Option<String>,
     /// Run even if the stability analysis refuses the design (simulated rigs only).
     #[serde(default)]
@@ -275,11 +329,13 @@ pub struct StabilityRequest {
     pub payload: PayloadDto,
     #[serde(default)]
     pub plant: PlantDto,
-    /// Payload range for the sweep, kg (default [0, 0.3]).
+    /// Payload range for the sweep, kg, [low, high] within [0, 0.3] (default [0, 0.3]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Vec<f64>>, min_items = 2, max_items = 2)]
     pub payload_range_kg: Option<[f64; 2]>,
     /// Points in the sweep, 2..=31 (default 7).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 2, maximum = 31, default = 7)]
     pub points: Option<u32>,
 }
 
@@ -294,14 +350,17 @@ pub struct FrfRequest {
     pub payload: PayloadDto,
     #[serde(default)]
     pub plant: PlantDto,
-    /// Hz, default 0.1.
+    /// Hz, in [0.001, 240), default 0.1.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.001, exclusive_maximum = 240.0, default = 0.1)]
     pub f_min_hz: Option<f64>,
-    /// Hz, default 50 (at most 240: below Nyquist).
+    /// Hz, in (f_min_hz, 240] (below Nyquist), default 50.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.001, maximum = 240.0, default = 50.0)]
     pub f_max_hz: Option<f64>,
     /// Grid points, 2..=2000, default 400.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 2, maximum = 2000, default = 400)]
     pub points: Option<u32>,
 }
 
@@ -471,6 +530,21 @@ pub enum Status {
     Aborted,
 }
 
+impl std::str::FromStr for Status {
+    type Err = ();
+    fn from_str(s: &str) -> Result<Self, ()> {
+        Ok(match s {
+            "queued" => Self::Queued,
+            "running" => Self::Running,
+            "succeeded" => Self::Succeeded,
+            "failed" => Self::Failed,
+            "cancelled" => Self::Cancelled,
+            "aborted" => Self::Aborted,
+            _ => return Err(()),
+        })
+    }
+}
+
 impl Status {
     pub fn as_str(self) -> &'static str {
         match self {
@@ -481,17 +555,6 @@ impl Status {
             Self::Cancelled => "cancelled",
             Self::Aborted => "aborted",
         }
-    }
-    pub fn parse(s: &str) -> Option<Self> {
-        Some(match s {
-            "queued" => Self::Queued,
-            "running" => Self::Running,
-            "succeeded" => Self::Succeeded,
-            "failed" => Self::Failed,
-            "cancelled" => Self::Cancelled,
-            "aborted" => Self::Aborted,
-            _ => return None,
-        })
     }
     pub fn is_terminal(self) -> bool {
         !matches!(self, Self::Queued | Self::Running)
@@ -660,6 +723,82 @@ pub struct RigActionDto {
     pub rig: String,
     pub state: String,
     pub detail: String,
+}
+
+/// The JSON export of a record (`?format=json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SampleExport {
+    /// How the record was made: controller, gains, trajectory, payload, plant, seed, version.
+    #[schema(value_type = Object)]
+    pub metadata: serde_json::Value,
+    pub samples: Vec<SampleDto>,
+}
+
+/// One health check.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct HealthCheckDto {
+    pub ok: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}
+
+/// A rig's loop, as the health check sees it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RigHealthDto {
+    pub id: String,
+    /// The loop ticked within the last second.
+    pub ok: bool,
+    /// idle, arming, running, settling, stopping, faulted.
+    pub state: String,
+    pub ticks: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}
+
+/// The Zenoh session, as the health check sees it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ZenohHealthDto {
+    /// peer, client or off.
+    pub mode: String,
+    /// The session is open.
+    pub session: bool,
+    /// As configured: a peer's session is open (a client waiting for its router is still ok).
+    pub ok: bool,
+    pub routers: u64,
+    pub peers: u64,
+}
+
+/// `GET /api/v1/health`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct HealthDto {
+    /// "ready" or "unavailable".
+    pub status: String,
+    /// The process answers (always true in an answer).
+    pub live: bool,
+    /// Every check passed (and the gateway is not shutting down).
+    pub ready: bool,
+    pub version: String,
+    /// The database takes a write.
+    pub database: HealthCheckDto,
+    pub rigs: Vec<RigHealthDto>,
+    pub zenoh: ZenohHealthDto,
+}
+
+/// An error, as RFC 9457 `application/problem+json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Problem {
+    /// A URI naming the problem kind (`.../problems/validation`, `.../not-found`, ...).
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// The status code's reason phrase.
+    pub title: String,
+    /// The HTTP status code.
+    pub status: u16,
+    /// What went wrong and what to change.
+    pub detail: String,
+    /// For validation errors: the field path, e.g. `gains.alpha`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
 }
 
 #[cfg(test)]

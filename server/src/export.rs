@@ -5,7 +5,8 @@ use axum::body::{Body, Bytes};
 use futures::{Stream, StreamExt};
 use rt_core::sample::Sample;
 
-use crate::store::ExperimentRow;
+use crate::jobs::view::column;
+use crate::store::{ExperimentRow, StoreError};
 
 /// `# key: value` lines describing the experiment, for the top of a CSV file.
 pub fn csv_header(meta: &serde_json::Value) -> String {
@@ -43,11 +44,11 @@ pub fn csv_line(out: &mut String, s: &Sample) {
     let _ = writeln!(out, ",{}", s.flags);
 }
 
-/// Metadata of a stored experiment.
-pub fn metadata(row: &ExperimentRow) -> serde_json::Value {
-    let req: serde_json::Value = serde_json::from_str(&row.request).unwrap_or_default();
-    let derived: serde_json::Value = serde_json::from_str(&row.derived).unwrap_or_default();
-    serde_json::json!({
+/// Metadata of a stored experiment; a damaged JSON column is an error, never `{}`.
+pub fn metadata(row: &ExperimentRow) -> Result<serde_json::Value, StoreError> {
+    let req: serde_json::Value = column(row, "request", &row.request)?;
+    let derived: serde_json::Value = column(row, "derived gains", &row.derived)?;
+    Ok(serde_json::json!({
         "generator": format!("rig-gateway {}", env!("CARGO_PKG_VERSION")),
         "experiment": row.id,
         "rig": row.rig,
@@ -66,15 +67,15 @@ pub fn metadata(row: &ExperimentRow) -> serde_json::Value {
         "sample_period_s": rt_core::params::TS,
         "samples": row.sample_count,
         "units": "SI: s, rad, N m, V",
-    })
+    }))
 }
 
 /// The CSV body.
 pub fn csv_body(
     meta: serde_json::Value,
-    pages: impl Stream<Item = Result<Vec<Sample>, sqlx::Error>> + Send + 'static,
+    pages: impl Stream<Item = Result<Vec<Sample>, StoreError>> + Send + 'static,
 ) -> Body {
-    let head = futures::stream::once(async move { Ok::<Bytes, sqlx::Error>(Bytes::from(csv_header(&meta))) });
+    let head = futures::stream::once(async move { Ok::<Bytes, StoreError>(Bytes::from(csv_header(&meta))) });
     let rows = pages.map(|page| {
         page.map(|p| {
             let mut s = String::with_capacity(p.len() * 120);
@@ -90,10 +91,10 @@ pub fn csv_body(
 /// The JSON body: `{"metadata": {...}, "samples": [{...}, ...]}`.
 pub fn json_body(
     meta: serde_json::Value,
-    pages: impl Stream<Item = Result<Vec<Sample>, sqlx::Error>> + Send + 'static,
+    pages: impl Stream<Item = Result<Vec<Sample>, StoreError>> + Send + 'static,
 ) -> Body {
     let head = futures::stream::once(async move {
-        Ok::<Bytes, sqlx::Error>(Bytes::from(format!("{{\"metadata\":{meta},\"samples\":[")))
+        Ok::<Bytes, StoreError>(Bytes::from(format!("{{\"metadata\":{meta},\"samples\":[")))
     });
     let mut first = true;
     let rows = pages.map(move |page| {
@@ -109,6 +110,6 @@ pub fn json_body(
             Bytes::from(s)
         })
     });
-    let tail = futures::stream::once(async { Ok::<Bytes, sqlx::Error>(Bytes::from_static(b"]}")) });
+    let tail = futures::stream::once(async { Ok::<Bytes, StoreError>(Bytes::from_static(b"]}")) });
     Body::from_stream(head.chain(rows).chain(tail))
 }

@@ -5,7 +5,8 @@
 
 use anyhow::Context;
 use clap::Parser;
-use server::config::{Cli, Command, Config};
+use server::cli::args::{Cli, Command, ServeArgs};
+use server::config::Config;
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
@@ -17,10 +18,10 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match cli.command {
-        Some(Command::Run(args)) => std::process::exit(server::cli::run(&args)?),
+        Some(Command::Run(args)) => std::process::exit(server::cli::commands::run(&args)?),
         Some(Command::Submit(args)) => {
             let rt = tokio::runtime::Runtime::new()?;
-            std::process::exit(rt.block_on(server::cli::submit(&args))?)
+            std::process::exit(rt.block_on(server::cli::commands::submit(&args))?)
         }
         Some(Command::Serve(args)) => serve(&args),
         None => serve(&cli.serve),
@@ -39,7 +40,7 @@ fn raise_fd_limit() {
     }
 }
 
-fn serve(args: &server::config::ServeArgs) -> anyhow::Result<()> {
+fn serve(args: &ServeArgs) -> anyhow::Result<()> {
     let config = Config::load(args)?;
     raise_fd_limit();
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
@@ -51,6 +52,7 @@ fn serve(args: &server::config::ServeArgs) -> anyhow::Result<()> {
         tracing::info!(%addr, data_dir = %config.data_dir.display(), rigs = config.rigs.len(), workers = config.workers, "rig-gateway ready");
         // One line on stdout for scripts and tests: the address really bound.
         println!("listening on http://{addr}");
-        server::run(listener, state, server::shutdown_signal()).await
+        server::run(listener, state, server::shutdown_signal()).await?;
+        Ok(())
     })
 }

@@ -3,8 +3,9 @@
 mod common;
 
 use common::*;
+use rt_core::experiment::ExperimentSpec;
 use rt_core::params::Payload;
-use rt_core::runner::{run_experiment, ExperimentSpec};
+use rt_core::runner::run_experiment;
 use serde_json::{json, Value};
 
 fn metrics_of(spec: &ExperimentSpec) -> Value {
@@ -263,11 +264,95 @@ async fn bad_input_gets_a_problem_naming_the_field() {
         ("/api/v1/experiments?status=done", "status"),
         ("/api/v1/model?payload_kg=1", "payload_kg"),
         ("/api/v1/model?plant=real", "plant"),
+        ("/api/v1/experiments?limit=abc", "limit"),
+        ("/api/v1/experiments?since=2026-13-01", "since"),
+        ("/api/v1/experiments?colour=red", "colour"),
+        ("/api/v1/experiments/1?wait=soon", "wait"),
     ] {
-        let (s, p) = get(&c, &format!("{}{path}", gw.url)).await;
+        let r = c.get(format!("{}{path}", gw.url)).send().await.unwrap();
+        assert_eq!(r.headers()["content-type"], "application/problem+json", "{path}");
+        let (s, p) = (r.status().as_u16(), r.json::<Value>().await.unwrap());
         assert_eq!((s, p["field"].as_str()), (422, Some(field)), "{path}: {p}");
     }
+    // An offset in a time filter is honoured, not refused.
+    let (s, _) = get(&c, &format!("{}/api/v1/experiments?since=2026-12-13T08:00:00%2B01:00", gw.url)).await;
+    assert_eq!(s, 200);
+    // A method a route does not take: 405 as problem+json, with Allow.
+    let r = c.patch(format!("{}/api/v1/experiments", gw.url)).send().await.unwrap();
+    assert_eq!(r.status(), 405);
+    assert_eq!(r.headers()["content-type"], "application/problem+json");
+    let allow = r.headers()["allow"].to_str().unwrap().to_string();
+    assert!(allow.contains("GET") && allow.contains("POST"), "{allow}");
+    let p: Value = r.json().await.unwrap();
+    assert_eq!(p["status"], 405, "{p}");
     gw.stop();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn health_says_ready_and_why_not() {
+    let dir = temp_dir("health");
+    let gw = Gateway::start(&dir);
+    let c = client();
+    let (s, h) = get(&c, &format!("{}/api/v1/health", gw.url)).await;
+    assert_eq!(s, 200, "{h}");
+    assert_eq!((h["ready"].as_bool(), h["live"].as_bool()), (Some(true), Some(true)));
+    assert_eq!(h["database"]["ok"], true);
+    assert_eq!(h["rigs"][0]["id"], "sim");
+    assert_eq!(h["rigs"][0]["ok"], true);
+    assert_eq!(h["zenoh"]["mode"], "off");
+    // The probe really writes: a read-only database file makes the gateway unready.
+    let db = dir.join("gateway.sqlite");
+    let mut perms = std::fs::metadata(&db).unwrap().permissions();
+    perms.set_readonly(true);
+    std::fs::set_permissions(&db, perms.clone()).unwrap();
+    // Root ignores file modes; only assert the failure where the mode can bite.
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        let (s, h) = get(&c, &format!("{}/api/v1/health", gw.url)).await;
+        assert_eq!(s, 503, "{h}");
+        assert_eq!(h["database"]["ok"], false);
+    }
+    #[allow(clippy::permissions_set_readonly_false)]
+    perms.set_readonly(false);
+    std::fs::set_permissions(&db, perms).unwrap();
+    gw.stop();
+}
+
+/// SIGTERM stops the arm first: a `?wait=60` long-poll on the running realtime experiment is
+/// answered with the experiment already `aborted` (the safe stop happened while the request
+/// was pending, before HTTP drained), and one on a queued experiment is answered too.
+#[tokio::test(flavor = "multi_thread")]
+async fn sigterm_stops_the_arm_before_pending_long_polls_drain() {
+    let dir = temp_dir("sigterm");
+    let gw = Gateway::start(&dir);
+    let c = client();
+    let exp = format!("{}/api/v1/experiments", gw.url);
+    let running = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 120})).await;
+    let queued = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 5})).await;
+    poll("running", 30, || {
+        let (c, url) = (c.clone(), exp.clone());
+        async move { (get(&c, &format!("{url}/{running}")).await.1["status"] == "running").then_some(()) }
+    })
+    .await;
+    let polls: Vec<_> = [running, queued]
+        .into_iter()
+        .map(|id| {
+            let (c, url) = (c.clone(), format!("{exp}/{id}?wait=60"));
+            tokio::spawn(async move { get(&c, &url).await })
+        })
+        .collect();
+    // Both long-polls are in flight (their experiments have not ended) before the signal.
+    tokio::task::yield_now().await;
+    let status = tokio::task::spawn_blocking(move || gw.stop()).await.unwrap();
+    assert!(status.success(), "{status:?}");
+    let mut answers = Vec::new();
+    for p in polls {
+        answers.push(p.await.unwrap());
+    }
+    assert_eq!(answers[0].0, 200, "{:?}", answers[0]);
+    assert_eq!(answers[0].1["status"], "aborted", "the arm was stopped before HTTP drained: {}", answers[0].1);
+    assert_eq!(answers[1].0, 200);
+    assert_eq!(answers[1].1["status"], "queued", "a queued run stays queued for the next start");
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -286,7 +371,7 @@ async fn rigs_estop_clear_fault_payload_and_cancel() {
     let id = v["id"].as_i64().unwrap();
     let (_, v2) = post(&c, &exp, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 1})).await;
     let behind = v2["id"].as_i64().unwrap();
-    let r = c.delete(format!("{exp}/{behind}")).send().await.unwrap();
+    let r = c.post(format!("{exp}/{behind}/cancel")).send().await.unwrap();
     assert_eq!(r.status(), 200);
     let v: Value = r.json().await.unwrap();
     assert_eq!(v["status"], "cancelled", "queued -> cancelled");
@@ -295,10 +380,19 @@ async fn rigs_estop_clear_fault_payload_and_cancel() {
         async move { (get(&c, &format!("{url}/{id}")).await.1["status"] == "running").then_some(()) }
     })
     .await;
-    let v: Value = c.delete(format!("{exp}/{id}")).send().await.unwrap().json().await.unwrap();
-    assert_eq!(v["status"], "cancelled", "{v}");
+    // DELETE removes records, and only finished ones: a running one must be cancelled first.
     let r = c.delete(format!("{exp}/{id}")).send().await.unwrap();
+    assert_eq!(r.status(), 409, "running: cancel first");
+    assert_eq!(r.headers()["content-type"], "application/problem+json");
+    let v: Value = c.post(format!("{exp}/{id}/cancel")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(v["status"], "cancelled", "{v}");
+    let r = c.post(format!("{exp}/{id}/cancel")).send().await.unwrap();
     assert_eq!(r.status(), 409, "already ended");
+    let r = c.delete(format!("{exp}/{behind}")).send().await.unwrap();
+    assert_eq!(r.status(), 204, "a finished record is removed");
+    assert_eq!(get(&c, &format!("{exp}/{behind}")).await.0, 404);
+    let r = c.get(format!("{exp}/{behind}/samples")).send().await.unwrap();
+    assert_eq!(r.status(), 404, "its samples are gone too");
 
     // A realtime job must use the mounted payload.
     let (s, p) = post(&c, &exp, &json!({"rig": "sim", "pacing": "realtime", "payload": {"mass_kg": 0.3}})).await;

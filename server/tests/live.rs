@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use common::*;
 use futures::{SinkExt, StreamExt};
 use serde_json::{json, Value};
-use server::wire::{decode_binary, BinaryFrame};
+use server::live::wire::{decode_binary, BinaryFrame};
 use tokio_tungstenite::tungstenite::Message;
 
 type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
@@ -225,11 +225,12 @@ async fn two_hundred_clients_ten_stalled_readers_still_get_everything() {
         m.lines().find(|l| l.starts_with(name)).and_then(|l| l.rsplit(' ').next()?.parse().ok()).unwrap_or(-1.0)
     };
     // The readers have closed their connections; the stalled ones are still open.
-    assert_eq!(val("gateway_ws_clients "), 10.0, "{m}");
-    assert!(val("gateway_ws_frames_dropped_total ") > 0.0, "stalled clients lose frames: {m}");
-    assert_eq!(val("gateway_live_batches_dropped_total "), 0.0);
-    assert!(m.contains("rig_loop_wake_latency_seconds{rig=\"sim\",quantile=\"0.99\"}"));
-    assert!(m.contains("gateway_jobs{status=\"succeeded\"} 1"));
+    assert_eq!(val("rig_gateway_ws_clients "), 10.0, "{m}");
+    assert!(val("rig_gateway_ws_frames_dropped_total ") > 0.0, "stalled clients lose frames: {m}");
+    assert_eq!(val("rig_gateway_live_batches_dropped_total "), 0.0);
+    assert!(m.contains("rig_gateway_loop_wake_latency_seconds_bucket{rig=\"sim\",le=\"+Inf\"}"), "{m}");
+    assert!(m.contains("rig_gateway_jobs{status=\"succeeded\"} 1"));
+    assert!(m.contains("rig_gateway_build_info{version="), "{m}");
     drop(stalled);
     gw.stop();
 }
@@ -390,7 +391,7 @@ async fn a_stalled_zenoh_peer_costs_dropped_telemetry_nothing_else() {
     let n = got.load(SeqCst);
     assert!(n < 300_000, "the stalled peer got {n} of 300000 samples: nothing was dropped");
     let m = c.get(format!("{}/metrics", gw.url)).send().await.unwrap().text().await.unwrap();
-    assert!(m.contains("gateway_live_batches_dropped_total 0"), "the drain never waited: {m}");
+    assert!(m.contains("rig_gateway_live_batches_dropped_total 0"), "the drain never waited: {m}");
     peer.close().await.unwrap();
     assert!(gw.stop().success());
 }
@@ -401,7 +402,7 @@ fn metric(m: &str, name: &str) -> Option<f64> {
 
 async fn zenoh_gauges(c: &reqwest::Client, url: &str) -> (f64, f64) {
     let m = c.get(format!("{url}/metrics")).send().await.unwrap().text().await.unwrap();
-    (metric(&m, "gateway_zenoh_session").unwrap(), metric(&m, "gateway_zenoh_routers").unwrap())
+    (metric(&m, "rig_gateway_zenoh_session").unwrap(), metric(&m, "rig_gateway_zenoh_routers").unwrap())
 }
 
 #[tokio::test(flavor = "multi_thread")]

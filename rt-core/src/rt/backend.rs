@@ -2,7 +2,8 @@
 //! owns the clock. [`SimBackend`] is the simulated arm; the hardware backend (crate `hw`)
 //! talks to the rig's I/O node and paces the loop by it.
 
-use crate::sim::{Measurement, SimArm};
+use crate::signals::Measurement;
+use crate::sim::SimArm;
 
 /// Who decides when a tick happens.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -4,6 +4,8 @@
 
 pub mod backend;
 pub mod clock;
+pub mod doorbell;
+pub mod messages;
 pub mod rtloop;
 pub mod safety;
 pub mod thread;
@@ -11,8 +13,9 @@ pub mod timing;
 
 pub use backend::{Backend, BackendFault, Pacing, Reading, SimBackend};
 pub use clock::{Clock, ManualClock, MonotonicClock};
-pub use rtloop::{
-    Experiment, Garbage, LoopConfig, LoopSample, Outcome, Phase, RtCommand, RtEvent, RtLoop, RtPorts, RtSched,
-    Snapshot, TICK_NS,
+pub use doorbell::Doorbell;
+pub use messages::{
+    CommandKind, Experiment, Garbage, LoopSample, Outcome, Phase, RtCommand, RtEvent, RtSched, Snapshot,
 };
+pub use rtloop::{LoopConfig, RtLoop, RtPorts, TICK_NS};
 pub use safety::{SafetyLimits, Trip, TripCause};

@@ -11,7 +11,7 @@
 //! Each trip latches a fault with its cause and sample index; the loop refuses new
 //! experiments until it is cleared. The voltage clamp applies to every tick.
 
-use crate::sim::Measurement;
+use crate::signals::Measurement;
 
 /// Limits and safe-stop timing. Defaults suit the Table I arm.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -7,7 +7,8 @@ use std::thread::JoinHandle;
 
 use super::backend::Pacing;
 use super::clock::Clock;
-use super::rtloop::{RtLoop, RtSched};
+use super::messages::RtSched;
+use super::rtloop::RtLoop;
 
 /// How to start the thread.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

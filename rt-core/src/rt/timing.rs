@@ -94,6 +94,17 @@ impl Histogram {
         h
     }
 
+    /// Values recorded in the buckets that end at or below `upper_ns` (a bucket bound gives
+    /// the exact cumulative count of that bucket boundary; Prometheus' `le`).
+    pub fn count_below(&self, upper_ns: u64) -> u64 {
+        self.counts
+            .iter()
+            .enumerate()
+            .take_while(|(i, _)| bucket_upper(*i) <= upper_ns)
+            .map(|(_, c)| u64::from(*c))
+            .sum()
+    }
+
     /// Non-empty buckets as (lower bound ns, upper bound ns, count), for reports.
     pub fn buckets(&self) -> impl Iterator<Item = (u64, u64, u32)> + '_ {
         self.counts
@@ -150,6 +161,19 @@ pub struct TimingStats {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cumulative_counts_at_power_of_two_bounds_are_exact() {
+        let mut h = Histogram::default();
+        for v in [1000u64, 1023, 1024, 1500, 1535, 1536, 4096, 1 << 20] {
+            h.record(v);
+        }
+        // Powers of two and 1.5 x powers of two are bucket bounds: values below them count.
+        assert_eq!(h.count_below(1024), 2);
+        assert_eq!(h.count_below(1536), 5);
+        assert_eq!(h.count_below(4096), 6);
+        assert_eq!(h.count_below(1 << 21), 8);
+    }
 
     #[test]
     fn quantiles_are_within_a_bucket() {

@@ -1,27 +1,15 @@
 //! One error type for the whole API, rendered as RFC 9457 problem+json.
 //!
-//! Internal failures (database, I/O) are logged with their detail and answered with a
-//! generic 500 that hides it; client errors say exactly what to change, with the field path
-//! for validation errors.
+//! Every module below the HTTP layer has its own typed error (`StoreError`, `RigError`,
+//! `JobError`, rt-core's `ParamError`); each converts into [`ApiError`] here with `From`, so
+//! the same fault gets the same answer on every route. Internal failures (database, I/O,
+//! a corrupt stored value) are logged with their detail and answered with a generic 500 that
+//! hides it; client errors say exactly what to change, with the field path for validation
+//! errors.
 
+pub use crate::dto::Problem;
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
-use serde::Serialize;
-use utoipa::ToSchema;
-
-/// problem+json body.
-#[derive(Debug, Clone, Serialize, ToSchema)]
-pub struct Problem {
-    /// A URI naming the problem kind.
-    #[serde(rename = "type")]
-    pub kind: String,
-    pub title: String,
-    pub status: u16,
-    pub detail: String,
-    /// For validation errors: the field path, e.g. `gains.alpha`.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub field: Option<String>,
-}
 
 #[derive(Debug, thiserror::Error)]
 pub enum ApiError {
@@ -36,6 +24,8 @@ pub enum ApiError {
     #[error("{0}")]
     PayloadTooLarge(String),
     #[error("{0}")]
+    MethodNotAllowed(String),
+    #[error("{0}")]
     Unsupported(String),
     #[error("service unavailable: {0}")]
     Unavailable(String),
@@ -49,9 +39,35 @@ impl From<rt_core::error::ParamError> for ApiError {
     }
 }
 
-impl From<sqlx::Error> for ApiError {
-    fn from(e: sqlx::Error) -> Self {
-        Self::Internal(format!("database: {e}"))
+impl From<crate::store::StoreError> for ApiError {
+    fn from(e: crate::store::StoreError) -> Self {
+        match e {
+            crate::store::StoreError::Closed => Self::Unavailable("the gateway is shutting down".into()),
+            other => Self::Internal(other.to_string()),
+        }
+    }
+}
+
+impl From<crate::rig::RigError> for ApiError {
+    fn from(e: crate::rig::RigError) -> Self {
+        use crate::rig::RigError;
+        match e {
+            RigError::QueueFull => Self::Unavailable(e.to_string()),
+            RigError::Busy { .. } | RigError::NothingToClear { .. } => Self::Conflict(e.to_string()),
+        }
+    }
+}
+
+impl From<crate::jobs::JobError> for ApiError {
+    fn from(e: crate::jobs::JobError) -> Self {
+        use crate::jobs::JobError;
+        match e {
+            JobError::ShuttingDown => Self::Unavailable(e.to_string()),
+            JobError::Invalid { field, reason } => Self::Invalid { field, reason },
+            JobError::Conflict(d) => Self::Conflict(d),
+            JobError::Store(s) => s.into(),
+            JobError::Internal(d) => Self::Internal(d),
+        }
     }
 }
 
@@ -67,6 +83,7 @@ impl ApiError {
             Self::NotFound(_) => StatusCode::NOT_FOUND,
             Self::Conflict(_) => StatusCode::CONFLICT,
             Self::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            Self::MethodNotAllowed(_) => StatusCode::METHOD_NOT_ALLOWED,
             Self::Unsupported(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -81,6 +98,7 @@ impl ApiError {
             Self::NotFound(d) => ("not-found", d.clone(), None),
             Self::Conflict(d) => ("conflict", d.clone(), None),
             Self::PayloadTooLarge(d) => ("payload-too-large", d.clone(), None),
+            Self::MethodNotAllowed(d) => ("method-not-allowed", d.clone(), None),
             Self::Unsupported(d) => ("unsupported-media-type", d.clone(), None),
             Self::Unavailable(d) => ("unavailable", d.clone(), None),
             Self::Internal(_) => ("internal", "internal error; see the gateway's log".to_string(), None),
@@ -102,8 +120,11 @@ impl IntoResponse for ApiError {
         }
         let p = self.problem();
         let body = serde_json::to_vec(&p).unwrap_or_default();
-        (self.status(), [(header::CONTENT_TYPE, "application/problem+json")], body).into_response()
+        (self.status(), [(header::CONTENT_TYPE, PROBLEM_JSON)], body).into_response()
     }
 }
 
 pub type ApiResult<T> = Result<T, ApiError>;
+
+/// The media type of every error body.
+pub const PROBLEM_JSON: &str = "application/problem+json";

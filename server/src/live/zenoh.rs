@@ -13,25 +13,15 @@ use futures::StreamExt;
 use tokio::sync::mpsc;
 use zenoh::qos::CongestionControl;
 
-use crate::keys::Keys;
-use crate::telemetry::{Live, ZenohFeed};
-use crate::AppState;
+use super::hub::{Live, ZenohFeed};
+use super::keys::Keys;
+use crate::config::ZenohMode;
+use crate::jobs::Jobs;
 
 /// Telemetry messages larger than this come from a burst (paced ones carry 1-2 samples).
 const BURST_BYTES: usize = 64 * 1024;
 /// Pause after each burst message (~300 kB): caps a burst at ~150 MB/s, ~500 k samples/s.
 const BURST_PAUSE_US: u64 = 2000;
-
-/// How to join the Zenoh network.
-#[derive(Debug, Clone, PartialEq)]
-pub enum ZenohMode {
-    /// Peer, listening on these endpoints.
-    Listen(Vec<String>),
-    /// Client of a router at these endpoints.
-    Connect(Vec<String>),
-    /// No Zenoh at all.
-    Off,
-}
 
 /// Builds the session configuration (multicast scouting off, explicit endpoints).
 pub fn config(mode: &ZenohMode) -> zenoh::Result<zenoh::Config> {
@@ -74,10 +64,8 @@ pub fn feed() -> (ZenohFeed, mpsc::Receiver<(Arc<str>, Bytes)>) {
 }
 
 /// Opens the session. In client mode this waits until the router answers (see [`config`]).
-pub async fn open_session(mode: &ZenohMode) -> anyhow::Result<zenoh::Session> {
-    zenoh::open(config(mode).map_err(|e| anyhow::anyhow!("zenoh config: {e}"))?)
-        .await
-        .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))
+pub async fn open_session(mode: &ZenohMode) -> Result<zenoh::Session, zenoh::Error> {
+    zenoh::open(config(mode)?).await
 }
 
 impl ZenohIo {
@@ -92,22 +80,20 @@ impl ZenohIo {
         session: zenoh::Session,
         mut feed: mpsc::Receiver<(Arc<str>, Bytes)>,
         keys: Keys,
-        state: AppState,
-    ) -> anyhow::Result<Self> {
-        let live: Arc<Live> = state.live.clone();
-        let err = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+        jobs: Arc<Jobs>,
+        live: Arc<Live>,
+    ) -> Result<Self, zenoh::Error> {
         let mut publishers = std::collections::HashMap::new();
         let mut tokens = Vec::new();
-        let rigs: Vec<String> = state.jobs.rigs().keys().cloned().collect();
+        let rigs: Vec<String> = jobs.rigs().keys().cloned().collect();
         for rig in &rigs {
             let p = session
                 .declare_publisher(keys.telemetry(rig))
                 .congestion_control(CongestionControl::Drop)
                 .express(true)
-                .await
-                .map_err(err)?;
+                .await?;
             publishers.insert(rig.clone(), p);
-            tokens.push(session.liveliness().declare_token(keys.alive(rig)).await.map_err(err)?);
+            tokens.push(session.liveliness().declare_token(keys.alive(rig)).await?);
         }
         // Telemetry.
         let counters = live.counters.clone();
@@ -158,15 +144,15 @@ impl ZenohIo {
         });
         // Stored records and samples.
         for rig in rigs {
-            let q = session.declare_queryable(keys.experiments_queryable(&rig)).await.map_err(err)?;
-            let (keys, state) = (keys.clone(), state.clone());
+            let q = session.declare_queryable(keys.experiments_queryable(&rig)).await?;
+            let (keys, jobs, counters) = (keys.clone(), jobs.clone(), live.counters.clone());
             tokio::spawn(async move {
                 while let Ok(query) = q.recv_async().await {
-                    state.live.counters.zenoh_queries.fetch_add(1, Ordering::Relaxed);
+                    counters.zenoh_queries.fetch_add(1, Ordering::Relaxed);
                     let key = query.key_expr().as_str().to_string();
                     let page = Page::parse(|k| query.parameters().get(k).map(str::to_string));
                     let reply = match page {
-                        Ok(page) => answer(&state, &keys, &rig, &key, page).await,
+                        Ok(page) => answer(&jobs, &keys, &rig, &key, page).await,
                         Err(e) => Err(e),
                     };
                     match reply {
@@ -223,20 +209,20 @@ impl Page {
 
 /// The reply to a query on `key`: the experiment record, or (a page of) its samples as JSON:
 /// `{"metadata": {...}, "offset": n, "total": n, "next_offset": n | null, "samples": [...]}`.
-async fn answer(state: &AppState, keys: &Keys, rig: &str, key: &str, page: Page) -> Result<Option<String>, String> {
+async fn answer(jobs: &Jobs, keys: &Keys, rig: &str, key: &str, page: Page) -> Result<Option<String>, String> {
     let Some((id, samples)) = keys.parse_experiment(rig, key) else {
         return Err(format!("unknown key {key:?}: ask for .../experiments/{{id}} or .../experiments/{{id}}/samples"));
     };
-    let Some(row) = state.jobs.store().get(id).await.map_err(|e| e.to_string())? else { return Ok(None) };
+    let Some(row) = jobs.store().get(id).await.map_err(|e| e.to_string())? else { return Ok(None) };
     if row.rig != rig {
         return Ok(None);
     }
     if !samples {
-        let v = crate::api::view_of(state, row).await.map_err(|e| e.to_string())?;
+        let v = jobs.view(row).await.map_err(|e| e.to_string())?;
         return serde_json::to_string(&v).map(Some).map_err(|e| e.to_string());
     }
-    let meta = crate::export::metadata(&row);
-    let total = state.jobs.store().sample_count(id).await.map_err(|e| e.to_string())?;
+    let meta = crate::export::metadata(&row).map_err(|e| e.to_string())?;
+    let total = jobs.store().sample_count(id).await.map_err(|e| e.to_string())?;
     let end = page.limit.map_or(total, |l| total.min(page.offset.saturating_add(l)));
     let next = if end < total { end.to_string() } else { "null".to_string() };
     let mut out = format!(
@@ -244,7 +230,7 @@ async fn answer(state: &AppState, keys: &Keys, rig: &str, key: &str, page: Page)
         page.offset
     );
     let mut first = true;
-    let mut pages = Box::pin(state.jobs.store().samples_from(id, page.offset));
+    let mut pages = Box::pin(jobs.store().samples_from(id, page.offset));
     'pages: while let Some(p) = pages.next().await {
         for s in p.map_err(|e| e.to_string())? {
             if s.seq < page.offset {

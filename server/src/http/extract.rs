@@ -1,17 +1,24 @@
-//! The JSON body extractor: malformed JSON is a 400, a well-formed body with a wrong field
-//! (type, unknown field, unknown variant, missing field) is a 422 naming the field path,
-//! a body over the limit is a 413, anything but `application/json` is a 415. All as
-//! problem+json.
+//! Request extractors with the API's error mapping, all as problem+json:
+//!
+//! * [`ApiJson`]: malformed JSON is a 400, a well-formed body with a wrong field (type,
+//!   unknown field, unknown variant, missing field) is a 422 naming the field path, a body
+//!   over the limit is a 413, anything but `application/json` is a 415.
+//! * [`ApiQuery`]: a query string that does not fit (unknown parameter, wrong type, a value
+//!   outside an enum) is a 422 naming the parameter.
 
 use axum::body::Bytes;
-use axum::extract::{FromRequest, Request};
+use axum::extract::{FromRequest, FromRequestParts, Request};
 use axum::http::header::CONTENT_TYPE;
+use axum::http::request::Parts;
 use serde::de::DeserializeOwned;
 
-use crate::error::ApiError;
+use super::error::ApiError;
 
 #[derive(Debug)]
 pub struct ApiJson<T>(pub T);
+
+#[derive(Debug)]
+pub struct ApiQuery<T>(pub T);
 
 /// Field path of a serde error. The path of an unknown field already ends with the key;
 /// a missing field's path is its parent, so the key is appended.
@@ -45,6 +52,30 @@ pub fn parse<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
     })
 }
 
+/// Parses a query string into `T`: any mismatch is a 422 naming the parameter.
+pub fn parse_query<T: DeserializeOwned>(query: &str) -> Result<T, ApiError> {
+    let de = serde_urlencoded::Deserializer::new(form_urlencoded::parse(query.as_bytes()));
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let msg = e.into_inner().to_string();
+        let field = field_path(&path, &msg);
+        let field = if field == "body" { "query".to_string() } else { field };
+        ApiError::invalid(field, format!("{msg} (see the OpenAPI document for this route's parameters)"))
+    })
+}
+
+impl<S, T> FromRequestParts<S> for ApiQuery<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned,
+{
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, Self::Rejection> {
+        Ok(Self(parse_query(parts.uri.query().unwrap_or(""))?))
+    }
+}
+
 impl<S, T> FromRequest<S> for ApiJson<T>
 where
     S: Send + Sync,
@@ -72,6 +103,7 @@ where
 mod tests {
     use super::*;
     use crate::dto::ExperimentRequest;
+    use crate::http::analysis::ModelQuery;
 
     #[test]
     fn errors_name_the_field() {
@@ -85,5 +117,12 @@ mod tests {
         assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "controller"), "{e:?}");
         let e = parse::<ExperimentRequest>(br#"{"rig":"sim","#).unwrap_err();
         assert!(matches!(e, ApiError::BadRequest(_)));
+        let e = parse_query::<ModelQuery>("plant=table2").unwrap_err();
+        assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "plant"), "{e:?}");
+        let e = parse_query::<ModelQuery>("payload_kg=abc").unwrap_err();
+        assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "payload_kg"), "{e:?}");
+        let e = parse_query::<ModelQuery>("colour=red").unwrap_err();
+        assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "colour"), "{e:?}");
+        assert!(parse_query::<ModelQuery>("plant=eq24&payload_kg=0.3").is_ok());
     }
 }

@@ -18,7 +18,7 @@ use rt_core::rt::LoopSample;
 use rt_core::sample::flags;
 use tokio::sync::{broadcast, mpsc};
 
-use crate::wire::{self, EventFrame, Window};
+use super::wire::{self, EventFrame, Window};
 
 /// Decimated rates offered, Hz (500 Hz = full rate).
 pub const RATES: [u32; 3] = [100, 50, 10];

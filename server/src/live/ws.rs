@@ -8,7 +8,7 @@
 //!     {"op": "unsubscribe"}
 //! ```
 //!
-//! Server messages: `{"type": "subscribed", ...}`, telemetry frames (see [`crate::wire`]; as
+//! Server messages: `{"type": "subscribed", ...}`, telemetry frames (see [`super::wire`]; as
 //! binary messages with `"format": "binary"`), event frames `{"type": "event", ...}`,
 //! `{"type": "lag", "dropped_frames": n}` when this client fell behind and lost the oldest
 //! frames, and `{"type": "error", "detail": ...}` for a bad request. The server pings every
@@ -26,8 +26,7 @@ use serde::Deserialize;
 use serde_json::json;
 use tokio::sync::broadcast::{self, error::RecvError};
 
-use crate::telemetry::{Event, Frame, RATES};
-use crate::AppState;
+use super::hub::{Event, Frame, Live, RATES};
 
 #[derive(Debug, Deserialize)]
 #[serde(tag = "op", rename_all = "lowercase", deny_unknown_fields)]
@@ -53,11 +52,22 @@ const READ_BUFFER: usize = 4096;
 /// 64 MiB, would let one client make the gateway buffer that much).
 const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
 
-pub async fn handler(ws: WebSocketUpgrade, State(state): State<AppState>) -> Response {
+/// Live samples and events over WebSocket (upgrade with `GET`; messages in TELEMETRY.md).
+///
+/// After the upgrade the client sends `{"op": "subscribe", "rig", "rate_hz": 500 | 100 | 50 | 10,
+/// "format": "json" | "binary", "events": true}`; the gateway answers `subscribed`, then
+/// telemetry frames, events, `lag` notices and `error` messages.
+#[utoipa::path(get, path = "/api/v1/ws", tag = "live",
+    responses((status = 101, description = "Switching Protocols: the WebSocket session starts"),
+        (status = 400, body = crate::dto::Problem, content_type = "application/problem+json",
+            description = "Not a WebSocket upgrade request"),
+        (status = 426, body = crate::dto::Problem, content_type = "application/problem+json",
+            description = "The connection cannot be upgraded")))]
+pub async fn handler(ws: WebSocketUpgrade, State(live): State<Arc<Live>>) -> Response {
     ws.read_buffer_size(READ_BUFFER)
         .max_message_size(MAX_CLIENT_MESSAGE)
         .max_frame_size(MAX_CLIENT_MESSAGE)
-        .on_upgrade(move |socket| session(socket, state))
+        .on_upgrade(move |socket| session(socket, live))
 }
 
 struct Sub {
@@ -81,14 +91,14 @@ async fn recv_event(s: &mut Option<broadcast::Receiver<Arc<Event>>>) -> Result<A
     }
 }
 
-async fn session(mut socket: WebSocket, state: AppState) {
-    let counters = state.live.counters.clone();
+async fn session(mut socket: WebSocket, live: Arc<Live>) {
+    let counters = live.counters.clone();
     counters.ws_clients.fetch_add(1, Ordering::Relaxed);
     let mut sub = Sub { frames: None, binary: false, rig: String::new(), events: None };
     let mut ping = tokio::time::interval(Duration::from_secs(15));
     ping.tick().await;
     let mut last_heard = tokio::time::Instant::now();
-    let mut closing = state.live.closing.subscribe();
+    let mut closing = live.closing.subscribe();
     loop {
         tokio::select! {
             res = closing.changed() => {
@@ -105,7 +115,7 @@ async fn session(mut socket: WebSocket, state: AppState) {
                 last_heard = tokio::time::Instant::now();
                 match msg {
                     Message::Text(t) => {
-                        let reply = handle(&state, &mut sub, t.as_str());
+                        let reply = handle(&live, &mut sub, t.as_str());
                         if socket.send(Message::Text(reply.to_string().into())).await.is_err() {
                             break;
                         }
@@ -165,7 +175,7 @@ async fn session(mut socket: WebSocket, state: AppState) {
     counters.ws_clients.fetch_sub(1, Ordering::Relaxed);
 }
 
-fn handle(state: &AppState, sub: &mut Sub, text: &str) -> serde_json::Value {
+fn handle(hub: &Live, sub: &mut Sub, text: &str) -> serde_json::Value {
     let msg: ClientMsg = match serde_json::from_str(text) {
         Ok(m) => m,
         Err(e) => return json!({"type": "error", "v": 1, "detail": format!("bad message: {e}")}),
@@ -177,8 +187,8 @@ fn handle(state: &AppState, sub: &mut Sub, text: &str) -> serde_json::Value {
             json!({"type": "unsubscribed", "v": 1})
         }
         ClientMsg::Subscribe { rig, rate_hz, format, events } => {
-            let Some(live) = state.live.rigs.get(&rig) else {
-                let mut ids: Vec<&String> = state.live.rigs.keys().collect();
+            let Some(live) = hub.rigs.get(&rig) else {
+                let mut ids: Vec<&String> = hub.rigs.keys().collect();
                 ids.sort();
                 return json!({"type": "error", "v": 1, "field": "rig", "detail": format!("rig: must be one of {ids:?}, got {rig:?}")});
             };
@@ -200,7 +210,7 @@ fn handle(state: &AppState, sub: &mut Sub, text: &str) -> serde_json::Value {
             sub.frames = Some(rx);
             sub.binary = binary;
             sub.rig = rig.clone();
-            sub.events = events.unwrap_or(true).then(|| state.live.events.subscribe());
+            sub.events = events.unwrap_or(true).then(|| hub.events.subscribe());
             json!({"type": "subscribed", "v": 1, "rig": rig, "rate_hz": rate, "format": if binary { "binary" } else { "json" }})
         }
     }

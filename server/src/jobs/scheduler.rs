@@ -13,28 +13,28 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use rt_core::analysis::{closed_loop, eq23};
-use rt_core::controller::ControllerKind;
+use rt_core::experiment::ExperimentSpec;
 use rt_core::metrics;
 use rt_core::rt::timing::Summary;
-use rt_core::rt::{Experiment, Outcome, Pacing};
-use rt_core::runner::{run_with, ExperimentSpec};
+use rt_core::rt::{Experiment, Outcome};
+use rt_core::runner::run_with;
 use tokio::sync::{watch, Notify};
 
-use crate::dto::{
-    ClosedLoopDto, DerivedGainsDto, ExperimentRequest, MetricsDto, PacingDto, StabilityDto, Status, TimingDto,
-};
-use crate::error::{ApiError, ApiResult};
+use super::error::{JobError, JobResult};
+use super::validate::{refusal, stability};
+use crate::config::RigKind;
+use crate::dto::{DerivedGainsDto, ExperimentRequest, MetricsDto, PacingDto, StabilityDto, Status, TimingDto};
+use crate::live::hub::Live;
+use crate::live::wire::EventFrame;
 use crate::rig::Rig;
 use crate::store::{Finish, NewExperiment, Store};
-use crate::wire::EventFrame;
 
 /// Samples per store batch from a batch worker.
 const BATCH: usize = 1000;
 
 /// Live state of a queued or running job.
 #[derive(Debug)]
-pub struct JobHandle {
+pub(crate) struct JobHandle {
     pub id: i64,
     pub rig: String,
     pub pacing: PacingDto,
@@ -44,53 +44,6 @@ pub struct JobHandle {
     pub cancel: AtomicBool,
     pub status: watch::Sender<Status>,
     pub started: Mutex<Option<Instant>>,
-}
-
-/// The verdict on a design: Eq. (23) and the closed-loop poles over the payload range.
-pub fn stability(spec: &ExperimentSpec, range: [f64; 2], points: u32) -> ApiResult<StabilityDto> {
-    let e = eq23::check(&spec.gains);
-    let model = spec.model();
-    let at = closed_loop::stability(
-        &closed_loop::ClosedLoop::new(&model, spec.controller, &spec.gains, &spec.design, spec.arm.nk())?,
-        spec.payload.mass_kg,
-    );
-    let n = points.max(2);
-    let payloads: Vec<f64> =
-        (0..n).map(|k| range[0] + (range[1] - range[0]) * f64::from(k) / f64::from(n - 1)).collect();
-    let sweep = closed_loop::sweep(
-        spec.plant,
-        &spec.arm,
-        &spec.sensors,
-        spec.payload.inertia_kgm2,
-        spec.controller,
-        &spec.gains,
-        &spec.design,
-        &payloads,
-    )?;
-    Ok(StabilityDto { eq23: e.into(), closed_loop: ClosedLoopDto::new(&at, &sweep) })
-}
-
-/// Why a design is refused, if it is.
-pub fn refusal(spec: &ExperimentSpec, s: &StabilityDto) -> Option<String> {
-    let mut why = Vec::new();
-    // Eq. (23) is the outer loop's condition; the inner loop alone has none.
-    if spec.controller != ControllerKind::Pd && !s.eq23.holds {
-        match s.eq23.alpha_interval {
-            Some([lo, hi]) => why.push(format!(
-                "Eq. (23) fails: with these alpha_hat, beta, kc, df, alpha must be in ({lo:.5}, {hi:.5}), got {}",
-                spec.gains.alpha
-            )),
-            None => why.push("Eq. (23) fails for every alpha with these alpha_hat, beta, kc, df".to_string()),
-        }
-    }
-    if !s.closed_loop.stable {
-        let worst = s.closed_loop.sweep.iter().filter(|p| !p.stable).map(|p| p.payload_kg).collect::<Vec<_>>();
-        why.push(format!(
-            "the closed loop is unstable (largest |z| = {:.4} at the requested payload; unstable at payloads {worst:?} kg)",
-            s.closed_loop.max_z_abs
-        ));
-    }
-    (!why.is_empty()).then(|| why.join("; "))
 }
 
 /// All jobs.
@@ -105,19 +58,14 @@ pub struct Jobs {
     /// Mean wall seconds per simulated second of batch jobs (f64 bits), for ETAs.
     batch_rate: AtomicU64,
     shutting_down: AtomicBool,
-    /// Batch jobs running now.
-    running_batch: AtomicU64,
+    /// Turns true when the gateway starts to shut down (long-polls answer at once).
+    closing: watch::Sender<bool>,
     /// Live events for WebSocket viewers and Zenoh.
-    bus: Arc<crate::telemetry::Live>,
+    bus: Arc<Live>,
 }
 
 impl Jobs {
-    pub fn new(
-        store: Store,
-        rigs: HashMap<String, Arc<Rig>>,
-        workers: usize,
-        live: Arc<crate::telemetry::Live>,
-    ) -> Arc<Self> {
+    pub fn new(store: Store, rigs: HashMap<String, Arc<Rig>>, workers: usize, live: Arc<Live>) -> Arc<Self> {
         Arc::new(Self {
             store,
             rigs,
@@ -127,7 +75,7 @@ impl Jobs {
             workers,
             batch_rate: AtomicU64::new((0.0006f64).to_bits()),
             shutting_down: AtomicBool::new(false),
-            running_batch: AtomicU64::new(0),
+            closing: watch::channel(false).0,
             bus: live,
         })
     }
@@ -138,12 +86,13 @@ impl Jobs {
     pub fn rigs(&self) -> &HashMap<String, Arc<Rig>> {
         &self.rigs
     }
-    pub fn workers(&self) -> usize {
-        self.workers
+    /// Resolves once the gateway has begun to shut down.
+    pub fn closing(&self) -> watch::Receiver<bool> {
+        self.closing.subscribe()
     }
 
     /// Starts the worker pool and the rigs' runners; resumes what the store says is queued.
-    pub async fn start(self: &Arc<Self>) -> Result<(), sqlx::Error> {
+    pub async fn start(self: &Arc<Self>) -> JobResult<()> {
         let (aborted, queued) = self.store.recover().await?;
         if !aborted.is_empty() {
             tracing::warn!(?aborted, "experiments that were running when the gateway stopped are marked aborted");
@@ -174,18 +123,18 @@ impl Jobs {
     }
 
     /// Validates, stores and queues a request.
-    pub async fn submit(&self, req: ExperimentRequest) -> ApiResult<(i64, u64, StabilityDto, DerivedGainsDto)> {
+    pub async fn submit(&self, req: ExperimentRequest) -> JobResult<(i64, u64, StabilityDto, DerivedGainsDto)> {
         if self.shutting_down.load(Ordering::Acquire) {
-            return Err(ApiError::Unavailable("the gateway is shutting down".into()));
+            return Err(JobError::ShuttingDown);
         }
         let Some(rig) = self.rigs.get(&req.rig) else {
             let mut ids: Vec<&String> = self.rigs.keys().collect();
             ids.sort();
-            return Err(ApiError::invalid("rig", format!("must be one of {ids:?}, got {:?}", req.rig)));
+            return Err(JobError::invalid("rig", format!("must be one of {ids:?}, got {:?}", req.rig)));
         };
         if let Some(o) = &req.owner {
             if o.is_empty() || o.chars().count() > 64 || o.chars().any(char::is_control) {
-                return Err(ApiError::invalid("owner", "must be 1-64 printable characters"));
+                return Err(JobError::invalid("owner", "must be 1-64 printable characters"));
             }
         }
         let spec = req.spec();
@@ -194,10 +143,13 @@ impl Jobs {
             // Realtime runs use the arm as mounted, exactly like the real rig.
             let mounted = rig.mounted_payload();
             if mounted != spec.payload {
-                return Err(ApiError::Conflict(format!(
+                return Err(JobError::Conflict(format!(
                     "rig {:?} has {} kg ({} kg m^2) mounted; a realtime experiment must use the mounted payload \
                      (change it with PUT /api/v1/rigs/{}/payload, or run it as a batch job)",
-                    rig.id, mounted.mass_kg, mounted.inertia_kgm2, rig.id
+                    rig.id(),
+                    mounted.mass_kg,
+                    mounted.inertia_kgm2,
+                    rig.id()
                 )));
             }
         }
@@ -205,11 +157,11 @@ impl Jobs {
             let spec = spec.clone();
             tokio::task::spawn_blocking(move || stability(&spec, [0.0, rt_core::params::MAX_PAYLOAD_KG], 7))
                 .await
-                .map_err(|e| ApiError::Internal(e.to_string()))??
+                .map_err(|e| JobError::Internal(e.to_string()))??
         };
         if let Some(why) = refusal(&spec, &stab) {
-            if !(req.allow_unstable && rig.kind == "sim") {
-                return Err(ApiError::invalid(
+            if !(req.allow_unstable && rig.kind() == RigKind::Sim) {
+                return Err(JobError::invalid(
                     "gains",
                     format!(
                         "unstable design refused: {why}. Set allow_unstable: true to run it on a simulated rig anyway"
@@ -221,10 +173,10 @@ impl Jobs {
         let new = NewExperiment {
             rig: req.rig.clone(),
             owner: req.owner.clone().unwrap_or_else(|| "anonymous".into()),
-            pacing: if req.pacing == PacingDto::Batch { "batch" } else { "realtime" }.into(),
-            request: serde_json::to_string(&req).map_err(|e| ApiError::Internal(e.to_string()))?,
-            derived: serde_json::to_string(&derived).map_err(|e| ApiError::Internal(e.to_string()))?,
-            stability: serde_json::to_string(&stab).map_err(|e| ApiError::Internal(e.to_string()))?,
+            pacing: req.pacing.as_str().into(),
+            request: to_json(&req)?,
+            derived: to_json(&derived)?,
+            stability: to_json(&stab)?,
             ticks: spec.ticks(),
         };
         let id = self.store.insert(new).await?;
@@ -259,12 +211,7 @@ impl Jobs {
                 self.batch_notify.notify_one();
                 self.position(id).unwrap_or(0)
             }
-            PacingDto::Realtime => {
-                let rig = &self.rigs[&req.rig];
-                rig.queue.lock().expect("queue lock").push_back(id);
-                rig.notify.notify_one();
-                self.position(id).unwrap_or(0)
-            }
+            PacingDto::Realtime => self.rigs[&req.rig].enqueue(id),
         }
     }
 
@@ -286,7 +233,7 @@ impl Jobs {
         }
         let pos = match h.pacing {
             PacingDto::Batch => self.batch.lock().expect("batch lock").iter().position(|x| *x == id),
-            PacingDto::Realtime => self.rigs[&h.rig].queue.lock().expect("queue lock").iter().position(|x| *x == id),
+            PacingDto::Realtime => return self.rigs[&h.rig].position(id),
         };
         pos.map(|p| p as u64)
     }
@@ -318,9 +265,9 @@ impl Jobs {
                 match status {
                     Status::Running => Some(remaining(&h)),
                     Status::Queued => {
-                        let q: Vec<i64> = rig.queue.lock().expect("queue lock").iter().copied().collect();
+                        let q = rig.queued();
                         let mut t = 0.0;
-                        if let Some(cur) = *rig.current.lock().expect("current lock") {
+                        if let Some(cur) = rig.current() {
                             if let Some(c) = self.handle(cur) {
                                 t += remaining(&c);
                             }
@@ -339,18 +286,18 @@ impl Jobs {
     }
 
     /// Cancels a queued or running job. Returns false if it is not live (already ended).
-    pub async fn cancel(&self, id: i64) -> ApiResult<bool> {
+    pub async fn cancel(&self, id: i64) -> JobResult<bool> {
         let Some(h) = self.handle(id) else { return Ok(false) };
         h.cancel.store(true, Ordering::Release);
         let removed = match h.pacing {
             PacingDto::Batch => remove(&self.batch, id),
-            PacingDto::Realtime => remove(&self.rigs[&h.rig].queue, id),
+            PacingDto::Realtime => self.rigs[&h.rig].dequeue(id),
         };
         if removed {
             self.end(&h, finish(Status::Cancelled, "cancelled while queued", None, None, None)).await?;
         } else if h.pacing == PacingDto::Realtime {
             // Running on the rig: the loop stops the arm safely; the runner records the end.
-            let _ = self.rigs[&h.rig].send(rt_core::rt::RtCommand::Abort { id: id as u64 });
+            let _ = self.rigs[&h.rig].abort(id);
         }
         Ok(true)
     }
@@ -362,7 +309,7 @@ impl Jobs {
         for h in &running {
             h.cancel.store(true, Ordering::Release);
             if h.pacing == PacingDto::Realtime {
-                let _ = self.rigs[&h.rig].send(rt_core::rt::RtCommand::Abort { id: h.id as u64 });
+                let _ = self.rigs[&h.rig].abort(h.id);
             }
         }
         let deadline = Instant::now() + std::time::Duration::from_secs(10);
@@ -371,10 +318,12 @@ impl Jobs {
             let left = deadline.saturating_duration_since(Instant::now());
             let _ = tokio::time::timeout(left, rx.wait_for(|s| s.is_terminal())).await;
         }
+        // Long-polls answer now, with the state as it is.
+        self.closing.send_replace(true);
         let _ = self.store.flush().await;
     }
 
-    async fn end(&self, h: &JobHandle, f: Finish) -> ApiResult<()> {
+    async fn end(&self, h: &JobHandle, f: Finish) -> JobResult<()> {
         let status = f.status;
         let mut e = EventFrame::new(&h.rig, "finished", Some(h.id));
         e.status = Some(status.as_str().into());
@@ -407,7 +356,7 @@ impl Jobs {
         }
     }
 
-    async fn run_batch(&self, h: &Arc<JobHandle>) -> ApiResult<()> {
+    async fn run_batch(&self, h: &Arc<JobHandle>) -> JobResult<()> {
         if self.shutting_down.load(Ordering::Acquire) {
             return Ok(()); // stays queued; resumes after a restart
         }
@@ -415,7 +364,6 @@ impl Jobs {
         h.status.send_replace(Status::Running);
         *h.started.lock().expect("started lock") = Some(Instant::now());
         self.started_event(h);
-        self.running_batch.fetch_add(1, Ordering::Relaxed);
         let sink = self.store.sink();
         let job = h.clone();
         let t0 = Instant::now();
@@ -446,7 +394,6 @@ impl Jobs {
             (r, (n, acc.finish()), store_error)
         })
         .await;
-        self.running_batch.fetch_sub(1, Ordering::Relaxed);
         let wall = t0.elapsed().as_secs_f64();
         let f = match result {
             Err(e) => fail(&format!("the simulation panicked: {e}")),
@@ -479,30 +426,25 @@ impl Jobs {
 
     async fn rig_runner(self: Arc<Self>, rig: Arc<Rig>) {
         loop {
-            let next = rig.queue.lock().expect("queue lock").pop_front();
-            let Some(id) = next else {
-                rig.notify.notified().await;
-                continue;
-            };
-            let Some(h) = self.handle(id) else { continue };
-            if self.shutting_down.load(Ordering::Acquire) {
-                continue;
+            let id = rig.next_job().await;
+            if let Some(h) = self.handle(id) {
+                if !self.shutting_down.load(Ordering::Acquire) {
+                    if let Err(e) = self.run_realtime(&rig, &h).await {
+                        tracing::error!(id, error = %e, "realtime job failed to record");
+                    }
+                }
             }
-            *rig.current.lock().expect("current lock") = Some(id);
-            if let Err(e) = self.run_realtime(&rig, &h).await {
-                tracing::error!(id, error = %e, "realtime job failed to record");
-            }
-            *rig.current.lock().expect("current lock") = None;
+            rig.job_done();
         }
     }
 
-    async fn run_realtime(&self, rig: &Rig, h: &Arc<JobHandle>) -> ApiResult<()> {
+    async fn run_realtime(&self, rig: &Rig, h: &Arc<JobHandle>) -> JobResult<()> {
         let spec = h.spec.clone();
         let id = h.id;
-        let pacing = if rig.unpaced { Pacing::Unpaced } else { Pacing::Paced };
+        let pacing = rig.pacing();
         let exp = tokio::task::spawn_blocking(move || Experiment::simulated(id as u64, &spec, pacing))
             .await
-            .map_err(|e| ApiError::Internal(e.to_string()))??;
+            .map_err(|e| JobError::Internal(e.to_string()))??;
         let before = rig.snapshot().timing;
         self.store.set_running(h.id).await?;
         h.status.send_replace(Status::Running);
@@ -512,9 +454,9 @@ impl Jobs {
         let target = h.spec.trajectory.target();
         let rx = match rig.run(exp, h.progress.clone(), target) {
             Ok(rx) => rx,
-            Err(e) => return self.end(h, fail(e)).await,
+            Err(e) => return self.end(h, fail(&e.to_string())).await,
         };
-        let res = rx.await.map_err(|_| ApiError::Internal("the rig's drain stopped".into()))?;
+        let res = rx.await.map_err(|_| JobError::Internal("the rig's drain stopped".into()))?;
         let wall = t0.elapsed().as_secs_f64();
         let after = rig.snapshot().timing;
         let wake = after.wake_latency.since(&before.wake_latency);
@@ -574,11 +516,6 @@ impl Jobs {
             }
         }
     }
-
-    /// Batch jobs running now.
-    pub fn running_batch(&self) -> u64 {
-        self.running_batch.load(Ordering::Relaxed)
-    }
 }
 
 fn remove(q: &Mutex<VecDeque<i64>>, id: i64) -> bool {
@@ -604,4 +541,8 @@ fn finish(status: Status, detail: &str, m: Option<MetricsDto>, t: Option<TimingD
         timing: t.and_then(|t| serde_json::to_string(&t).ok()),
         error: error.map(str::to_string),
     }
+}
+
+fn to_json<T: serde::Serialize>(v: &T) -> JobResult<String> {
+    serde_json::to_string(v).map_err(|e| JobError::Internal(format!("encoding a record: {e}")))
 }

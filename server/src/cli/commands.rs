@@ -4,36 +4,52 @@
 use std::io::Write;
 use std::time::Duration;
 
-use anyhow::{bail, Context};
 use rt_core::runner::run_experiment;
 
-use crate::config::{ExperimentArgs, RunArgs, SubmitArgs};
+use super::args::{ExperimentArgs, RunArgs, SubmitArgs};
 use crate::dto::{
     ExperimentRequest, ExperimentView, GainsDto, MetricsDto, PacingDto, PayloadDto, Status, TrajectoryDto,
 };
-use crate::error::ApiError;
+use crate::http::error::ApiError;
 
-fn request(e: &ExperimentArgs, rig: &str) -> anyhow::Result<ExperimentRequest> {
-    let controller = serde_json::from_value(serde_json::Value::String(e.controller.clone()))
-        .map_err(|_| anyhow::anyhow!("--controller: must be irc, pd or irc-classic, got {:?}", e.controller))?;
-    let plant = serde_json::from_value(serde_json::Value::String(e.plant.clone()))
-        .map_err(|_| anyhow::anyhow!("--plant: must be table1 or eq24, got {:?}", e.plant))?;
+/// Why a command could not do its work.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error("{flag}: {detail}")]
+    Flag { flag: &'static str, detail: String },
+    #[error("{what} {path}: {source}")]
+    File { what: &'static str, path: std::path::PathBuf, source: std::io::Error },
+    #[error("cannot reach {url}: {source}")]
+    Unreachable { url: String, source: reqwest::Error },
+    #[error("the gateway's answer: {0}")]
+    Http(#[from] reqwest::Error),
+    #[error("the gateway's answer has no id")]
+    NoId,
+    #[error("encoding the output: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("writing the output: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+type CliResult<T> = Result<T, CliError>;
+
+fn request(e: &ExperimentArgs, rig: &str) -> CliResult<ExperimentRequest> {
     let gains: GainsDto = match &e.gains_json {
-        Some(j) => crate::extract::parse(j.as_bytes()).map_err(|err| flag_error("--gains-json", err))?,
+        Some(j) => crate::http::extract::parse(j.as_bytes()).map_err(|err| flag_error("--gains-json", err))?,
         None => GainsDto::default(),
     };
     let trajectory: TrajectoryDto = match &e.trajectory_json {
-        Some(j) => crate::extract::parse(j.as_bytes()).map_err(|err| flag_error("--trajectory-json", err))?,
+        Some(j) => crate::http::extract::parse(j.as_bytes()).map_err(|err| flag_error("--trajectory-json", err))?,
         None => TrajectoryDto::default(),
     };
     Ok(ExperimentRequest {
         rig: rig.to_string(),
-        controller,
+        controller: e.controller,
         gains,
         trajectory,
         payload: PayloadDto { mass_kg: e.payload_kg, inertia_kgm2: e.payload_inertia },
         duration_s: e.duration_s,
-        plant,
+        plant: e.plant,
         seed: e.seed,
         pacing: PacingDto::Batch,
         owner: None,
@@ -41,12 +57,12 @@ fn request(e: &ExperimentArgs, rig: &str) -> anyhow::Result<ExperimentRequest> {
     })
 }
 
-fn flag_error(flag: &str, e: ApiError) -> anyhow::Error {
-    anyhow::anyhow!("{flag}: {}", e.problem().detail)
+fn flag_error(flag: &'static str, e: ApiError) -> CliError {
+    CliError::Flag { flag, detail: e.problem().detail }
 }
 
 /// `rig-gateway run`: exit code 0 on success, 2 on invalid parameters.
-pub fn run(args: &RunArgs) -> anyhow::Result<i32> {
+pub fn run(args: &RunArgs) -> CliResult<i32> {
     let req = request(&args.experiment, "sim")?;
     let spec = req.spec();
     let run = match run_experiment(&spec) {
@@ -71,9 +87,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<i32> {
             "samples": run.samples.len(),
             "units": "SI: s, rad, N m, V",
         });
-        let mut f = std::io::BufWriter::new(
-            std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
-        );
+        let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(|source| CliError::File {
+            what: "cannot create",
+            path: path.clone(),
+            source,
+        })?);
         f.write_all(crate::export::csv_header(&meta).as_bytes())?;
         let mut line = String::with_capacity(160);
         for s in &run.samples {
@@ -89,13 +107,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<i32> {
 }
 
 /// `rig-gateway submit`: exit code 0 if accepted (and, with --wait, succeeded).
-pub async fn submit(args: &SubmitArgs) -> anyhow::Result<i32> {
+pub async fn submit(args: &SubmitArgs) -> CliResult<i32> {
     let mut req = request(&args.experiment, &args.rig)?;
-    req.pacing = match args.pacing.as_str() {
-        "batch" => PacingDto::Batch,
-        "realtime" => PacingDto::Realtime,
-        other => bail!("--pacing: must be batch or realtime, got {other:?}"),
-    };
+    req.pacing = args.pacing;
     req.owner = args.owner.clone();
     let base = args.url.trim_end_matches('/');
     let client = reqwest::Client::builder().build()?;
@@ -104,14 +118,14 @@ pub async fn submit(args: &SubmitArgs) -> anyhow::Result<i32> {
         .json(&req)
         .send()
         .await
-        .with_context(|| format!("cannot reach {base}"))?;
+        .map_err(|source| CliError::Unreachable { url: base.to_string(), source })?;
     let status = resp.status();
     let body: serde_json::Value = resp.json().await.unwrap_or_default();
     if status.as_u16() != 202 {
         eprintln!("refused ({status}): {}", body["detail"].as_str().unwrap_or(&body.to_string()));
         return Ok(2);
     }
-    let id = body["id"].as_i64().context("the gateway's answer has no id")?;
+    let id = body["id"].as_i64().ok_or(CliError::NoId)?;
     eprintln!("submitted experiment {id}");
     if !(args.wait || args.out.is_some()) {
         println!("{}", serde_json::to_string_pretty(&body)?);
@@ -138,7 +152,11 @@ pub async fn submit(args: &SubmitArgs) -> anyhow::Result<i32> {
             .error_for_status()?
             .bytes()
             .await?;
-        std::fs::write(path, &bytes).with_context(|| format!("cannot write {}", path.display()))?;
+        std::fs::write(path, &bytes).map_err(|source| CliError::File {
+            what: "cannot write",
+            path: path.clone(),
+            source,
+        })?;
     }
     println!("{}", serde_json::to_string_pretty(&view)?);
     if view.status == Status::Succeeded {

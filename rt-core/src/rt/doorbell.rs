@@ -1,0 +1,65 @@
+//! The loop's doorbell: how the tick tells its consumer (the server's drain thread) that it
+//! has pushed samples or events, so the consumer can sleep instead of polling.
+//!
+//! The consumer registers its own thread once and parks with a timeout; the tick rings,
+//! which is `Thread::unpark`: an atomic swap, and a futex wake only when the consumer is
+//! really parked. It never blocks, allocates or locks, so it is allowed on the tick
+//! (checked by `tests/no_alloc.rs`). A ring before the consumer registers is a no-op: the
+//! consumer's park timeout covers it.
+
+use std::sync::OnceLock;
+use std::thread::Thread;
+
+/// Shared between the loop (rings) and one consumer thread (waits).
+#[derive(Debug, Default)]
+pub struct Doorbell {
+    consumer: OnceLock<Thread>,
+}
+
+impl Doorbell {
+    /// Registers the calling thread as the one to wake. Only the first call counts; returns
+    /// whether this one did.
+    pub fn register_current(&self) -> bool {
+        self.consumer.set(std::thread::current()).is_ok()
+    }
+
+    /// Wakes the consumer if it is parked (or makes its next park return at once).
+    #[inline]
+    pub fn ring(&self) {
+        if let Some(t) = self.consumer.get() {
+            t.unpark();
+        }
+    }
+
+    /// Consumer side: sleeps until rung or `timeout` passes (spurious wake-ups possible).
+    pub fn wait(&self, timeout: std::time::Duration) {
+        std::thread::park_timeout(timeout);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Arc;
+    use std::time::{Duration, Instant};
+
+    #[test]
+    fn a_ring_wakes_the_registered_consumer() {
+        let bell = Arc::new(Doorbell::default());
+        let (tx, rx) = std::sync::mpsc::channel();
+        let b = bell.clone();
+        let t = std::thread::spawn(move || {
+            assert!(b.register_current());
+            tx.send(()).unwrap();
+            // Far longer than the test would wait: only a ring ends this early.
+            let t0 = Instant::now();
+            b.wait(Duration::from_secs(600));
+            t0.elapsed()
+        });
+        rx.recv().unwrap();
+        bell.ring();
+        let waited = t.join().unwrap();
+        assert!(waited < Duration::from_secs(600));
+        assert!(!bell.register_current(), "only one consumer");
+    }
+}

@@ -1,0 +1,148 @@
+//! The command line: `rig-gateway [serve]`, `run`, `submit`. Parsed by clap; every choice
+//! is a `ValueEnum`, so `--help` lists the values and a typo is refused with them.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+use crate::dto::{ControllerDto, PacingDto, PlantDto};
+
+/// rig-gateway: remote experiments on a single-link flexible arm (simulated or real).
+#[derive(Debug, Parser)]
+#[command(name = "rig-gateway", version, about, long_about = None, args_conflicts_with_subcommands = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+    /// `rig-gateway` alone serves with these flags; a subcommand takes its own.
+    #[command(flatten)]
+    pub serve: ServeArgs,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the gateway (the default).
+    Serve(ServeArgs),
+    /// Run one simulated experiment without a server; print its metrics as JSON.
+    Run(RunArgs),
+    /// Submit an experiment to a running gateway; with --wait, wait for it and exit non-zero
+    /// unless it succeeded.
+    Submit(SubmitArgs),
+}
+
+/// Flags of `serve`. Each also reads `RIG_GATEWAY_<NAME>`; nested keys of the TOML file
+/// come from `RIG_GATEWAY_<SECTION>__<KEY>` (e.g. `RIG_GATEWAY_LIMITS__HOLD_S=0.3`).
+#[derive(Debug, Clone, Default, Args)]
+pub struct ServeArgs {
+    /// Address to listen on [default: 127.0.0.1:8080].
+    #[arg(long, env = "RIG_GATEWAY_LISTEN")]
+    pub listen: Option<SocketAddr>,
+    /// Directory of the SQLite database [default: ./data].
+    #[arg(long, env = "RIG_GATEWAY_DATA_DIR")]
+    pub data_dir: Option<PathBuf>,
+    /// Optional TOML file with the same keys (listen, data_dir, workers, max_body_bytes,
+    /// rt_priority, heartbeat_ms, zenoh_listen, zenoh_connect, zenoh_prefix; [[rigs]] with
+    /// id, kind = "sim", payload_kg, pacing = "paced" | "unpaced"; [limits] with
+    /// joint_limit_rad, gamma_limit_nm, velocity_limit_rad_s, max_overrun_streak, hold_s,
+    /// ramp_s, hold_v_max). Precedence: flags, then environment, then this file, then defaults.
+    #[arg(long, env = "RIG_GATEWAY_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Worker threads for batch simulations, 1-256 [default: the machine's cores].
+    #[arg(long, env = "RIG_GATEWAY_WORKERS")]
+    pub workers: Option<usize>,
+    /// Largest accepted request body in bytes, 1024-16777216 [default: 65536].
+    #[arg(long, env = "RIG_GATEWAY_MAX_BODY_BYTES")]
+    pub max_body_bytes: Option<usize>,
+    /// SCHED_FIFO priority of the rigs' loop threads, 1-99; 0 disables real-time scheduling
+    /// [default: 50].
+    #[arg(long, env = "RIG_GATEWAY_RT_PRIORITY")]
+    pub rt_priority: Option<i32>,
+    /// The loop stops the arm if the server's heartbeat is older than this, ms, 100-60000
+    /// [default: 1000].
+    #[arg(long, env = "RIG_GATEWAY_HEARTBEAT_MS")]
+    pub heartbeat_ms: Option<u64>,
+    /// Zenoh peer mode: listen on this endpoint [default: tcp/127.0.0.1:7447]; "off" disables Zenoh.
+    #[arg(long, env = "RIG_GATEWAY_ZENOH_LISTEN", conflicts_with = "zenoh_connect")]
+    pub zenoh_listen: Option<String>,
+    /// Zenoh client mode: connect to a zenohd router at this endpoint (e.g. tcp/127.0.0.1:7447).
+    /// The gateway does not wait for it: Zenoh comes up when the router answers.
+    #[arg(long, env = "RIG_GATEWAY_ZENOH_CONNECT")]
+    pub zenoh_connect: Option<String>,
+    /// Prefix of every Zenoh key [default: lab].
+    #[arg(long, env = "RIG_GATEWAY_ZENOH_PREFIX")]
+    pub zenoh_prefix: Option<String>,
+}
+
+/// Experiment flags shared by `run` and `submit`.
+#[derive(Debug, Clone, Args)]
+pub struct ExperimentArgs {
+    #[arg(long, value_enum, default_value_t = ControllerDto::Irc)]
+    pub controller: ControllerDto,
+    /// Gains as JSON, e.g. '{"kc":0.7,"df":1.0}' (missing keys take the paper's values).
+    #[arg(long)]
+    pub gains_json: Option<String>,
+    /// Payload mass, kg (0..=0.3).
+    #[arg(long, default_value_t = 0.0)]
+    pub payload_kg: f64,
+    /// Payload inertia, kg m^2 (0..=0.01).
+    #[arg(long, default_value_t = 0.0)]
+    pub payload_inertia: f64,
+    #[arg(long, value_enum, default_value_t = PlantDto::Table1)]
+    pub plant: PlantDto,
+    /// Trajectory as JSON, e.g. '{"kind":"bezier","order":4,"target_rad":0.5,"duration_s":1}'.
+    #[arg(long)]
+    pub trajectory_json: Option<String>,
+    /// Record length, s (0.002..=600).
+    #[arg(long, default_value_t = 5.0)]
+    pub duration_s: f64,
+    /// Seed of the simulated sensor noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub experiment: ExperimentArgs,
+    /// Write every sample as CSV (with the metadata header) to this file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct SubmitArgs {
+    /// Gateway URL.
+    #[arg(long, env = "RIG_GATEWAY_URL", default_value = "http://127.0.0.1:8080")]
+    pub url: String,
+    /// Rig id.
+    #[arg(long, default_value = "sim")]
+    pub rig: String,
+    #[arg(long, value_enum, default_value_t = PacingDto::Batch)]
+    pub pacing: PacingDto,
+    #[arg(long)]
+    pub owner: Option<String>,
+    #[command(flatten)]
+    pub experiment: ExperimentArgs,
+    /// Wait for the experiment to end; exit code 0 only if it succeeded.
+    #[arg(long)]
+    pub wait: bool,
+    /// Write the samples as CSV to this file once it has ended (implies --wait).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn serve_flags_beside_a_subcommand_are_refused_and_choices_are_enums() {
+        assert!(Cli::try_parse_from(["rig-gateway", "--listen", "127.0.0.1:1", "run"]).is_err());
+        let c = Cli::try_parse_from(["rig-gateway", "run", "--controller", "irc-classic", "--plant", "eq24"]).unwrap();
+        let Some(Command::Run(r)) = c.command else { panic!("not run") };
+        assert_eq!((r.experiment.controller, r.experiment.plant), (ControllerDto::IrcClassic, PlantDto::Eq24));
+        let e = Cli::try_parse_from(["rig-gateway", "run", "--controller", "lqr"]).unwrap_err().to_string();
+        assert!(e.contains("irc-classic"), "{e}");
+        assert!(Cli::try_parse_from(["rig-gateway", "submit", "--pacing", "fast"]).is_err());
+    }
+}

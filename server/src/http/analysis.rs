@@ -1,0 +1,133 @@
+//! The analysis endpoints: the arm's modes, the stability verdict and the frequency
+//! responses of a design, without running anything.
+
+use axum::Json;
+use rt_core::analysis::{frf, modes};
+use rt_core::experiment::ExperimentSpec;
+use rt_core::model::ModalModel;
+use rt_core::params::{ArmParams, Payload, SensorParams, MAX_PAYLOAD_KG};
+use serde::Deserialize;
+use utoipa::IntoParams;
+
+use super::error::{ApiError, ApiResult, Problem};
+use super::extract::{ApiJson, ApiQuery};
+use crate::dto::{
+    ControllerDto, FrfDto, FrfRequest, GainsDto, ModeDto, ModelDto, PayloadDto, PlantDto, StabilityDto,
+    StabilityRequest,
+};
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct ModelQuery {
+    /// table1 (default) or eq24.
+    plant: Option<PlantDto>,
+    /// Payload mass, kg, in [0, 0.3] (default 0).
+    #[param(minimum = 0.0, maximum = 0.3, default = 0.0)]
+    payload_kg: Option<f64>,
+}
+
+/// The arm's modes for a payload: frequency, damping and residue of Gamma_coup/theta_m.
+#[utoipa::path(get, path = "/api/v1/model", tag = "analysis", params(ModelQuery),
+    responses((status = 200, body = ModelDto),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter")))]
+pub async fn model(ApiQuery(q): ApiQuery<ModelQuery>) -> ApiResult<Json<ModelDto>> {
+    let plant = q.plant.unwrap_or_default();
+    let payload = Payload::new(q.payload_kg.unwrap_or(0.0));
+    payload.validate().map_err(|e| ApiError::invalid("payload_kg", e.reason))?;
+    let m = ModalModel::new(plant.into(), &ArmParams::default(), &SensorParams::default(), &payload);
+    Ok(Json(ModelDto {
+        plant,
+        payload_kg: payload.mass_kg,
+        modes: modes(&m)
+            .into_iter()
+            .map(|x| ModeDto { frequency_hz: x.frequency_hz, damping_ratio: x.damping_ratio, residue: x.residue })
+            .collect(),
+    }))
+}
+
+fn analysis_spec(
+    controller: ControllerDto,
+    gains: GainsDto,
+    payload: PayloadDto,
+    plant: PlantDto,
+) -> ApiResult<ExperimentSpec> {
+    let spec = ExperimentSpec {
+        controller: controller.into(),
+        gains: gains.into(),
+        payload: payload.into(),
+        plant: plant.into(),
+        ..ExperimentSpec::default()
+    };
+    spec.gains.validate()?;
+    spec.payload.validate()?;
+    Ok(spec)
+}
+
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> ApiResult<T> {
+    tokio::task::spawn_blocking(f).await.map_err(|e| ApiError::Internal(format!("analysis task: {e}")))
+}
+
+/// Eq. (23), the alpha interval it allows, and the closed-loop poles over the payload range.
+#[utoipa::path(post, path = "/api/v1/analysis/stability", tag = "analysis", request_body = StabilityRequest,
+    responses((status = 200, body = StabilityDto),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid")))]
+pub async fn stability(ApiJson(r): ApiJson<StabilityRequest>) -> ApiResult<Json<StabilityDto>> {
+    let spec = analysis_spec(r.controller, r.gains, r.payload, r.plant)?;
+    let range = r.payload_range_kg.unwrap_or([0.0, MAX_PAYLOAD_KG]);
+    for (i, v) in range.iter().enumerate() {
+        if !(v.is_finite() && (0.0..=MAX_PAYLOAD_KG).contains(v)) {
+            return Err(ApiError::invalid(
+                format!("payload_range_kg[{i}]"),
+                format!("must be in [0, {MAX_PAYLOAD_KG}] kg, got {v}"),
+            ));
+        }
+    }
+    if range[0] > range[1] {
+        return Err(ApiError::invalid("payload_range_kg", "must be [low, high] with low <= high"));
+    }
+    let points = r.points.unwrap_or(7);
+    if !(2..=31).contains(&points) {
+        return Err(ApiError::invalid("points", format!("must be an integer in [2, 31], got {points}")));
+    }
+    let s = blocking(move || crate::jobs::validate::stability(&spec, range, points)).await??;
+    Ok(Json(s))
+}
+
+/// Open- and closed-loop frequency responses and the attenuation of each mode (Fig. 6).
+#[utoipa::path(post, path = "/api/v1/analysis/frf", tag = "analysis", request_body = FrfRequest,
+    responses((status = 200, body = FrfDto),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid")))]
+pub async fn frf_route(ApiJson(r): ApiJson<FrfRequest>) -> ApiResult<Json<FrfDto>> {
+    let spec = analysis_spec(r.controller, r.gains, r.payload, r.plant)?;
+    let lo = r.f_min_hz.unwrap_or(0.1);
+    let hi = r.f_max_hz.unwrap_or(50.0);
+    if !(lo.is_finite() && (0.001..240.0).contains(&lo)) {
+        return Err(ApiError::invalid("f_min_hz", format!("must be in [0.001, 240) Hz, got {lo}")));
+    }
+    if !(hi.is_finite() && hi > lo && hi <= 240.0) {
+        return Err(ApiError::invalid("f_max_hz", format!("must be in (f_min_hz, 240] Hz, got {hi}")));
+    }
+    let points = r.points.unwrap_or(400);
+    if !(2..=2000).contains(&points) {
+        return Err(ApiError::invalid("points", format!("must be an integer in [2, 2000], got {points}")));
+    }
+    let out = blocking(move || {
+        let m = spec.model();
+        frf::model_frf(&m, spec.controller, &spec.gains, &spec.design, spec.arm.nk(), lo, hi, points as usize)
+    })
+    .await??;
+    Ok(Json(FrfDto {
+        frequency_hz: out.frequency_hz,
+        open_loop_db: out.open_loop_db,
+        closed_loop_db: out.closed_loop_db,
+        attenuation_db: out.attenuation_db,
+        tip_dc_gain: out.tip_dc_gain,
+    }))
+}

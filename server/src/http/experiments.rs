@@ -1,0 +1,253 @@
+//! `/api/v1/experiments`: submit, list, get (with long-poll), cancel, delete, samples.
+
+use std::time::Duration;
+
+use axum::extract::{Path, State};
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::Deserialize;
+use utoipa::{IntoParams, ToSchema};
+
+use super::error::{ApiError, ApiResult, Problem};
+use super::extract::{ApiJson, ApiQuery};
+use crate::dto::{AcceptedDto, ExperimentPage, ExperimentRequest, ExperimentView, LinksDto, Status};
+use crate::state::AppState;
+use crate::store::{ExperimentRow, ListFilter};
+
+/// Path parameter: an experiment id. For the OpenAPI document only: handlers parse the id
+/// themselves, so that any id that names no experiment is a 404.
+#[derive(Debug, IntoParams)]
+#[into_params(parameter_in = Path)]
+#[allow(dead_code)]
+pub struct IdPath {
+    /// Experiment id (positive integer).
+    #[param(minimum = 1)]
+    id: i64,
+}
+
+fn parse_id(s: &str) -> ApiResult<i64> {
+    s.parse::<i64>().ok().filter(|v| *v > 0).ok_or_else(|| ApiError::NotFound(format!("no experiment {s:?}")))
+}
+
+async fn load(state: &AppState, id: i64) -> ApiResult<ExperimentRow> {
+    state.jobs.store().get(id).await?.ok_or_else(|| ApiError::NotFound(format!("no experiment {id}")))
+}
+
+async fn view(state: &AppState, id: i64) -> ApiResult<ExperimentView> {
+    Ok(state.jobs.view(load(state, id).await?).await?)
+}
+
+/// Submit an experiment.
+///
+/// Every field but `rig` has the paper's default. The design is checked by Eq. (23) and the
+/// closed-loop poles over [0, 0.3] kg before it is queued.
+#[utoipa::path(post, path = "/api/v1/experiments", tag = "experiments", request_body = ExperimentRequest,
+    responses(
+        (status = 202, body = AcceptedDto, description = "Queued",
+            headers(("location" = String, description = "The experiment's URL"))),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "A realtime run with a payload other than the rig's mounted one"),
+        (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
+        (status = 422, body = Problem, content_type = "application/problem+json",
+            description = "A field is invalid, or the design is unstable"),
+        (status = 503, body = Problem, content_type = "application/problem+json", description = "Shutting down")))]
+pub async fn submit(State(state): State<AppState>, ApiJson(req): ApiJson<ExperimentRequest>) -> ApiResult<Response> {
+    let (id, pos, stability, derived) = state.jobs.submit(req).await?;
+    let body =
+        AcceptedDto { id, status: Status::Queued, queue_position: pos, links: LinksDto::new(id), stability, derived };
+    let loc = format!("/api/v1/experiments/{id}");
+    Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response())
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct ListQuery {
+    /// Only this rig's.
+    rig: Option<String>,
+    /// Only experiments in this state.
+    status: Option<Status>,
+    /// Only this owner's.
+    owner: Option<String>,
+    /// Created at or after: RFC 3339 (any offset) or a date (YYYY-MM-DD, midnight UTC).
+    since: Option<String>,
+    /// Created before (same forms as `since`).
+    until: Option<String>,
+    /// Page size, 1..=500.
+    #[param(minimum = 1, maximum = 500, default = 50)]
+    limit: Option<u32>,
+    /// From the previous page's `next_cursor` (opaque).
+    cursor: Option<String>,
+}
+
+/// List experiments, newest first.
+#[utoipa::path(get, path = "/api/v1/experiments", tag = "experiments", params(ListQuery),
+    responses((status = 200, body = ExperimentPage),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter")))]
+pub async fn list(State(state): State<AppState>, ApiQuery(q): ApiQuery<ListQuery>) -> ApiResult<Json<ExperimentPage>> {
+    let limit = q.limit.unwrap_or(50);
+    if !(1..=500).contains(&limit) {
+        return Err(ApiError::invalid("limit", format!("must be an integer in [1, 500], got {limit}")));
+    }
+    let time = |name: &str, v: Option<String>| -> ApiResult<Option<String>> {
+        v.map(|v| {
+            crate::time::parse_filter(&v).ok_or_else(|| {
+                ApiError::invalid(name, format!("must be an RFC 3339 time or a date (YYYY-MM-DD), got {v:?}"))
+            })
+        })
+        .transpose()
+    };
+    let since = time("since", q.since)?;
+    let until = time("until", q.until)?;
+    let before_id = match q.cursor.as_deref() {
+        None => None,
+        Some(c) => Some(
+            c.parse::<i64>()
+                .ok()
+                .filter(|c| *c > 0)
+                .ok_or_else(|| ApiError::invalid("cursor", format!("not a cursor from this API: {c:?}")))?,
+        ),
+    };
+    let f = ListFilter { rig: q.rig, status: q.status, owner: q.owner, since, until, before_id, limit };
+    let rows = state.jobs.store().list(&f).await?;
+    let next_cursor = (rows.len() == limit as usize).then(|| rows.last().map(|r| r.id.to_string())).flatten();
+    let mut items = Vec::with_capacity(rows.len());
+    for r in rows {
+        items.push(state.jobs.view(r).await?);
+    }
+    Ok(Json(ExperimentPage { items, next_cursor }))
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct WaitQuery {
+    /// Long-poll: wait up to this many seconds (0..=60) for the experiment to end. The
+    /// gateway answers early, with the state as it is, when it shuts down.
+    #[param(minimum = 0.0, maximum = 60.0)]
+    wait: Option<f64>,
+}
+
+/// One experiment: status, progress, parameters, verdict, metrics.
+#[utoipa::path(get, path = "/api/v1/experiments/{id}", tag = "experiments", params(IdPath, WaitQuery),
+    responses((status = 200, body = ExperimentView),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter")))]
+pub async fn get_one(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    ApiQuery(q): ApiQuery<WaitQuery>,
+) -> ApiResult<Json<ExperimentView>> {
+    let id = parse_id(&id)?;
+    let row = load(&state, id).await?;
+    if let Some(w) = q.wait {
+        if !(0.0..=60.0).contains(&w) {
+            return Err(ApiError::invalid("wait", format!("must be a number of seconds in [0, 60], got {w}")));
+        }
+        if !row.status.is_terminal() {
+            if let Some(h) = state.jobs.handle(id) {
+                let mut rx = h.status.subscribe();
+                let mut closing = state.jobs.closing();
+                tokio::select! {
+                    _ = tokio::time::timeout(Duration::from_secs_f64(w), rx.wait_for(|s| s.is_terminal())) => {}
+                    _ = closing.wait_for(|c| *c) => {}
+                }
+            }
+            return Ok(Json(view(&state, id).await?));
+        }
+    }
+    Ok(Json(state.jobs.view(row).await?))
+}
+
+/// Cancel an experiment: a queued one leaves its queue, a running one is stopped safely
+/// (the arm ramps down). The record stays, as `cancelled`.
+#[utoipa::path(post, path = "/api/v1/experiments/{id}/cancel", tag = "experiments", params(IdPath),
+    responses((status = 200, body = ExperimentView, description = "The record after the cancel"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
+        (status = 409, body = Problem, content_type = "application/problem+json", description = "Already ended")))]
+pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> ApiResult<Json<ExperimentView>> {
+    let id = parse_id(&id)?;
+    let row = load(&state, id).await?;
+    if row.status.is_terminal() {
+        return Err(ApiError::Conflict(format!("experiment {id} has already ended ({})", row.status.as_str())));
+    }
+    if state.jobs.cancel(id).await? {
+        if let Some(h) = state.jobs.handle(id) {
+            let mut rx = h.status.subscribe();
+            let _ = tokio::time::timeout(Duration::from_secs(5), rx.wait_for(|s| s.is_terminal())).await;
+        }
+    }
+    Ok(Json(view(&state, id).await?))
+}
+
+/// Delete a finished experiment: its record, history and samples are removed for good.
+/// A queued or running one must be cancelled first (409).
+#[utoipa::path(delete, path = "/api/v1/experiments/{id}", tag = "experiments", params(IdPath),
+    responses((status = 204, description = "Removed"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "Still queued or running: cancel it first")))]
+pub async fn delete(State(state): State<AppState>, Path(id): Path<String>) -> ApiResult<StatusCode> {
+    let id = parse_id(&id)?;
+    let row = load(&state, id).await?;
+    if !row.status.is_terminal() {
+        return Err(ApiError::Conflict(format!(
+            "experiment {id} is {}: cancel it first (POST /api/v1/experiments/{id}/cancel)",
+            row.status.as_str()
+        )));
+    }
+    if state.jobs.store().delete(id).await? {
+        Ok(StatusCode::NO_CONTENT)
+    } else {
+        Err(ApiError::NotFound(format!("no experiment {id}")))
+    }
+}
+
+/// Export formats of the samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum SampleFormat {
+    /// `# key: value` metadata lines, then a header and one line per sample.
+    #[default]
+    Csv,
+    /// `{"metadata": {...}, "samples": [...]}`.
+    Json,
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct SamplesQuery {
+    /// csv (default) or json.
+    format: Option<SampleFormat>,
+}
+
+/// Every 500 Hz sample, streamed, with a metadata header.
+#[utoipa::path(get, path = "/api/v1/experiments/{id}/samples", tag = "experiments", params(IdPath, SamplesQuery),
+    responses(
+        (status = 200, description = "The samples (fields t, seq, theta_t_ref, theta_m_ref, theta_m, theta_t, \
+            theta_t_est, gamma_c, voltage, flags; SI units)",
+            content((String = "text/csv"), (crate::dto::SampleExport = "application/json"))),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter")))]
+pub async fn samples(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    ApiQuery(q): ApiQuery<SamplesQuery>,
+) -> ApiResult<Response> {
+    let id = parse_id(&id)?;
+    let row = load(&state, id).await?;
+    let meta = crate::export::metadata(&row)?;
+    let pages = state.jobs.store().samples(id);
+    Ok(match q.format.unwrap_or_default() {
+        SampleFormat::Csv => {
+            ([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], crate::export::csv_body(meta, pages)).into_response()
+        }
+        SampleFormat::Json => {
+            ([(header::CONTENT_TYPE, "application/json")], crate::export::json_body(meta, pages)).into_response()
+        }
+    })
+}

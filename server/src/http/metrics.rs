@@ -1,0 +1,147 @@
+//! `GET /metrics`: Prometheus text exposition, every name prefixed `rig_gateway_`.
+//!
+//! Latencies are real histograms built from the loop's own log-linear buckets (exact to
+//! 12.5 %), exposed at the bucket bounds 2^k and 1.5 x 2^k ns from 1 us to 34 s, so a
+//! dashboard can take any quantile over any window instead of reading lifetime summaries.
+
+use std::fmt::Write;
+use std::sync::atomic::Ordering;
+
+use axum::extract::State;
+use axum::http::header;
+use axum::response::IntoResponse;
+use rt_core::rt::timing::Histogram;
+
+use crate::config::ZenohMode;
+use crate::state::AppState;
+
+/// The bucket bounds exposed, ns: 2^k and 1.5 x 2^k for k = 10..=34.
+fn bounds() -> impl Iterator<Item = u64> {
+    (10..=34u32).flat_map(|k| [1u64 << k, 3u64 << (k - 1)])
+}
+
+fn histogram(body: &mut String, name: &str, labels: &str, h: &Histogram) {
+    let sep = if labels.is_empty() { "" } else { "," };
+    for le in bounds() {
+        let _ = writeln!(body, "{name}_bucket{{{labels}{sep}le=\"{:e}\"}} {}", le as f64 * 1e-9, h.count_below(le));
+    }
+    let _ = writeln!(body, "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {}", h.count);
+    let _ = writeln!(body, "{name}_sum{{{labels}}} {:e}", h.sum as f64 * 1e-9);
+    let _ = writeln!(body, "{name}_count{{{labels}}} {}", h.count);
+}
+
+fn head(body: &mut String, name: &str, kind: &str, help: &str) {
+    let _ = writeln!(body, "# HELP {name} {help}\n# TYPE {name} {kind}");
+}
+
+/// Prometheus metrics.
+#[utoipa::path(get, path = "/metrics", tag = "service",
+    responses((status = 200, description = "Prometheus text exposition (version 0.0.4)", content_type = "text/plain")))]
+pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
+    let mut body = String::with_capacity(32 * 1024);
+    let mut rigs: Vec<_> = state.jobs.rigs().values().map(|r| (r.id().to_string(), r.snapshot())).collect();
+    rigs.sort_by(|a, b| a.0.cmp(&b.0));
+
+    head(&mut body, "rig_gateway_build_info", "gauge", "The gateway's version and build profile.");
+    let profile = if cfg!(debug_assertions) { "debug" } else { "release" };
+    let _ =
+        writeln!(body, "rig_gateway_build_info{{version=\"{}\",profile=\"{profile}\"}} 1", env!("CARGO_PKG_VERSION"));
+
+    type Pick = fn(&rt_core::rt::Snapshot) -> u64;
+    let per_rig: [(&str, &str, &str, Pick); 5] = [
+        ("rig_gateway_loop_ticks_total", "counter", "Ticks of the rig's real-time loop.", |s| s.timing.ticks),
+        ("rig_gateway_loop_overruns_total", "counter", "Ticks that woke a whole period or more late.", |s| {
+            s.timing.overruns
+        }),
+        ("rig_gateway_loop_longest_overrun_streak", "gauge", "Longest run of consecutive overruns.", |s| {
+            s.timing.longest_streak
+        }),
+        (
+            "rig_gateway_loop_live_samples_dropped_total",
+            "counter",
+            "Live-only samples not handed to the drain (ring more than half full).",
+            |s| s.live_dropped,
+        ),
+        ("rig_gateway_rig_faulted", "gauge", "1 while the rig has a latched fault.", |s| u64::from(s.fault.is_some())),
+    ];
+    for (name, kind, help, pick) in per_rig {
+        head(&mut body, name, kind, help);
+        for (r, s) in &rigs {
+            let _ = writeln!(body, "{name}{{rig=\"{r}\"}} {}", pick(s));
+        }
+    }
+    for (name, help, wake) in [
+        ("rig_gateway_loop_wake_latency_seconds", "Wake-up latency of the loop (deadline to wake).", true),
+        ("rig_gateway_loop_compute_seconds", "Time spent inside the tick.", false),
+    ] {
+        head(&mut body, name, "histogram", help);
+        for (r, s) in &rigs {
+            let h = if wake { &s.timing.wake_latency } else { &s.timing.compute };
+            histogram(&mut body, name, &format!("rig=\"{r}\""), h);
+        }
+    }
+    let c = &state.live.counters;
+    for (name, kind, help, v) in [
+        ("rig_gateway_ws_clients", "gauge", "Open WebSocket connections.", &c.ws_clients),
+        ("rig_gateway_ws_frames_sent_total", "counter", "Frames sent to WebSocket clients.", &c.ws_frames_sent),
+        (
+            "rig_gateway_ws_frames_dropped_total",
+            "counter",
+            "Frames slow WebSocket clients lost (drop-oldest).",
+            &c.ws_frames_dropped,
+        ),
+        (
+            "rig_gateway_live_batches_dropped_total",
+            "counter",
+            "Sample batches the live path dropped because its hub was behind.",
+            &c.live_batches_dropped,
+        ),
+        (
+            "rig_gateway_zenoh_publications_total",
+            "counter",
+            "Zenoh publications (telemetry, status, events).",
+            &c.zenoh_publications,
+        ),
+        (
+            "rig_gateway_zenoh_dropped_total",
+            "counter",
+            "Telemetry frames not published on Zenoh (feed full or put failed).",
+            &c.zenoh_dropped,
+        ),
+        (
+            "rig_gateway_zenoh_queries_total",
+            "counter",
+            "Queries answered by the experiments queryable.",
+            &c.zenoh_queries,
+        ),
+        ("rig_gateway_events_total", "counter", "Experiment and rig events published.", &c.events),
+    ] {
+        head(&mut body, name, kind, help);
+        let _ = writeln!(body, "{name} {}", v.load(Ordering::Relaxed));
+    }
+    if state.config.zenoh != ZenohMode::Off {
+        let links = state.zenoh_links().await;
+        let (up, (routers, peers)) = (u8::from(links.is_some()), links.unwrap_or((0, 0)));
+        for (name, help, v) in [
+            (
+                "rig_gateway_zenoh_session",
+                "1 once the Zenoh session is open (client mode: the router answered).",
+                up as usize,
+            ),
+            ("rig_gateway_zenoh_routers", "Zenoh routers connected now.", routers),
+            ("rig_gateway_zenoh_peers", "Zenoh peers connected now.", peers),
+        ] {
+            head(&mut body, name, "gauge", help);
+            let _ = writeln!(body, "{name} {v}");
+        }
+    }
+    head(&mut body, "rig_gateway_jobs", "gauge", "Experiments by status.");
+    if let Ok(counts) = state.jobs.store().counts_by_status().await {
+        for (status, n) in counts {
+            let _ = writeln!(body, "rig_gateway_jobs{{status=\"{status}\"}} {n}");
+        }
+    }
+    head(&mut body, "rig_gateway_db_commit_seconds", "histogram", "Duration of the store's group commits.");
+    histogram(&mut body, "rig_gateway_db_commit_seconds", "", &state.jobs.store().commit_times());
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body)
+}

@@ -1,0 +1,60 @@
+//! The HTTP API under `/api/v1`: one file per resource ([`experiments`], [`analysis`],
+//! [`rigs`], [`health`], [`metrics`]), the extractors and error type every route shares
+//! ([`extract`], [`error`], [`problems`]), and the OpenAPI document generated from the
+//! routes ([`openapi`]). [`app`] is the whole router, testable with `oneshot`.
+
+pub(crate) mod analysis;
+pub mod error;
+pub(crate) mod experiments;
+pub(crate) mod extract;
+pub(crate) mod health;
+pub(crate) mod metrics;
+pub(crate) mod openapi;
+mod problems;
+pub(crate) mod rigs;
+
+use std::sync::Arc;
+
+use axum::extract::DefaultBodyLimit;
+use axum::routing::get;
+use axum::{Json, Router};
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+use crate::state::AppState;
+
+/// The router: every route, the OpenAPI document made from them, problem+json for every
+/// error, the body limit and request tracing.
+pub fn app(state: AppState) -> Router {
+    let limit = state.config.max_body_bytes;
+    let (router, api) = OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
+        .routes(routes!(experiments::submit, experiments::list))
+        .routes(routes!(experiments::get_one, experiments::delete))
+        .routes(routes!(experiments::cancel))
+        .routes(routes!(experiments::samples))
+        .routes(routes!(analysis::model))
+        .routes(routes!(analysis::stability))
+        .routes(routes!(analysis::frf_route))
+        .routes(routes!(rigs::rigs))
+        .routes(routes!(rigs::estop))
+        .routes(routes!(rigs::clear_fault))
+        .routes(routes!(rigs::set_payload))
+        .routes(routes!(health::health))
+        .routes(routes!(metrics::metrics))
+        .routes(routes!(crate::live::ws::handler))
+        .split_for_parts();
+    let rigs: Vec<String> = {
+        let mut v: Vec<String> = state.jobs.rigs().keys().cloned().collect();
+        v.sort();
+        v
+    };
+    let doc = Arc::new(openapi::document(api, &rigs));
+    router
+        .route("/api/v1/openapi.json", get(move || async move { Json(doc.as_ref().clone()) }))
+        .fallback(|| async { error::ApiError::NotFound("no such route (see /api/v1/openapi.json)".into()) })
+        .layer(axum::middleware::map_response(problems::problem_json))
+        .layer(DefaultBodyLimit::max(limit))
+        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .with_state(state)
+}

@@ -1,0 +1,51 @@
+//! The OpenAPI document, generated from the routes themselves (utoipa-axum collects every
+//! handler's `#[utoipa::path]` as it is routed, so the document cannot drift from the
+//! router). Served at `/api/v1/openapi.json`, with the configured rig ids filled in as the
+//! enum of every `rig` field and path parameter.
+
+use utoipa::OpenApi;
+
+use super::error::Problem;
+
+#[derive(Debug, OpenApi)]
+#[openapi(
+    info(
+        title = "rig-gateway",
+        description = "Remote experiments on a single-link flexible arm: the paper's IRC controller at 500 Hz, \
+            simulated or real. Every error is RFC 9457 application/problem+json; validation errors name the field \
+            (`field`) and the allowed range. Live telemetry: WebSocket /api/v1/ws and Zenoh (see TELEMETRY.md)."
+    ),
+    tags(
+        (name = "experiments", description = "Experiments as jobs: submit, follow, cancel, export"),
+        (name = "analysis", description = "The arm's model and a design's stability and frequency response"),
+        (name = "rigs", description = "The rigs: state, e-stop, faults, payload"),
+        (name = "live", description = "Live telemetry"),
+        (name = "service", description = "Health and metrics")
+    ),
+    components(schemas(Problem, crate::live::wire::Signals))
+)]
+pub struct ApiDoc;
+
+/// The document as JSON, with the rig ids as enums.
+pub fn document(api: utoipa::openapi::OpenApi, rigs: &[String]) -> serde_json::Value {
+    let mut doc = serde_json::to_value(&api).unwrap_or_default();
+    let ids: Vec<serde_json::Value> = rigs.iter().map(|r| serde_json::Value::String(r.clone())).collect();
+    if let Some(rig) = doc.pointer_mut("/components/schemas/ExperimentRequest/properties/rig") {
+        rig["enum"] = serde_json::Value::Array(ids.clone());
+    }
+    if let Some(paths) = doc.get_mut("paths").and_then(|p| p.as_object_mut()) {
+        for (path, item) in paths.iter_mut() {
+            if !path.starts_with("/api/v1/rigs/{id}") {
+                continue;
+            }
+            for op in item.as_object_mut().into_iter().flat_map(|o| o.values_mut()) {
+                for p in op.get_mut("parameters").and_then(|p| p.as_array_mut()).into_iter().flatten() {
+                    if p["name"] == "id" {
+                        p["schema"]["enum"] = serde_json::Value::Array(ids.clone());
+                    }
+                }
+            }
+        }
+    }
+    doc
+}

@@ -1,0 +1,19 @@
+//! Experiments as jobs: the stability gate ([`validate`]), the queues and workers
+//! ([`scheduler`]), the view clients get of a record ([`view`]), and the typed errors
+//! ([`error`]).
+//!
+//! * Batch jobs (simulated rigs) run unpaced on a pool of workers, concurrently, each in
+//!   `spawn_blocking`, streaming samples to the store in batches.
+//! * Realtime jobs go to their rig's queue and run one at a time through its 500 Hz loop.
+//!
+//! A job's live state (progress, cancel flag, status channel for long-polls) lives here
+//! while it is queued or running; everything else is in the store. An experiment's final
+//! state is written once, in one transaction.
+
+pub mod error;
+pub mod scheduler;
+pub mod validate;
+pub mod view;
+
+pub use error::JobError;
+pub use scheduler::Jobs;

@@ -1,0 +1,58 @@
+//! An experiment as clients see it ([`ExperimentView`]): the stored row with its JSON
+//! columns decoded, plus the live figures (progress, queue position, ETA) of a job that is
+//! still queued or running. HTTP and the Zenoh queryable both answer with this one view.
+
+use std::sync::atomic::Ordering;
+
+use super::error::JobResult;
+use super::scheduler::Jobs;
+use crate::dto::{ExperimentView, LinksDto, Status, StatusChangeDto};
+use crate::store::{ExperimentRow, StoreError};
+
+/// Decodes one JSON column of a stored row; a damaged one is a `Corrupt` store error.
+pub(crate) fn column<T: serde::de::DeserializeOwned>(
+    row: &ExperimentRow,
+    what: &'static str,
+    text: &str,
+) -> Result<T, StoreError> {
+    serde_json::from_str(text).map_err(|e| StoreError::Corrupt { id: row.id, what, detail: e.to_string() })
+}
+
+impl Jobs {
+    /// The API's view of a stored experiment.
+    pub async fn view(&self, row: ExperimentRow) -> JobResult<ExperimentView> {
+        let history = self.store().history(row.id).await?;
+        let live = self.handle(row.id);
+        let progress = match (&live, row.status) {
+            (_, Status::Succeeded) => 1.0,
+            (Some(h), _) => h.progress.load(Ordering::Relaxed) as f64 / h.ticks.max(1) as f64,
+            (None, _) => row.sample_count as f64 / row.ticks.max(1) as f64,
+        };
+        let metrics = row.metrics.as_deref().map(|m| column(&row, "metrics", m)).transpose()?;
+        let timing = row.timing.as_deref().map(|t| column(&row, "timing", t)).transpose()?;
+        Ok(ExperimentView {
+            id: row.id,
+            rig: row.rig.clone(),
+            owner: row.owner.clone(),
+            status: row.status,
+            progress: progress.min(1.0),
+            queue_position: self.position(row.id),
+            eta_s: self.eta(row.id),
+            created_at: row.created_at.clone(),
+            started_at: row.started_at.clone(),
+            finished_at: row.finished_at.clone(),
+            request: column(&row, "request", &row.request)?,
+            derived: column(&row, "derived gains", &row.derived)?,
+            stability: column(&row, "stability verdict", &row.stability)?,
+            metrics,
+            timing,
+            error: row.error.clone(),
+            sample_count: row.sample_count,
+            status_history: history
+                .into_iter()
+                .map(|(status, at, detail)| StatusChangeDto { status, at, detail })
+                .collect(),
+            links: LinksDto::new(row.id),
+        })
+    }
+}

@@ -1,0 +1,291 @@
+//! A rig: its real-time loop thread, its drain thread ([`super::drain`]) and the queue of
+//! realtime jobs it runs one at a time. Everything the rest of the gateway does to a rig
+//! goes through the methods here: the command queue into the loop, the job queue and the
+//! job on the arm are private, so their rules (one job at a time; the payload changes only
+//! while idle; a fault clears only when latched) hold in one place.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use rt_core::experiment::ExperimentSpec;
+use rt_core::metrics::Accumulator;
+use rt_core::params::Payload;
+use rt_core::rt::thread::{RtThread, ThreadConfig};
+use rt_core::rt::{
+    Experiment, LoopConfig, MonotonicClock, Pacing, Phase, RtCommand, RtLoop, RtPorts, SafetyLimits, SimBackend,
+    Snapshot,
+};
+use rt_core::sim::SimArm;
+use tokio::sync::{oneshot, Notify};
+
+use super::drain::{drain_loop, Active, Drain, RtResult, BATCH};
+use crate::config::{RigConfig, RigKind, RigPacing};
+use crate::live::hub::{Live, LiveTx};
+use crate::store::SampleSink;
+
+/// The loop counts as stalled when its tick has not moved for this long.
+const STALLED_AFTER: Duration = Duration::from_secs(1);
+
+/// Why a rig refused a command.
+#[derive(Debug, thiserror::Error)]
+pub enum RigError {
+    #[error("the rig's command queue is full; try again")]
+    QueueFull,
+    #[error("rig {rig:?} is {state}: {what} only while it is idle")]
+    Busy { rig: String, state: &'static str, what: &'static str },
+    #[error("rig {rig:?} is {state}: nothing to clear")]
+    NothingToClear { rig: String, state: &'static str },
+}
+
+/// One rig.
+pub struct Rig {
+    id: String,
+    kind: RigKind,
+    pacing: RigPacing,
+    commands: Mutex<rtrb::Producer<RtCommand>>,
+    snapshot: Mutex<triple_buffer::Output<Snapshot>>,
+    active: Arc<Mutex<Option<Active>>>,
+    /// Realtime jobs waiting, oldest first.
+    queue: Mutex<VecDeque<i64>>,
+    queued: Notify,
+    /// The realtime job on the arm now.
+    current: Mutex<Option<i64>>,
+    payload: Mutex<Payload>,
+    thread: Mutex<Option<RtThread<MonotonicClock>>>,
+    drain: Mutex<Option<JoinHandle<()>>>,
+    stop_drain: Arc<AtomicBool>,
+    /// (tick, when it last changed), for the health check.
+    last_tick: Mutex<(u64, Instant)>,
+}
+
+impl std::fmt::Debug for Rig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Rig").field("id", &self.id).finish_non_exhaustive()
+    }
+}
+
+pub(super) fn idle_arm(payload: &Payload) -> Box<SimBackend> {
+    let spec = ExperimentSpec { payload: *payload, ..ExperimentSpec::default() };
+    let arm = SimArm::from_model(&spec.model(), &spec.arm, &spec.sensors, 0, rt_core::sim::DEFAULT_SUBSTEPS);
+    Box::new(SimBackend::new(arm, Pacing::Paced))
+}
+
+/// What a rig needs from the gateway around it.
+#[derive(Debug, Clone)]
+pub struct RigDeps {
+    pub rt_priority: Option<i32>,
+    pub heartbeat_ms: u64,
+    pub limits: SafetyLimits,
+    pub sink: SampleSink,
+    pub live: Arc<Live>,
+}
+
+impl Rig {
+    /// Starts the rig's loop and drain threads.
+    pub fn start(cfg: &RigConfig, deps: RigDeps, live_tx: LiveTx) -> std::io::Result<Arc<Self>> {
+        let limits = SafetyLimits { heartbeat_timeout_ns: deps.heartbeat_ms * 1_000_000, ..deps.limits };
+        let lcfg = LoopConfig { limits, ..LoopConfig::default() };
+        let (lp, ports) = RtLoop::new(idle_arm(&cfg.payload), cfg.payload, lcfg, MonotonicClock);
+        let RtPorts { commands, samples, events, garbage, snapshot, heartbeat, doorbell } = ports;
+        let active: Arc<Mutex<Option<Active>>> = Arc::new(Mutex::new(None));
+        let stop = Arc::new(AtomicBool::new(false));
+        let drain = {
+            let d = Drain {
+                rig: cfg.id.clone(),
+                samples,
+                events,
+                garbage,
+                heartbeat,
+                doorbell,
+                active: active.clone(),
+                sink: deps.sink,
+                stop: stop.clone(),
+                live_tx,
+                live: deps.live,
+            };
+            std::thread::Builder::new().name(format!("drain-{}", cfg.id)).spawn(move || drain_loop(d))?
+        };
+        let prio = deps.rt_priority;
+        let th = RtThread::spawn(lp, ThreadConfig { fifo_priority: prio, lock_memory: prio.is_some(), cpu: None })?;
+        let rig = Arc::new(Self {
+            id: cfg.id.clone(),
+            kind: cfg.kind,
+            pacing: cfg.pacing,
+            commands: Mutex::new(commands),
+            snapshot: Mutex::new(snapshot),
+            active,
+            queue: Mutex::new(VecDeque::new()),
+            queued: Notify::new(),
+            current: Mutex::new(None),
+            payload: Mutex::new(cfg.payload),
+            thread: Mutex::new(Some(th)),
+            drain: Mutex::new(Some(drain)),
+            stop_drain: stop,
+            last_tick: Mutex::new((0, Instant::now())),
+        });
+        // Wait (bounded) until the loop thread says what scheduling it got.
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while !rig.snapshot().rt.applied && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(rig)
+    }
+
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+    pub fn kind(&self) -> RigKind {
+        self.kind
+    }
+    /// Realtime jobs run unpaced (see [`RigPacing::Unpaced`]).
+    pub fn pacing(&self) -> Pacing {
+        match self.pacing {
+            RigPacing::Paced => Pacing::Paced,
+            RigPacing::Unpaced => Pacing::Unpaced,
+        }
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        *self.snapshot.lock().expect("snapshot lock").read()
+    }
+
+    pub fn mounted_payload(&self) -> Payload {
+        *self.payload.lock().expect("payload lock")
+    }
+
+    /// Whether the loop's tick has moved within the last second.
+    pub fn loop_ticking(&self) -> bool {
+        let tick = self.snapshot().tick;
+        let mut last = self.last_tick.lock().expect("tick lock");
+        if tick != last.0 {
+            *last = (tick, Instant::now());
+            return true;
+        }
+        last.1.elapsed() < STALLED_AFTER
+    }
+
+    fn send(&self, cmd: RtCommand) -> Result<(), RigError> {
+        self.commands.lock().expect("command lock").push(cmd).map_err(|_| RigError::QueueFull)
+    }
+
+    /// E-stop: 0 V in the next tick; the fault latches until cleared.
+    pub fn estop(&self) -> Result<(), RigError> {
+        self.send(RtCommand::EStop)
+    }
+
+    /// Clears a latched fault (the loop refuses while its safe stop is still under way).
+    pub fn clear_fault(&self) -> Result<(), RigError> {
+        let phase = self.snapshot().phase;
+        if phase != Phase::Faulted {
+            return Err(RigError::NothingToClear { rig: self.id.clone(), state: phase.as_str() });
+        }
+        self.send(RtCommand::ClearFault)
+    }
+
+    /// Stops experiment `id` safely, if it is the one on the arm.
+    pub fn abort(&self, id: i64) -> Result<(), RigError> {
+        self.send(RtCommand::Abort { id: id as u64 })
+    }
+
+    /// Starts a realtime experiment; the receiver resolves when its record is final.
+    pub(crate) fn run(
+        &self,
+        exp: Box<Experiment>,
+        progress: Arc<AtomicU64>,
+        target: f64,
+    ) -> Result<oneshot::Receiver<RtResult>, RigError> {
+        let (tx, rx) = oneshot::channel();
+        let id = exp.id as i64;
+        *self.active.lock().expect("active lock") = Some(Active {
+            id,
+            buf: Vec::with_capacity(BATCH),
+            acc: Accumulator::new(target),
+            count: 0,
+            progress,
+            done: Some(tx),
+        });
+        if let Err(e) = self.send(RtCommand::Start(exp)) {
+            *self.active.lock().expect("active lock") = None;
+            return Err(e);
+        }
+        Ok(rx)
+    }
+
+    /// Mounts a payload: only while the arm is idle and no realtime job holds it.
+    pub fn set_payload(&self, p: Payload) -> Result<(), RigError> {
+        let phase = self.snapshot().phase;
+        if phase != Phase::Idle || self.current().is_some() {
+            return Err(RigError::Busy { rig: self.id.clone(), state: phase.as_str(), what: "the payload changes" });
+        }
+        self.send(RtCommand::SetPayload { payload: p, backend: Some(idle_arm(&p)) })?;
+        *self.payload.lock().expect("payload lock") = p;
+        Ok(())
+    }
+
+    /// Adds a realtime job to the queue; returns its position (0: next).
+    pub fn enqueue(&self, id: i64) -> u64 {
+        let mut q = self.queue.lock().expect("queue lock");
+        q.push_back(id);
+        let pos = q.len() as u64 - 1;
+        drop(q);
+        self.queued.notify_one();
+        pos
+    }
+
+    /// Takes a queued job out; false if it is not queued here.
+    pub fn dequeue(&self, id: i64) -> bool {
+        let mut q = self.queue.lock().expect("queue lock");
+        match q.iter().position(|x| *x == id) {
+            Some(p) => q.remove(p).is_some(),
+            None => false,
+        }
+    }
+
+    /// Jobs ahead of `id` in the queue.
+    pub fn position(&self, id: i64) -> Option<u64> {
+        self.queue.lock().expect("queue lock").iter().position(|x| *x == id).map(|p| p as u64)
+    }
+
+    /// The queue, oldest first.
+    pub fn queued(&self) -> Vec<i64> {
+        self.queue.lock().expect("queue lock").iter().copied().collect()
+    }
+
+    /// Waits for the next queued job and marks it as the one on the arm.
+    pub async fn next_job(&self) -> i64 {
+        loop {
+            let next = self.queue.lock().expect("queue lock").pop_front();
+            if let Some(id) = next {
+                *self.current.lock().expect("current lock") = Some(id);
+                return id;
+            }
+            self.queued.notified().await;
+        }
+    }
+
+    /// The realtime job on the arm now.
+    pub fn current(&self) -> Option<i64> {
+        *self.current.lock().expect("current lock")
+    }
+
+    /// The job on the arm has ended (recorded).
+    pub fn job_done(&self) {
+        *self.current.lock().expect("current lock") = None;
+    }
+
+    /// Stops the loop safely (a running experiment is aborted first), then the drain.
+    pub fn shutdown(&self) {
+        if let Some(th) = self.thread.lock().expect("thread lock").take() {
+            let _ = th.stop();
+        }
+        // Let the drain see the final events, then stop it.
+        std::thread::sleep(Duration::from_millis(20));
+        self.stop_drain.store(true, Ordering::Release);
+        if let Some(d) = self.drain.lock().expect("drain lock").take() {
+            let _ = d.join();
+        }
+    }
+}

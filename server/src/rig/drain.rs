@@ -1,0 +1,171 @@
+//! The drain thread: the only consumer of a rig loop's sample and event rings.
+//!
+//! It beats the heartbeat, routes a running experiment's recorded samples to the store in
+//! batches (and keeps them for the metrics), hands every sample to the live hub, drops the
+//! boxes the loop hands back, and reports the end of an experiment to whoever waits for it.
+//! It sleeps on the loop's doorbell (rung after every paced tick), so a sample reaches the
+//! hub microseconds after its tick instead of up to a polling period later; an unpaced
+//! burst does not ring, and the drain takes it a millisecond's worth at a time. It is an ordinary
+//! thread: it may block on the store; the 16 s ring in front of it absorbs that, and if it
+//! ever does not, the loop fails the experiment loudly rather than losing samples.
+//!
+//! Invariant: an experiment's end is handled only after every sample pushed before it was
+//! taken, and success is never reported when the stored count differs from the loop's.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use rt_core::metrics::{Accumulator, Metrics};
+use rt_core::rt::clock::monotonic_ns;
+use rt_core::rt::{CommandKind, Doorbell, Garbage, LoopSample, Outcome, RtEvent};
+use rt_core::sample::Sample;
+use tokio::sync::oneshot;
+
+use crate::live::hub::{Live, LiveTx};
+use crate::live::wire::EventFrame;
+use crate::store::SampleSink;
+
+/// Samples per store batch from the drain.
+pub(super) const BATCH: usize = 500;
+/// Longest sleep between two passes: the polling period of unpaced bursts (which do not
+/// ring), and how often the heartbeat and stop flag are checked when nothing rings.
+const IDLE_WAKE: Duration = Duration::from_millis(1);
+
+/// What the drain reports when a realtime experiment ends.
+#[derive(Debug)]
+pub(crate) struct RtResult {
+    pub outcome: Result<Outcome, &'static str>,
+    pub metrics: Metrics,
+    pub recorded: u64,
+}
+
+/// The experiment whose samples are being recorded.
+pub(super) struct Active {
+    pub id: i64,
+    pub buf: Vec<Sample>,
+    pub acc: Accumulator,
+    /// Samples routed to the store.
+    pub count: u64,
+    pub progress: Arc<AtomicU64>,
+    pub done: Option<oneshot::Sender<RtResult>>,
+}
+
+pub(super) struct Drain {
+    pub rig: String,
+    pub samples: rtrb::Consumer<LoopSample>,
+    pub events: rtrb::Consumer<RtEvent>,
+    pub garbage: rtrb::Consumer<Garbage>,
+    pub heartbeat: Arc<AtomicU64>,
+    pub doorbell: Arc<Doorbell>,
+    pub active: Arc<Mutex<Option<Active>>>,
+    pub sink: SampleSink,
+    pub stop: Arc<AtomicBool>,
+    pub live_tx: LiveTx,
+    pub live: Arc<Live>,
+}
+
+/// Moves every sample the loop has pushed so far to the store (a running experiment's) and
+/// to the live hub.
+fn pump_samples(d: &mut Drain) {
+    let n = d.samples.slots();
+    if n == 0 {
+        return;
+    }
+    let mut batch = Vec::with_capacity(n);
+    while let Ok(ls) = d.samples.pop() {
+        batch.push(ls);
+    }
+    let mut guard = d.active.lock().expect("active lock");
+    if let Some(a) = guard.as_mut() {
+        for ls in batch.iter().filter(|ls| ls.phase.recorded() && ls.experiment == a.id as u64) {
+            a.buf.push(ls.sample);
+            a.acc.push(&ls.sample);
+            a.count += 1;
+            a.progress.store(ls.sample.seq + 1, Ordering::Relaxed);
+            if a.buf.len() >= BATCH {
+                let b = std::mem::replace(&mut a.buf, Vec::with_capacity(BATCH));
+                if let Err(e) = d.sink.blocking_send(a.id, b) {
+                    tracing::error!(rig = d.rig, error = %e, "cannot store samples");
+                }
+            }
+        }
+    }
+    drop(guard);
+    // Live viewers get everything, through a channel that never blocks the drain.
+    d.live_tx.offer(batch);
+}
+
+pub(super) fn drain_loop(mut d: Drain) {
+    d.doorbell.register_current();
+    loop {
+        let stopping = d.stop.load(Ordering::Acquire);
+        d.heartbeat.store(monotonic_ns(), Ordering::Release);
+        pump_samples(&mut d);
+        handle_events(&mut d);
+        while d.garbage.pop().is_ok() {}
+        if stopping {
+            break;
+        }
+        d.doorbell.wait(IDLE_WAKE);
+    }
+}
+
+/// Acts on the loop's events, in order.
+pub(super) fn handle_events(d: &mut Drain) {
+    while let Ok(ev) = d.events.pop() {
+        match ev {
+            RtEvent::Ended { id, outcome, samples: n, .. } => {
+                // The loop pushed the experiment's last samples before this event, maybe
+                // after the pump above: take them first, or the record would lose its tail.
+                pump_samples(d);
+                finish(&d.active, &d.sink, id, Ok(outcome), n)
+            }
+            RtEvent::Rejected { what: CommandKind::Start, id, reason } => {
+                finish(&d.active, &d.sink, id, Err(reason), 0)
+            }
+            RtEvent::Trip(t) => {
+                tracing::warn!(
+                    rig = d.rig,
+                    cause = t.cause.as_str(),
+                    tick = t.tick,
+                    value = t.value,
+                    detail = t.detail,
+                    "safety trip"
+                );
+                let mut e = EventFrame::new(&d.rig, "trip", (t.experiment != 0).then_some(t.experiment as i64));
+                e.detail = serde_json::to_value(crate::dto::FaultDto::from(t)).unwrap_or_default();
+                d.live.event(e);
+            }
+            RtEvent::Rejected { what, id, reason } => {
+                tracing::info!(rig = d.rig, what = what.as_str(), id, reason, "command refused by the loop")
+            }
+            RtEvent::Phase { phase, experiment, tick } => {
+                let mut e = EventFrame::new(&d.rig, "rig-state", None);
+                e.status = Some(phase.as_str().into());
+                e.detail = serde_json::json!({"tick": tick, "experiment": (experiment != 0).then_some(experiment)});
+                d.live.event(e);
+            }
+            RtEvent::Started { .. } | RtEvent::PayloadSet { .. } | RtEvent::FaultCleared { .. } => {}
+        }
+    }
+}
+
+fn finish(active: &Mutex<Option<Active>>, sink: &SampleSink, id: u64, outcome: Result<Outcome, &'static str>, n: u64) {
+    let mut guard = active.lock().expect("active lock");
+    let Some(mut a) = guard.take_if(|a| a.id as u64 == id) else { return };
+    if !a.buf.is_empty() {
+        let _ = sink.blocking_send(a.id, std::mem::take(&mut a.buf));
+    }
+    // Never report success on a record with a gap.
+    let outcome = match outcome {
+        Ok(Outcome::Succeeded) if a.count != n => {
+            tracing::error!(id, stored = a.count, pushed = n, "the record of a realtime experiment is incomplete");
+            Ok(Outcome::Failed("the stored record is incomplete: samples were lost between the loop and the store"))
+        }
+        o => o,
+    };
+    if let Some(done) = a.done.take() {
+        let _ = done.send(RtResult { outcome, metrics: a.acc.finish(), recorded: n });
+    }
+}

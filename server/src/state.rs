@@ -1,0 +1,178 @@
+//! The gateway's shared state ([`AppState`]): the job scheduler (which owns the store and
+//! the rigs), the live hubs, the configuration and the Zenoh session. Built once by
+//! [`AppState::start`]; stopped in two steps by [`AppState::stop_rigs`] (the arm first) and
+//! [`AppState::shutdown`] (the rest).
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use axum::extract::FromRef;
+
+use crate::config::{Config, ZenohMode};
+use crate::jobs::Jobs;
+use crate::live::hub::Live;
+use crate::live::keys::Keys;
+use crate::live::zenoh::{self as zio, ZenohIo};
+use crate::rig::{Rig, RigDeps};
+use crate::store::{Store, StoreError};
+
+/// Why the gateway could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error("store: {0}")]
+    Store(#[from] StoreError),
+    #[error("rig {rig}: cannot start its threads: {source}")]
+    Rig { rig: String, source: std::io::Error },
+    #[error("zenoh: {0}")]
+    Zenoh(zenoh::Error),
+    #[error("jobs: {0}")]
+    Jobs(String),
+}
+
+/// Shared state of the gateway.
+#[derive(Debug, Clone)]
+pub struct AppState {
+    pub(crate) jobs: Arc<Jobs>,
+    pub(crate) config: Arc<Config>,
+    pub(crate) live: Arc<Live>,
+    zenoh: Arc<tokio::sync::Mutex<Option<ZenohIo>>>,
+    /// Opens the session in client mode (waits for the router).
+    zenoh_task: Arc<std::sync::Mutex<Option<tokio::task::JoinHandle<()>>>>,
+    closing: Arc<AtomicBool>,
+}
+
+impl FromRef<AppState> for Arc<Live> {
+    fn from_ref(s: &AppState) -> Self {
+        s.live.clone()
+    }
+}
+
+impl AppState {
+    /// Opens the store, starts the rigs and the job workers, and Zenoh.
+    pub async fn start(config: Config) -> Result<Self, StartError> {
+        let store = Store::open(&config.data_dir).await?;
+        let ids: Vec<String> = config.rigs.iter().map(|r| r.id.clone()).collect();
+        let live = Live::new(&ids);
+        let zenoh = (config.zenoh != ZenohMode::Off).then(zio::feed);
+        let feed = zenoh.as_ref().map(|z| z.0.clone());
+        let deps = RigDeps {
+            rt_priority: config.rt_priority,
+            heartbeat_ms: config.heartbeat_ms,
+            limits: config.limits,
+            sink: store.sink(),
+            live: live.clone(),
+        };
+        let mut rigs = HashMap::new();
+        for rc in &config.rigs {
+            let tx = live.start_hub(&rc.id, feed.clone());
+            let rig =
+                Rig::start(rc, deps.clone(), tx).map_err(|source| StartError::Rig { rig: rc.id.clone(), source })?;
+            let rt = rig.snapshot().rt;
+            if config.rt_priority.is_some() && !(rt.fifo && rt.mlock) {
+                tracing::warn!(
+                    rig = %rc.id,
+                    fifo = rt.fifo,
+                    fifo_error = rt.fifo_error.unwrap_or(""),
+                    mlock = rt.mlock,
+                    mlock_error = rt.mlock_error.unwrap_or(""),
+                    "the loop runs without full real-time scheduling; timing may suffer"
+                );
+            }
+            rigs.insert(rc.id.clone(), rig);
+        }
+        let jobs = Jobs::new(store, rigs, config.workers, live.clone());
+        jobs.start().await.map_err(|e| StartError::Jobs(e.to_string()))?;
+        let state = Self {
+            jobs,
+            config: Arc::new(config),
+            live,
+            zenoh: Arc::new(tokio::sync::Mutex::new(None)),
+            zenoh_task: Arc::new(std::sync::Mutex::new(None)),
+            closing: Arc::new(AtomicBool::new(false)),
+        };
+        if let Some((_, rx)) = zenoh {
+            match &state.config.zenoh {
+                // Our own listener: a failure is a configuration error, said at once.
+                ZenohMode::Listen(_) => {
+                    let session = zio::open_session(&state.config.zenoh).await.map_err(StartError::Zenoh)?;
+                    state.serve_zenoh(session, rx).await.map_err(StartError::Zenoh)?;
+                }
+                // A router may start after us, or restart: the rig and the HTTP API do not
+                // wait for it; Zenoh comes up when the router answers.
+                ZenohMode::Connect(_) => {
+                    let st = state.clone();
+                    let task = tokio::spawn(async move {
+                        let session = match zio::open_session(&st.config.zenoh).await {
+                            Ok(s) => s,
+                            Err(e) => return tracing::error!(error = %e, "zenoh is off"),
+                        };
+                        if let Err(e) = st.serve_zenoh(session, rx).await {
+                            tracing::error!(error = %e, "zenoh is off");
+                        }
+                    });
+                    *state.zenoh_task.lock().expect("zenoh task lock") = Some(task);
+                }
+                ZenohMode::Off => {}
+            }
+        }
+        Ok(state)
+    }
+
+    async fn serve_zenoh(
+        &self,
+        session: zenoh::Session,
+        mut feed: tokio::sync::mpsc::Receiver<(Arc<str>, axum::body::Bytes)>,
+    ) -> Result<(), zenoh::Error> {
+        // What queued while there was no session is stale: live means now.
+        while feed.try_recv().is_ok() {}
+        let keys = Keys::new(&self.config.zenoh_prefix);
+        let io = ZenohIo::serve(session, feed, keys, self.jobs.clone(), self.live.clone()).await?;
+        tracing::info!("zenoh session up");
+        *self.zenoh.lock().await = Some(io);
+        Ok(())
+    }
+
+    /// Routers and peers of the Zenoh session, if it is up.
+    pub async fn zenoh_links(&self) -> Option<(usize, usize)> {
+        match self.zenoh.lock().await.as_ref() {
+            Some(z) => Some(z.links().await),
+            None => None,
+        }
+    }
+
+    /// The gateway has begun to shut down.
+    pub fn closing(&self) -> bool {
+        self.closing.load(Ordering::Acquire)
+    }
+
+    /// First step of a shutdown, before HTTP drains: stop taking jobs, put every running
+    /// experiment into its safe stop and record it aborted, and answer long-polls.
+    pub async fn stop_rigs(&self) {
+        self.closing.store(true, Ordering::Release);
+        self.jobs.shutdown().await;
+    }
+
+    /// Second step, once HTTP has drained: close viewers and Zenoh, stop the loops, flush.
+    pub async fn shutdown(&self) {
+        self.stop_rigs().await;
+        // Viewers get a proper close (1001 going away).
+        self.live.closing.send_replace(true);
+        let task = self.zenoh_task.lock().expect("zenoh task lock").take();
+        if let Some(t) = task {
+            t.abort();
+            let _ = t.await;
+        }
+        if let Some(z) = self.zenoh.lock().await.take() {
+            z.close().await;
+        }
+        let rigs: Vec<Arc<Rig>> = self.jobs.rigs().values().cloned().collect();
+        let _ = tokio::task::spawn_blocking(move || {
+            for r in rigs {
+                r.shutdown();
+            }
+        })
+        .await;
+        let _ = self.jobs.store().flush().await;
+    }
+}

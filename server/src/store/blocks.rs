@@ -1,0 +1,86 @@
+//! Stored sample blocks: consecutive samples as fixed little-endian records, bit-exact
+//! (NaN, signed zeros and subnormals survive). Layout 1 is 76 bytes per sample:
+//!
+//! ```text
+//! t f64 | seq u64 | theta_t_ref f64 | theta_m_ref f64 | theta_m f64 | theta_t f64 |
+//! theta_t_est f64 | gamma_c f64 | voltage f64 | flags u32
+//! ```
+//!
+//! The numpy dtype for people who open the SQLite file themselves is in ARCHITECTURE.md.
+
+use rt_core::sample::Sample;
+
+/// Samples per stored block.
+pub const BLOCK: usize = 1000;
+/// Bytes per sample in a layout-1 block.
+pub const RECORD: usize = 76;
+/// The layout this build writes (column `sample_blocks.layout`).
+pub const LAYOUT: i64 = 1;
+
+/// Appends the records of a block to `out`.
+pub fn decode(data: &[u8], out: &mut Vec<Sample>) {
+    let f = |b: &[u8], i: usize| f64::from_le_bytes(b[i..i + 8].try_into().expect("8 bytes"));
+    for b in data.chunks_exact(RECORD) {
+        out.push(Sample {
+            t: f(b, 0),
+            seq: u64::from_le_bytes(b[8..16].try_into().expect("8 bytes")),
+            theta_t_ref: f(b, 16),
+            theta_m_ref: f(b, 24),
+            theta_m: f(b, 32),
+            theta_t: f(b, 40),
+            theta_t_est: f(b, 48),
+            gamma_c: f(b, 56),
+            voltage: f(b, 64),
+            flags: u32::from_le_bytes(b[72..76].try_into().expect("4 bytes")),
+        });
+    }
+}
+
+/// Encodes samples as one block.
+pub fn encode(samples: &[Sample]) -> Vec<u8> {
+    let mut v = Vec::with_capacity(samples.len() * RECORD);
+    for s in samples {
+        v.extend_from_slice(&s.t.to_le_bytes());
+        v.extend_from_slice(&s.seq.to_le_bytes());
+        for x in [s.theta_t_ref, s.theta_m_ref, s.theta_m, s.theta_t, s.theta_t_est, s.gamma_c, s.voltage] {
+            v.extend_from_slice(&x.to_le_bytes());
+        }
+        v.extend_from_slice(&s.flags.to_le_bytes());
+    }
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blocks_round_trip_bit_for_bit() {
+        let s: Vec<Sample> = (0..7)
+            .map(|k| Sample {
+                t: k as f64 * 0.002,
+                seq: k,
+                theta_t_ref: -0.0,
+                theta_m_ref: f64::NAN,
+                theta_m: 1.0 / 3.0,
+                theta_t: -1e-300,
+                theta_t_est: f64::INFINITY,
+                gamma_c: 2.5,
+                voltage: -10.0,
+                flags: 0xdead_beef,
+            })
+            .collect();
+        let b = encode(&s);
+        assert_eq!(b.len(), 7 * RECORD);
+        let mut out = Vec::new();
+        decode(&b, &mut out);
+        let bits = |x: &Sample| {
+            [x.t, x.theta_t_ref, x.theta_m_ref, x.theta_m, x.theta_t, x.theta_t_est, x.gamma_c, x.voltage]
+                .map(f64::to_bits)
+        };
+        for (a, b) in s.iter().zip(&out) {
+            assert_eq!(bits(a), bits(b));
+            assert_eq!((a.seq, a.flags), (b.seq, b.flags));
+        }
+    }
+}

@@ -1,0 +1,61 @@
+//! The store's rows, as plain structs: what a new experiment is, what a stored one is, how
+//! one ends, and how to filter a list. JSON columns stay strings here; the jobs layer
+//! decodes them (and reports a corrupt one as such).
+
+use crate::dto::Status;
+
+/// A new experiment row.
+#[derive(Debug, Clone)]
+pub struct NewExperiment {
+    pub rig: String,
+    pub owner: String,
+    pub pacing: String,
+    pub request: String,
+    pub derived: String,
+    pub stability: String,
+    pub ticks: u64,
+}
+
+/// An experiment row.
+#[derive(Debug, Clone)]
+pub struct ExperimentRow {
+    pub id: i64,
+    pub rig: String,
+    pub owner: String,
+    pub pacing: String,
+    pub status: Status,
+    pub request: String,
+    pub derived: String,
+    pub stability: String,
+    pub metrics: Option<String>,
+    pub timing: Option<String>,
+    pub error: Option<String>,
+    pub ticks: u64,
+    pub sample_count: u64,
+    pub created_at: String,
+    pub started_at: Option<String>,
+    pub finished_at: Option<String>,
+}
+
+/// The end of an experiment, written in one transaction.
+#[derive(Debug, Clone)]
+pub struct Finish {
+    pub status: Status,
+    pub detail: Option<String>,
+    pub metrics: Option<String>,
+    pub timing: Option<String>,
+    pub error: Option<String>,
+}
+
+/// List filters.
+#[derive(Debug, Clone, Default)]
+pub struct ListFilter {
+    pub rig: Option<String>,
+    pub status: Option<Status>,
+    pub owner: Option<String>,
+    pub since: Option<String>,
+    pub until: Option<String>,
+    /// Only ids below this (cursor).
+    pub before_id: Option<i64>,
+    pub limit: u32,
+}
