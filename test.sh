@@ -9,17 +9,19 @@ if ! command -v cargo >/dev/null; then
 fi
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
-# Python interop clients (eclipse-zenoh and websockets, from PyPI) in a local venv.
-if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c 'import zenoh, websockets' 2>/dev/null; then
-  echo "== creating .venv for the Python interop tests"
+# Python clients nobody here wrote (from PyPI) in a local venv: eclipse-zenoh and websockets
+# for the interop tests, schemathesis for the API contract test.
+if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c 'import zenoh, websockets, schemathesis' 2>/dev/null; then
+  echo "== creating .venv for the Python interop and contract tests"
   python3 -m venv .venv
-  .venv/bin/pip install -q --disable-pip-version-check 'eclipse-zenoh~=1.10.0' 'websockets>=13,<18'
+  .venv/bin/pip install -q --disable-pip-version-check \
+    'eclipse-zenoh~=1.10.0' 'websockets>=13,<18' 'schemathesis==4.32.5'
 fi
 export RIG_GATEWAY_TEST_PYTHON="$PWD/.venv/bin/python"
 
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy -D warnings"
-cargo clippy --workspace --all-targets -- -D warnings
+cargo clippy --workspace --all-targets --locked -- -D warnings
 echo "== cargo test"
-cargo test --workspace
+cargo test --workspace --locked

@@ -3,7 +3,7 @@
 //! Inner loop, Eq. (10): `V = Gamma_c/(n K) + Kp (theta_m_ref - theta_m) - Kv dtheta_m`, with
 //! dtheta_m the backward difference of the encoder angle and Kp, Kv from Eq. (14).
 //!
-//! Outer loop (DESIGN.md section 5), the modified IRC of Fig. 3(b)/Fig. 4 as one filter:
+//! Outer loop (ARCHITECTURE.md, "Controller discretisation"), the modified IRC of Fig. 3(b)/Fig. 4 as one filter:
 //!
 //!   theta_m_ref = P(s) [r + 2 alpha_hat r' + alpha_hat^2 r''] - H(s) Gamma_c
 //!   P(s) = 1/(beta s + 1),   H(s) = Kc (alpha_hat s + 1)^2 / ((s + Kc Df)(beta s + 1))
@@ -112,7 +112,9 @@ pub fn eq14(design: &DesignModel, alpha: f64) -> (f64, f64) {
 
 impl Gains {
     pub fn validate(&self) -> Result<(), ParamError> {
-        Range::open_closed(0.0, 0.1, "s").check("gains.alpha", self.alpha)?;
+        // A time constant below the sample period means nothing in discrete time (and Eq. 14
+        // would give Kp beyond 8 333 V/rad).
+        Range::closed(TS, 0.1, "s").check("gains.alpha", self.alpha)?;
         Range::open_closed(0.0, 0.1, "s").check("gains.alpha_hat", self.alpha_hat)?;
         Range::open_closed(0.0, 0.1, "s").check("gains.beta", self.beta)?;
         Range::open_closed(0.0, 100.0, "").check("gains.kc", self.kc)?;

@@ -1,4 +1,4 @@
-//! Experiment metrics (DESIGN.md section 2), computed from the samples.
+//! Experiment metrics (the `MetricsDto` of the OpenAPI document), computed from the samples.
 //!
 //! The tip angle is the simulator's ground truth where it exists and the observer's
 //! estimate on a real rig. [`Accumulator`] computes them in one pass with constant memory

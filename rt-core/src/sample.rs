@@ -13,7 +13,7 @@ pub mod flags {
     pub const GAP: u32 = 1 << 3;
 }
 
-/// Fields in CSV header order (DESIGN.md section 2), SI units.
+/// Fields in CSV header order (the export format of the OpenAPI document), SI units.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Sample {
     /// Time since the experiment started, s (exactly seq x Ts).

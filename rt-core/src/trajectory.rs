@@ -1,6 +1,6 @@
 //! Reference trajectories for the tip, each with its exact first two derivatives.
 //!
-//! The IRC's inversion of G_m needs r' and r'' (DESIGN.md section 5), so every generator here
+//! The IRC's inversion of G_m needs r' and r'' (ARCHITECTURE.md, "Controller discretisation"), so every generator here
 //! is analytic: no numerical differentiation anywhere.
 //!
 //! * `Bezier { order n }`: rest-to-rest Bezier polynomial with control points 0 for k < n/2,

@@ -95,9 +95,10 @@ fn d_df() -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct GainsDto {
-    /// Inner-loop time constant, s, in (0, 0.1] (Eq. 14 derives Kp, Kv from it).
+    /// Inner-loop time constant, s, in [0.002, 0.1] (at least the sample period; Eq. 14
+    /// derives Kp, Kv from it).
     #[serde(default = "d_alpha")]
-    #[schema(exclusive_minimum = 0.0, maximum = 0.1, default = 0.01)]
+    #[schema(minimum = 0.002, maximum = 0.1, default = 0.01)]
     pub alpha: f64,
     /// The controller's estimate of alpha for the G_m inversion, s, in (0, 0.1].
     #[serde(default = "d_alpha")]
@@ -154,7 +155,7 @@ pub enum TrajectoryDto {
     /// Rest-to-rest Bezier polynomial (the paper's, order 4).
     Bezier {
         /// Order, 3..=15.
-        #[serde(default = "d_order")]
+        #[serde(default = "d_order", deserialize_with = "integer::de")]
         #[schema(minimum = 3, maximum = 15, default = 4)]
         order: u32,
         /// Final joint angle, rad, in [-1.5, 1.5].
@@ -287,7 +288,7 @@ pub struct ExperimentRequest {
     #[serde(default)]
     pub plant: PlantDto,
     /// Seed of the simulated sensor noise (and the noise trajectory).
-    #[serde(default = "d_seed")]
+    #[serde(default = "d_seed", deserialize_with = "integer::de")]
     #[schema(default = 1)]
     pub seed: u64,
     #[serde(default)]
@@ -334,7 +335,7 @@ pub struct StabilityRequest {
     #[schema(value_type = Option<Vec<f64>>, min_items = 2, max_items = 2)]
     pub payload_range_kg: Option<[f64; 2]>,
     /// Points in the sweep, 2..=31 (default 7).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
     #[schema(minimum = 2, maximum = 31, default = 7)]
     pub points: Option<u32>,
 }
@@ -359,7 +360,7 @@ pub struct FrfRequest {
     #[schema(exclusive_minimum = 0.001, maximum = 240.0, default = 50.0)]
     pub f_max_hz: Option<f64>,
     /// Grid points, 2..=2000, default 400.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
     #[schema(minimum = 2, maximum = 2000, default = 400)]
     pub points: Option<u32>,
 }
@@ -368,7 +369,8 @@ pub struct FrfRequest {
 pub struct DerivedGainsDto {
     pub kp: f64,
     pub kv: f64,
-    /// 1/(Kc Df).
+    /// 1/(Kc Df); null where not finite.
+    #[schema(value_type = Option<f64>)]
     pub gamma: f64,
     /// Kp and Kv were derived by Eq. (14).
     pub from_eq14: bool,
@@ -383,9 +385,14 @@ impl From<DerivedGains> for DerivedGainsDto {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Eq23Dto {
     pub holds: bool,
-    /// Open interval of alpha allowed with the other gains fixed; null if none.
+    /// Open interval of alpha allowed with the other gains fixed; null if none (a bound is
+    /// null where it is not finite).
+    #[schema(value_type = Option<Vec<Option<f64>>>)]
     pub alpha_interval: Option<[f64; 2]>,
+    /// null where not finite (degenerate gains).
+    #[schema(value_type = Option<f64>)]
     pub c1: f64,
+    #[schema(value_type = Option<f64>)]
     pub c2: f64,
 }
 
@@ -397,9 +404,12 @@ impl From<Eq23> for Eq23Dto {
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct PoleDto {
-    /// rad/s (s = ln(z)/Ts).
+    /// rad/s (s = ln(z)/Ts); null where not finite.
+    #[schema(value_type = Option<f64>)]
     pub re: f64,
+    #[schema(value_type = Option<f64>)]
     pub im: f64,
+    #[schema(value_type = Option<f64>)]
     pub z_abs: f64,
 }
 
@@ -413,6 +423,7 @@ impl From<&Pole> for PoleDto {
 pub struct SweepPointDto {
     pub payload_kg: f64,
     pub stable: bool,
+    #[schema(value_type = Option<f64>)]
     pub max_z_abs: f64,
 }
 
@@ -422,6 +433,7 @@ pub struct ClosedLoopDto {
     pub stable: bool,
     /// Poles at the requested payload.
     pub poles: Vec<PoleDto>,
+    #[schema(value_type = Option<f64>)]
     pub max_z_abs: f64,
     pub sweep: Vec<SweepPointDto>,
 }
@@ -464,10 +476,15 @@ pub struct ModelDto {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct FrfDto {
     pub frequency_hz: Vec<f64>,
+    /// dB; null where not finite (a pole on the grid, degenerate gains).
+    #[schema(value_type = Vec<Option<f64>>)]
     pub open_loop_db: Vec<f64>,
+    #[schema(value_type = Vec<Option<f64>>)]
     pub closed_loop_db: Vec<f64>,
     /// Per mode, dB.
+    #[schema(value_type = Vec<Option<f64>>)]
     pub attenuation_db: Vec<f64>,
+    #[schema(value_type = Option<f64>)]
     pub tip_dc_gain: f64,
 }
 
@@ -801,6 +818,33 @@ pub struct Problem {
     pub field: Option<String>,
 }
 
+/// Integer fields that also take a JSON number with no fractional part (`6.0`), as JSON
+/// Schema's `integer` does; anything else is refused with the field's path.
+mod integer {
+    use serde::de::{Deserializer, Error};
+    use serde::Deserialize;
+
+    fn integral<'de, D: Deserializer<'de>, T: TryFrom<u64>>(n: serde_json::Number) -> Result<T, D::Error> {
+        let v = match (n.as_u64(), n.as_f64()) {
+            (Some(v), _) => v,
+            (None, Some(f)) if f >= 0.0 && f.fract() == 0.0 && f <= u64::MAX as f64 => f as u64,
+            _ => return Err(D::Error::custom(format!("must be a non-negative integer, got {n}"))),
+        };
+        T::try_from(v).map_err(|_| D::Error::custom(format!("{v} is out of range")))
+    }
+
+    pub fn de<'de, D: Deserializer<'de>, T: TryFrom<u64>>(d: D) -> Result<T, D::Error> {
+        integral::<D, T>(serde_json::Number::deserialize(d)?)
+    }
+
+    pub fn de_opt<'de, D: Deserializer<'de>, T: TryFrom<u64>>(d: D) -> Result<Option<T>, D::Error> {
+        match Option::<serde_json::Number>::deserialize(d)? {
+            None => Ok(None),
+            Some(n) => integral::<D, T>(n).map(Some),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -818,6 +862,11 @@ mod tests {
             serde_json::from_str(r#"{"kind":"noise","rms_rad":0.01,"f_lo_hz":0.3,"f_hi_hz":25}"#).unwrap();
         assert!(matches!(t, TrajectoryDto::Noise { .. }));
         assert!(serde_json::from_str::<ExperimentRequest>(r#"{"rig":"sim","colour":"red"}"#).is_err());
+        let r: StabilityRequest = serde_json::from_str(r#"{"points": 6.0}"#).unwrap();
+        assert_eq!(r.points, Some(6));
+        assert!(serde_json::from_str::<StabilityRequest>(r#"{"points": 6.5}"#).is_err());
+        let r: ExperimentRequest = serde_json::from_str(r#"{"rig": "sim", "seed": 7.0}"#).unwrap();
+        assert_eq!(r.seed, 7);
         let s = Sample { theta_t: f64::NAN, ..Sample::default() };
         let j = serde_json::to_value(SampleDto::from(&s)).unwrap();
         assert!(j["theta_t"].is_null());

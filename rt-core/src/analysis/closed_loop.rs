@@ -103,9 +103,18 @@ impl ClosedLoop {
         Ok(Self { a, b, c_gamma: gamma_c, c_tip, c_theta: theta, c1: p.c1, c2: p.c2 })
     }
 
-    /// Closed-loop poles in the z-plane.
+    /// Closed-loop poles in the z-plane. A matrix the eigen solver cannot take (non-finite
+    /// entries from degenerate gains, or no convergence in a bounded number of sweeps) gives
+    /// one pole at infinity, i.e. "unstable", instead of looping forever.
     pub fn poles_z(&self) -> Vec<Complex64> {
-        self.a.complex_eigenvalues().iter().copied().collect()
+        let unusable = vec![Complex64::new(f64::INFINITY, 0.0)];
+        if !self.a.iter().all(|v| v.is_finite()) {
+            return unusable;
+        }
+        match nalgebra::linalg::Schur::try_new(self.a.clone(), f64::EPSILON, 100_000) {
+            Some(s) => s.complex_eigenvalues().iter().copied().collect(),
+            None => unusable,
+        }
     }
 
     /// Response of `row . z` to a sinusoidal reference at `omega` rad/s.

@@ -21,6 +21,7 @@ use crate::dto::{
 #[into_params(parameter_in = Query)]
 pub struct ModelQuery {
     /// table1 (default) or eq24.
+    #[param(inline)]
     plant: Option<PlantDto>,
     /// Payload mass, kg, in [0, 0.3] (default 0).
     #[param(minimum = 0.0, maximum = 0.3, default = 0.0)]

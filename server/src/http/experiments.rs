@@ -67,19 +67,25 @@ pub async fn submit(State(state): State<AppState>, ApiJson(req): ApiJson<Experim
 #[into_params(parameter_in = Query)]
 pub struct ListQuery {
     /// Only this rig's.
+    #[param(min_length = 1)]
     rig: Option<String>,
     /// Only experiments in this state.
+    #[param(inline)]
     status: Option<Status>,
     /// Only this owner's.
+    #[param(min_length = 1)]
     owner: Option<String>,
-    /// Created at or after: RFC 3339 (any offset) or a date (YYYY-MM-DD, midnight UTC).
+    /// Created at or after: RFC 3339 (any offset); a date (YYYY-MM-DD, midnight UTC) works too.
+    #[param(format = DateTime)]
     since: Option<String>,
     /// Created before (same forms as `since`).
+    #[param(format = DateTime)]
     until: Option<String>,
     /// Page size, 1..=500.
     #[param(minimum = 1, maximum = 500, default = 50)]
     limit: Option<u32>,
     /// From the previous page's `next_cursor` (opaque).
+    #[param(pattern = "^[1-9][0-9]{0,17}$")]
     cursor: Option<String>,
 }
 
@@ -100,6 +106,11 @@ pub async fn list(State(state): State<AppState>, ApiQuery(q): ApiQuery<ListQuery
         })
         .transpose()
     };
+    for (name, v) in [("rig", &q.rig), ("owner", &q.owner)] {
+        if v.as_deref() == Some("") {
+            return Err(ApiError::invalid(name, "must not be empty (leave it out to match every value)"));
+        }
+    }
     let since = time("since", q.since)?;
     let until = time("until", q.until)?;
     let before_id = match q.cursor.as_deref() {
@@ -222,6 +233,7 @@ pub enum SampleFormat {
 #[into_params(parameter_in = Query)]
 pub struct SamplesQuery {
     /// csv (default) or json.
+    #[param(inline)]
     format: Option<SampleFormat>,
 }
 

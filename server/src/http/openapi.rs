@@ -33,6 +33,11 @@ pub fn document(api: utoipa::openapi::OpenApi, rigs: &[String]) -> serde_json::V
     if let Some(rig) = doc.pointer_mut("/components/schemas/ExperimentRequest/properties/rig") {
         rig["enum"] = serde_json::Value::Array(ids.clone());
     }
+    // Each bound of the payload range is a payload mass.
+    if let Some(items) = doc.pointer_mut("/components/schemas/StabilityRequest/properties/payload_range_kg/items") {
+        items["minimum"] = 0.0.into();
+        items["maximum"] = rt_core::params::MAX_PAYLOAD_KG.into();
+    }
     if let Some(paths) = doc.get_mut("paths").and_then(|p| p.as_object_mut()) {
         for (path, item) in paths.iter_mut() {
             if !path.starts_with("/api/v1/rigs/{id}") {

@@ -1,4 +1,4 @@
-//! Every Zenoh key expression the gateway uses (DESIGN.md section 2), built in one place.
+//! Every Zenoh key expression the gateway uses (listed in TELEMETRY.md), built in one place.
 //! The prefix is configurable (default `lab`).
 
 #[derive(Debug, Clone, PartialEq, Eq)]
