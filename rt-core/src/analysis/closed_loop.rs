@@ -104,17 +104,14 @@ impl ClosedLoop {
     }
 
     /// Closed-loop poles in the z-plane. A matrix the eigen solver cannot take (non-finite
-    /// entries from degenerate gains, or no convergence in a bounded number of sweeps) gives
-    /// one pole at infinity, i.e. "unstable", instead of looping forever.
+    /// or astronomically large entries from degenerate gains, on which its unbounded QR
+    /// iteration would never converge) gives one pole at infinity, i.e. "unstable", instead
+    /// of hanging the request.
     pub fn poles_z(&self) -> Vec<Complex64> {
-        let unusable = vec![Complex64::new(f64::INFINITY, 0.0)];
-        if !self.a.iter().all(|v| v.is_finite()) {
-            return unusable;
+        if !self.a.iter().all(|v| v.is_finite() && v.abs() < 1e100) {
+            return vec![Complex64::new(f64::INFINITY, 0.0)];
         }
-        match nalgebra::linalg::Schur::try_new(self.a.clone(), f64::EPSILON, 100_000) {
-            Some(s) => s.complex_eigenvalues().iter().copied().collect(),
-            None => unusable,
-        }
+        self.a.complex_eigenvalues().iter().copied().collect()
     }
 
     /// Response of `row . z` to a sinusoidal reference at `omega` rad/s.
@@ -191,4 +188,29 @@ pub fn sweep(
             Ok(stability(&ClosedLoop::new(&model, kind, gains, design, arm.nk())?, m))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controller::{ControllerKind, DesignModel, Gains};
+    use crate::experiment::ExperimentSpec;
+
+    /// Gains at the edges of their ranges (a subnormal Kc and Kp) make a matrix the QR
+    /// iteration would chew on forever; the analysis must answer, not hang.
+    #[test]
+    fn degenerate_gains_give_an_answer() {
+        let spec = ExperimentSpec::default();
+        let model = spec.model();
+        for g in [
+            Gains { kc: 5e-324, kp: Some(5e-324), kv: Some(0.0), ..Gains::default() },
+            Gains { kc: 100.0, df: 100.0, alpha_hat: 0.1, beta: 5e-324, ..Gains::default() },
+        ] {
+            for kind in [ControllerKind::Irc, ControllerKind::Pd, ControllerKind::IrcClassic] {
+                let cl = ClosedLoop::new(&model, kind, &g, &DesignModel::default(), spec.arm.nk()).unwrap();
+                let s = stability(&cl, 0.0);
+                assert!(!s.poles.is_empty());
+            }
+        }
+    }
 }
