@@ -15,10 +15,47 @@ use rt_core::trajectory::TrajectorySpec;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::live::wire::{opt, sample_signals, Signals};
-
 /// The controller: the modified IRC of Fig. 3(b) (default), the inner PD loop alone, or
 /// the classic IRC of Fig. 3(a).
+/// Signals carried per sample (the f64 fields after t and seq).
+pub const SIGNALS: usize = 7;
+
+/// A signal as JSON: NaN (no value) is null.
+pub fn opt(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+/// The 7 signals of a sample, in wire order.
+pub fn sample_signals(s: &Sample) -> [f64; SIGNALS] {
+    [s.theta_t_ref, s.theta_m_ref, s.theta_m, s.theta_t, s.theta_t_est, s.gamma_c, s.voltage]
+}
+
+/// The 7 signals as JSON fields (every sample format: live, stored, exported); NaN is null.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Signals {
+    pub theta_t_ref: Option<f64>,
+    pub theta_m_ref: Option<f64>,
+    pub theta_m: Option<f64>,
+    pub theta_t: Option<f64>,
+    pub theta_t_est: Option<f64>,
+    pub gamma_c: Option<f64>,
+    pub voltage: Option<f64>,
+}
+
+impl From<[f64; SIGNALS]> for Signals {
+    fn from(v: [f64; SIGNALS]) -> Self {
+        Self {
+            theta_t_ref: opt(v[0]),
+            theta_m_ref: opt(v[1]),
+            theta_m: opt(v[2]),
+            theta_t: opt(v[3]),
+            theta_t_est: opt(v[4]),
+            gamma_c: opt(v[5]),
+            voltage: opt(v[6]),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum ControllerDto {

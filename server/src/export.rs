@@ -5,7 +5,7 @@ use axum::body::{Body, Bytes};
 use futures::{Stream, StreamExt};
 use rt_core::sample::Sample;
 
-use crate::jobs::view::column;
+use crate::store::rows::column;
 use crate::store::{ExperimentRow, StoreError};
 
 /// `# key: value` lines describing the experiment, for the top of a CSV file.

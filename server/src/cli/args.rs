@@ -1,11 +1,11 @@
 //! The command line: `rig-gateway [serve]`, `run`, `submit`. Parsed by clap; every choice
 //! is a `ValueEnum`, so `--help` lists the values and a typo is refused with them.
 
-use std::net::SocketAddr;
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
 
+pub use crate::config::ServeArgs;
 use crate::dto::{ControllerDto, PacingDto, PlantDto};
 
 /// rig-gateway: remote experiments on a single-link flexible arm (simulated or real).
@@ -28,49 +28,6 @@ pub enum Command {
     /// Submit an experiment to a running gateway; with --wait, wait for it and exit non-zero
     /// unless it succeeded.
     Submit(SubmitArgs),
-}
-
-/// Flags of `serve`. Each also reads `RIG_GATEWAY_<NAME>`; nested keys of the TOML file
-/// come from `RIG_GATEWAY_<SECTION>__<KEY>` (e.g. `RIG_GATEWAY_LIMITS__HOLD_S=0.3`).
-#[derive(Debug, Clone, Default, Args)]
-pub struct ServeArgs {
-    /// Address to listen on [default: 127.0.0.1:8080].
-    #[arg(long, env = "RIG_GATEWAY_LISTEN")]
-    pub listen: Option<SocketAddr>,
-    /// Directory of the SQLite database [default: ./data].
-    #[arg(long, env = "RIG_GATEWAY_DATA_DIR")]
-    pub data_dir: Option<PathBuf>,
-    /// Optional TOML file with the same keys (listen, data_dir, workers, max_body_bytes,
-    /// rt_priority, heartbeat_ms, zenoh_listen, zenoh_connect, zenoh_prefix; [[rigs]] with
-    /// id, kind = "sim", payload_kg, pacing = "paced" | "unpaced"; [limits] with
-    /// joint_limit_rad, gamma_limit_nm, velocity_limit_rad_s, max_overrun_streak, hold_s,
-    /// ramp_s, hold_v_max). Precedence: flags, then environment, then this file, then defaults.
-    #[arg(long, env = "RIG_GATEWAY_CONFIG")]
-    pub config: Option<PathBuf>,
-    /// Worker threads for batch simulations, 1-256 [default: the machine's cores].
-    #[arg(long, env = "RIG_GATEWAY_WORKERS")]
-    pub workers: Option<usize>,
-    /// Largest accepted request body in bytes, 1024-16777216 [default: 65536].
-    #[arg(long, env = "RIG_GATEWAY_MAX_BODY_BYTES")]
-    pub max_body_bytes: Option<usize>,
-    /// SCHED_FIFO priority of the rigs' loop threads, 1-99; 0 disables real-time scheduling
-    /// [default: 50].
-    #[arg(long, env = "RIG_GATEWAY_RT_PRIORITY")]
-    pub rt_priority: Option<i32>,
-    /// The loop stops the arm if the server's heartbeat is older than this, ms, 100-60000
-    /// [default: 1000].
-    #[arg(long, env = "RIG_GATEWAY_HEARTBEAT_MS")]
-    pub heartbeat_ms: Option<u64>,
-    /// Zenoh peer mode: listen on this endpoint [default: tcp/127.0.0.1:7447]; "off" disables Zenoh.
-    #[arg(long, env = "RIG_GATEWAY_ZENOH_LISTEN", conflicts_with = "zenoh_connect")]
-    pub zenoh_listen: Option<String>,
-    /// Zenoh client mode: connect to a zenohd router at this endpoint (e.g. tcp/127.0.0.1:7447).
-    /// The gateway does not wait for it: Zenoh comes up when the router answers.
-    #[arg(long, env = "RIG_GATEWAY_ZENOH_CONNECT")]
-    pub zenoh_connect: Option<String>,
-    /// Prefix of every Zenoh key [default: lab].
-    #[arg(long, env = "RIG_GATEWAY_ZENOH_PREFIX")]
-    pub zenoh_prefix: Option<String>,
 }
 
 /// Experiment flags shared by `run` and `submit`.

@@ -7,16 +7,8 @@ use std::sync::atomic::Ordering;
 use super::error::JobResult;
 use super::scheduler::Jobs;
 use crate::dto::{ExperimentView, LinksDto, Status, StatusChangeDto};
-use crate::store::{ExperimentRow, StoreError};
-
-/// Decodes one JSON column of a stored row; a damaged one is a `Corrupt` store error.
-pub(crate) fn column<T: serde::de::DeserializeOwned>(
-    row: &ExperimentRow,
-    what: &'static str,
-    text: &str,
-) -> Result<T, StoreError> {
-    serde_json::from_str(text).map_err(|e| StoreError::Corrupt { id: row.id, what, detail: e.to_string() })
-}
+use crate::store::rows::column;
+use crate::store::ExperimentRow;
 
 impl Jobs {
     /// The API's view of a stored experiment.

@@ -2,6 +2,7 @@
 //! one ends, and how to filter a list. JSON columns stay strings here; the jobs layer
 //! decodes them (and reports a corrupt one as such).
 
+use super::error::StoreError;
 use crate::dto::Status;
 
 /// A new experiment row.
@@ -58,4 +59,13 @@ pub struct ListFilter {
     /// Only ids below this (cursor).
     pub before_id: Option<i64>,
     pub limit: u32,
+}
+
+/// Decodes one JSON column of a stored row; a damaged one is a `Corrupt` store error.
+pub(crate) fn column<T: serde::de::DeserializeOwned>(
+    row: &ExperimentRow,
+    what: &'static str,
+    text: &str,
+) -> Result<T, StoreError> {
+    serde_json::from_str(text).map_err(|e| StoreError::Corrupt { id: row.id, what, detail: e.to_string() })
 }
