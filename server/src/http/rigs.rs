@@ -34,7 +34,7 @@ pub(crate) fn rig_view(rig: &Rig) -> RigView {
         mounted_payload: rig.mounted_payload().into(),
         current_job: rig.current(),
         fault: snap.fault.map(FaultDto::from),
-        queue_length: rig.queued().len() as u64,
+        queue_length: rig.queue_len() as u64,
         realtime_scheduling: snap.rt.fifo,
         memory_locked: snap.rt.mlock,
         overruns: snap.timing.overruns,

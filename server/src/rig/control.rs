@@ -249,6 +249,11 @@ impl Rig {
         self.queue.lock().expect("queue lock").iter().position(|x| *x == id).map(|p| p as u64)
     }
 
+    /// Realtime jobs waiting.
+    pub fn queue_len(&self) -> usize {
+        self.queue.lock().expect("queue lock").len()
+    }
+
     /// The queue, oldest first.
     pub fn queued(&self) -> Vec<i64> {
         self.queue.lock().expect("queue lock").iter().copied().collect()
