@@ -96,6 +96,7 @@ async fn main() {
         zenoh: server::config::ZenohMode::Off,
         zenoh_prefix: "lab".into(),
         limits: Default::default(),
+        storage: Default::default(),
     };
     let listener = tokio::net::TcpListener::bind(config.listen).await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());

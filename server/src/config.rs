@@ -27,7 +27,9 @@ pub struct ServeArgs {
     /// rt_priority, heartbeat_ms, zenoh_listen, zenoh_connect, zenoh_prefix; [[rigs]] with
     /// id, kind = "sim", payload_kg, pacing = "paced" | "unpaced"; [limits] with
     /// joint_limit_rad, gamma_limit_nm, velocity_limit_rad_s, max_overrun_streak, hold_s,
-    /// ramp_s, hold_v_max). Precedence: flags, then environment, then this file, then defaults.
+    /// ramp_s, hold_v_max; [storage] with min_free_mb, reserve_mb, retention_days,
+    /// quota_mb_per_owner). Precedence: flags, then
+    /// environment, then this file, then defaults.
     #[arg(long, env = "RIG_GATEWAY_CONFIG")]
     pub config: Option<PathBuf>,
     /// Worker threads for batch simulations, 1-256 [default: the machine's cores].
@@ -118,6 +120,8 @@ pub struct Config {
     pub zenoh_prefix: String,
     /// Safety limits of every rig's loop (TOML `[limits]`).
     pub limits: rt_core::rt::SafetyLimits,
+    /// How the store guards its disk (TOML `[storage]`).
+    pub storage: crate::store::StoreOptions,
 }
 
 /// `[limits]`; every key optional.
@@ -131,6 +135,24 @@ struct FileLimits {
     hold_s: Option<f64>,
     ramp_s: Option<f64>,
     hold_v_max: Option<f64>,
+}
+
+/// `[storage]`; every key optional.
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileStorage {
+    /// New records are refused (507) when they would leave less than this free, MB.
+    min_free_mb: Option<u64>,
+    /// Reserve file released at the first "disk full" so records can still be closed, MB.
+    reserve_mb: Option<u64>,
+    /// Test hook: while this file exists and holds `full`, `io`, `read_only` or `busy`,
+    /// every write fails with that fault.
+    fault_injection_file: Option<PathBuf>,
+    /// Remove the samples of experiments finished more than this many days ago (records and
+    /// metrics stay), 1-36500; unset keeps everything.
+    retention_days: Option<u32>,
+    /// Largest storage one owner's records may take, MB; unset is unlimited.
+    quota_mb_per_owner: Option<u64>,
 }
 
 /// The merged layers, before defaults and validation. The key names are the TOML file's.
@@ -159,10 +181,12 @@ struct Layers {
     zenoh_prefix: Option<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     limits: Option<FileLimits>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    storage: Option<FileStorage>,
 }
 
 /// Top-level keys, the only environment variables the config layer reads.
-const KEYS: [&str; 11] = [
+const KEYS: [&str; 12] = [
     "listen",
     "data_dir",
     "workers",
@@ -174,6 +198,7 @@ const KEYS: [&str; 11] = [
     "zenoh_connect",
     "zenoh_prefix",
     "limits",
+    "storage",
 ];
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -264,6 +289,31 @@ impl Config {
         };
         let d = rt_core::rt::SafetyLimits::default();
         let f = l.limits.unwrap_or_default();
+        let sd = crate::store::StoreOptions::default();
+        let st = l.storage.unwrap_or_default();
+        if let Some(d) = st.retention_days {
+            if !(1..=36_500).contains(&d) {
+                return Err(ConfigError::Invalid(format!("storage.retention_days: must be in [1, 36500], got {d}")));
+            }
+        }
+        for (name, v) in [
+            ("storage.min_free_mb", st.min_free_mb),
+            ("storage.reserve_mb", st.reserve_mb),
+            ("storage.quota_mb_per_owner", st.quota_mb_per_owner),
+        ] {
+            if let Some(v) = v {
+                if v > 1 << 20 {
+                    return Err(ConfigError::Invalid(format!("{name}: must be in [0, 1048576], got {v}")));
+                }
+            }
+        }
+        let storage = crate::store::StoreOptions {
+            min_free_bytes: st.min_free_mb.map_or(sd.min_free_bytes, |m| m << 20),
+            reserve_bytes: st.reserve_mb.map_or(sd.reserve_bytes, |m| m << 20),
+            fault_injection_file: st.fault_injection_file,
+            retention_days: st.retention_days,
+            quota_bytes_per_owner: st.quota_mb_per_owner.map(|m| m << 20),
+        };
         let cfg = Self {
             listen: l.listen.unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080))),
             data_dir: l.data_dir.unwrap_or_else(|| PathBuf::from("./data")),
@@ -284,6 +334,7 @@ impl Config {
                 hold_v_max: f.hold_v_max.unwrap_or(d.hold_v_max),
                 ..d
             },
+            storage,
         };
         cfg.validate()?;
         Ok(cfg)

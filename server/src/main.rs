@@ -1,5 +1,5 @@
-//! `rig-gateway`: serve (default), `run` one simulated experiment, or `submit` one to a
-//! running gateway.
+//! `rig-gateway`: serve (default), `run` one simulated experiment, `submit` one to a
+//! running gateway, `backup` the database, `prune` old samples.
 
 #![allow(clippy::print_stdout)]
 
@@ -22,6 +22,14 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Submit(args)) => {
             let rt = tokio::runtime::Runtime::new()?;
             std::process::exit(rt.block_on(server::cli::commands::submit(&args))?)
+        }
+        Some(Command::Backup(args)) => {
+            let rt = tokio::runtime::Runtime::new()?;
+            std::process::exit(rt.block_on(server::cli::storage::backup(&args))?)
+        }
+        Some(Command::Prune(args)) => {
+            let rt = tokio::runtime::Runtime::new()?;
+            std::process::exit(rt.block_on(server::cli::storage::prune(&args))?)
         }
         Some(Command::Serve(args)) => serve(&args),
         None => serve(&cli.serve),

@@ -11,8 +11,10 @@ use axum::extract::FromRef;
 
 use crate::config::{Config, ZenohMode};
 use crate::jobs::Jobs;
+use crate::live::hub::BurstMessage;
 use crate::live::hub::Live;
 use crate::live::keys::Keys;
+use crate::live::lane::Lane;
 use crate::live::zenoh::{self as zio, ZenohIo};
 use crate::rig::{Rig, RigDeps};
 use crate::store::{Store, StoreError};
@@ -40,6 +42,8 @@ pub struct AppState {
     /// Opens the session in client mode (waits for the router).
     zenoh_task: Arc<std::sync::Mutex<Option<tokio::task::JoinHandle<()>>>>,
     closing: Arc<AtomicBool>,
+    /// Each rig's telemetry lane to Zenoh (empty when Zenoh is off).
+    lanes: Arc<Vec<Arc<Lane>>>,
 }
 
 impl FromRef<AppState> for Arc<Live> {
@@ -51,11 +55,12 @@ impl FromRef<AppState> for Arc<Live> {
 impl AppState {
     /// Opens the store, starts the rigs and the job workers, and Zenoh.
     pub async fn start(config: Config) -> Result<Self, StartError> {
-        let store = Store::open(&config.data_dir).await?;
+        let store = Store::open_with(&config.data_dir, &config.storage).await?;
         let ids: Vec<String> = config.rigs.iter().map(|r| r.id.clone()).collect();
         let live = Live::new(&ids);
         let zenoh = (config.zenoh != ZenohMode::Off).then(zio::feed);
         let feed = zenoh.as_ref().map(|z| z.0.clone());
+        let mut lanes = Vec::new();
         let deps = RigDeps {
             rt_priority: config.rt_priority,
             heartbeat_ms: config.heartbeat_ms,
@@ -65,7 +70,12 @@ impl AppState {
         };
         let mut rigs = HashMap::new();
         for rc in &config.rigs {
-            let tx = live.start_hub(&rc.id, feed.clone());
+            let lane = feed.as_ref().map(|f| {
+                let l = Lane::new(&rc.id, live.counters.clone());
+                lanes.push(l.clone());
+                (l, f.clone())
+            });
+            let tx = live.start_hub(&rc.id, lane);
             let rig =
                 Rig::start(rc, deps.clone(), tx).map_err(|source| StartError::Rig { rig: rc.id.clone(), source })?;
             let rt = rig.snapshot().rt;
@@ -90,6 +100,7 @@ impl AppState {
             zenoh: Arc::new(tokio::sync::Mutex::new(None)),
             zenoh_task: Arc::new(std::sync::Mutex::new(None)),
             closing: Arc::new(AtomicBool::new(false)),
+            lanes: Arc::new(lanes),
         };
         if let Some((_, rx)) = zenoh {
             match &state.config.zenoh {
@@ -122,12 +133,17 @@ impl AppState {
     async fn serve_zenoh(
         &self,
         session: zenoh::Session,
-        mut feed: tokio::sync::mpsc::Receiver<(Arc<str>, axum::body::Bytes)>,
+        mut feed: tokio::sync::mpsc::Receiver<BurstMessage>,
     ) -> Result<(), zenoh::Error> {
         // What queued while there was no session is stale: live means now.
-        while feed.try_recv().is_ok() {}
+        while let Ok((lane, _, last)) = feed.try_recv() {
+            if last {
+                lane.batch_done();
+            }
+        }
         let keys = Keys::new(&self.config.zenoh_prefix);
-        let io = ZenohIo::serve(session, feed, keys, self.jobs.clone(), self.live.clone()).await?;
+        let lanes = self.lanes.to_vec();
+        let io = ZenohIo::serve(session, feed, keys, self.jobs.clone(), self.live.clone(), lanes).await?;
         tracing::info!("zenoh session up");
         *self.zenoh.lock().await = Some(io);
         Ok(())
@@ -174,5 +190,8 @@ impl AppState {
         })
         .await;
         let _ = self.jobs.store().flush().await;
+        if let Err(e) = self.jobs.store().checkpoint().await {
+            tracing::warn!(error = %e, "the WAL could not be checkpointed at stop (it is replayed at the next start)");
+        }
     }
 }

@@ -10,6 +10,13 @@ pub fn now_rfc3339() -> String {
     stored(Timestamp::now())
 }
 
+/// The instant `days` days ago, in the stored form (retention cut-offs).
+pub fn days_ago(days: u32) -> String {
+    let t =
+        Timestamp::now().checked_sub(jiff::SignedDuration::from_hours(24 * i64::from(days))).unwrap_or(Timestamp::MIN);
+    stored(t)
+}
+
 /// The stored form of an instant: UTC, milliseconds, `Z`.
 fn stored(t: Timestamp) -> String {
     let t = t.round(Unit::Millisecond).unwrap_or(t);

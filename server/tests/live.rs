@@ -396,6 +396,66 @@ async fn a_stalled_zenoh_peer_costs_dropped_telemetry_nothing_else() {
     assert!(gw.stop().success());
 }
 
+/// Paced ticks reach Zenoh from the drain directly, bursts through the hub and a pacing
+/// task: across the switch from one path to the other (idle -> burst -> idle on the unpaced
+/// rig) the subscriber still sees every message in tick order.
+#[tokio::test(flavor = "multi_thread")]
+async fn zenoh_telemetry_stays_in_tick_order_across_a_burst() {
+    use std::sync::{Arc, Mutex};
+    let port = free_port();
+    let dir = temp_dir("zenoh-order");
+    let cfg = dir.join("gw.toml");
+    std::fs::write(&cfg, "[[rigs]]\nid = \"fast\"\npacing = \"unpaced\"\n").unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let gw = Gateway::start_with(&dir, &["--zenoh-listen", &endpoint, "--config", cfg.to_str().unwrap()]);
+    let mut zc = zenoh::Config::default();
+    zc.insert_json5("mode", "\"peer\"").unwrap();
+    zc.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
+    zc.insert_json5("listen/endpoints", "[]").unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    let peer = zenoh::open(zc).await.unwrap();
+    /// The ticks of one message, and how many of its samples belong to the experiment.
+    type Message = (Vec<u64>, usize);
+    let seen: Arc<Mutex<Vec<Message>>> = Arc::default();
+    let s2 = seen.clone();
+    let _sub = peer
+        .declare_subscriber("lab/rigs/fast/telemetry")
+        .callback(move |s| {
+            let f: Value = serde_json::from_slice(&s.payload().to_bytes()).unwrap();
+            let samples = f["samples"].as_array().unwrap();
+            let ticks = samples.iter().map(|x| x["tick"].as_u64().unwrap()).collect();
+            let n = samples.iter().filter(|x| !x["experiment"].is_null()).count();
+            s2.lock().unwrap().push((ticks, n));
+        })
+        .await
+        .unwrap();
+    poll("idle telemetry before the burst", 30, || {
+        let n = seen.lock().unwrap().len();
+        async move { (n > 0).then_some(()) }
+    })
+    .await;
+    let c = client();
+    let id = submit(&c, &gw.url, &json!({"rig": "fast", "pacing": "realtime", "duration_s": 120})).await;
+    let v = wait_done(&c, &gw.url, id).await;
+    assert_eq!(v["status"], "succeeded", "{v}");
+    // Wait for idle ticks after the experiment's samples.
+    poll("idle telemetry after the burst", 60, || {
+        let m = seen.lock().unwrap();
+        let after = m.iter().rposition(|(_, n)| *n > 0).is_some_and(|i| i + 1 < m.len());
+        async move { after.then_some(()) }
+    })
+    .await;
+    let msgs = std::mem::take(&mut *seen.lock().unwrap());
+    let ticks: Vec<u64> = msgs.iter().flat_map(|(t, _)| t.iter().copied()).collect();
+    assert!(ticks.windows(2).all(|w| w[0] < w[1]), "telemetry out of tick order");
+    assert!(msgs.iter().any(|(t, _)| t.len() > 64), "no message took the burst path");
+    assert!(msgs.iter().any(|(t, _)| t.len() <= 2), "no message took the direct path");
+    let got: usize = msgs.iter().map(|(_, n)| n).sum();
+    assert!(got > 0, "no experiment sample over Zenoh");
+    peer.close().await.unwrap();
+    assert!(gw.stop().success());
+}
+
 fn metric(m: &str, name: &str) -> Option<f64> {
     m.lines().find(|l| l.starts_with(&format!("{name} "))).and_then(|l| l.rsplit(' ').next()?.parse().ok())
 }

@@ -1,4 +1,4 @@
-//! The command line: `rig-gateway [serve]`, `run`, `submit`. Parsed by clap; every choice
+//! The command line: `rig-gateway [serve]`, `run`, `submit`, `backup`, `prune`. Parsed by clap; every choice
 //! is a `ValueEnum`, so `--help` lists the values and a typo is refused with them.
 
 use std::path::PathBuf;
@@ -28,6 +28,11 @@ pub enum Command {
     /// Submit an experiment to a running gateway; with --wait, wait for it and exit non-zero
     /// unless it succeeded.
     Submit(SubmitArgs),
+    /// Copy the database consistently, also while the gateway runs (checked, then renamed
+    /// into place; an interrupted copy leaves only PATH.partial).
+    Backup(super::storage::BackupArgs),
+    /// Remove the samples of old experiments (their records and metrics stay).
+    Prune(super::storage::PruneArgs),
 }
 
 /// Experiment flags shared by `run` and `submit`.

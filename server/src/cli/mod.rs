@@ -1,5 +1,7 @@
-//! The command line: its arguments ([`args`]) and the one-shot commands ([`commands`]:
-//! `run` headless, `submit` to a gateway). `serve` itself is [`crate::run`].
+//! The command line: its arguments ([`args`]), the one-shot commands ([`commands`]: `run`
+//! headless, `submit` to a gateway) and the storage commands ([`storage`]: `backup`,
+//! `prune`). `serve` itself is [`crate::run`].
 
 pub mod args;
 pub mod commands;
+pub mod storage;

@@ -21,6 +21,9 @@ pub enum ApiError {
     NotFound(String),
     #[error("{0}")]
     Conflict(String),
+    /// 410: it existed and was removed on purpose (pruned samples).
+    #[error("{0}")]
+    Gone(String),
     #[error("{0}")]
     PayloadTooLarge(String),
     #[error("{0}")]
@@ -29,6 +32,9 @@ pub enum ApiError {
     Unsupported(String),
     #[error("service unavailable: {0}")]
     Unavailable(String),
+    /// 507: the disk is full or a record would not fit above the watermark.
+    #[error("insufficient storage: {0}")]
+    InsufficientStorage(String),
     #[error("internal error: {0}")]
     Internal(String),
 }
@@ -41,9 +47,21 @@ impl From<rt_core::error::ParamError> for ApiError {
 
 impl From<crate::store::StoreError> for ApiError {
     fn from(e: crate::store::StoreError) -> Self {
+        use crate::store::{Fault, StoreError};
         match e {
-            crate::store::StoreError::Closed => Self::Unavailable("the gateway is shutting down".into()),
-            other => Self::Internal(other.to_string()),
+            StoreError::Closed => Self::Unavailable("the gateway is shutting down".into()),
+            StoreError::NoSpace(_) | StoreError::Quota { .. } => Self::InsufficientStorage(e.to_string()),
+            other => match other.fault() {
+                Some(Fault::Full) => Self::InsufficientStorage(format!(
+                    "{}: nothing new is accepted until space is freed in the data directory",
+                    Fault::Full.cause()
+                )),
+                Some(f) => {
+                    tracing::warn!(error = %other, "storage fault");
+                    Self::Unavailable(format!("{}; try again later", f.cause()))
+                }
+                None => Self::Internal(other.to_string()),
+            },
         }
     }
 }
@@ -82,10 +100,12 @@ impl ApiError {
             Self::Invalid { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             Self::NotFound(_) => StatusCode::NOT_FOUND,
             Self::Conflict(_) => StatusCode::CONFLICT,
+            Self::Gone(_) => StatusCode::GONE,
             Self::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             Self::MethodNotAllowed(_) => StatusCode::METHOD_NOT_ALLOWED,
             Self::Unsupported(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            Self::InsufficientStorage(_) => StatusCode::INSUFFICIENT_STORAGE,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -97,10 +117,12 @@ impl ApiError {
             Self::Invalid { field, reason } => ("validation", format!("{field}: {reason}"), Some(field.clone())),
             Self::NotFound(d) => ("not-found", d.clone(), None),
             Self::Conflict(d) => ("conflict", d.clone(), None),
+            Self::Gone(d) => ("gone", d.clone(), None),
             Self::PayloadTooLarge(d) => ("payload-too-large", d.clone(), None),
             Self::MethodNotAllowed(d) => ("method-not-allowed", d.clone(), None),
             Self::Unsupported(d) => ("unsupported-media-type", d.clone(), None),
             Self::Unavailable(d) => ("unavailable", d.clone(), None),
+            Self::InsufficientStorage(d) => ("insufficient-storage", d.clone(), None),
             Self::Internal(_) => ("internal", "internal error; see the gateway's log".to_string(), None),
         };
         Problem {

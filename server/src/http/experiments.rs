@@ -53,7 +53,11 @@ async fn view(state: &AppState, id: i64) -> ApiResult<ExperimentView> {
         (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 422, body = Problem, content_type = "application/problem+json",
             description = "A field is invalid, or the design is unstable"),
-        (status = 503, body = Problem, content_type = "application/problem+json", description = "Shutting down")))]
+        (status = 503, body = Problem, content_type = "application/problem+json",
+            description = "Shutting down, or a storage fault (I/O error, read-only, locked): the detail names it"),
+        (status = 507, body = Problem, content_type = "application/problem+json",
+            description = "Insufficient storage: the disk is full, the record would not fit above the free-space \
+            watermark, or the owner's quota is used up")))]
 pub async fn submit(State(state): State<AppState>, ApiJson(req): ApiJson<ExperimentRequest>) -> ApiResult<Response> {
     let (id, pos, stability, derived) = state.jobs.submit(req).await?;
     let body =
@@ -244,6 +248,8 @@ pub struct SamplesQuery {
             theta_t_est, gamma_c, voltage, flags; SI units)",
             content((String = "text/csv"), (crate::dto::SampleExport = "application/json"))),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
+        (status = 410, body = Problem, content_type = "application/problem+json",
+            description = "The samples were removed by the retention policy (the record stays)"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter")))]
 pub async fn samples(
     State(state): State<AppState>,
@@ -252,6 +258,12 @@ pub async fn samples(
 ) -> ApiResult<Response> {
     let id = parse_id(&id)?;
     let row = load(&state, id).await?;
+    if let Some(at) = &row.samples_pruned_at {
+        return Err(ApiError::Gone(format!(
+            "the samples of experiment {id} were removed at {at} by the retention policy \
+             (storage.retention_days); its record and metrics are kept (GET /api/v1/experiments/{id})"
+        )));
+    }
     let meta = crate::export::metadata(&row)?;
     let pages = state.jobs.store().samples(id);
     Ok(match q.format.unwrap_or_default() {

@@ -1,7 +1,8 @@
 //! `GET /api/v1/health`: liveness and readiness for containers, load balancers and people.
 //!
-//! Ready means: the database takes a write (one row rewritten through the writer), every
-//! rig's loop is ticking, and Zenoh is as configured. A Zenoh client still waiting for its
+//! Ready means: the database takes a write (one row rewritten through the writer), the data
+//! directory has free space above the watermark and no storage fault is set, every rig's
+//! loop is ticking, and Zenoh is as configured. A Zenoh client still waiting for its
 //! router is reported but does not make the gateway unready: the rigs and the HTTP API work
 //! without it (choice documented in ARCHITECTURE.md).
 
@@ -13,7 +14,7 @@ use axum::response::{IntoResponse, Response};
 use axum::Json;
 
 use crate::config::ZenohMode;
-use crate::dto::{HealthCheckDto, HealthDto, RigHealthDto, ZenohHealthDto};
+use crate::dto::{HealthCheckDto, HealthDto, RigHealthDto, StorageHealthDto, ZenohHealthDto};
 use crate::state::AppState;
 
 /// How long the database write may take before it counts as failed.
@@ -29,6 +30,7 @@ pub async fn health(State(state): State<AppState>) -> Response {
         Ok(Err(e)) => HealthCheckDto { ok: false, detail: Some(format!("the database refuses writes: {e}")) },
         Err(_) => HealthCheckDto { ok: false, detail: Some("the database did not take a write within 2 s".into()) },
     };
+    let storage = storage(&state);
     let mut rigs: Vec<RigHealthDto> = state
         .jobs
         .rigs()
@@ -61,16 +63,44 @@ pub async fn health(State(state): State<AppState>) -> Response {
             }
         }
     };
-    let ready = database.ok && rigs.iter().all(|r| r.ok) && zenoh.ok && !state.closing();
+    let ready = database.ok && storage.ok && rigs.iter().all(|r| r.ok) && zenoh.ok && !state.closing();
     let body = HealthDto {
         status: if ready { "ready" } else { "unavailable" }.into(),
         live: true,
         ready,
         version: env!("CARGO_PKG_VERSION").into(),
         database,
+        storage,
         rigs,
         zenoh,
     };
     let code = if ready { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
     (code, Json(body)).into_response()
+}
+
+fn storage(state: &AppState) -> StorageHealthDto {
+    let store = state.jobs.store();
+    let space = store.space();
+    let free = space.free();
+    let fault = store.fault();
+    let mb = |b: u64| b as f64 / 1e6;
+    let detail = match (&fault, &free) {
+        (Some((f, d)), _) => Some(format!("{} ({d}); new experiments are refused until a write commits", f.cause())),
+        (None, Err(e)) => Some(format!("the free space of the data directory is unknown: {e}")),
+        (None, Ok(f)) if *f < space.watermark() => Some(format!(
+            "{:.1} MB free, below the {:.1} MB watermark (storage.min_free_mb): new experiments are refused",
+            mb(*f),
+            mb(space.watermark())
+        )),
+        _ => None,
+    };
+    StorageHealthDto {
+        ok: detail.is_none(),
+        free_bytes: free.unwrap_or(0),
+        min_free_bytes: space.watermark(),
+        promised_bytes: space.promised(),
+        reserve: space.reserve_present(),
+        fault: fault.map(|(f, _)| f.as_str().to_string()),
+        detail,
+    }
 }

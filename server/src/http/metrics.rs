@@ -143,5 +143,28 @@ pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
     }
     head(&mut body, "rig_gateway_db_commit_seconds", "histogram", "Duration of the store's group commits.");
     histogram(&mut body, "rig_gateway_db_commit_seconds", "", &state.jobs.store().commit_times());
+    storage(&mut body, &state);
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body)
+}
+
+fn storage(body: &mut String, state: &AppState) {
+    let store = state.jobs.store();
+    let space = store.space();
+    let files = store.file_sizes();
+    for (name, help, v) in [
+        ("rig_gateway_storage_free_bytes", "Free bytes on the data directory's filesystem.", space.free().unwrap_or(0)),
+        ("rig_gateway_storage_min_free_bytes", "New records are refused below this.", space.watermark()),
+        ("rig_gateway_storage_promised_bytes", "Bytes promised to queued and running records.", space.promised()),
+        ("rig_gateway_storage_database_bytes", "Size of the database file.", files.0),
+        ("rig_gateway_storage_wal_bytes", "Size of the database's write-ahead log.", files.1),
+        ("rig_gateway_storage_reserve", "1 while the reserve file is in place.", u64::from(space.reserve_present())),
+        ("rig_gateway_storage_fault", "1 while a storage fault is set.", u64::from(store.fault().is_some())),
+    ] {
+        head(body, name, "gauge", help);
+        let _ = writeln!(body, "{name} {v}");
+    }
+    head(body, "rig_gateway_storage_errors_total", "counter", "Failed writes, by kind of storage fault.");
+    for (f, n) in store.errors() {
+        let _ = writeln!(body, "rig_gateway_storage_errors_total{{kind=\"{}\"}} {n}", f.as_str());
+    }
 }

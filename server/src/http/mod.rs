@@ -12,6 +12,7 @@ pub(crate) mod metrics;
 pub(crate) mod openapi;
 mod problems;
 pub(crate) mod rigs;
+pub(crate) mod storage;
 
 use std::sync::Arc;
 
@@ -41,6 +42,7 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(rigs::clear_fault))
         .routes(routes!(rigs::set_payload))
         .routes(routes!(health::health))
+        .routes(routes!(storage::storage))
         .routes(routes!(metrics::metrics))
         .routes(routes!(crate::live::ws::handler))
         .split_for_parts();

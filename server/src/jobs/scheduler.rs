@@ -27,8 +27,11 @@ use crate::dto::{DerivedGainsDto, ExperimentRequest, MetricsDto, PacingDto, Stab
 use crate::live::hub::Live;
 use crate::live::wire::EventFrame;
 use crate::rig::Rig;
-use crate::store::{Finish, NewExperiment, Store};
+use crate::store::space::{record_bytes, Ticket};
+use crate::store::{Fault, Finish, NewExperiment, Store};
 
+/// The owner of experiments submitted without one.
+const ANONYMOUS: &str = "anonymous";
 /// Samples per store batch from a batch worker.
 const BATCH: usize = 1000;
 
@@ -37,6 +40,7 @@ const BATCH: usize = 1000;
 pub(crate) struct JobHandle {
     pub id: i64,
     pub rig: String,
+    pub owner: String,
     pub pacing: PacingDto,
     pub spec: ExperimentSpec,
     pub ticks: u64,
@@ -44,6 +48,16 @@ pub(crate) struct JobHandle {
     pub cancel: AtomicBool,
     pub status: watch::Sender<Status>,
     pub started: Mutex<Option<Instant>>,
+    /// Set when the store lost one of this job's writes: the run stops and fails with it.
+    pub storage: Mutex<Option<Fault>>,
+    /// Room promised on disk for the record, given back when the job ends.
+    pub ticket: Ticket,
+}
+
+impl JobHandle {
+    fn storage_fault(&self) -> Option<Fault> {
+        *self.storage.lock().expect("storage lock")
+    }
 }
 
 /// All jobs.
@@ -107,6 +121,14 @@ impl Jobs {
         }
         let me = self.clone();
         tokio::spawn(async move { me.progress_events().await });
+        if let Some(days) = self.store.options().retention_days {
+            let store = self.store.clone();
+            tokio::spawn(async move { retention(store, days).await });
+        }
+        if let Some(lost) = self.store.take_lost_writes() {
+            let me = self.clone();
+            tokio::spawn(async move { me.lost_writes(lost).await });
+        }
         for row in queued {
             let Ok(req) = serde_json::from_str::<ExperimentRequest>(&row.request) else {
                 tracing::error!(id = row.id, "stored request does not parse; failing it");
@@ -117,9 +139,42 @@ impl Jobs {
                 let _ = self.store.finish(row.id, fail(&format!("rig {:?} is no longer configured", req.rig))).await;
                 continue;
             }
-            self.enqueue(row.id, &req);
+            let ticket = self.store.space().promise(record_bytes(row.ticks));
+            self.enqueue(row.id, &req, ticket);
         }
         Ok(())
+    }
+
+    /// Stops the jobs that lost a write to a storage fault: a batch run at its next batch, a
+    /// realtime run through the loop's safe stop. Their runners record them `failed` with the
+    /// cause.
+    async fn lost_writes(self: Arc<Self>, mut lost: crate::store::db::LostWrites) {
+        while let Some((id, fault)) = lost.recv().await {
+            let Some(h) = self.handle(id) else { continue };
+            *h.storage.lock().expect("storage lock") = Some(fault);
+            h.cancel.store(true, Ordering::Release);
+            if h.pacing == PacingDto::Realtime {
+                let _ = self.rigs[&h.rig].abort(id);
+            }
+            tracing::error!(id, cause = fault.cause(), "stopping an experiment whose record cannot be written");
+            // Viewers hear it now; "finished" (failed) follows once the status is stored.
+            let mut e = EventFrame::new(&h.rig, "storage-fault", Some(id));
+            e.status = Some("running".into());
+            e.detail = serde_json::json!({"fault": fault.as_str(), "error": fault.cause(),
+                "action": "the run is being stopped and will be recorded failed"});
+            self.bus.event(e);
+        }
+    }
+
+    /// Why a run must not start now: a storage fault, or too little room for its record.
+    fn storage_refusal(&self, h: &JobHandle) -> Option<String> {
+        if let Some((fault, _)) = self.store.fault() {
+            return Some(format!("{}; the run was not started", fault.cause()));
+        }
+        match self.store.space().fits_now(h.ticket.bytes()) {
+            Ok(()) => None,
+            Err(e) => Some(format!("storage: {e}; the run was not started")),
+        }
     }
 
     /// Validates, stores and queues a request.
@@ -172,15 +227,18 @@ impl Jobs {
         let derived: DerivedGainsDto = spec.gains.derive(&spec.design).into();
         let new = NewExperiment {
             rig: req.rig.clone(),
-            owner: req.owner.clone().unwrap_or_else(|| "anonymous".into()),
+            owner: req.owner.clone().unwrap_or_else(|| ANONYMOUS.into()),
             pacing: req.pacing.as_str().into(),
             request: to_json(&req)?,
             derived: to_json(&derived)?,
             stability: to_json(&stab)?,
             ticks: spec.ticks(),
         };
+        // Room on disk for the whole record, promised before the row exists.
+        self.check_quota(&new.owner, spec.ticks()).await?;
+        let ticket = self.store.admit(spec.ticks())?;
         let id = self.store.insert(new).await?;
-        let pos = self.enqueue(id, &req);
+        let pos = self.enqueue(id, &req, ticket);
         let mut e = EventFrame::new(&req.rig, "queued", Some(id));
         e.status = Some("queued".into());
         e.detail = serde_json::json!({"queue_position": pos, "pacing": req.pacing});
@@ -188,12 +246,30 @@ impl Jobs {
         Ok((id, pos, stab, derived))
     }
 
-    fn enqueue(&self, id: i64, req: &ExperimentRequest) -> u64 {
+    /// Refuses a record that would take its owner past `storage.quota_mb_per_owner`.
+    async fn check_quota(&self, owner: &str, ticks: u64) -> JobResult<()> {
+        let Some(quota) = self.store.options().quota_bytes_per_owner else { return Ok(()) };
+        let stored = self.store.owner_bytes(owner).await?;
+        let pending: u64 = {
+            let live = self.live.lock().expect("live lock");
+            live.values().filter(|h| h.owner == owner).map(|h| h.ticket.bytes()).sum()
+        };
+        let needed = record_bytes(ticks);
+        if stored + pending + needed > quota {
+            return Err(
+                crate::store::StoreError::Quota { owner: owner.into(), used: stored + pending, needed, quota }.into()
+            );
+        }
+        Ok(())
+    }
+
+    fn enqueue(&self, id: i64, req: &ExperimentRequest, ticket: Ticket) -> u64 {
         let spec = req.spec();
         let (status, _) = watch::channel(Status::Queued);
         let h = Arc::new(JobHandle {
             id,
             rig: req.rig.clone(),
+            owner: req.owner.clone().unwrap_or_else(|| ANONYMOUS.into()),
             pacing: req.pacing,
             ticks: spec.ticks(),
             spec,
@@ -201,6 +277,8 @@ impl Jobs {
             cancel: AtomicBool::new(false),
             status,
             started: Mutex::new(None),
+            storage: Mutex::new(None),
+            ticket,
         });
         self.live.lock().expect("live lock").insert(id, h);
         match req.pacing {
@@ -332,11 +410,16 @@ impl Jobs {
             "metrics": f.metrics.as_deref().and_then(|m| serde_json::from_str::<serde_json::Value>(m).ok()),
             "error": f.error,
         });
-        self.store.finish(h.id, f).await?;
-        self.bus.event(e);
+        // The store retries a final status through a storage fault (see store/writer.rs);
+        // if it still fails, the job ends here anyway (waiters are answered, the rig moves
+        // on) and the next start marks the record aborted.
+        let stored = self.store.finish(h.id, f).await;
+        if stored.is_ok() {
+            self.bus.event(e);
+        }
         self.live.lock().expect("live lock").remove(&h.id);
         h.status.send_replace(status);
-        Ok(())
+        Ok(stored?)
     }
 
     async fn batch_worker(self: Arc<Self>) {
@@ -359,6 +442,9 @@ impl Jobs {
     async fn run_batch(&self, h: &Arc<JobHandle>) -> JobResult<()> {
         if self.shutting_down.load(Ordering::Acquire) {
             return Ok(()); // stays queued; resumes after a restart
+        }
+        if let Some(why) = self.storage_refusal(h) {
+            return self.end(h, fail(&why)).await;
         }
         self.store.set_running(h.id).await?;
         h.status.send_replace(Status::Running);
@@ -396,6 +482,7 @@ impl Jobs {
         .await;
         let wall = t0.elapsed().as_secs_f64();
         let f = match result {
+            _ if h.storage_fault().is_some() => fail(h.storage_fault().map_or("storage", Fault::cause)),
             Err(e) => fail(&format!("the simulation panicked: {e}")),
             Ok((Err(e), _, _)) => fail(&e.to_string()),
             Ok((_, _, Some(e))) => fail(&format!("samples could not be stored: {e}")),
@@ -445,6 +532,11 @@ impl Jobs {
         let exp = tokio::task::spawn_blocking(move || Experiment::simulated(id as u64, &spec, pacing))
             .await
             .map_err(|e| JobError::Internal(e.to_string()))??;
+        if let Some(why) = self.storage_refusal(h) {
+            return self.end(h, fail(&why)).await;
+        }
+        // A run stopped just before this one may still be ramping the arm down.
+        rig.wait_until_stopped(std::time::Duration::from_secs(30)).await;
         let before = rig.snapshot().timing;
         self.store.set_running(h.id).await?;
         h.status.send_replace(Status::Running);
@@ -471,6 +563,10 @@ impl Jobs {
             overruns: Some(after.overruns - before.overruns),
         };
         let f = match res.outcome {
+            _ if h.storage_fault().is_some() => {
+                let cause = h.storage_fault().map_or("storage", Fault::cause);
+                finish(Status::Failed, &format!("{cause}; the arm was stopped safely"), None, Some(timing), Some(cause))
+            }
             Ok(Outcome::Succeeded) => finish(Status::Succeeded, "", Some(res.metrics.into()), Some(timing), None),
             Ok(Outcome::Aborted) if self.shutting_down.load(Ordering::Acquire) => finish(
                 Status::Aborted,
@@ -514,6 +610,26 @@ impl Jobs {
                 e.detail = serde_json::json!({"eta_s": self.eta(h.id)});
                 self.bus.event(e);
             }
+        }
+    }
+}
+
+/// The retention policy: hourly, the samples of experiments finished more than `days` days
+/// ago are removed (their records and metrics stay).
+async fn retention(store: Store, days: u32) {
+    let mut every = tokio::time::interval(std::time::Duration::from_secs(3600));
+    loop {
+        every.tick().await;
+        match store.prune(&crate::time::days_ago(days)).await {
+            Ok(p) if p.experiments > 0 => tracing::info!(
+                experiments = p.experiments,
+                samples = p.samples,
+                bytes = p.bytes,
+                days,
+                "retention: removed the samples of old experiments"
+            ),
+            Ok(_) => {}
+            Err(e) => tracing::warn!(error = %e, "retention: prune failed; will retry in an hour"),
         }
     }
 }

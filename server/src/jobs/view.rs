@@ -40,6 +40,7 @@ impl Jobs {
             timing,
             error: row.error.clone(),
             sample_count: row.sample_count,
+            samples_pruned_at: row.samples_pruned_at.clone(),
             status_history: history
                 .into_iter()
                 .map(|(status, at, detail)| StatusChangeDto { status, at, detail })

@@ -6,7 +6,9 @@
 //! format (JSON, binary) and publishes it on a `tokio::sync::broadcast` per stream (full
 //! rate, 100/50/10 Hz min/max windows); each viewer holds a receiver, so a slow viewer lags
 //! (drop-oldest, with a lag notice) and memory stays bounded by the broadcast capacity.
-//! Full-rate JSON frames also go to Zenoh over another bounded channel.
+//! Zenoh gets the full-rate JSON too: a paced tick's batch is put on the rig's publisher from
+//! here, a burst's go over another bounded channel to a task that paces them (see
+//! [`super::lane`]).
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -18,6 +20,7 @@ use rt_core::rt::LoopSample;
 use rt_core::sample::flags;
 use tokio::sync::{broadcast, mpsc};
 
+use super::lane::{Lane, Route};
 use super::wire::{self, EventFrame, Window};
 
 /// Decimated rates offered, Hz (500 Hz = full rate).
@@ -92,8 +95,11 @@ impl LiveTx {
     }
 }
 
-/// Full-rate JSON frames on their way to Zenoh: (rig, payload).
-pub type ZenohFeed = mpsc::Sender<(Arc<str>, Bytes)>;
+/// A burst's JSON message on its way to the Zenoh publisher task:
+/// (lane, payload, last message of its batch).
+pub type BurstMessage = (Arc<Lane>, Vec<u8>, bool);
+/// The hubs' end of the burst feed.
+pub type ZenohFeed = mpsc::Sender<BurstMessage>;
 
 impl Live {
     pub fn new(rigs: &[String]) -> Arc<Self> {
@@ -112,8 +118,9 @@ impl Live {
         })
     }
 
-    /// Starts the hub of `rig`; returns the drain's sender.
-    pub fn start_hub(self: &Arc<Self>, rig: &str, zenoh: Option<ZenohFeed>) -> LiveTx {
+    /// Starts the hub of `rig`; returns the drain's sender. With `zenoh` (the rig's lane and
+    /// the burst feed), telemetry also goes to Zenoh.
+    pub fn start_hub(self: &Arc<Self>, rig: &str, zenoh: Option<(Arc<Lane>, ZenohFeed)>) -> LiveTx {
         let (tx, rx) = mpsc::channel(1024);
         let me = self.clone();
         let rig: Arc<str> = rig.into();
@@ -121,7 +128,12 @@ impl Live {
         LiveTx { tx, counters: self.counters.clone() }
     }
 
-    async fn hub(self: Arc<Self>, rig: Arc<str>, mut rx: mpsc::Receiver<Vec<LoopSample>>, zenoh: Option<ZenohFeed>) {
+    async fn hub(
+        self: Arc<Self>,
+        rig: Arc<str>,
+        mut rx: mpsc::Receiver<Vec<LoopSample>>,
+        zenoh: Option<(Arc<Lane>, ZenohFeed)>,
+    ) {
         let Some(streams) = self.rigs.get(&*rig) else { return };
         let mut windows: HashMap<u32, Option<Window>> = RATES.iter().map(|&hz| (hz, None)).collect();
         let mut last_tick: Option<u64> = None;
@@ -135,14 +147,27 @@ impl Live {
                 }
                 last_tick = Some(l.tick);
             }
-            if let Some(z) = &zenoh {
-                // Zenoh gets fewer, larger frames in a burst (an unpaced run): a few messages
-                // fit its transmission queue where hundreds would overflow it.
-                for chunk in batch.chunks(MAX_ZENOH_FRAME) {
-                    let json = wire::json_full(&rig, chunk);
-                    if z.try_send((rig.clone(), Bytes::from(json))).is_err() {
-                        self.counters.zenoh_dropped.fetch_add(1, Ordering::Relaxed);
+            if let Some((lane, feed)) = &zenoh {
+                match lane.route(&batch) {
+                    // A paced tick: straight to the publisher, no further task hop.
+                    Route::Direct(json) => lane.publish(json),
+                    // A burst (an unpaced run): fewer, larger messages, paced by the
+                    // publisher task; a few fit Zenoh's transmission queue where hundreds
+                    // would overflow it.
+                    Route::Burst => {
+                        let n = batch.len().div_ceil(MAX_ZENOH_FRAME);
+                        for (i, chunk) in batch.chunks(MAX_ZENOH_FRAME).enumerate() {
+                            let last = i + 1 == n;
+                            let json = wire::json_full(&rig, chunk).into_bytes();
+                            if feed.try_send((lane.clone(), json, last)).is_err() {
+                                self.counters.zenoh_dropped.fetch_add(1, Ordering::Relaxed);
+                                if last {
+                                    lane.batch_done();
+                                }
+                            }
+                        }
                     }
+                    Route::Done => {}
                 }
             }
             for chunk in batch.chunks(MAX_FRAME) {

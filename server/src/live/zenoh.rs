@@ -8,13 +8,13 @@
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 
-use axum::body::Bytes;
 use futures::StreamExt;
 use tokio::sync::mpsc;
 use zenoh::qos::CongestionControl;
 
-use super::hub::{Live, ZenohFeed};
+use super::hub::{BurstMessage, Live, ZenohFeed};
 use super::keys::Keys;
+use super::lane::Lane;
 use crate::config::ZenohMode;
 use crate::jobs::Jobs;
 
@@ -50,6 +50,7 @@ pub fn config(mode: &ZenohMode) -> zenoh::Result<zenoh::Config> {
 pub struct ZenohIo {
     session: zenoh::Session,
     tokens: Vec<zenoh::liveliness::LivelinessToken>,
+    lanes: Vec<Arc<Lane>>,
 }
 
 impl std::fmt::Debug for ZenohIo {
@@ -58,8 +59,8 @@ impl std::fmt::Debug for ZenohIo {
     }
 }
 
-/// The telemetry feed from the hubs to the Zenoh publisher (bounded: a full feed drops).
-pub fn feed() -> (ZenohFeed, mpsc::Receiver<(Arc<str>, Bytes)>) {
+/// The burst feed from the hubs to the Zenoh publisher task (bounded: a full feed drops).
+pub fn feed() -> (ZenohFeed, mpsc::Receiver<BurstMessage>) {
     mpsc::channel(1024)
 }
 
@@ -75,43 +76,42 @@ impl ZenohIo {
         (info.routers_zid().await.count(), info.peers_zid().await.count())
     }
 
-    /// Declares publishers, tokens and queryables, and starts their tasks.
+    /// Declares publishers (installed in each rig's lane), tokens and queryables, and starts
+    /// their tasks.
     pub async fn serve(
         session: zenoh::Session,
-        mut feed: mpsc::Receiver<(Arc<str>, Bytes)>,
+        mut feed: mpsc::Receiver<BurstMessage>,
         keys: Keys,
         jobs: Arc<Jobs>,
         live: Arc<Live>,
+        lanes: Vec<Arc<Lane>>,
     ) -> Result<Self, zenoh::Error> {
-        let mut publishers = std::collections::HashMap::new();
         let mut tokens = Vec::new();
         let rigs: Vec<String> = jobs.rigs().keys().cloned().collect();
         for rig in &rigs {
+            tokens.push(session.liveliness().declare_token(keys.alive(rig)).await?);
+        }
+        for lane in &lanes {
             let p = session
-                .declare_publisher(keys.telemetry(rig))
+                .declare_publisher(keys.telemetry(lane.rig()))
                 .congestion_control(CongestionControl::Drop)
                 .express(true)
                 .await?;
-            publishers.insert(rig.clone(), p);
-            tokens.push(session.liveliness().declare_token(keys.alive(rig)).await?);
+            lane.install(Some(p));
         }
-        // Telemetry.
-        let counters = live.counters.clone();
+        // Telemetry bursts (paced telemetry is published by the drains, through the lanes).
         tokio::spawn(async move {
-            while let Some((rig, payload)) = feed.recv().await {
-                if let Some(p) = publishers.get(&*rig) {
-                    let big = payload.len() > BURST_BYTES;
-                    if p.put(payload.to_vec()).await.is_ok() {
-                        counters.zenoh_publications.fetch_add(1, Ordering::Relaxed);
-                    } else {
-                        counters.zenoh_dropped.fetch_add(1, Ordering::Relaxed);
-                    }
-                    if big {
-                        // A burst (an unpaced run): let the transmission queue drain between
-                        // large messages, so that Drop discards only for a stalled peer. The
-                        // feed in front of this task absorbs the wait (or counts its drops).
-                        tokio::time::sleep(std::time::Duration::from_micros(BURST_PAUSE_US)).await;
-                    }
+            while let Some((lane, payload, last)) = feed.recv().await {
+                let big = payload.len() > BURST_BYTES;
+                lane.publish(payload);
+                if last {
+                    lane.batch_done();
+                }
+                if big {
+                    // A burst (an unpaced run): let the transmission queue drain between
+                    // large messages, so that Drop discards only for a stalled peer. The
+                    // feed in front of this task absorbs the wait (or counts its drops).
+                    tokio::time::sleep(std::time::Duration::from_micros(BURST_PAUSE_US)).await;
                 }
             }
         });
@@ -167,11 +167,16 @@ impl ZenohIo {
                 }
             });
         }
-        Ok(Self { session, tokens })
+        Ok(Self { session, tokens, lanes })
     }
 
-    /// Withdraws the liveliness tokens and closes the session.
+    /// Withdraws the publishers and liveliness tokens and closes the session.
     pub async fn close(self) {
+        for lane in &self.lanes {
+            if let Some(p) = lane.install(None) {
+                let _ = p.undeclare().await;
+            }
+        }
         for t in self.tokens {
             let _ = t.undeclare().await;
         }

@@ -190,6 +190,20 @@ impl Rig {
         self.send(RtCommand::Abort { id: id as u64 })
     }
 
+    /// Waits (bounded) until the arm has finished the safe stop of a previous run: the loop
+    /// closes a record at once when a run is aborted, but ramps the arm down before it takes
+    /// the next one. Returns the phase it ended in.
+    pub async fn wait_until_stopped(&self, limit: Duration) -> Phase {
+        let deadline = Instant::now() + limit;
+        loop {
+            let phase = self.snapshot().phase;
+            if !matches!(phase, Phase::Stopping | Phase::Settling) || Instant::now() >= deadline {
+                return phase;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    }
+
     /// Starts a realtime experiment; the receiver resolves when its record is final.
     pub(crate) fn run(
         &self,

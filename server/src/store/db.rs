@@ -24,9 +24,50 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::blocks::{decode, BLOCK, LAYOUT};
 use super::error::{StoreError, StoreResult};
+use super::fault::{Fault, Health};
 use super::rows::{ExperimentRow, Finish, ListFilter, NewExperiment};
-use super::writer::{writer, Ack, CommitTimes, WriteOp};
+use super::space::{Space, Ticket};
+use super::writer::{writer, Ack, CommitTimes, WriteOp, WriterDeps};
 use crate::dto::Status;
+
+/// How the store guards its disk (TOML `[storage]`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoreOptions {
+    /// New records are refused (507) when they would leave less than this free.
+    pub min_free_bytes: u64,
+    /// Size of the reserve file released at the first "disk full" (0: none).
+    pub reserve_bytes: u64,
+    /// Test hook: while this file exists and names a fault, every write fails with it.
+    pub fault_injection_file: Option<std::path::PathBuf>,
+    /// Samples of experiments finished longer ago than this are removed (records kept).
+    pub retention_days: Option<u32>,
+    /// Largest storage one owner's records may take.
+    pub quota_bytes_per_owner: Option<u64>,
+}
+
+impl Default for StoreOptions {
+    fn default() -> Self {
+        Self {
+            min_free_bytes: 256 << 20,
+            reserve_bytes: 16 << 20,
+            fault_injection_file: None,
+            retention_days: None,
+            quota_bytes_per_owner: None,
+        }
+    }
+}
+
+/// What a prune removes (or would).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PrunePlan {
+    pub experiments: u64,
+    pub samples: u64,
+    /// Bytes of sample data (the database file shrinks only by VACUUM; SQLite reuses the pages).
+    pub bytes: u64,
+}
+
+/// Experiments that lost a write to a storage fault, with the fault.
+pub type LostWrites = mpsc::UnboundedReceiver<(i64, Fault)>;
 
 /// Handle to the store; cheap to clone.
 #[derive(Debug, Clone)]
@@ -34,6 +75,11 @@ pub struct Store {
     pool: SqlitePool,
     writer: mpsc::Sender<WriteOp>,
     commits: CommitTimes,
+    health: Arc<Health>,
+    space: Arc<Space>,
+    lost: Arc<Mutex<Option<LostWrites>>>,
+    path: std::path::PathBuf,
+    options: Arc<StoreOptions>,
 }
 
 /// A sender of sample batches usable from blocking threads.
@@ -53,30 +99,114 @@ impl SampleSink {
     }
 }
 
-fn options(path: &Path) -> Result<SqliteConnectOptions, sqlx::Error> {
+/// Bytes the write-ahead log may take before it is checkpointed and cut back: half the
+/// free-space watermark, between 400 kB and 40 MB (so the WAL always fits in the space the
+/// watermark keeps free, and large commits still checkpoint rarely).
+pub fn wal_limit(min_free_bytes: u64) -> u64 {
+    (min_free_bytes / 2).clamp(100 * 4096, 10_000 * 4096)
+}
+
+fn options(path: &Path, min_free_bytes: u64) -> Result<SqliteConnectOptions, sqlx::Error> {
+    let wal = wal_limit(min_free_bytes);
     Ok(SqliteConnectOptions::from_str(&format!("sqlite://{}", path.display()))?
         .create_if_missing(true)
         .journal_mode(SqliteJournalMode::Wal)
         .synchronous(SqliteSynchronous::Normal)
         .busy_timeout(Duration::from_secs(10))
         .foreign_keys(true)
-        // Checkpoint every ~40 MB of WAL instead of every 4 MB.
-        .pragma("wal_autocheckpoint", "10000"))
+        // Checkpoint every `wal` bytes of WAL (4 kB pages), and cut the file back to that
+        // size after a checkpoint has emptied it.
+        .pragma("wal_autocheckpoint", (wal / 4096).to_string())
+        .pragma("journal_size_limit", wal.to_string()))
 }
 
 impl Store {
-    /// Opens (creating and migrating) `dir/gateway.sqlite`.
+    /// Opens (creating and migrating) `dir/gateway.sqlite` with the default options.
     pub async fn open(dir: &Path) -> StoreResult<Self> {
+        Self::open_with(dir, &StoreOptions::default()).await
+    }
+
+    /// Opens (creating and migrating) `dir/gateway.sqlite`.
+    pub async fn open_with(dir: &Path, o: &StoreOptions) -> StoreResult<Self> {
         std::fs::create_dir_all(dir).map_err(sqlx::Error::Io)?;
         let path = dir.join("gateway.sqlite");
-        let opts = options(&path)?;
+        // Another program's file, or a damaged one, is refused before anything writes to it.
+        super::integrity::check(&path).await.map_err(|e| StoreError::Refused(Box::new(e)))?;
+        let opts = options(&path, o.min_free_bytes)?;
         let mut conn = SqliteConnection::connect_with(&opts).await?;
         sqlx::migrate!("../migrations").run(&mut conn).await.map_err(sqlx::Error::from)?;
+        sqlx::query(&format!("PRAGMA application_id = {}", super::integrity::APPLICATION_ID))
+            .execute(&mut conn)
+            .await?;
         let pool = SqlitePoolOptions::new().max_connections(8).connect_with(opts.clone().read_only(true)).await?;
         let (tx, rx) = mpsc::channel(1024);
         let commits: CommitTimes = Arc::new(Mutex::new(Histogram::default()));
-        tokio::spawn(writer(conn, rx, commits.clone()));
-        Ok(Self { pool, writer: tx, commits })
+        let health = Arc::new(Health::default());
+        let space = Space::new(dir, o.min_free_bytes, o.reserve_bytes);
+        let (lost_tx, lost_rx) = mpsc::unbounded_channel();
+        let deps = WriterDeps {
+            opts,
+            health: health.clone(),
+            space: space.clone(),
+            lost: lost_tx,
+            inject: o.fault_injection_file.clone(),
+            times: commits.clone(),
+        };
+        tokio::spawn(writer(conn, rx, deps));
+        Ok(Self {
+            pool,
+            writer: tx,
+            commits,
+            health,
+            space,
+            lost: Arc::new(Mutex::new(Some(lost_rx))),
+            path,
+            options: Arc::new(o.clone()),
+        })
+    }
+
+    /// The experiments that lose writes to storage faults, as they do (taken once, by the
+    /// jobs layer).
+    pub fn take_lost_writes(&self) -> Option<LostWrites> {
+        self.lost.lock().expect("lost lock").take()
+    }
+
+    /// The storage fault now (set by a failed write, cleared by the next commit).
+    pub fn fault(&self) -> Option<(Fault, String)> {
+        self.health.current()
+    }
+
+    /// Failed writes per kind since the start.
+    pub fn errors(&self) -> Vec<(Fault, u64)> {
+        self.health.errors()
+    }
+
+    pub fn options(&self) -> &StoreOptions {
+        &self.options
+    }
+
+    /// The database file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Sizes of the database file and its WAL, bytes.
+    pub fn file_sizes(&self) -> (u64, u64) {
+        let size = |p: &Path| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+        (size(&self.path), size(&self.path.with_extension("sqlite-wal")))
+    }
+
+    pub fn space(&self) -> &Arc<Space> {
+        &self.space
+    }
+
+    /// Promises room for a new record of `samples` samples, or says why not: a storage
+    /// fault now, or too little space above the watermark.
+    pub fn admit(&self, samples: u64) -> StoreResult<Ticket> {
+        if let Some((fault, detail)) = self.fault() {
+            return Err(StoreError::Fault { fault, detail });
+        }
+        self.space.admit(super::space::record_bytes(samples)).map_err(StoreError::NoSpace)
     }
 
     /// Durations of the group commits so far, ns.
@@ -98,7 +228,7 @@ impl Store {
     async fn call<T>(&self, make: impl FnOnce(Ack<T>) -> WriteOp) -> StoreResult<T> {
         let (tx, rx) = oneshot::channel();
         self.writer.send(make(tx)).await.map_err(|_| StoreError::Closed)?;
-        rx.await.map_err(|_| StoreError::Closed)?.map_err(StoreError::Write)
+        rx.await.map_err(|_| StoreError::Closed)?
     }
 
     pub async fn insert(&self, e: NewExperiment) -> StoreResult<i64> {
@@ -116,11 +246,17 @@ impl Store {
 
     /// Proves the database takes writes: rewrites one row through the writer.
     pub async fn probe(&self) -> StoreResult<()> {
-        self.call(WriteOp::Probe).await
+        self.call(|a| WriteOp::Probe(Some(a))).await
     }
 
     pub async fn finish(&self, id: i64, f: Finish) -> StoreResult<()> {
         self.call(|ack| WriteOp::Finish(id, f, ack)).await
+    }
+
+    /// Commits what is queued, then checkpoints the WAL into the database file and empties
+    /// it (at a clean stop, so the data directory holds one self-contained file).
+    pub async fn checkpoint(&self) -> StoreResult<()> {
+        self.call(WriteOp::Checkpoint).await
     }
 
     /// Waits until everything queued before it is committed.
@@ -203,6 +339,58 @@ impl Store {
         Ok((aborted, queued))
     }
 
+    /// What pruning the samples of experiments finished before `cutoff` (stored form) would
+    /// remove: (experiments, samples, bytes).
+    pub async fn prune_plan(&self, cutoff: &str) -> StoreResult<PrunePlan> {
+        let r = sqlx::query(
+            "SELECT COUNT(*), COALESCE(SUM(b.n), 0), COALESCE(SUM(b.bytes), 0) FROM experiments e \
+             JOIN (SELECT experiment_id, SUM(count) AS n, SUM(length(data)) AS bytes FROM sample_blocks \
+             GROUP BY experiment_id) b ON b.experiment_id = e.id \
+             WHERE e.status NOT IN ('queued', 'running') AND e.finished_at < ?",
+        )
+        .bind(cutoff)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(PrunePlan {
+            experiments: r.get::<i64, _>(0) as u64,
+            samples: r.get::<i64, _>(1) as u64,
+            bytes: r.get::<i64, _>(2) as u64,
+        })
+    }
+
+    /// Removes the samples of experiments finished before `cutoff`, keeping their records
+    /// and metrics; a few experiments per transaction, so other writes are not held up.
+    pub async fn prune(&self, cutoff: &str) -> StoreResult<PrunePlan> {
+        let plan = self.prune_plan(cutoff).await?;
+        while self.call(|a| WriteOp::Prune(cutoff.to_string(), a)).await? > 0 {}
+        Ok(plan)
+    }
+
+    /// What each owner's records take: (owner, experiments, stored samples), largest first.
+    pub async fn usage(&self) -> StoreResult<Vec<(String, u64, u64)>> {
+        let rows = sqlx::query(
+            "SELECT owner, COUNT(*), COALESCE(SUM(CASE WHEN samples_pruned_at IS NULL THEN sample_count ELSE 0 END), 0) \
+             AS n FROM experiments GROUP BY owner ORDER BY n DESC, owner",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        Ok(rows.iter().map(|r| (r.get(0), r.get::<i64, _>(1) as u64, r.get::<i64, _>(2) as u64)).collect())
+    }
+
+    /// Bytes one owner's finished records take (estimated as admission counts them; queued
+    /// and running ones are counted by their tickets instead).
+    pub async fn owner_bytes(&self, owner: &str) -> StoreResult<u64> {
+        let r = sqlx::query(
+            "SELECT COUNT(*), COALESCE(SUM(CASE WHEN samples_pruned_at IS NULL THEN sample_count ELSE 0 END), 0) \
+             FROM experiments WHERE owner = ? AND status NOT IN ('queued', 'running')",
+        )
+        .bind(owner)
+        .fetch_one(&self.pool)
+        .await?;
+        let (n, samples) = (r.get::<i64, _>(0) as u64, r.get::<i64, _>(1) as u64);
+        Ok(samples * super::space::BYTES_PER_SAMPLE + n * super::space::BYTES_PER_RECORD)
+    }
+
     /// Streams an experiment's samples in order, a page of blocks at a time (no
     /// whole-record buffer).
     pub fn samples(&self, id: i64) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
@@ -280,5 +468,6 @@ fn to_row(r: &sqlx::sqlite::SqliteRow) -> Result<ExperimentRow, sqlx::Error> {
         created_at: r.try_get("created_at")?,
         started_at: r.try_get("started_at")?,
         finished_at: r.try_get("finished_at")?,
+        samples_pruned_at: r.try_get("samples_pruned_at")?,
     })
 }

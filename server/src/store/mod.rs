@@ -1,15 +1,20 @@
 //! SQLite storage (sqlx, WAL): experiments, their status history and every sample.
 //!
 //! [`db`] is the handle (`Store`: reads on a read-only pool, writes sent to the one
-//! [`writer`] task), [`rows`] the row types, [`blocks`] the bit-exact sample layout, and
-//! [`error`] the typed failures the HTTP layer maps to answers.
+//! [`writer`] task), [`rows`] the row types, [`blocks`] the bit-exact sample layout,
+//! [`fault`] storage faults and the store's health, [`space`] the free-space watermark and
+//! the reserve, and [`error`] the typed failures the HTTP layer maps to answers.
 
 pub(crate) mod blocks;
-pub(crate) mod db;
+pub mod db;
 pub(crate) mod error;
+pub(crate) mod fault;
+pub(crate) mod integrity;
 pub(crate) mod rows;
+pub(crate) mod space;
 mod writer;
 
-pub use db::{SampleSink, Store};
+pub use db::{SampleSink, Store, StoreOptions};
 pub use error::{StoreError, StoreResult};
+pub use fault::Fault;
 pub use rows::{ExperimentRow, Finish, ListFilter, NewExperiment};

@@ -36,6 +36,8 @@ pub struct ExperimentRow {
     pub created_at: String,
     pub started_at: Option<String>,
     pub finished_at: Option<String>,
+    /// When the retention policy removed the samples (the record stays).
+    pub samples_pruned_at: Option<String>,
 }
 
 /// The end of an experiment, written in one transaction.

@@ -3,24 +3,55 @@
 //! one fsync. Writes are applied in order, so an experiment's final status is committed only
 //! after all its samples are. A group that fails is redone one operation per transaction, so
 //! one bad write cannot sink the others.
+//!
+//! Faults (see [`super::fault`]): after any failure the connection is closed and a new one
+//! opened for the next attempt, so no half-open transaction can swallow later writes (SQLite
+//! rolls a transaction back by itself on some errors, and statements after that would run in
+//! autocommit). What each write becomes when it fails:
+//! * a new experiment: its submitter hears the fault (no id is handed out without a commit);
+//! * samples or a "running" mark: the experiment is lost to the fault. Its later samples are
+//!   dropped (no record with a hole), the jobs layer is told (it stops the run, a realtime one
+//!   safely, and fails it with the cause), and its final status is written as `failed`;
+//! * a final status: kept and retried every second until it commits, for up to
+//!   [`DEFER_FOR`] (then its waiter hears the fault; a restart marks the run aborted);
+//! * a busy database: retried a few times at once.
+//!
+//! At the first "disk full" the writer deletes the reserve file (see [`super::space`]) so
+//! final statuses still fit. While a fault is set it probes every second, and the first
+//! commit clears it: the store heals without a restart.
 
+use std::collections::HashMap;
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use rt_core::rt::timing::Histogram;
 use rt_core::sample::Sample;
+use sqlx::sqlite::SqliteConnectOptions;
 use sqlx::{Connection, SqliteConnection};
 use tokio::sync::{mpsc, oneshot};
 
 use super::blocks::{encode, BLOCK, LAYOUT};
+use super::error::StoreError;
+use super::fault::{Fault, Health};
 use super::rows::{Finish, NewExperiment};
+use super::space::Space;
 use crate::dto::Status;
 use crate::time::now_rfc3339;
 
 /// Writes the writer commits together at most.
 const GROUP: usize = 256;
 
-pub(crate) type Ack<T> = oneshot::Sender<Result<T, String>>;
+/// Experiments pruned per transaction.
+pub(crate) const PRUNE_BATCH: i64 = 20;
+/// How long a final status is retried before its waiter hears the fault.
+const DEFER_FOR: Duration = Duration::from_secs(30 * 60);
+/// The writer's pace while a fault is set: probe, retry what waits.
+const RETRY_EVERY: Duration = Duration::from_secs(1);
+/// Immediate attempts at a busy database (each after SQLite's own busy timeout).
+const BUSY_TRIES: usize = 3;
+
+pub(crate) type Ack<T> = oneshot::Sender<Result<T, StoreError>>;
 
 /// One write, with where to acknowledge it.
 pub(crate) enum WriteOp {
@@ -30,9 +61,15 @@ pub(crate) enum WriteOp {
     Finish(i64, Finish, Ack<()>),
     /// Removes a finished experiment, its history and its samples; acks whether it existed.
     Delete(i64, Ack<i64>),
-    /// Rewrites the health probe row (proves the database takes writes).
-    Probe(Ack<()>),
+    /// Removes the samples of up to [`PRUNE_BATCH`] experiments finished before the cutoff
+    /// (stored form), marking them pruned; acks how many.
+    Prune(String, Ack<i64>),
+    /// Rewrites the health probe row (proves the database takes writes); the writer sends
+    /// its own, without an ack, while a fault is set.
+    Probe(Option<Ack<()>>),
     Barrier(Ack<()>),
+    /// Copies the WAL into the database and empties it (a clean stop leaves one file).
+    Checkpoint(Ack<()>),
 }
 
 impl std::fmt::Debug for WriteOp {
@@ -146,6 +183,22 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>,
             sqlx::query("DELETE FROM experiments WHERE id = ?").bind(id).execute(&mut *conn).await?;
             Ok(Some(1))
         }
+        WriteOp::Prune(cutoff, _) => {
+            let ids: Vec<i64> = sqlx::query_scalar(
+                "UPDATE experiments SET samples_pruned_at = ? WHERE id IN (SELECT id FROM experiments \
+                 WHERE status NOT IN ('queued', 'running') AND finished_at < ? AND samples_pruned_at IS NULL \
+                 AND EXISTS (SELECT 1 FROM sample_blocks WHERE experiment_id = experiments.id) LIMIT ?) RETURNING id",
+            )
+            .bind(now_rfc3339())
+            .bind(cutoff)
+            .bind(PRUNE_BATCH)
+            .fetch_all(&mut *conn)
+            .await?;
+            for id in &ids {
+                sqlx::query("DELETE FROM sample_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
+            }
+            Ok(Some(ids.len() as i64))
+        }
         WriteOp::Probe(_) => {
             sqlx::query(
                 "INSERT INTO health_probe (id, at) VALUES (1, ?) ON CONFLICT (id) DO UPDATE SET at = excluded.at",
@@ -155,32 +208,270 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>,
             .await?;
             Ok(None)
         }
-        WriteOp::Barrier(_) => Ok(None),
+        WriteOp::Barrier(_) | WriteOp::Checkpoint(_) => Ok(None),
     }
 }
 
-fn ack(op: WriteOp, r: Result<Option<i64>, String>) {
+/// A failed write attempt, sorted.
+#[derive(Debug, Clone)]
+struct Failure {
+    fault: Fault,
+    detail: String,
+}
+
+impl From<sqlx::Error> for Failure {
+    fn from(e: sqlx::Error) -> Self {
+        Self { fault: Fault::of(&e), detail: e.to_string() }
+    }
+}
+
+impl Failure {
+    fn error(&self) -> StoreError {
+        StoreError::Fault { fault: self.fault, detail: self.detail.clone() }
+    }
+}
+
+/// What the writer needs besides its queue.
+#[derive(Debug)]
+pub(crate) struct WriterDeps {
+    pub opts: SqliteConnectOptions,
+    pub health: Arc<Health>,
+    pub space: Arc<Space>,
+    /// Experiments that lost a write, with the cause, for the jobs layer.
+    pub lost: mpsc::UnboundedSender<(i64, Fault)>,
+    /// Test hook (`storage.fault_injection_file`): while this file exists and names a fault
+    /// (`full`, `io`, `read_only`, `busy`), every write attempt fails with it.
+    pub inject: Option<PathBuf>,
+    pub times: CommitTimes,
+}
+
+fn injected(deps: &WriterDeps) -> Result<(), Failure> {
+    let Some(p) = &deps.inject else { return Ok(()) };
+    let Ok(text) = std::fs::read_to_string(p) else { return Ok(()) };
+    let fault = match text.trim() {
+        "full" => Fault::Full,
+        "io" => Fault::Io,
+        "read_only" => Fault::ReadOnly,
+        "busy" => Fault::Busy,
+        _ => return Ok(()),
+    };
+    Err(Failure { fault, detail: format!("injected by {}", p.display()) })
+}
+
+fn ack(op: WriteOp, r: Result<Option<i64>, StoreError>) {
     match op {
         WriteOp::Insert(_, a) => {
-            let _ = a.send(r.and_then(|id| id.ok_or_else(|| "no id".to_string())));
+            let _ = a.send(r.and_then(|id| id.ok_or_else(|| StoreError::Write("no id".into()))));
         }
-        WriteOp::Delete(_, a) => {
+        WriteOp::Delete(_, a) | WriteOp::Prune(_, a) => {
             let _ = a.send(r.map(|n| n.unwrap_or(0)));
         }
-        WriteOp::Finish(_, _, a) | WriteOp::Barrier(a) | WriteOp::Probe(a) => {
+        WriteOp::Finish(_, _, a) | WriteOp::Barrier(a) | WriteOp::Checkpoint(a) => {
             let _ = a.send(r.map(|_| ()));
         }
-        WriteOp::Running(_) | WriteOp::Samples(..) => {
-            if let Err(e) = r {
-                tracing::error!(error = %e, "a background write failed");
+        WriteOp::Probe(a) => {
+            if let Some(a) = a {
+                let _ = a.send(r.map(|_| ()));
+            }
+        }
+        WriteOp::Running(_) | WriteOp::Samples(..) => {}
+    }
+}
+
+/// A final status waiting for the fault to clear.
+struct Deferred {
+    op: WriteOp,
+    since: Instant,
+}
+
+struct Writer {
+    conn: Option<SqliteConnection>,
+    deps: WriterDeps,
+    /// Experiments that lost a write: their later samples are dropped, their end is `failed`.
+    lost: HashMap<i64, Fault>,
+    deferred: Vec<Deferred>,
+}
+
+impl Writer {
+    /// One transaction over `ops`; on failure the connection is closed (next attempt opens
+    /// a fresh one).
+    async fn commit(&mut self, ops: &[WriteOp]) -> Result<Vec<Option<i64>>, Failure> {
+        injected(&self.deps)?;
+        if self.conn.is_none() {
+            self.conn = Some(SqliteConnection::connect_with(&self.deps.opts).await?);
+        }
+        let conn = self.conn.as_mut().expect("connection");
+        let r: Result<Vec<Option<i64>>, sqlx::Error> = async {
+            let mut tx = conn.begin().await?;
+            let mut out = Vec::with_capacity(ops.len());
+            for op in ops {
+                out.push(apply(&mut tx, op).await?);
+            }
+            tx.commit().await?;
+            Ok(out)
+        }
+        .await;
+        match r {
+            Ok(out) => Ok(out),
+            Err(e) => {
+                if let Some(c) = self.conn.take() {
+                    let _ = c.close().await;
+                }
+                Err(e.into())
+            }
+        }
+    }
+
+    /// An experiment that lost samples ends `failed`, whatever its runner saw.
+    fn amend(&self, op: &mut WriteOp) {
+        if let WriteOp::Finish(id, f, _) = op {
+            if let Some(fault) = self.lost.get(id) {
+                if f.status != Status::Failed || f.error.as_deref().is_none_or(|e| !e.starts_with("storage:")) {
+                    let was = f.status.as_str();
+                    f.status = Status::Failed;
+                    f.error = Some(fault.cause().to_string());
+                    f.detail = Some(format!("{}; the run ended {was} but its record is incomplete", fault.cause()));
+                }
+            }
+        }
+    }
+
+    /// Drops the writes of experiments already lost to a fault.
+    fn keep(&self, op: &WriteOp) -> bool {
+        !matches!(op, WriteOp::Samples(id, _) | WriteOp::Running(id) if self.lost.contains_key(id))
+    }
+
+    fn committed(&mut self, ops: &[WriteOp]) {
+        for op in ops {
+            if let WriteOp::Finish(id, ..) = op {
+                self.lost.remove(id);
+            }
+        }
+        if let Some(f) = self.deps.health.clear() {
+            tracing::info!(was = f.as_str(), "storage recovered: writes commit again");
+        }
+        if !self.deps.space.reserve_present() {
+            self.deps.space.ensure_reserve();
+        }
+    }
+
+    fn failed(&mut self, f: &Failure) {
+        if self.deps.health.current().is_none() {
+            tracing::error!(fault = f.fault.as_str(), detail = %f.detail, "storage fault: writes fail");
+        }
+        self.deps.health.set(f.fault, f.detail.clone());
+    }
+
+    /// One op in its own transaction, with the retries its fault allows; then its fate.
+    async fn alone(&mut self, mut op: WriteOp) {
+        self.amend(&mut op);
+        if let (WriteOp::Samples(id, _) | WriteOp::Running(id), Some((Fault::Full, _))) =
+            (&op, self.deps.health.current())
+        {
+            // The disk is full: what room there is (the reserve) is for final statuses.
+            self.lose(*id, Fault::Full);
+            return;
+        }
+        let mut tries = 0;
+        let mut freed = false;
+        let r = loop {
+            match self.commit(std::slice::from_ref(&op)).await {
+                Ok(mut r) => break Ok(r.pop().flatten()),
+                Err(f) => {
+                    self.failed(&f);
+                    tries += 1;
+                    if f.fault.transient() && tries < BUSY_TRIES {
+                        continue;
+                    }
+                    if f.fault == Fault::Full && !freed && self.deps.space.release_reserve() {
+                        tracing::warn!("disk full: released the reserve file so that records can be closed");
+                        freed = true;
+                        continue;
+                    }
+                    break Err(f);
+                }
+            }
+        };
+        match r {
+            Ok(v) => {
+                self.committed(std::slice::from_ref(&op));
+                ack(op, Ok(v));
+            }
+            Err(f) => match op {
+                WriteOp::Samples(id, _) | WriteOp::Running(id) => self.lose(id, f.fault),
+                WriteOp::Finish(..) => self.deferred.push(Deferred { op, since: Instant::now() }),
+                WriteOp::Barrier(a) => {
+                    let _ = a.send(Ok(()));
+                }
+                other => ack(other, Err(f.error())),
+            },
+        }
+    }
+
+    /// `PRAGMA wal_checkpoint(TRUNCATE)`: waits (busy timeout) for readers to let go.
+    async fn checkpoint(&mut self) -> Result<(), StoreError> {
+        if self.conn.is_none() {
+            self.conn = Some(SqliteConnection::connect_with(&self.deps.opts).await?);
+        }
+        let conn = self.conn.as_mut().expect("connection");
+        sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)").execute(&mut *conn).await?;
+        Ok(())
+    }
+
+    /// Experiment `id` lost a write: tell the jobs layer (once).
+    fn lose(&mut self, id: i64, fault: Fault) {
+        if self.lost.insert(id, fault).is_none() {
+            tracing::error!(id, fault = fault.as_str(), "an experiment lost a write; it fails");
+            let _ = self.deps.lost.send((id, fault));
+        }
+    }
+
+    /// Retries the final statuses that wait; gives up on those older than [`DEFER_FOR`].
+    async fn retry_deferred(&mut self) {
+        let waiting = std::mem::take(&mut self.deferred);
+        for d in waiting {
+            if d.since.elapsed() > DEFER_FOR {
+                ack(d.op, Err(StoreError::Fault { fault: Fault::Other, detail: "gave up after 30 min".into() }));
+                continue;
+            }
+            let since = d.since;
+            let before = self.deferred.len();
+            self.alone(d.op).await;
+            if let Some(again) = self.deferred.get_mut(before) {
+                again.since = since;
             }
         }
     }
 }
 
-pub(crate) async fn writer(mut conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>, times: CommitTimes) {
+pub(crate) async fn writer(conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>, deps: WriterDeps) {
+    let mut w = Writer { conn: Some(conn), deps, lost: HashMap::new(), deferred: Vec::new() };
+    w.deps.space.ensure_reserve();
     let mut ops = Vec::with_capacity(GROUP);
-    while let Some(first) = rx.recv().await {
+    loop {
+        let faulted = w.deps.health.current().is_some() || !w.deferred.is_empty();
+        let first = if faulted {
+            match tokio::time::timeout(RETRY_EVERY, rx.recv()).await {
+                Ok(Some(op)) => Some(op),
+                Ok(None) => break,
+                Err(_) => None,
+            }
+        } else {
+            match rx.recv().await {
+                Some(op) => Some(op),
+                None => break,
+            }
+        };
+        if !w.deferred.is_empty() {
+            w.retry_deferred().await;
+        }
+        let Some(first) = first else {
+            if w.deps.health.current().is_some() {
+                // Nothing to write, a fault set: see whether it has cleared.
+                w.alone(WriteOp::Probe(None)).await;
+            }
+            continue;
+        };
         ops.push(first);
         while ops.len() < GROUP {
             match rx.try_recv() {
@@ -188,39 +479,51 @@ pub(crate) async fn writer(mut conn: SqliteConnection, mut rx: mpsc::Receiver<Wr
                 Err(_) => break,
             }
         }
-        let t0 = Instant::now();
-        let group: Result<Vec<Option<i64>>, sqlx::Error> = async {
-            let mut tx = conn.begin().await?;
-            let mut out = Vec::with_capacity(ops.len());
-            for op in &ops {
-                out.push(apply(&mut tx, op).await?);
+        ops.retain(|op| w.keep(op));
+        if let Some(i) = ops.iter().position(|op| matches!(op, WriteOp::Checkpoint(_))) {
+            // Outside any transaction, after what came before it.
+            let rest = ops.split_off(i);
+            let mut rest = rest.into_iter();
+            let cp = rest.next().expect("checkpoint op");
+            if !ops.is_empty() {
+                for op in std::mem::take(&mut ops) {
+                    w.alone(op).await;
+                }
             }
-            tx.commit().await?;
-            Ok(out)
+            let r = w.checkpoint().await;
+            ack(cp, r.map(|_| None));
+            for op in rest {
+                w.alone(op).await;
+            }
+            continue;
         }
-        .await;
+        for op in ops.iter_mut() {
+            w.amend(op);
+        }
+        if ops.is_empty() {
+            continue;
+        }
+        let t0 = Instant::now();
+        let group = w.commit(&ops).await;
         let ns = t0.elapsed().as_nanos() as u64;
-        if let Ok(mut h) = times.lock() {
+        if let Ok(mut h) = w.deps.times.lock() {
             h.record(ns);
         }
         match group {
             Ok(results) => {
+                w.committed(&ops);
                 for (op, r) in ops.drain(..).zip(results) {
                     ack(op, Ok(r));
                 }
             }
-            Err(e) => {
+            Err(f) => {
                 // One bad op must not sink the others: redo them one transaction each.
-                tracing::warn!(error = %e, "group commit failed; retrying one by one");
-                for op in ops.drain(..) {
-                    let r = async {
-                        let mut tx = conn.begin().await?;
-                        let r = apply(&mut tx, &op).await?;
-                        tx.commit().await?;
-                        Ok::<_, sqlx::Error>(r)
+                tracing::warn!(fault = f.fault.as_str(), error = %f.detail, "group commit failed; retrying one by one");
+                w.failed(&f);
+                for op in std::mem::take(&mut ops) {
+                    if w.keep(&op) {
+                        w.alone(op).await;
                     }
-                    .await;
-                    ack(op, r.map_err(|e| e.to_string()));
                 }
             }
         }
