@@ -166,6 +166,15 @@ async fn main() {
         "| sample ingest into SQLite (batches of 1000, group commit, WAL) | {n} rows in {dt:.2} s = **{:.0} rows/s** |",
         n as f64 / dt
     );
+    store.checkpoint().await.unwrap();
+    let db_bytes = std::fs::metadata(dir.join("ingest").join("gateway.sqlite")).unwrap().len();
+    let per = db_bytes as f64 / n as f64;
+    println!(
+        "| disk cost of a stored sample (the ingest database after a checkpoint) | {:.1} MB for {n} samples = \
+         **{per:.1} bytes/sample** = {:.2} MB per minute of 500 Hz record |",
+        db_bytes as f64 / 1e6,
+        per * 500.0 * 60.0 / 1e6
+    );
 
     // CSV export of a 60 s experiment.
     let ids = submit_many(&c, &base, 1, 60.0).await;

@@ -11,7 +11,7 @@
 //! [`super::lane`]).
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 
 use axum::body::Bytes;
@@ -20,6 +20,7 @@ use rt_core::rt::LoopSample;
 use rt_core::sample::flags;
 use tokio::sync::{broadcast, mpsc};
 
+pub use super::counters::Counters;
 use super::lane::{Lane, Route};
 use super::wire::{self, EventFrame, Window};
 
@@ -47,19 +48,6 @@ pub struct Event {
     pub experiment: Option<i64>,
     pub frame: EventFrame,
     pub json: Utf8Bytes,
-}
-
-/// Counters for /metrics.
-#[derive(Debug, Default)]
-pub struct Counters {
-    pub ws_clients: AtomicU64,
-    pub ws_frames_sent: AtomicU64,
-    pub ws_frames_dropped: AtomicU64,
-    pub live_batches_dropped: AtomicU64,
-    pub zenoh_publications: AtomicU64,
-    pub zenoh_dropped: AtomicU64,
-    pub zenoh_queries: AtomicU64,
-    pub events: AtomicU64,
 }
 
 /// A rig's live streams.

@@ -21,7 +21,7 @@ use rt_core::rt::LoopSample;
 use zenoh::pubsub::Publisher;
 use zenoh::Wait;
 
-use super::hub::Counters;
+use super::counters::Counters;
 use super::wire;
 
 /// Batches up to this many samples are published from the drain directly (~14 kB of JSON).

@@ -4,6 +4,7 @@
 //! each rig's telemetry lane to it ([`lane`]).
 //! Live is lossy by design: a slow viewer loses the oldest frames, never the stored record.
 
+pub(crate) mod counters;
 pub(crate) mod hub;
 pub(crate) mod keys;
 pub(crate) mod lane;
