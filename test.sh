@@ -21,7 +21,17 @@ export RIG_GATEWAY_TEST_PYTHON="$PWD/.venv/bin/python"
 
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
-echo "== cargo clippy -D warnings"
-cargo clippy --workspace --all-targets --locked -- -D warnings
+echo "== cargo clippy -D warnings, in the build of every target"
+# clippy-driver as the workspace's compiler: the lints run in the very build the tests use,
+# so the dependencies compile once (`cargo clippy` would compile them all again in check
+# mode). Dependencies are built by plain rustc, as with `cargo clippy`.
+driver="$(rustc --print sysroot)/bin/clippy-driver"
+if [ -x "$driver" ]; then
+  export RUSTC_WORKSPACE_WRAPPER="$driver"
+  export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
+  cargo test --workspace --all-targets --locked --no-run
+else
+  cargo clippy --workspace --all-targets --locked -- -D warnings
+fi
 echo "== cargo test"
 cargo test --workspace --locked
