@@ -137,6 +137,9 @@ struct FileLimits {
     hold_v_max: Option<f64>,
 }
 
+/// Megabytes in the `[storage]` keys: 10^6 bytes, as the gateway's messages print them.
+const MB: u64 = 1_000_000;
+
 /// `[storage]`; every key optional.
 #[derive(Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -302,17 +305,17 @@ impl Config {
             ("storage.quota_mb_per_owner", st.quota_mb_per_owner),
         ] {
             if let Some(v) = v {
-                if v > 1 << 20 {
+                if v > 1_048_576 {
                     return Err(ConfigError::Invalid(format!("{name}: must be in [0, 1048576], got {v}")));
                 }
             }
         }
         let storage = crate::store::StoreOptions {
-            min_free_bytes: st.min_free_mb.map_or(sd.min_free_bytes, |m| m << 20),
-            reserve_bytes: st.reserve_mb.map_or(sd.reserve_bytes, |m| m << 20),
+            min_free_bytes: st.min_free_mb.map_or(sd.min_free_bytes, |m| m * MB),
+            reserve_bytes: st.reserve_mb.map_or(sd.reserve_bytes, |m| m * MB),
             fault_injection_file: st.fault_injection_file,
             retention_days: st.retention_days,
-            quota_bytes_per_owner: st.quota_mb_per_owner.map(|m| m << 20),
+            quota_bytes_per_owner: st.quota_mb_per_owner.map(|m| m * MB),
         };
         let cfg = Self {
             listen: l.listen.unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080))),

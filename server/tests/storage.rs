@@ -436,7 +436,7 @@ async fn a_reader_holding_a_snapshot_never_blocks_the_writer_and_the_wal_comes_b
         assert_eq!(wait_done(&c, &gw.url, *id).await["status"], "succeeded", "the writer was blocked");
     }
     let held = std::fs::metadata(&wal).unwrap().len();
-    assert!(held > 4 << 20, "the WAL should have grown past its limit while the snapshot is held: {held}");
+    assert!(held > 4_000_000, "the WAL should have grown past its limit while the snapshot is held: {held}");
     // The snapshot still sees one experiment (it is a consistent read).
     let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM experiments").fetch_one(&mut reader).await.unwrap();
     assert_eq!(n, 1);
@@ -451,12 +451,12 @@ async fn a_reader_holding_a_snapshot_never_blocks_the_writer_and_the_wal_comes_b
             let id = submit(&c, &url, &json!({"rig": "sim", "pacing": "batch", "duration_s": 10})).await;
             wait_done(&c, &url, id).await;
             let len = std::fs::metadata(&wal).map(|m| m.len()).unwrap_or(0);
-            (len <= 2 << 20).then_some(())
+            (len <= 2_000_000).then_some(())
         }
     })
     .await;
     let (_, s) = get(&c, &format!("{}/api/v1/storage", gw.url)).await;
-    assert_eq!(s["wal_limit_bytes"], 2 << 20, "{s}");
+    assert_eq!(s["wal_limit_bytes"], 2_000_000, "{s}");
     assert!(gw.stop().success());
 }
 

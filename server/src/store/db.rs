@@ -48,8 +48,8 @@ pub struct StoreOptions {
 impl Default for StoreOptions {
     fn default() -> Self {
         Self {
-            min_free_bytes: 256 << 20,
-            reserve_bytes: 16 << 20,
+            min_free_bytes: 256_000_000,
+            reserve_bytes: 16_000_000,
             fault_injection_file: None,
             retention_days: None,
             quota_bytes_per_owner: None,
