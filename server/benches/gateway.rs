@@ -95,6 +95,7 @@ async fn main() {
         }],
         zenoh: server::config::ZenohMode::Off,
         zenoh_prefix: "lab".into(),
+        cors_origins: Vec::new(),
         limits: Default::default(),
         storage: Default::default(),
     };
@@ -105,7 +106,16 @@ async fn main() {
     let srv = tokio::spawn(server::run(listener, state.clone(), async move {
         let _ = stop_rx.await;
     }));
-    let c = reqwest::Client::builder().pool_max_idle_per_host(64).timeout(Duration::from_secs(120)).build().unwrap();
+    // Every request authenticated, as in the lab (an admin's API token).
+    let token = state.accounts().create_token("admin", server::auth::principal::Scopes::all(), None).await.unwrap();
+    let mut auth = reqwest::header::HeaderMap::new();
+    auth.insert(reqwest::header::AUTHORIZATION, format!("Bearer {token}").parse().unwrap());
+    let c = reqwest::Client::builder()
+        .pool_max_idle_per_host(64)
+        .timeout(Duration::from_secs(120))
+        .default_headers(auth)
+        .build()
+        .unwrap();
     tokio::time::sleep(Duration::from_millis(200)).await;
     let idle_rss = rss_kb();
     println!("# gateway benchmarks ({workers} batch workers, release build, data in {})", dir.display());

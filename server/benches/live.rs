@@ -28,6 +28,17 @@ fn arg(name: &str, default: u64) -> u64 {
     a.iter().position(|x| x == name).and_then(|i| a.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
 }
 
+/// The admin token of the gateway under test.
+static TOKEN: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+
+/// The WebSocket request with the token.
+fn ws_request(url: &str) -> tokio_tungstenite::tungstenite::handshake::client::Request {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut r = url.into_client_request().unwrap();
+    r.headers_mut().insert("authorization", format!("Bearer {}", TOKEN.get().unwrap()).parse().unwrap());
+    r
+}
+
 fn mono_ns() -> u64 {
     rt_core::rt::clock::monotonic_ns()
 }
@@ -90,7 +101,9 @@ async fn ws_client(url: String, rate_hz: u32, lat: Arc<Mutex<Vec<u64>>>, step: A
     // tungstenite zero-fills its whole read buffer (128 KiB by default) before every read;
     // 1 000 clients in this process would spend a core on memset. A browser has no such cost.
     let cfg = WebSocketConfig::default().read_buffer_size(4096);
-    let Ok((mut ws, _)) = tokio_tungstenite::connect_async_with_config(&url, Some(cfg), false).await else { return };
+    let Ok((mut ws, _)) = tokio_tungstenite::connect_async_with_config(ws_request(&url), Some(cfg), false).await else {
+        return;
+    };
     let sub = json!({"op": "subscribe", "rig": "sim", "rate_hz": rate_hz, "events": false});
     if ws.send(Message::Text(sub.to_string().into())).await.is_err() {
         return;
@@ -180,7 +193,18 @@ async fn main() {
     BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
     let base = line.trim().strip_prefix("listening on ").unwrap().to_string();
     let ws_url = base.replace("http://", "ws://") + "/api/v1/ws";
-    let c = reqwest::Client::new();
+    // Every request and WebSocket authenticated, as in the lab (an admin's API token).
+    let out = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
+        .args(["token", "create", "--user", "admin", "--data-dir"])
+        .arg(&dir)
+        .env("RIG_GATEWAY_LOG", "error")
+        .output()
+        .expect("token create");
+    let token = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    TOKEN.set(token.clone()).unwrap();
+    let mut auth = reqwest::header::HeaderMap::new();
+    auth.insert(reqwest::header::AUTHORIZATION, format!("Bearer {token}").parse().unwrap());
+    let c = reqwest::Client::builder().default_headers(auth).build().unwrap();
     println!("# live telemetry benchmarks (gateway pid {}, release)", child.id());
     println!();
 

@@ -118,6 +118,9 @@ pub struct Config {
     pub rigs: Vec<RigConfig>,
     pub zenoh: ZenohMode,
     pub zenoh_prefix: String,
+    /// Origins (besides the gateway's own) whose pages may use a session cookie to write and
+    /// open WebSockets, e.g. `https://lab.example.edu`; none by default.
+    pub cors_origins: Vec<String>,
     /// Safety limits of every rig's loop (TOML `[limits]`).
     pub limits: rt_core::rt::SafetyLimits,
     /// How the store guards its disk (TOML `[storage]`).
@@ -186,10 +189,12 @@ struct Layers {
     limits: Option<FileLimits>,
     #[serde(skip_serializing_if = "Option::is_none")]
     storage: Option<FileStorage>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    cors_origins: Option<Vec<String>>,
 }
 
 /// Top-level keys, the only environment variables the config layer reads.
-const KEYS: [&str; 12] = [
+const KEYS: [&str; 13] = [
     "listen",
     "data_dir",
     "workers",
@@ -202,6 +207,7 @@ const KEYS: [&str; 12] = [
     "zenoh_prefix",
     "limits",
     "storage",
+    "cors_origins",
 ];
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -327,6 +333,7 @@ impl Config {
             rigs,
             zenoh,
             zenoh_prefix: l.zenoh_prefix.unwrap_or_else(|| "lab".into()),
+            cors_origins: l.cors_origins.unwrap_or_default(),
             limits: rt_core::rt::SafetyLimits {
                 joint_limit_rad: f.joint_limit_rad.unwrap_or(d.joint_limit_rad),
                 gamma_limit_nm: f.gamma_limit_nm.unwrap_or(d.gamma_limit_nm),
@@ -386,6 +393,11 @@ impl Config {
         }
         if !(1..=10_000).contains(&l.max_overrun_streak) {
             return bad(format!("limits.max_overrun_streak: must be in [1, 10000], got {}", l.max_overrun_streak));
+        }
+        for o in &self.cors_origins {
+            if !(o.starts_with("http://") || o.starts_with("https://")) || o.ends_with('/') {
+                return bad(format!("cors_origins: each must be scheme://host[:port] without a path, got {o:?}"));
+            }
         }
         if self.rigs.is_empty() {
             return bad("rigs: at least one rig is needed".into());

@@ -16,6 +16,7 @@
 //!
 //! Each layer has its own typed error; `anyhow` is only in `main.rs`. See ARCHITECTURE.md.
 
+pub mod auth;
 pub mod cli;
 pub mod config;
 pub mod dto;
@@ -73,7 +74,9 @@ pub async fn run(
         tracing::info!("shutting down: stopping experiments safely");
         st.stop_rigs().await;
     };
-    axum::serve(listener, app(state.clone())).with_graceful_shutdown(arm_first).await?;
+    axum::serve(listener, app(state.clone()).into_make_service_with_connect_info::<std::net::SocketAddr>())
+        .with_graceful_shutdown(arm_first)
+        .await?;
     state.shutdown().await;
     tracing::info!("stopped");
     Ok(())

@@ -31,6 +31,14 @@ fn main() -> anyhow::Result<()> {
             let rt = tokio::runtime::Runtime::new()?;
             std::process::exit(rt.block_on(server::cli::storage::prune(&args))?)
         }
+        Some(Command::User(cmd)) => {
+            let rt = tokio::runtime::Runtime::new()?;
+            std::process::exit(rt.block_on(server::cli::accounts::user(&cmd))?)
+        }
+        Some(Command::Token(cmd)) => {
+            let rt = tokio::runtime::Runtime::new()?;
+            std::process::exit(rt.block_on(server::cli::accounts::token(&cmd))?)
+        }
         Some(Command::Serve(args)) => serve(&args),
         None => serve(&cli.serve),
     }
@@ -60,6 +68,13 @@ fn serve(args: &ServeArgs) -> anyhow::Result<()> {
         tracing::info!(%addr, data_dir = %config.data_dir.display(), rigs = config.rigs.len(), workers = config.workers, "rig-gateway ready");
         // One line on stdout for scripts and tests: the address really bound.
         println!("listening on http://{addr}");
+        if let Some((password, code)) = state.first_login() {
+            // Shown once, like a notebook server's token: the first admin's way in.
+            println!("first start: user admin created; log in once at http://{addr}/api/v1/auth/once?code={code}");
+            if let Some(p) = password {
+                println!("first start: admin password {p} (shown once; set RIG_GATEWAY_ADMIN_PASSWORD to choose it)");
+            }
+        }
         server::run(listener, state, server::shutdown_signal()).await?;
         Ok(())
     })

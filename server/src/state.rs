@@ -9,6 +9,7 @@ use std::sync::Arc;
 
 use axum::extract::FromRef;
 
+use crate::auth::Accounts;
 use crate::config::{Config, ZenohMode};
 use crate::jobs::Jobs;
 use crate::live::hub::BurstMessage;
@@ -44,6 +45,10 @@ pub struct AppState {
     closing: Arc<AtomicBool>,
     /// Each rig's telemetry lane to Zenoh (empty when Zenoh is off).
     lanes: Arc<Vec<Arc<Lane>>>,
+    /// Users, tokens, sessions, the audit log.
+    pub(crate) accounts: Accounts,
+    /// On a first start: the generated admin password (if not given) and the one-time code.
+    first_login: Option<Arc<(Option<String>, String)>>,
 }
 
 impl FromRef<AppState> for Arc<Live> {
@@ -56,6 +61,9 @@ impl AppState {
     /// Opens the store, starts the rigs and the job workers, and Zenoh.
     pub async fn start(config: Config) -> Result<Self, StartError> {
         let store = Store::open_with(&config.data_dir, &config.storage).await?;
+        let accounts = Accounts::open(store.path()).await.map_err(|e| StartError::Jobs(e.to_string()))?;
+        let admin_password = std::env::var("RIG_GATEWAY_ADMIN_PASSWORD").ok().filter(|p| !p.is_empty());
+        let first_login = accounts.first_admin(admin_password).await.map_err(|e| StartError::Jobs(e.to_string()))?;
         let ids: Vec<String> = config.rigs.iter().map(|r| r.id.clone()).collect();
         let live = Live::new(&ids);
         let zenoh = (config.zenoh != ZenohMode::Off).then(zio::feed);
@@ -101,6 +109,8 @@ impl AppState {
             zenoh_task: Arc::new(std::sync::Mutex::new(None)),
             closing: Arc::new(AtomicBool::new(false)),
             lanes: Arc::new(lanes),
+            accounts,
+            first_login: first_login.map(Arc::new),
         };
         if let Some((_, rx)) = zenoh {
             match &state.config.zenoh {
@@ -155,6 +165,17 @@ impl AppState {
             Some(z) => Some(z.links().await),
             None => None,
         }
+    }
+
+    /// Users, tokens, sessions, the audit log.
+    pub fn accounts(&self) -> &Accounts {
+        &self.accounts
+    }
+
+    /// On a first start (no users yet): the admin password generated (None if it came from
+    /// `RIG_GATEWAY_ADMIN_PASSWORD`) and the one-time login code, to be shown once.
+    pub fn first_login(&self) -> Option<(Option<String>, String)> {
+        self.first_login.as_deref().cloned()
     }
 
     /// The gateway has begun to shut down.

@@ -23,6 +23,7 @@ fn schemathesis_with_every_check_finds_nothing() {
     let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/schemathesis/schemathesis.toml");
     let out = std::process::Command::new(schemathesis())
         .args(["--config-file", config, "run", &format!("{}/api/v1/openapi.json", gw.url)])
+        .args(["-H", &format!("Authorization: Bearer {}", gw.token)])
         .args(["--max-examples", "25", "--generation-deterministic", "--no-color", "--request-timeout", "30"])
         .output()
         .expect("run schemathesis");

@@ -17,7 +17,7 @@ fn metrics_of(spec: &ExperimentSpec) -> Value {
 async fn the_papers_experiment_over_http_matches_the_headless_runner() {
     let dir = temp_dir("paper");
     let gw = Gateway::start(&dir);
-    let c = client();
+    let c = gw.client();
     for m in [0.0, 0.3] {
         let (s, v) = post(
             &c,
@@ -74,7 +74,7 @@ async fn the_papers_experiment_over_http_matches_the_headless_runner() {
 async fn fifty_concurrent_submissions_all_complete() {
     let dir = temp_dir("fifty");
     let gw = Gateway::start(&dir);
-    let c = client();
+    let c = gw.client();
     let subs = (0..50).map(|k| {
         let (c, url) = (c.clone(), gw.url.clone());
         async move {
@@ -137,8 +137,8 @@ async fn fifty_concurrent_submissions_all_complete() {
 #[tokio::test(flavor = "multi_thread")]
 async fn restart_keeps_everything_and_kill9_mid_run_gives_aborted_with_committed_samples() {
     let dir = temp_dir("restart");
-    let c = client();
     let gw = Gateway::start(&dir);
+    let c = gw.client();
     let (_, v) = post(&c, &format!("{}/api/v1/experiments", gw.url), &json!({"rig": "sim", "seed": 11})).await;
     let first = v["id"].as_i64().unwrap();
     let before = wait_done(&c, &gw.url, first).await;
@@ -198,7 +198,7 @@ async fn restart_keeps_everything_and_kill9_mid_run_gives_aborted_with_committed
 async fn bad_input_gets_a_problem_naming_the_field() {
     let dir = temp_dir("bad");
     let gw = Gateway::start(&dir);
-    let c = client();
+    let c = gw.client();
     let url = format!("{}/api/v1/experiments", gw.url);
     let cases: Vec<(Value, u16, &str)> = vec![
         (json!({"rig": "nope"}), 422, "rig"),
@@ -292,7 +292,7 @@ async fn bad_input_gets_a_problem_naming_the_field() {
 async fn health_says_ready_and_why_not() {
     let dir = temp_dir("health");
     let gw = Gateway::start(&dir);
-    let c = client();
+    let c = gw.client();
     let (s, h) = get(&c, &format!("{}/api/v1/health", gw.url)).await;
     assert_eq!(s, 200, "{h}");
     assert_eq!((h["ready"].as_bool(), h["live"].as_bool()), (Some(true), Some(true)));
@@ -325,7 +325,7 @@ async fn health_says_ready_and_why_not() {
 async fn sigterm_stops_the_arm_before_pending_long_polls_drain() {
     let dir = temp_dir("sigterm");
     let gw = Gateway::start(&dir);
-    let c = client();
+    let c = gw.client();
     let exp = format!("{}/api/v1/experiments", gw.url);
     let running = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 120})).await;
     let queued = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 5})).await;
@@ -359,7 +359,7 @@ async fn sigterm_stops_the_arm_before_pending_long_polls_drain() {
 async fn rigs_estop_clear_fault_payload_and_cancel() {
     let dir = temp_dir("rigs");
     let gw = Gateway::start(&dir);
-    let c = client();
+    let c = gw.client();
     let (s, rigs) = get(&c, &format!("{}/api/v1/rigs", gw.url)).await;
     assert_eq!(s, 200);
     assert_eq!(rigs[0]["id"], "sim");
@@ -449,7 +449,7 @@ async fn rigs_estop_clear_fault_payload_and_cancel() {
 async fn analysis_endpoints_and_openapi() {
     let dir = temp_dir("analysis");
     let gw = Gateway::start(&dir);
-    let c = client();
+    let c = gw.client();
     let (s, m) = get(&c, &format!("{}/api/v1/model?plant=table1&payload_kg=0.3", gw.url)).await;
     assert_eq!(s, 200);
     let modes = m["modes"].as_array().unwrap();
@@ -527,7 +527,7 @@ fn cli_submit_waits_and_sets_the_exit_code() {
     let gw = Gateway::start(&dir);
     let bin = env!("CARGO_BIN_EXE_rig-gateway");
     let o = std::process::Command::new(bin)
-        .args(["submit", "--url", &gw.url, "--wait", "--duration-s", "2", "--out"])
+        .args(["submit", "--url", &gw.url, "--token", &gw.token, "--wait", "--duration-s", "2", "--out"])
         .arg(dir.join("s.csv"))
         .output()
         .unwrap();
@@ -537,15 +537,27 @@ fn cli_submit_waits_and_sets_the_exit_code() {
     assert_eq!(parse_csv(&std::fs::read_to_string(dir.join("s.csv")).unwrap()).2.len(), 1000);
     // Refused at submission -> non-zero.
     let o = std::process::Command::new(bin)
-        .args(["submit", "--url", &gw.url, "--wait", "--payload-kg", "0.9"])
+        .args(["submit", "--url", &gw.url, "--token", &gw.token, "--wait", "--payload-kg", "0.9"])
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
     // Accepted but failed -> non-zero: an e-stopped rig refuses a realtime job.
     let c = reqwest::blocking::Client::new();
-    assert_eq!(c.post(format!("{}/api/v1/rigs/sim/estop", gw.url)).send().unwrap().status(), 202);
+    let estop = c.post(format!("{}/api/v1/rigs/sim/estop", gw.url)).bearer_auth(&gw.token).send().unwrap();
+    assert_eq!(estop.status(), 202);
     let o = std::process::Command::new(bin)
-        .args(["submit", "--url", &gw.url, "--wait", "--pacing", "realtime", "--duration-s", "0.2"])
+        .args([
+            "submit",
+            "--url",
+            &gw.url,
+            "--token",
+            &gw.token,
+            "--wait",
+            "--pacing",
+            "realtime",
+            "--duration-s",
+            "0.2",
+        ])
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));

@@ -21,8 +21,12 @@ fn script(name: &str) -> String {
     format!("{}/../tests/python/{name}", env!("CARGO_MANIFEST_DIR"))
 }
 
-fn run(args: &[&str]) -> Value {
-    let out = std::process::Command::new(python()).args(args).output().expect("run python");
+fn run(gw: &Gateway, args: &[&str]) -> Value {
+    let out = std::process::Command::new(python())
+        .args(args)
+        .env("RIG_GATEWAY_TOKEN", &gw.token)
+        .output()
+        .expect("run python");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{args:?} failed: stdout {stdout} stderr {}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_str(stdout.lines().last().unwrap_or("{}")).unwrap()
@@ -34,7 +38,7 @@ fn python_zenoh_subscriber_and_queryable() {
     let dir = temp_dir("py-zenoh");
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let gw = Gateway::start_with(&dir, &["--zenoh-listen", &endpoint]);
-    let v = run(&[&script("zenoh_client.py"), "--endpoint", &endpoint, "--url", &gw.url, "--duration", "1"]);
+    let v = run(&gw, &[&script("zenoh_client.py"), "--endpoint", &endpoint, "--url", &gw.url, "--duration", "1"]);
     assert_eq!(v["ok"], true, "{v}");
     assert_eq!(v["stored_samples"], 500);
     gw.stop();
@@ -44,7 +48,7 @@ fn python_zenoh_subscriber_and_queryable() {
 fn python_websockets_client() {
     let dir = temp_dir("py-ws");
     let gw = Gateway::start_with(&dir, &["--zenoh-listen", "off"]);
-    let v = run(&[&script("ws_client.py"), "--url", &gw.url, "--duration", "1"]);
+    let v = run(&gw, &[&script("ws_client.py"), "--url", &gw.url, "--duration", "1"]);
     assert_eq!(v["ok"], true, "{v}");
     assert_eq!(v["samples"], 500);
     gw.stop();

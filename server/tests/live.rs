@@ -13,18 +13,21 @@ use tokio_tungstenite::tungstenite::Message;
 
 type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
-async fn subscribe(url: &str, msg: Value) -> Ws {
-    let (ws, _) = tokio_tungstenite::connect_async(url).await.expect("ws connect");
+async fn subscribe(gw: &Gateway, msg: Value) -> Ws {
+    let (ws, _) = tokio_tungstenite::connect_async(gw.ws_request()).await.expect("ws connect");
     handshake(ws, msg).await
 }
 
 /// A client with a tiny receive buffer, so that not reading stalls it quickly.
-async fn subscribe_small_buffer(url: &str, msg: Value) -> Ws {
+async fn subscribe_small_buffer(gw: &Gateway, msg: Value) -> Ws {
+    let url = gw.ws_url();
     let addr: std::net::SocketAddr = url.trim_start_matches("ws://").split('/').next().unwrap().parse().unwrap();
     let sock = tokio::net::TcpSocket::new_v4().unwrap();
     sock.set_recv_buffer_size(4096).unwrap();
     let stream = sock.connect(addr).await.unwrap();
-    let (ws, _) = tokio_tungstenite::client_async(url, tokio_tungstenite::MaybeTlsStream::Plain(stream)).await.unwrap();
+    let (ws, _) = tokio_tungstenite::client_async(gw.ws_request(), tokio_tungstenite::MaybeTlsStream::Plain(stream))
+        .await
+        .unwrap();
     handshake(ws, msg).await
 }
 
@@ -93,10 +96,9 @@ async fn collect(ws: &mut Ws, id: i64, secs: u64) -> Seen {
 async fn websocket_full_rate_is_complete_and_decimated_keeps_the_envelope() {
     let dir = temp_dir("ws");
     let gw = Gateway::start_with(&dir, &["--zenoh-listen", "off"]);
-    let c = client();
-    let mut full = subscribe(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await;
-    let mut dec =
-        subscribe(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": 50, "format": "binary"})).await;
+    let c = gw.client();
+    let mut full = subscribe(&gw, json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await;
+    let mut dec = subscribe(&gw, json!({"op": "subscribe", "rig": "sim", "rate_hz": 50, "format": "binary"})).await;
     let id = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 2})).await;
     let (a, b) = tokio::join!(collect(&mut full, id, 60), collect(&mut dec, id, 60));
     // Every sample, in order, identical to the stored record.
@@ -136,7 +138,7 @@ async fn websocket_full_rate_is_complete_and_decimated_keeps_the_envelope() {
     }
     assert!(checked >= 95, "{checked} windows checked");
     // A bad subscription is answered, not dropped.
-    let (mut ws, _) = tokio_tungstenite::connect_async(gw.ws_url()).await.unwrap();
+    let (mut ws, _) = tokio_tungstenite::connect_async(gw.ws_request()).await.unwrap();
     ws.send(Message::Text(json!({"op": "subscribe", "rig": "sim", "rate_hz": 7}).to_string().into())).await.unwrap();
     let Some(Ok(Message::Text(t))) = ws.next().await else { panic!() };
     let v: Value = serde_json::from_str(&t).unwrap();
@@ -154,7 +156,7 @@ async fn websocket_full_rate_is_complete_and_decimated_keeps_the_envelope() {
     }
     assert!(closed, "the gateway answers a close");
     // A client message over 64 KiB ends the connection (the gateway does not buffer it).
-    let (mut ws, _) = tokio_tungstenite::connect_async(gw.ws_url()).await.unwrap();
+    let (mut ws, _) = tokio_tungstenite::connect_async(gw.ws_request()).await.unwrap();
     let _ = ws.send(Message::Text("x".repeat(100 * 1024).into())).await;
     let mut ended = false;
     while !ended {
@@ -170,21 +172,18 @@ async fn websocket_full_rate_is_complete_and_decimated_keeps_the_envelope() {
 async fn two_hundred_clients_ten_stalled_readers_still_get_everything() {
     let dir = temp_dir("fanout");
     let gw = Gateway::start_with(&dir, &["--zenoh-listen", "off"]);
-    let c = client();
+    let c = gw.client();
     // 10 clients that subscribe at full rate and then never read.
     let mut stalled: Vec<Ws> = Vec::new();
     for _ in 0..10 {
-        stalled
-            .push(subscribe_small_buffer(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await);
+        stalled.push(subscribe_small_buffer(&gw, json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await);
     }
     // 190 readers: 180 at 50 Hz, 10 at full rate.
     let mut readers = Vec::new();
     for k in 0..190 {
         let rate = if k < 10 { 500 } else { 50 };
-        readers.push(
-            subscribe(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": rate, "format": "binary"}))
-                .await,
-        );
+        readers
+            .push(subscribe(&gw, json!({"op": "subscribe", "rig": "sim", "rate_hz": rate, "format": "binary"})).await);
     }
     let rss0 = rss_kb(gw.pid());
     let id = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 8})).await;
@@ -256,7 +255,7 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
     assert_eq!(appear.key_expr().as_str(), "lab/rigs/sim/alive");
     assert_eq!(appear.kind(), zenoh::sample::SampleKind::Put);
 
-    let c = client();
+    let c = gw.client();
     let id = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 1})).await;
     let mut seqs = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(30);
@@ -364,14 +363,14 @@ async fn a_stalled_zenoh_peer_costs_dropped_telemetry_nothing_else() {
     .await;
 
     // ~100 MB of telemetry towards the stalled peer: a 600 s experiment on the unpaced rig.
-    let c = client();
+    let c = gw.client();
     let burst = submit(&c, &gw.url, &json!({"rig": "fast", "pacing": "realtime", "duration_s": 600})).await;
     let v = wait_done(&c, &gw.url, burst).await;
     assert_eq!(v["status"], "succeeded", "{v}");
     assert_eq!(v["sample_count"], 300_000, "the stored record is complete");
 
     // Meanwhile a WebSocket viewer of the paced rig misses nothing.
-    let mut ws = subscribe(&gw.ws_url(), json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await;
+    let mut ws = subscribe(&gw, json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await;
     let id = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 2})).await;
     let seen = collect(&mut ws, id, 60).await;
     let seqs: Vec<u64> = seen.samples.iter().map(|s| s["seq"].as_u64().unwrap()).collect();
@@ -434,7 +433,7 @@ async fn zenoh_telemetry_stays_in_tick_order_across_a_burst() {
         async move { (n > 0).then_some(()) }
     })
     .await;
-    let c = client();
+    let c = gw.client();
     let id = submit(&c, &gw.url, &json!({"rig": "fast", "pacing": "realtime", "duration_s": 120})).await;
     let v = wait_done(&c, &gw.url, id).await;
     assert_eq!(v["status"], "succeeded", "{v}");
@@ -472,7 +471,7 @@ async fn a_gateway_started_before_its_router_joins_it_and_rejoins_after_a_restar
     let endpoint = format!("tcp/127.0.0.1:{port}");
     // No router yet: the rig and the HTTP API work all the same.
     let gw = Gateway::start_with(&dir, &["--zenoh-connect", &endpoint]);
-    let c = client();
+    let c = gw.client();
     assert_eq!(zenoh_gauges(&c, &gw.url).await, (0.0, 0.0));
     let id = submit(&c, &gw.url, &json!({"rig": "sim", "duration_s": 0.5})).await;
     assert_eq!(wait_done(&c, &gw.url, id).await["status"], "succeeded");

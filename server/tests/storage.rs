@@ -61,8 +61,8 @@ async fn accounted(c: &reqwest::Client, url: &str, accepted: &[i64]) {
     }
 }
 
-async fn ws_events(url: &str) -> Ws {
-    let (mut ws, _) = tokio_tungstenite::connect_async(url).await.unwrap();
+async fn ws_events(gw: &Gateway) -> Ws {
+    let (mut ws, _) = tokio_tungstenite::connect_async(gw.ws_request()).await.unwrap();
     use futures::SinkExt;
     let sub = json!({"op": "subscribe", "rig": "sim", "rate_hz": 10, "events": true});
     ws.send(tokio_tungstenite::tungstenite::Message::Text(sub.to_string().into())).await.unwrap();
@@ -90,8 +90,8 @@ async fn an_io_error_in_a_realtime_run_fails_it_safely_and_the_store_heals_witho
     let fault = dir.join("fault");
     let cfg = config(&dir, &format!("fault_injection_file = {:?}", fault.to_str().unwrap()));
     let gw = Gateway::start_with(&dir, &["--config", cfg.to_str().unwrap()]);
-    let c = client();
-    let mut ws = ws_events(&gw.ws_url()).await;
+    let c = gw.client();
+    let mut ws = ws_events(&gw).await;
     let mut accepted = vec![submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "batch", "duration_s": 2})).await];
     assert_eq!(wait_done(&c, &gw.url, accepted[0]).await["status"], "succeeded");
 
@@ -212,7 +212,7 @@ async fn a_full_filesystem_refuses_new_work_fails_what_it_must_and_heals_when_sp
     // A 1 MB watermark (so a 512 kB WAL) and a 1 MB reserve.
     let cfg = config(&dir, "min_free_mb = 1\nreserve_mb = 1");
     let gw = Gateway::start_with(&data, &["--config", cfg.to_str().unwrap()]);
-    let c = client();
+    let c = gw.client();
     let url = format!("{}/api/v1/experiments", gw.url);
 
     // 60 s batch jobs one after another: those that fit are taken, the rest get 507.
@@ -319,7 +319,7 @@ async fn a_foreign_or_damaged_database_is_refused_and_never_touched() {
     // Ours, damaged: a page in the middle overwritten.
     let dir = temp_dir("storage-damaged");
     let gw = Gateway::start(&dir);
-    let c = client();
+    let c = gw.client();
     let id = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "batch", "duration_s": 60})).await;
     assert_eq!(wait_done(&c, &gw.url, id).await["status"], "succeeded");
     assert!(gw.stop().success());
@@ -343,7 +343,7 @@ async fn backups_are_consistent_while_the_gateway_writes_and_a_killed_one_is_cle
     let bin = env!("CARGO_BIN_EXE_rig-gateway");
     let dir = temp_dir("storage-backup");
     let gw = Gateway::start(&dir);
-    let c = client();
+    let c = gw.client();
     // ~24 MB of records.
     let mut ids = Vec::new();
     for _ in 0..5 {
@@ -419,7 +419,7 @@ async fn a_reader_holding_a_snapshot_never_blocks_the_writer_and_the_wal_comes_b
     // A 2 MB WAL limit (half the watermark), so a few records pass it.
     let cfg = config(&dir, "min_free_mb = 4");
     let gw = Gateway::start_with(&dir, &["--config", cfg.to_str().unwrap()]);
-    let c = client();
+    let c = gw.client();
     let first = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "batch", "duration_s": 10})).await;
     assert_eq!(wait_done(&c, &gw.url, first).await["status"], "succeeded");
     let db = dir.join("gateway.sqlite");
@@ -475,7 +475,7 @@ async fn quotas_per_owner_and_retention_by_hand_and_by_policy() {
     let dir = temp_dir("storage-quota");
     let cfg = config(&dir, "quota_mb_per_owner = 5");
     let gw = Gateway::start_with(&dir, &["--config", cfg.to_str().unwrap()]);
-    let c = client();
+    let c = gw.client();
     let url = format!("{}/api/v1/experiments", gw.url);
     let ada = |s: f64| json!({"rig": "sim", "pacing": "batch", "duration_s": s, "owner": "ada"});
     let a1 = submit(&c, &gw.url, &ada(60.0)).await;

@@ -7,6 +7,7 @@ that the finished event carries the metrics. Prints one JSON line; exit 0 only o
 """
 import argparse
 import json
+import os
 import sys
 import time
 import urllib.request
@@ -19,14 +20,17 @@ def main():
     ap.add_argument("--url", required=True)
     ap.add_argument("--rig", default="sim")
     ap.add_argument("--duration", type=float, default=1.0)
+    ap.add_argument("--token", default=os.environ.get("RIG_GATEWAY_TOKEN"),
+                    help="API token (rig-gateway token create); default $RIG_GATEWAY_TOKEN")
     a = ap.parse_args()
+    auth = {"authorization": f"Bearer {a.token}"} if a.token else {}
     ws_url = a.url.replace("http://", "ws://") + "/api/v1/ws"
-    with connect(ws_url) as ws:
+    with connect(ws_url, additional_headers=auth) as ws:
         ws.send(json.dumps({"op": "subscribe", "rig": a.rig, "rate_hz": 500, "format": "json", "events": True}))
         ack = json.loads(ws.recv(timeout=10))
         assert ack["type"] == "subscribed", ack
         body = json.dumps({"rig": a.rig, "pacing": "realtime", "duration_s": a.duration}).encode()
-        req = urllib.request.Request(f"{a.url}/api/v1/experiments", data=body, headers={"content-type": "application/json"})
+        req = urllib.request.Request(f"{a.url}/api/v1/experiments", data=body, headers={"content-type": "application/json", **auth})
         exp = json.loads(urllib.request.urlopen(req, timeout=60).read())["id"]
         seqs, finished, lag = [], None, 0
         deadline = time.time() + a.duration + 30

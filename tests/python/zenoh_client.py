@@ -8,6 +8,7 @@ Prints one JSON line with what it saw; exit code 0 only if everything checked ou
 """
 import argparse
 import json
+import os
 import queue
 import sys
 import time
@@ -16,9 +17,15 @@ import urllib.request
 import zenoh
 
 
+TOKEN = os.environ.get("RIG_GATEWAY_TOKEN")
+
+
 def http(method, url, body=None):
     data = json.dumps(body).encode() if body is not None else None
-    req = urllib.request.Request(url, data=data, method=method, headers={"content-type": "application/json"})
+    headers = {"content-type": "application/json"}
+    if TOKEN:
+        headers["authorization"] = f"Bearer {TOKEN}"
+    req = urllib.request.Request(url, data=data, method=method, headers=headers)
     with urllib.request.urlopen(req, timeout=60) as r:
         return json.loads(r.read())
 

@@ -33,6 +33,12 @@ pub enum Command {
     Backup(super::storage::BackupArgs),
     /// Remove the samples of old experiments (their records and metrics stay).
     Prune(super::storage::PruneArgs),
+    /// Accounts: add, list, disable users.
+    #[command(subcommand)]
+    User(super::accounts::UserCommand),
+    /// API tokens: create (printed once), revoke.
+    #[command(subcommand)]
+    Token(super::accounts::TokenCommand),
 }
 
 /// Experiment flags shared by `run` and `submit`.
@@ -76,6 +82,9 @@ pub struct SubmitArgs {
     /// Gateway URL.
     #[arg(long, env = "RIG_GATEWAY_URL", default_value = "http://127.0.0.1:8080")]
     pub url: String,
+    /// API token (`rig-gateway token create --user NAME`).
+    #[arg(long, env = "RIG_GATEWAY_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
     /// Rig id.
     #[arg(long, default_value = "sim")]
     pub rig: String,

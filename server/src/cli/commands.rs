@@ -112,7 +112,14 @@ pub async fn submit(args: &SubmitArgs) -> CliResult<i32> {
     req.pacing = args.pacing;
     req.owner = args.owner.clone();
     let base = args.url.trim_end_matches('/');
-    let client = reqwest::Client::builder().build()?;
+    let mut headers = reqwest::header::HeaderMap::new();
+    if let Some(t) = &args.token {
+        let v = format!("Bearer {t}")
+            .parse()
+            .map_err(|_| CliError::Flag { flag: "--token", detail: "not a valid header value".into() })?;
+        headers.insert(reqwest::header::AUTHORIZATION, v);
+    }
+    let client = reqwest::Client::builder().default_headers(headers).build()?;
     let resp = client
         .post(format!("{base}/api/v1/experiments"))
         .json(&req)

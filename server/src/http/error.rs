@@ -17,6 +17,12 @@ pub enum ApiError {
     BadRequest(String),
     #[error("{field}: {reason}")]
     Invalid { field: String, reason: String },
+    /// 401: no credential, or a bad one.
+    #[error("{0}")]
+    Unauthenticated(String),
+    /// 403: a known caller who may not do this; the detail says why.
+    #[error("{0}")]
+    Forbidden(String),
     #[error("{0}")]
     NotFound(String),
     #[error("{0}")]
@@ -66,6 +72,19 @@ impl From<crate::store::StoreError> for ApiError {
     }
 }
 
+impl From<crate::auth::AuthError> for ApiError {
+    fn from(e: crate::auth::AuthError) -> Self {
+        use crate::auth::AuthError;
+        match e {
+            AuthError::Unauthenticated(d) => Self::Unauthenticated(d),
+            AuthError::Invalid { field, reason } => Self::Invalid { field: field.into(), reason },
+            AuthError::Exists(_) => Self::Conflict(e.to_string()),
+            AuthError::NoUser(_) => Self::NotFound(e.to_string()),
+            AuthError::Db(d) => crate::store::StoreError::from(d).into(),
+        }
+    }
+}
+
 impl From<crate::rig::RigError> for ApiError {
     fn from(e: crate::rig::RigError) -> Self {
         use crate::rig::RigError;
@@ -98,6 +117,8 @@ impl ApiError {
         match self {
             Self::BadRequest(_) => StatusCode::BAD_REQUEST,
             Self::Invalid { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            Self::Unauthenticated(_) => StatusCode::UNAUTHORIZED,
+            Self::Forbidden(_) => StatusCode::FORBIDDEN,
             Self::NotFound(_) => StatusCode::NOT_FOUND,
             Self::Conflict(_) => StatusCode::CONFLICT,
             Self::Gone(_) => StatusCode::GONE,
@@ -115,6 +136,8 @@ impl ApiError {
         let (slug, detail, field) = match self {
             Self::BadRequest(d) => ("bad-request", d.clone(), None),
             Self::Invalid { field, reason } => ("validation", format!("{field}: {reason}"), Some(field.clone())),
+            Self::Unauthenticated(d) => ("unauthenticated", d.clone(), None),
+            Self::Forbidden(d) => ("forbidden", d.clone(), None),
             Self::NotFound(d) => ("not-found", d.clone(), None),
             Self::Conflict(d) => ("conflict", d.clone(), None),
             Self::Gone(d) => ("gone", d.clone(), None),
@@ -142,7 +165,12 @@ impl IntoResponse for ApiError {
         }
         let p = self.problem();
         let body = serde_json::to_vec(&p).unwrap_or_default();
-        (self.status(), [(header::CONTENT_TYPE, PROBLEM_JSON)], body).into_response()
+        let mut r = (self.status(), [(header::CONTENT_TYPE, PROBLEM_JSON)], body).into_response();
+        if matches!(self, Self::Unauthenticated(_)) {
+            r.headers_mut()
+                .insert(header::WWW_AUTHENTICATE, header::HeaderValue::from_static("Bearer realm=\"rig-gateway\""));
+        }
+        r
     }
 }
 

@@ -3,14 +3,16 @@
 use std::time::Duration;
 
 use axum::extract::{Path, State};
-use axum::http::{header, StatusCode};
+use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
-use axum::Json;
+use axum::{Extension, Json};
 use serde::Deserialize;
 use utoipa::{IntoParams, ToSchema};
 
+use super::access::{from, require, require_owner};
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiQuery};
+use crate::auth::{Principal, Scope};
 use crate::dto::{AcceptedDto, ExperimentPage, ExperimentRequest, ExperimentView, LinksDto, Status};
 use crate::state::AppState;
 use crate::store::{ExperimentRow, ListFilter};
@@ -58,8 +60,36 @@ async fn view(state: &AppState, id: i64) -> ApiResult<ExperimentView> {
         (status = 507, body = Problem, content_type = "application/problem+json",
             description = "Insufficient storage: the disk is full, the record would not fit above the free-space \
             watermark, or the owner's quota is used up")))]
-pub async fn submit(State(state): State<AppState>, ApiJson(req): ApiJson<ExperimentRequest>) -> ApiResult<Response> {
+pub async fn submit(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    headers: HeaderMap,
+    ApiJson(mut req): ApiJson<ExperimentRequest>,
+) -> ApiResult<Response> {
+    require(&p, Scope::ExperimentsWrite)?;
+    // Students submit as themselves; instructors may name another owner.
+    match &req.owner {
+        Some(o) if *o != p.name && !p.role.staff() => {
+            return Err(ApiError::Forbidden(format!(
+                "owner: students submit as themselves ({:?}); leave owner out",
+                p.name
+            )))
+        }
+        Some(_) => {}
+        None => req.owner = Some(p.name.clone()),
+    }
+    let rig = req.rig.clone();
     let (id, pos, stability, derived) = state.jobs.submit(req).await?;
+    state
+        .accounts
+        .audit(
+            &p.name,
+            "experiment.submit",
+            Some(&format!("experiment {id} on {rig}")),
+            from(&p, &headers).as_deref(),
+            None,
+        )
+        .await;
     let body =
         AcceptedDto { id, status: Status::Queued, queue_position: pos, links: LinksDto::new(id), stability, derived };
     let loc = format!("/api/v1/experiments/{id}");
@@ -97,7 +127,24 @@ pub struct ListQuery {
 #[utoipa::path(get, path = "/api/v1/experiments", tag = "experiments", params(ListQuery),
     responses((status = 200, body = ExperimentPage),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter")))]
-pub async fn list(State(state): State<AppState>, ApiQuery(q): ApiQuery<ListQuery>) -> ApiResult<Json<ExperimentPage>> {
+pub async fn list(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    ApiQuery(mut q): ApiQuery<ListQuery>,
+) -> ApiResult<Json<ExperimentPage>> {
+    require(&p, Scope::ExperimentsRead)?;
+    if !p.role.staff() {
+        // Students list their own experiments only.
+        match &q.owner {
+            Some(o) if *o != p.name => {
+                return Err(ApiError::Forbidden(format!(
+                    "owner: students list their own experiments only ({:?})",
+                    p.name
+                )))
+            }
+            _ => q.owner = Some(p.name.clone()),
+        }
+    }
     let limit = q.limit.unwrap_or(50);
     if !(1..=500).contains(&limit) {
         return Err(ApiError::invalid("limit", format!("must be an integer in [1, 500], got {limit}")));
@@ -153,11 +200,14 @@ pub struct WaitQuery {
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter")))]
 pub async fn get_one(
     State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
     Path(id): Path<String>,
     ApiQuery(q): ApiQuery<WaitQuery>,
 ) -> ApiResult<Json<ExperimentView>> {
+    require(&p, Scope::ExperimentsRead)?;
     let id = parse_id(&id)?;
     let row = load(&state, id).await?;
+    require_owner(&p, &row.owner, id)?;
     if let Some(w) = q.wait {
         if !(0.0..=60.0).contains(&w) {
             return Err(ApiError::invalid("wait", format!("must be a number of seconds in [0, 60], got {w}")));
@@ -183,9 +233,20 @@ pub async fn get_one(
     responses((status = 200, body = ExperimentView, description = "The record after the cancel"),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
         (status = 409, body = Problem, content_type = "application/problem+json", description = "Already ended")))]
-pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> ApiResult<Json<ExperimentView>> {
+pub async fn cancel(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+) -> ApiResult<Json<ExperimentView>> {
+    require(&p, Scope::ExperimentsWrite)?;
     let id = parse_id(&id)?;
     let row = load(&state, id).await?;
+    require_owner(&p, &row.owner, id)?;
+    state
+        .accounts
+        .audit(&p.name, "experiment.cancel", Some(&format!("experiment {id}")), from(&p, &headers).as_deref(), None)
+        .await;
     if row.status.is_terminal() {
         return Err(ApiError::Conflict(format!("experiment {id} has already ended ({})", row.status.as_str())));
     }
@@ -205,9 +266,20 @@ pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Ap
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
         (status = 409, body = Problem, content_type = "application/problem+json",
             description = "Still queued or running: cancel it first")))]
-pub async fn delete(State(state): State<AppState>, Path(id): Path<String>) -> ApiResult<StatusCode> {
+pub async fn delete(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+) -> ApiResult<StatusCode> {
+    require(&p, Scope::ExperimentsWrite)?;
     let id = parse_id(&id)?;
     let row = load(&state, id).await?;
+    require_owner(&p, &row.owner, id)?;
+    state
+        .accounts
+        .audit(&p.name, "experiment.delete", Some(&format!("experiment {id}")), from(&p, &headers).as_deref(), None)
+        .await;
     if !row.status.is_terminal() {
         return Err(ApiError::Conflict(format!(
             "experiment {id} is {}: cancel it first (POST /api/v1/experiments/{id}/cancel)",
@@ -253,11 +325,14 @@ pub struct SamplesQuery {
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter")))]
 pub async fn samples(
     State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
     Path(id): Path<String>,
     ApiQuery(q): ApiQuery<SamplesQuery>,
 ) -> ApiResult<Response> {
+    require(&p, Scope::ExperimentsRead)?;
     let id = parse_id(&id)?;
     let row = load(&state, id).await?;
+    require_owner(&p, &row.owner, id)?;
     if let Some(at) = &row.samples_pruned_at {
         return Err(ApiError::Gone(format!(
             "the samples of experiment {id} were removed at {at} by the retention policy \

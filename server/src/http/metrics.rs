@@ -37,7 +37,13 @@ fn head(body: &mut String, name: &str, kind: &str, help: &str) {
 /// Prometheus metrics.
 #[utoipa::path(get, path = "/metrics", tag = "service",
     responses((status = 200, description = "Prometheus text exposition (version 0.0.4)", content_type = "text/plain")))]
-pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
+pub async fn metrics(
+    State(state): State<AppState>,
+    axum::Extension(p): axum::Extension<crate::auth::Principal>,
+) -> axum::response::Response {
+    if let Err(e) = super::access::require_staff(&p) {
+        return e.into_response();
+    }
     let mut body = String::with_capacity(32 * 1024);
     let mut rigs: Vec<_> = state.jobs.rigs().values().map(|r| (r.id().to_string(), r.snapshot())).collect();
     rigs.sort_by(|a, b| a.0.cmp(&b.0));
@@ -144,7 +150,7 @@ pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
     head(&mut body, "rig_gateway_db_commit_seconds", "histogram", "Duration of the store's group commits.");
     histogram(&mut body, "rig_gateway_db_commit_seconds", "", &state.jobs.store().commit_times());
     storage(&mut body, &state);
-    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body)
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body).into_response()
 }
 
 fn storage(body: &mut String, state: &AppState) {

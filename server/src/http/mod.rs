@@ -3,7 +3,10 @@
 //! ([`extract`], [`error`], [`problems`]), and the OpenAPI document generated from the
 //! routes ([`openapi`]). [`app`] is the whole router, testable with `oneshot`.
 
+pub(crate) mod access;
 pub(crate) mod analysis;
+pub(crate) mod auth;
+pub mod authn;
 pub mod error;
 pub(crate) mod experiments;
 pub(crate) mod extract;
@@ -45,6 +48,11 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(storage::storage))
         .routes(routes!(metrics::metrics))
         .routes(routes!(crate::live::ws::handler))
+        .routes(routes!(auth::login))
+        .routes(routes!(auth::logout))
+        .routes(routes!(auth::me))
+        .routes(routes!(auth::once))
+        .routes(routes!(auth::audit))
         .split_for_parts();
     let rigs: Vec<String> = {
         let mut v: Vec<String> = state.jobs.rigs().keys().cloned().collect();
@@ -55,6 +63,7 @@ pub fn app(state: AppState) -> Router {
     router
         .route("/api/v1/openapi.json", get(move || async move { Json(doc.as_ref().clone()) }))
         .fallback(|| async { error::ApiError::NotFound("no such route (see /api/v1/openapi.json)".into()) })
+        .layer(axum::middleware::from_fn_with_state(state.clone(), crate::http::authn::authenticate))
         .layer(axum::middleware::map_response(problems::problem_json))
         .layer(DefaultBodyLimit::max(limit))
         .layer(tower_http::trace::TraceLayer::new_for_http())

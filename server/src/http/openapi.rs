@@ -20,7 +20,8 @@ use super::error::Problem;
         (name = "analysis", description = "The arm's model and a design's stability and frequency response"),
         (name = "rigs", description = "The rigs: state, e-stop, faults, payload"),
         (name = "live", description = "Live telemetry"),
-        (name = "service", description = "Health and metrics")
+        (name = "service", description = "Health and metrics"),
+        (name = "auth", description = "Login, sessions, who am I, the audit log")
     ),
     components(schemas(Problem, crate::live::wire::Signals))
 )]
@@ -38,6 +39,7 @@ pub fn document(api: utoipa::openapi::OpenApi, rigs: &[String]) -> serde_json::V
         items["minimum"] = 0.0.into();
         items["maximum"] = rt_core::params::MAX_PAYLOAD_KG.into();
     }
+    secure(&mut doc);
     if let Some(paths) = doc.get_mut("paths").and_then(|p| p.as_object_mut()) {
         for (path, item) in paths.iter_mut() {
             if !path.starts_with("/api/v1/rigs/{id}") {
@@ -53,4 +55,40 @@ pub fn document(api: utoipa::openapi::OpenApi, rigs: &[String]) -> serde_json::V
         }
     }
     doc
+}
+
+/// Declares the two credentials (a bearer token, the session cookie) for every operation but
+/// the anonymous ones, with their 401 and 403 answers.
+fn secure(doc: &mut serde_json::Value) {
+    use serde_json::json;
+    let problem = json!({"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}});
+    doc["components"]["securitySchemes"] = json!({
+        "bearer": {"type": "http", "scheme": "bearer",
+            "description": "An API token: rig-gateway token create --user NAME"},
+        "session": {"type": "apiKey", "in": "cookie", "name": crate::http::authn::COOKIE,
+            "description": "The browser's session, from POST /api/v1/auth/login"}
+    });
+    doc["security"] = json!([{"bearer": []}, {"session": []}]);
+    let Some(paths) = doc.get_mut("paths").and_then(|p| p.as_object_mut()) else { return };
+    for (path, item) in paths.iter_mut() {
+        let anonymous = crate::http::authn::ANONYMOUS.contains(&path.as_str());
+        for (method, op) in item.as_object_mut().into_iter().flatten() {
+            if !["get", "post", "put", "delete", "patch"].contains(&method.as_str()) {
+                continue;
+            }
+            if anonymous {
+                op["security"] = json!([]);
+                continue;
+            }
+            let r = &mut op["responses"];
+            if r.get("401").is_none() {
+                r["401"] = json!({"description": "No credential, or a bad one (expired, revoked, a disabled user)",
+                    "content": problem.clone()});
+            }
+            if r.get("403").is_none() {
+                r["403"] = json!({"description": "The caller's role, scopes or ownership do not allow it",
+                    "content": problem.clone()});
+            }
+        }
+    }
 }

@@ -3,15 +3,17 @@
 use std::time::Duration;
 
 use axum::extract::{Path, State};
-use axum::http::StatusCode;
+use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
-use axum::Json;
+use axum::{Extension, Json};
 use rt_core::params::Payload;
 use rt_core::rt::Phase;
 use utoipa::IntoParams;
 
+use super::access::{from, require};
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::ApiJson;
+use crate::auth::{Principal, Scope};
 use crate::dto::{FaultDto, PayloadDto, RigActionDto, RigView};
 use crate::rig::Rig;
 use crate::state::AppState;
@@ -71,9 +73,16 @@ async fn wait_phase(rig: &Rig, ok: impl Fn(Phase) -> bool) -> Phase {
     responses((status = 202, body = RigActionDto, description = "Sent to the loop"),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such rig"),
         (status = 503, body = Problem, content_type = "application/problem+json", description = "Command queue full")))]
-pub async fn estop(State(state): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+pub async fn estop(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    // Open to every caller who can see the rig: stopping the arm must never wait for a role.
     let rig = find_rig(&state, &id)?;
     rig.estop()?;
+    state.accounts.audit(&p.name, "rig.estop", Some(&id), from(&p, &headers).as_deref(), None).await;
     tracing::warn!(rig = %id, "e-stop requested over HTTP");
     let v = RigActionDto { rig: id, state: rig.snapshot().phase.as_str().into(), detail: "e-stop sent".into() };
     Ok((StatusCode::ACCEPTED, Json(v)).into_response())
@@ -85,9 +94,16 @@ pub async fn estop(State(state): State<AppState>, Path(id): Path<String>) -> Api
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such rig"),
         (status = 409, body = Problem, content_type = "application/problem+json", description = "No fault to clear"),
         (status = 503, body = Problem, content_type = "application/problem+json", description = "Command queue full")))]
-pub async fn clear_fault(State(state): State<AppState>, Path(id): Path<String>) -> ApiResult<Json<RigActionDto>> {
+pub async fn clear_fault(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+) -> ApiResult<Json<RigActionDto>> {
+    require(&p, Scope::RigsControl)?;
     let rig = find_rig(&state, &id)?;
     rig.clear_fault()?;
+    state.accounts.audit(&p.name, "rig.clear-fault", Some(&id), from(&p, &headers).as_deref(), None).await;
     let phase = wait_phase(&rig, |p| p != Phase::Faulted).await;
     Ok(Json(RigActionDto { rig: id, state: phase.as_str().into(), detail: "fault cleared".into() }))
 }
@@ -104,13 +120,18 @@ pub async fn clear_fault(State(state): State<AppState>, Path(id): Path<String>) 
         (status = 503, body = Problem, content_type = "application/problem+json", description = "Command queue full")))]
 pub async fn set_payload(
     State(state): State<AppState>,
+    Extension(caller): Extension<Principal>,
+    headers: HeaderMap,
     Path(id): Path<String>,
     ApiJson(p): ApiJson<PayloadDto>,
 ) -> ApiResult<Json<RigView>> {
+    require(&caller, Scope::RigsControl)?;
     let rig = find_rig(&state, &id)?;
     let payload: Payload = p.into();
     payload.validate()?;
     rig.set_payload(payload)?;
+    let what = format!("{} kg, {} kg m^2", payload.mass_kg, payload.inertia_kgm2);
+    state.accounts.audit(&caller.name, "rig.payload", Some(&id), from(&caller, &headers).as_deref(), Some(&what)).await;
     let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
     while rig.snapshot().payload != payload && tokio::time::Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(5)).await;

@@ -15,7 +15,11 @@ use crate::store::space::{BYTES_PER_RECORD, BYTES_PER_SAMPLE};
 #[utoipa::path(get, path = "/api/v1/storage", tag = "service",
     responses((status = 200, body = StorageDto, description = "Space, sizes, settings and usage per owner"),
         (status = 500, body = Problem, content_type = "application/problem+json", description = "The database could not be read")))]
-pub async fn storage(State(state): State<AppState>) -> ApiResult<Json<StorageDto>> {
+pub async fn storage(
+    State(state): State<AppState>,
+    axum::Extension(p): axum::Extension<crate::auth::Principal>,
+) -> ApiResult<Json<StorageDto>> {
+    super::access::require_staff(&p)?;
     let store = state.jobs.store();
     let space = store.space();
     let o = store.options();

@@ -13,6 +13,26 @@ pub struct Gateway {
     child: Option<Child>,
     pub url: String,
     pub dir: PathBuf,
+    /// An admin API token, made with `rig-gateway token create` once the gateway runs.
+    pub token: String,
+}
+
+/// `rig-gateway ARGS` to completion; its stdout (it must succeed).
+pub fn cli(args: &[&str], dir: &Path) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
+        .args(args)
+        .arg("--data-dir")
+        .arg(dir)
+        .env("RIG_GATEWAY_LOG", "error")
+        .output()
+        .expect("run rig-gateway");
+    assert!(out.status.success(), "rig-gateway {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// A new API token for `user` (all scopes).
+pub fn token_for(dir: &Path, user: &str) -> String {
+    cli(&["token", "create", "--user", user], dir).trim().to_string()
 }
 
 pub fn temp_dir(name: &str) -> PathBuf {
@@ -56,7 +76,8 @@ impl Gateway {
             }
         });
         let url = rx.recv_timeout(Duration::from_secs(60)).expect("the gateway says where it listens within 60 s");
-        Self { child: Some(child), url, dir: dir.to_path_buf() }
+        let token = token_for(dir, "admin");
+        Self { child: Some(child), url, dir: dir.to_path_buf(), token }
     }
 
     /// SIGTERM and wait for a clean exit.
@@ -91,8 +112,16 @@ impl Drop for Gateway {
     }
 }
 
-pub fn client() -> reqwest::Client {
+/// An HTTP client without credentials.
+pub fn anonymous() -> reqwest::Client {
     reqwest::Client::builder().timeout(Duration::from_secs(120)).build().unwrap()
+}
+
+/// An HTTP client sending `token` as `Authorization: Bearer`.
+pub fn client_with(token: &str) -> reqwest::Client {
+    let mut h = reqwest::header::HeaderMap::new();
+    h.insert(reqwest::header::AUTHORIZATION, format!("Bearer {token}").parse().unwrap());
+    reqwest::Client::builder().timeout(Duration::from_secs(120)).default_headers(h).build().unwrap()
 }
 
 pub async fn post(c: &reqwest::Client, url: &str, body: &Value) -> (u16, Value) {
@@ -182,5 +211,16 @@ impl Gateway {
     }
     pub fn ws_url(&self) -> String {
         self.url.replace("http://", "ws://") + "/api/v1/ws"
+    }
+    /// An HTTP client with this gateway's admin token.
+    pub fn client(&self) -> reqwest::Client {
+        client_with(&self.token)
+    }
+    /// The WebSocket request with this gateway's admin token.
+    pub fn ws_request(&self) -> tokio_tungstenite::tungstenite::handshake::client::Request {
+        use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+        let mut r = self.ws_url().into_client_request().unwrap();
+        r.headers_mut().insert("authorization", format!("Bearer {}", self.token).parse().unwrap());
+        r
     }
 }

@@ -1,0 +1,379 @@
+//! Users, tokens, sessions and the audit log in SQLite (tables of `migrations/0004_accounts.sql`).
+//!
+//! The gateway and the `user` / `token` commands share this, so an admin can add a student or
+//! revoke a token while the gateway runs: every request looks its credential up here (an
+//! indexed read), so a revocation holds from the next request on.
+
+use std::path::Path;
+use std::str::FromStr;
+use std::time::Duration;
+
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions};
+use sqlx::{Row, SqlitePool};
+
+use super::principal::{Principal, Role, Scopes};
+use super::secret::{hash_password, new_token, random_hex, same, sha256, token_prefix, verify_password};
+use crate::time::now_rfc3339;
+
+/// How long a browser session lasts.
+pub const SESSION_HOURS: i64 = 12;
+/// How long the first start's one-time login link works.
+pub const ONCE_HOURS: i64 = 24;
+
+/// Why a credential or an account change was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum AuthError {
+    /// No credential, or one that does not check out (401).
+    #[error("{0}")]
+    Unauthenticated(String),
+    /// A bad name, role, password or scope (422).
+    #[error("{field}: {reason}")]
+    Invalid { field: &'static str, reason: String },
+    #[error("user {0:?} already exists")]
+    Exists(String),
+    #[error("no user {0:?}")]
+    NoUser(String),
+    #[error("database: {0}")]
+    Db(#[from] sqlx::Error),
+}
+
+/// A user, as `user list` shows it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UserRow {
+    pub name: String,
+    pub role: Role,
+    pub disabled: bool,
+    pub created_at: String,
+    pub tokens: u64,
+}
+
+/// The accounts of one gateway database.
+#[derive(Debug, Clone)]
+pub struct Accounts {
+    pool: SqlitePool,
+}
+
+fn later(hours: i64) -> String {
+    let t = jiff::Timestamp::now() + jiff::SignedDuration::from_hours(hours);
+    format!("{:.3}", t.round(jiff::Unit::Millisecond).unwrap_or(t))
+}
+
+/// Validates a user name: 1-64 of [A-Za-z0-9._-].
+pub fn check_name(name: &str) -> Result<(), AuthError> {
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(AuthError::Invalid {
+            field: "name",
+            reason: format!("must be 1-64 characters of [A-Za-z0-9._-], got {name:?}"),
+        })
+    }
+}
+
+impl Accounts {
+    /// Opens the accounts of the database at `path` (migrated already by the store).
+    pub async fn open(path: &Path) -> Result<Self, AuthError> {
+        let opts = SqliteConnectOptions::from_str(&format!("sqlite://{}", path.display()))?
+            .journal_mode(SqliteJournalMode::Wal)
+            .busy_timeout(Duration::from_secs(10))
+            .foreign_keys(true);
+        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(opts).await?;
+        Ok(Self { pool })
+    }
+
+    pub async fn count_users(&self) -> Result<u64, AuthError> {
+        let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM users").fetch_one(&self.pool).await?;
+        Ok(n as u64)
+    }
+
+    /// Adds a user (the password hashed off the async runtime).
+    pub async fn add_user(&self, name: &str, role: Role, password: &str) -> Result<(), AuthError> {
+        check_name(name)?;
+        if password.chars().count() < 8 {
+            return Err(AuthError::Invalid { field: "password", reason: "must have at least 8 characters".into() });
+        }
+        let pw = password.to_string();
+        let phc = tokio::task::spawn_blocking(move || hash_password(&pw)).await.unwrap_or_default();
+        let r = sqlx::query("INSERT INTO users (name, role, password_hash, created_at) VALUES (?, ?, ?, ?)")
+            .bind(name)
+            .bind(role.as_str())
+            .bind(phc)
+            .bind(now_rfc3339())
+            .execute(&self.pool)
+            .await;
+        match r {
+            Err(sqlx::Error::Database(d)) if d.is_unique_violation() => Err(AuthError::Exists(name.into())),
+            Err(e) => Err(e.into()),
+            Ok(_) => Ok(()),
+        }
+    }
+
+    pub async fn list_users(&self) -> Result<Vec<UserRow>, AuthError> {
+        let rows = sqlx::query(
+            "SELECT u.name, u.role, u.disabled, u.created_at, (SELECT COUNT(*) FROM tokens t WHERE t.user_id = u.id \
+             AND t.revoked_at IS NULL) FROM users u ORDER BY u.name",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        Ok(rows
+            .iter()
+            .map(|r| UserRow {
+                name: r.get(0),
+                role: Role::parse(r.get::<&str, _>(1)).unwrap_or(Role::Student),
+                disabled: r.get::<i64, _>(2) != 0,
+                created_at: r.get(3),
+                tokens: r.get::<i64, _>(4) as u64,
+            })
+            .collect())
+    }
+
+    /// Disables a user: their tokens and sessions stop working at once.
+    pub async fn disable_user(&self, name: &str) -> Result<(), AuthError> {
+        let r = sqlx::query("UPDATE users SET disabled = 1 WHERE name = ?").bind(name).execute(&self.pool).await?;
+        if r.rows_affected() == 0 {
+            return Err(AuthError::NoUser(name.into()));
+        }
+        sqlx::query("DELETE FROM sessions WHERE user_id = (SELECT id FROM users WHERE name = ?)")
+            .bind(name)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    /// Creates a token for `user`; returns it (shown once: only its hash is kept).
+    pub async fn create_token(
+        &self,
+        user: &str,
+        scopes: Scopes,
+        expires_days: Option<u32>,
+    ) -> Result<String, AuthError> {
+        let id: Option<i64> =
+            sqlx::query_scalar("SELECT id FROM users WHERE name = ?").bind(user).fetch_optional(&self.pool).await?;
+        let id = id.ok_or_else(|| AuthError::NoUser(user.into()))?;
+        let (token, prefix) = new_token();
+        sqlx::query(
+            "INSERT INTO tokens (prefix, hash, user_id, scopes, created_at, expires_at) VALUES (?, ?, ?, ?, ?, ?)",
+        )
+        .bind(&prefix)
+        .bind(sha256(&token))
+        .bind(id)
+        .bind(scopes.names().join(","))
+        .bind(now_rfc3339())
+        .bind(expires_days.map(|d| later(24 * i64::from(d))))
+        .execute(&self.pool)
+        .await?;
+        Ok(token)
+    }
+
+    /// Revokes the token whose prefix is `prefix` (the 8 characters after `rgw_`).
+    pub async fn revoke_token(&self, prefix: &str) -> Result<bool, AuthError> {
+        let prefix = prefix.strip_prefix("rgw_").unwrap_or(prefix);
+        let prefix = prefix.split('_').next().unwrap_or(prefix);
+        let r = sqlx::query("UPDATE tokens SET revoked_at = ? WHERE prefix = ? AND revoked_at IS NULL")
+            .bind(now_rfc3339())
+            .bind(prefix)
+            .execute(&self.pool)
+            .await?;
+        Ok(r.rows_affected() > 0)
+    }
+
+    /// The caller a bearer token stands for.
+    pub async fn authenticate_token(&self, token: &str) -> Result<Principal, AuthError> {
+        let bad = |why: &str| AuthError::Unauthenticated(why.to_string());
+        let prefix = token_prefix(token).ok_or_else(|| bad("the bearer token is not a rig-gateway token"))?;
+        let row = sqlx::query(
+            "SELECT t.hash, t.scopes, t.expires_at, t.revoked_at, u.id, u.name, u.role, u.disabled FROM tokens t \
+             JOIN users u ON u.id = t.user_id WHERE t.prefix = ?",
+        )
+        .bind(prefix)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| bad("unknown token"))?;
+        if !same(&row.get::<Vec<u8>, _>(0), &sha256(token)) {
+            return Err(bad("unknown token"));
+        }
+        if row.get::<Option<String>, _>(3).is_some() {
+            return Err(bad("the token was revoked"));
+        }
+        if let Some(exp) = row.get::<Option<String>, _>(2) {
+            if exp <= now_rfc3339() {
+                return Err(AuthError::Unauthenticated(format!("the token expired at {exp}")));
+            }
+        }
+        if row.get::<i64, _>(7) != 0 {
+            return Err(bad("the user is disabled"));
+        }
+        Ok(Principal {
+            user_id: row.get(4),
+            name: row.get(5),
+            role: Role::parse(row.get::<&str, _>(6)).unwrap_or(Role::Student),
+            scopes: Scopes::parse(row.get::<&str, _>(1)).unwrap_or_default(),
+            by_cookie: false,
+            from: None,
+        })
+    }
+
+    /// Checks a password; returns a new session cookie value and the caller.
+    pub async fn login(&self, name: &str, password: &str) -> Result<(String, Principal), AuthError> {
+        let row = sqlx::query("SELECT id, role, password_hash, disabled FROM users WHERE name = ?")
+            .bind(name)
+            .fetch_optional(&self.pool)
+            .await?;
+        // Same work for an unknown name, so timing does not tell which names exist.
+        static DUMMY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+        let phc: String = match row.as_ref().and_then(|r| r.get::<Option<String>, _>(2)) {
+            Some(p) => p,
+            None => {
+                let d = tokio::task::spawn_blocking(|| DUMMY.get_or_init(|| hash_password("not a password")).clone());
+                d.await.unwrap_or_default()
+            }
+        };
+        let pw = password.to_string();
+        let ok = tokio::task::spawn_blocking(move || verify_password(&pw, &phc)).await.unwrap_or(false);
+        let bad = || AuthError::Unauthenticated("wrong user name or password".into());
+        let row = row.filter(|_| ok).ok_or_else(bad)?;
+        if row.get::<i64, _>(3) != 0 {
+            return Err(AuthError::Unauthenticated("the user is disabled".into()));
+        }
+        let user_id: i64 = row.get(0);
+        let cookie = self.new_session(user_id, "session", SESSION_HOURS).await?;
+        let role = Role::parse(row.get::<&str, _>(1)).unwrap_or(Role::Student);
+        Ok((cookie, Principal { user_id, name: name.into(), role, scopes: Scopes::all(), by_cookie: true, from: None }))
+    }
+
+    async fn new_session(&self, user_id: i64, kind: &str, hours: i64) -> Result<String, AuthError> {
+        let secret = random_hex(32);
+        sqlx::query("INSERT INTO sessions (hash, user_id, kind, created_at, expires_at) VALUES (?, ?, ?, ?, ?)")
+            .bind(sha256(&secret))
+            .bind(user_id)
+            .bind(kind)
+            .bind(now_rfc3339())
+            .bind(later(hours))
+            .execute(&self.pool)
+            .await?;
+        Ok(secret)
+    }
+
+    /// The caller a session cookie stands for.
+    pub async fn authenticate_session(&self, cookie: &str) -> Result<Principal, AuthError> {
+        let row = sqlx::query(
+            "SELECT u.id, u.name, u.role, u.disabled, s.expires_at FROM sessions s JOIN users u ON u.id = s.user_id \
+             WHERE s.hash = ? AND s.kind = 'session'",
+        )
+        .bind(sha256(cookie))
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| AuthError::Unauthenticated("the session is unknown or has ended; log in again".into()))?;
+        if row.get::<String, _>(4) <= now_rfc3339() || row.get::<i64, _>(3) != 0 {
+            return Err(AuthError::Unauthenticated("the session has ended; log in again".into()));
+        }
+        Ok(Principal {
+            user_id: row.get(0),
+            name: row.get(1),
+            role: Role::parse(row.get::<&str, _>(2)).unwrap_or(Role::Student),
+            scopes: Scopes::all(),
+            by_cookie: true,
+            from: None,
+        })
+    }
+
+    pub async fn logout(&self, cookie: &str) -> Result<(), AuthError> {
+        sqlx::query("DELETE FROM sessions WHERE hash = ?").bind(sha256(cookie)).execute(&self.pool).await?;
+        Ok(())
+    }
+
+    /// On a first start (no users): creates `admin` with `password` (or a random one, then
+    /// returned to be shown once) and a one-time login code. None if there are users.
+    pub async fn first_admin(&self, password: Option<String>) -> Result<Option<(Option<String>, String)>, AuthError> {
+        if self.count_users().await? > 0 {
+            return Ok(None);
+        }
+        let (pw, shown) = match password {
+            Some(p) => (p, None),
+            None => {
+                let p = random_hex(12);
+                (p.clone(), Some(p))
+            }
+        };
+        self.add_user("admin", Role::Admin, &pw).await?;
+        let id: i64 = sqlx::query_scalar("SELECT id FROM users WHERE name = 'admin'").fetch_one(&self.pool).await?;
+        let code = self.new_session(id, "once", ONCE_HOURS).await?;
+        Ok(Some((shown, code)))
+    }
+
+    /// Trades a one-time login code for a session cookie (the code works once).
+    pub async fn redeem_once(&self, code: &str) -> Result<(String, Principal), AuthError> {
+        let row =
+            sqlx::query("DELETE FROM sessions WHERE hash = ? AND kind = 'once' AND expires_at > ? RETURNING user_id")
+                .bind(sha256(code))
+                .bind(now_rfc3339())
+                .fetch_optional(&self.pool)
+                .await?
+                .ok_or_else(|| AuthError::Unauthenticated("this login link was used already or has expired".into()))?;
+        let user_id: i64 = row.get(0);
+        let cookie = self.new_session(user_id, "session", SESSION_HOURS).await?;
+        let p = self.authenticate_session(&cookie).await?;
+        Ok((cookie, p))
+    }
+
+    /// Records a state change: who, what, on what, from where.
+    pub async fn audit(
+        &self,
+        actor: &str,
+        action: &str,
+        target: Option<&str>,
+        origin: Option<&str>,
+        detail: Option<&str>,
+    ) {
+        let r =
+            sqlx::query("INSERT INTO audit_log (at, actor, action, target, origin, detail) VALUES (?, ?, ?, ?, ?, ?)")
+                .bind(now_rfc3339())
+                .bind(actor)
+                .bind(action)
+                .bind(target)
+                .bind(origin)
+                .bind(detail)
+                .execute(&self.pool)
+                .await;
+        if let Err(e) = r {
+            tracing::error!(error = %e, action, "audit log write failed");
+        }
+    }
+
+    /// The newest audit entries: (at, actor, action, target, origin, detail).
+    pub async fn audit_log(&self, limit: u32) -> Result<Vec<AuditRow>, AuthError> {
+        let rows =
+            sqlx::query("SELECT at, actor, action, target, origin, detail FROM audit_log ORDER BY id DESC LIMIT ?")
+                .bind(i64::from(limit))
+                .fetch_all(&self.pool)
+                .await?;
+        Ok(rows
+            .iter()
+            .map(|r| AuditRow {
+                at: r.get(0),
+                actor: r.get(1),
+                action: r.get(2),
+                target: r.get(3),
+                origin: r.get(4),
+                detail: r.get(5),
+            })
+            .collect())
+    }
+}
+
+/// One audit entry.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, utoipa::ToSchema)]
+pub struct AuditRow {
+    pub at: String,
+    pub actor: String,
+    pub action: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub target: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub origin: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}

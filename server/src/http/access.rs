@@ -1,0 +1,55 @@
+//! Who may do what, in one place: each handler asks here with the caller it was given by the
+//! authentication middleware. A refusal is 403 naming what is missing.
+
+use axum::http::HeaderMap;
+
+use super::error::ApiError;
+use crate::auth::{Principal, Role, Scope};
+
+/// The credential must carry scope `s`.
+pub fn require(p: &Principal, s: Scope) -> Result<(), ApiError> {
+    if p.may(s) {
+        return Ok(());
+    }
+    Err(ApiError::Forbidden(format!(
+        "this needs the {} scope, which this credential of {:?} does not have",
+        s.as_str(),
+        p.name
+    )))
+}
+
+/// Instructors and admins only.
+pub fn require_staff(p: &Principal) -> Result<(), ApiError> {
+    if p.role.staff() {
+        return Ok(());
+    }
+    Err(ApiError::Forbidden(format!("only instructors and admins may do this; {:?} is a {}", p.name, p.role.as_str())))
+}
+
+/// Admins with the admin scope only.
+pub fn require_admin(p: &Principal) -> Result<(), ApiError> {
+    if p.role == Role::Admin && p.may(Scope::Admin) {
+        return Ok(());
+    }
+    Err(ApiError::Forbidden("only an admin's credential with the admin scope may do this".into()))
+}
+
+/// Students see and act on their own experiments only.
+pub fn require_owner(p: &Principal, owner: &str, id: i64) -> Result<(), ApiError> {
+    if p.owns_or_staff(owner) {
+        return Ok(());
+    }
+    Err(ApiError::Forbidden(format!(
+        "experiment {id} belongs to another user; students see their own experiments only"
+    )))
+}
+
+/// Where a request came from, for the audit log: a proxy's `X-Forwarded-For`, else the peer.
+pub fn origin(h: &HeaderMap) -> Option<String> {
+    h.get("x-forwarded-for").and_then(|v| v.to_str().ok()).map(str::to_string)
+}
+
+/// Where the caller is, for the audit log.
+pub fn from(p: &Principal, h: &HeaderMap) -> Option<String> {
+    origin(h).or_else(|| p.from.clone())
+}

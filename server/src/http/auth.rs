@@ -1,0 +1,157 @@
+//! `/api/v1/auth/*`: the browser's login (a session cookie), logout, who am I, the first
+//! start's one-time login link; and `GET /api/v1/audit` for admins.
+
+use axum::extract::State;
+use axum::http::{header, HeaderMap, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::{Extension, Json};
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+
+use super::access::{from, origin, require_admin};
+use super::error::{ApiError, ApiResult, Problem};
+use super::extract::ApiJson;
+use crate::auth::accounts::{AuditRow, SESSION_HOURS};
+use crate::auth::{Principal, Role};
+use crate::http::authn::{session_cookie, COOKIE};
+use crate::state::AppState;
+
+/// `POST /api/v1/auth/login`.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LoginDto {
+    pub username: String,
+    pub password: String,
+}
+
+/// The caller.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct MeDto {
+    pub name: String,
+    pub role: Role,
+    /// What this credential may do.
+    pub scopes: Vec<String>,
+    /// "token" or "session".
+    pub via: String,
+}
+
+impl From<&Principal> for MeDto {
+    fn from(p: &Principal) -> Self {
+        Self {
+            name: p.name.clone(),
+            role: p.role,
+            scopes: p.scopes.names().into_iter().map(str::to_string).collect(),
+            via: if p.by_cookie { "session" } else { "token" }.into(),
+        }
+    }
+}
+
+fn set_cookie(headers: &HeaderMap, value: &str, max_age: i64) -> String {
+    // Secure when the gateway is reached through TLS (a proxy says so).
+    let tls = headers.get("x-forwarded-proto").and_then(|v| v.to_str().ok()) == Some("https");
+    format!("{COOKIE}={value}; Path=/; HttpOnly; SameSite=Lax; Max-Age={max_age}{}", if tls { "; Secure" } else { "" })
+}
+
+/// Logs in with a password; answers with a session cookie (HttpOnly, SameSite=Lax).
+#[utoipa::path(post, path = "/api/v1/auth/login", tag = "auth", request_body = LoginDto,
+    responses((status = 200, body = MeDto, description = "Logged in; the session cookie is set",
+            headers(("set-cookie" = String, description = "rgw_session, HttpOnly, SameSite=Lax"))),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 401, body = Problem, content_type = "application/problem+json", description = "Wrong name or password"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is missing")))]
+pub async fn login(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    ApiJson(l): ApiJson<LoginDto>,
+) -> ApiResult<Response> {
+    let from = origin(&headers);
+    match state.accounts.login(&l.username, &l.password).await {
+        Ok((cookie, p)) => {
+            state.accounts.audit(&p.name, "login", None, from.as_deref(), None).await;
+            let c = set_cookie(&headers, &cookie, SESSION_HOURS * 3600);
+            Ok(([(header::SET_COOKIE, c)], Json(MeDto::from(&p))).into_response())
+        }
+        Err(e) => {
+            state.accounts.audit(&l.username, "login-failed", None, from.as_deref(), None).await;
+            Err(e.into())
+        }
+    }
+}
+
+/// Ends the browser session.
+#[utoipa::path(post, path = "/api/v1/auth/logout", tag = "auth",
+    responses((status = 204, description = "Logged out; the cookie is cleared"),
+        (status = 401, body = Problem, content_type = "application/problem+json", description = "Not logged in")))]
+pub async fn logout(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Extension(p): Extension<Principal>,
+) -> ApiResult<Response> {
+    if let Some(c) = session_cookie(&headers) {
+        state.accounts.logout(&c).await?;
+    }
+    state.accounts.audit(&p.name, "logout", None, from(&p, &headers).as_deref(), None).await;
+    Ok((StatusCode::NO_CONTENT, [(header::SET_COOKIE, set_cookie(&headers, "", 0))]).into_response())
+}
+
+/// Who the credential stands for.
+#[utoipa::path(get, path = "/api/v1/auth/me", tag = "auth",
+    responses((status = 200, body = MeDto, description = "The caller"),
+        (status = 401, body = Problem, content_type = "application/problem+json", description = "No or a bad credential")))]
+pub async fn me(Extension(p): Extension<Principal>) -> Json<MeDto> {
+    Json(MeDto::from(&p))
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct OnceQuery {
+    /// The code printed at the first start.
+    pub code: String,
+}
+
+/// The first start's one-time login link: sets a session cookie and goes to `/api/v1/auth/me`.
+#[utoipa::path(get, path = "/api/v1/auth/once", tag = "auth", params(OnceQuery),
+    responses((status = 303, description = "Logged in; see /api/v1/auth/me"),
+        (status = 401, body = Problem, content_type = "application/problem+json", description = "Used already or expired"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "No code")))]
+pub async fn once(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    super::extract::ApiQuery(q): super::extract::ApiQuery<OnceQuery>,
+) -> ApiResult<Response> {
+    let (cookie, p) = state.accounts.redeem_once(&q.code).await?;
+    state.accounts.audit(&p.name, "login-once", None, origin(&headers).as_deref(), None).await;
+    let c = set_cookie(&headers, &cookie, SESSION_HOURS * 3600);
+    Ok((StatusCode::SEE_OTHER, [(header::SET_COOKIE, c), (header::LOCATION, "/api/v1/auth/me".to_string())])
+        .into_response())
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct AuditQuery {
+    /// Newest entries, 1-1000 [default: 100].
+    #[param(minimum = 1, maximum = 1000)]
+    pub limit: Option<u32>,
+}
+
+/// The audit log (admins): every state change, newest first.
+#[utoipa::path(get, path = "/api/v1/audit", tag = "auth", params(AuditQuery),
+    responses((status = 200, body = Vec<AuditRow>, description = "Newest first"),
+        (status = 401, body = Problem, content_type = "application/problem+json", description = "No or a bad credential"),
+        (status = 403, body = Problem, content_type = "application/problem+json", description = "Not an admin"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter")))]
+pub async fn audit(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    super::extract::ApiQuery(q): super::extract::ApiQuery<AuditQuery>,
+) -> ApiResult<Json<Vec<AuditRow>>> {
+    require_admin(&p)?;
+    let limit = q.limit.unwrap_or(100);
+    if !(1..=1000).contains(&limit) {
+        return Err(ApiError::invalid("limit", format!("must be in [1, 1000], got {limit}")));
+    }
+    Ok(Json(state.accounts.audit_log(limit).await?))
+}

@@ -1,0 +1,84 @@
+//! Authentication of every request: `Authorization: Bearer rgw_...` (scripts, tools, CI) or
+//! the `rgw_session` cookie (the browser, after `POST /api/v1/auth/login`). Anonymous callers
+//! reach only [`ANONYMOUS`]; anything else without a good credential is 401 problem+json with
+//! `WWW-Authenticate: Bearer`. A cookie-authenticated write or WebSocket upgrade must come
+//! from the gateway's own origin (or one listed in `cors_origins`): a page elsewhere cannot
+//! make a student's browser act for them.
+
+use axum::extract::{Request, State};
+use axum::http::{header, Method};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+
+use super::error::ApiError;
+use crate::auth::{AuthError, Principal};
+use crate::state::AppState;
+
+/// Paths anyone may call.
+pub const ANONYMOUS: [&str; 4] = ["/api/v1/health", "/api/v1/openapi.json", "/api/v1/auth/login", "/api/v1/auth/once"];
+/// The session cookie's name.
+pub const COOKIE: &str = "rgw_session";
+
+/// The session cookie's value in a `Cookie` header.
+pub fn session_cookie(headers: &axum::http::HeaderMap) -> Option<String> {
+    headers.get_all(header::COOKIE).iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(';')).find_map(|kv| {
+        let (k, v) = kv.trim().split_once('=')?;
+        (k == COOKIE && !v.is_empty()).then(|| v.to_string())
+    })
+}
+
+async fn principal(state: &AppState, headers: &axum::http::HeaderMap) -> Result<Principal, AuthError> {
+    if let Some(v) = headers.get(header::AUTHORIZATION) {
+        let v = v.to_str().unwrap_or("");
+        let token = v
+            .strip_prefix("Bearer ")
+            .or_else(|| v.strip_prefix("bearer "))
+            .ok_or_else(|| AuthError::Unauthenticated("the Authorization header must be `Bearer TOKEN`".into()))?;
+        return state.accounts.authenticate_token(token.trim()).await;
+    }
+    match session_cookie(headers) {
+        Some(c) => state.accounts.authenticate_session(&c).await,
+        None => Err(AuthError::Unauthenticated(
+            "this needs a credential: `Authorization: Bearer TOKEN` (rig-gateway token create) or a session \
+             (POST /api/v1/auth/login)"
+                .into(),
+        )),
+    }
+}
+
+/// Whether the request's `Origin` is the gateway's own (or an allowed one). No `Origin` (not
+/// a browser) passes.
+fn same_origin(state: &AppState, req: &Request) -> bool {
+    let Some(origin) = req.headers().get(header::ORIGIN).and_then(|v| v.to_str().ok()) else { return true };
+    let host = req.headers().get(header::HOST).and_then(|v| v.to_str().ok()).unwrap_or("");
+    origin == format!("http://{host}")
+        || origin == format!("https://{host}")
+        || state.config.cors_origins.iter().any(|o| o == origin)
+}
+
+pub async fn authenticate(State(state): State<AppState>, mut req: Request, next: Next) -> Response {
+    if ANONYMOUS.contains(&req.uri().path()) {
+        return next.run(req).await;
+    }
+    match principal(&state, req.headers()).await {
+        Ok(mut p) => {
+            p.from = req
+                .extensions()
+                .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+                .map(|c| c.0.ip().to_string());
+            let upgrade = req.headers().contains_key(header::UPGRADE);
+            let write = !matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS) || upgrade;
+            if p.by_cookie && write && !same_origin(&state, &req) {
+                return ApiError::Forbidden(
+                    "a write with the session cookie from another site's page is refused (Origin does not match)"
+                        .into(),
+                )
+                .into_response();
+            }
+            req.extensions_mut().insert(p);
+            next.run(req).await
+        }
+        Err(AuthError::Db(e)) => ApiError::from(crate::store::StoreError::from(e)).into_response(),
+        Err(e) => ApiError::Unauthenticated(e.to_string()).into_response(),
+    }
+}

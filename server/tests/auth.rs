@@ -1,0 +1,274 @@
+//! Accounts, tokens, sessions and who may do what, against the real binary: users and tokens
+//! made with the `user` and `token` commands while the gateway runs, every credential kind
+//! tried on the routes that matter.
+
+mod common;
+
+use common::*;
+use serde_json::{json, Value};
+
+fn user_add(dir: &std::path::Path, name: &str, role: &str) -> String {
+    let out = cli(&["user", "add", name, "--role", role], dir);
+    // "user NAME (ROLE) added; password (shown once): PASSWORD"
+    out.trim().rsplit(' ').next().unwrap().to_string()
+}
+
+async fn status(c: &reqwest::Client, method: &str, url: &str, body: Option<Value>) -> u16 {
+    let mut r = match method {
+        "GET" => c.get(url),
+        "POST" => c.post(url),
+        "PUT" => c.put(url),
+        "DELETE" => c.delete(url),
+        _ => unreachable!(),
+    };
+    if let Some(b) = body {
+        r = r.json(&b);
+    }
+    r.send().await.unwrap().status().as_u16()
+}
+
+/// Pretends a token expired yesterday (the shortest expiry the CLI makes is a day).
+async fn expire(dir: &std::path::Path, token: &str) {
+    use sqlx::Connection;
+    let prefix = &token[4..12];
+    let mut c =
+        sqlx::SqliteConnection::connect(&format!("sqlite://{}", dir.join("gateway.sqlite").display())).await.unwrap();
+    sqlx::query("UPDATE tokens SET expires_at = '2000-01-01T00:00:00.000Z' WHERE prefix = ?")
+        .bind(prefix)
+        .execute(&mut c)
+        .await
+        .unwrap();
+    c.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn credentials_roles_and_ownership_on_every_kind_of_route() {
+    let dir = temp_dir("auth");
+    let gw = Gateway::start(&dir);
+    let u = |p: &str| format!("{}{p}", gw.url);
+    user_add(&dir, "ada", "student");
+    user_add(&dir, "bob", "student");
+    user_add(&dir, "iris", "instructor");
+    let ada = client_with(&token_for(&dir, "ada"));
+    let bob = client_with(&token_for(&dir, "bob"));
+    let iris = client_with(&token_for(&dir, "iris"));
+    let admin = gw.client();
+    let anon = anonymous();
+    let bad = client_with("rgw_00000000_0000000000000000000000000000000000000000000000000000000000000000");
+    let expired_token = token_for(&dir, "ada");
+    expire(&dir, &expired_token).await;
+    let expired = client_with(&expired_token);
+    let revoked_token = token_for(&dir, "ada");
+    cli(&["token", "revoke", &revoked_token[4..12]], &dir);
+    let revoked = client_with(&revoked_token);
+    let read_only =
+        client_with(cli(&["token", "create", "--user", "ada", "--scopes", "experiments:read"], &dir).trim());
+
+    // Anonymous: health and the API document only.
+    assert_eq!(status(&anon, "GET", &u("/api/v1/health"), None).await, 200);
+    assert_eq!(status(&anon, "GET", &u("/api/v1/openapi.json"), None).await, 200);
+    let r = anon.get(u("/api/v1/experiments")).send().await.unwrap();
+    assert_eq!(r.status(), 401);
+    assert!(r.headers()["www-authenticate"].to_str().unwrap().starts_with("Bearer"));
+    assert_eq!(r.headers()["content-type"], "application/problem+json");
+    let exp = json!({"rig": "sim", "duration_s": 1});
+    for c in [&anon, &bad, &expired, &revoked] {
+        for (m, p, b) in [
+            ("GET", "/api/v1/experiments", None),
+            ("POST", "/api/v1/experiments", Some(exp.clone())),
+            ("GET", "/api/v1/rigs", None),
+            ("POST", "/api/v1/rigs/sim/estop", None),
+            ("GET", "/metrics", None),
+            ("GET", "/api/v1/storage", None),
+            ("GET", "/api/v1/model", None),
+            ("GET", "/api/v1/ws", None),
+        ] {
+            assert_eq!(status(c, m, &u(p), b).await, 401, "{m} {p}");
+        }
+    }
+    let r = expired.get(u("/api/v1/auth/me")).send().await.unwrap();
+    assert!(r.text().await.unwrap().contains("expired"));
+    let r = revoked.get(u("/api/v1/auth/me")).send().await.unwrap();
+    assert!(r.text().await.unwrap().contains("revoked"));
+
+    // Who am I.
+    let me: Value = ada.get(u("/api/v1/auth/me")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(
+        (me["name"].as_str(), me["role"].as_str(), me["via"].as_str()),
+        (Some("ada"), Some("student"), Some("token"))
+    );
+
+    // Students own what they submit, see only that; instructors see everyone's.
+    let (s, a) = post(&ada, &u("/api/v1/experiments"), &exp).await;
+    assert_eq!(s, 202, "{a}");
+    let a_id = a["id"].as_i64().unwrap();
+    let (s, v) = post(&ada, &u("/api/v1/experiments"), &json!({"rig": "sim", "owner": "bob"})).await;
+    assert_eq!(s, 403, "a student submits as themselves: {v}");
+    let b_id = submit(&bob, &gw.url, &exp).await;
+    assert_eq!(wait_done(&ada, &gw.url, a_id).await["owner"], "ada");
+    assert_eq!(wait_done(&bob, &gw.url, b_id).await["owner"], "bob");
+    for (m, p) in [
+        ("GET", format!("/api/v1/experiments/{b_id}")),
+        ("GET", format!("/api/v1/experiments/{b_id}/samples")),
+        ("POST", format!("/api/v1/experiments/{b_id}/cancel")),
+        ("DELETE", format!("/api/v1/experiments/{b_id}")),
+        ("GET", "/api/v1/experiments?owner=bob".to_string()),
+    ] {
+        assert_eq!(status(&ada, m, &u(&p), None).await, 403, "ada: {m} {p}");
+    }
+    let (_, page) = get(&ada, &u("/api/v1/experiments")).await;
+    let owners: Vec<&str> = page["items"].as_array().unwrap().iter().map(|e| e["owner"].as_str().unwrap()).collect();
+    assert_eq!(owners, ["ada"]);
+    let (_, page) = get(&iris, &u("/api/v1/experiments")).await;
+    assert_eq!(page["items"].as_array().unwrap().len(), 2, "instructors see everyone's");
+    assert_eq!(status(&iris, "GET", &u(&format!("/api/v1/experiments/{a_id}/samples")), None).await, 200);
+    let (s, v) = post(&iris, &u("/api/v1/experiments"), &json!({"rig": "sim", "owner": "ada", "duration_s": 1})).await;
+    assert_eq!(s, 202, "an instructor may submit for a student: {v}");
+
+    // Scopes: a read-only token reads and cannot write.
+    assert_eq!(status(&read_only, "GET", &u(&format!("/api/v1/experiments/{a_id}")), None).await, 200);
+    assert_eq!(status(&read_only, "POST", &u("/api/v1/experiments"), Some(exp.clone())).await, 403);
+    assert_eq!(status(&read_only, "POST", &u("/api/v1/rigs/sim/clear-fault"), None).await, 403);
+
+    // Staff pages and the audit log.
+    assert_eq!(status(&ada, "GET", &u("/metrics"), None).await, 403);
+    assert_eq!(status(&ada, "GET", &u("/api/v1/storage"), None).await, 403);
+    assert_eq!(status(&iris, "GET", &u("/metrics"), None).await, 200);
+    assert_eq!(status(&iris, "GET", &u("/api/v1/audit"), None).await, 403);
+    let (s, log) = get(&admin, &u("/api/v1/audit")).await;
+    assert_eq!(s, 200);
+    let actions: Vec<(String, String)> = log
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| (e["actor"].as_str().unwrap().to_string(), e["action"].as_str().unwrap().to_string()))
+        .collect();
+    for want in [("ada", "experiment.submit"), ("cli", "user.add"), ("cli", "token.revoke")] {
+        assert!(actions.iter().any(|(a, b)| a == want.0 && b == want.1), "{want:?} not in {actions:?}");
+    }
+    let m = iris.get(u("/metrics")).send().await.unwrap().text().await.unwrap();
+    assert!(!m.contains("rgw_"), "no token in /metrics");
+
+    // E-stop is open to every authenticated caller.
+    assert_eq!(status(&ada, "POST", &u("/api/v1/rigs/sim/estop"), None).await, 202);
+
+    // A disabled user's tokens stop at once.
+    cli(&["user", "disable", "bob"], &dir);
+    assert_eq!(status(&bob, "GET", &u("/api/v1/auth/me"), None).await, 401);
+    let list = cli(&["user", "list"], &dir);
+    assert!(list.contains("bob") && list.contains("disabled") && list.contains("instructor"), "{list}");
+    assert!(gw.stop().success());
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn browser_sessions_by_cookie_and_the_origin_check() {
+    let dir = temp_dir("auth-cookie");
+    let gw = Gateway::start(&dir);
+    let u = |p: &str| format!("{}{p}", gw.url);
+    let password = user_add(&dir, "ada", "student");
+    let browser = anonymous();
+    let r = browser
+        .post(u("/api/v1/auth/login"))
+        .json(&json!({"username": "ada", "password": "wrong-password"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 401);
+    let r = browser
+        .post(u("/api/v1/auth/login"))
+        .json(&json!({"username": "nobody", "password": "wrong-password"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 401);
+    let r = browser
+        .post(u("/api/v1/auth/login"))
+        .json(&json!({"username": "ada", "password": password}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let cookie = r.headers()["set-cookie"].to_str().unwrap().to_string();
+    assert!(
+        cookie.contains("HttpOnly") && cookie.contains("SameSite=Lax") && cookie.starts_with("rgw_session="),
+        "{cookie}"
+    );
+    // What a browser sends back.
+    let ck = cookie.split(';').next().unwrap().to_string();
+    let me: Value = browser.get(u("/api/v1/auth/me")).header("cookie", &ck).send().await.unwrap().json().await.unwrap();
+    assert_eq!((me["name"].as_str(), me["via"].as_str()), (Some("ada"), Some("session")));
+    // Same origin writes; a page of another site cannot.
+    let body = json!({"rig": "sim", "duration_s": 1});
+    let own = browser
+        .post(u("/api/v1/experiments"))
+        .header("cookie", &ck)
+        .header("origin", &gw.url)
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(own.status(), 202);
+    let foreign = browser
+        .post(u("/api/v1/experiments"))
+        .header("cookie", &ck)
+        .header("origin", "https://evil.example")
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(foreign.status(), 403);
+    assert!(foreign.text().await.unwrap().contains("Origin"));
+    // A foreign page cannot open the WebSocket with the cookie either.
+    let ws = browser
+        .get(u("/api/v1/ws"))
+        .header("cookie", &ck)
+        .header("origin", "https://evil.example")
+        .header("connection", "upgrade")
+        .header("upgrade", "websocket")
+        .header("sec-websocket-version", "13")
+        .header("sec-websocket-key", "dGhlIHNhbXBsZSBub25jZQ==")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(ws.status(), 403);
+    // Logout ends the session.
+    let out =
+        browser.post(u("/api/v1/auth/logout")).header("cookie", &ck).header("origin", &gw.url).send().await.unwrap();
+    assert_eq!(out.status(), 204);
+    assert_eq!(browser.get(u("/api/v1/auth/me")).header("cookie", &ck).send().await.unwrap().status(), 401);
+    assert!(gw.stop().success());
+}
+
+#[test]
+fn the_first_start_creates_admin_with_a_one_time_login_link() {
+    use std::io::{BufRead, BufReader};
+    let dir = temp_dir("auth-first");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
+        .args(["--listen", "127.0.0.1:0", "--zenoh-listen", "off", "--data-dir"])
+        .arg(&dir)
+        .env("RIG_GATEWAY_LOG", "error")
+        .env_remove("RIG_GATEWAY_ADMIN_PASSWORD")
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let base = lines.next().unwrap().unwrap().strip_prefix("listening on ").unwrap().to_string();
+    let link = lines.next().unwrap().unwrap();
+    let pw_line = lines.next().unwrap().unwrap();
+    let link = link.rsplit(' ').next().unwrap().to_string();
+    assert!(link.starts_with(&format!("{base}/api/v1/auth/once?code=")), "{link}");
+    let password = pw_line.split_whitespace().nth(4).unwrap().to_string();
+    let c = reqwest::blocking::Client::builder().redirect(reqwest::redirect::Policy::none()).build().unwrap();
+    let r = c.get(&link).send().unwrap();
+    assert_eq!(r.status(), 303);
+    assert!(r.headers()["set-cookie"].to_str().unwrap().starts_with("rgw_session="));
+    assert_eq!(c.get(&link).send().unwrap().status(), 401, "the link works once");
+    let r = c
+        .post(format!("{base}/api/v1/auth/login"))
+        .json(&json!({"username": "admin", "password": password}))
+        .send()
+        .unwrap();
+    assert_eq!(r.status(), 200, "the printed password logs in");
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
