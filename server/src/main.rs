@@ -19,29 +19,23 @@ fn main() -> anyhow::Result<()> {
         .init();
     match cli.command {
         Some(Command::Run(args)) => std::process::exit(server::cli::commands::run(&args)?),
-        Some(Command::Submit(args)) => {
-            let rt = tokio::runtime::Runtime::new()?;
-            std::process::exit(rt.block_on(server::cli::commands::submit(&args))?)
-        }
-        Some(Command::Backup(args)) => {
-            let rt = tokio::runtime::Runtime::new()?;
-            std::process::exit(rt.block_on(server::cli::storage::backup(&args))?)
-        }
-        Some(Command::Prune(args)) => {
-            let rt = tokio::runtime::Runtime::new()?;
-            std::process::exit(rt.block_on(server::cli::storage::prune(&args))?)
-        }
-        Some(Command::User(cmd)) => {
-            let rt = tokio::runtime::Runtime::new()?;
-            std::process::exit(rt.block_on(server::cli::accounts::user(&cmd))?)
-        }
-        Some(Command::Token(cmd)) => {
-            let rt = tokio::runtime::Runtime::new()?;
-            std::process::exit(rt.block_on(server::cli::accounts::token(&cmd))?)
-        }
+        Some(Command::Submit(args)) => exit_with(server::cli::commands::submit(&args)),
+        Some(Command::Backup(args)) => exit_with(server::cli::storage::backup(&args)),
+        Some(Command::Prune(args)) => exit_with(server::cli::storage::prune(&args)),
+        Some(Command::User(cmd)) => exit_with(server::cli::accounts::user(&cmd)),
+        Some(Command::Token(cmd)) => exit_with(server::cli::accounts::token(&cmd)),
         Some(Command::Serve(args)) => serve(&args),
         None => serve(&cli.serve),
     }
+}
+
+/// Runs a one-shot command on a runtime of its own and exits with its code.
+fn exit_with<E>(command: impl std::future::Future<Output = Result<i32, E>>) -> anyhow::Result<()>
+where
+    E: std::error::Error + Send + Sync + 'static,
+{
+    let rt = tokio::runtime::Runtime::new()?;
+    std::process::exit(rt.block_on(command)?)
 }
 
 /// Lets the gateway hold as many connections as the hard limit allows (one per viewer).
