@@ -234,6 +234,16 @@ async fn two_hundred_clients_ten_stalled_readers_still_get_everything() {
     gw.stop();
 }
 
+/// A peer session connecting to the gateway's listener only (no scouting, no listener).
+fn peer_of(endpoint: &str) -> zenoh::Config {
+    let mut zc = zenoh::Config::default();
+    zc.insert_json5("mode", "\"peer\"").unwrap();
+    zc.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
+    zc.insert_json5("listen/endpoints", "[]").unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    zc
+}
+
 fn router(port: u16) -> zenoh::Config {
     let mut c = zenoh::Config::default();
     c.insert_json5("mode", "\"router\"").unwrap();
@@ -329,12 +339,7 @@ async fn a_stalled_zenoh_peer_costs_dropped_telemetry_nothing_else() {
 
     // A peer whose subscriber stops reading at its first message: its transport stops
     // reading the socket, so the gateway's queue towards it fills.
-    let mut zc = zenoh::Config::default();
-    zc.insert_json5("mode", "\"peer\"").unwrap();
-    zc.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
-    zc.insert_json5("listen/endpoints", "[]").unwrap();
-    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    let peer = zenoh::open(zc).await.unwrap();
+    let peer = zenoh::open(peer_of(&endpoint)).await.unwrap();
     let (release, released) = std::sync::mpsc::channel::<()>();
     let released = Mutex::new(Some(released));
     let stalled = Arc::new(AtomicBool::new(false));
@@ -395,8 +400,7 @@ async fn a_stalled_zenoh_peer_costs_dropped_telemetry_nothing_else() {
     assert!(gw.stop().success());
 }
 
-/// Paced ticks reach Zenoh from the drain directly, bursts through the hub and a pacing
-/// task: across the switch from one path to the other (idle -> burst -> idle on the unpaced
+/// Paced ticks reach Zenoh from the hub directly, bursts through a pacing task: across the switch from one path to the other (idle -> burst -> idle on the unpaced
 /// rig) the subscriber still sees every message in tick order.
 #[tokio::test(flavor = "multi_thread")]
 async fn zenoh_telemetry_stays_in_tick_order_across_a_burst() {
@@ -407,12 +411,7 @@ async fn zenoh_telemetry_stays_in_tick_order_across_a_burst() {
     std::fs::write(&cfg, "[[rigs]]\nid = \"fast\"\npacing = \"unpaced\"\n").unwrap();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let gw = Gateway::start_with(&dir, &["--zenoh-listen", &endpoint, "--config", cfg.to_str().unwrap()]);
-    let mut zc = zenoh::Config::default();
-    zc.insert_json5("mode", "\"peer\"").unwrap();
-    zc.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
-    zc.insert_json5("listen/endpoints", "[]").unwrap();
-    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    let peer = zenoh::open(zc).await.unwrap();
+    let peer = zenoh::open(peer_of(&endpoint)).await.unwrap();
     /// The ticks of one message, and how many of its samples belong to the experiment.
     type Message = (Vec<u64>, usize);
     let seen: Arc<Mutex<Vec<Message>>> = Arc::default();
