@@ -47,6 +47,8 @@ pub struct AppState {
     lanes: Arc<Vec<Arc<Lane>>>,
     /// Users, tokens, sessions, the audit log.
     pub(crate) accounts: Accounts,
+    /// Failed password logins, per account and per address.
+    pub(crate) logins: Arc<crate::http::throttle::Throttle>,
     /// On a first start: the generated admin password (if not given) and the one-time code.
     first_login: Option<Arc<(Option<String>, String)>>,
 }
@@ -110,6 +112,7 @@ impl AppState {
             closing: Arc::new(AtomicBool::new(false)),
             lanes: Arc::new(lanes),
             accounts,
+            logins: Arc::default(),
             first_login: first_login.map(Arc::new),
         };
         if let Some((_, rx)) = zenoh {

@@ -272,3 +272,31 @@ fn the_first_start_creates_admin_with_a_one_time_login_link() {
     child.kill().unwrap();
     child.wait().unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn password_guessing_is_throttled_and_tokens_keep_working() {
+    let dir = temp_dir("auth-throttle");
+    let gw = Gateway::start(&dir);
+    let u = |p: &str| format!("{}{p}", gw.url);
+    let password = user_add(&dir, "ada", "student");
+    let ada = client_with(&token_for(&dir, "ada"));
+    let c = anonymous();
+    let guess = json!({"username": "ada", "password": "not-her-password"});
+    let mut codes = Vec::new();
+    for _ in 0..7 {
+        codes.push(c.post(u("/api/v1/auth/login")).json(&guess).send().await.unwrap().status().as_u16());
+    }
+    assert_eq!(codes, [401, 401, 401, 401, 401, 429, 429]);
+    // Even the right password waits out the window; the answer says how long.
+    let r =
+        c.post(u("/api/v1/auth/login")).json(&json!({"username": "ada", "password": password})).send().await.unwrap();
+    assert_eq!(r.status(), 429);
+    let wait: u64 = r.headers()["retry-after"].to_str().unwrap().parse().unwrap();
+    assert!((1..=60).contains(&wait), "{wait}");
+    // Her token is not locked out, and another account is not either.
+    assert_eq!(status(&ada, "GET", &u("/api/v1/auth/me"), None).await, 200);
+    let other = user_add(&dir, "bob", "student");
+    let r = c.post(u("/api/v1/auth/login")).json(&json!({"username": "bob", "password": other})).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert!(gw.stop().success());
+}

@@ -59,20 +59,35 @@ fn set_cookie(headers: &HeaderMap, value: &str, max_age: i64) -> String {
         (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 401, body = Problem, content_type = "application/problem+json", description = "Wrong name or password"),
         (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
-        (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is missing")))]
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is missing"),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "Too many wrong passwords for the account or from the address",
+            headers(("retry-after" = u64, description = "Seconds to wait")))))]
 pub async fn login(
     State(state): State<AppState>,
+    peer: Option<Extension<axum::extract::ConnectInfo<std::net::SocketAddr>>>,
     headers: HeaderMap,
     ApiJson(l): ApiJson<LoginDto>,
 ) -> ApiResult<Response> {
-    let from = origin(&headers);
+    let from = origin(&headers).or_else(|| peer.map(|Extension(c)| c.0.ip().to_string()));
+    if let Err(wait) = state.logins.check(&l.username, from.as_deref()) {
+        return Err(ApiError::TooMany {
+            detail: format!(
+                "too many wrong passwords for this account or from this address; try again in {wait} s \
+                 (API tokens are not affected)"
+            ),
+            retry_after_s: wait,
+        });
+    }
     match state.accounts.login(&l.username, &l.password).await {
         Ok((cookie, p)) => {
+            state.logins.succeeded(&l.username);
             state.accounts.audit(&p.name, "login", None, from.as_deref(), None).await;
             let c = set_cookie(&headers, &cookie, SESSION_HOURS * 3600);
             Ok(([(header::SET_COOKIE, c)], Json(MeDto::from(&p))).into_response())
         }
         Err(e) => {
+            state.logins.failed(&l.username, from.as_deref());
             state.accounts.audit(&l.username, "login-failed", None, from.as_deref(), None).await;
             Err(e.into())
         }

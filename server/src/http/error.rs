@@ -38,6 +38,9 @@ pub enum ApiError {
     Unsupported(String),
     #[error("service unavailable: {0}")]
     Unavailable(String),
+    /// 429: too many attempts; retry after this many seconds.
+    #[error("{detail}")]
+    TooMany { detail: String, retry_after_s: u64 },
     /// 507: the disk is full or a record would not fit above the watermark.
     #[error("insufficient storage: {0}")]
     InsufficientStorage(String),
@@ -127,6 +130,7 @@ impl ApiError {
             Self::Unsupported(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             Self::InsufficientStorage(_) => StatusCode::INSUFFICIENT_STORAGE,
+            Self::TooMany { .. } => StatusCode::TOO_MANY_REQUESTS,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -146,6 +150,7 @@ impl ApiError {
             Self::Unsupported(d) => ("unsupported-media-type", d.clone(), None),
             Self::Unavailable(d) => ("unavailable", d.clone(), None),
             Self::InsufficientStorage(d) => ("insufficient-storage", d.clone(), None),
+            Self::TooMany { detail, .. } => ("too-many-requests", detail.clone(), None),
             Self::Internal(_) => ("internal", "internal error; see the gateway's log".to_string(), None),
         };
         Problem {
@@ -166,6 +171,9 @@ impl IntoResponse for ApiError {
         let p = self.problem();
         let body = serde_json::to_vec(&p).unwrap_or_default();
         let mut r = (self.status(), [(header::CONTENT_TYPE, PROBLEM_JSON)], body).into_response();
+        if let Self::TooMany { retry_after_s, .. } = &self {
+            r.headers_mut().insert(header::RETRY_AFTER, header::HeaderValue::from(*retry_after_s));
+        }
         if matches!(self, Self::Unauthenticated(_)) {
             r.headers_mut()
                 .insert(header::WWW_AUTHENTICATE, header::HeaderValue::from_static("Bearer realm=\"rig-gateway\""));

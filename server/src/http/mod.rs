@@ -16,6 +16,7 @@ pub(crate) mod openapi;
 mod problems;
 pub(crate) mod rigs;
 pub(crate) mod storage;
+pub(crate) mod throttle;
 
 use std::sync::Arc;
 
