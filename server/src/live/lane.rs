@@ -93,11 +93,6 @@ impl Lane {
         let _ = self.backlog.fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| n.checked_sub(1));
     }
 
-    /// Batches on the burst path (for tests).
-    pub fn backlog(&self) -> usize {
-        self.backlog.load(Ordering::Acquire)
-    }
-
     fn put(&self, p: &Publisher<'static>, payload: Vec<u8>) {
         // `put` with CongestionControl::Drop queues the message for Zenoh's transmit task or
         // drops it; it does not wait for the network.

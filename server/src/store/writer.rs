@@ -297,10 +297,7 @@ impl Writer {
     /// a fresh one).
     async fn commit(&mut self, ops: &[WriteOp]) -> Result<Vec<Option<i64>>, Failure> {
         injected(&self.deps)?;
-        if self.conn.is_none() {
-            self.conn = Some(SqliteConnection::connect_with(&self.deps.opts).await?);
-        }
-        let conn = self.conn.as_mut().expect("connection");
+        let conn = self.connection().await?;
         let r: Result<Vec<Option<i64>>, sqlx::Error> = async {
             let mut tx = conn.begin().await?;
             let mut out = Vec::with_capacity(ops.len());
@@ -320,6 +317,14 @@ impl Writer {
                 Err(e.into())
             }
         }
+    }
+
+    /// The write connection, opened anew if the last failure closed it.
+    async fn connection(&mut self) -> Result<&mut SqliteConnection, sqlx::Error> {
+        if self.conn.is_none() {
+            self.conn = Some(SqliteConnection::connect_with(&self.deps.opts).await?);
+        }
+        Ok(self.conn.as_mut().expect("connection"))
     }
 
     /// An experiment that lost samples ends `failed`, whatever its runner saw.
@@ -410,10 +415,7 @@ impl Writer {
 
     /// `PRAGMA wal_checkpoint(TRUNCATE)`: waits (busy timeout) for readers to let go.
     async fn checkpoint(&mut self) -> Result<(), StoreError> {
-        if self.conn.is_none() {
-            self.conn = Some(SqliteConnection::connect_with(&self.deps.opts).await?);
-        }
-        let conn = self.conn.as_mut().expect("connection");
+        let conn = self.connection().await?;
         sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)").execute(&mut *conn).await?;
         Ok(())
     }
