@@ -98,6 +98,8 @@ async fn main() {
         cors_origins: Vec::new(),
         limits: Default::default(),
         storage: Default::default(),
+        bookings: Default::default(),
+        quotas: Default::default(),
     };
     let listener = tokio::net::TcpListener::bind(config.listen).await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());

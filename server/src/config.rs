@@ -125,6 +125,37 @@ pub struct Config {
     pub limits: rt_core::rt::SafetyLimits,
     /// How the store guards its disk (TOML `[storage]`).
     pub storage: crate::store::StoreOptions,
+    /// The booking policy (TOML `[bookings]`).
+    pub bookings: crate::booking::Policy,
+    /// Per-student submission quotas (TOML `[quotas]`).
+    pub quotas: crate::jobs::quota::Quotas,
+}
+
+/// `[bookings]`; every key optional.
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileBookings {
+    /// Shortest and longest slot a student may book, seconds (defaults 60 and 7200).
+    min_slot_s: Option<u64>,
+    max_slot_s: Option<u64>,
+    /// How far ahead a student may book, days (default 14).
+    horizon_days: Option<u64>,
+    /// Upcoming slots a student may hold (default 10).
+    max_upcoming: Option<u64>,
+    /// Slots a student may book per week (default: no limit).
+    max_per_week: Option<u64>,
+    /// Seconds before a slot's end at which its holder is warned (default [300, 60]).
+    warn_before_s: Option<Vec<u64>>,
+}
+
+/// `[quotas]`; every key optional; 0 turns a limit off.
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileQuotas {
+    /// Experiments a student may have queued or running at once (default 10).
+    max_live_jobs: Option<u64>,
+    /// Experiments a student may submit per hour (default 300).
+    jobs_per_hour: Option<u64>,
 }
 
 /// `[limits]`; every key optional.
@@ -191,10 +222,14 @@ struct Layers {
     storage: Option<FileStorage>,
     #[serde(skip_serializing_if = "Option::is_none")]
     cors_origins: Option<Vec<String>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    bookings: Option<FileBookings>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    quotas: Option<FileQuotas>,
 }
 
 /// Top-level keys, the only environment variables the config layer reads.
-const KEYS: [&str; 13] = [
+const KEYS: [&str; 15] = [
     "listen",
     "data_dir",
     "workers",
@@ -208,6 +243,8 @@ const KEYS: [&str; 13] = [
     "limits",
     "storage",
     "cors_origins",
+    "bookings",
+    "quotas",
 ];
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -323,6 +360,26 @@ impl Config {
             retention_days: st.retention_days,
             quota_bytes_per_owner: st.quota_mb_per_owner.map(|m| m * MB),
         };
+        let bd = crate::booking::Policy::default();
+        let fb = l.bookings.unwrap_or_default();
+        let mut warn = fb.warn_before_s.unwrap_or_else(|| bd.warn_before_s.clone());
+        warn.sort_unstable_by(|a, b| b.cmp(a));
+        warn.dedup();
+        let bookings = crate::booking::Policy {
+            min_slot_s: fb.min_slot_s.unwrap_or(bd.min_slot_s),
+            max_slot_s: fb.max_slot_s.unwrap_or(bd.max_slot_s),
+            horizon_days: fb.horizon_days.unwrap_or(bd.horizon_days),
+            max_upcoming: fb.max_upcoming.unwrap_or(bd.max_upcoming),
+            max_per_week: fb.max_per_week.or(bd.max_per_week),
+            warn_before_s: warn,
+            grace_s: bd.grace_s,
+        };
+        let qd = crate::jobs::quota::Quotas::default();
+        let fq = l.quotas.unwrap_or_default();
+        let quotas = crate::jobs::quota::Quotas {
+            max_live_jobs: fq.max_live_jobs.map_or(qd.max_live_jobs, |v| (v > 0).then_some(v)),
+            jobs_per_hour: fq.jobs_per_hour.map_or(qd.jobs_per_hour, |v| (v > 0).then_some(v)),
+        };
         let cfg = Self {
             listen: l.listen.unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080))),
             data_dir: l.data_dir.unwrap_or_else(|| PathBuf::from("./data")),
@@ -345,6 +402,8 @@ impl Config {
                 ..d
             },
             storage,
+            bookings,
+            quotas,
         };
         cfg.validate()?;
         Ok(cfg)
@@ -398,6 +457,22 @@ impl Config {
             if !(o.starts_with("http://") || o.starts_with("https://")) || o.ends_with('/') {
                 return bad(format!("cors_origins: each must be scheme://host[:port] without a path, got {o:?}"));
             }
+        }
+        let b = &self.bookings;
+        if !(1..=86_400).contains(&b.min_slot_s) || !(b.min_slot_s..=86_400 * 7).contains(&b.max_slot_s) {
+            return bad(format!(
+                "bookings.min_slot_s, max_slot_s: need 1 <= min_slot_s <= max_slot_s <= 604800, got {} and {}",
+                b.min_slot_s, b.max_slot_s
+            ));
+        }
+        if !(1..=366).contains(&b.horizon_days) {
+            return bad(format!("bookings.horizon_days: must be in [1, 366], got {}", b.horizon_days));
+        }
+        if !(1..=1000).contains(&b.max_upcoming) {
+            return bad(format!("bookings.max_upcoming: must be in [1, 1000], got {}", b.max_upcoming));
+        }
+        if b.warn_before_s.len() > 8 || b.warn_before_s.iter().any(|w| !(1..=86_400).contains(w)) {
+            return bad(format!("bookings.warn_before_s: at most 8 values in [1, 86400], got {:?}", b.warn_before_s));
         }
         if self.rigs.is_empty() {
             return bad("rigs: at least one rig is needed".into());

@@ -714,6 +714,9 @@ pub struct ExperimentView {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub samples_pruned_at: Option<String>,
     pub status_history: Vec<StatusChangeDto>,
+    /// Users the owner shared it with (they may read it).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub shared_with: Vec<String>,
     pub links: LinksDto,
 }
 
@@ -764,6 +767,135 @@ pub struct RigView {
     pub memory_locked: bool,
     pub overruns: u64,
     pub ticks: u64,
+    /// Who may drive the rig now: a booked slot, a maintenance block, or walk-up.
+    pub lease: LeaseDto,
+    /// The realtime queue, first to run first.
+    pub queue: Vec<QueueEntryDto>,
+}
+
+/// A rig's lease, as `GET /api/v1/rigs` shows it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct LeaseDto {
+    /// Grows every time the lease changes hands. Send it back as the `Lease-Epoch` header
+    /// with a command: a stale one is refused (409).
+    pub epoch: u64,
+    /// "walk-up" (no booking: realtime runs queue first come, first served), "booked" or
+    /// "maintenance".
+    pub state: String,
+    /// Whether the caller holds the lease now (their slot; or walk-up: anyone).
+    pub yours: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub booking: Option<i64>,
+    /// The holder's name (shown to the holder and to staff only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub holder: Option<String>,
+    /// When the current slot ends, RFC 3339.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ends_at: Option<String>,
+    /// When the next booking starts, RFC 3339.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub next_booking_at: Option<String>,
+}
+
+/// One realtime job in a rig's queue.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct QueueEntryDto {
+    pub position: u64,
+    /// The experiment (shown to its owner and to staff only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub experiment: Option<i64>,
+    pub yours: bool,
+    /// Estimated seconds until it ends.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eta_s: Option<f64>,
+    /// "walk-up" or "slot".
+    pub lease: String,
+}
+
+/// `POST /api/v1/bookings`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct BookingRequest {
+    /// A rig id from `GET /api/v1/rigs`.
+    pub rig: String,
+    /// RFC 3339, any offset: `2026-12-14T09:00:00Z`.
+    #[schema(format = DateTime)]
+    pub start: String,
+    #[schema(format = DateTime)]
+    pub end: String,
+    /// Instructors and admins book for another user (default: the caller).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub user: Option<String>,
+    /// "slot" (default) or "maintenance" (instructors and admins: blocks the rig).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kind: Option<crate::booking::Kind>,
+    /// Up to 200 characters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(max_length = 200)]
+    pub note: Option<String>,
+}
+
+/// `POST /api/v1/bookings/{id}/extend`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ExtendRequest {
+    /// The new end, RFC 3339; the time up to it must be free.
+    #[schema(format = DateTime)]
+    pub end: String,
+}
+
+/// A booking. Other users' bookings show only when the rig is taken.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct BookingView {
+    pub id: i64,
+    pub rig: String,
+    pub kind: crate::booking::Kind,
+    pub start: String,
+    pub end: String,
+    /// "upcoming", "active", "ended" or "cancelled".
+    pub status: String,
+    /// The caller holds it.
+    pub yours: bool,
+    /// The holder (shown to the holder and to staff; a maintenance block's always).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub user: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub created_by: Option<String>,
+    #[serde(rename = "self")]
+    pub this: String,
+}
+
+/// `GET /api/v1/bookings`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct BookingPage {
+    pub items: Vec<BookingView>,
+    pub from: String,
+    pub to: String,
+}
+
+/// `POST /api/v1/experiments/{id}/shares`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ShareRequest {
+    /// The user who may see the experiment (read-only).
+    pub user: String,
+}
+
+/// Who an experiment is shared with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SharesDto {
+    pub experiment: i64,
+    pub users: Vec<String>,
+}
+
+/// `POST /api/v1/auth/calendar-key`: the calendar feed's address, shown once.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct CalendarKeyDto {
+    /// Subscribe to this in a calendar app; it shows the caller's bookings. Making a new
+    /// one turns the old one off.
+    pub url: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -771,6 +903,12 @@ pub struct AcceptedDto {
     pub id: i64,
     pub status: Status,
     pub queue_position: u64,
+    /// Estimated seconds until it ends.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eta_s: Option<f64>,
+    /// Realtime runs: the lease epoch they were queued under.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lease_epoch: Option<u64>,
     pub links: LinksDto,
     pub stability: StabilityDto,
     pub derived: DerivedGainsDto,

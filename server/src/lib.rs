@@ -10,6 +10,8 @@
 //! * [`live`]: live telemetry: the per-rig hub, WebSocket sessions, Zenoh, frame formats.
 //! * [`jobs`]: experiments as jobs: the stability gate, queues, workers, the record's view.
 //! * [`rig`]: a rig's loop thread and drain thread, driven only through `Rig`'s methods.
+//! * [`booking`]: bookings of a rig, their policy and iCalendar feed (the lease that acts on
+//!   them is in `jobs`); [`auth`]: accounts, tokens, sessions, the audit log.
 //! * [`store`]: SQLite (one writer task with group commit, reads on a pool, sample blocks).
 //! * [`export`], [`dto`], [`config`], [`cli`], [`time`]: formats, wire types, configuration,
 //!   the command line, timestamps.
@@ -17,6 +19,7 @@
 //! Each layer has its own typed error; `anyhow` is only in `main.rs`. See ARCHITECTURE.md.
 
 pub mod auth;
+pub mod booking;
 pub mod cli;
 pub mod config;
 pub mod dto;

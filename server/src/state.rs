@@ -10,7 +10,9 @@ use std::sync::Arc;
 use axum::extract::FromRef;
 
 use crate::auth::Accounts;
+use crate::booking::Bookings;
 use crate::config::{Config, ZenohMode};
+use crate::jobs::lease::Leases;
 use crate::jobs::Jobs;
 use crate::live::hub::BurstMessage;
 use crate::live::hub::Live;
@@ -101,7 +103,11 @@ impl AppState {
             }
             rigs.insert(rc.id.clone(), rig);
         }
-        let jobs = Jobs::new(store, rigs, config.workers, live.clone());
+        let bookings = Bookings::open(store.path()).await.map_err(|e| StartError::Jobs(e.to_string()))?;
+        let leases = Leases::open(bookings.clone(), config.bookings.clone(), &ids)
+            .await
+            .map_err(|e| StartError::Jobs(e.to_string()))?;
+        let jobs = Jobs::new(store, rigs, config.workers, live.clone(), Arc::new(leases), config.quotas);
         jobs.start().await.map_err(|e| StartError::Jobs(e.to_string()))?;
         let state = Self {
             jobs,
@@ -156,7 +162,9 @@ impl AppState {
         }
         let keys = Keys::new(&self.config.zenoh_prefix);
         let lanes = self.lanes.to_vec();
-        let io = ZenohIo::serve(session, feed, keys, self.jobs.clone(), self.live.clone(), lanes).await?;
+        let io =
+            ZenohIo::serve(session, feed, keys, self.jobs.clone(), self.live.clone(), lanes, self.accounts.clone())
+                .await?;
         tracing::info!("zenoh session up");
         *self.zenoh.lock().await = Some(io);
         Ok(())

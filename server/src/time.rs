@@ -17,6 +17,12 @@ pub fn days_ago(days: u32) -> String {
     stored(t)
 }
 
+/// The instant `hours` hours ago, in the stored form.
+pub fn hours_ago(hours: i64) -> String {
+    let t = Timestamp::now().checked_sub(jiff::SignedDuration::from_hours(hours)).unwrap_or(Timestamp::MIN);
+    stored(t)
+}
+
 /// The stored form of an instant: UTC, milliseconds, `Z`.
 fn stored(t: Timestamp) -> String {
     let t = t.round(Unit::Millisecond).unwrap_or(t);

@@ -7,12 +7,6 @@ mod common;
 use common::*;
 use serde_json::{json, Value};
 
-fn user_add(dir: &std::path::Path, name: &str, role: &str) -> String {
-    let out = cli(&["user", "add", name, "--role", role], dir);
-    // "user NAME (ROLE) added; password (shown once): PASSWORD"
-    out.trim().rsplit(' ').next().unwrap().to_string()
-}
-
 async fn status(c: &reqwest::Client, method: &str, url: &str, body: Option<Value>) -> u16 {
     let mut r = match method {
         "GET" => c.get(url),
@@ -112,10 +106,11 @@ async fn credentials_roles_and_ownership_on_every_kind_of_route() {
         ("GET", format!("/api/v1/experiments/{b_id}/samples")),
         ("POST", format!("/api/v1/experiments/{b_id}/cancel")),
         ("DELETE", format!("/api/v1/experiments/{b_id}")),
-        ("GET", "/api/v1/experiments?owner=bob".to_string()),
     ] {
         assert_eq!(status(&ada, m, &u(&p), None).await, 403, "ada: {m} {p}");
     }
+    let (_, page) = get(&ada, &u("/api/v1/experiments?owner=bob")).await;
+    assert_eq!(page["items"].as_array().unwrap().len(), 0, "bob shared nothing with ada: {page}");
     let (_, page) = get(&ada, &u("/api/v1/experiments")).await;
     let owners: Vec<&str> = page["items"].as_array().unwrap().iter().map(|e| e["owner"].as_str().unwrap()).collect();
     assert_eq!(owners, ["ada"]);

@@ -287,25 +287,55 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
     assert!(seqs.len() >= 250, "{} of 500 samples live over Zenoh", seqs.len());
     assert!(seqs.windows(2).all(|w| w[0] < w[1]), "in order");
     wait_done(&c, &gw.url, id).await;
-    let replies = session.get(format!("lab/rigs/sim/experiments/{id}")).await.unwrap();
+    // The stored records need a token, with the HTTP rule: nothing for an anonymous peer, a
+    // bad token, or a student asking for someone else's experiment.
+    let t = &gw.token;
+    user_add(&dir, "ada", "student");
+    let student = token_for(&dir, "ada");
+    for (sel, want) in [
+        (format!("lab/rigs/sim/experiments/{id}"), Some("credential")),
+        (format!("lab/rigs/sim/experiments/{id}/samples"), Some("credential")),
+        (format!("lab/rigs/sim/experiments/{id}?token=rgw_00000000_00"), Some("token")),
+        (format!("lab/rigs/sim/experiments/{id}?token={student}"), None),
+        (format!("lab/rigs/sim/experiments/{id}/samples?token={student}"), None),
+    ] {
+        let replies: Vec<_> = {
+            let rx = session.get(sel.as_str()).timeout(Duration::from_secs(10)).await.unwrap();
+            let mut v = Vec::new();
+            while let Ok(r) = rx.recv_async().await {
+                v.push(r);
+            }
+            v
+        };
+        assert!(replies.iter().all(|r| r.result().is_err()), "{sel}: no record served");
+        match want {
+            Some(w) => {
+                let e = replies[0].result().unwrap_err().payload().try_to_string().unwrap().to_string();
+                assert!(e.contains(w), "{sel}: {e}");
+            }
+            None => assert!(replies.is_empty(), "{sel}: another user's record is answered like none"),
+        }
+    }
+    let replies = session.get(format!("lab/rigs/sim/experiments/{id}?token={t}")).await.unwrap();
     let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
     let rec: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
     assert_eq!(rec["status"], "succeeded");
     assert_eq!(rec["sample_count"], 500);
-    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples")).await.unwrap();
+    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples?token={t}")).await.unwrap();
     let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
     let all: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
     assert_eq!(all["samples"].as_array().unwrap().len(), 500);
     assert_eq!((all["total"].as_u64(), all["next_offset"].as_u64()), (Some(500), None));
     // A page: selector parameters offset and limit.
-    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples?offset=120;limit=50")).await.unwrap();
+    let replies =
+        session.get(format!("lab/rigs/sim/experiments/{id}/samples?token={t};offset=120;limit=50")).await.unwrap();
     let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
     let page: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
     let seqs: Vec<u64> = page["samples"].as_array().unwrap().iter().map(|s| s["seq"].as_u64().unwrap()).collect();
     assert_eq!(seqs, (120..170).collect::<Vec<_>>());
     assert_eq!(page["samples"][0], all["samples"][120]);
     assert_eq!((page["offset"].as_u64(), page["next_offset"].as_u64()), (Some(120), Some(170)));
-    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples?limit=x")).await.unwrap();
+    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples?token={t};limit=x")).await.unwrap();
     let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
     let err = r.result().unwrap_err().payload().try_to_string().unwrap().to_string();
     assert!(err.starts_with("limit: must be an integer in [1, "), "{err}");

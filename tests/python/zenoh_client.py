@@ -30,6 +30,14 @@ def http(method, url, body=None):
         return json.loads(r.read())
 
 
+def sel(key, params=""):
+    """A selector for the queryable: the stored records need the API token (?token=)."""
+    parts = [f"token={TOKEN}"] if TOKEN else []
+    if params:
+        parts.append(params)
+    return f"{key}?{';'.join(parts)}" if parts else key
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--endpoint", required=True, help="tcp/127.0.0.1:PORT of the gateway's Zenoh listener")
@@ -77,14 +85,14 @@ def main():
     deadline = time.time() + 30
     rec = None
     while time.time() < deadline:
-        replies = list(session.get(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}", timeout=10.0))
+        replies = list(session.get(sel(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}"), timeout=10.0))
         oks = [r.ok for r in replies if r.ok is not None]
         if oks:
             rec = json.loads(oks[0].payload.to_string())
             if rec["status"] not in ("queued", "running"):
                 break
         time.sleep(0.2)
-    replies = list(session.get(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}/samples", timeout=30.0))
+    replies = list(session.get(sel(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}/samples"), timeout=30.0))
     oks = [r.ok for r in replies if r.ok is not None]
     stored = json.loads(oks[0].payload.to_string()) if oks else {"samples": [], "metadata": {}}
     # The same record a page at a time (selector parameters offset and limit).
@@ -92,7 +100,8 @@ def main():
     while offset is not None and len(paged) <= want:
         page_size = max(1, want // 3)
         replies = list(session.get(
-            f"{a.prefix}/rigs/{a.rig}/experiments/{exp}/samples?offset={offset};limit={page_size}", timeout=30.0))
+            sel(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}/samples", f"offset={offset};limit={page_size}"),
+            timeout=30.0))
         oks = [r.ok for r in replies if r.ok is not None]
         if not oks:
             break
@@ -100,8 +109,12 @@ def main():
         paged.extend(page["samples"])
         offset = page["next_offset"]
     # A bad parameter is answered with an error naming it.
-    replies = list(session.get(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}/samples?limit=0", timeout=30.0))
+    replies = list(session.get(sel(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}/samples", "limit=0"), timeout=30.0))
     errs = [r.err.payload.to_string() for r in replies if r.err is not None]
+    # Without a token the stored record is not served: an anonymous peer learns nothing.
+    replies = list(session.get(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}", timeout=10.0))
+    anon_oks = [r for r in replies if r.ok is not None]
+    anon_errs = [r.err.payload.to_string() for r in replies if r.err is not None]
     sub.undeclare()
     session.close()
 
@@ -117,6 +130,7 @@ def main():
         and stored["metadata"].get("experiment") == exp
         and paged == stored["samples"]
         and len(errs) == 1 and errs[0].startswith("limit: must be an integer in [1, ")
+        and not anon_oks and len(anon_errs) == 1 and "token" in anon_errs[0]
     )
     print(json.dumps({
         "ok": ok,
@@ -126,6 +140,7 @@ def main():
         "stored_samples": len(stored["samples"]),
         "paged_samples": len(paged),
         "errors": errs,
+        "anonymous_errors": anon_errs,
         "settling_time_s": rec and rec.get("metrics", {}).get("settling_time_s"),
     }))
     return 0 if ok else 1

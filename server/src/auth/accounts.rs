@@ -130,6 +130,36 @@ impl Accounts {
             .collect())
     }
 
+    /// Whether an enabled user `name` exists.
+    pub async fn user_exists(&self, name: &str) -> Result<bool, AuthError> {
+        let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM users WHERE name = ? AND disabled = 0")
+            .bind(name)
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(n > 0)
+    }
+
+    /// Shares experiment `id` with `user` (read-only); sharing twice is a no-op.
+    pub async fn share(&self, id: i64, user: &str) -> Result<(), AuthError> {
+        sqlx::query("INSERT OR IGNORE INTO experiment_shares (experiment_id, user, created_at) VALUES (?, ?, ?)")
+            .bind(id)
+            .bind(user)
+            .bind(now_rfc3339())
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    /// Stops sharing experiment `id` with `user`; false if it was not shared.
+    pub async fn unshare(&self, id: i64, user: &str) -> Result<bool, AuthError> {
+        let r = sqlx::query("DELETE FROM experiment_shares WHERE experiment_id = ? AND user = ?")
+            .bind(id)
+            .bind(user)
+            .execute(&self.pool)
+            .await?;
+        Ok(r.rows_affected() > 0)
+    }
+
     /// Disables a user: their tokens and sessions stop working at once.
     pub async fn disable_user(&self, name: &str) -> Result<(), AuthError> {
         let r = sqlx::query("UPDATE users SET disabled = 1 WHERE name = ?").bind(name).execute(&self.pool).await?;

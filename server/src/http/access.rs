@@ -5,6 +5,8 @@ use axum::http::HeaderMap;
 
 use super::error::ApiError;
 use crate::auth::{Principal, Role, Scope};
+use crate::jobs::Caller;
+use crate::state::AppState;
 
 /// The credential must carry scope `s`.
 pub fn require(p: &Principal, s: Scope) -> Result<(), ApiError> {
@@ -42,6 +44,33 @@ pub fn require_owner(p: &Principal, owner: &str, id: i64) -> Result<(), ApiError
     Err(ApiError::Forbidden(format!(
         "experiment {id} belongs to another user; students see their own experiments only"
     )))
+}
+
+/// Students see their own experiments and those shared with them.
+pub async fn require_visible(state: &AppState, p: &Principal, owner: &str, id: i64) -> Result<(), ApiError> {
+    if p.owns_or_staff(owner) || state.jobs.store().shared_with(id, &p.name).await? {
+        return Ok(());
+    }
+    Err(ApiError::Forbidden(format!(
+        "experiment {id} belongs to another user and is not shared with {:?}; students see their own experiments \
+         and those shared with them",
+        p.name
+    )))
+}
+
+/// The `Lease-Epoch` header a client sends with a rig command (see `GET /api/v1/rigs`).
+pub fn lease_epoch(h: &HeaderMap) -> Result<Option<u64>, ApiError> {
+    match h.get("lease-epoch") {
+        None => Ok(None),
+        Some(v) => v.to_str().ok().and_then(|v| v.trim().parse::<u64>().ok()).map(Some).ok_or_else(|| {
+            ApiError::invalid("Lease-Epoch", "must be the non-negative integer epoch from GET /api/v1/rigs")
+        }),
+    }
+}
+
+/// The caller as the lease and the quotas see it.
+pub fn caller(p: &Principal, h: &HeaderMap) -> Result<Caller, ApiError> {
+    Ok(Caller { name: p.name.clone(), staff: p.role.staff(), lease_epoch: lease_epoch(h)? })
 }
 
 /// Where a request came from, for the audit log: a proxy's `X-Forwarded-For`, else the peer.

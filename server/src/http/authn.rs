@@ -56,8 +56,16 @@ fn same_origin(state: &AppState, req: &Request) -> bool {
         || state.config.cors_origins.iter().any(|o| o == origin)
 }
 
+/// The calendar feed authenticates by its `?key=` when it has one (calendar apps send no
+/// header); the handler checks the key.
+fn calendar_by_key(req: &Request) -> bool {
+    req.uri().path() == "/api/v1/calendar.ics"
+        && !req.headers().contains_key(header::AUTHORIZATION)
+        && req.uri().query().is_some_and(|q| q.split('&').any(|kv| kv.starts_with("key=")))
+}
+
 pub async fn authenticate(State(state): State<AppState>, mut req: Request, next: Next) -> Response {
-    if ANONYMOUS.contains(&req.uri().path()) {
+    if ANONYMOUS.contains(&req.uri().path()) || calendar_by_key(&req) {
         return next.run(req).await;
     }
     match principal(&state, req.headers()).await {

@@ -88,6 +88,18 @@ impl From<crate::auth::AuthError> for ApiError {
     }
 }
 
+impl From<crate::booking::BookingError> for ApiError {
+    fn from(e: crate::booking::BookingError) -> Self {
+        use crate::booking::BookingError;
+        match e {
+            BookingError::Overlap(d) | BookingError::Ended(d) => Self::Conflict(d),
+            BookingError::Policy { field, reason } => Self::Invalid { field: field.into(), reason },
+            BookingError::NotFound(id) => Self::NotFound(format!("no booking {id}")),
+            BookingError::Db(d) => crate::store::StoreError::from(d).into(),
+        }
+    }
+}
+
 impl From<crate::rig::RigError> for ApiError {
     fn from(e: crate::rig::RigError) -> Self {
         use crate::rig::RigError;
@@ -105,6 +117,8 @@ impl From<crate::jobs::JobError> for ApiError {
             JobError::ShuttingDown => Self::Unavailable(e.to_string()),
             JobError::Invalid { field, reason } => Self::Invalid { field, reason },
             JobError::Conflict(d) => Self::Conflict(d),
+            JobError::Forbidden(d) => Self::Forbidden(d),
+            JobError::TooMany { detail, retry_after_s } => Self::TooMany { detail, retry_after_s },
             JobError::Store(s) => s.into(),
             JobError::Internal(d) => Self::Internal(d),
         }

@@ -9,7 +9,7 @@ use axum::{Extension, Json};
 use serde::Deserialize;
 use utoipa::{IntoParams, ToSchema};
 
-use super::access::{from, require, require_owner};
+use super::access::{caller, from, require, require_owner, require_visible};
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiQuery};
 use crate::auth::{Principal, Scope};
@@ -49,12 +49,17 @@ async fn view(state: &AppState, id: i64) -> ApiResult<ExperimentView> {
         (status = 202, body = AcceptedDto, description = "Queued",
             headers(("location" = String, description = "The experiment's URL"))),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 403, body = Problem, content_type = "application/problem+json",
+            description = "A realtime run on a rig booked by someone else (the detail names the slot)"),
         (status = 409, body = Problem, content_type = "application/problem+json",
-            description = "A realtime run with a payload other than the rig's mounted one"),
+            description = "A realtime run with a payload other than the rig's mounted one, or a stale Lease-Epoch"),
         (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
         (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 422, body = Problem, content_type = "application/problem+json",
             description = "A field is invalid, or the design is unstable"),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "A per-student quota is used up (Retry-After says when to try again)",
+            headers(("retry-after" = u64, description = "Seconds"))),
         (status = 503, body = Problem, content_type = "application/problem+json",
             description = "Shutting down, or a storage fault (I/O error, read-only, locked): the detail names it"),
         (status = 507, body = Problem, content_type = "application/problem+json",
@@ -79,7 +84,8 @@ pub async fn submit(
         None => req.owner = Some(p.name.clone()),
     }
     let rig = req.rig.clone();
-    let (id, pos, stability, derived) = state.jobs.submit(req).await?;
+    let who = caller(&p, &headers)?;
+    let (id, pos, stability, derived, lease_epoch) = state.jobs.submit(req, &who).await?;
     state
         .accounts
         .audit(
@@ -90,8 +96,16 @@ pub async fn submit(
             None,
         )
         .await;
-    let body =
-        AcceptedDto { id, status: Status::Queued, queue_position: pos, links: LinksDto::new(id), stability, derived };
+    let body = AcceptedDto {
+        id,
+        status: Status::Queued,
+        queue_position: pos,
+        eta_s: state.jobs.eta(id),
+        lease_epoch,
+        links: LinksDto::new(id),
+        stability,
+        derived,
+    };
     let loc = format!("/api/v1/experiments/{id}");
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response())
 }
@@ -130,21 +144,11 @@ pub struct ListQuery {
 pub async fn list(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    ApiQuery(mut q): ApiQuery<ListQuery>,
+    ApiQuery(q): ApiQuery<ListQuery>,
 ) -> ApiResult<Json<ExperimentPage>> {
     require(&p, Scope::ExperimentsRead)?;
-    if !p.role.staff() {
-        // Students list their own experiments only.
-        match &q.owner {
-            Some(o) if *o != p.name => {
-                return Err(ApiError::Forbidden(format!(
-                    "owner: students list their own experiments only ({:?})",
-                    p.name
-                )))
-            }
-            _ => q.owner = Some(p.name.clone()),
-        }
-    }
+    // Students list their own experiments and those shared with them.
+    let visible_to = (!p.role.staff()).then(|| p.name.clone());
     let limit = q.limit.unwrap_or(50);
     if !(1..=500).contains(&limit) {
         return Err(ApiError::invalid("limit", format!("must be an integer in [1, 500], got {limit}")));
@@ -173,7 +177,7 @@ pub async fn list(
                 .ok_or_else(|| ApiError::invalid("cursor", format!("not a cursor from this API: {c:?}")))?,
         ),
     };
-    let f = ListFilter { rig: q.rig, status: q.status, owner: q.owner, since, until, before_id, limit };
+    let f = ListFilter { rig: q.rig, status: q.status, owner: q.owner, since, until, before_id, limit, visible_to };
     let rows = state.jobs.store().list(&f).await?;
     let next_cursor = (rows.len() == limit as usize).then(|| rows.last().map(|r| r.id.to_string())).flatten();
     let mut items = Vec::with_capacity(rows.len());
@@ -207,7 +211,7 @@ pub async fn get_one(
     require(&p, Scope::ExperimentsRead)?;
     let id = parse_id(&id)?;
     let row = load(&state, id).await?;
-    require_owner(&p, &row.owner, id)?;
+    require_visible(&state, &p, &row.owner, id).await?;
     if let Some(w) = q.wait {
         if !(0.0..=60.0).contains(&w) {
             return Err(ApiError::invalid("wait", format!("must be a number of seconds in [0, 60], got {w}")));
@@ -332,7 +336,7 @@ pub async fn samples(
     require(&p, Scope::ExperimentsRead)?;
     let id = parse_id(&id)?;
     let row = load(&state, id).await?;
-    require_owner(&p, &row.owner, id)?;
+    require_visible(&state, &p, &row.owner, id).await?;
     if let Some(at) = &row.samples_pruned_at {
         return Err(ApiError::Gone(format!(
             "the samples of experiment {id} were removed at {at} by the retention policy \
@@ -349,4 +353,76 @@ pub async fn samples(
             ([(header::CONTENT_TYPE, "application/json")], crate::export::json_body(meta, pages)).into_response()
         }
     })
+}
+
+/// Path parameters of a share: an experiment id and a user name. For the OpenAPI document only.
+#[derive(Debug, IntoParams)]
+#[into_params(parameter_in = Path)]
+#[allow(dead_code)]
+pub struct SharePath {
+    /// Experiment id (positive integer).
+    #[param(minimum = 1)]
+    id: i64,
+    /// A user name.
+    user: String,
+}
+
+/// Share an experiment with another user, who may then read it (record, samples, live
+/// events), never cancel or delete it. The owner and staff may share.
+#[utoipa::path(post, path = "/api/v1/experiments/{id}/shares", tag = "experiments", params(IdPath),
+    request_body = crate::dto::ShareRequest,
+    responses((status = 200, body = crate::dto::SharesDto, description = "Who it is shared with now"),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
+        (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "No such user")))]
+pub async fn share(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+    ApiJson(req): ApiJson<crate::dto::ShareRequest>,
+) -> ApiResult<Json<crate::dto::SharesDto>> {
+    require(&p, Scope::ExperimentsWrite)?;
+    let id = parse_id(&id)?;
+    let row = load(&state, id).await?;
+    require_owner(&p, &row.owner, id)?;
+    if !state.accounts.user_exists(&req.user).await? {
+        return Err(ApiError::invalid("user", format!("no user {:?}", req.user)));
+    }
+    state.accounts.share(id, &req.user).await?;
+    state.live.share(id, &req.user);
+    let target = format!("experiment {id}");
+    state
+        .accounts
+        .audit(&p.name, "experiment.share", Some(&target), from(&p, &headers).as_deref(), Some(&req.user))
+        .await;
+    Ok(Json(crate::dto::SharesDto { experiment: id, users: state.jobs.store().shares(id).await? }))
+}
+
+/// Stop sharing an experiment with a user.
+#[utoipa::path(delete, path = "/api/v1/experiments/{id}/shares/{user}", tag = "experiments", params(SharePath),
+    responses((status = 204, description = "No longer shared"),
+        (status = 404, body = Problem, content_type = "application/problem+json",
+            description = "No such experiment, or not shared with that user")))]
+pub async fn unshare(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    headers: HeaderMap,
+    Path((id, user)): Path<(String, String)>,
+) -> ApiResult<StatusCode> {
+    require(&p, Scope::ExperimentsWrite)?;
+    let id = parse_id(&id)?;
+    let row = load(&state, id).await?;
+    require_owner(&p, &row.owner, id)?;
+    if !state.accounts.unshare(id, &user).await? {
+        return Err(ApiError::NotFound(format!("experiment {id} is not shared with {user:?}")));
+    }
+    let target = format!("experiment {id}");
+    state
+        .accounts
+        .audit(&p.name, "experiment.unshare", Some(&target), from(&p, &headers).as_deref(), Some(&user))
+        .await;
+    Ok(StatusCode::NO_CONTENT)
 }

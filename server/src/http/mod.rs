@@ -7,9 +7,11 @@ pub(crate) mod access;
 pub(crate) mod analysis;
 pub(crate) mod auth;
 pub mod authn;
+pub(crate) mod bookings;
 pub mod error;
 pub(crate) mod experiments;
 pub(crate) mod extract;
+pub(crate) mod headers;
 pub(crate) mod health;
 pub(crate) mod metrics;
 pub(crate) mod openapi;
@@ -38,6 +40,13 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(experiments::get_one, experiments::delete))
         .routes(routes!(experiments::cancel))
         .routes(routes!(experiments::samples))
+        .routes(routes!(experiments::share))
+        .routes(routes!(experiments::unshare))
+        .routes(routes!(bookings::create, bookings::list))
+        .routes(routes!(bookings::get_one, bookings::cancel))
+        .routes(routes!(bookings::extend))
+        .routes(routes!(bookings::calendar))
+        .routes(routes!(bookings::calendar_key))
         .routes(routes!(analysis::model))
         .routes(routes!(analysis::stability))
         .routes(routes!(analysis::frf_route))
@@ -67,6 +76,11 @@ pub fn app(state: AppState) -> Router {
         .layer(axum::middleware::from_fn_with_state(state.clone(), crate::http::authn::authenticate))
         .layer(axum::middleware::map_response(problems::problem_json))
         .layer(DefaultBodyLimit::max(limit))
-        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .layer(axum::middleware::from_fn(headers::security))
+        .layer(tower::util::option_layer(headers::cors(&state.config.cors_origins)))
+        // The span names the path, never the query (a calendar key, a login code).
+        .layer(tower_http::trace::TraceLayer::new_for_http().make_span_with(
+            |r: &axum::http::Request<_>| tracing::info_span!("http", method = %r.method(), path = %r.uri().path()),
+        ))
         .with_state(state)
 }

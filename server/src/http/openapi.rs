@@ -18,7 +18,8 @@ use super::error::Problem;
     tags(
         (name = "experiments", description = "Experiments as jobs: submit, follow, cancel, export"),
         (name = "analysis", description = "The arm's model and a design's stability and frequency response"),
-        (name = "rigs", description = "The rigs: state, e-stop, faults, payload"),
+        (name = "rigs", description = "The rigs: state, lease, queue, e-stop, faults, payload"),
+        (name = "bookings", description = "Booked slots on a rig, maintenance blocks, the calendar feed"),
         (name = "live", description = "Live telemetry"),
         (name = "service", description = "Health and metrics"),
         (name = "auth", description = "Login, sessions, who am I, the audit log")
@@ -31,8 +32,10 @@ pub struct ApiDoc;
 pub fn document(api: utoipa::openapi::OpenApi, rigs: &[String]) -> serde_json::Value {
     let mut doc = serde_json::to_value(&api).unwrap_or_default();
     let ids: Vec<serde_json::Value> = rigs.iter().map(|r| serde_json::Value::String(r.clone())).collect();
-    if let Some(rig) = doc.pointer_mut("/components/schemas/ExperimentRequest/properties/rig") {
-        rig["enum"] = serde_json::Value::Array(ids.clone());
+    for schema in ["ExperimentRequest", "BookingRequest"] {
+        if let Some(rig) = doc.pointer_mut(&format!("/components/schemas/{schema}/properties/rig")) {
+            rig["enum"] = serde_json::Value::Array(ids.clone());
+        }
     }
     // Each bound of the payload range is a payload mass.
     if let Some(items) = doc.pointer_mut("/components/schemas/StabilityRequest/properties/payload_range_kg/items") {
@@ -42,12 +45,13 @@ pub fn document(api: utoipa::openapi::OpenApi, rigs: &[String]) -> serde_json::V
     secure(&mut doc);
     if let Some(paths) = doc.get_mut("paths").and_then(|p| p.as_object_mut()) {
         for (path, item) in paths.iter_mut() {
-            if !path.starts_with("/api/v1/rigs/{id}") {
-                continue;
-            }
+            let rig_path = path.starts_with("/api/v1/rigs/{id}");
             for op in item.as_object_mut().into_iter().flat_map(|o| o.values_mut()) {
                 for p in op.get_mut("parameters").and_then(|p| p.as_array_mut()).into_iter().flatten() {
-                    if p["name"] == "id" {
+                    // Bookings are for configured rigs; the experiment list also finds
+                    // records of rigs no longer configured.
+                    let in_query = path == "/api/v1/bookings" && p["in"] == "query" && p["name"] == "rig";
+                    if (rig_path && p["name"] == "id") || in_query {
                         p["schema"]["enum"] = serde_json::Value::Array(ids.clone());
                     }
                 }

@@ -10,11 +10,13 @@ use rt_core::params::Payload;
 use rt_core::rt::Phase;
 use utoipa::IntoParams;
 
-use super::access::{from, require};
+use super::access::{caller, from, require};
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::ApiJson;
 use crate::auth::{Principal, Scope};
-use crate::dto::{FaultDto, PayloadDto, RigActionDto, RigView};
+use crate::booking::{rfc3339, Kind};
+use crate::dto::{FaultDto, LeaseDto, PayloadDto, QueueEntryDto, RigActionDto, RigView};
+use crate::jobs::lease::Stamp;
 use crate::rig::Rig;
 use crate::state::AppState;
 
@@ -27,8 +29,40 @@ pub struct RigPath {
     id: String,
 }
 
-pub(crate) fn rig_view(rig: &Rig) -> RigView {
+pub(crate) fn rig_view(state: &AppState, rig: &Rig, p: &Principal) -> RigView {
     let snap = rig.snapshot();
+    let l = state.jobs.leases().get(rig.id());
+    let staff = p.role.staff();
+    let lease = LeaseDto {
+        epoch: l.epoch,
+        state: match &l.holder {
+            None => "walk-up",
+            Some(b) if b.kind == Kind::Maintenance => "maintenance",
+            Some(_) => "booked",
+        }
+        .into(),
+        yours: l.holder.as_ref().is_none_or(|b| b.kind == Kind::Slot && b.holder == p.name),
+        booking: l.holder.as_ref().map(|b| b.id),
+        holder: l.holder.as_ref().filter(|b| staff || b.holder == p.name).map(|b| b.holder.clone()),
+        ends_at: l.holder.as_ref().map(|b| rfc3339(b.end_ms)),
+        next_booking_at: l.next.as_ref().map(|b| rfc3339(b.start_ms)),
+    };
+    let queue = rig
+        .queued()
+        .into_iter()
+        .enumerate()
+        .filter_map(|(pos, id)| {
+            let h = state.jobs.handle(id)?;
+            let yours = h.owner == p.name;
+            Some(QueueEntryDto {
+                position: pos as u64,
+                experiment: (yours || staff).then_some(id),
+                yours,
+                eta_s: state.jobs.eta(id),
+                lease: if h.stamp == Some(Stamp::WalkUp) { "walk-up" } else { "slot" }.into(),
+            })
+        })
+        .collect();
     RigView {
         id: rig.id().to_string(),
         backend: rig.kind().as_str().into(),
@@ -41,13 +75,15 @@ pub(crate) fn rig_view(rig: &Rig) -> RigView {
         memory_locked: snap.rt.mlock,
         overruns: snap.timing.overruns,
         ticks: snap.tick,
+        lease,
+        queue,
     }
 }
 
 /// The rigs and their state.
 #[utoipa::path(get, path = "/api/v1/rigs", tag = "rigs", responses((status = 200, body = [RigView])))]
-pub async fn rigs(State(state): State<AppState>) -> Json<Vec<RigView>> {
-    let mut v: Vec<RigView> = state.jobs.rigs().values().map(|r| rig_view(r)).collect();
+pub async fn rigs(State(state): State<AppState>, Extension(p): Extension<Principal>) -> Json<Vec<RigView>> {
+    let mut v: Vec<RigView> = state.jobs.rigs().values().map(|r| rig_view(&state, r, &p)).collect();
     v.sort_by(|a, b| a.id.cmp(&b.id));
     Json(v)
 }
@@ -91,8 +127,12 @@ pub async fn estop(
 /// Clear a latched fault (once the safe stop is over).
 #[utoipa::path(post, path = "/api/v1/rigs/{id}/clear-fault", tag = "rigs", params(RigPath),
     responses((status = 200, body = RigActionDto),
+        (status = 403, body = Problem, content_type = "application/problem+json",
+            description = "The rig is booked by someone else (the detail names the slot)"),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such rig"),
-        (status = 409, body = Problem, content_type = "application/problem+json", description = "No fault to clear"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "No fault to clear, or a stale Lease-Epoch"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad Lease-Epoch"),
         (status = 503, body = Problem, content_type = "application/problem+json", description = "Command queue full")))]
 pub async fn clear_fault(
     State(state): State<AppState>,
@@ -102,6 +142,7 @@ pub async fn clear_fault(
 ) -> ApiResult<Json<RigActionDto>> {
     require(&p, Scope::RigsControl)?;
     let rig = find_rig(&state, &id)?;
+    state.jobs.may_control(&id, &caller(&p, &headers)?)?;
     rig.clear_fault()?;
     state.accounts.audit(&p.name, "rig.clear-fault", Some(&id), from(&p, &headers).as_deref(), None).await;
     let phase = wait_phase(&rig, |p| p != Phase::Faulted).await;
@@ -112,29 +153,33 @@ pub async fn clear_fault(
 #[utoipa::path(put, path = "/api/v1/rigs/{id}/payload", tag = "rigs", params(RigPath), request_body = PayloadDto,
     responses((status = 200, body = RigView),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 403, body = Problem, content_type = "application/problem+json",
+            description = "The rig is booked by someone else (the detail names the slot)"),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such rig"),
-        (status = 409, body = Problem, content_type = "application/problem+json", description = "The rig is not idle"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "The rig is not idle, or a stale Lease-Epoch"),
         (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
         (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid"),
         (status = 503, body = Problem, content_type = "application/problem+json", description = "Command queue full")))]
 pub async fn set_payload(
     State(state): State<AppState>,
-    Extension(caller): Extension<Principal>,
+    Extension(who): Extension<Principal>,
     headers: HeaderMap,
     Path(id): Path<String>,
     ApiJson(p): ApiJson<PayloadDto>,
 ) -> ApiResult<Json<RigView>> {
-    require(&caller, Scope::RigsControl)?;
+    require(&who, Scope::RigsControl)?;
     let rig = find_rig(&state, &id)?;
+    state.jobs.may_control(&id, &caller(&who, &headers)?)?;
     let payload: Payload = p.into();
     payload.validate()?;
     rig.set_payload(payload)?;
     let what = format!("{} kg, {} kg m^2", payload.mass_kg, payload.inertia_kgm2);
-    state.accounts.audit(&caller.name, "rig.payload", Some(&id), from(&caller, &headers).as_deref(), Some(&what)).await;
+    state.accounts.audit(&who.name, "rig.payload", Some(&id), from(&who, &headers).as_deref(), Some(&what)).await;
     let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
     while rig.snapshot().payload != payload && tokio::time::Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    Ok(Json(rig_view(&rig)))
+    Ok(Json(rig_view(&state, &rig, &who)))
 }

@@ -14,6 +14,12 @@ pub enum JobError {
     /// The rig's state does not allow it (e.g. another payload is mounted).
     #[error("{0}")]
     Conflict(String),
+    /// The caller may not do this now (someone else's slot); the detail says why (403).
+    #[error("{0}")]
+    Forbidden(String),
+    /// A per-user quota is used up (429): retry after this many seconds.
+    #[error("{detail}")]
+    TooMany { detail: String, retry_after_s: u64 },
     #[error(transparent)]
     Store(#[from] StoreError),
     /// A bug or a panic below us; logged, never shown to clients.

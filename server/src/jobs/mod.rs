@@ -4,16 +4,20 @@
 //!
 //! * Batch jobs (simulated rigs) run unpaced on a pool of workers, concurrently, each in
 //!   `spawn_blocking`, streaming samples to the store in batches.
-//! * Realtime jobs go to their rig's queue and run one at a time through its 500 Hz loop.
+//! * Realtime jobs go to their rig's queue and run one at a time through its 500 Hz loop,
+//!   while the lease they were submitted under holds ([`lease`]: booked slots, walk-up).
+//! * Students' submissions count against per-user quotas ([`quota`]).
 //!
 //! A job's live state (progress, cancel flag, status channel for long-polls) lives here
 //! while it is queued or running; everything else is in the store. An experiment's final
 //! state is written once, in one transaction.
 
 pub mod error;
+pub mod lease;
+pub mod quota;
 pub mod scheduler;
 pub mod validate;
 pub mod view;
 
 pub use error::JobError;
-pub use scheduler::Jobs;
+pub use scheduler::{Caller, Jobs};

@@ -21,12 +21,15 @@ use rt_core::runner::run_with;
 use tokio::sync::{watch, Notify};
 
 use super::error::{JobError, JobResult};
+use super::lease::{self, Admit, Change, Leases, Stamp};
+use super::quota::Quotas;
 use super::validate::{refusal, stability};
+use crate::booking::{now_ms, rfc3339, Kind};
 use crate::config::RigKind;
 use crate::dto::{DerivedGainsDto, ExperimentRequest, MetricsDto, PacingDto, StabilityDto, Status, TimingDto};
 use crate::live::hub::Live;
 use crate::live::wire::EventFrame;
-use crate::rig::Rig;
+use crate::rig::{Pick, Rig};
 use crate::store::space::{record_bytes, Ticket};
 use crate::store::{Fault, Finish, NewExperiment, Store};
 
@@ -52,7 +55,26 @@ pub(crate) struct JobHandle {
     pub storage: Mutex<Option<Fault>>,
     /// Room promised on disk for the record, given back when the job ends.
     pub ticket: Ticket,
+    /// The lease a realtime job belongs to (None: batch).
+    pub stamp: Option<Stamp>,
+    /// Why the gateway stopped it (the lease ended), recorded as its error.
+    pub stop_cause: Mutex<Option<&'static str>>,
 }
+
+/// Who submits, as the lease and the quotas see them.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Caller {
+    pub name: String,
+    /// Instructors and admins: they drive a booked rig too, and no quota binds them.
+    pub staff: bool,
+    /// The lease epoch the client believes in (header `Lease-Epoch`); a stale one is refused.
+    pub lease_epoch: Option<u64>,
+}
+
+/// The cause recorded when a slot's end stops its experiment.
+pub const BOOKING_ENDED: &str = "booking ended";
+/// The cause recorded when a walk-up run is stopped because a booked slot begins.
+pub const BOOKING_STARTED: &str = "a booked slot began";
 
 impl JobHandle {
     fn storage_fault(&self) -> Option<Fault> {
@@ -76,10 +98,21 @@ pub struct Jobs {
     closing: watch::Sender<bool>,
     /// Live events for WebSocket viewers and Zenoh.
     bus: Arc<Live>,
+    /// Who holds each rig (bookings) and the epochs.
+    leases: Arc<Leases>,
+    /// Per-user limits on submissions.
+    quotas: Quotas,
 }
 
 impl Jobs {
-    pub fn new(store: Store, rigs: HashMap<String, Arc<Rig>>, workers: usize, live: Arc<Live>) -> Arc<Self> {
+    pub fn new(
+        store: Store,
+        rigs: HashMap<String, Arc<Rig>>,
+        workers: usize,
+        live: Arc<Live>,
+        leases: Arc<Leases>,
+        quotas: Quotas,
+    ) -> Arc<Self> {
         Arc::new(Self {
             store,
             rigs,
@@ -91,6 +124,8 @@ impl Jobs {
             shutting_down: AtomicBool::new(false),
             closing: watch::channel(false).0,
             bus: live,
+            leases,
+            quotas,
         })
     }
 
@@ -99,6 +134,9 @@ impl Jobs {
     }
     pub fn rigs(&self) -> &HashMap<String, Arc<Rig>> {
         &self.rigs
+    }
+    pub fn leases(&self) -> &Arc<Leases> {
+        &self.leases
     }
     /// Resolves once the gateway has begun to shut down.
     pub fn closing(&self) -> watch::Receiver<bool> {
@@ -121,6 +159,8 @@ impl Jobs {
         }
         let me = self.clone();
         tokio::spawn(async move { me.progress_events().await });
+        let me = self.clone();
+        tokio::spawn(async move { me.lease_loop().await });
         if let Some(days) = self.store.options().retention_days {
             let store = self.store.clone();
             tokio::spawn(async move { retention(store, days).await });
@@ -140,7 +180,11 @@ impl Jobs {
                 continue;
             }
             let ticket = self.store.space().promise(record_bytes(row.ticks));
-            self.enqueue(row.id, &req, ticket);
+            // A realtime job from before the restart: its slot's lease is over (the epoch
+            // moved); it waits for the walk-up queue.
+            let stamp = (req.pacing == PacingDto::Realtime).then_some(Stamp::WalkUp);
+            self.register_audience(row.id, &req);
+            self.enqueue(row.id, &req, ticket, stamp);
         }
         Ok(())
     }
@@ -177,8 +221,33 @@ impl Jobs {
         }
     }
 
+    /// The lease a realtime submission by `who` on `rig` joins, or why it may not.
+    fn lease_for(&self, rig: &str, who: &Caller) -> JobResult<(Stamp, u64)> {
+        let l = self.leases.get(rig);
+        if let Some(e) = who.lease_epoch {
+            if e != l.epoch {
+                return Err(JobError::Conflict(stale(rig, e, l.epoch)));
+            }
+        }
+        Ok(match &l.holder {
+            Some(b) if who.staff || (b.kind == Kind::Slot && b.holder == who.name) => (Stamp::Slot(l.epoch), l.epoch),
+            Some(b) => return Err(JobError::Forbidden(lease::refusal(rig, b, false))),
+            None => (Stamp::WalkUp, l.epoch),
+        })
+    }
+
+    /// Whether `who` may act on `rig` now (payload, clear a fault): during a slot only its
+    /// holder and instructors; a stale `Lease-Epoch` is refused.
+    pub fn may_control(&self, rig: &str, who: &Caller) -> JobResult<u64> {
+        self.lease_for(rig, who).map(|(_, e)| e)
+    }
+
     /// Validates, stores and queues a request.
-    pub async fn submit(&self, req: ExperimentRequest) -> JobResult<(i64, u64, StabilityDto, DerivedGainsDto)> {
+    pub async fn submit(
+        &self,
+        req: ExperimentRequest,
+        who: &Caller,
+    ) -> JobResult<(i64, u64, StabilityDto, DerivedGainsDto, Option<u64>)> {
         if self.shutting_down.load(Ordering::Acquire) {
             return Err(JobError::ShuttingDown);
         }
@@ -194,6 +263,15 @@ impl Jobs {
         }
         let spec = req.spec();
         spec.validate()?;
+        let lease = match req.pacing {
+            PacingDto::Realtime => Some(self.lease_for(&req.rig, who)?),
+            PacingDto::Batch => None,
+        };
+        if !who.staff {
+            self.quotas
+                .check(&self.store, req.owner.as_deref().unwrap_or(ANONYMOUS), self.live_of(req.owner.as_deref()))
+                .await?;
+        }
         if req.pacing == PacingDto::Realtime {
             // Realtime runs use the arm as mounted, exactly like the real rig.
             let mounted = rig.mounted_payload();
@@ -238,12 +316,26 @@ impl Jobs {
         self.check_quota(&new.owner, spec.ticks()).await?;
         let ticket = self.store.admit(spec.ticks())?;
         let id = self.store.insert(new).await?;
-        let pos = self.enqueue(id, &req, ticket);
+        self.register_audience(id, &req);
+        let pos = self.enqueue(id, &req, ticket, lease.map(|l| l.0));
         let mut e = EventFrame::new(&req.rig, "queued", Some(id));
         e.status = Some("queued".into());
-        e.detail = serde_json::json!({"queue_position": pos, "pacing": req.pacing});
+        e.detail = serde_json::json!({"queue_position": pos, "eta_s": self.eta(id), "pacing": req.pacing,
+            "lease_epoch": lease.map(|l| l.1)});
         self.bus.event(e);
-        Ok((id, pos, stab, derived))
+        Ok((id, pos, stab, derived, lease.map(|l| l.1)))
+    }
+
+    /// Jobs of `owner` queued or running now.
+    fn live_of(&self, owner: Option<&str>) -> u64 {
+        let owner = owner.unwrap_or(ANONYMOUS);
+        self.live.lock().expect("live lock").values().filter(|h| h.owner == owner).count() as u64
+    }
+
+    /// Tells the live streams who may see experiment `id` (its owner, those it is shared
+    /// with, staff).
+    fn register_audience(&self, id: i64, req: &ExperimentRequest) {
+        self.bus.register(id, req.owner.as_deref().unwrap_or(ANONYMOUS));
     }
 
     /// Refuses a record that would take its owner past `storage.quota_mb_per_owner`.
@@ -263,7 +355,7 @@ impl Jobs {
         Ok(())
     }
 
-    fn enqueue(&self, id: i64, req: &ExperimentRequest, ticket: Ticket) -> u64 {
+    fn enqueue(&self, id: i64, req: &ExperimentRequest, ticket: Ticket, stamp: Option<Stamp>) -> u64 {
         let spec = req.spec();
         let (status, _) = watch::channel(Status::Queued);
         let h = Arc::new(JobHandle {
@@ -279,6 +371,8 @@ impl Jobs {
             started: Mutex::new(None),
             storage: Mutex::new(None),
             ticket,
+            stamp,
+            stop_cause: Mutex::new(None),
         });
         self.live.lock().expect("live lock").insert(id, h);
         match req.pacing {
@@ -355,6 +449,12 @@ impl Jobs {
                                 t += jh.spec.duration_s;
                             }
                         }
+                        // A walk-up run also waits for the booked slots in its way.
+                        if h.stamp == Some(Stamp::WalkUp) {
+                            let l = self.leases.get(&h.rig);
+                            let own_ms = ((t + h.spec.duration_s) * 1000.0) as i64;
+                            t = t.max(l.walk_up_wait_ms(now_ms(), own_ms) as f64 / 1000.0);
+                        }
                         Some(t + h.spec.duration_s)
                     }
                     _ => None,
@@ -417,6 +517,7 @@ impl Jobs {
         if stored.is_ok() {
             self.bus.event(e);
         }
+        self.bus.unregister(h.id);
         self.live.lock().expect("live lock").remove(&h.id);
         h.status.send_replace(status);
         Ok(stored?)
@@ -511,17 +612,48 @@ impl Jobs {
         self.end(h, f).await
     }
 
+    /// Whether queued realtime job `id` may start now (its lease).
+    fn pick(&self, rig: &str, id: i64) -> Pick {
+        let Some(h) = self.handle(id) else { return Pick::Drop };
+        let Some(stamp) = h.stamp else { return Pick::Run };
+        let ms = (h.spec.duration_s * 1000.0) as i64 + 1000;
+        match self.leases.get(rig).admits(stamp, now_ms(), ms) {
+            Admit::Now => Pick::Run,
+            Admit::Later => Pick::Wait,
+            Admit::Never => Pick::Drop,
+        }
+    }
+
     async fn rig_runner(self: Arc<Self>, rig: Arc<Rig>) {
         loop {
-            let id = rig.next_job().await;
-            if let Some(h) = self.handle(id) {
-                if !self.shutting_down.load(Ordering::Acquire) {
-                    if let Err(e) = self.run_realtime(&rig, &h).await {
-                        tracing::error!(id, error = %e, "realtime job failed to record");
-                    }
+            self.queue_events(&rig);
+            let (id, pick) = rig.next_job(|id| self.pick(rig.id(), id)).await;
+            let Some(h) = self.handle(id) else {
+                rig.job_done();
+                continue;
+            };
+            if pick == Pick::Drop {
+                let why = "its booking ended before it could run";
+                let _ = self.end(&h, finish(Status::Cancelled, why, None, None, Some(BOOKING_ENDED))).await;
+                continue;
+            }
+            if !self.shutting_down.load(Ordering::Acquire) {
+                self.queue_events(&rig);
+                if let Err(e) = self.run_realtime(&rig, &h).await {
+                    tracing::error!(id, error = %e, "realtime job failed to record");
                 }
             }
             rig.job_done();
+        }
+    }
+
+    /// Every job waiting in `rig`'s queue hears its position and ETA.
+    fn queue_events(&self, rig: &Rig) {
+        for (pos, id) in rig.queued().into_iter().enumerate() {
+            let mut e = EventFrame::new(rig.id(), "queue", Some(id));
+            e.status = Some("queued".into());
+            e.detail = serde_json::json!({"queue_position": pos, "eta_s": self.eta(id)});
+            self.bus.event(e);
         }
     }
 
@@ -544,9 +676,32 @@ impl Jobs {
         self.started_event(h);
         let t0 = Instant::now();
         let target = h.spec.trajectory.target();
-        let rx = match rig.run(exp, h.progress.clone(), target) {
-            Ok(rx) => rx,
-            Err(e) => return self.end(h, fail(&e.to_string())).await,
+        // The lease is checked, and the run started, under the lease's lock: a change of
+        // hands comes wholly before (refused here) or after (it stops the run it finds).
+        let started = {
+            let lease = self.leases.dispatch(rig.id());
+            let ms = (h.spec.duration_s * 1000.0) as i64;
+            let admit = match (&lease, h.stamp) {
+                (Some(l), Some(s)) => l.admits(s, now_ms(), ms),
+                _ => Admit::Now,
+            };
+            match admit {
+                Admit::Never => Err(Some(BOOKING_ENDED)),
+                Admit::Later => Err(Some(BOOKING_STARTED)),
+                Admit::Now if h.cancel.load(Ordering::Acquire) => Err(*h.stop_cause.lock().expect("cause lock")),
+                Admit::Now => Ok(rig.run(exp, h.progress.clone(), target)),
+            }
+        };
+        let rx = match started {
+            Ok(Ok(rx)) => rx,
+            Ok(Err(e)) => return self.end(h, fail(&e.to_string())).await,
+            Err(Some(cause)) => {
+                let detail = format!("not started: {cause}");
+                return self.end(h, finish(Status::Cancelled, &detail, None, None, Some(cause))).await;
+            }
+            Err(None) => {
+                return self.end(h, finish(Status::Cancelled, "cancelled before it started", None, None, None)).await
+            }
         };
         let res = rx.await.map_err(|_| JobError::Internal("the rig's drain stopped".into()))?;
         let wall = t0.elapsed().as_secs_f64();
@@ -568,6 +723,11 @@ impl Jobs {
                 finish(Status::Failed, &format!("{cause}; the arm was stopped safely"), None, Some(timing), Some(cause))
             }
             Ok(Outcome::Succeeded) => finish(Status::Succeeded, "", Some(res.metrics.into()), Some(timing), None),
+            Ok(Outcome::Aborted) if h.stop_cause.lock().expect("cause lock").is_some() => {
+                let cause = h.stop_cause.lock().expect("cause lock").unwrap_or(BOOKING_ENDED);
+                let detail = format!("{cause}; the arm was stopped safely");
+                finish(Status::Aborted, &detail, None, Some(timing), Some(cause))
+            }
             Ok(Outcome::Aborted) if self.shutting_down.load(Ordering::Acquire) => finish(
                 Status::Aborted,
                 "the gateway shut down; the arm was stopped safely",
@@ -612,6 +772,104 @@ impl Jobs {
             }
         }
     }
+}
+
+impl Jobs {
+    /// Follows the bookings: hands each rig's lease over at a slot's start and end (bumping
+    /// the epoch, stopping what no longer belongs on the arm), and warns the holder before
+    /// the end. Wakes at the next boundary, when bookings change, and at least every second.
+    async fn lease_loop(self: Arc<Self>) {
+        let rigs: Vec<String> = self.leases.rigs().cloned().collect();
+        loop {
+            let mut wake = now_ms() + 1000;
+            for rig in &rigs {
+                match self.lease_step(rig).await {
+                    Ok(w) => wake = wake.min(w),
+                    Err(e) => tracing::warn!(rig = %rig, error = %e, "lease: bookings unreadable; retrying"),
+                }
+            }
+            let ms = (wake - now_ms()).clamp(1, 1000) as u64;
+            tokio::select! {
+                _ = tokio::time::sleep(std::time::Duration::from_millis(ms)) => {}
+                _ = self.leases.changed.notified() => {}
+            }
+        }
+    }
+
+    async fn lease_step(&self, rig: &str) -> Result<i64, crate::booking::BookingError> {
+        let now = now_ms();
+        let (cur, next) = self.leases.bookings.current_and_next(rig, now).await?;
+        let warn = self.leases.policy.warn_before_s.clone();
+        let mut st = self.leases.get(rig);
+        let (changes, wake) = lease::step(&mut st, now, cur, next, &warn);
+        let new_epoch = match changes.iter().any(|c| matches!(c, Change::Holder { .. })) {
+            true => Some(self.leases.bookings.bump_epoch(rig).await?),
+            false => None,
+        };
+        let running = {
+            let Some(mut l) = self.leases.dispatch(rig) else { return Ok(wake) };
+            if let Some(e) = new_epoch {
+                st.epoch = e;
+            }
+            *l = st.clone();
+            self.rigs[rig].current()
+        };
+        for c in changes {
+            match c {
+                Change::Holder { old, new } => {
+                    if let Some(h) = running.and_then(|id| self.handle(id)) {
+                        self.stop_for_lease(&h, &st);
+                    }
+                    let mut e = EventFrame::new(rig, "lease", None);
+                    e.detail = serde_json::json!({
+                        "epoch": st.epoch,
+                        "booking": new.as_ref().map(|b| b.id),
+                        "kind": new.as_ref().map(|b| b.kind),
+                        "ends_at": new.as_ref().map(|b| rfc3339(b.end_ms)),
+                        "previous_booking": old.as_ref().map(|b| b.id),
+                    });
+                    self.bus.event(e);
+                    tracing::info!(rig, epoch = st.epoch, booking = ?new.as_ref().map(|b| b.id), "lease changed hands");
+                    self.rigs[rig].wake();
+                }
+                Change::Warn { booking, threshold_s, left_ms } => {
+                    let mut e = EventFrame::new(rig, "booking-ending", None);
+                    let extendable = st.next.as_ref().is_none_or(|n| n.start_ms > booking.end_ms);
+                    e.detail = serde_json::json!({
+                        "booking": booking.id,
+                        "ends_at": rfc3339(booking.end_ms),
+                        "seconds_left": (left_ms as f64 / 1000.0).round(),
+                        "warning_s": threshold_s,
+                        "extendable": extendable,
+                        "epoch": st.epoch,
+                    });
+                    self.bus.event_for(e, Some(&booking.holder));
+                }
+            }
+        }
+        Ok(wake)
+    }
+
+    /// Stops the run on the arm when the new lease does not cover it.
+    fn stop_for_lease(&self, h: &JobHandle, st: &lease::LeaseState) {
+        let Some(stamp) = h.stamp else { return };
+        let cause = match stamp {
+            Stamp::Slot(e) if e != st.epoch => BOOKING_ENDED,
+            Stamp::WalkUp if st.holder.is_some() => BOOKING_STARTED,
+            _ => return,
+        };
+        *h.stop_cause.lock().expect("cause lock") = Some(cause);
+        h.cancel.store(true, Ordering::Release);
+        let _ = self.rigs[&h.rig].abort(h.id);
+        tracing::info!(id = h.id, rig = %h.rig, cause, "stopping a run its lease no longer covers");
+    }
+}
+
+fn stale(rig: &str, sent: u64, now: u64) -> String {
+    format!(
+        "Lease-Epoch {sent} is stale: the lease of rig {rig:?} is at epoch {now} (it changed hands since); reload the \
+         rig's state (GET /api/v1/rigs) and try again"
+    )
 }
 
 /// The retention policy: hourly, the samples of experiments finished more than `days` days

@@ -45,6 +45,7 @@ impl Jobs {
                 .into_iter()
                 .map(|(status, at, detail)| StatusChangeDto { status, at, detail })
                 .collect(),
+            shared_with: self.store().shares(row.id).await?,
             links: LinksDto::new(row.id),
         })
     }

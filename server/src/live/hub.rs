@@ -6,6 +6,9 @@
 //! format (JSON, binary) and publishes it on a `tokio::sync::broadcast` per stream (full
 //! rate, 100/50/10 Hz min/max windows); each viewer holds a receiver, so a slow viewer lags
 //! (drop-oldest, with a lag notice) and memory stays bounded by the broadcast capacity.
+//! Each frame and event carries its [`Audience`]: the samples and events of an experiment
+//! reach only the viewers who may see its record over HTTP (owner, those it is shared with,
+//! instructors and admins); the idle arm's samples reach every viewer of the rig.
 //! Zenoh gets the full-rate JSON too: a paced tick's batch is put on the rig's publisher from
 //! here, a burst's go over another bounded channel to a task that paces them (see
 //! [`super::lane`]).
@@ -33,12 +36,38 @@ const MAX_FRAME: usize = 50;
 /// Samples at most per Zenoh telemetry message.
 const MAX_ZENOH_FRAME: usize = 1000;
 
+/// Who may see an experiment's live samples and events, besides instructors and admins.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Audience {
+    pub owner: String,
+    pub shared: Vec<String>,
+}
+
+/// A viewer, as the live streams filter for it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Viewer {
+    pub name: String,
+    pub staff: bool,
+}
+
+impl Viewer {
+    /// Whether this viewer may see what `a` restricts (None: public to the rig's viewers).
+    pub fn sees(&self, a: Option<&Audience>) -> bool {
+        match a {
+            None => true,
+            Some(a) => self.staff || a.owner == self.name || a.shared.contains(&self.name),
+        }
+    }
+}
+
 /// One encoded frame, shared by every viewer.
 #[derive(Debug)]
 pub struct Frame {
     pub json: Utf8Bytes,
     pub binary: Bytes,
     pub mono_ns: u64,
+    /// Set when the frame holds an experiment's samples.
+    pub audience: Option<Arc<Audience>>,
 }
 
 /// An event, encoded once.
@@ -48,6 +77,8 @@ pub struct Event {
     pub experiment: Option<i64>,
     pub frame: EventFrame,
     pub json: Utf8Bytes,
+    /// Who may hear it (None: everyone watching the rig).
+    pub audience: Option<Arc<Audience>>,
 }
 
 /// A rig's live streams.
@@ -65,6 +96,9 @@ pub struct Live {
     pub counters: Arc<Counters>,
     /// Turns true when the gateway shuts down.
     pub closing: tokio::sync::watch::Sender<bool>,
+    /// Who may see each live experiment (registered by the jobs while it is queued or
+    /// running). An experiment not in here is seen by staff only.
+    audiences: std::sync::Mutex<HashMap<i64, Arc<Audience>>>,
 }
 
 /// The drain's end of a rig's hub.
@@ -103,7 +137,44 @@ impl Live {
             events: broadcast::channel(4096).0,
             counters: Arc::new(Counters::default()),
             closing: tokio::sync::watch::channel(false).0,
+            audiences: std::sync::Mutex::new(HashMap::new()),
         })
+    }
+
+    /// Experiment `id`, owned by `owner`, is live: its samples and events go to its audience.
+    pub fn register(&self, id: i64, owner: &str) {
+        let a = Arc::new(Audience { owner: owner.into(), shared: Vec::new() });
+        self.audiences.lock().expect("audiences lock").insert(id, a);
+    }
+
+    /// Experiment `id` is now also shared with `user` (if it is live).
+    pub fn share(&self, id: i64, user: &str) {
+        let mut m = self.audiences.lock().expect("audiences lock");
+        if let Some(a) = m.get_mut(&id) {
+            let mut n = (**a).clone();
+            if !n.shared.iter().any(|u| u == user) {
+                n.shared.push(user.into());
+            }
+            *a = Arc::new(n);
+        }
+    }
+
+    /// Experiment `id` has ended.
+    pub fn unregister(&self, id: i64) {
+        self.audiences.lock().expect("audiences lock").remove(&id);
+    }
+
+    /// The audience of experiment `id` (staff only if it is not live).
+    fn audience(&self, id: i64) -> Arc<Audience> {
+        static NOBODY: std::sync::OnceLock<Arc<Audience>> = std::sync::OnceLock::new();
+        match self.audiences.lock().expect("audiences lock").get(&id) {
+            Some(a) => a.clone(),
+            None => NOBODY.get_or_init(|| Arc::new(Audience::default())).clone(),
+        }
+    }
+
+    fn audience_of(&self, samples: &[LoopSample]) -> Option<Arc<Audience>> {
+        samples.iter().find(|l| l.experiment != 0).map(|l| self.audience(l.experiment as i64))
     }
 
     /// Starts the hub of `rig`; returns the drain's sender. With `zenoh` (the rig's lane and
@@ -162,7 +233,9 @@ impl Live {
                 if streams.full.receiver_count() > 0 {
                     let mono_ns = chunk[0].wake_ns;
                     let json = wire::json_full(&rig, chunk);
-                    let f = Frame { json: json.into(), binary: Bytes::from(wire::binary_full(chunk)), mono_ns };
+                    let audience = self.audience_of(chunk);
+                    let f =
+                        Frame { json: json.into(), binary: Bytes::from(wire::binary_full(chunk)), mono_ns, audience };
                     let _ = streams.full.send(Arc::new(f));
                 }
             }
@@ -175,14 +248,14 @@ impl Live {
                         Some(w) if l.tick / factor == w.tick / factor && l.experiment == w.experiment => w.add(l),
                         _ => {
                             if let Some(done) = slot.take() {
-                                emit(tx, &rig, &done, l.wake_ns);
+                                self.emit(tx, &rig, &done, l.wake_ns);
                             }
                             *slot = Some(Window::start(l));
                         }
                     }
                     if let Some(w) = slot {
                         if u64::from(w.n) == factor {
-                            emit(tx, &rig, w, l.wake_ns);
+                            self.emit(tx, &rig, w, l.wake_ns);
                             *slot = None;
                         }
                     }
@@ -191,26 +264,43 @@ impl Live {
         }
     }
 
-    /// Publishes an event to WebSocket viewers (and, through its subscriber, Zenoh).
+    /// Publishes an event to WebSocket viewers (and, through its subscriber, Zenoh). An
+    /// experiment's event goes to that experiment's audience; a rig's state to everyone.
     pub fn event(&self, frame: EventFrame) {
+        let audience = match frame.experiment {
+            Some(id) if frame.event != "rig-state" => Some(self.audience(id)),
+            _ => None,
+        };
+        self.send_event(frame, audience);
+    }
+
+    /// Publishes an event for one user (and staff) only, e.g. their slot is ending.
+    pub fn event_for(&self, frame: EventFrame, user: Option<&str>) {
+        let audience = user.map(|u| Arc::new(Audience { owner: u.into(), shared: Vec::new() }));
+        self.send_event(frame, audience);
+    }
+
+    fn send_event(&self, frame: EventFrame, audience: Option<Arc<Audience>>) {
         self.counters.events.fetch_add(1, Ordering::Relaxed);
         let json = serde_json::to_string(&frame).unwrap_or_default();
-        let e = Event { rig: frame.rig.clone(), experiment: frame.experiment, json: json.into(), frame };
+        let e = Event { rig: frame.rig.clone(), experiment: frame.experiment, json: json.into(), frame, audience };
         let _ = self.events.send(Arc::new(e));
     }
-}
 
-fn emit(tx: &broadcast::Sender<Arc<Frame>>, rig: &str, w: &Window, mono_ns: u64) {
-    if tx.receiver_count() == 0 {
-        return;
+    fn emit(&self, tx: &broadcast::Sender<Arc<Frame>>, rig: &str, w: &Window, mono_ns: u64) {
+        if tx.receiver_count() == 0 {
+            return;
+        }
+        let ws = std::slice::from_ref(w);
+        let audience = (w.experiment != 0).then(|| self.audience(w.experiment as i64));
+        let f = Frame {
+            json: wire::json_decimated(rig, ws, mono_ns).into(),
+            binary: Bytes::from(wire::binary_decimated(ws, mono_ns)),
+            mono_ns,
+            audience,
+        };
+        let _ = tx.send(Arc::new(f));
     }
-    let ws = std::slice::from_ref(w);
-    let f = Frame {
-        json: wire::json_decimated(rig, ws, mono_ns).into(),
-        binary: Bytes::from(wire::binary_decimated(ws, mono_ns)),
-        mono_ns,
-    };
-    let _ = tx.send(Arc::new(f));
 }
 
 #[cfg(test)]

@@ -11,7 +11,9 @@
 //! Server messages: `{"type": "subscribed", ...}`, telemetry frames (see [`super::wire`]; as
 //! binary messages with `"format": "binary"`), event frames `{"type": "event", ...}`,
 //! `{"type": "lag", "dropped_frames": n}` when this client fell behind and lost the oldest
-//! frames, and `{"type": "error", "detail": ...}` for a bad request. The server pings every
+//! frames, `{"type": "hidden", ...}` when the rig starts running an experiment this viewer
+//! may not see (its samples and events are withheld until it ends: the same rule as HTTP),
+//! and `{"type": "error", "detail": ...}` for a bad request. The server pings every
 //! 15 s and closes a connection that has said nothing for 60 s, or that sends a message over
 //! 64 KiB.
 
@@ -22,11 +24,13 @@ use std::time::Duration;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::State;
 use axum::response::Response;
+use axum::Extension;
 use serde::Deserialize;
 use serde_json::json;
 use tokio::sync::broadcast::{self, error::RecvError};
 
-use super::hub::{Event, Frame, Live, RATES};
+use super::hub::{Event, Frame, Live, Viewer, RATES};
+use crate::auth::{Principal, Scope};
 
 #[derive(Debug, Deserialize)]
 #[serde(tag = "op", rename_all = "lowercase", deny_unknown_fields)]
@@ -63,11 +67,18 @@ const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
             description = "Not a WebSocket upgrade request"),
         (status = 426, body = crate::dto::Problem, content_type = "application/problem+json",
             description = "The connection cannot be upgraded")))]
-pub async fn handler(ws: WebSocketUpgrade, State(live): State<Arc<Live>>) -> Response {
-    ws.read_buffer_size(READ_BUFFER)
+pub async fn handler(
+    ws: WebSocketUpgrade,
+    State(live): State<Arc<Live>>,
+    Extension(p): Extension<Principal>,
+) -> Result<Response, crate::http::error::ApiError> {
+    crate::http::access::require(&p, Scope::ExperimentsRead)?;
+    let viewer = Viewer { name: p.name.clone(), staff: p.role.staff() };
+    Ok(ws
+        .read_buffer_size(READ_BUFFER)
         .max_message_size(MAX_CLIENT_MESSAGE)
         .max_frame_size(MAX_CLIENT_MESSAGE)
-        .on_upgrade(move |socket| session(socket, live))
+        .on_upgrade(move |socket| session(socket, live, viewer)))
 }
 
 struct Sub {
@@ -91,7 +102,7 @@ async fn recv_event(s: &mut Option<broadcast::Receiver<Arc<Event>>>) -> Result<A
     }
 }
 
-async fn session(mut socket: WebSocket, live: Arc<Live>) {
+async fn session(mut socket: WebSocket, live: Arc<Live>, viewer: Viewer) {
     let counters = live.counters.clone();
     counters.ws_clients.fetch_add(1, Ordering::Relaxed);
     let mut sub = Sub { frames: None, binary: false, rig: String::new(), events: None };
@@ -99,6 +110,8 @@ async fn session(mut socket: WebSocket, live: Arc<Live>) {
     ping.tick().await;
     let mut last_heard = tokio::time::Instant::now();
     let mut closing = live.closing.subscribe();
+    // Withholding an experiment's samples from this viewer (told once per experiment).
+    let mut hidden = false;
     loop {
         tokio::select! {
             res = closing.changed() => {
@@ -125,6 +138,22 @@ async fn session(mut socket: WebSocket, live: Arc<Live>) {
                 }
             }
             f = recv_frame(&mut sub.frames) => {
+                if let Ok(f) = &f {
+                    let sees = viewer.sees(f.audience.as_deref());
+                    if !sees && hidden {
+                        continue;
+                    }
+                    if !sees {
+                        hidden = true;
+                        let m = json!({"type": "hidden", "v": 1, "rig": sub.rig,
+                            "detail": "the rig is running another user's experiment: its samples are private until it ends"});
+                        if socket.send(Message::Text(m.to_string().into())).await.is_err() {
+                            break;
+                        }
+                        continue;
+                    }
+                    hidden = false;
+                }
                 let msg = match f {
                     Ok(f) if sub.binary => Message::Binary(f.binary.clone()),
                     Ok(f) => Message::Text(f.json.clone()),
@@ -143,7 +172,7 @@ async fn session(mut socket: WebSocket, live: Arc<Live>) {
             }
             e = recv_event(&mut sub.events) => {
                 match e {
-                    Ok(e) if sub.rig.is_empty() || e.rig == sub.rig => {
+                    Ok(e) if (sub.rig.is_empty() || e.rig == sub.rig) && viewer.sees(e.audience.as_deref()) => {
                         if socket.send(Message::Text(e.json.clone())).await.is_err() {
                             break;
                         }

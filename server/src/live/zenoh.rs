@@ -2,6 +2,12 @@
 //! events; a liveliness token per rig while it is online; a queryable per rig serving stored
 //! experiment records and samples.
 //!
+//! Zenoh itself is not authenticated here (peers on loopback, or a router you secure), so
+//! what it publishes reaches every peer of the network. The stored records are another
+//! matter: the queryable answers only a query that carries an API token
+//! (`lab/rigs/sim/experiments/7?token=rgw_...`), with the same rule as HTTP (students get
+//! their own experiments and those shared with them). See TELEMETRY.md.
+//!
 //! Peer mode listening on `tcp/127.0.0.1:7447` by default, or client mode connecting to a
 //! `zenohd` router. Multicast scouting is always off: endpoints are explicit.
 
@@ -15,6 +21,7 @@ use zenoh::qos::CongestionControl;
 use super::hub::{BurstMessage, Live, ZenohFeed};
 use super::keys::Keys;
 use super::lane::Lane;
+use crate::auth::{Accounts, Principal, Scope};
 use crate::config::ZenohMode;
 use crate::jobs::Jobs;
 
@@ -85,6 +92,7 @@ impl ZenohIo {
         jobs: Arc<Jobs>,
         live: Arc<Live>,
         lanes: Vec<Arc<Lane>>,
+        accounts: Accounts,
     ) -> Result<Self, zenoh::Error> {
         let mut tokens = Vec::new();
         let rigs: Vec<String> = jobs.rigs().keys().cloned().collect();
@@ -146,14 +154,16 @@ impl ZenohIo {
         for rig in rigs {
             let q = session.declare_queryable(keys.experiments_queryable(&rig)).await?;
             let (keys, jobs, counters) = (keys.clone(), jobs.clone(), live.counters.clone());
+            let accounts = accounts.clone();
             tokio::spawn(async move {
                 while let Ok(query) = q.recv_async().await {
                     counters.zenoh_queries.fetch_add(1, Ordering::Relaxed);
                     let key = query.key_expr().as_str().to_string();
                     let page = Page::parse(|k| query.parameters().get(k).map(str::to_string));
-                    let reply = match page {
-                        Ok(page) => answer(&jobs, &keys, &rig, &key, page).await,
-                        Err(e) => Err(e),
+                    let token = query.parameters().get("token").map(str::to_string);
+                    let reply = match (page, caller(&accounts, token.as_deref()).await) {
+                        (Ok(page), Ok(p)) => answer(&jobs, &keys, &rig, &key, page, &p).await,
+                        (Err(e), _) | (_, Err(e)) => Err(e),
                     };
                     match reply {
                         Ok(Some(body)) => {
@@ -212,14 +222,38 @@ impl Page {
     }
 }
 
+/// Who asks: the query's `token` parameter, checked like a Bearer token.
+async fn caller(accounts: &Accounts, token: Option<&str>) -> Result<Principal, String> {
+    let Some(t) = token else {
+        return Err("stored records need a credential: add ?token=TOKEN to the selector (rig-gateway token create;                     see TELEMETRY.md)"
+            .into());
+    };
+    let p = accounts.authenticate_token(t).await.map_err(|e| format!("token: {e}"))?;
+    if !p.may(Scope::ExperimentsRead) {
+        return Err("token: this needs the experiments:read scope".into());
+    }
+    Ok(p)
+}
+
 /// The reply to a query on `key`: the experiment record, or (a page of) its samples as JSON:
 /// `{"metadata": {...}, "offset": n, "total": n, "next_offset": n | null, "samples": [...]}`.
-async fn answer(jobs: &Jobs, keys: &Keys, rig: &str, key: &str, page: Page) -> Result<Option<String>, String> {
+/// An experiment the caller may not see is answered like one that does not exist.
+async fn answer(
+    jobs: &Jobs,
+    keys: &Keys,
+    rig: &str,
+    key: &str,
+    page: Page,
+    who: &Principal,
+) -> Result<Option<String>, String> {
     let Some((id, samples)) = keys.parse_experiment(rig, key) else {
         return Err(format!("unknown key {key:?}: ask for .../experiments/{{id}} or .../experiments/{{id}}/samples"));
     };
     let Some(row) = jobs.store().get(id).await.map_err(|e| e.to_string())? else { return Ok(None) };
     if row.rig != rig {
+        return Ok(None);
+    }
+    if !who.owns_or_staff(&row.owner) && !jobs.store().shared_with(id, &who.name).await.map_err(|e| e.to_string())? {
         return Ok(None);
     }
     if !samples {

@@ -40,6 +40,17 @@ pub enum RigError {
     NothingToClear { rig: String, state: &'static str },
 }
 
+/// What the job runner says of a queued job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pick {
+    /// Start it now.
+    Run,
+    /// Not yet: leave it queued.
+    Wait,
+    /// It will never run (its lease is over): take it out.
+    Drop,
+}
+
 /// One rig.
 pub struct Rig {
     id: String,
@@ -273,16 +284,39 @@ impl Rig {
         self.queue.lock().expect("queue lock").iter().copied().collect()
     }
 
-    /// Waits for the next queued job and marks it as the one on the arm.
-    pub async fn next_job(&self) -> i64 {
+    /// Waits for the first queued job `pick` lets run and marks it as the one on the arm.
+    /// Jobs `pick` says will never run leave the queue and are returned as dropped, for the
+    /// caller to record. `pick` runs under the queue's lock: it must not touch the queue.
+    pub async fn next_job(&self, pick: impl Fn(i64) -> Pick) -> (i64, Pick) {
         loop {
-            let next = self.queue.lock().expect("queue lock").pop_front();
-            if let Some(id) = next {
-                *self.current.lock().expect("current lock") = Some(id);
-                return id;
+            let notified = self.queued.notified();
+            {
+                let mut q = self.queue.lock().expect("queue lock");
+                let mut found = None;
+                for (i, id) in q.iter().enumerate() {
+                    match pick(*id) {
+                        Pick::Wait => {}
+                        p => {
+                            found = Some((i, *id, p));
+                            break;
+                        }
+                    }
+                }
+                if let Some((i, id, p)) = found {
+                    q.remove(i);
+                    if p == Pick::Run {
+                        *self.current.lock().expect("current lock") = Some(id);
+                    }
+                    return (id, p);
+                }
             }
-            self.queued.notified().await;
+            notified.await;
         }
+    }
+
+    /// Something a queued job waits for has changed (the lease): look at the queue again.
+    pub fn wake(&self) {
+        self.queued.notify_one();
     }
 
     /// The realtime job on the arm now.

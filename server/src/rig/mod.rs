@@ -6,4 +6,4 @@ mod drain;
 #[cfg(test)]
 mod tests;
 
-pub use control::{Rig, RigDeps, RigError};
+pub use control::{Pick, Rig, RigDeps, RigError};

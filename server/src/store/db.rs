@@ -303,6 +303,11 @@ impl Store {
         if let Some(b) = f.before_id {
             q.push(" AND id < ").push_bind(b);
         }
+        if let Some(v) = &f.visible_to {
+            q.push(" AND (owner = ").push_bind(v.clone());
+            q.push(" OR id IN (SELECT experiment_id FROM experiment_shares WHERE user = ").push_bind(v.clone());
+            q.push("))");
+        }
         q.push(" ORDER BY id DESC LIMIT ").push_bind(i64::from(f.limit));
         let rows = q.build().fetch_all(&self.pool).await?;
         Ok(rows.iter().map(to_row).collect::<Result<_, _>>()?)
@@ -389,6 +394,35 @@ impl Store {
         .await?;
         let (n, samples) = (r.get::<i64, _>(0) as u64, r.get::<i64, _>(1) as u64);
         Ok(samples * super::space::BYTES_PER_SAMPLE + n * super::space::BYTES_PER_RECORD)
+    }
+
+    /// Experiments `owner` submitted at or after `since` (stored form), and the oldest
+    /// such submission's time.
+    pub async fn submissions_since(&self, owner: &str, since: &str) -> StoreResult<(u64, Option<String>)> {
+        let r = sqlx::query("SELECT COUNT(*), MIN(created_at) FROM experiments WHERE owner = ? AND created_at >= ?")
+            .bind(owner)
+            .bind(since)
+            .fetch_one(&self.pool)
+            .await?;
+        Ok((r.get::<i64, _>(0) as u64, r.get(1)))
+    }
+
+    /// Whether experiment `id` is shared with `user`.
+    pub async fn shared_with(&self, id: i64, user: &str) -> StoreResult<bool> {
+        let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM experiment_shares WHERE experiment_id = ? AND user = ?")
+            .bind(id)
+            .bind(user)
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(n > 0)
+    }
+
+    /// The users experiment `id` is shared with.
+    pub async fn shares(&self, id: i64) -> StoreResult<Vec<String>> {
+        Ok(sqlx::query_scalar("SELECT user FROM experiment_shares WHERE experiment_id = ? ORDER BY user")
+            .bind(id)
+            .fetch_all(&self.pool)
+            .await?)
     }
 
     /// Streams an experiment's samples in order, a page of blocks at a time (no

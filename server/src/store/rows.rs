@@ -61,6 +61,8 @@ pub struct ListFilter {
     /// Only ids below this (cursor).
     pub before_id: Option<i64>,
     pub limit: u32,
+    /// Only what this user may see: their own experiments and those shared with them.
+    pub visible_to: Option<String>,
 }
 
 /// Decodes one JSON column of a stored row; a damaged one is a `Corrupt` store error.

@@ -30,6 +30,13 @@ pub fn cli(args: &[&str], dir: &Path) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// Adds a user with `rig-gateway user add`; returns the password it printed.
+pub fn user_add(dir: &Path, name: &str, role: &str) -> String {
+    let out = cli(&["user", "add", name, "--role", role], dir);
+    // "user NAME (ROLE) added; password (shown once): PASSWORD"
+    out.trim().rsplit(' ').next().unwrap().to_string()
+}
+
 /// A new API token for `user` (all scopes).
 pub fn token_for(dir: &Path, user: &str) -> String {
     cli(&["token", "create", "--user", user], dir).trim().to_string()
