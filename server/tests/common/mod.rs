@@ -225,9 +225,13 @@ impl Gateway {
     }
     /// The WebSocket request with this gateway's admin token.
     pub fn ws_request(&self) -> tokio_tungstenite::tungstenite::handshake::client::Request {
+        self.ws_request_with(&self.token)
+    }
+    /// The WebSocket request with `token`.
+    pub fn ws_request_with(&self, token: &str) -> tokio_tungstenite::tungstenite::handshake::client::Request {
         use tokio_tungstenite::tungstenite::client::IntoClientRequest;
         let mut r = self.ws_url().into_client_request().unwrap();
-        r.headers_mut().insert("authorization", format!("Bearer {}", self.token).parse().unwrap());
+        r.headers_mut().insert("authorization", format!("Bearer {token}").parse().unwrap());
         r
     }
 }
