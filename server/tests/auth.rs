@@ -160,6 +160,15 @@ async fn browser_sessions_by_cookie_and_the_origin_check() {
     let dir = temp_dir("auth-cookie");
     let gw = Gateway::start(&dir);
     let u = |p: &str| format!("{}{p}", gw.url);
+    // CORS is closed by default: no origin gets the headers a cross-site page would need.
+    let r = anonymous()
+        .request(reqwest::Method::OPTIONS, u("/api/v1/experiments"))
+        .header("origin", "https://lab.example.edu")
+        .header("access-control-request-method", "POST")
+        .send()
+        .await
+        .unwrap();
+    assert!(r.headers().get("access-control-allow-origin").is_none());
     let password = user_add(&dir, "ada", "student");
     let browser = anonymous();
     let r = browser
@@ -294,4 +303,75 @@ async fn password_guessing_is_throttled_and_tokens_keep_working() {
     let r = c.post(u("/api/v1/auth/login")).json(&json!({"username": "bob", "password": other})).send().await.unwrap();
     assert_eq!(r.status(), 200);
     assert!(gw.stop().success());
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn no_secret_reaches_the_log_and_answers_carry_the_security_headers() {
+    let dir = temp_dir("auth-log");
+    let cfg = dir.join("gw.toml");
+    std::fs::write(&cfg, "cors_origins = [\"https://lab.example.edu\"]\n").unwrap();
+    let log = dir.join("gateway.log");
+    let gw = Gateway::start_logging(&dir, &["--config", cfg.to_str().unwrap()], "debug", &log);
+    let u = |p: &str| format!("{}{p}", gw.url);
+    let password = user_add(&dir, "ada", "student");
+    let token = token_for(&dir, "ada");
+    let ada = client_with(&token);
+    // A token, a password, a session cookie, a calendar key: each used the way clients do.
+    let r = ada.get(u("/api/v1/auth/me")).header("x-forwarded-proto", "https").send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    let h = r.headers().clone();
+    for (k, v) in [
+        ("x-content-type-options", "nosniff"),
+        ("x-frame-options", "DENY"),
+        ("referrer-policy", "no-referrer"),
+        ("cache-control", "no-store"),
+        ("strict-transport-security", "max-age=31536000"),
+    ] {
+        assert_eq!(h.get(k).map(|v| v.to_str().unwrap()), Some(v), "{k}");
+    }
+    assert!(h["content-security-policy"].to_str().unwrap().contains("frame-ancestors 'none'"));
+    let plain = ada.get(u("/api/v1/auth/me")).send().await.unwrap();
+    assert!(plain.headers().get("strict-transport-security").is_none(), "HSTS only behind TLS");
+    let browser = anonymous();
+    let r = browser
+        .post(u("/api/v1/auth/login"))
+        .json(&json!({"username": "ada", "password": password}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let cookie =
+        r.headers()["set-cookie"].to_str().unwrap().split(';').next().unwrap().split('=').nth(1).unwrap().to_string();
+    let (_, k) = post(&ada, &u("/api/v1/auth/calendar-key"), &json!(null)).await;
+    let feed = k["url"].as_str().unwrap().to_string();
+    let key = feed.split("key=").nth(1).unwrap().to_string();
+    assert_eq!(anonymous().get(u(&feed)).send().await.unwrap().status(), 200);
+    assert_eq!(
+        client_with(&format!("{}x", &token[..token.len() - 1])).get(u("/api/v1/rigs")).send().await.unwrap().status(),
+        401
+    );
+    // CORS: closed to every origin but the configured one.
+    let pre = |origin: &'static str| {
+        anonymous()
+            .request(reqwest::Method::OPTIONS, u("/api/v1/experiments"))
+            .header("origin", origin)
+            .header("access-control-request-method", "POST")
+            .send()
+    };
+    let r = pre("https://evil.example").await.unwrap();
+    assert!(r.headers().get("access-control-allow-origin").is_none(), "no CORS for a foreign origin");
+    let r = pre("https://lab.example.edu").await.unwrap();
+    assert_eq!(r.headers()["access-control-allow-origin"], "https://lab.example.edu");
+    assert_eq!(r.headers()["access-control-allow-credentials"], "true");
+    let m = gw.client().get(u("/metrics")).send().await.unwrap().text().await.unwrap();
+    assert!(gw.stop().success());
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(text.contains("/api/v1/calendar.ics"), "requests are logged (by path) at debug");
+    for (what, secret) in
+        [("token", &token[13..]), ("password", &password), ("cookie", &cookie), ("calendar key", &key)]
+    {
+        assert!(secret.len() >= 16, "{what}");
+        assert!(!text.contains(secret), "the {what} is in the log");
+        assert!(!m.contains(secret), "the {what} is in /metrics");
+    }
 }

@@ -81,6 +81,10 @@ pub async fn login(
     }
     match state.accounts.login(&l.username, &l.password).await {
         Ok((cookie, p)) => {
+            // A new session id at every login; the one the browser came with ends (no fixation).
+            if let Some(old) = session_cookie(&headers) {
+                state.accounts.logout(&old).await?;
+            }
             state.logins.succeeded(&l.username);
             state.accounts.audit(&p.name, "login", None, from.as_deref(), None).await;
             let c = set_cookie(&headers, &cookie, SESSION_HOURS * 3600);

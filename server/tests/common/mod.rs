@@ -61,6 +61,15 @@ impl Gateway {
 
     /// Zenoh is off unless `extra` configures it (tests run gateways side by side).
     pub fn start_with(dir: &Path, extra: &[&str]) -> Self {
+        Self::spawn(dir, extra, "warn", Stdio::inherit())
+    }
+
+    /// Like [`Gateway::start_with`], logging at `level` into `log` (a file).
+    pub fn start_logging(dir: &Path, extra: &[&str], level: &str, log: &Path) -> Self {
+        Self::spawn(dir, extra, level, Stdio::from(std::fs::File::create(log).unwrap()))
+    }
+
+    fn spawn(dir: &Path, extra: &[&str], level: &str, stderr: Stdio) -> Self {
         let zenoh_off: &[&str] =
             if extra.iter().any(|a| a.starts_with("--zenoh")) { &[] } else { &["--zenoh-listen", "off"] };
         let mut child = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
@@ -68,9 +77,9 @@ impl Gateway {
             .arg(dir)
             .args(extra)
             .args(zenoh_off)
-            .env("RIG_GATEWAY_LOG", "warn")
+            .env("RIG_GATEWAY_LOG", level)
             .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
+            .stderr(stderr)
             .spawn()
             .expect("start rig-gateway");
         let stdout = child.stdout.take().unwrap();
