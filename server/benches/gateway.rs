@@ -99,7 +99,9 @@ async fn main() {
         limits: Default::default(),
         storage: Default::default(),
         bookings: Default::default(),
-        quotas: Default::default(),
+        // A student's submissions pass the quota check (two lookups); limits high enough
+        // that the bench's jobs all fit.
+        quotas: server::config::Quotas { max_live_jobs: Some(1_000_000), jobs_per_hour: Some(1_000_000) },
     };
     let listener = tokio::net::TcpListener::bind(config.listen).await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());
@@ -108,8 +110,13 @@ async fn main() {
     let srv = tokio::spawn(server::run(listener, state.clone(), async move {
         let _ = stop_rx.await;
     }));
-    // Every request authenticated, as in the lab (an admin's API token).
-    let token = state.accounts().create_token("admin", server::auth::principal::Scopes::all(), None).await.unwrap();
+    // Every request authenticated, as in the lab: a student's API token (the quota check
+    // runs), or the admin's with `--as-admin 1`.
+    let user = if arg("--as-admin", 0) == 1 { "admin" } else { "ada" };
+    if user == "ada" {
+        state.accounts().add_user("ada", server::auth::Role::Student, "bench-password").await.unwrap();
+    }
+    let token = state.accounts().create_token(user, server::auth::principal::Scopes::all(), None).await.unwrap();
     let mut auth = reqwest::header::HeaderMap::new();
     auth.insert(reqwest::header::AUTHORIZATION, format!("Bearer {token}").parse().unwrap());
     let c = reqwest::Client::builder()
@@ -120,7 +127,7 @@ async fn main() {
         .unwrap();
     tokio::time::sleep(Duration::from_millis(200)).await;
     let idle_rss = rss_kb();
-    println!("# gateway benchmarks ({workers} batch workers, release build, data in {})", dir.display());
+    println!("# gateway benchmarks ({workers} batch workers, release build, data in {}, as {user})", dir.display());
     println!();
     println!("| benchmark | measured |");
     println!("|---|---|");

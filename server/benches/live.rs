@@ -11,6 +11,11 @@
 //!   the p99 latency passes 50 ms, then bisected to 250 clients; the loop's overruns during
 //!   each step (from /metrics);
 //! * Zenoh throughput: a 60 s experiment on the unpaced rig to one subscriber, samples/s.
+//!
+//! Every request and WebSocket is authenticated. By default a student submits and watches
+//! (each frame passes the per-viewer privacy filter as a non-staff viewer, the costlier
+//! path; quotas are off); `--admin-viewers 1` does it all as the admin (and writes no
+//! `[quotas]`, so the bench also runs against builds older than the quotas).
 #![allow(clippy::print_stdout)]
 
 use std::io::{BufRead, BufReader};
@@ -28,8 +33,10 @@ fn arg(name: &str, default: u64) -> u64 {
     a.iter().position(|x| x == name).and_then(|i| a.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
 }
 
-/// The admin token of the gateway under test.
+/// The token the experiments are submitted and watched with.
 static TOKEN: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+/// An admin's client, for /metrics.
+static ADMIN: std::sync::OnceLock<reqwest::Client> = std::sync::OnceLock::new();
 
 /// The WebSocket request with the token.
 fn ws_request(url: &str) -> tokio_tungstenite::tungstenite::handshake::client::Request {
@@ -56,7 +63,8 @@ fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
-async fn overruns(c: &reqwest::Client, base: &str) -> u64 {
+async fn overruns(_: &reqwest::Client, base: &str) -> u64 {
+    let c = ADMIN.get().unwrap();
     let m = c.get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
     m.lines()
         .find(|l| l.starts_with("rig_gateway_loop_overruns_total{rig=\"sim\"}"))
@@ -179,7 +187,12 @@ async fn main() {
     std::fs::create_dir_all(&dir).unwrap();
     let zport = free_port();
     let cfg = dir.join("gw.toml");
-    std::fs::write(&cfg, "[[rigs]]\nid = \"sim\"\n[[rigs]]\nid = \"fast\"\npacing = \"unpaced\"\n").unwrap();
+    let admin_viewers = arg("--admin-viewers", 0) == 1;
+    let mut toml = "[[rigs]]\nid = \"sim\"\n[[rigs]]\nid = \"fast\"\npacing = \"unpaced\"\n".to_string();
+    if !admin_viewers {
+        toml.push_str("[quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n");
+    }
+    std::fs::write(&cfg, toml).unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
         .args(["--listen", "127.0.0.1:0", "--zenoh-listen", &format!("tcp/127.0.0.1:{zport}"), "--data-dir"])
         .arg(&dir)
@@ -193,18 +206,34 @@ async fn main() {
     BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
     let base = line.trim().strip_prefix("listening on ").unwrap().to_string();
     let ws_url = base.replace("http://", "ws://") + "/api/v1/ws";
-    // Every request and WebSocket authenticated, as in the lab (an admin's API token).
-    let out = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
-        .args(["token", "create", "--user", "admin", "--data-dir"])
-        .arg(&dir)
-        .env("RIG_GATEWAY_LOG", "error")
-        .output()
-        .expect("token create");
-    let token = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    // Every request and WebSocket authenticated, as in the lab (API tokens).
+    let cli = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
+            .args(args)
+            .arg("--data-dir")
+            .arg(&dir)
+            .env("RIG_GATEWAY_LOG", "error")
+            .output()
+            .expect("rig-gateway cli");
+        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).trim().to_string()
+    };
+    let client = |token: &str| {
+        let mut auth = reqwest::header::HeaderMap::new();
+        auth.insert(reqwest::header::AUTHORIZATION, format!("Bearer {token}").parse().unwrap());
+        reqwest::Client::builder().default_headers(auth).build().unwrap()
+    };
+    let admin_token = cli(&["token", "create", "--user", "admin"]);
+    ADMIN.set(client(&admin_token)).unwrap();
+    let token = if admin_viewers {
+        admin_token
+    } else {
+        cli(&["user", "add", "ada", "--role", "student"]);
+        cli(&["token", "create", "--user", "ada"])
+    };
     TOKEN.set(token.clone()).unwrap();
-    let mut auth = reqwest::header::HeaderMap::new();
-    auth.insert(reqwest::header::AUTHORIZATION, format!("Bearer {token}").parse().unwrap());
-    let c = reqwest::Client::builder().default_headers(auth).build().unwrap();
+    let c = client(&token);
+    println!("# viewers and submitter: {}", if admin_viewers { "admin" } else { "a student (ada)" });
     println!("# live telemetry benchmarks (gateway pid {}, release)", child.id());
     println!();
 
@@ -334,7 +363,7 @@ async fn main() {
     let total = t0.elapsed().as_secs_f64();
     let got = zsamples.load(std::sync::atomic::Ordering::Relaxed);
     let rec: Value = c.get(format!("{base}/api/v1/experiments/{id}")).send().await.unwrap().json().await.unwrap();
-    let m = c.get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
+    let m = ADMIN.get().unwrap().get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
     let counter =
         |name: &str| m.lines().find(|l| l.starts_with(name)).and_then(|l| l.rsplit(' ').next()).unwrap_or("?");
     let (first, last) = *zspan.lock().unwrap();

@@ -106,6 +106,8 @@ pub enum ZenohMode {
     Off,
 }
 
+pub use crate::jobs::quota::Quotas;
+
 /// The whole configuration of a serving gateway.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Config {
