@@ -106,7 +106,18 @@ pub enum ZenohMode {
     Off,
 }
 
-pub use crate::jobs::quota::Quotas;
+/// Per-student submission quotas (`[quotas]`, enforced by `jobs/quota.rs`); None: no limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Quotas {
+    pub max_live_jobs: Option<u64>,
+    pub jobs_per_hour: Option<u64>,
+}
+
+impl Default for Quotas {
+    fn default() -> Self {
+        Self { max_live_jobs: Some(10), jobs_per_hour: Some(300) }
+    }
+}
 
 /// The whole configuration of a serving gateway.
 #[derive(Debug, Clone, PartialEq)]
@@ -130,7 +141,7 @@ pub struct Config {
     /// The booking policy (TOML `[bookings]`).
     pub bookings: crate::booking::Policy,
     /// Per-student submission quotas (TOML `[quotas]`).
-    pub quotas: crate::jobs::quota::Quotas,
+    pub quotas: Quotas,
 }
 
 /// `[bookings]`; every key optional.
@@ -376,9 +387,9 @@ impl Config {
             warn_before_s: warn,
             grace_s: bd.grace_s,
         };
-        let qd = crate::jobs::quota::Quotas::default();
+        let qd = Quotas::default();
         let fq = l.quotas.unwrap_or_default();
-        let quotas = crate::jobs::quota::Quotas {
+        let quotas = Quotas {
             max_live_jobs: fq.max_live_jobs.map_or(qd.max_live_jobs, |v| (v > 0).then_some(v)),
             jobs_per_hour: fq.jobs_per_hour.map_or(qd.jobs_per_hour, |v| (v > 0).then_some(v)),
         };

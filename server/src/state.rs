@@ -50,7 +50,7 @@ pub struct AppState {
     /// Users, tokens, sessions, the audit log.
     pub(crate) accounts: Accounts,
     /// Failed password logins, per account and per address.
-    pub(crate) logins: Arc<crate::http::throttle::Throttle>,
+    pub(crate) logins: Arc<crate::auth::throttle::Throttle>,
     /// On a first start: the generated admin password (if not given) and the one-time code.
     first_login: Option<Arc<(Option<String>, String)>>,
 }

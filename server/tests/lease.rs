@@ -221,15 +221,17 @@ async fn a_hundred_racing_bookings_one_wins_and_the_policy_names_its_rule() {
     assert_eq!(send(winner_client, "DELETE", &u(&format!("/api/v1/bookings/{id}")), None, None).await.0, 204);
     let ics = winner_client.get(u("/api/v1/calendar.ics")).send().await.unwrap().text().await.unwrap();
     assert!(ics.contains("STATUS:CANCELLED"), "{ics}");
-    let (s, _) = send(
-        loser,
+    // (Booked by the instructor: ada may hold her 10 upcoming slots already.)
+    let loser_name = if holder == "ada" { "bob" } else { "ada" };
+    let (s, v) = send(
+        &iris,
         "POST",
         &u("/api/v1/bookings"),
-        Some(json!({"rig": "sim", "start": at(t0), "end": at(t0 + 600_000)})),
+        Some(json!({"rig": "sim", "start": at(t0), "end": at(t0 + 600_000), "user": loser_name})),
         None,
     )
     .await;
-    assert_eq!(s, 201, "a cancelled slot is free");
+    assert_eq!(s, 201, "a cancelled slot is free: {v}");
     // Every change is in the audit log.
     let (_, log) = get(&gw.client(), &u("/api/v1/audit?limit=500")).await;
     let actions: Vec<&str> = log.as_array().unwrap().iter().map(|e| e["action"].as_str().unwrap()).collect();

@@ -13,27 +13,10 @@ use std::time::Duration;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions};
 use sqlx::{Row, SqlitePool};
 
+use super::error::BookingError;
 use super::policy::{Policy, Request};
 use super::{Booking, Kind};
 use crate::time::now_rfc3339;
-
-/// Why a booking was refused.
-#[derive(Debug, thiserror::Error)]
-pub enum BookingError {
-    /// Another live booking of the rig overlaps (409).
-    #[error("{0}")]
-    Overlap(String),
-    /// A policy (slot length, horizon, bookings per student) says no (422, naming the field).
-    #[error("{field}: {reason}")]
-    Policy { field: &'static str, reason: String },
-    #[error("no booking {0}")]
-    NotFound(i64),
-    /// The booking has ended or was cancelled (409).
-    #[error("{0}")]
-    Ended(String),
-    #[error("database: {0}")]
-    Db(#[from] sqlx::Error),
-}
 
 /// The bookings of one gateway database.
 #[derive(Debug, Clone)]

@@ -7,10 +7,12 @@
 //! lease in `jobs/lease.rs`: this room only stores and checks.
 
 pub mod db;
+pub mod error;
 pub mod ics;
 pub mod policy;
 
-pub use db::{BookingError, Bookings};
+pub use db::Bookings;
+pub use error::BookingError;
 pub use policy::Policy;
 
 /// What a booking is for.

@@ -3,7 +3,7 @@
 //! holder is warned that the slot is ending. Instructors and admins are not bound by the
 //! length, horizon and count rules: they book for others and block rigs for maintenance.
 
-use super::db::BookingError;
+use super::error::BookingError;
 use super::{Booking, Kind};
 
 /// The policy, with the defaults of the design (1 min to 2 h, 14 days ahead, 10 upcoming).

@@ -45,6 +45,7 @@ async fn view(state: &AppState, id: i64) -> ApiResult<ExperimentView> {
 /// Every field but `rig` has the paper's default. The design is checked by Eq. (23) and the
 /// closed-loop poles over [0, 0.3] kg before it is queued.
 #[utoipa::path(post, path = "/api/v1/experiments", tag = "experiments", request_body = ExperimentRequest,
+    params(("Lease-Epoch" = Option<u64>, Header, description = "The lease epoch from GET /api/v1/rigs a realtime run belongs to; a stale one is refused (409)")),
     responses(
         (status = 202, body = AcceptedDto, description = "Queued",
             headers(("location" = String, description = "The experiment's URL"))),

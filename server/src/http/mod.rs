@@ -18,7 +18,7 @@ pub(crate) mod openapi;
 mod problems;
 pub(crate) mod rigs;
 pub(crate) mod storage;
-pub(crate) mod throttle;
+pub(crate) mod ws;
 
 use std::sync::Arc;
 
@@ -57,7 +57,7 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(health::health))
         .routes(routes!(storage::storage))
         .routes(routes!(metrics::metrics))
-        .routes(routes!(crate::live::ws::handler))
+        .routes(routes!(ws::handler))
         .routes(routes!(auth::login))
         .routes(routes!(auth::logout))
         .routes(routes!(auth::me))

@@ -54,6 +54,10 @@ pub fn document(api: utoipa::openapi::OpenApi, rigs: &[String]) -> serde_json::V
                     if (rig_path && p["name"] == "id") || in_query {
                         p["schema"]["enum"] = serde_json::Value::Array(ids.clone());
                     }
+                    // Optional, but a number when sent (utoipa would also allow null).
+                    if p["name"] == "Lease-Epoch" {
+                        p["schema"] = serde_json::json!({"type": "integer", "format": "int64", "minimum": 0});
+                    }
                 }
             }
         }

@@ -125,7 +125,7 @@ pub async fn estop(
 }
 
 /// Clear a latched fault (once the safe stop is over).
-#[utoipa::path(post, path = "/api/v1/rigs/{id}/clear-fault", tag = "rigs", params(RigPath),
+#[utoipa::path(post, path = "/api/v1/rigs/{id}/clear-fault", tag = "rigs", params(RigPath, ("Lease-Epoch" = Option<u64>, Header, description = "The lease epoch from GET /api/v1/rigs this command belongs to; a stale one is refused (409)")),
     responses((status = 200, body = RigActionDto),
         (status = 403, body = Problem, content_type = "application/problem+json",
             description = "The rig is booked by someone else (the detail names the slot)"),
@@ -150,7 +150,7 @@ pub async fn clear_fault(
 }
 
 /// Mount a payload (idle rigs only).
-#[utoipa::path(put, path = "/api/v1/rigs/{id}/payload", tag = "rigs", params(RigPath), request_body = PayloadDto,
+#[utoipa::path(put, path = "/api/v1/rigs/{id}/payload", tag = "rigs", params(RigPath, ("Lease-Epoch" = Option<u64>, Header, description = "The lease epoch from GET /api/v1/rigs this command belongs to; a stale one is refused (409)")), request_body = PayloadDto,
     responses((status = 200, body = RigView),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 403, body = Problem, content_type = "application/problem+json",

@@ -5,55 +5,41 @@
 //! from filling the rig's queue for everyone.
 
 use super::error::{JobError, JobResult};
+use crate::config::Quotas;
 use crate::store::Store;
 
-/// The quotas; None: no limit.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Quotas {
-    pub max_live_jobs: Option<u64>,
-    pub jobs_per_hour: Option<u64>,
-}
-
-impl Default for Quotas {
-    fn default() -> Self {
-        Self { max_live_jobs: Some(10), jobs_per_hour: Some(300) }
-    }
-}
-
-impl Quotas {
-    /// Refuses a submission by `owner`, who has `live` jobs queued or running.
-    pub async fn check(&self, store: &Store, owner: &str, live: u64) -> JobResult<()> {
-        if let Some(max) = self.max_live_jobs {
-            if live >= max {
-                return Err(JobError::TooMany {
-                    detail: format!(
-                        "quota: {owner:?} has {live} experiments queued or running, the most a student may have at \
-                         once ({max}); wait for one to end (quotas.max_live_jobs)"
-                    ),
-                    retry_after_s: 5,
-                });
-            }
+/// Refuses a submission by `owner`, who has `live` jobs queued or running, past `q`.
+pub async fn check(q: &Quotas, store: &Store, owner: &str, live: u64) -> JobResult<()> {
+    if let Some(max) = q.max_live_jobs {
+        if live >= max {
+            return Err(JobError::TooMany {
+                detail: format!(
+                    "quota: {owner:?} has {live} experiments queued or running, the most a student may have at once \
+                     ({max}); wait for one to end (quotas.max_live_jobs)"
+                ),
+                retry_after_s: 5,
+            });
         }
-        if let Some(max) = self.jobs_per_hour {
-            let since = crate::time::hours_ago(1);
-            let (n, oldest) = store.submissions_since(owner, &since).await?;
-            if n >= max {
-                let retry = oldest
-                    .and_then(|o| o.parse::<jiff::Timestamp>().ok())
-                    .map(|o| {
-                        let free = o + jiff::SignedDuration::from_hours(1);
-                        (free.as_second() - jiff::Timestamp::now().as_second()).max(1) as u64
-                    })
-                    .unwrap_or(60);
-                return Err(JobError::TooMany {
-                    detail: format!(
-                        "quota: {owner:?} submitted {n} experiments in the last hour, the most a student may \
-                         ({max}); the next is taken in {retry} s (quotas.jobs_per_hour)"
-                    ),
-                    retry_after_s: retry,
-                });
-            }
-        }
-        Ok(())
     }
+    if let Some(max) = q.jobs_per_hour {
+        let since = crate::time::hours_ago(1);
+        let (n, oldest) = store.submissions_since(owner, &since).await?;
+        if n >= max {
+            let retry = oldest
+                .and_then(|o| o.parse::<jiff::Timestamp>().ok())
+                .map(|o| {
+                    let free = o + jiff::SignedDuration::from_hours(1);
+                    (free.as_second() - jiff::Timestamp::now().as_second()).max(1) as u64
+                })
+                .unwrap_or(60);
+            return Err(JobError::TooMany {
+                detail: format!(
+                    "quota: {owner:?} submitted {n} experiments in the last hour, the most a student may ({max}); \
+                     the next is taken in {retry} s (quotas.jobs_per_hour)"
+                ),
+                retry_after_s: retry,
+            });
+        }
+    }
+    Ok(())
 }

@@ -22,9 +22,10 @@ use tokio::sync::{watch, Notify};
 
 use super::error::{JobError, JobResult};
 use super::lease::{self, Admit, Change, Leases, Stamp};
-use super::quota::Quotas;
+use super::quota;
 use super::validate::{refusal, stability};
 use crate::booking::{now_ms, rfc3339, Kind};
+use crate::config::Quotas;
 use crate::config::RigKind;
 use crate::dto::{DerivedGainsDto, ExperimentRequest, MetricsDto, PacingDto, StabilityDto, Status, TimingDto};
 use crate::live::hub::Live;
@@ -268,9 +269,13 @@ impl Jobs {
             PacingDto::Batch => None,
         };
         if !who.staff {
-            self.quotas
-                .check(&self.store, req.owner.as_deref().unwrap_or(ANONYMOUS), self.live_of(req.owner.as_deref()))
-                .await?;
+            quota::check(
+                &self.quotas,
+                &self.store,
+                req.owner.as_deref().unwrap_or(ANONYMOUS),
+                self.live_of(req.owner.as_deref()),
+            )
+            .await?;
         }
         if req.pacing == PacingDto::Realtime {
             // Realtime runs use the arm as mounted, exactly like the real rig.

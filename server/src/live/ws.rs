@@ -22,15 +22,12 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
-use axum::extract::State;
 use axum::response::Response;
-use axum::Extension;
 use serde::Deserialize;
 use serde_json::json;
 use tokio::sync::broadcast::{self, error::RecvError};
 
 use super::hub::{Event, Frame, Live, Viewer, RATES};
-use crate::auth::{Principal, Scope};
 
 #[derive(Debug, Deserialize)]
 #[serde(tag = "op", rename_all = "lowercase", deny_unknown_fields)]
@@ -56,29 +53,12 @@ const READ_BUFFER: usize = 4096;
 /// 64 MiB, would let one client make the gateway buffer that much).
 const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
 
-/// Live samples and events over WebSocket (upgrade with `GET`; messages in TELEMETRY.md).
-///
-/// After the upgrade the client sends `{"op": "subscribe", "rig", "rate_hz": 500 | 100 | 50 | 10,
-/// "format": "json" | "binary", "events": true}`; the gateway answers `subscribed`, then
-/// telemetry frames, events, `lag` notices and `error` messages.
-#[utoipa::path(get, path = "/api/v1/ws", tag = "live",
-    responses((status = 101, description = "Switching Protocols: the WebSocket session starts"),
-        (status = 400, body = crate::dto::Problem, content_type = "application/problem+json",
-            description = "Not a WebSocket upgrade request"),
-        (status = 426, body = crate::dto::Problem, content_type = "application/problem+json",
-            description = "The connection cannot be upgraded")))]
-pub async fn handler(
-    ws: WebSocketUpgrade,
-    State(live): State<Arc<Live>>,
-    Extension(p): Extension<Principal>,
-) -> Result<Response, crate::http::error::ApiError> {
-    crate::http::access::require(&p, Scope::ExperimentsRead)?;
-    let viewer = Viewer { name: p.name.clone(), staff: p.role.staff() };
-    Ok(ws
-        .read_buffer_size(READ_BUFFER)
+/// Starts the session of `viewer` once the upgrade completes (the route is `http/ws.rs`).
+pub fn upgrade(ws: WebSocketUpgrade, live: Arc<Live>, viewer: Viewer) -> Response {
+    ws.read_buffer_size(READ_BUFFER)
         .max_message_size(MAX_CLIENT_MESSAGE)
         .max_frame_size(MAX_CLIENT_MESSAGE)
-        .on_upgrade(move |socket| session(socket, live, viewer)))
+        .on_upgrade(move |socket| session(socket, live, viewer))
 }
 
 struct Sub {
