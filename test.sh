@@ -10,12 +10,23 @@ fi
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
 # Python clients nobody here wrote (from PyPI) in a local venv: eclipse-zenoh and websockets
-# for the interop tests, schemathesis for the API contract test.
-if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c 'import zenoh, websockets, schemathesis' 2>/dev/null; then
+# for the interop tests, schemathesis for the API contract test, Playwright (its driver only:
+# it drives Debian's /usr/bin/chromium, never a downloaded browser) for the dashboard test.
+if [ ! -x /usr/bin/chromium ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "== installing Debian's chromium for the browser tests"
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null \
+      || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null; }
+  else
+    echo "the browser tests need Debian's chromium: sudo apt-get install chromium" >&2
+    exit 1
+  fi
+fi
+if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c 'import zenoh, websockets, schemathesis, playwright' 2>/dev/null; then
   echo "== creating .venv for the Python interop and contract tests"
   python3 -m venv .venv
   .venv/bin/pip install -q --disable-pip-version-check \
-    'eclipse-zenoh~=1.10.0' 'websockets>=13,<18' 'schemathesis==4.32.5'
+    'eclipse-zenoh~=1.10.0' 'websockets>=13,<18' 'schemathesis==4.32.5' 'playwright==1.58.0'
 fi
 export RIG_GATEWAY_TEST_PYTHON="$PWD/.venv/bin/python"
 

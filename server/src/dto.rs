@@ -402,6 +402,35 @@ pub struct FrfRequest {
     pub points: Option<u32>,
 }
 
+/// `POST /api/v1/analysis/trajectory`: a reference trajectory sampled for a preview.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TrajectoryRequest {
+    #[serde(default)]
+    pub trajectory: TrajectoryDto,
+    /// Seconds to sample, in (0, 600], default 5 (the experiment's duration).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0, maximum = 600.0, default = 5.0)]
+    pub duration_s: Option<f64>,
+    /// Points, 2..=2000, default 250.
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
+    #[schema(minimum = 2, maximum = 2000, default = 250)]
+    pub points: Option<u32>,
+    /// Seed of the noise trajectory, as in an experiment.
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
+    #[schema(minimum = 0)]
+    pub seed: Option<u64>,
+}
+
+/// The reference and its exact derivatives (rad, rad/s, rad/s^2) at evenly spaced times.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TrajectoryPreviewDto {
+    pub t: Vec<f64>,
+    pub theta: Vec<f64>,
+    pub dtheta: Vec<f64>,
+    pub ddtheta: Vec<f64>,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct DerivedGainsDto {
     pub kp: f64,

@@ -162,6 +162,14 @@ async fn every_route_for_every_kind_of_caller() {
             row("POST /api/v1/analysis/frf", |_| "/api/v1/analysis/frf".into(), known(200, 200, 200, 200)),
             |_| json!({}),
         ),
+        with_body(
+            row(
+                "POST /api/v1/analysis/trajectory",
+                |_| "/api/v1/analysis/trajectory".into(),
+                known(200, 200, 200, 200),
+            ),
+            |_| json!({}),
+        ),
         row("GET /api/v1/experiments", |_| "/api/v1/experiments".into(), known(200, 200, 200, 200)),
         with_body(
             row("POST /api/v1/experiments", |_| "/api/v1/experiments".into(), known(202, 202, 202, 202)),

@@ -132,3 +132,45 @@ pub async fn frf_route(ApiJson(r): ApiJson<FrfRequest>) -> ApiResult<Json<FrfDto
         tip_dc_gain: out.tip_dc_gain,
     }))
 }
+
+/// A trajectory's reference and its derivatives, sampled (the new-experiment form's preview).
+#[utoipa::path(post, path = "/api/v1/analysis/trajectory", tag = "analysis", request_body = crate::dto::TrajectoryRequest,
+    responses((status = 200, body = crate::dto::TrajectoryPreviewDto),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid")))]
+pub async fn trajectory(
+    ApiJson(r): ApiJson<crate::dto::TrajectoryRequest>,
+) -> ApiResult<Json<crate::dto::TrajectoryPreviewDto>> {
+    let duration = r.duration_s.unwrap_or(5.0);
+    if !(duration > 0.0 && duration <= 600.0) {
+        return Err(ApiError::invalid("duration_s", format!("must be in (0, 600] s, got {duration}")));
+    }
+    let points = r.points.unwrap_or(250);
+    if !(2..=2000).contains(&points) {
+        return Err(ApiError::invalid("points", format!("must be an integer in [2, 2000], got {points}")));
+    }
+    let seed = r.seed.unwrap_or(1);
+    if seed > i64::MAX as u64 {
+        return Err(ApiError::invalid("seed", format!("must be an integer in [0, {}], got {seed}", i64::MAX)));
+    }
+    let spec: rt_core::trajectory::TrajectorySpec = r.trajectory.into();
+    let tr = rt_core::trajectory::Trajectory::new(spec, seed).map_err(ApiError::from)?;
+    let n = points as usize;
+    let mut out = crate::dto::TrajectoryPreviewDto {
+        t: Vec::with_capacity(n),
+        theta: Vec::with_capacity(n),
+        dtheta: Vec::with_capacity(n),
+        ddtheta: Vec::with_capacity(n),
+    };
+    for i in 0..n {
+        let t = duration * i as f64 / (n - 1) as f64;
+        let r = tr.eval(t);
+        out.t.push(t);
+        out.theta.push(r.theta);
+        out.dtheta.push(r.dtheta);
+        out.ddtheta.push(r.ddtheta);
+    }
+    Ok(Json(out))
+}

@@ -1,6 +1,6 @@
 //! Authentication of every request: `Authorization: Bearer rgw_...` (scripts, tools, CI) or
 //! the `rgw_session` cookie (the browser, after `POST /api/v1/auth/login`). Anonymous callers
-//! reach only [`ANONYMOUS`]; anything else without a good credential is 401 problem+json with
+//! reach only [`ANONYMOUS`] and the dashboard's static pages; anything else without a good credential is 401 problem+json with
 //! `WWW-Authenticate: Bearer`. A cookie-authenticated write or WebSocket upgrade must come
 //! from the gateway's own origin (or one listed in `cors_origins`): a page elsewhere cannot
 //! make a student's browser act for them.
@@ -56,6 +56,12 @@ fn same_origin(state: &AppState, req: &Request) -> bool {
         || state.config.cors_origins.iter().any(|o| o == origin)
 }
 
+/// The dashboard's pages and files (`http::web`) are public: they hold no data, and the API
+/// they call authenticates. Everything under `/api/` and `/metrics` needs a credential.
+fn dashboard(path: &str) -> bool {
+    !path.starts_with("/api/") && path != "/metrics"
+}
+
 /// The calendar feed authenticates by its `?key=` when it has one (calendar apps send no
 /// header); the handler checks the key.
 fn calendar_by_key(req: &Request) -> bool {
@@ -65,7 +71,7 @@ fn calendar_by_key(req: &Request) -> bool {
 }
 
 pub async fn authenticate(State(state): State<AppState>, mut req: Request, next: Next) -> Response {
-    if ANONYMOUS.contains(&req.uri().path()) || calendar_by_key(&req) {
+    if ANONYMOUS.contains(&req.uri().path()) || calendar_by_key(&req) || dashboard(req.uri().path()) {
         return next.run(req).await;
     }
     match principal(&state, req.headers()).await {

@@ -18,6 +18,7 @@ pub(crate) mod openapi;
 mod problems;
 pub(crate) mod rigs;
 pub(crate) mod storage;
+pub(crate) mod web;
 pub(crate) mod ws;
 
 use std::sync::Arc;
@@ -50,6 +51,7 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(analysis::model))
         .routes(routes!(analysis::stability))
         .routes(routes!(analysis::frf_route))
+        .routes(routes!(analysis::trajectory))
         .routes(routes!(rigs::rigs))
         .routes(routes!(rigs::estop))
         .routes(routes!(rigs::clear_fault))
@@ -71,6 +73,7 @@ pub fn app(state: AppState) -> Router {
     };
     let doc = Arc::new(openapi::document(api, &rigs));
     router
+        .merge(web::router())
         .route("/api/v1/openapi.json", get(move || async move { Json(doc.as_ref().clone()) }))
         .fallback(|| async { error::ApiError::NotFound("no such route (see /api/v1/openapi.json)".into()) })
         .layer(axum::middleware::from_fn_with_state(state.clone(), crate::http::authn::authenticate))

@@ -1,0 +1,157 @@
+//! The dashboard in headless Chromium (Debian's `chromium`, driven by Playwright for Python
+//! with no browser download: `tests/browser/dashboard.py`), against the real binary on a
+//! loopback port. The script logs in, submits the paper's experiment, watches live samples
+//! move the plot, downloads the CSV, compares two runs, books a slot, uses the e-stop; this
+//! test then checks from the API that what the browser did happened. Screenshots of every
+//! page land in `target/tmp/browser/`; any console error fails the script.
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+
+fn python() -> String {
+    std::env::var("RIG_GATEWAY_TEST_PYTHON").unwrap_or_else(|_| {
+        let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python");
+        assert!(
+            std::path::Path::new(venv).exists(),
+            "no Python venv: run ./test.sh, which installs Playwright and chromium"
+        );
+        venv.to_string()
+    })
+}
+
+fn chromium() -> String {
+    let path = std::env::var("RIG_GATEWAY_TEST_CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
+    assert!(std::path::Path::new(&path).exists(), "no {path}: run ./test.sh, which installs Debian's chromium");
+    path
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_student_and_an_instructor_use_the_dashboard_in_chromium() {
+    let dir = temp_dir("browser");
+    let gw = Gateway::start(&dir);
+    let ada = user_add(&dir, "ada", "student");
+    let ian = user_add(&dir, "ian", "instructor");
+    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("browser");
+    let _ = std::fs::remove_dir_all(&out);
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/browser/dashboard.py");
+    let run = tokio::process::Command::new(python())
+        .arg(script)
+        .args(["--base", &gw.url, "--student", &format!("ada:{ada}"), "--instructor", &format!("ian:{ian}")])
+        .arg("--out")
+        .arg(&out)
+        .args(["--chromium", &chromium()])
+        .output()
+        .await
+        .expect("run the browser script");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "browser script failed:\n{stdout}\n{stderr}");
+    let seen: Value = serde_json::from_str(stdout.lines().last().unwrap()).expect("the script's JSON line");
+    eprintln!("browser: {seen}\n{stderr}");
+
+    // What the browser did, seen from the API as an admin.
+    let c = gw.client();
+    let ids = &seen["experiments"];
+    let (_, irc) = get(&c, &format!("{}/api/v1/experiments/{}", gw.url, ids["irc"])).await;
+    assert_eq!(irc["owner"], "ada");
+    assert_eq!(irc["status"], "succeeded");
+    assert_eq!(irc["request"]["controller"], "irc");
+    assert_eq!(irc["request"]["payload"]["mass_kg"], 0.3);
+    let (_, pd) = get(&c, &format!("{}/api/v1/experiments/{}", gw.url, ids["pd"])).await;
+    assert_eq!(pd["request"]["controller"], "pd");
+    assert_eq!(pd["request"]["trajectory"], irc["request"]["trajectory"], "run again keeps the trajectory");
+    let (_, rt) = get(&c, &format!("{}/api/v1/experiments/{}", gw.url, ids["realtime"])).await;
+    assert_eq!(rt["request"]["pacing"], "realtime");
+    assert!(
+        rt["status_history"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|h| h["detail"].as_str().is_some_and(|d| d.contains("e-stop"))),
+        "the e-stop stopped the realtime run: {}",
+        rt["status_history"]
+    );
+    let (_, rigs) = get(&c, &format!("{}/api/v1/rigs", gw.url)).await;
+    assert_ne!(rigs[0]["state"], "faulted", "the instructor cleared the fault");
+    // From now, 14 days: the slot booked for tomorrow.
+    let (_, books) = get(&c, &format!("{}/api/v1/bookings", gw.url)).await;
+    let items = books["items"].as_array().unwrap();
+    assert_eq!(items.len(), 1, "{books}");
+    assert_eq!(items[0]["user"], "ada");
+    let (s, e) = (items[0]["start"].as_str().unwrap(), items[0]["end"].as_str().unwrap());
+    assert!(s.ends_with("10:00:00Z") && e.ends_with("10:45:00Z"), "booked 10:00-10:30 and extended by 15 min: {s} {e}");
+    let (_, audit) = get(&c, &format!("{}/api/v1/audit", gw.url)).await;
+    assert!(audit.to_string().contains("rig.estop"), "the e-stop is in the audit log");
+    for name in [
+        "01-login",
+        "05-detail",
+        "07-compare",
+        "09-live",
+        "11-estop",
+        "12-bookings",
+        "14-monitor",
+        "phone-rigs",
+        "dark-rigs",
+    ] {
+        let f = out.join(format!("{name}.png"));
+        assert!(std::fs::metadata(&f).map(|m| m.len() > 1000).unwrap_or(false), "screenshot {}", f.display());
+    }
+    assert_eq!(seen["console_errors"].as_array().unwrap().len(), 0);
+}
+
+/// The dashboard's files from the binary, as a browser gets them: every page address gives
+/// the shell without a login, files revalidate by ETag (304), the vendored library is
+/// immutable, text is gzipped when asked, and the API stays closed.
+#[tokio::test]
+async fn the_dashboard_is_served_from_the_binary_cached_and_gzipped() {
+    let dir = temp_dir("web");
+    let gw = Gateway::start(&dir);
+    let c = anonymous();
+    for page in [
+        "/",
+        "/login",
+        "/live/sim",
+        "/experiments",
+        "/experiments/new",
+        "/experiments/7",
+        "/compare",
+        "/frf",
+        "/bookings",
+        "/monitor",
+    ] {
+        let r = c.get(format!("{}{page}", gw.url)).send().await.unwrap();
+        assert_eq!(r.status(), 200, "{page}");
+        assert!(r.headers()["content-type"].to_str().unwrap().starts_with("text/html"), "{page}");
+        assert_eq!(r.headers()["cache-control"], "no-cache");
+        assert!(r.headers()["content-security-policy"].to_str().unwrap().contains("default-src 'self'"));
+        assert!(r.text().await.unwrap().contains("/assets/js/app.js"));
+    }
+    let js = c.get(format!("{}/assets/js/app.js", gw.url)).send().await.unwrap();
+    assert_eq!(js.status(), 200);
+    let etag = js.headers()["etag"].clone();
+    let again = c.get(format!("{}/assets/js/app.js", gw.url)).header("if-none-match", etag).send().await.unwrap();
+    assert_eq!(again.status(), 304);
+    let lib = c
+        .get(format!("{}/assets/vendor/uplot-1.6.32/uPlot.iife.min.js", gw.url))
+        .header("accept-encoding", "gzip")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(lib.status(), 200);
+    assert!(lib.headers()["cache-control"].to_str().unwrap().contains("immutable"));
+    assert_eq!(lib.headers()["content-encoding"], "gzip");
+    let gz = lib.bytes().await.unwrap().len();
+    let plain = c.get(format!("{}/assets/vendor/uplot-1.6.32/uPlot.iife.min.js", gw.url)).send().await.unwrap();
+    assert!(plain.headers().get("content-encoding").is_none());
+    let raw = plain.bytes().await.unwrap().len();
+    assert!(gz * 2 < raw, "gzip: {gz} of {raw} bytes");
+    let licence = c.get(format!("{}/assets/vendor/uplot-1.6.32/LICENSE", gw.url)).send().await.unwrap();
+    assert!(licence.text().await.unwrap().contains("MIT"));
+    // Unknown files and paths are 404; the API still needs a credential.
+    assert_eq!(c.get(format!("{}/assets/nope.js", gw.url)).send().await.unwrap().status(), 404);
+    assert_eq!(c.get(format!("{}/nope", gw.url)).send().await.unwrap().status(), 404);
+    assert_eq!(c.get(format!("{}/api/v1/experiments", gw.url)).send().await.unwrap().status(), 401);
+    assert_eq!(c.get(format!("{}/metrics", gw.url)).send().await.unwrap().status(), 401);
+}

@@ -1,0 +1,337 @@
+"""The dashboard in a real browser: Debian's Chromium (/usr/bin/chromium) driven by
+Playwright for Python, with no browser download. Run by server/tests/browser.rs against the
+real rig-gateway binary on a loopback port; it can also be run by hand:
+
+    .venv/bin/python tests/browser/dashboard.py --base http://127.0.0.1:8080 \
+        --student ada:PASSWORD --instructor ian:PASSWORD --out /tmp/shots
+
+A student logs in (by keyboard), sees the rigs, gets a field's error from the server,
+submits the paper's experiment, opens the result and downloads its CSV, runs it again with
+PD, compares the two, opens the frequency response, watches a realtime run move the live
+plot, sees the connection drop and come back, uses the e-stop (Escape), and books a slot.
+An instructor clears the fault from the monitor. Every page is also loaded at 390 px (no
+sideways scrolling) and in the dark scheme. A screenshot of each is saved under --out; any
+console error fails the run. Prints one JSON line of what it saw; exits non-zero on failure.
+"""
+
+import argparse
+import contextlib
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+from playwright.sync_api import expect, sync_playwright
+
+# Chromium as the machine allows it: no sandbox as root, no GPU, no calls home.
+FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-default-apps",
+    "--disable-extensions",
+    "--metrics-recording-only",
+    "--no-default-browser-check",
+]
+
+PAGES = ["/", "/experiments/new", "/experiments", "/compare", "/frf", "/bookings", "/live/sim"]
+
+
+class Console:
+    """Console errors and page errors of every page; `expecting` allows one kind of line
+    (the network error Chromium logs for a 4xx the step provokes on purpose)."""
+
+    def __init__(self):
+        self.errors = []
+        self.allowed = []
+
+    def watch(self, page):
+        page.on("console", lambda m: self._console(page, m))
+        page.on("pageerror", lambda e: self.errors.append(f"{page.url}: uncaught {e}"))
+
+    def _console(self, page, msg):
+        if msg.type != "error":
+            return
+        if any(re.search(a, msg.text) for a in self.allowed):
+            return
+        self.errors.append(f"{page.url}: {msg.text}")
+
+    @contextlib.contextmanager
+    def expecting(self, status):
+        pattern = rf"Failed to load resource: the server responded with a status of {status}"
+        self.allowed.append(pattern)
+        try:
+            yield
+        finally:
+            self.allowed.remove(pattern)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--base", required=True)
+    ap.add_argument("--student", required=True, help="NAME:PASSWORD")
+    ap.add_argument("--instructor", required=True, help="NAME:PASSWORD")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--chromium", default="/usr/bin/chromium")
+    a = ap.parse_args()
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    student = a.student.split(":", 1)
+    instructor = a.instructor.split(":", 1)
+    console = Console()
+    seen = {"screenshots": []}
+
+    def shot(page, name):
+        path = out / f"{name}.png"
+        page.screenshot(path=str(path), full_page=True)
+        seen["screenshots"].append(path.name)
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=a.chromium, headless=True, args=FLAGS)
+        try:
+            run(a, browser, out, student, instructor, console, seen, shot)
+        except Exception:
+            # What the failing page showed, for the log and the test output.
+            for c in browser.contexts:
+                for pg in c.pages:
+                    with contextlib.suppress(Exception):
+                        pg.screenshot(path=str(out / "failure.png"), full_page=True)
+                        print(f"failing page {pg.url}: {pg.locator('main').inner_text()[:2000]}", file=sys.stderr)
+            print("console errors so far:\n" + "\n".join(console.errors), file=sys.stderr)
+            raise
+        browser.close()
+
+    seen["console_errors"] = console.errors
+    print(json.dumps(seen))
+    if console.errors:
+        print("console errors:\n" + "\n".join(console.errors), file=sys.stderr)
+        sys.exit(1)
+
+
+def run(a, browser, out, student, instructor, console, seen, shot):
+    if True:
+
+        def context(**kw):
+            kw.setdefault("timezone_id", "UTC")
+            ctx = browser.new_context(accept_downloads=True, **kw)
+            ctx.set_default_timeout(30_000)
+            return ctx
+
+        def login(page, user, password, keyboard=False):
+            with console.expecting(401):
+                page.goto(a.base + "/")
+                expect(page).to_have_url(re.compile(r"/login\?next=%2F$"))
+                if keyboard:
+                    # The form is usable without a mouse: the name field has the focus.
+                    page.keyboard.type(user)
+                    page.keyboard.press("Tab")
+                    page.keyboard.type(password)
+                    page.keyboard.press("Enter")
+                else:
+                    page.get_by_label("User name").fill(user)
+                    page.get_by_label("Password").fill(password)
+                    page.get_by_role("button", name="Log in").click()
+                expect(page.locator("h1")).to_have_text("Rigs")
+
+        def unlabelled(page):
+            return page.evaluate(
+                """() => [...document.querySelectorAll('input, select, textarea')].filter((el) =>
+                    el.type !== 'hidden' && !el.closest('label') && !el.getAttribute('aria-label')
+                    && !(el.id && document.querySelector(`label[for="${el.id}"]`))).map((el) => el.outerHTML)"""
+            )
+
+        # --- A student on a laptop --------------------------------------------------------
+        ctx = context(viewport={"width": 1280, "height": 900})
+        page = ctx.new_page()
+        console.watch(page)
+        with console.expecting(401):
+            page.goto(a.base + "/")
+            expect(page).to_have_url(re.compile(r"/login"))
+            shot(page, "01-login")
+            page.get_by_label("User name").fill(student[0])
+            page.get_by_label("Password").fill("not the password")
+            page.get_by_role("button", name="Log in").click()
+            expect(page.locator("#err")).not_to_be_empty()
+        login(page, *student, keyboard=True)
+        rig_card = page.locator("section.card", has_text="sim")
+        expect(rig_card).to_contain_text("walk-up")
+        expect(rig_card).to_contain_text("Queue: empty")
+        shot(page, "02-rigs")
+
+        # New experiment: the server's refusal appears next to its field.
+        page.get_by_role("link", name="New experiment").first.click()
+        expect(page.locator("h1")).to_have_text("New experiment")
+        expect(page.locator("#verdict")).to_contain_text("holds")
+        expect(page.locator("#verdict")).to_contain_text("dB")
+        with console.expecting(422):
+            page.get_by_label("Payload (kg)").fill("5")
+            expect(page.locator('[data-err="payload.mass_kg"]')).to_contain_text("0.3")
+            expect(page.locator('[data-field="payload.mass_kg"]')).to_have_attribute("aria-invalid", "true")
+            shot(page, "03-new-invalid")
+            page.get_by_label("Payload (kg)").fill("0.3")
+            expect(page.locator('[data-err="payload.mass_kg"]')).to_be_empty()
+            expect(page.locator("#verdict")).to_contain_text("holds")
+        assert page.locator("#preview canvas").count() >= 1
+        assert not unlabelled(page), unlabelled(page)
+        shot(page, "04-new")
+
+        # The paper's experiment (IRC, Bezier 0.5 rad in 1 s, 0.3 kg), batch.
+        page.get_by_role("button", name="Run").click()
+        expect(page).to_have_url(re.compile(r"/experiments/\d+$"))
+        irc_id = int(page.url.rsplit("/", 1)[1])
+        expect(page.locator("#status")).to_contain_text("succeeded", timeout=60_000)
+        expect(page.locator("#plots .uplot")).to_have_count(4)
+        expect(page.locator("#metrics")).to_contain_text("Settling time")
+        shot(page, "05-detail")
+        with page.expect_download() as dl:
+            page.get_by_role("link", name="Download CSV").click()
+        csv = Path(dl.value.path()).read_text()
+        lines = [l for l in csv.splitlines() if l and not l.startswith("#")]
+        seen["csv_header"] = lines[0]
+        seen["csv_rows"] = len(lines) - 1
+        assert lines[0].startswith("t,seq,"), lines[0]
+        assert len(lines) - 1 == 2500, len(lines)
+
+        # Run again, with PD only.
+        page.get_by_role("button", name="Run again").click()
+        expect(page.locator("h1")).to_have_text("New experiment")
+        expect(page.get_by_label("Payload (kg)")).to_have_value("0.3")
+        page.get_by_label("Controller").select_option("pd")
+        expect(page.locator("#verdict")).to_contain_text("Eq. (23)")
+        page.get_by_role("button", name="Run").click()
+        expect(page).to_have_url(re.compile(r"/experiments/\d+$"))
+        pd_id = int(page.url.rsplit("/", 1)[1])
+        assert pd_id != irc_id
+        expect(page.locator("#status")).to_contain_text("succeeded", timeout=60_000)
+
+        # Results, then compare the two runs (the paper's Figs. 7-9).
+        page.get_by_role("link", name="Results").click()
+        expect(page.locator("tbody tr")).to_have_count(2)
+        page.get_by_label(f"Select experiment {irc_id}").check()
+        page.get_by_label(f"Select experiment {pd_id}").check()
+        shot(page, "06-results")
+        page.get_by_role("button", name="Compare selected").click()
+        expect(page).to_have_url(re.compile(rf"/compare\?ids={irc_id},{pd_id}$|/compare\?ids={pd_id},{irc_id}$"))
+        expect(page.locator("#out .uplot")).to_have_count(5)
+        expect(page.locator("#cmp-metrics thead th")).to_have_count(3)
+        shot(page, "07-compare")
+
+        page.get_by_role("link", name="Frequency response").click()
+        expect(page.locator("#att")).to_contain_text("mode 1")
+        expect(page.locator("#modes tr")).to_have_count(5)  # a header and the model's 4 modes
+        shot(page, "08-frf")
+
+        # Live: a realtime run, submitted from a second tab, moves the live plot.
+        page.goto(a.base + "/live/sim")
+        expect(page.locator("#conn")).to_have_text("● live")
+        other = ctx.new_page()
+        console.watch(other)
+        other.goto(a.base + "/experiments/new")
+        other.get_by_label("Pacing").select_option("realtime")
+        other.get_by_label("Duration (s)").fill("30")
+        expect(other.locator("#verdict")).to_contain_text("holds")
+        other.get_by_role("button", name="Run").click()
+        expect(other).to_have_url(re.compile(r"/experiments/\d+$"))
+        rt_id = int(other.url.rsplit("/", 1)[1])
+        page.wait_for_function("() => window.__live && window.__live.received > 250 && window.__live.drawnTick > 0")
+        first = page.evaluate("() => window.__live.drawnTick")
+        page.wait_for_function(f"() => window.__live.drawnTick > {first} + 100")
+        # Every plot has a finite range: something was drawn, not an empty frame.
+        page.wait_for_function("() => window.__live.yFinite === true")
+        expect(page.locator("#p-angles .uplot")).to_have_count(1)
+        shot(page, "09-live")
+        # The connection drops: the page says so and greys the plots, then reconnects.
+        page.evaluate("() => window.__live.sock.ws.close()")
+        expect(page.locator("#conn")).not_to_have_text("● live")
+        expect(page.locator("#layout")).to_have_class(re.compile("stale"))
+        shot(page, "10-live-dropped")
+        expect(page.locator("#conn")).to_have_text("● live")
+        expect(page.locator("#layout")).not_to_have_class(re.compile("stale"))
+        # E-stop from the keyboard.
+        page.keyboard.press("Escape")
+        expect(page.locator("#banner")).to_contain_text("E-stop sent")
+        expect(page.locator("#state")).to_contain_text("fault", timeout=10_000)
+        shot(page, "11-estop")
+        seen["live_received"] = page.evaluate("() => window.__live.received")
+        other.goto(a.base + f"/experiments/{rt_id}")
+        expect(other.locator("#status")).to_contain_text(re.compile("aborted|failed"), timeout=30_000)
+        seen["realtime_status"] = other.locator("#status .badge").inner_text()
+        other.close()
+
+        # Bookings: a slot tomorrow at 10:00, seen in the week calendar, then extended.
+        page.get_by_role("link", name="Bookings").click()
+        expect(page.locator("#cal .day")).to_have_count(7)
+        tomorrow, next_week = page.evaluate(
+            """() => { const d = new Date(); d.setDate(d.getDate() + 1);
+                       const p = (n) => String(n).padStart(2, '0');
+                       return [`${d.getFullYear()}-${p(d.getMonth() + 1)}-${p(d.getDate())}`, d.getDay() === 1]; }"""
+        )
+        page.get_by_label("Day").fill(tomorrow)
+        page.get_by_label("From").fill("10:00")
+        page.get_by_label("To").fill("10:30")
+        page.get_by_role("button", name="Book", exact=True).click()
+        expect(page.locator("#ok")).to_contain_text("Booked (#")
+        if next_week:
+            page.get_by_role("button", name="Next week").click()
+        expect(page.locator("#cal .slot.mine")).to_have_count(1)
+        expect(page.locator("#mine li")).to_have_count(1)
+        page.locator("#mine button", has_text="+15 min").click()
+        expect(page.locator("#mine li")).to_contain_text("10:45")
+        assert not unlabelled(page), unlabelled(page)
+        shot(page, "12-bookings")
+        ctx.close()
+
+        # --- The instructor's monitor --------------------------------------------------------
+        ictx = context(viewport={"width": 1280, "height": 900})
+        ipage = ictx.new_page()
+        console.watch(ipage)
+        login(ipage, *instructor)
+        ipage.get_by_role("link", name="Monitor").click()
+        card = ipage.locator("section[data-rig=sim]")
+        expect(card.locator(".conn")).to_have_text("● live")
+        expect(card.locator(".state")).to_contain_text("fault")
+        shot(ipage, "13-monitor-fault")
+        card.get_by_role("button", name="Clear fault").click()
+        expect(card.locator(".state")).not_to_contain_text("fault", timeout=10_000)
+        shot(ipage, "14-monitor")
+        ictx.close()
+
+        # --- A phone, and the dark scheme ----------------------------------------------------
+        for name, kw in [("phone", {"viewport": {"width": 390, "height": 844}, "is_mobile": True, "has_touch": True}),
+                         ("dark", {"viewport": {"width": 1280, "height": 900}, "color_scheme": "dark"})]:
+            c = context(**kw)
+            pg = c.new_page()
+            console.watch(pg)
+            login(pg, *student)
+            widths = {}
+            for path in PAGES:
+                pg.goto(a.base + path + (f"?ids={irc_id},{pd_id}" if path == "/compare" else ""))
+                expect(pg.locator("main h1")).not_to_have_text("Loading…")
+                if path == "/live/sim":
+                    expect(pg.locator("#conn")).to_have_text("● live")
+                else:
+                    pg.wait_for_load_state("networkidle")
+                widths[path] = pg.evaluate("() => document.documentElement.scrollWidth")
+                shot(pg, f"{name}-{path.strip('/').replace('/', '-') or 'rigs'}")
+            if name == "phone":
+                wide = {k: v for k, v in widths.items() if v > 390}
+                assert not wide, f"sideways scrolling at 390 px: {wide}"
+                seen["phone_widths"] = widths
+            else:
+                bg = pg.evaluate("() => getComputedStyle(document.body).backgroundColor")
+                r, g, b = [int(x) for x in re.findall(r"\d+", bg)[:3]]
+                assert r + g + b < 150, f"dark scheme background is {bg}"
+                seen["dark_background"] = bg
+            c.close()
+        seen["experiments"] = {"irc": irc_id, "pd": pd_id, "realtime": rt_id}
+
+
+if __name__ == "__main__":
+    t0 = time.monotonic()
+    main()
+    print(f"browser run: {time.monotonic() - t0:.1f} s", file=sys.stderr)

@@ -1,0 +1,101 @@
+// One experiment: status (followed live until it ends), metrics, parameters, every channel
+// plotted (drag to zoom, the buttons to pan, double-click to reset; the plots share one
+// cursor), CSV and JSON downloads, "run again", sharing, cancel.
+import { get, post, api, esc, fmt } from '../api.js';
+import { navigate } from '../app.js';
+import { chart, dispose, gaps, COLORS, LABELS } from '../plot.js';
+
+const ANGLES = ['theta_t_ref', 'theta_m_ref', 'theta_m', 'theta_t', 'theta_t_est'];
+const METRICS = [
+  ['settling_time_s', 'Settling time (2 %)', 's', 3], ['overshoot_pct', 'Overshoot', '%', 2],
+  ['steady_state_error_m_rad', 'Steady-state error, hub', 'rad', 5], ['steady_state_error_t_rad', 'Steady-state error, tip', 'rad', 5],
+  ['residual_vibration_rms_rad', 'Residual vibration (RMS)', 'rad', 6], ['peak_gamma_c_nm', 'Peak coupling torque', 'N m', 4],
+  ['peak_voltage_v', 'Peak voltage', 'V', 3], ['saturated_s', 'Time in saturation', 's', 3], ['observer_error_rms_rad', 'Observer error (RMS)', 'rad', 6]];
+const DONE = ['succeeded', 'failed', 'cancelled', 'aborted'];
+
+export async function render(root, [id], ctx) {
+  let e = await get(`/api/v1/experiments/${id}`);
+  let alive = true, charts = [];
+  root.innerHTML = `
+    <h1>Experiment ${esc(id)}</h1>
+    <p class="row"><span id="status"></span>
+      <a class="button" id="csv" download>Download CSV</a> <a class="button" id="json" download>Download JSON</a>
+      <button id="again" class="primary">Run again</button> <button id="cancel" hidden>Cancel</button>
+      <a class="button" href="/compare?ids=${esc(id)}">Compare with…</a></p>
+    <div class="grid">
+      <section class="card"><h2>Metrics</h2><table id="metrics"></table></section>
+      <section class="card"><h2>Parameters</h2><table id="params"></table></section>
+      <section class="card"><h2>History</h2><ul id="history" class="small"></ul>
+        <form id="share" class="row"><label class="inline">Share with <input name="user" autocomplete="off" size="10"></label><button>Share</button></form>
+        <p class="small muted" id="shared"></p><p class="err" id="err" role="alert"></p></section>
+    </div>
+    <h2>Signals</h2>
+    <p class="row small muted"><button id="left" aria-label="Pan left">◀</button><button id="right" aria-label="Pan right">▶</button>
+      <button id="reset">Whole run</button> Drag across a plot to zoom in; double-click to zoom out.</p>
+    <div class="plots" id="plots"><p class="muted">The samples appear when the run ends.</p></div>`;
+  const $ = (s) => root.querySelector(s);
+  const show = () => {
+    $('#status').innerHTML = `<span class="badge st-${esc(e.status)}">${esc(e.status)}</span> ${esc(e.rig)}, by ${esc(e.owner)}${e.status === 'running' ? `, ${Math.round(e.progress * 100)} %` : ''}${e.queue_position != null ? `, queue position ${e.queue_position + 1}` : ''}${e.error ? ` <span class="bad">${esc(e.error)}</span>` : ''}`;
+    $('#csv').href = e.links.samples_csv; $('#json').href = e.links.samples_json;
+    $('#cancel').hidden = DONE.includes(e.status);
+    const m = e.metrics;
+    $('#metrics').innerHTML = m ? METRICS.map(([k, l, u, d]) => `<tr><th scope="row">${l}</th><td>${m[k] == null ? '–' : fmt(m[k], d) + ' ' + u}</td></tr>`).join('') : '<tr><td class="muted">When it ends.</td></tr>';
+    const r = e.request, g = r.gains;
+    const rows = [['Controller', r.controller], ['Plant', r.plant], ['Pacing', r.pacing], ['Payload', r.payload.mass_kg + ' kg'], ['Duration', r.duration_s + ' s'],
+      ['Seed', r.seed], ['α, α̂, β', `${g.alpha}, ${g.alpha_hat}, ${g.beta} s`], ['Kc, Df', `${g.kc}, ${g.df}`], ['Kp, Kv (derived)', `${fmt(e.derived.kp, 3)}, ${fmt(e.derived.kv, 3)}`],
+      ['Trajectory', Object.entries(r.trajectory).map(([k, v]) => `${k} ${v}`).join(', ')],
+      ['Eq. (23)', e.stability.eq23.holds ? 'holds' : 'violated']];
+    if (e.timing) rows.push(['Timing', `${e.timing.mode}, ${e.timing.ticks} ticks in ${fmt(e.timing.wall_s, 2)} s${e.timing.overruns != null ? `, ${e.timing.overruns} overruns` : ''}`]);
+    $('#params').innerHTML = rows.map(([k, v]) => `<tr><th scope="row">${k}</th><td>${esc(v)}</td></tr>`).join('');
+    $('#history').innerHTML = (e.status_history || []).map((h) => `<li>${new Date(h.at).toLocaleTimeString()} ${esc(h.status)}${h.detail ? ': ' + esc(h.detail) : ''}</li>`).join('');
+    $('#shared').textContent = (e.shared_with || []).length ? 'Shared with ' + e.shared_with.join(', ') : '';
+    $('#share').hidden = !(ctx.me && (ctx.me.name === e.owner || ctx.me.role !== 'student'));
+  };
+  show();
+
+  const plot = async () => {
+    if (e.sample_count === 0) { $('#plots').innerHTML = '<p class="muted">No samples were recorded.</p>'; return; }
+    const data = await get(e.links.samples_json);
+    const s = data.samples, n = s.length;
+    const col = (k) => gaps(Float64Array.from(s, (x) => x[k] ?? NaN));
+    const t = col('t');
+    $('#plots').innerHTML = '<div class="plot" id="d-angles"></div><div class="plot" id="d-gamma"></div><div class="plot" id="d-volt"></div><div class="plot" id="d-err"></div>';
+    const sync = { key: 'exp' + id };
+    const opts = (h) => ({ height: h, sync });
+    const tipErr = new Float64Array(n); for (let i = 0; i < n; i++) tipErr[i] = (s[i].theta_t_ref ?? NaN) - (s[i].theta_t ?? NaN);
+    charts = [
+      chart($('#d-angles'), 'Angles (rad)', ANGLES.map((k) => ({ label: LABELS[k], color: COLORS[k] })), opts(240)),
+      chart($('#d-gamma'), 'Coupling torque Γc (N m)', [{ label: LABELS.gamma_c, color: COLORS.gamma_c }], opts(160)),
+      chart($('#d-volt'), 'Motor voltage (V)', [{ label: LABELS.voltage, color: COLORS.voltage }], opts(160)),
+      chart($('#d-err'), 'Tip error θt ref − θt (rad)', [{ label: 'tip error', color: '#e15759' }], opts(160)),
+    ];
+    charts[0].setData([t, ...ANGLES.map(col)]);
+    charts[1].setData([t, col('gamma_c')]);
+    charts[2].setData([t, col('voltage')]);
+    charts[3].setData([t, gaps(tipErr)]);
+    const span = () => { const x = charts[0].scales.x; return [x.min, x.max]; };
+    const setX = (a, b) => { for (const c of charts) c.setScale('x', { min: a, max: b }); };
+    $('#left').onclick = () => { const [a, b] = span(); const w = b - a; const na = Math.max(t[0], a - w / 2); setX(na, na + w); };
+    $('#right').onclick = () => { const [a, b] = span(); const w = b - a; const nb = Math.min(t[n - 1], b + w / 2); setX(nb - w, nb); };
+    $('#reset').onclick = () => setX(t[0], t[n - 1]);
+  };
+
+  // Follow a run until it ends (long-poll), then plot.
+  const follow = async () => {
+    while (alive && !DONE.includes(e.status)) {
+      try { e = await get(`/api/v1/experiments/${id}?wait=10`); } catch (err) { ctx.banner(err.message, true); return; }
+      if (alive) show();
+    }
+    if (alive) await plot();
+  };
+  follow();
+
+  $('#again').onclick = () => navigate('/experiments/new', false, { request: e.request });
+  $('#cancel').onclick = () => post(`/api/v1/experiments/${id}/cancel`).catch((err) => { $('#err').textContent = err.message; });
+  $('#share').onsubmit = async (ev) => {
+    ev.preventDefault();
+    try { await post(`/api/v1/experiments/${id}/shares`, { user: ev.target.user.value.trim() }); e = await get(`/api/v1/experiments/${id}`); show(); ev.target.reset(); $('#err').textContent = ''; }
+    catch (err) { $('#err').textContent = err.message; }
+  };
+  return () => { alive = false; charts.forEach(dispose); };
+}

@@ -1,0 +1,184 @@
+// The live view of one rig: every signal scrolling at display rate from the WebSocket, the
+// min/max stream when zoomed out, the loop's timing, an animated drawing of the arm, and
+// the e-stop (also on the Escape key). When the connection drops it says so and greys the
+// plots: stale data never passes for live.
+import { get, post, esc, countdown } from '../api.js';
+import { LiveSocket } from '../ws.js';
+import { Ring, chart, dispose, COLORS, LABELS } from '../plot.js';
+import { warn } from './rigs.js';
+
+const ANGLES = ['theta_t_ref', 'theta_m_ref', 'theta_m', 'theta_t', 'theta_t_est'];
+const WINDOWS = { full: { label: '10 s, every sample', secs: 10, rate: 500 }, wide: { label: '60 s, min/max at 50 Hz', secs: 60, rate: 50 } };
+
+export async function render(root, [rig], ctx) {
+  root.innerHTML = `
+    <h1>Live: ${esc(rig)}</h1>
+    <div class="row spread">
+      <div class="row">
+        <span id="conn" class="status-stale" role="status" aria-live="polite">connecting…</span>
+        <span id="state" class="muted"></span>
+        <span id="lease" class="muted"></span>
+      </div>
+      <button id="estop" class="estop" aria-keyshortcuts="Escape" title="Emergency stop (Esc)">E-STOP (Esc)</button>
+    </div>
+    <div class="row gap-y">
+      <label class="inline">Window
+        <select id="win">${Object.entries(WINDOWS).map(([k, w]) => `<option value="${k}">${w.label}</option>`).join('')}</select></label>
+      <span id="timing" class="muted"></span>
+      <span id="private" class="warn"></span>
+    </div>
+    <div class="live-layout" id="layout">
+      <div class="plots"><div id="p-angles" class="plot"></div><div id="p-gamma" class="plot"></div><div id="p-volt" class="plot"></div></div>
+      <div class="card"><h2>The arm</h2><canvas id="arm" class="arm" width="320" height="320" aria-label="Drawing of the arm: hub angle and link bending"></canvas>
+        <p class="muted small">Hub at θm; the link bends along its first mode shape, scaled by θt − θm (drawn ×10); dashed: θt ref.</p>
+        <h2>Events</h2><ul id="events" class="small events"></ul></div>
+    </div>`;
+  const $ = (s) => root.querySelector(s);
+  let mode = 'full';
+  let ring, charts = [];
+  // What the page has drawn, for the tests and the soak bench: lag = time from the newest
+  // sample's arrival to the frame that drew it, in a 1 ms histogram (bounded memory).
+  const stats = { received: 0, frames: 0, newestArrival: 0, newestTick: -1, drawnTick: -1, firstDraw: null, lagHist: new Uint32Array(1001), draws: 0 };
+  window.__live = stats;
+  let dirty = false, last = null;
+
+  const build = () => {
+    charts.forEach(dispose);
+    const w = WINDOWS[mode];
+    const cap = w.secs * w.rate;
+    if (mode === 'full') {
+      ring = new Ring(['x', ...ANGLES, 'gamma_c', 'voltage'], cap);
+      charts = [
+        chart($('#p-angles'), 'Angles (rad)', ANGLES.map((s) => ({ label: LABELS[s], color: COLORS[s] }))),
+        chart($('#p-gamma'), 'Coupling torque', [{ label: LABELS.gamma_c, color: COLORS.gamma_c }], { height: 150 }),
+        chart($('#p-volt'), 'Motor voltage', [{ label: LABELS.voltage, color: COLORS.voltage }], { height: 150 }),
+      ];
+    } else {
+      const mm = (s) => [`${s}_min`, `${s}_max`];
+      ring = new Ring(['x', ...ANGLES.flatMap(mm), ...mm('gamma_c'), ...mm('voltage')], cap);
+      const env = (s) => [{ label: LABELS[s] + ' min', color: COLORS[s], dash: [4, 3] }, { label: LABELS[s] + ' max', color: COLORS[s] }];
+      charts = [
+        chart($('#p-angles'), 'Angles (rad), min/max per 20 ms', ANGLES.flatMap(env)),
+        chart($('#p-gamma'), 'Coupling torque, min/max', env('gamma_c'), { height: 150 }),
+        chart($('#p-volt'), 'Motor voltage, min/max', env('voltage'), { height: 150 }),
+      ];
+    }
+  };
+  build();
+
+  const onMessage = (v) => {
+    if (v.type === 'samples' && v.stream === 'full' && mode === 'full') {
+      for (const s of v.samples) {
+        ring.push([s.tick * 0.002, ...ANGLES.map((k) => s[k] ?? NaN), s.gamma_c, s.voltage]);
+        last = s; stats.newestTick = s.tick;
+      }
+      stats.received += v.samples.length; stats.frames++; stats.newestArrival = performance.now(); dirty = true;
+      $('#private').textContent = '';
+    } else if (v.type === 'samples' && v.stream === 'decimated' && mode === 'wide') {
+      for (const w of v.windows) {
+        ring.push([w.tick * 0.002, ...ANGLES.flatMap((k) => [w.min[k] ?? NaN, w.max[k] ?? NaN]),
+          w.min.gamma_c, w.max.gamma_c, w.min.voltage, w.max.voltage]);
+        last = { theta_m: w.max.theta_m, theta_t: w.max.theta_t, theta_t_ref: w.max.theta_t_ref };
+        stats.newestTick = w.tick;
+      }
+      stats.frames++; stats.newestArrival = performance.now(); dirty = true;
+      $('#private').textContent = '';
+    } else if (v.type === 'hidden') {
+      $('#private').textContent = 'Another user\'s experiment is running: its samples are private.';
+    } else if (v.type === 'event' && v.event !== 'progress') {
+      const li = document.createElement('li');
+      li.textContent = `${new Date(v.at).toLocaleTimeString()} ${v.event}${v.experiment ? ' #' + v.experiment : ''}${v.status ? ': ' + v.status : ''}`;
+      const ul = $('#events'); ul.prepend(li); while (ul.children.length > 12) ul.lastChild.remove();
+      if (v.event === 'booking-ending') ctx.banner(`Your slot ends in ${Math.round(v.detail.seconds_left)} s.`, v.detail.warning_s <= 60);
+    } else if (v.type === 'lag') {
+      stats.lagNotices = (stats.lagNotices || 0) + 1;
+    }
+  };
+  const onState = (s) => {
+    const c = $('#conn');
+    c.textContent = s === 'live' ? '● live' : s === 'connecting' ? 'connecting…' : 'not live: connection lost, reconnecting';
+    c.className = s === 'live' ? 'status-live' : 'status-stale';
+    $('#layout').classList.toggle('stale', s !== 'live');
+    if (s === 'live') { ring.clear(); dirty = true; }
+  };
+  const sub = () => ({ rig, rate_hz: WINDOWS[mode].rate, format: 'json', events: true });
+  const sock = new LiveSocket(sub(), onMessage, onState);
+  stats.sock = sock;
+  $('#win').onchange = (e) => { mode = e.target.value; build(); sock.resubscribe(sub()); };
+
+  // Drawing: once per animation frame, only when something arrived.
+  const arm = $('#arm'); const g = arm.getContext('2d');
+  let raf = 0;
+  const frame = () => {
+    raf = requestAnimationFrame(frame);
+    if (!dirty) return;
+    dirty = false;
+    const cols = ring.ordered();
+    const [x, ...ys] = cols;
+    const nA = mode === 'full' ? ANGLES.length : ANGLES.length * 2;
+    const k = mode === 'full' ? 1 : 2;
+    charts[0].setData([x, ...ys.slice(0, nA)]);
+    charts[1].setData([x, ...ys.slice(nA, nA + k)]);
+    charts[2].setData([x, ...ys.slice(nA + k, nA + 2 * k)]);
+    stats.drawnTick = stats.newestTick;
+    stats.yFinite = charts.every((c) => Number.isFinite(c.scales.y.min) && Number.isFinite(c.scales.y.max));
+    const now = performance.now();
+    if (stats.firstDraw === null && ring.n > 0) stats.firstDraw = now;
+    stats.lagHist[Math.min(1000, Math.round(now - stats.newestArrival))]++; stats.draws++;
+    if (last) drawArm(g, arm, last);
+  };
+  raf = requestAnimationFrame(frame);
+
+  // The rig's state, lease and timing, every 2 s.
+  const poll = async () => {
+    try {
+      const rigs = await get('/api/v1/rigs');
+      const r = rigs.find((x) => x.id === rig);
+      if (!r) return;
+      $('#state').innerHTML = `state <strong>${esc(r.state)}</strong>${r.fault ? ' (' + esc(r.fault.cause) + ')' : ''} · payload ${r.mounted_payload.mass_kg} kg`;
+      const l = r.lease;
+      $('#lease').textContent = l.state === 'walk-up' ? 'walk-up' : `${l.yours ? 'your slot' : l.state}, ${countdown(l.ends_at)} left`;
+      $('#timing').textContent = `loop: ${r.ticks} ticks, ${r.overruns} overruns${r.realtime_scheduling ? ', SCHED_FIFO' : ''}; ${stats.frames} frames received`;
+      warn(rigs, ctx);
+    } catch (e) { /* the connection badge says it */ }
+  };
+  poll();
+  const timer = setInterval(poll, 2000);
+  const estop = () => post(`/api/v1/rigs/${rig}/estop`).then(() => ctx.banner(`E-stop sent to ${rig}.`, true)).catch((e) => ctx.banner(e.message, true));
+  $('#estop').onclick = estop;
+  const key = (e) => { if (e.key === 'Escape') { e.preventDefault(); estop(); } };
+  document.addEventListener('keydown', key);
+  return () => { sock.close(); cancelAnimationFrame(raf); clearInterval(timer); document.removeEventListener('keydown', key); charts.forEach(dispose); };
+}
+
+/// The first bending mode of a clamped-free link, normalised to 1 at the tip:
+/// φ(x) = cosh βx − cos βx − σ (sinh βx − sin βx), βL = 1.8751, σ = 0.7341.
+const B1 = 1.8751, S1 = 0.7341;
+/// The bending is drawn this many times larger than it is, so a few mrad can be seen.
+const BEND_SCALE = 10;
+const phi = (x) => Math.cosh(B1 * x) - Math.cos(B1 * x) - S1 * (Math.sinh(B1 * x) - Math.sin(B1 * x));
+const PHI_TIP = phi(1);
+function modeShape(x) { return phi(x) / PHI_TIP; }
+
+/// The hub at θm, the link bent along the first mode's shape scaled by the live deflection
+/// so that the tip sits at θt, and the reference as a dashed ray.
+function drawArm(g, c, s) {
+  const W = c.width, H = c.height, cx = W * 0.12, cy = H / 2, L = W * 0.8;
+  const css = getComputedStyle(document.documentElement);
+  g.clearRect(0, 0, W, H);
+  const ray = (ang, dash, color) => { g.save(); g.setLineDash(dash); g.strokeStyle = color; g.beginPath(); g.moveTo(cx, cy); g.lineTo(cx + L * Math.cos(-ang), cy + L * Math.sin(-ang)); g.stroke(); g.restore(); };
+  if (Number.isFinite(s.theta_t_ref)) ray(s.theta_t_ref, [6, 4], '#888');
+  const th = s.theta_m || 0;
+  const tip = Number.isFinite(s.theta_t) ? s.theta_t : (Number.isFinite(s.theta_t_est) ? s.theta_t_est : th);
+  const delta = L * Math.max(-0.6, Math.min(0.6, BEND_SCALE * (tip - th)));
+  g.strokeStyle = css.getPropertyValue('--accent') || '#1f5fbf'; g.lineWidth = 4; g.beginPath();
+  for (let i = 0; i <= 40; i++) {
+    const xi = i / 40, w = delta * modeShape(xi);
+    const px = xi * L, py = -w;
+    const X = cx + px * Math.cos(-th) - py * Math.sin(-th), Y = cy + px * Math.sin(-th) + py * Math.cos(-th);
+    if (i === 0) g.moveTo(X, Y); else g.lineTo(X, Y);
+  }
+  g.stroke();
+  g.fillStyle = css.getPropertyValue('--fg') || '#000';
+  g.beginPath(); g.arc(cx, cy, 10, 0, 2 * Math.PI); g.fill();
+}

@@ -1,0 +1,64 @@
+// Plots: uPlot charts fed from ring buffers and redrawn once per animation frame (never
+// once per message), so a 500 Hz stream scrolls at the display's rate.
+
+export const SIGNALS = ['theta_t_ref', 'theta_m_ref', 'theta_m', 'theta_t', 'theta_t_est', 'gamma_c', 'voltage'];
+export const COLORS = { theta_t_ref: '#888888', theta_m_ref: '#b07aa1', theta_m: '#4e79a7', theta_t: '#e15759',
+  theta_t_est: '#f28e2b', gamma_c: '#59a14f', voltage: '#76b7b2' };
+export const LABELS = { theta_t_ref: 'θt ref', theta_m_ref: 'θm ref', theta_m: 'θm', theta_t: 'θt', theta_t_est: 'θt est',
+  gamma_c: 'Γc (N m)', voltage: 'V (V)' };
+
+/// A fixed-size ring of columns (time plus signals).
+export class Ring {
+  constructor(cols, cap) { this.cap = cap; this.n = 0; this.head = 0; this.cols = cols.map(() => new Float64Array(cap)); this.names = cols; }
+  push(row) { for (let i = 0; i < row.length; i++) this.cols[i][this.head] = row[i]; this.head = (this.head + 1) % this.cap; if (this.n < this.cap) this.n++; }
+  clear() { this.n = 0; this.head = 0; }
+  // Columns in time order (copies; uPlot keeps references), NaN as null.
+  ordered() {
+    const start = (this.head - this.n + this.cap) % this.cap;
+    return this.cols.map((c) => {
+      const out = new Float64Array(this.n);
+      if (start + this.n <= this.cap) out.set(c.subarray(start, start + this.n));
+      else { const k = this.cap - start; out.set(c.subarray(start)); out.set(c.subarray(0, this.n - k), k); }
+      return gaps(out);
+    });
+  }
+}
+
+/// uPlot draws `null` as a gap but a NaN spoils a whole axis's range: a column with a
+/// missing value (no reference when idle, no ground truth on a real rig) becomes an array
+/// with nulls; a whole one stays a typed array.
+export function gaps(a) {
+  for (let i = 0; i < a.length; i++) {
+    if (Number.isNaN(a[i])) return Array.from(a, (v) => (Number.isNaN(v) ? null : v));
+  }
+  return a;
+}
+
+/// A chart in the page's colours. A series with `scale: 'NAME'` gets its own axis on the right.
+export function chart(el, title, series, opts = {}) {
+  const width = Math.max(240, el.clientWidth || 600);
+  const fg = getComputedStyle(document.documentElement).getPropertyValue('--fg').trim() || '#1b1d21';
+  const grid = { stroke: 'rgba(128,128,128,.2)' };
+  // A flat signal (an idle arm) gets a unit-wide range, not uPlot's default 0..100.
+  const range = (u, min, max) => (min === max ? [min - 1, max + 1] : uPlot.rangeNum(min, max, 0.1, true));
+  const extra = [...new Set(series.map((s) => s.scale).filter(Boolean))];
+  const o = {
+    title, width, height: opts.height || 200,
+    scales: { x: { time: false, ...(opts.xlog ? { distr: 3, log: 10 } : {}) }, y: { range },
+              ...Object.fromEntries(extra.map((k) => [k, { range }])) },
+    axes: [{ label: opts.xlabel || 't (s)', stroke: fg, grid },
+           { label: opts.ylabel || '', stroke: fg, grid },
+           ...extra.map((k) => ({ scale: k, side: 1, label: k, stroke: fg, grid: { show: false } }))],
+    series: [{ label: opts.xlabel || 't' }, ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.5,
+      ...(s.dash ? { dash: s.dash } : {}), ...(s.scale ? { scale: s.scale } : {}) }))],
+    cursor: { drag: { x: true, y: false }, ...(opts.sync ? { sync: opts.sync } : {}) },
+    legend: { live: true },
+  };
+  const u = new uPlot(o, [[], ...series.map(() => [])], el);
+  const ro = new ResizeObserver(() => u.setSize({ width: Math.max(240, el.clientWidth), height: o.height }));
+  ro.observe(el);
+  u._ro = ro;
+  return u;
+}
+
+export function dispose(u) { if (u) { if (u._ro) u._ro.disconnect(); u.destroy(); } }
