@@ -96,11 +96,15 @@ def main():
                 if clear:
                     cdp.send("Network.clearBrowserCache")
                 sizes.clear()
-                t0 = time.perf_counter()
-                page.goto(base + "/", wait_until="networkidle")
-                expect(page.locator("#rigs .card")).to_have_count(1)
+                page.goto(base + "/", wait_until="commit")
+                # From navigation start: the rig cards drawn (checked every frame), the load event.
+                drawn = page.wait_for_function(
+                    "() => document.querySelectorAll('#rigs .card').length > 0 && performance.now()", polling="raf").json_value()
+                page.wait_for_load_state("networkidle")
+                nav = page.evaluate("() => performance.getEntriesByType('navigation')[0].toJSON()")
                 out[f"first_load_{label}"] = {"bytes": sum(sizes.values()), "requests": len(sizes),
-                                              "ms": round((time.perf_counter() - t0) * 1000, 1)}
+                                              "load_event_ms": round(nav["loadEventEnd"], 1),
+                                              "rigs_drawn_ms": round(drawn, 1)}
             # A realtime run as long as the soak, then the live view, cold.
             r = page.evaluate("""async (secs) => (await fetch('/api/v1/experiments', {method: 'POST',
                 headers: {'content-type': 'application/json'}, body: JSON.stringify({rig: 'sim', pacing: 'realtime',
