@@ -75,6 +75,7 @@ async fn a_student_and_an_instructor_use_the_dashboard_in_chromium() {
     );
     let (_, rigs) = get(&c, &format!("{}/api/v1/rigs", gw.url)).await;
     assert_ne!(rigs[0]["state"], "faulted", "the instructor cleared the fault");
+    assert_eq!(rigs[0]["mounted_payload"]["mass_kg"], 0.3, "the instructor set the payload");
     // From now, 14 days: the slot booked for tomorrow.
     let (_, books) = get(&c, &format!("{}/api/v1/bookings", gw.url)).await;
     let items = books["items"].as_array().unwrap();

@@ -252,6 +252,12 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         shot(page, "10-live-dropped")
         expect(page.locator("#conn")).to_have_text("● live")
         expect(page.locator("#layout")).not_to_have_class(re.compile("stale"))
+        # Zoomed out: the 60 s window draws the 50 Hz min/max stream (peaks kept).
+        page.get_by_label("Window").select_option("wide")
+        before = page.evaluate("() => window.__live.drawnTick")
+        page.wait_for_function(f"() => window.__live.drawnTick > {before} + 250 && window.__live.yFinite === true")
+        expect(page.locator("#p-angles .u-legend")).to_contain_text("max")
+        shot(page, "10b-live-minmax")
         # E-stop from the keyboard.
         page.keyboard.press("Escape")
         expect(page.locator("#banner")).to_contain_text("E-stop sent")
@@ -298,6 +304,10 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         shot(ipage, "13-monitor-fault")
         card.get_by_role("button", name="Clear fault").click()
         expect(card.locator(".state")).not_to_contain_text("fault", timeout=10_000)
+        card.get_by_label("Payload (kg)").fill("0.3")
+        card.get_by_role("button", name="Set").click()
+        expect(card.locator(".state")).to_contain_text("payload 0.30 kg", timeout=10_000)
+        assert not unlabelled(ipage), unlabelled(ipage)
         shot(ipage, "14-monitor")
         ictx.close()
 
@@ -317,6 +327,7 @@ def run(a, browser, out, student, instructor, console, seen, shot):
                 else:
                     pg.wait_for_load_state("networkidle")
                 widths[path] = pg.evaluate("() => document.documentElement.scrollWidth")
+                assert not unlabelled(pg), f"{path}: unlabelled fields {unlabelled(pg)}"
                 shot(pg, f"{name}-{path.strip('/').replace('/', '-') or 'rigs'}")
             if name == "phone":
                 wide = {k: v for k, v in widths.items() if v > 390}

@@ -42,13 +42,15 @@ export function chart(el, title, series, opts = {}) {
   // A flat signal (an idle arm) gets a unit-wide range, not uPlot's default 0..100.
   const range = (u, min, max) => (min === max ? [min - 1, max + 1] : uPlot.rangeNum(min, max, 0.1, true));
   const extra = [...new Set(series.map((s) => s.scale).filter(Boolean))];
+  // Tick labels with the digits a narrow range needs (0.495, 0.5, 0.505, not 0.5 three times).
+  const ticks = (u, splits) => splits.map((v) => (v == null ? '' : String(+v.toPrecision(4))));
   const o = {
     title, width, height: opts.height || 200,
     scales: { x: { time: false, ...(opts.xlog ? { distr: 3, log: 10 } : {}) }, y: { range },
               ...Object.fromEntries(extra.map((k) => [k, { range }])) },
     axes: [{ label: opts.xlabel || 't (s)', stroke: fg, grid },
-           { label: opts.ylabel || '', stroke: fg, grid },
-           ...extra.map((k) => ({ scale: k, side: 1, label: k, stroke: fg, grid: { show: false } }))],
+           { label: opts.ylabel || '', stroke: fg, grid, values: ticks, size: 56 },
+           ...extra.map((k) => ({ scale: k, side: 1, label: k, stroke: fg, grid: { show: false }, values: ticks, size: 56 }))],
     series: [{ label: opts.xlabel || 't' }, ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.5,
       ...(s.dash ? { dash: s.dash } : {}), ...(s.scale ? { scale: s.scale } : {}) }))],
     cursor: { drag: { x: true, y: false }, ...(opts.sync ? { sync: opts.sync } : {}) },
