@@ -10,17 +10,6 @@ mod common;
 use common::*;
 use serde_json::Value;
 
-fn python() -> String {
-    std::env::var("RIG_GATEWAY_TEST_PYTHON").unwrap_or_else(|_| {
-        let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python");
-        assert!(
-            std::path::Path::new(venv).exists(),
-            "no Python venv: run ./test.sh, which installs Playwright and chromium"
-        );
-        venv.to_string()
-    })
-}
-
 fn chromium() -> String {
     let path = std::env::var("RIG_GATEWAY_TEST_CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
     assert!(std::path::Path::new(&path).exists(), "no {path}: run ./test.sh, which installs Debian's chromium");
@@ -36,7 +25,7 @@ async fn a_student_and_an_instructor_use_the_dashboard_in_chromium() {
     let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("browser");
     let _ = std::fs::remove_dir_all(&out);
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/browser/dashboard.py");
-    let run = tokio::process::Command::new(python())
+    let run = tokio::process::Command::new(venv_python())
         .arg(script)
         .args(["--base", &gw.url, "--student", &format!("ada:{ada}"), "--instructor", &format!("ian:{ian}")])
         .arg("--out")

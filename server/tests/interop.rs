@@ -6,23 +6,12 @@ mod common;
 use common::*;
 use serde_json::Value;
 
-fn python() -> String {
-    std::env::var("RIG_GATEWAY_TEST_PYTHON").unwrap_or_else(|_| {
-        let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python");
-        assert!(
-            std::path::Path::new(venv).exists(),
-            "no Python venv: run ./test.sh, which creates .venv with eclipse-zenoh and websockets"
-        );
-        venv.to_string()
-    })
-}
-
 fn script(name: &str) -> String {
     format!("{}/../tests/python/{name}", env!("CARGO_MANIFEST_DIR"))
 }
 
 fn run(gw: &Gateway, args: &[&str]) -> Value {
-    let out = std::process::Command::new(python())
+    let out = std::process::Command::new(venv_python())
         .args(args)
         .env("RIG_GATEWAY_TOKEN", &gw.token)
         .output()

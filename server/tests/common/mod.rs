@@ -42,6 +42,19 @@ pub fn token_for(dir: &Path, user: &str) -> String {
     cli(&["token", "create", "--user", user], dir).trim().to_string()
 }
 
+/// The Python of the test venv (`RIG_GATEWAY_TEST_PYTHON`, or `.venv/` that `./test.sh`
+/// creates with the packages the interop, contract and browser tests use).
+pub fn venv_python() -> String {
+    std::env::var("RIG_GATEWAY_TEST_PYTHON").unwrap_or_else(|_| {
+        let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python");
+        assert!(
+            Path::new(venv).exists(),
+            "no Python venv: run ./test.sh, which creates .venv with eclipse-zenoh, websockets, schemathesis and Playwright"
+        );
+        venv.to_string()
+    })
+}
+
 pub fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("rig-gw-test-{name}-{}-{}", std::process::id(), rand_suffix()));
     let _ = std::fs::remove_dir_all(&d);
