@@ -154,10 +154,14 @@ pub struct LinkMonitor {
     last_rx_us: Option<u64>,
     /// Bit i: the i-th most recent frame was damaged.
     crc_history: u32,
+    /// Damaged frames since the last measurement taken.
+    damaged_since_fresh: u32,
     repeated_ticks: u32,
     same_seq: u32,
     /// Take the next measurement as a new baseline (after a start or a reset).
     baseline: bool,
+    /// A measurement without `BOOTED` came since the baseline.
+    running: bool,
     /// Frames left for a latched node to show that it cleared.
     clearing: u32,
     sent: [(u32, i16, bool); HISTORY],
@@ -173,9 +177,11 @@ impl LinkMonitor {
             last: None,
             last_rx_us: None,
             crc_history: 0,
+            damaged_since_fresh: 0,
             repeated_ticks: 0,
             same_seq: 0,
             baseline: true,
+            running: false,
             clearing: CLEAR_FRAMES,
             sent: [(0, 0, false); HISTORY],
             sent_len: 0,
@@ -211,6 +217,7 @@ impl LinkMonitor {
     /// is accepted again), a latched node gets [`CLEAR_FRAMES`] frames to clear.
     pub fn reset(&mut self) {
         self.baseline = true;
+        self.running = false;
         self.clearing = CLEAR_FRAMES;
         self.crc_history = 0;
         self.repeated_ticks = 0;
@@ -250,6 +257,7 @@ impl LinkMonitor {
             Ok(Frame::Measurement(m)) => m,
             Ok(Frame::Command(_)) | Err(_) => {
                 self.counters.corrupted += 1;
+                self.damaged_since_fresh += 1;
                 self.crc_history |= 1;
                 let window = self.crc_history & ((1 << CRC_WINDOW) - 1);
                 if window.count_ones() >= self.limits.crc_burst {
@@ -292,10 +300,15 @@ impl LinkMonitor {
                 }
             }
             if step >= self.limits.max_gap {
+                // The missing frames came, damaged: that is repeated CRC errors.
+                let damaged = self.damaged_since_fresh >= step - 1;
                 self.take(m, now_us);
-                return self.fault(LinkFault::Gap { ticks: step }, Some(m));
+                let f = if damaged { LinkFault::CrcBurst } else { LinkFault::Gap { ticks: step } };
+                return self.fault(f, Some(m));
             }
-            if m.status & status::BOOTED != 0 {
+            // `BOOTED` stays up until the node applies its first command: a reboot only if
+            // it had come down since the baseline.
+            if m.status & status::BOOTED != 0 && self.running {
                 self.take(m, now_us);
                 return self.fault(LinkFault::Rebooted, Some(m));
             }
@@ -312,6 +325,9 @@ impl LinkMonitor {
             }
         }
         self.baseline = false;
+        if m.status & status::BOOTED == 0 {
+            self.running = true;
+        }
         self.take(m, now_us);
         if m.status & status::ADC_STALE != 0 {
             self.counters.stale_adc += 1;
@@ -347,6 +363,7 @@ impl LinkMonitor {
 
     fn take(&mut self, m: Measurement, now_us: u64) {
         self.counters.fresh += 1;
+        self.damaged_since_fresh = 0;
         self.last = Some(m);
         self.last_rx_us = Some(now_us);
     }
@@ -478,6 +495,18 @@ mod tests {
             out = Some(p.mon.on_frame(&b, p.now));
         }
         assert_eq!(out, Some(Verdict::Fault(LinkFault::CrcBurst, None)));
+    }
+
+    #[test]
+    fn a_gap_made_of_damaged_frames_is_a_crc_burst() {
+        let mut p = Pair::new();
+        p.step();
+        for _ in 0..2 {
+            let mut b = p.frame().encode();
+            b[5] ^= 1;
+            assert_eq!(p.mon.on_frame(&b, p.now), Verdict::Dropped(Dropped::Corrupt));
+        }
+        assert!(matches!(p.step(), Verdict::Fault(LinkFault::CrcBurst, Some(_))));
     }
 
     #[test]

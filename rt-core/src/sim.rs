@@ -30,6 +30,15 @@ const STICK_BAND: f64 = 2e-3;
 /// Default substeps per tick (0.5 ms each).
 pub const DEFAULT_SUBSTEPS: usize = 4;
 
+/// One sample in the sensors' own units.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RawReading {
+    /// Encoder count (joint side, after quadrature), floor of the angle.
+    pub counts: i64,
+    /// Strain-bridge ADC code, two's complement.
+    pub code: i32,
+}
+
 /// Simulated flexible arm with instrumentation.
 #[derive(Debug, Clone)]
 pub struct SimArm {
@@ -129,11 +138,25 @@ impl SimArm {
 
     /// Samples the encoder and the strain bridge (12-bit bipolar ADC, mid-tread).
     pub fn measure(&mut self) -> Measurement {
+        let raw = self.measure_raw();
+        let (rad_per_count, nm_per_code) = self.calibration();
+        Measurement { theta_m: raw.counts as f64 * rad_per_count, gamma_c: f64::from(raw.code) * nm_per_code }
+    }
+
+    /// The same sample as [`SimArm::measure`], as the sensors give it: an encoder count and an
+    /// ADC code (what a rig's I/O node sends; the rig emulator uses this).
+    pub fn measure_raw(&mut self) -> RawReading {
         let counts = (self.x[0] / self.enc_rad_per_count).floor();
         let v = self.x[self.filter] * self.v_per_nm + self.noise_v * self.rng.gaussian();
         let half = self.adc_range_v / self.adc_lsb_v; // 2048 for 12 bits
         let code = (v / self.adc_lsb_v).round().clamp(-half, half - 1.0);
-        Measurement { theta_m: counts * self.enc_rad_per_count, gamma_c: code * self.adc_lsb_v / self.v_per_nm }
+        RawReading { counts: counts as i64, code: code as i32 }
+    }
+
+    /// Joint radians per encoder count and coupling N m per ADC code: the calibration that
+    /// turns [`SimArm::measure_raw`] into [`SimArm::measure`].
+    pub fn calibration(&self) -> (f64, f64) {
+        (self.enc_rad_per_count, self.adc_lsb_v / self.v_per_nm)
     }
 
     /// The voltage the DAC and amplifier really deliver for a command.

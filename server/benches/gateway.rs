@@ -92,6 +92,7 @@ async fn main() {
             kind: server::config::RigKind::Sim,
             payload: Default::default(),
             pacing: server::config::RigPacing::Paced,
+            hw: None,
         }],
         zenoh: server::config::ZenohMode::Off,
         zenoh_prefix: "lab".into(),

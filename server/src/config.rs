@@ -25,7 +25,9 @@ pub struct ServeArgs {
     pub data_dir: Option<PathBuf>,
     /// Optional TOML file with the same keys (listen, data_dir, workers, max_body_bytes,
     /// rt_priority, heartbeat_ms, zenoh_listen, zenoh_connect, zenoh_prefix; [[rigs]] with
-    /// id, kind = "sim", payload_kg, pacing = "paced" | "unpaced"; [limits] with
+    /// id, kind = "sim" | "udp" | "serial", payload_kg, pacing = "paced" | "unpaced", and for
+    /// a real rig node = "HOST:PORT" (udp) or device = PATH (serial), encoder_counts_per_rev,
+    /// gauge_nm_per_code, gauge_offset_code, silence_ms, applied_tolerance_mv; [limits] with
     /// joint_limit_rad, gamma_limit_nm, velocity_limit_rad_s, max_overrun_streak, hold_s,
     /// ramp_s, hold_v_max; [storage] with min_free_mb, reserve_mb, retention_days,
     /// quota_mb_per_owner). Precedence: flags, then
@@ -65,14 +67,42 @@ pub enum RigKind {
     /// The simulated arm (rt-core's plant).
     #[default]
     Sim,
+    /// A real arm behind an I/O node on the network (`node = "HOST:PORT"`).
+    Udp,
+    /// A real arm behind an I/O node on a serial line (`device = "/dev/ttyACM0"`).
+    Serial,
 }
 
 impl RigKind {
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Sim => "sim",
+            Self::Udp => "udp",
+            Self::Serial => "serial",
         }
     }
+
+    /// A real arm (realtime experiments only).
+    pub fn is_hardware(self) -> bool {
+        self != Self::Sim
+    }
+}
+
+/// Where a real rig's I/O node is.
+#[derive(Debug, Clone, PartialEq)]
+pub enum NodeLink {
+    Udp(SocketAddr),
+    Serial(PathBuf),
+}
+
+/// A real rig's link and calibration (`[[rigs]]` of kind "udp" or "serial").
+#[derive(Debug, Clone, PartialEq)]
+pub struct HwRigConfig {
+    pub link: NodeLink,
+    pub calibration: hw::Calibration,
+    /// The protocol's checks; only the silence limit and the applied-voltage tolerance can
+    /// be set (for rehearsals on a host that is not real-time).
+    pub limits: hw::proto::link::Limits,
 }
 
 /// How a simulated rig paces its realtime jobs.
@@ -93,6 +123,8 @@ pub struct RigConfig {
     pub kind: RigKind,
     pub payload: Payload,
     pub pacing: RigPacing,
+    /// For kinds "udp" and "serial".
+    pub hw: Option<HwRigConfig>,
 }
 
 /// How to join the Zenoh network.
@@ -270,6 +302,80 @@ struct FileRig {
     payload_kg: f64,
     #[serde(default)]
     pacing: RigPacing,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    node: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    device: Option<PathBuf>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    encoder_counts_per_rev: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gauge_nm_per_code: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gauge_offset_code: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    silence_ms: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    applied_tolerance_mv: Option<u16>,
+}
+
+impl FileRig {
+    /// The link and calibration of a real rig; an error names the key (`rigs[i].` is added
+    /// by the caller).
+    fn hw(&self) -> Result<Option<HwRigConfig>, String> {
+        let hw_keys = [
+            ("node", self.node.is_some()),
+            ("device", self.device.is_some()),
+            ("encoder_counts_per_rev", self.encoder_counts_per_rev.is_some()),
+            ("gauge_nm_per_code", self.gauge_nm_per_code.is_some()),
+            ("gauge_offset_code", self.gauge_offset_code.is_some()),
+            ("silence_ms", self.silence_ms.is_some()),
+            ("applied_tolerance_mv", self.applied_tolerance_mv.is_some()),
+        ];
+        let link = match self.kind {
+            RigKind::Sim => {
+                if let Some((k, _)) = hw_keys.iter().find(|(_, set)| *set) {
+                    return Err(format!("{k}: only for a real rig (kind = \"udp\" or \"serial\")"));
+                }
+                return Ok(None);
+            }
+            RigKind::Udp => {
+                if self.device.is_some() {
+                    return Err("device: only for kind = \"serial\" (a udp rig has node = \"HOST:PORT\")".into());
+                }
+                let node = self.node.as_deref().ok_or("node: a udp rig needs the I/O node's address, e.g. \"192.168.10.2:9100\"")?;
+                let addr = std::net::ToSocketAddrs::to_socket_addrs(node)
+                    .ok()
+                    .and_then(|mut a| a.next())
+                    .ok_or_else(|| format!("node: must be HOST:PORT, got {node:?}"))?;
+                NodeLink::Udp(addr)
+            }
+            RigKind::Serial => {
+                if self.node.is_some() {
+                    return Err("node: only for kind = \"udp\" (a serial rig has device = \"/dev/ttyACM0\")".into());
+                }
+                let dev = self.device.clone().ok_or("device: a serial rig needs its device, e.g. \"/dev/ttyACM0\"")?;
+                NodeLink::Serial(dev)
+            }
+        };
+        let d = hw::Calibration::default();
+        let calibration = hw::Calibration {
+            encoder_counts_per_rev: self.encoder_counts_per_rev.unwrap_or(d.encoder_counts_per_rev),
+            gauge_nm_per_code: self.gauge_nm_per_code.unwrap_or(d.gauge_nm_per_code),
+            gauge_offset_code: self.gauge_offset_code.unwrap_or(d.gauge_offset_code),
+        };
+        calibration.validate()?;
+        let dl = hw::proto::link::Limits::default();
+        let silence_ms = self.silence_ms.unwrap_or(dl.silence_us / 1000);
+        if !(10..=1000).contains(&silence_ms) {
+            return Err(format!("silence_ms: must be in [10, 1000], got {silence_ms}"));
+        }
+        let tol = self.applied_tolerance_mv.unwrap_or(dl.applied_tolerance_mv);
+        if !(1..=2000).contains(&tol) {
+            return Err(format!("applied_tolerance_mv: must be in [1, 2000], got {tol}"));
+        }
+        let limits = hw::proto::link::Limits { silence_us: silence_ms * 1000, applied_tolerance_mv: tol, ..dl };
+        Ok(Some(HwRigConfig { link, calibration, limits }))
+    }
 }
 
 /// A configuration problem, named precisely.
@@ -325,15 +431,20 @@ impl Config {
     fn from_layers(l: Layers) -> Result<Self, ConfigError> {
         let workers_default = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
         let rigs = match l.rigs {
-            Some(rs) => rs
-                .into_iter()
-                .map(|r| RigConfig { id: r.id, kind: r.kind, payload: Payload::new(r.payload_kg), pacing: r.pacing })
-                .collect(),
+            Some(rs) => {
+                let mut out = Vec::with_capacity(rs.len());
+                for (i, r) in rs.into_iter().enumerate() {
+                    let hw = r.hw().map_err(|e| ConfigError::Invalid(format!("rigs[{i}].{e}")))?;
+                    out.push(RigConfig { id: r.id, kind: r.kind, payload: Payload::new(r.payload_kg), pacing: r.pacing, hw });
+                }
+                out
+            }
             None => vec![RigConfig {
                 id: "sim".into(),
                 kind: RigKind::Sim,
                 payload: Payload::default(),
                 pacing: RigPacing::Paced,
+                hw: None,
             }],
         };
         let prio = l.rt_priority.unwrap_or(50);

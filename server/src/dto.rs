@@ -784,7 +784,8 @@ pub struct RigView {
     pub id: String,
     /// "sim" or "hardware".
     pub backend: String,
-    /// idle, arming, running, settling, stopping, faulted.
+    /// idle, arming, running, settling, stopping, faulted; "offline" for a real rig whose
+    /// I/O node does not answer while the arm is unpowered.
     pub state: String,
     pub mounted_payload: PayloadDto,
     pub current_job: Option<i64>,
@@ -800,6 +801,63 @@ pub struct RigView {
     pub lease: LeaseDto,
     /// The realtime queue, first to run first.
     pub queue: Vec<QueueEntryDto>,
+    /// A real rig's link to its I/O node (absent on a simulated rig).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub link: Option<LinkDto>,
+}
+
+/// A real rig's link to its I/O node: where it is, whether it answers, and what the
+/// gateway's checks tolerated (counts since the gateway started; `hw/PROTOCOL.md`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct LinkDto {
+    /// "udp" or "serial".
+    pub transport: String,
+    /// The node's address, or the serial device.
+    pub node: String,
+    /// A valid frame came within the silence limit. While the arm is unpowered a silent
+    /// node makes the rig "offline", not faulted.
+    pub online: bool,
+    /// The node's last tick.
+    pub node_tick: u64,
+    pub frames: u64,
+    pub lost: u64,
+    pub late: u64,
+    pub duplicated: u64,
+    pub reordered: u64,
+    pub corrupted: u64,
+    pub stale_adc: u64,
+    /// Measurements showing that the node applied an older tick's command.
+    pub late_commands: u64,
+    /// Link faults raised (each a safety trip while the arm was powered).
+    pub faults: u64,
+    pub commands_sent: u64,
+    /// Frame received to command sent, microseconds (1 us buckets).
+    pub latency_p50_us: Option<u32>,
+    pub latency_p99_us: Option<u32>,
+}
+
+impl LinkDto {
+    pub fn new(transport: &str, node: &str, s: &hw::HwSnapshot) -> Self {
+        let c = &s.link;
+        Self {
+            transport: transport.into(),
+            node: node.into(),
+            online: s.online,
+            node_tick: s.node_tick,
+            frames: c.frames,
+            lost: c.lost,
+            late: c.late,
+            duplicated: c.duplicated,
+            reordered: c.reordered,
+            corrupted: c.corrupted,
+            stale_adc: c.stale_adc,
+            late_commands: c.late_commands,
+            faults: c.faults,
+            commands_sent: s.commands_sent,
+            latency_p50_us: s.latency_p50_us,
+            latency_p99_us: s.latency_p99_us,
+        }
+    }
 }
 
 /// A rig's lease, as `GET /api/v1/rigs` shows it.

@@ -1,11 +1,11 @@
 //! `rig-gateway`: serve (default), `run` one simulated experiment, `submit` one to a
-//! running gateway, `backup` the database, `prune` old samples.
+//! running gateway, `backup` the database, `prune` old samples, `check-rt` the host.
 
 #![allow(clippy::print_stdout)]
 
 use anyhow::Context;
 use clap::Parser;
-use server::cli::args::{Cli, Command, ServeArgs};
+use server::cli::args::{CheckRtArgs, Cli, Command, ServeArgs};
 use server::config::Config;
 
 fn main() -> anyhow::Result<()> {
@@ -24,9 +24,24 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Prune(args)) => exit_with(server::cli::storage::prune(&args)),
         Some(Command::User(cmd)) => exit_with(server::cli::accounts::user(&cmd)),
         Some(Command::Token(cmd)) => exit_with(server::cli::accounts::token(&cmd)),
+        Some(Command::CheckRt(args)) => std::process::exit(check_rt(&args)),
         Some(Command::Serve(args)) => serve(&args),
         None => serve(&cli.serve),
     }
+}
+
+/// `check-rt`: the host's real-time facts, what to change, exit 1 if a FAIL.
+fn check_rt(args: &CheckRtArgs) -> i32 {
+    let facts = hw::host::HostFacts::probe(args.priority);
+    let checks = hw::host::assess(&facts);
+    let (text, ok) = hw::host::report(&checks);
+    if args.json {
+        let v = serde_json::json!({"ok": ok, "checks": checks, "facts": facts});
+        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+    } else {
+        print!("{text}");
+    }
+    i32::from(!ok)
 }
 
 /// Runs a one-shot command on a runtime of its own and exits with its code.

@@ -37,6 +37,18 @@ pub trait Backend: Send {
     fn read(&mut self) -> Result<Reading, BackendFault>;
     /// Applies `voltage` until the next tick; returns what was really applied.
     fn write(&mut self, voltage: f64) -> Result<f64, BackendFault>;
+    /// The loop has the arm under power (arming, running, settling, or a safe stop's hold
+    /// and ramp) or not (idle, faulted). A real rig enables its amplifier only while it is.
+    fn set_energised(&mut self, _on: bool) {}
+    /// A user cleared the latched fault: forget what led to it (a rebooted or latched I/O
+    /// node is accepted again).
+    fn clear(&mut self) {}
+    /// False while a real rig's I/O node is not answering. A read that fails while the
+    /// backend is offline and the arm unpowered is not a fault (the rig is just not
+    /// available); while the arm is powered it trips like any other.
+    fn online(&self) -> bool {
+        true
+    }
 }
 
 /// The simulated arm as a backend. Simulated time advances exactly Ts per `write`, in both

@@ -272,6 +272,9 @@ pub struct Snapshot {
     /// Boxes that could not be handed back (ring full) and were leaked rather than freed.
     pub garbage_leaked: u64,
     pub heartbeat_age_ns: u64,
+    /// The backend has no sensor data while the arm is unpowered (a real rig's I/O node
+    /// not answering): not a fault, but no experiment can start.
+    pub offline: bool,
 }
 
 impl Snapshot {

@@ -242,7 +242,7 @@ impl<C: Clock> RtLoop<C> {
     /// batches a second).
     pub fn step(&mut self, wake_ns: u64) {
         self.tick_once(wake_ns);
-        if self.backend.pacing() == Pacing::Paced {
+        if matches!(self.backend.pacing(), Pacing::Paced | Pacing::External) {
             self.doorbell.ring();
         }
     }
@@ -298,7 +298,14 @@ impl<C: Clock> RtLoop<C> {
 
         // Read.
         let (meas, theta_t) = match self.backend.read() {
-            Ok(r) => (r.meas, r.theta_t),
+            Ok(r) => {
+                self.snap.offline = false;
+                (r.meas, r.theta_t)
+            }
+            Err(_) if !self.backend.online() && matches!(self.phase, Phase::Idle | Phase::Faulted) => {
+                self.snap.offline = true;
+                (self.last_meas, f64::NAN)
+            }
             Err(f) => {
                 self.trip(TripCause::BackendFault, f64::NAN, f.0);
                 (self.last_meas, f64::NAN)
@@ -420,6 +427,10 @@ impl<C: Clock> RtLoop<C> {
                 RtCommand::Start(exp) => {
                     let reason = if self.fault.is_some() {
                         Some("a fault is latched: clear it first")
+                    } else if self.snap.offline {
+                        Some("the rig's I/O node is offline")
+                    } else if exp.relative && self.last_meas.gamma_c.abs() > self.cfg.limits.rest_gamma_nm {
+                        Some("the arm is not at rest (the link still vibrates): try again in a few seconds")
                     } else if self.phase != Phase::Idle {
                         Some("the rig is busy")
                     } else if self.shutting_down {
@@ -459,6 +470,7 @@ impl<C: Clock> RtLoop<C> {
                 RtCommand::EStop => self.trip(TripCause::EStop, f64::NAN, ""),
                 RtCommand::ClearFault => {
                     if self.phase == Phase::Faulted {
+                        self.backend.clear();
                         self.fault = None;
                         self.snap.fault = None;
                         self.event(RtEvent::FaultCleared { tick: self.tick });
@@ -610,6 +622,7 @@ impl<C: Clock> RtLoop<C> {
         if self.phase != phase {
             self.phase = phase;
             self.snap.phase = phase;
+            self.backend.set_energised(phase.energised() || phase == Phase::Stopping);
             if !matches!(phase, Phase::Arming | Phase::Running | Phase::Settling) {
                 self.snap.experiment = 0;
                 self.snap.exp_seq = 0;

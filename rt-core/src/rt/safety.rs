@@ -37,6 +37,10 @@ pub struct SafetyLimits {
     /// PD gains used to hold the joint (Eq. 14 with alpha = 0.01 by default).
     pub hold_kp: f64,
     pub hold_kv: f64,
+    /// An experiment on a real rig (which starts from wherever the joint is) starts only
+    /// while |Gamma_c| is below this, N m: a link still vibrating would give the controller
+    /// a violent first tick.
+    pub rest_gamma_nm: f64,
 }
 
 impl Default for SafetyLimits {
@@ -53,6 +57,7 @@ impl Default for SafetyLimits {
             hold_v_max: 5.0,
             hold_kp: 1000.0 / 3.0,
             hold_kv: 20.0 / 3.0,
+            rest_gamma_nm: 0.05,
         }
     }
 }

@@ -39,6 +39,20 @@ pub enum Command {
     /// API tokens: create (printed once), revoke.
     #[command(subcommand)]
     Token(super::accounts::TokenCommand),
+    /// Can this host give a real rig's loop SCHED_FIFO, locked memory and a quiet core?
+    /// Prints each check and what to change; exits 1 if the loop could not run real-time.
+    CheckRt(CheckRtArgs),
+}
+
+/// `check-rt` flags.
+#[derive(Debug, Clone, Args)]
+pub struct CheckRtArgs {
+    /// The SCHED_FIFO priority to try, 1-99 (the gateway's rt_priority).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub priority: i32,
+    /// Print the checks as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Experiment flags shared by `run` and `submit`.

@@ -86,6 +86,41 @@ pub async fn metrics(
             histogram(&mut body, name, &format!("rig=\"{r}\""), h);
         }
     }
+    // Real rigs: the I/O node link (hw/PROTOCOL.md, "What the gateway checks").
+    let mut links: Vec<_> = state.jobs.rigs().values().filter_map(|r| Some((r.id().to_string(), r.link()?.0))).collect();
+    links.sort_by(|a, b| a.0.cmp(&b.0));
+    if !links.is_empty() {
+        type LinkPick = fn(&hw::HwSnapshot) -> u64;
+        let per_link: [(&str, &str, &str, LinkPick); 11] = [
+            ("rig_gateway_link_online", "gauge", "1 while the rig's I/O node answers.", |s| u64::from(s.online)),
+            ("rig_gateway_link_frames_total", "counter", "Frames received from the I/O node.", |s| s.link.frames),
+            ("rig_gateway_link_lost_total", "counter", "Measurement frames never received.", |s| s.link.lost),
+            ("rig_gateway_link_late_total", "counter", "Frames more than 3 ms after the previous one.", |s| s.link.late),
+            ("rig_gateway_link_duplicated_total", "counter", "Repeated frames (dropped).", |s| s.link.duplicated),
+            ("rig_gateway_link_reordered_total", "counter", "Frames older than one taken (dropped).", |s| {
+                s.link.reordered
+            }),
+            ("rig_gateway_link_corrupted_total", "counter", "Frames that did not decode (CRC...).", |s| {
+                s.link.corrupted
+            }),
+            ("rig_gateway_link_stale_adc_total", "counter", "Measurements with a stale strain conversion.", |s| {
+                s.link.stale_adc
+            }),
+            ("rig_gateway_link_late_commands_total", "counter", "Commands the node applied a tick late.", |s| {
+                s.link.late_commands
+            }),
+            ("rig_gateway_link_faults_total", "counter", "Link faults raised.", |s| s.link.faults),
+            ("rig_gateway_link_response_p99_microseconds", "gauge", "Frame received to command sent, 99th percentile.", |s| {
+                u64::from(s.latency_p99_us.unwrap_or(0))
+            }),
+        ];
+        for (name, kind, help, pick) in per_link {
+            head(&mut body, name, kind, help);
+            for (r, s) in &links {
+                let _ = writeln!(body, "{name}{{rig=\"{r}\"}} {}", pick(s));
+            }
+        }
+    }
     let c = &state.live.counters;
     for (name, kind, help, v) in [
         ("rig_gateway_ws_clients", "gauge", "Open WebSocket connections.", &c.ws_clients),

@@ -15,7 +15,7 @@ use super::error::{ApiError, ApiResult, Problem};
 use super::extract::ApiJson;
 use crate::auth::{Principal, Scope};
 use crate::booking::{rfc3339, Kind};
-use crate::dto::{FaultDto, LeaseDto, PayloadDto, QueueEntryDto, RigActionDto, RigView};
+use crate::dto::{FaultDto, LeaseDto, LinkDto, PayloadDto, QueueEntryDto, RigActionDto, RigView};
 use crate::jobs::lease::Stamp;
 use crate::rig::Rig;
 use crate::state::AppState;
@@ -63,10 +63,11 @@ pub(crate) fn rig_view(state: &AppState, rig: &Rig, p: &Principal) -> RigView {
             })
         })
         .collect();
+    let offline = snap.offline && matches!(snap.phase, Phase::Idle | Phase::Faulted) && snap.fault.is_none();
     RigView {
         id: rig.id().to_string(),
-        backend: rig.kind().as_str().into(),
-        state: snap.phase.as_str().into(),
+        backend: if rig.kind().is_hardware() { "hardware" } else { "sim" }.into(),
+        state: if offline { "offline" } else { snap.phase.as_str() }.into(),
         mounted_payload: rig.mounted_payload().into(),
         current_job: rig.current(),
         fault: snap.fault.map(FaultDto::from),
@@ -77,6 +78,7 @@ pub(crate) fn rig_view(state: &AppState, rig: &Rig, p: &Principal) -> RigView {
         ticks: snap.tick,
         lease,
         queue,
+        link: rig.link().map(|(s, node)| LinkDto::new(rig.kind().as_str(), node, &s)),
     }
 }
 

@@ -264,6 +264,16 @@ impl Jobs {
         }
         let spec = req.spec();
         spec.validate()?;
+        if rig.kind().is_hardware() && req.pacing == PacingDto::Batch {
+            return Err(JobError::invalid(
+                "pacing",
+                format!(
+                    "rig {:?} is a real arm: only \"realtime\" experiments run on it (run batch simulations on a \
+                     sim rig)",
+                    rig.id()
+                ),
+            ));
+        }
         let lease = match req.pacing {
             PacingDto::Realtime => Some(self.lease_for(&req.rig, who)?),
             PacingDto::Batch => None,
@@ -666,7 +676,15 @@ impl Jobs {
         let spec = h.spec.clone();
         let id = h.id;
         let pacing = rig.pacing();
-        let exp = tokio::task::spawn_blocking(move || Experiment::simulated(id as u64, &spec, pacing))
+        // A simulated rig runs each experiment on a fresh arm (its seed); a real rig on its own.
+        let hardware = rig.kind().is_hardware();
+        let exp = tokio::task::spawn_blocking(move || {
+            if hardware {
+                Experiment::with_backend(id as u64, &spec, None)
+            } else {
+                Experiment::simulated(id as u64, &spec, pacing)
+            }
+        })
             .await
             .map_err(|e| JobError::Internal(e.to_string()))??;
         if let Some(why) = self.storage_refusal(h) {

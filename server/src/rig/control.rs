@@ -22,7 +22,7 @@ use rt_core::sim::SimArm;
 use tokio::sync::{oneshot, Notify};
 
 use super::drain::{drain_loop, Active, Drain, RtResult, BATCH};
-use crate::config::{RigConfig, RigKind, RigPacing};
+use crate::config::{NodeLink, RigConfig, RigKind, RigPacing};
 use crate::live::hub::{Live, LiveTx};
 use crate::store::SampleSink;
 
@@ -56,6 +56,10 @@ pub struct Rig {
     id: String,
     kind: RigKind,
     pacing: RigPacing,
+    /// A real rig's link figures (the hardware backend writes them on the tick).
+    hw_stats: Option<Arc<hw::HwStats>>,
+    /// A real rig's node address or device.
+    node: Option<String>,
     commands: Mutex<rtrb::Producer<RtCommand>>,
     snapshot: Mutex<triple_buffer::Output<Snapshot>>,
     active: Arc<Mutex<Option<Active>>>,
@@ -99,7 +103,18 @@ impl Rig {
     pub fn start(cfg: &RigConfig, deps: RigDeps, live_tx: LiveTx) -> std::io::Result<Arc<Self>> {
         let limits = SafetyLimits { heartbeat_timeout_ns: deps.heartbeat_ms * 1_000_000, ..deps.limits };
         let lcfg = LoopConfig { limits, ..LoopConfig::default() };
-        let (lp, ports) = RtLoop::new(idle_arm(&cfg.payload), cfg.payload, lcfg, MonotonicClock);
+        let (backend, hw_stats): (Box<dyn rt_core::rt::Backend>, _) = match &cfg.hw {
+            None => (idle_arm(&cfg.payload), None),
+            Some(h) => {
+                let link: Box<dyn hw::link::Link> = match &h.link {
+                    NodeLink::Udp(addr) => Box::new(hw::link::udp::UdpLink::to(*addr)?),
+                    NodeLink::Serial(path) => Box::new(hw::link::serial::SerialLink::lazy(path)),
+                };
+                let stats = Arc::new(hw::HwStats::default());
+                (Box::new(hw::HwBackend::new(link, h.calibration, h.limits, stats.clone())), Some(stats))
+            }
+        };
+        let (lp, ports) = RtLoop::new(backend, cfg.payload, lcfg, MonotonicClock);
         let RtPorts { commands, samples, events, garbage, snapshot, heartbeat, doorbell } = ports;
         let active: Arc<Mutex<Option<Active>>> = Arc::new(Mutex::new(None));
         let stop = Arc::new(AtomicBool::new(false));
@@ -125,6 +140,11 @@ impl Rig {
             id: cfg.id.clone(),
             kind: cfg.kind,
             pacing: cfg.pacing,
+            hw_stats,
+            node: cfg.hw.as_ref().map(|h| match &h.link {
+                NodeLink::Udp(a) => a.to_string(),
+                NodeLink::Serial(p) => p.display().to_string(),
+            }),
             commands: Mutex::new(commands),
             snapshot: Mutex::new(snapshot),
             active,
@@ -150,6 +170,10 @@ impl Rig {
     }
     pub fn kind(&self) -> RigKind {
         self.kind
+    }
+    /// A real rig's link figures, and where its node is.
+    pub fn link(&self) -> Option<(hw::HwSnapshot, &str)> {
+        Some((self.hw_stats.as_ref()?.snapshot(), self.node.as_deref()?))
     }
     /// Realtime jobs run unpaced (see [`RigPacing::Unpaced`]).
     pub fn pacing(&self) -> Pacing {
@@ -228,6 +252,7 @@ impl Rig {
             id,
             buf: Vec::with_capacity(BATCH),
             acc: Accumulator::new(target),
+            target,
             count: 0,
             progress,
             done: Some(tx),

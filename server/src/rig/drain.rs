@@ -45,6 +45,8 @@ pub(super) struct Active {
     pub id: i64,
     pub buf: Vec<Sample>,
     pub acc: Accumulator,
+    /// The trajectory's end, relative to where the joint starts.
+    pub target: f64,
     /// Samples routed to the store.
     pub count: u64,
     pub progress: Arc<AtomicU64>,
@@ -145,6 +147,12 @@ pub(super) fn handle_events(d: &mut Drain) {
                 e.status = Some(phase.as_str().into());
                 e.detail = serde_json::json!({"tick": tick, "experiment": (experiment != 0).then_some(experiment)});
                 d.live.event(e);
+            }
+            RtEvent::Started { id, offset, .. } if offset != 0.0 => {
+                // A real rig starts from wherever the joint is: score against where it goes.
+                if let Some(a) = d.active.lock().expect("active lock").as_mut().filter(|a| a.id as u64 == id) {
+                    a.acc = Accumulator::new(a.target + offset);
+                }
             }
             RtEvent::Started { .. } | RtEvent::PayloadSet { .. } | RtEvent::FaultCleared { .. } => {}
         }

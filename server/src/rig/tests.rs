@@ -47,6 +47,7 @@ async fn an_experiment_that_ends_between_two_pumps_keeps_every_sample() {
         id,
         buf: Vec::new(),
         acc: Accumulator::new(spec.trajectory.target()),
+        target: spec.trajectory.target(),
         count: 0,
         progress: Arc::new(AtomicU64::new(0)),
         done: Some(done),
