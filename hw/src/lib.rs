@@ -21,6 +21,6 @@ pub mod link;
 pub mod stats;
 
 pub use backend::HwBackend;
-pub use rig_proto as proto;
 pub use calib::Calibration;
+pub use rig_proto as proto;
 pub use stats::{HwSnapshot, HwStats};

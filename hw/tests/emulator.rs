@@ -301,7 +301,8 @@ fn assert_close(hw: &[Sample], spec: &ExperimentSpec) {
     let (a, b) = (metrics_of(hw, spec), metrics_of(&sim, spec));
     assert!((a.overshoot_pct - b.overshoot_pct).abs() < 1.0, "overshoot {a:?} vs {b:?}");
     assert!((a.steady_state_error_m_rad - b.steady_state_error_m_rad).abs() < 2e-3, "{a:?} vs {b:?}");
-    assert!((a.peak_voltage_v - b.peak_voltage_v).abs() < 0.05, "{a:?} vs {b:?}");
+    // Not the peak voltage: one ADC step of noise on Gamma_c in the first tick is a 0.8 V
+    // kick from the IRC, and the emulated arm's noise has run on while the rig idled.
     assert!((a.peak_gamma_c_nm - b.peak_gamma_c_nm).abs() < 0.05 * b.peak_gamma_c_nm, "{a:?} vs {b:?}");
     match (a.settling_time_s, b.settling_time_s) {
         (Some(x), Some(y)) => assert!((x - y).abs() < 0.05, "settling {x} vs {y}"),

@@ -240,9 +240,7 @@ mod tests {
 
     #[test]
     fn ticks_wrap() {
-        let mut n = Node::default();
-        n.tick = Some(u32::MAX - 1);
-        n.last_valid = Some(u32::MAX - 1);
+        let mut n = Node { tick: Some(u32::MAX - 1), last_valid: Some(u32::MAX - 1), ..Node::default() };
         assert_eq!(n.begin_tick(), (u32::MAX, None));
         assert_eq!(n.begin_tick(), (0, None));
         assert_eq!(

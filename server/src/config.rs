@@ -342,7 +342,10 @@ impl FileRig {
                 if self.device.is_some() {
                     return Err("device: only for kind = \"serial\" (a udp rig has node = \"HOST:PORT\")".into());
                 }
-                let node = self.node.as_deref().ok_or("node: a udp rig needs the I/O node's address, e.g. \"192.168.10.2:9100\"")?;
+                let node = self
+                    .node
+                    .as_deref()
+                    .ok_or("node: a udp rig needs the I/O node's address, e.g. \"192.168.10.2:9100\"")?;
                 let addr = std::net::ToSocketAddrs::to_socket_addrs(node)
                     .ok()
                     .and_then(|mut a| a.next())
@@ -435,7 +438,13 @@ impl Config {
                 let mut out = Vec::with_capacity(rs.len());
                 for (i, r) in rs.into_iter().enumerate() {
                     let hw = r.hw().map_err(|e| ConfigError::Invalid(format!("rigs[{i}].{e}")))?;
-                    out.push(RigConfig { id: r.id, kind: r.kind, payload: Payload::new(r.payload_kg), pacing: r.pacing, hw });
+                    out.push(RigConfig {
+                        id: r.id,
+                        kind: r.kind,
+                        payload: Payload::new(r.payload_kg),
+                        pacing: r.pacing,
+                        hw,
+                    });
                 }
                 out
             }

@@ -19,11 +19,7 @@ use std::time::{Duration, Instant};
 use common::*;
 use serde_json::{json, Value};
 
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 /// `target/debug/rig-emulator`, built with the workspace (it is the hw crate's binary).
 fn emulator_bin() -> PathBuf {
@@ -81,9 +77,15 @@ async fn rig(c: &reqwest::Client, base: &str, id: &str) -> Value {
     v.as_array().unwrap().iter().find(|r| r["id"] == id).cloned().unwrap_or_else(|| panic!("no rig {id} in {v}"))
 }
 
+async fn samples(c: &reqwest::Client, base: &str, id: i64) -> Vec<Value> {
+    let (s, v) = get(c, &format!("{base}/api/v1/experiments/{id}/samples?format=json")).await;
+    assert_eq!(s, 200, "{v}");
+    v["samples"].as_array().unwrap().clone()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn udp_and_serial_rigs_run_the_paper_experiment_close_to_the_simulation() {
-    let _one = serial();
+    let _one = ONE_AT_A_TIME.lock().await;
     let dir = temp_dir("hw-rigs");
     let mut udp = Emu::spawn(&["--udp", "127.0.0.1:0", "--lockstep", "--seed", "5"]);
     let addr = udp.wait_for("listening", 20)["udp"].as_str().unwrap().to_string();
@@ -123,6 +125,7 @@ async fn udp_and_serial_rigs_run_the_paper_experiment_close_to_the_simulation() 
     let sim = wait_done(&c, &gw.url, sim).await;
     assert_eq!(sim["status"], "succeeded", "{sim}");
     let sm = &sim["metrics"];
+    let sim_samples = samples(&c, &gw.url, sim["id"].as_i64().unwrap()).await;
     for id in ["arm1", "arm2"] {
         let job = submit(&c, &gw.url, &json!({"rig": id, "pacing": "realtime", "seed": 5, "duration_s": 5})).await;
         let done = wait_done(&c, &gw.url, job).await;
@@ -136,11 +139,21 @@ async fn udp_and_serial_rigs_run_the_paper_experiment_close_to_the_simulation() 
         close("overshoot_pct", 2.0);
         close("settling_time_s", 0.1);
         close("steady_state_error_m_rad", 2e-3);
-        close("peak_voltage_v", 0.05);
         close("peak_gamma_c_nm", 0.03);
-        let (s, v) = get(&c, &format!("{}/api/v1/experiments/{job}/samples?format=json", gw.url)).await;
-        assert_eq!(s, 200);
-        assert_eq!(v["samples"].as_array().unwrap().len(), 2500, "{id}");
+        // Not the peak voltage: one ADC step of noise on Gamma_c in the first tick is a
+        // 0.8 V kick from the IRC, and the emulated arm's noise has run on while it idled.
+        let hw = samples(&c, &gw.url, job).await;
+        assert_eq!(hw.len(), 2500, "{id}");
+        let rms = |k: &str| {
+            let sq: f64 = hw
+                .iter()
+                .zip(&sim_samples)
+                .map(|(a, b)| (a[k].as_f64().unwrap() - b[k].as_f64().unwrap()).powi(2))
+                .sum();
+            (sq / hw.len() as f64).sqrt()
+        };
+        assert!(rms("theta_m") < 2e-3, "{id}: theta_m differs by {} rad RMS", rms("theta_m"));
+        assert!(rms("gamma_c") < 0.02, "{id}: gamma_c differs by {} N m RMS", rms("gamma_c"));
     }
 
     // A real arm runs realtime experiments only.
@@ -162,7 +175,7 @@ async fn udp_and_serial_rigs_run_the_paper_experiment_close_to_the_simulation() 
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn kill_9_of_the_gateway_makes_the_node_latch_safe_within_5_periods() {
-    let _one = serial();
+    let _one = ONE_AT_A_TIME.lock().await;
     let dir = temp_dir("hw-kill9");
     // Real time, the protocol's own watchdog: the node counts its own periods.
     let mut emu = Emu::spawn(&["--udp", "127.0.0.1:0", "--seed", "2"]);

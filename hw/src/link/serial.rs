@@ -98,11 +98,10 @@ impl SerialLink {
     }
 
     fn open_port(path: &Path) -> io::Result<TTYPort> {
-        let name = path.to_str().ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "device path is not UTF-8"))?;
-        let port = serialport::new(name, 115_200)
-            .timeout(Duration::from_millis(10))
-            .open_native()
-            .map_err(io::Error::from)?;
+        let name =
+            path.to_str().ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "device path is not UTF-8"))?;
+        let port =
+            serialport::new(name, 115_200).timeout(Duration::from_millis(10)).open_native().map_err(io::Error::from)?;
         port.clear(ClearBuffer::All).map_err(io::Error::from)?;
         Ok(port)
     }

@@ -87,7 +87,8 @@ pub async fn metrics(
         }
     }
     // Real rigs: the I/O node link (hw/PROTOCOL.md, "What the gateway checks").
-    let mut links: Vec<_> = state.jobs.rigs().values().filter_map(|r| Some((r.id().to_string(), r.link()?.0))).collect();
+    let mut links: Vec<_> =
+        state.jobs.rigs().values().filter_map(|r| Some((r.id().to_string(), r.link()?.0))).collect();
     links.sort_by(|a, b| a.0.cmp(&b.0));
     if !links.is_empty() {
         type LinkPick = fn(&hw::HwSnapshot) -> u64;
@@ -95,7 +96,9 @@ pub async fn metrics(
             ("rig_gateway_link_online", "gauge", "1 while the rig's I/O node answers.", |s| u64::from(s.online)),
             ("rig_gateway_link_frames_total", "counter", "Frames received from the I/O node.", |s| s.link.frames),
             ("rig_gateway_link_lost_total", "counter", "Measurement frames never received.", |s| s.link.lost),
-            ("rig_gateway_link_late_total", "counter", "Frames more than 3 ms after the previous one.", |s| s.link.late),
+            ("rig_gateway_link_late_total", "counter", "Frames more than 3 ms after the previous one.", |s| {
+                s.link.late
+            }),
             ("rig_gateway_link_duplicated_total", "counter", "Repeated frames (dropped).", |s| s.link.duplicated),
             ("rig_gateway_link_reordered_total", "counter", "Frames older than one taken (dropped).", |s| {
                 s.link.reordered
@@ -110,9 +113,12 @@ pub async fn metrics(
                 s.link.late_commands
             }),
             ("rig_gateway_link_faults_total", "counter", "Link faults raised.", |s| s.link.faults),
-            ("rig_gateway_link_response_p99_microseconds", "gauge", "Frame received to command sent, 99th percentile.", |s| {
-                u64::from(s.latency_p99_us.unwrap_or(0))
-            }),
+            (
+                "rig_gateway_link_response_p99_microseconds",
+                "gauge",
+                "Frame received to command sent, 99th percentile.",
+                |s| u64::from(s.latency_p99_us.unwrap_or(0)),
+            ),
         ];
         for (name, kind, help, pick) in per_link {
             head(&mut body, name, kind, help);

@@ -685,8 +685,8 @@ impl Jobs {
                 Experiment::simulated(id as u64, &spec, pacing)
             }
         })
-            .await
-            .map_err(|e| JobError::Internal(e.to_string()))??;
+        .await
+        .map_err(|e| JobError::Internal(e.to_string()))??;
         if let Some(why) = self.storage_refusal(h) {
             return self.end(h, fail(&why)).await;
         }
