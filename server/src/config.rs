@@ -674,6 +674,45 @@ mod tests {
     }
 
     #[test]
+    fn real_rigs_need_their_link_and_name_the_key_that_is_wrong() {
+        let dir = std::env::temp_dir().join(format!("rg-config-hw-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("gw.toml");
+        let load = |text: &str| {
+            std::fs::write(&f, text).unwrap();
+            Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() })
+        };
+        let c = load(
+            "[[rigs]]\nid = \"arm1\"\nkind = \"udp\"\nnode = \"127.0.0.1:9100\"\nsilence_ms = 40\n\
+             encoder_counts_per_rev = 4096\n[[rigs]]\nid = \"arm2\"\nkind = \"serial\"\ndevice = \"/dev/ttyACM0\"\n",
+        )
+        .unwrap();
+        let h = c.rigs[0].hw.as_ref().unwrap();
+        assert_eq!(h.link, NodeLink::Udp("127.0.0.1:9100".parse().unwrap()));
+        assert_eq!(h.limits.silence_us, 40_000);
+        assert_eq!(h.calibration.encoder_counts_per_rev, 4096.0);
+        assert_eq!(c.rigs[1].hw.as_ref().unwrap().link, NodeLink::Serial("/dev/ttyACM0".into()));
+        assert!(c.rigs[1].kind.is_hardware());
+        for (text, starts) in [
+            ("[[rigs]]\nid = \"a\"\nkind = \"udp\"\n", "rigs[0].node: a udp rig needs"),
+            ("[[rigs]]\nid = \"a\"\nkind = \"udp\"\nnode = \"nowhere\"\n", "rigs[0].node: must be HOST:PORT"),
+            ("[[rigs]]\nid = \"a\"\nkind = \"serial\"\n", "rigs[0].device: a serial rig needs"),
+            ("[[rigs]]\nid = \"a\"\nnode = \"127.0.0.1:1\"\n", "rigs[0].node: only for a real rig"),
+            (
+                "[[rigs]]\nid = \"a\"\nkind = \"udp\"\nnode = \"127.0.0.1:1\"\nsilence_ms = 5\n",
+                "rigs[0].silence_ms: must be in [10, 1000]",
+            ),
+            (
+                "[[rigs]]\nid = \"a\"\nkind = \"udp\"\nnode = \"127.0.0.1:1\"\ngauge_nm_per_code = 0\n",
+                "rigs[0].gauge_nm_per_code",
+            ),
+        ] {
+            let e = load(text).unwrap_err().to_string();
+            assert!(e.starts_with(starts), "{text}: {e}");
+        }
+    }
+
+    #[test]
     fn nested_keys_come_from_the_environment() {
         #[allow(clippy::result_large_err)]
         figment::Jail::expect_with(|jail| {
