@@ -97,6 +97,24 @@ fn pair() -> (UdpSocket, UdpSocket) {
     (a, b)
 }
 
+/// Runs `f` with a thread beside it that wakes every 5 ms, as the gateway's drain does (an
+/// idle machine sleeps deeper and wakes later: the anchor gets the same background).
+fn with_background<T>(f: impl FnOnce() -> T) -> T {
+    let idle = Arc::new(AtomicBool::new(false));
+    let background = {
+        let idle = idle.clone();
+        std::thread::spawn(move || {
+            while !idle.load(Ordering::Acquire) {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        })
+    };
+    let out = f();
+    idle.store(true, Ordering::Release);
+    background.join().unwrap();
+    out
+}
+
 /// The anchor: a responder that does nothing but answer. Returns (round trips, unanswered,
 /// its receive-to-send times).
 fn anchor(ticks: u64) -> (Vec<u64>, u64, Vec<u64>) {
@@ -131,21 +149,7 @@ fn main() {
     let ticks: u64 = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(5000);
     println!("link latency, {ticks} ticks at 500 Hz per side, loopback UDP, no SCHED_FIFO");
 
-    // The same background in both runs: the gateway has a thread waking every 5 ms to
-    // drain the loop's rings; the anchor gets an idle one with the same rhythm (an idle
-    // machine sleeps deeper and wakes later).
-    let idle = Arc::new(AtomicBool::new(false));
-    let background = {
-        let idle = idle.clone();
-        std::thread::spawn(move || {
-            while !idle.load(Ordering::Acquire) {
-                std::thread::sleep(Duration::from_millis(5));
-            }
-        })
-    };
-    let (raw_rtt, raw_lost, raw_resp) = anchor(ticks);
-    idle.store(true, Ordering::Release);
-    background.join().unwrap();
+    let (raw_rtt, raw_lost, raw_resp) = with_background(|| anchor(ticks));
 
     // The gateway's loop on the hardware backend, running the paper's experiment.
     let (node_sock, gw_sock) = pair();
@@ -183,18 +187,7 @@ fn main() {
     drop(th.stop());
     let gw_resp = stats.latency_counts();
     // The anchor again, after: the machine's mood changes over a minute.
-    let idle = Arc::new(AtomicBool::new(false));
-    let background = {
-        let idle = idle.clone();
-        std::thread::spawn(move || {
-            while !idle.load(Ordering::Acquire) {
-                std::thread::sleep(Duration::from_millis(5));
-            }
-        })
-    };
-    let (raw2_rtt, raw2_lost, raw2_resp) = anchor(ticks);
-    idle.store(true, Ordering::Release);
-    background.join().unwrap();
+    let (raw2_rtt, raw2_lost, raw2_resp) = with_background(|| anchor(ticks));
 
     println!();
     let (_, raw_resp99) = line("raw UDP echo: frame received -> answer sent", &raw_resp);

@@ -7,6 +7,9 @@
 //! Safe state: after a link fault every command disables the amplifier (0 V, `ENABLE` off,
 //! the node's own safe state) until a user clears the fault; the amplifier is enabled only
 //! while the loop has the arm under power (arming, running, a safe stop's hold and ramp).
+//! While it is not, faults of the exchange (`LinkFault::of_the_exchange`: silence, lost or
+//! damaged frames, a reboot, the node's latch) are counted and the link starts afresh; a
+//! silent node makes the rig offline. Faults of the arm's hardware trip in any state.
 //!
 //! On the tick: no allocation, no lock, no log. The socket or port calls are the only
 //! syscalls, and `read`'s wait is the loop's pacing (`Pacing::External`).
@@ -134,6 +137,16 @@ impl Backend for HwBackend {
                             return Ok(Reading { meas, theta_t: f64::NAN });
                         }
                         Verdict::Dropped(_) => continue,
+                        Verdict::Fault(f, m) if !self.energised && f.of_the_exchange() => {
+                            // Unpowered: counted, then a fresh start (a latch is cleared).
+                            self.mon.reset();
+                            self.stats.publish(self.mon.counters());
+                            if let Some(m) = m {
+                                self.pending = Some((m, rx));
+                                self.stats.online.store(true, Relaxed);
+                                return Ok(Reading { meas: self.cal.convert(m.encoder, m.strain), theta_t: f64::NAN });
+                            }
+                        }
                         Verdict::Fault(f, m) => {
                             self.pending = m.map(|m| (m, rx));
                             return Err(self.fault(f));

@@ -10,8 +10,7 @@
 //!   binary), for rehearsals and tests;
 //! * [`host`]: can this host give the loop real-time scheduling (`rig-gateway check-rt`).
 //!
-//! It depends on rt-core and never on the server. `PROTOCOL.md` beside this file's crate is
-//! the wire protocol.
+//! It depends on rt-core and never on the server. `hw/PROTOCOL.md` is the wire protocol.
 
 pub mod backend;
 pub mod calib;

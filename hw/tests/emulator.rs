@@ -232,19 +232,6 @@ impl Rig {
         Ok(Run { samples, outcome, trips })
     }
 
-    /// Waits for the loop to latch a trip (any phase); returns its detail.
-    fn wait_trip(&mut self) -> &'static str {
-        let deadline = Instant::now() + Duration::from_secs(30);
-        let mut events = Vec::new();
-        loop {
-            assert!(Instant::now() < deadline, "no trip; events {events:?}");
-            self.pump(&mut Vec::new(), &mut events);
-            if let Some(d) = events.iter().find_map(|e| if let RtEvent::Trip(t) = e { Some(t.detail) } else { None }) {
-                return d;
-            }
-        }
-    }
-
     /// Clears the latched fault, once the safe stop is over (a clear during it is refused).
     fn clear(&mut self) {
         let deadline = Instant::now() + Duration::from_secs(60);
@@ -435,12 +422,12 @@ fn a_stuck_sensor_a_glitch_and_a_corruption_burst_end_in_a_safe_stop() {
 }
 
 #[test]
-fn a_corruption_burst_trips_even_an_idle_rig() {
+fn a_corruption_burst_is_counted_while_idle_and_trips_a_run() {
     let _one = serial();
-    let (_emu, link) = udp_emulator(&["--lockstep", "--seed", "5", "--faults", "corrupt=0.7"]);
-    let mut rig = Rig::start(link, lockstep_limits());
-    assert_eq!(rig.wait_trip(), "I/O link corrupted: repeated CRC errors");
-    assert!(rig.stats.snapshot().link.corrupted >= 3);
+    let (cause, _run, rig, _emu) = trip_with("corrupt=0.7");
+    assert_eq!(cause, "I/O link corrupted: repeated CRC errors");
+    let s = rig.stats.snapshot().link;
+    assert!(s.corrupted >= 3 && s.faults >= 1, "{s:?}");
 }
 
 #[test]
@@ -474,5 +461,22 @@ fn without_a_node_the_rig_is_offline_not_faulted_and_comes_online_with_it() {
     let _emu = Emu::spawn(&["--udp", &addr.to_string(), "--lockstep"]);
     rig.wait_online();
     let run = rig.run(&paper_spec(0.5));
+    assert_eq!(run.outcome, Outcome::Succeeded, "{:?}", run.trips);
+}
+
+#[test]
+fn a_gateway_that_starts_clears_the_latch_its_predecessor_left_without_a_fault() {
+    let _one = serial();
+    let (mut emu, link) = udp_emulator(&["--lockstep", "--seed", "5"]);
+    let addr: std::net::SocketAddr = emu.seen[0]["udp"].as_str().unwrap().parse().unwrap();
+    let mut first = Rig::start(link, lockstep_limits());
+    first.wait_online();
+    drop(first); // the loop stops: no more commands
+    let w = emu.wait_for("watchdog");
+    assert_eq!(w["periods"], 5, "{w}");
+    let mut second = Rig::start(Box::new(UdpLink::to(addr).unwrap()), lockstep_limits());
+    second.wait_online(); // and no trip while idle
+    emu.wait_for("cleared");
+    let run = second.run(&paper_spec(0.5));
     assert_eq!(run.outcome, Outcome::Succeeded, "{:?}", run.trips);
 }

@@ -80,6 +80,14 @@ pub enum LinkFault {
 }
 
 impl LinkFault {
+    /// A fault of the exchange (silence, lost or damaged frames, a reboot, the node's latch),
+    /// not of the arm's hardware. While the arm is unpowered such a fault is no danger: the
+    /// gateway counts it and starts afresh instead of tripping. The others (a stuck clock or
+    /// sensor, a glitch, an amplifier fault, a wrong applied voltage) trip in any state.
+    pub fn of_the_exchange(&self) -> bool {
+        matches!(self, Self::Silence | Self::Gap { .. } | Self::CrcBurst | Self::Rebooted | Self::Latched)
+    }
+
     /// A stable, human-readable cause (it reaches the API as the trip's detail).
     pub fn as_str(&self) -> &'static str {
         match self {

@@ -29,7 +29,7 @@ export async function render(root, _, ctx) {
       <section class="card" aria-labelledby="rig-${esc(r.id)}">
         <h2 id="rig-${esc(r.id)}">${esc(r.id)} <span class="badge">${esc(r.backend)}</span></h2>
         <p>State: <strong class="${r.state === 'faulted' ? 'bad' : ''}">${esc(r.state)}</strong>${r.fault ? ` (${esc(r.fault.cause)})` : ''}</p>
-        <p>Payload: ${fmt(r.mounted_payload.mass_kg, 2)} kg</p>
+        <p>Payload: ${fmt(r.mounted_payload.mass_kg, 2)} kg</p>${r.link ? linkText(r.link) : ''}
         <p>${leaseText(r.lease, ctx.me)}</p>
         <p>Queue: ${r.queue.length === 0 ? 'empty' : r.queue.map((q) => `#${q.position + 1}${q.yours ? ` <strong>yours${q.experiment ? ' (' + q.experiment + ')' : ''}</strong>` : ''}${q.eta_s != null ? ', ends in ~' + Math.round(q.eta_s) + ' s' : ''}`).join('; ')}</p>
         <div class="row"><a class="button primary" href="/live/${esc(r.id)}">Live view</a>
@@ -45,6 +45,14 @@ export async function render(root, _, ctx) {
   timer = setInterval(draw, 2000);
   const tick = setInterval(() => { for (const s of root.querySelectorAll('[data-countdown]')) s.textContent = countdown(s.dataset.countdown); }, 1000);
   return () => { clearInterval(timer); clearInterval(tick); };
+}
+
+/// A real rig's I/O node: where, whether it answers, what the gateway's checks counted.
+function linkText(l) {
+  const state = l.online ? '<span class="ok">online</span>' : '<strong class="bad">not answering</strong>';
+  const counted = ['lost', 'late', 'duplicated', 'reordered', 'corrupted'].filter((k) => l[k] > 0).map((k) => `${l[k]} ${k}`);
+  const lat = l.latency_p99_us != null ? `, response p99 ${l.latency_p99_us} µs` : '';
+  return `<p>I/O node ${esc(l.node)} (${esc(l.transport)}): ${state}; ${l.frames} frames${counted.length ? ' (' + counted.join(', ') + ')' : ''}${lat}</p>`;
 }
 
 /// The 5- and 1-minute warnings of the caller's own slot.
