@@ -65,10 +65,6 @@ impl HwBackend {
         }
     }
 
-    pub fn stats(&self) -> &Arc<HwStats> {
-        &self.stats
-    }
-
     fn now_us(&self, at: Instant) -> u64 {
         at.saturating_duration_since(self.epoch).as_micros() as u64
     }
@@ -77,6 +73,17 @@ impl HwBackend {
         self.tripped = true;
         self.stats.publish(self.mon.counters());
         BackendFault(f.as_str())
+    }
+
+    /// A sound measurement that arrived at `rx`: the one to answer, and the loop's reading.
+    fn take(&mut self, m: Measurement, rx: Instant) -> Reading {
+        use std::sync::atomic::Ordering::Relaxed;
+        self.pending = Some((m, rx));
+        self.stats.online.store(true, Relaxed);
+        self.stats.node_tick.store(u64::from(m.tick), Relaxed);
+        self.stats.node_time_us.store(m.time_us, Relaxed);
+        self.stats.publish(self.mon.counters());
+        Reading { meas: self.cal.convert(m.encoder, m.strain), theta_t: f64::NAN }
     }
 
     /// A command that answers nothing: it tells a UDP node where the gateway is, and
@@ -101,7 +108,8 @@ impl Backend for HwBackend {
     fn read(&mut self) -> Result<Reading, BackendFault> {
         use std::sync::atomic::Ordering::Relaxed;
         let limit = Duration::from_micros(self.mon.limits().silence_us);
-        let since = *self.since_us.get_or_insert_with(|| self.epoch.elapsed().as_micros() as u64);
+        let now = self.now_us(Instant::now());
+        let since = *self.since_us.get_or_insert(now);
         let from = self.mon.last_rx_us().map_or(since, |t| t.max(since));
         let deadline = self.epoch + Duration::from_micros(from) + limit;
         if !self.stats.online.load(Relaxed) {
@@ -127,24 +135,14 @@ impl Backend for HwBackend {
                     let rx = Instant::now();
                     let verdict = self.mon.on_frame(&self.buf[..n], self.now_us(rx));
                     match verdict {
-                        Verdict::Fresh(m) => {
-                            self.pending = Some((m, rx));
-                            self.stats.online.store(true, Relaxed);
-                            self.stats.node_tick.store(u64::from(m.tick), Relaxed);
-                            self.stats.node_time_us.store(m.time_us, Relaxed);
-                            self.stats.publish(self.mon.counters());
-                            let meas = self.cal.convert(m.encoder, m.strain);
-                            return Ok(Reading { meas, theta_t: f64::NAN });
-                        }
+                        Verdict::Fresh(m) => return Ok(self.take(m, rx)),
                         Verdict::Dropped(_) => continue,
                         Verdict::Fault(f, m) if !self.energised && f.of_the_exchange() => {
                             // Unpowered: counted, then a fresh start (a latch is cleared).
                             self.mon.reset();
                             self.stats.publish(self.mon.counters());
                             if let Some(m) = m {
-                                self.pending = Some((m, rx));
-                                self.stats.online.store(true, Relaxed);
-                                return Ok(Reading { meas: self.cal.convert(m.encoder, m.strain), theta_t: f64::NAN });
+                                return Ok(self.take(m, rx));
                             }
                         }
                         Verdict::Fault(f, m) => {

@@ -57,11 +57,6 @@ impl Calibration {
             gamma_c: (f64::from(strain) - self.gauge_offset_code) * self.gauge_nm_per_code,
         }
     }
-
-    /// Encoder counts of one joint revolution's `rad_s` radians per second over one tick.
-    pub fn counts_per_tick(&self, rad_s: f64) -> u32 {
-        (rad_s * rt_core::params::TS * self.encoder_counts_per_rev / std::f64::consts::TAU).ceil() as u32
-    }
 }
 
 #[cfg(test)]
