@@ -6,12 +6,11 @@
 //! noisy host schedules two processes; one run is in real time with the watchdog and the
 //! silence limit widened (this host is not real-time: see `rig-gateway check-rt`).
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use hw::emulator::process::EmulatorProcess;
 use hw::link::{serial::SerialLink, udp::UdpLink, Link};
 use hw::{Calibration, HwBackend, HwStats};
 use rig_proto::link::Limits;
@@ -23,60 +22,31 @@ use rt_core::rt::{Experiment, LoopConfig, MonotonicClock, Outcome, RtCommand, Rt
 use rt_core::sample::Sample;
 use serde_json::Value;
 
-/// A running `rig-emulator` and its JSON lines.
-struct Emu {
-    child: Child,
-    lines: mpsc::Receiver<Value>,
-    seen: Vec<Value>,
-}
+/// A running `rig-emulator` and its JSON lines (panicking on a missed deadline, for tests).
+struct Emu(EmulatorProcess);
 
 impl Emu {
     fn spawn(args: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_rig-emulator"))
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("rig-emulator starts");
-        let out = child.stdout.take().expect("piped");
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                let v: Value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("not JSON: {line:?}: {e}"));
-                if tx.send(v).is_err() {
-                    break;
-                }
-            }
-        });
-        Self { child, lines: rx, seen: Vec::new() }
+        Self(EmulatorProcess::spawn(Path::new(env!("CARGO_BIN_EXE_rig-emulator")), args).expect("rig-emulator starts"))
     }
 
     /// The next line with `"event": name`, within 20 s.
     fn wait_for(&mut self, name: &str) -> Value {
-        let deadline = Instant::now() + Duration::from_secs(20);
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            let v = self.lines.recv_timeout(left).unwrap_or_else(|_| panic!("no {name:?} line; saw {:?}", self.seen));
-            self.seen.push(v.clone());
-            if v["event"] == name {
-                return v;
-            }
-        }
-    }
-
-    /// Every line so far.
-    fn drain(&mut self) -> &[Value] {
-        while let Ok(v) = self.lines.try_recv() {
-            self.seen.push(v);
-        }
-        &self.seen
+        let v = self.0.wait_for(name, Duration::from_secs(20));
+        v.unwrap_or_else(|| panic!("no {name:?} line; saw {:?}", self.0.seen))
     }
 }
 
-impl Drop for Emu {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+impl std::ops::Deref for Emu {
+    type Target = EmulatorProcess;
+    fn deref(&self) -> &EmulatorProcess {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Emu {
+    fn deref_mut(&mut self) -> &mut EmulatorProcess {
+        &mut self.0
     }
 }
 

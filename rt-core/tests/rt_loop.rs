@@ -307,7 +307,7 @@ fn a_backend_fault_trips() {
     let faulty = Box::new(SimBackend::new(arm, Pacing::Paced).fail_after(400));
     h.ports.send(RtCommand::Start(Experiment::with_backend(1, &spec, Some(faulty)).unwrap())).unwrap();
     let (o, n) = h.run_until_ended(1, 1000, |_| 0);
-    assert_eq!(o, Outcome::Failed(TripCause::BackendFault.as_str()));
+    assert_eq!(o, Outcome::Failed("simulated I/O failure"), "the record names the backend's own cause");
     assert_eq!(n, 400, "the record holds every tick before the fault");
     assert_eq!(h.trip().unwrap().detail, "simulated I/O failure");
     // The rig stays faulted while its I/O is broken; the stop completes regardless.

@@ -152,6 +152,7 @@ async fn main() {
             derived: "{}".into(),
             stability: "{}".into(),
             ticks: 2_000_000,
+            note: None,
         })
         .await
         .unwrap();

@@ -337,6 +337,10 @@ pub struct ExperimentRequest {
     /// Run even if the stability analysis refuses the design (simulated rigs only).
     #[serde(default)]
     pub allow_unstable: bool,
+    /// Run on the digital twin of a real rig: the simulated arm with this request, as a
+    /// batch job; it never touches the arm (for when the rig is down or busy).
+    #[serde(default)]
+    pub twin: bool,
 }
 
 impl ExperimentRequest {
@@ -566,6 +570,9 @@ pub struct MetricsDto {
     pub peak_voltage_v: f64,
     pub saturated_s: f64,
     pub observer_error_rms_rad: Option<f64>,
+    /// Runs on a real rig: the digital twin's error (see the record's `twin`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub twin_error: Option<TwinErrorDto>,
 }
 
 impl From<Metrics> for MetricsDto {
@@ -580,8 +587,81 @@ impl From<Metrics> for MetricsDto {
             peak_voltage_v: m.peak_voltage_v,
             saturated_s: m.saturated_s,
             observer_error_rms_rad: m.observer_error_rms_rad,
+            twin_error: None,
         }
     }
+}
+
+/// The digital twin of a run on a real rig (the `twin` of its record): the simulated arm
+/// run with the same request (gains, trajectory, payload, plant, seed), open loop (its own
+/// controller closes its own loop; it is not fed the measured angles), shifted to the joint
+/// angle the real run started from. Its samples are exported beside the measured ones.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TwinDto {
+    /// How the twin ran: always "open-loop" in this version.
+    pub mode: String,
+    /// The joint angle the real run started from, rad (added to the twin's angles).
+    pub offset_rad: f64,
+    /// Samples of the prediction stored (as many as the measured record has).
+    pub samples: u64,
+    /// The metrics the twin predicts (scored like the measured run's).
+    pub metrics: MetricsDto,
+    /// How far the measurement is from the prediction.
+    pub error: TwinErrorDto,
+}
+
+/// The twin's error: measured minus predicted, over the ticks both have.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TwinErrorDto {
+    /// Ticks compared.
+    pub samples: u64,
+    /// RMS and largest |error| of the joint angle theta_m, rad.
+    pub theta_m_rms_rad: f64,
+    pub theta_m_max_rad: f64,
+    /// RMS error of the observer's tip estimate theta_t_est, rad (a real rig has no ground
+    /// truth of the tip; both sides estimate it the same way).
+    pub theta_t_est_rms_rad: f64,
+    /// RMS error of the coupling torque Gamma_c (the strain gauge), N m.
+    pub gamma_c_rms_nm: f64,
+    /// RMS error of the applied voltage, V.
+    pub voltage_rms_v: f64,
+    /// Measured minus predicted overshoot, percentage points.
+    pub overshoot_delta_pct: f64,
+    /// Measured minus predicted settling time, s; null if either never settled.
+    pub settling_time_delta_s: Option<f64>,
+}
+
+/// The twin's prediction at one tick, as exported beside the measured sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TwinSignalsDto {
+    pub theta_m: Option<f64>,
+    /// The simulated tip's angle (the twin's ground truth).
+    pub theta_t: Option<f64>,
+    pub theta_t_est: Option<f64>,
+    pub gamma_c: Option<f64>,
+    pub voltage: Option<f64>,
+}
+
+impl From<&Sample> for TwinSignalsDto {
+    fn from(s: &Sample) -> Self {
+        Self {
+            theta_m: opt(s.theta_m),
+            theta_t: opt(s.theta_t),
+            theta_t_est: opt(s.theta_t_est),
+            gamma_c: opt(s.gamma_c),
+            voltage: opt(s.voltage),
+        }
+    }
+}
+
+/// One exported sample: the measured one and, on a record of a real rig, the twin's
+/// prediction at the same tick.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ExportSampleDto {
+    #[serde(flatten)]
+    pub sample: SampleDto,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub twin: Option<TwinSignalsDto>,
 }
 
 /// One sample as JSON (CSV has the same fields in this order). NaN (e.g. the ground truth on
@@ -738,6 +818,10 @@ pub struct ExperimentView {
     pub error: Option<String>,
     /// Samples stored so far (the count the record had, after a prune too).
     pub sample_count: u64,
+    /// Runs on a real rig: the digital twin's prediction of this run (its samples are in
+    /// the export, its error in `metrics.twin_error`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub twin: Option<TwinDto>,
     /// When the retention policy removed the samples (`storage.retention_days`); the record
     /// and its metrics stay, the samples route answers 410.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -999,6 +1083,9 @@ pub struct AcceptedDto {
     pub links: LinksDto,
     pub stability: StabilityDto,
     pub derived: DerivedGainsDto,
+    /// A twin run started with `POST /api/v1/experiments/{id}/twin`: the run it carries on from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub continues: Option<i64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -1014,7 +1101,7 @@ pub struct SampleExport {
     /// How the record was made: controller, gains, trajectory, payload, plant, seed, version.
     #[schema(value_type = Object)]
     pub metadata: serde_json::Value,
-    pub samples: Vec<SampleDto>,
+    pub samples: Vec<ExportSampleDto>,
 }
 
 /// One health check.

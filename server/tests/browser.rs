@@ -3,7 +3,8 @@
 //! loopback port. The script logs in, submits the paper's experiment, watches live samples
 //! move the plot, downloads the CSV, compares two runs, books a slot, uses the e-stop; this
 //! test then checks from the API that what the browser did happened. Screenshots of every
-//! page land in `target/tmp/browser/`; any console error fails the script.
+//! page land in `target/tmp/browser/`; any console error fails the script. A second script
+//! (`tests/browser/hardware.py`) shows a real rig (the emulator) and its digital twin.
 
 mod common;
 
@@ -89,6 +90,67 @@ async fn a_student_and_an_instructor_use_the_dashboard_in_chromium() {
         assert!(std::fs::metadata(&f).map(|m| m.len() > 1000).unwrap_or(false), "screenshot {}", f.display());
     }
     assert_eq!(seen["console_errors"].as_array().unwrap().len(), 0);
+}
+
+/// A real rig in the dashboard (`tests/browser/hardware.py`): the gateway with a
+/// `rig-emulator` behind a `udp` rig whose node goes silent 1 s into a run. The student sees
+/// the node on the rigs page, the faulted run with its digital twin, and carries on with the
+/// twin in one click; this test then checks the twin run from the API.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_student_sees_a_real_rig_and_carries_on_with_its_twin_in_chromium() {
+    let dir = temp_dir("browser-hw");
+    let mut emu =
+        common::emu::Emu::spawn(&["--udp", "127.0.0.1:0", "--lockstep", "--seed", "5", "--faults", "silence_at_s=1"]);
+    let addr = emu.wait_for("listening", 20)["udp"].as_str().unwrap().to_string();
+    let cfg = dir.join("gateway.toml");
+    std::fs::write(&cfg, format!("[[rigs]]\nid = \"arm1\"\nkind = \"udp\"\nnode = \"{addr}\"\nsilence_ms = 50\n"))
+        .unwrap();
+    user_add(&dir, "admin", "admin");
+    let ada = user_add(&dir, "ada", "student");
+    let gw = Gateway::start_with(&dir, &["--config", cfg.to_str().unwrap()]);
+    let c = client_with(&token_for(&dir, "ada"));
+    poll("the node online", 30, || {
+        let (c, base) = (c.clone(), gw.url.clone());
+        async move {
+            let (_, v) = get(&c, &format!("{base}/api/v1/rigs")).await;
+            (v[0]["state"] == "idle").then_some(())
+        }
+    })
+    .await;
+    let job =
+        submit(&c, &gw.url, &serde_json::json!({"rig": "arm1", "pacing": "realtime", "seed": 5, "duration_s": 3}))
+            .await;
+    let done = wait_done(&c, &gw.url, job).await;
+    assert_eq!(done["status"], "failed", "{done}");
+
+    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("browser-hw");
+    let _ = std::fs::remove_dir_all(&out);
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/browser/hardware.py");
+    let run = tokio::process::Command::new(venv_python())
+        .arg(script)
+        .args(["--base", &gw.url, "--student", &format!("ada:{ada}"), "--rig", "arm1"])
+        .args(["--experiment", &job.to_string(), "--chromium", &chromium()])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .await
+        .expect("run the browser script");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "browser script failed:\n{stdout}\n{stderr}");
+    let seen: Value = serde_json::from_str(stdout.lines().last().unwrap()).expect("the script's JSON line");
+    eprintln!("browser: {seen}");
+    let twin = seen["twin_run"].as_i64().expect("the twin run's id");
+    let (_, v) = get(&c, &format!("{}/api/v1/experiments/{twin}", gw.url)).await;
+    assert_eq!((v["status"].as_str(), v["request"]["twin"].as_bool()), (Some("succeeded"), Some(true)), "{v}");
+    assert_eq!((v["rig"].as_str(), v["owner"].as_str()), (Some("arm1"), Some("ada")));
+    for name in ["hw-01-rigs", "hw-02-faulted-run", "hw-03-twin-run"] {
+        let f = out.join(format!("{name}.png"));
+        assert!(std::fs::metadata(&f).map(|m| m.len() > 1000).unwrap_or(false), "screenshot {}", f.display());
+    }
+    assert_eq!(seen["console_errors"].as_array().unwrap().len(), 0);
+    drop(emu);
+    gw.stop();
 }
 
 /// The dashboard's files from the binary, as a browser gets them: every page address gives

@@ -10,66 +10,11 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
-use std::time::{Duration, Instant};
-
+use common::emu::Emu;
 use common::*;
 use serde_json::{json, Value};
 
 static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
-
-/// `target/debug/rig-emulator`, built with the workspace (it is the hw crate's binary).
-fn emulator_bin() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let p = exe.parent().unwrap().parent().unwrap().join("rig-emulator");
-    assert!(p.is_file(), "{} is missing: build the workspace (cargo test --workspace)", p.display());
-    p
-}
-
-struct Emu {
-    child: Child,
-    lines: mpsc::Receiver<Value>,
-    seen: Vec<Value>,
-}
-
-impl Emu {
-    fn spawn(args: &[&str]) -> Self {
-        let mut child =
-            Command::new(emulator_bin()).args(args).stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn().unwrap();
-        let out = child.stdout.take().unwrap();
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                if tx.send(serde_json::from_str::<Value>(&line).expect("a JSON line")).is_err() {
-                    break;
-                }
-            }
-        });
-        Self { child, lines: rx, seen: Vec::new() }
-    }
-
-    fn wait_for(&mut self, name: &str, secs: u64) -> Value {
-        let deadline = Instant::now() + Duration::from_secs(secs);
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            let v = self.lines.recv_timeout(left).unwrap_or_else(|_| panic!("no {name:?} line; saw {:?}", self.seen));
-            self.seen.push(v.clone());
-            if v["event"] == name {
-                return v;
-            }
-        }
-    }
-}
-
-impl Drop for Emu {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
 
 async fn rig(c: &reqwest::Client, base: &str, id: &str) -> Value {
     let (s, v) = get(c, &format!("{base}/api/v1/rigs")).await;
@@ -154,7 +99,38 @@ async fn udp_and_serial_rigs_run_the_paper_experiment_close_to_the_simulation() 
         };
         assert!(rms("theta_m") < 2e-3, "{id}: theta_m differs by {} rad RMS", rms("theta_m"));
         assert!(rms("gamma_c") < 0.02, "{id}: gamma_c differs by {} N m RMS", rms("gamma_c"));
+
+        // The digital twin: the same request simulated, stored beside the measurement.
+        let twin = &done["twin"];
+        assert_eq!((twin["mode"].as_str(), twin["samples"].as_u64()), (Some("open-loop"), Some(2500)), "{twin}");
+        assert_eq!(m["twin_error"], twin["error"], "the metrics carry the twin's error");
+        let e = &twin["error"];
+        assert_eq!(e["samples"], 2500, "{e}");
+        assert!(e["theta_m_rms_rad"].as_f64().unwrap() < 2e-3, "{id}: {e}");
+        assert!(e["gamma_c_rms_nm"].as_f64().unwrap() < 0.02, "{id}: {e}");
+        assert!(e["overshoot_delta_pct"].as_f64().unwrap().abs() <= 2.0, "{id}: {e}");
+        // The twin is the simulation of the request, shifted to where the joint started;
+        // the export carries it tick by tick, and its error is what the export shows.
+        let offset = twin["offset_rad"].as_f64().unwrap();
+        let mut sq = 0.0;
+        for ((h, s), i) in hw.iter().zip(&sim_samples).zip(0..) {
+            let t = &h["twin"];
+            let f = |v: &Value, k: &str| v[k].as_f64().unwrap();
+            assert!((f(t, "theta_m") - (f(s, "theta_m") + offset)).abs() < 1e-12, "{id} tick {i}: {t} vs {s}");
+            assert_eq!(f(t, "gamma_c"), f(s, "gamma_c"), "{id} tick {i}");
+            sq += (f(h, "theta_m") - f(t, "theta_m")).powi(2);
+        }
+        let rms_twin = (sq / hw.len() as f64).sqrt();
+        assert!((rms_twin - e["theta_m_rms_rad"].as_f64().unwrap()).abs() < 1e-9, "{rms_twin} vs {e}");
+        let csv = c.get(format!("{}/api/v1/experiments/{job}/samples", gw.url)).send().await.unwrap();
+        let (_, cols, rows) = parse_csv(&csv.text().await.unwrap());
+        assert_eq!(&cols[10..], ["twin_theta_m", "twin_theta_t", "twin_theta_t_est", "twin_gamma_c", "twin_voltage"]);
+        assert_eq!(rows.len(), 2500);
+        assert!(rows.iter().all(|r| r.len() == 15 && !r[10].is_empty()), "every row has the twin");
     }
+    // A simulated rig's record has no twin, and its export no twin columns.
+    assert!(sim.get("twin").is_none() && sm.get("twin_error").is_none(), "{sim}");
+    assert!(sim_samples.iter().all(|s| s.get("twin").is_none()));
 
     // A real arm runs realtime experiments only.
     let (s, v) = post(&c, &format!("{}/api/v1/experiments", gw.url), &json!({"rig": "arm1", "seed": 5})).await;
@@ -210,7 +186,106 @@ async fn kill_9_of_the_gateway_makes_the_node_latch_safe_within_5_periods() {
     let (tick, last) = (w["tick"].as_u64().unwrap(), w["last_command_tick"].as_u64().unwrap());
     assert_eq!(tick - last, 5, "{w}");
     // And nothing drives the motor after that.
-    while let Ok(v) = emu.lines.try_recv() {
+    let after = emu.seen.len();
+    for v in &emu.drain()[after..] {
         assert_ne!(v["motor"], "enabled", "{v}");
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn when_the_rig_faults_in_a_booked_slot_its_holder_carries_on_with_the_twin() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let dir = temp_dir("hw-twin");
+    // The node goes silent 1 s after the run starts: a safety trip.
+    let mut emu = Emu::spawn(&["--udp", "127.0.0.1:0", "--lockstep", "--seed", "5", "--faults", "silence_at_s=1"]);
+    let addr = emu.wait_for("listening", 20)["udp"].as_str().unwrap().to_string();
+    let cfg = dir.join("gateway.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[[rigs]]\nid = \"sim\"\n\n[[rigs]]\nid = \"arm1\"\nkind = \"udp\"\nnode = \"{addr}\"\nsilence_ms = 50\n"
+        ),
+    )
+    .unwrap();
+    user_add(&dir, "admin", "admin");
+    user_add(&dir, "ada", "student");
+    user_add(&dir, "bob", "student");
+    user_add(&dir, "iris", "instructor");
+    let gw = Gateway::start_with(&dir, &["--config", cfg.to_str().unwrap()]);
+    let (ada, bob, iris) = (
+        client_with(&token_for(&dir, "ada")),
+        client_with(&token_for(&dir, "bob")),
+        client_with(&token_for(&dir, "iris")),
+    );
+    let u = |p: &str| format!("{}{p}", gw.url);
+    poll("the node online", 30, || {
+        let (c, base) = (ada.clone(), gw.url.clone());
+        async move { (rig(&c, &base, "arm1").await["state"] == "idle").then_some(()) }
+    })
+    .await;
+    let now = jiff::Timestamp::now();
+    let at = |s: i64| (now + jiff::SignedDuration::from_secs(s)).to_string();
+    let (s, slot) =
+        post(&iris, &u("/api/v1/bookings"), &json!({"rig": "arm1", "start": at(0), "end": at(600), "user": "ada"}))
+            .await;
+    assert_eq!(s, 201, "{slot}");
+    poll("ada's slot to begin", 10, || {
+        let (c, base) = (ada.clone(), gw.url.clone());
+        async move { (rig(&c, &base, "arm1").await["lease"]["state"] == "booked").then_some(()) }
+    })
+    .await;
+
+    let req = json!({"rig": "arm1", "pacing": "realtime", "seed": 5, "duration_s": 3});
+    let job = submit(&ada, &gw.url, &req).await;
+    let done = wait_done(&ada, &gw.url, job).await;
+    assert_eq!(done["status"], "failed", "{done}");
+    assert!(done["error"].as_str().unwrap().contains("silent"), "{done}");
+    // The twin covers what was recorded before the fault.
+    let twin = &done["twin"];
+    let n = done["sample_count"].as_u64().unwrap();
+    assert!(n > 0 && n < 1500, "{done}");
+    assert_eq!((twin["samples"].as_u64(), twin["error"]["samples"].as_u64()), (Some(n), Some(n)), "{twin}");
+    assert!(twin["error"]["theta_m_rms_rad"].as_f64().unwrap() < 2e-3, "{twin}");
+
+    // Others may not carry on with ada's record, nor use the rig's twin during her slot.
+    let (s, v) = post(&bob, &u(&format!("/api/v1/experiments/{job}/twin")), &json!(null)).await;
+    assert_eq!(s, 403, "{v}");
+    let (s, v) = post(&bob, &u("/api/v1/experiments"), &json!({"rig": "arm1", "twin": true})).await;
+    assert_eq!(s, 403, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("booked by another user"), "{v}");
+    // Bad twin requests name the field.
+    let (s, v) = post(&ada, &u("/api/v1/experiments"), &json!({"rig": "sim", "twin": true})).await;
+    assert_eq!((s, v["field"].as_str()), (422, Some("twin")), "{v}");
+    let (s, v) =
+        post(&ada, &u("/api/v1/experiments"), &json!({"rig": "arm1", "twin": true, "pacing": "realtime"})).await;
+    assert_eq!((s, v["field"].as_str()), (422, Some("pacing")), "{v}");
+
+    // One request: the holder carries on with the twin.
+    let r = ada.post(u(&format!("/api/v1/experiments/{job}/twin"))).send().await.unwrap();
+    assert_eq!(r.status(), 202);
+    let loc = r.headers()["location"].to_str().unwrap().to_string();
+    let acc: Value = r.json().await.unwrap();
+    assert_eq!(acc["continues"], job, "{acc}");
+    let id = acc["id"].as_i64().unwrap();
+    assert_eq!(loc, format!("/api/v1/experiments/{id}"));
+    let run = wait_done(&ada, &gw.url, id).await;
+    assert_eq!(run["status"], "succeeded", "{run}");
+    assert_eq!((run["rig"].as_str(), run["owner"].as_str()), (Some("arm1"), Some("ada")), "{run}");
+    assert_eq!((run["request"]["twin"].as_bool(), run["request"]["pacing"].as_str()), (Some(true), Some("batch")));
+    assert_eq!(run["sample_count"], 1500, "the whole run, not just what the rig recorded");
+    let note = run["status_history"][0]["detail"].as_str().unwrap_or_default();
+    assert!(note.contains(&format!("carries on from experiment {job}")) && note.contains("silent"), "{note}");
+    // It is the simulation of the same request: the same metrics as on the sim rig.
+    let sim = submit(&ada, &gw.url, &json!({"rig": "sim", "seed": 5, "duration_s": 3})).await;
+    let sim = wait_done(&ada, &gw.url, sim).await;
+    assert_eq!(run["metrics"], sim["metrics"], "{run}\n{sim}");
+    // Carrying on from a twin run, or from a simulated rig's record, is refused.
+    for from in [id, sim["id"].as_i64().unwrap()] {
+        let (s, v) = post(&ada, &u(&format!("/api/v1/experiments/{from}/twin")), &json!(null)).await;
+        assert_eq!(s, 409, "{v}");
+    }
+    let (_, log) = get(&gw.client(), &u("/api/v1/audit?limit=100")).await;
+    assert!(log.as_array().unwrap().iter().any(|e| e["action"] == "experiment.twin"), "{log}");
+    drop(emu);
+    gw.stop();
 }

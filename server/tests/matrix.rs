@@ -200,6 +200,12 @@ async fn every_route_for_every_kind_of_caller() {
             move |_| format!("/api/v1/experiments/{a}/cancel"),
             known(409, 403, 409, 409),
         ),
+        // A simulated rig's record has no twin: past the checks, the answer is 409.
+        row(
+            "POST /api/v1/experiments/{id}/twin",
+            move |_| format!("/api/v1/experiments/{a}/twin"),
+            known(409, 403, 409, 409),
+        ),
         {
             let d = doomed.clone();
             row(

@@ -10,6 +10,7 @@
 //! is the same tick for tick however the host schedules it.
 
 pub mod faults;
+pub mod process;
 pub mod pty;
 
 use rig_proto::node::{CommandOutcome, Node};

@@ -602,7 +602,10 @@ impl<C: Clock> RtLoop<C> {
         self.event(RtEvent::Trip(t));
         self.fault = Some(t);
         self.snap.fault = Some(t);
-        self.end_experiment(Outcome::Failed(cause.as_str()));
+        // A backend's own message (e.g. which check of the I/O link failed) says more than
+        // "backend fault".
+        let reason = if cause == TripCause::BackendFault && !t.detail.is_empty() { t.detail } else { cause.as_str() };
+        self.end_experiment(Outcome::Failed(reason));
         self.sup.begin_stop(Some(cause), &self.last_meas, self.last_v);
         self.set_phase(Phase::Stopping);
     }

@@ -54,6 +54,7 @@ fn request(e: &ExperimentArgs, rig: &str) -> CliResult<ExperimentRequest> {
         pacing: PacingDto::Batch,
         owner: None,
         allow_unstable: false,
+        twin: false,
     })
 }
 
@@ -92,11 +93,11 @@ pub fn run(args: &RunArgs) -> CliResult<i32> {
             path: path.clone(),
             source,
         })?);
-        f.write_all(crate::export::csv_header(&meta).as_bytes())?;
+        f.write_all(crate::export::csv_header(&meta, false).as_bytes())?;
         let mut line = String::with_capacity(160);
         for s in &run.samples {
             line.clear();
-            crate::export::csv_line(&mut line, s);
+            crate::export::csv_line(&mut line, s, None);
             f.write_all(line.as_bytes())?;
         }
         f.flush()?;

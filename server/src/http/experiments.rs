@@ -6,6 +6,7 @@ use axum::extract::{Path, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
+use futures::StreamExt;
 use serde::Deserialize;
 use utoipa::{IntoParams, ToSchema};
 
@@ -106,6 +107,7 @@ pub async fn submit(
         links: LinksDto::new(id),
         stability,
         derived,
+        continues: None,
     };
     let loc = format!("/api/v1/experiments/{id}");
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response())
@@ -232,6 +234,92 @@ pub async fn get_one(
     Ok(Json(state.jobs.view(row).await?))
 }
 
+/// Carry on with the digital twin: run experiment `id`'s request again on the simulated
+/// arm of its rig (the rig's payload, the same gains, trajectory, plant and seed), as a batch
+/// job that never touches the arm. For when a real rig faults during a booked slot: its
+/// holder keeps working in one request. The owner of the record and staff may; during a slot
+/// on the rig, only its holder (and staff), like any run of the rig.
+#[utoipa::path(post, path = "/api/v1/experiments/{id}/twin", tag = "experiments", params(IdPath,
+        ("Lease-Epoch" = Option<u64>, Header, description = "As for a submission: a stale one is refused (409)")),
+    responses(
+        (status = 202, body = AcceptedDto, description = "The twin run, queued (`continues` names the record)",
+            headers(("location" = String, description = "The twin run's URL"))),
+        (status = 403, body = Problem, content_type = "application/problem+json",
+            description = "Not the record's owner, or the rig is booked by someone else"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "The record is of a simulated rig or is itself a twin run, or a stale Lease-Epoch"),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "A per-student quota is used up", headers(("retry-after" = u64, description = "Seconds"))),
+        (status = 503, body = Problem, content_type = "application/problem+json",
+            description = "Shutting down, or a storage fault"),
+        (status = 507, body = Problem, content_type = "application/problem+json", description = "Insufficient storage")))]
+pub async fn twin(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    require(&p, Scope::ExperimentsWrite)?;
+    let id = parse_id(&id)?;
+    let row = load(&state, id).await?;
+    require_owner(&p, &row.owner, id)?;
+    let mut req: ExperimentRequest = crate::store::rows::column(&row, "request", &row.request)?;
+    if req.twin {
+        return Err(ApiError::Conflict(format!(
+            "experiment {id} is already a run of rig {:?}'s twin: run it again with POST /api/v1/experiments",
+            row.rig
+        )));
+    }
+    match state.jobs.rigs().get(&row.rig) {
+        Some(r) if r.kind().is_hardware() => {}
+        Some(_) => {
+            return Err(ApiError::Conflict(format!(
+                "experiment {id} ran on the simulated rig {:?}: it has no twin; run it again with POST \
+                 /api/v1/experiments",
+                row.rig
+            )))
+        }
+        None => {
+            return Err(ApiError::Conflict(format!("rig {:?} of experiment {id} is no longer configured", row.rig)))
+        }
+    }
+    req.twin = true;
+    req.pacing = crate::dto::PacingDto::Batch;
+    req.owner = Some(p.name.clone());
+    let rig = req.rig.clone();
+    let who = caller(&p, &headers)?;
+    let ended = match &row.error {
+        Some(e) => format!("{}: {e}", row.status.as_str()),
+        None => row.status.as_str().to_string(),
+    };
+    let note = format!("carries on from experiment {id} ({ended}) on the digital twin of rig {rig:?}");
+    let (new, pos, stability, derived, _) = state.jobs.submit_noted(req, &who, Some(note)).await?;
+    state
+        .accounts
+        .audit(
+            &p.name,
+            "experiment.twin",
+            Some(&format!("experiment {new} on the twin of {rig}")),
+            from(&p, &headers).as_deref(),
+            Some(&format!("carries on from experiment {id}")),
+        )
+        .await;
+    let body = AcceptedDto {
+        id: new,
+        status: Status::Queued,
+        queue_position: pos,
+        eta_s: state.jobs.eta(new),
+        lease_epoch: None,
+        links: LinksDto::new(new),
+        stability,
+        derived,
+        continues: Some(id),
+    };
+    let loc = format!("/api/v1/experiments/{new}");
+    Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response())
+}
+
 /// Cancel an experiment: a queued one leaves its queue, a running one is stopped safely
 /// (the arm ramps down). The record stays, as `cancelled`.
 #[utoipa::path(post, path = "/api/v1/experiments/{id}/cancel", tag = "experiments", params(IdPath),
@@ -345,13 +433,19 @@ pub async fn samples(
         )));
     }
     let meta = crate::export::metadata(&row)?;
-    let pages = state.jobs.store().samples(id);
+    let store = state.jobs.store();
+    let twin = row.twin.is_some();
+    let rows = match twin {
+        true => crate::export::with_twin(store.samples(id), store.twin_samples(id)).boxed(),
+        false => crate::export::alone(store.samples(id)).boxed(),
+    };
     Ok(match q.format.unwrap_or_default() {
         SampleFormat::Csv => {
-            ([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], crate::export::csv_body(meta, pages)).into_response()
+            ([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], crate::export::csv_body(meta, twin, rows))
+                .into_response()
         }
         SampleFormat::Json => {
-            ([(header::CONTENT_TYPE, "application/json")], crate::export::json_body(meta, pages)).into_response()
+            ([(header::CONTENT_TYPE, "application/json")], crate::export::json_body(meta, rows)).into_response()
         }
     })
 }

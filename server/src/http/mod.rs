@@ -40,6 +40,7 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(experiments::submit, experiments::list))
         .routes(routes!(experiments::get_one, experiments::delete))
         .routes(routes!(experiments::cancel))
+        .routes(routes!(experiments::twin))
         .routes(routes!(experiments::samples))
         .routes(routes!(experiments::share))
         .routes(routes!(experiments::unshare))

@@ -7,6 +7,7 @@
 //! * Realtime jobs go to their rig's queue and run one at a time through its 500 Hz loop,
 //!   while the lease they were submitted under holds ([`lease`]: booked slots, walk-up).
 //! * Students' submissions count against per-user quotas ([`quota`]).
+//! * A run on a real rig is also simulated by its digital twin ([`twin`]), stored beside it.
 //!
 //! A job's live state (progress, cancel flag, status channel for long-polls) lives here
 //! while it is queued or running; everything else is in the store. An experiment's final
@@ -16,6 +17,7 @@ pub mod error;
 pub mod lease;
 pub mod quota;
 pub mod scheduler;
+pub mod twin;
 pub mod validate;
 pub mod view;
 

@@ -23,16 +23,17 @@ use tokio::sync::{watch, Notify};
 use super::error::{JobError, JobResult};
 use super::lease::{self, Admit, Change, Leases, Stamp};
 use super::quota;
+use super::twin;
 use super::validate::{refusal, stability};
 use crate::booking::{now_ms, rfc3339, Kind};
 use crate::config::Quotas;
 use crate::config::RigKind;
-use crate::dto::{DerivedGainsDto, ExperimentRequest, MetricsDto, PacingDto, StabilityDto, Status, TimingDto};
+use crate::dto::{DerivedGainsDto, ExperimentRequest, MetricsDto, PacingDto, StabilityDto, Status, TimingDto, TwinDto};
 use crate::live::hub::Live;
 use crate::live::wire::EventFrame;
 use crate::rig::{Pick, Rig};
 use crate::store::space::{record_bytes, Ticket};
-use crate::store::{Fault, Finish, NewExperiment, Store};
+use crate::store::{Fault, Finish, NewExperiment, Store, TwinWrite};
 
 /// The owner of experiments submitted without one.
 const ANONYMOUS: &str = "anonymous";
@@ -249,6 +250,16 @@ impl Jobs {
         req: ExperimentRequest,
         who: &Caller,
     ) -> JobResult<(i64, u64, StabilityDto, DerivedGainsDto, Option<u64>)> {
+        self.submit_noted(req, who, None).await
+    }
+
+    /// [`Jobs::submit`], with the detail of the record's first status (`note`).
+    pub async fn submit_noted(
+        &self,
+        req: ExperimentRequest,
+        who: &Caller,
+        note: Option<String>,
+    ) -> JobResult<(i64, u64, StabilityDto, DerivedGainsDto, Option<u64>)> {
         if self.shutting_down.load(Ordering::Acquire) {
             return Err(JobError::ShuttingDown);
         }
@@ -264,18 +275,36 @@ impl Jobs {
         }
         let spec = req.spec();
         spec.validate()?;
-        if rig.kind().is_hardware() && req.pacing == PacingDto::Batch {
+        if req.twin && !rig.kind().is_hardware() {
+            return Err(JobError::invalid(
+                "twin",
+                format!("rig {:?} is simulated: it has no twin (submit without \"twin\")", rig.id()),
+            ));
+        }
+        if req.twin && req.pacing == PacingDto::Realtime {
+            return Err(JobError::invalid(
+                "pacing",
+                format!("a twin run simulates rig {:?} unpaced: pacing must be \"batch\" (the default)", rig.id()),
+            ));
+        }
+        if rig.kind().is_hardware() && req.pacing == PacingDto::Batch && !req.twin {
             return Err(JobError::invalid(
                 "pacing",
                 format!(
                     "rig {:?} is a real arm: only \"realtime\" experiments run on it (run batch simulations on a \
-                     sim rig)",
+                     sim rig, or on this rig's digital twin with \"twin\": true)",
                     rig.id()
                 ),
             ));
         }
         let lease = match req.pacing {
             PacingDto::Realtime => Some(self.lease_for(&req.rig, who)?),
+            // A twin run does not touch the arm, but during a slot it belongs to the slot's
+            // holder like the rig does.
+            PacingDto::Batch if req.twin => {
+                self.lease_for(&req.rig, who)?;
+                None
+            }
             PacingDto::Batch => None,
         };
         if !who.staff {
@@ -308,7 +337,7 @@ impl Jobs {
                 .map_err(|e| JobError::Internal(e.to_string()))??
         };
         if let Some(why) = refusal(&spec, &stab) {
-            if !(req.allow_unstable && rig.kind() == RigKind::Sim) {
+            if !(req.allow_unstable && (rig.kind() == RigKind::Sim || req.twin)) {
                 return Err(JobError::invalid(
                     "gains",
                     format!(
@@ -318,6 +347,8 @@ impl Jobs {
             }
         }
         let derived: DerivedGainsDto = spec.gains.derive(&spec.design).into();
+        // A run on a real arm stores its twin's prediction too.
+        let ticks = if rig.kind().is_hardware() && !req.twin { 2 * spec.ticks() } else { spec.ticks() };
         let new = NewExperiment {
             rig: req.rig.clone(),
             owner: req.owner.clone().unwrap_or_else(|| ANONYMOUS.into()),
@@ -326,10 +357,11 @@ impl Jobs {
             derived: to_json(&derived)?,
             stability: to_json(&stab)?,
             ticks: spec.ticks(),
+            note,
         };
         // Room on disk for the whole record, promised before the row exists.
-        self.check_quota(&new.owner, spec.ticks()).await?;
-        let ticket = self.store.admit(spec.ticks())?;
+        self.check_quota(&new.owner, ticks).await?;
+        let ticket = self.store.admit(ticks)?;
         let id = self.store.insert(new).await?;
         self.register_audience(id, &req);
         let pos = self.enqueue(id, &req, ticket, lease.map(|l| l.0));
@@ -728,6 +760,10 @@ impl Jobs {
         };
         let res = rx.await.map_err(|_| JobError::Internal("the rig's drain stopped".into()))?;
         let wall = t0.elapsed().as_secs_f64();
+        let twin = match hardware && res.recorded > 0 && h.storage_fault().is_none() {
+            true => self.twin(h, res.offset, res.recorded).await,
+            false => None,
+        };
         let after = rig.snapshot().timing;
         let wake = after.wake_latency.since(&before.wake_latency);
         let comp = after.compute.since(&before.compute);
@@ -745,7 +781,11 @@ impl Jobs {
                 let cause = h.storage_fault().map_or("storage", Fault::cause);
                 finish(Status::Failed, &format!("{cause}; the arm was stopped safely"), None, Some(timing), Some(cause))
             }
-            Ok(Outcome::Succeeded) => finish(Status::Succeeded, "", Some(res.metrics.into()), Some(timing), None),
+            Ok(Outcome::Succeeded) => {
+                let mut m = MetricsDto::from(res.metrics);
+                m.twin_error = twin.as_ref().map(|(t, _)| t.error);
+                finish(Status::Succeeded, "", Some(m), Some(timing), None)
+            }
             Ok(Outcome::Aborted) if h.stop_cause.lock().expect("cause lock").is_some() => {
                 let cause = h.stop_cause.lock().expect("cause lock").unwrap_or(BOOKING_ENDED);
                 let detail = format!("{cause}; the arm was stopped safely");
@@ -770,7 +810,64 @@ impl Jobs {
                 finish(Status::Failed, reason, None, None, Some(&format!("the rig refused to start: {reason}")))
             }
         };
+        let f = Finish {
+            twin: twin.and_then(|(t, samples)| Some(TwinWrite { summary: serde_json::to_string(&t).ok()?, samples })),
+            ..f
+        };
         self.end(h, f).await
+    }
+
+    /// The digital twin of the realtime run `h` on a real rig: its prediction of the
+    /// `recorded` ticks from start angle `offset`, compared with the stored measurement.
+    /// None (logged) if it cannot be made; the run's own record never depends on it.
+    async fn twin(&self, h: &JobHandle, offset: f64, recorded: u64) -> Option<(TwinDto, Vec<rt_core::sample::Sample>)> {
+        let t0 = Instant::now();
+        let spec = h.spec.clone();
+        let predicted = tokio::task::spawn_blocking(move || twin::predict(&spec, offset, recorded)).await;
+        let predicted = match predicted {
+            Ok(Ok(p)) => p,
+            Ok(Err(e)) => {
+                tracing::warn!(id = h.id, error = %e, "no digital twin for this run");
+                return None;
+            }
+            Err(e) => {
+                tracing::warn!(id = h.id, error = %e, "the digital twin's thread failed");
+                return None;
+            }
+        };
+        // The measured record is read back from the store: wait until its last samples are
+        // committed.
+        if let Err(e) = self.store.flush().await {
+            tracing::warn!(id = h.id, error = %e, "no digital twin: the record cannot be read back");
+            return None;
+        }
+        let mut cmp = twin::Compare::new(h.spec.trajectory.target() + offset);
+        let mut pages = std::pin::pin!(self.store.samples(h.id));
+        let mut next = predicted.iter().peekable();
+        while let Some(page) = futures::StreamExt::next(&mut pages).await {
+            let page = match page {
+                Ok(p) => p,
+                Err(e) => {
+                    tracing::warn!(id = h.id, error = %e, "no digital twin: the record cannot be read back");
+                    return None;
+                }
+            };
+            for m in &page {
+                while next.next_if(|t| t.seq < m.seq).is_some() {}
+                if let Some(t) = next.next_if(|t| t.seq == m.seq) {
+                    cmp.push(m, t);
+                }
+            }
+        }
+        let summary = cmp.finish(offset, predicted.len() as u64);
+        tracing::info!(
+            id = h.id,
+            ticks = predicted.len(),
+            ms = t0.elapsed().as_secs_f64() * 1e3,
+            theta_m_rms_rad = summary.error.theta_m_rms_rad,
+            "digital twin compared"
+        );
+        Some((summary, predicted))
     }
 
     fn started_event(&self, h: &JobHandle) {
@@ -937,6 +1034,7 @@ fn finish(status: Status, detail: &str, m: Option<MetricsDto>, t: Option<TimingD
         metrics: m.and_then(|m| serde_json::to_string(&m).ok()),
         timing: t.and_then(|t| serde_json::to_string(&t).ok()),
         error: error.map(str::to_string),
+        twin: None,
     }
 }
 

@@ -22,6 +22,7 @@ impl Jobs {
         };
         let metrics = row.metrics.as_deref().map(|m| column(&row, "metrics", m)).transpose()?;
         let timing = row.timing.as_deref().map(|t| column(&row, "timing", t)).transpose()?;
+        let twin = row.twin.as_deref().map(|t| column(&row, "digital twin", t)).transpose()?;
         Ok(ExperimentView {
             id: row.id,
             rig: row.rig.clone(),
@@ -40,6 +41,7 @@ impl Jobs {
             timing,
             error: row.error.clone(),
             sample_count: row.sample_count,
+            twin,
             samples_pruned_at: row.samples_pruned_at.clone(),
             status_history: history
                 .into_iter()

@@ -269,9 +269,15 @@ async fn answer(
         page.offset
     );
     let mut first = true;
-    let mut pages = Box::pin(jobs.store().samples_from(id, page.offset));
+    // A real rig's record carries its digital twin's prediction per sample, as the export does.
+    let store = jobs.store();
+    let mut pages = match row.twin.is_some() {
+        true => crate::export::with_twin(store.samples_from(id, page.offset), store.twin_samples_from(id, page.offset))
+            .boxed(),
+        false => crate::export::alone(store.samples_from(id, page.offset)).boxed(),
+    };
     'pages: while let Some(p) = pages.next().await {
-        for s in p.map_err(|e| e.to_string())? {
+        for (s, twin) in p.map_err(|e| e.to_string())? {
             if s.seq < page.offset {
                 continue;
             }
@@ -282,7 +288,8 @@ async fn answer(
                 out.push(',');
             }
             first = false;
-            out.push_str(&serde_json::to_string(&crate::dto::SampleDto::from(&s)).unwrap_or_default());
+            let dto = crate::dto::ExportSampleDto { sample: (&s).into(), twin: twin.as_ref().map(Into::into) };
+            out.push_str(&serde_json::to_string(&dto).unwrap_or_default());
         }
     }
     out.push_str("]}");

@@ -254,6 +254,7 @@ impl Rig {
             acc: Accumulator::new(target),
             target,
             count: 0,
+            offset: 0.0,
             progress,
             done: Some(tx),
         });

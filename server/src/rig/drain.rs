@@ -38,6 +38,9 @@ pub(crate) struct RtResult {
     pub outcome: Result<Outcome, &'static str>,
     pub metrics: Metrics,
     pub recorded: u64,
+    /// Where the joint was when the run started (a real rig's trajectory is relative to
+    /// it; 0 on a simulated arm).
+    pub offset: f64,
 }
 
 /// The experiment whose samples are being recorded.
@@ -49,6 +52,8 @@ pub(super) struct Active {
     pub target: f64,
     /// Samples routed to the store.
     pub count: u64,
+    /// The joint angle the run started from (see [`RtResult::offset`]).
+    pub offset: f64,
     pub progress: Arc<AtomicU64>,
     pub done: Option<oneshot::Sender<RtResult>>,
 }
@@ -152,6 +157,7 @@ pub(super) fn handle_events(d: &mut Drain) {
                 // A real rig starts from wherever the joint is: score against where it goes.
                 if let Some(a) = d.active.lock().expect("active lock").as_mut().filter(|a| a.id as u64 == id) {
                     a.acc = Accumulator::new(a.target + offset);
+                    a.offset = offset;
                 }
             }
             RtEvent::Started { .. } | RtEvent::PayloadSet { .. } | RtEvent::FaultCleared { .. } => {}
@@ -174,6 +180,6 @@ fn finish(active: &Mutex<Option<Active>>, sink: &SampleSink, id: u64, outcome: R
         o => o,
     };
     if let Some(done) = a.done.take() {
-        let _ = done.send(RtResult { outcome, metrics: a.acc.finish(), recorded: n });
+        let _ = done.send(RtResult { outcome, metrics: a.acc.finish(), recorded: n, offset: a.offset });
     }
 }

@@ -33,6 +33,7 @@ async fn an_experiment_that_ends_between_two_pumps_keeps_every_sample() {
         derived: "{}".into(),
         stability: "{}".into(),
         ticks: spec.ticks(),
+        note: None,
     };
     let id = store.insert(new).await.unwrap();
 
@@ -49,6 +50,7 @@ async fn an_experiment_that_ends_between_two_pumps_keeps_every_sample() {
         acc: Accumulator::new(spec.trajectory.target()),
         target: spec.trajectory.target(),
         count: 0,
+        offset: 0.0,
         progress: Arc::new(AtomicU64::new(0)),
         done: Some(done),
     })));

@@ -330,6 +330,7 @@ impl Store {
                     metrics: None,
                     timing: None,
                     error: Some("aborted: the gateway stopped while the experiment was running".into()),
+                    twin: None,
                 },
             )
             .await?;
@@ -386,7 +387,8 @@ impl Store {
     /// and running ones are counted by their tickets instead).
     pub async fn owner_bytes(&self, owner: &str) -> StoreResult<u64> {
         let r = sqlx::query(
-            "SELECT COUNT(*), COALESCE(SUM(CASE WHEN samples_pruned_at IS NULL THEN sample_count ELSE 0 END), 0) \
+            "SELECT COUNT(*), \
+             COALESCE(SUM(CASE WHEN samples_pruned_at IS NULL THEN sample_count + twin_count ELSE 0 END), 0) \
              FROM experiments WHERE owner = ? AND status NOT IN ('queued', 'running')",
         )
         .bind(owner)
@@ -431,9 +433,33 @@ impl Store {
         self.samples_from(id, 0)
     }
 
+    /// Streams the digital twin's prediction of a hardware record, like [`Store::samples`]
+    /// (empty when the record has none).
+    pub fn twin_samples(&self, id: i64) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
+        self.twin_samples_from(id, 0)
+    }
+
+    /// Like [`Store::twin_samples`], from the block holding sample `from` on.
+    pub fn twin_samples_from(
+        &self,
+        id: i64,
+        from: u64,
+    ) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
+        self.blocks(Series::Twin, id, from)
+    }
+
     /// Like [`Store::samples`], from the block holding sample `from` on (the first page may
     /// start up to one block earlier: callers skip `seq < from`).
     pub fn samples_from(&self, id: i64, from: u64) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
+        self.blocks(Series::Measured, id, from)
+    }
+
+    fn blocks(
+        &self,
+        series: Series,
+        id: i64,
+        from: u64,
+    ) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
         const PAGE: i64 = 8;
         let pool = self.pool.clone();
         let from = i64::try_from(from).unwrap_or(i64::MAX);
@@ -441,16 +467,8 @@ impl Store {
             let pool = pool.clone();
             async move {
                 let Some(after) = after else { return Ok(None) };
-                let rows = sqlx::query(
-                    "SELECT first_seq, data, layout FROM sample_blocks WHERE experiment_id = ? AND first_seq > ? \
-                     AND first_seq + count > ? ORDER BY first_seq LIMIT ?",
-                )
-                .bind(id)
-                .bind(after)
-                .bind(from)
-                .bind(PAGE)
-                .fetch_all(&pool)
-                .await?;
+                let rows =
+                    sqlx::query(series.query()).bind(id).bind(after).bind(from).bind(PAGE).fetch_all(&pool).await?;
                 if rows.is_empty() {
                     return Ok(None);
                 }
@@ -483,6 +501,28 @@ impl Store {
     }
 }
 
+/// Which of a record's sample series a read is of.
+#[derive(Debug, Clone, Copy)]
+enum Series {
+    Measured,
+    Twin,
+}
+
+impl Series {
+    fn query(self) -> &'static str {
+        match self {
+            Self::Measured => {
+                "SELECT first_seq, data, layout FROM sample_blocks WHERE experiment_id = ? AND first_seq > ? \
+                 AND first_seq + count > ? ORDER BY first_seq LIMIT ?"
+            }
+            Self::Twin => {
+                "SELECT first_seq, data, layout FROM twin_blocks WHERE experiment_id = ? AND first_seq > ? \
+                 AND first_seq + count > ? ORDER BY first_seq LIMIT ?"
+            }
+        }
+    }
+}
+
 fn to_row(r: &sqlx::sqlite::SqliteRow) -> Result<ExperimentRow, sqlx::Error> {
     let status: String = r.try_get("status")?;
     Ok(ExperimentRow {
@@ -503,5 +543,7 @@ fn to_row(r: &sqlx::sqlite::SqliteRow) -> Result<ExperimentRow, sqlx::Error> {
         started_at: r.try_get("started_at")?,
         finished_at: r.try_get("finished_at")?,
         samples_pruned_at: r.try_get("samples_pruned_at")?,
+        twin: r.try_get("twin")?,
+        twin_count: r.try_get::<i64, _>("twin_count")? as u64,
     })
 }

@@ -17,4 +17,4 @@ mod writer;
 pub use db::{SampleSink, Store, StoreOptions};
 pub use error::{StoreError, StoreResult};
 pub use fault::Fault;
-pub use rows::{ExperimentRow, Finish, ListFilter, NewExperiment};
+pub use rows::{ExperimentRow, Finish, ListFilter, NewExperiment, TwinWrite};

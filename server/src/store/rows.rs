@@ -15,6 +15,8 @@ pub struct NewExperiment {
     pub derived: String,
     pub stability: String,
     pub ticks: u64,
+    /// Detail of its first ("queued") status, e.g. which run a twin run carries on from.
+    pub note: Option<String>,
 }
 
 /// An experiment row.
@@ -38,6 +40,10 @@ pub struct ExperimentRow {
     pub finished_at: Option<String>,
     /// When the retention policy removed the samples (the record stays).
     pub samples_pruned_at: Option<String>,
+    /// The digital twin's summary (JSON), on records of real rigs.
+    pub twin: Option<String>,
+    /// Samples of the twin's prediction stored.
+    pub twin_count: u64,
 }
 
 /// The end of an experiment, written in one transaction.
@@ -48,6 +54,21 @@ pub struct Finish {
     pub metrics: Option<String>,
     pub timing: Option<String>,
     pub error: Option<String>,
+    /// The digital twin's prediction, stored with the end (records of real rigs).
+    pub twin: Option<TwinWrite>,
+}
+
+/// A twin's prediction as the store writes it: its summary (JSON) and its samples.
+#[derive(Clone)]
+pub struct TwinWrite {
+    pub summary: String,
+    pub samples: Vec<rt_core::sample::Sample>,
+}
+
+impl std::fmt::Debug for TwinWrite {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TwinWrite").field("summary", &self.summary).field("samples", &self.samples.len()).finish()
+    }
 }
 
 /// List filters.

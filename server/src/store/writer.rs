@@ -81,9 +81,20 @@ impl std::fmt::Debug for WriteOp {
 /// Durations of the group commits, ns (the loop's log-linear histogram), for /metrics.
 pub(crate) type CommitTimes = Arc<Mutex<Histogram>>;
 
-async fn insert_samples(conn: &mut SqliteConnection, id: i64, samples: &[Sample]) -> Result<(), sqlx::Error> {
+const INSERT_SAMPLES: &str =
+    "INSERT INTO sample_blocks (experiment_id, first_seq, count, data, layout) VALUES (?, ?, ?, ?, ?)";
+const INSERT_TWIN: &str =
+    "INSERT INTO twin_blocks (experiment_id, first_seq, count, data, layout) VALUES (?, ?, ?, ?, ?)";
+
+/// Inserts `samples` as blocks with `sql` ([`INSERT_SAMPLES`] or [`INSERT_TWIN`]).
+async fn insert_blocks(
+    conn: &mut SqliteConnection,
+    sql: &'static str,
+    id: i64,
+    samples: &[Sample],
+) -> Result<(), sqlx::Error> {
     for block in samples.chunks(BLOCK) {
-        sqlx::query("INSERT INTO sample_blocks (experiment_id, first_seq, count, data, layout) VALUES (?, ?, ?, ?, ?)")
+        sqlx::query(sql)
             .bind(id)
             .bind(block[0].seq as i64)
             .bind(block.len() as i64)
@@ -92,6 +103,11 @@ async fn insert_samples(conn: &mut SqliteConnection, id: i64, samples: &[Sample]
             .execute(&mut *conn)
             .await?;
     }
+    Ok(())
+}
+
+async fn insert_samples(conn: &mut SqliteConnection, id: i64, samples: &[Sample]) -> Result<(), sqlx::Error> {
+    insert_blocks(conn, INSERT_SAMPLES, id, samples).await?;
     sqlx::query("UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?")
         .bind(samples.len() as i64)
         .bind(id)
@@ -136,7 +152,7 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>,
             .bind(&now)
             .fetch_one(&mut *conn)
             .await?;
-            history(conn, id, Status::Queued, None).await?;
+            history(conn, id, Status::Queued, e.note.as_deref()).await?;
             Ok(Some(id))
         }
         WriteOp::Running(id) => {
@@ -166,6 +182,17 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>,
             .bind(id)
             .execute(&mut *conn)
             .await?;
+            if let Some(t) = &f.twin {
+                // A retried end must not insert the prediction twice.
+                sqlx::query("DELETE FROM twin_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
+                insert_blocks(conn, INSERT_TWIN, *id, &t.samples).await?;
+                sqlx::query("UPDATE experiments SET twin = ?, twin_count = ? WHERE id = ?")
+                    .bind(&t.summary)
+                    .bind(t.samples.len() as i64)
+                    .bind(id)
+                    .execute(&mut *conn)
+                    .await?;
+            }
             history(conn, *id, f.status, f.detail.as_deref()).await?;
             Ok(None)
         }
@@ -180,6 +207,7 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>,
             }
             sqlx::query("DELETE FROM status_history WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
             sqlx::query("DELETE FROM sample_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
+            sqlx::query("DELETE FROM twin_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
             sqlx::query("DELETE FROM experiments WHERE id = ?").bind(id).execute(&mut *conn).await?;
             Ok(Some(1))
         }
@@ -196,6 +224,7 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>,
             .await?;
             for id in &ids {
                 sqlx::query("DELETE FROM sample_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
+                sqlx::query("DELETE FROM twin_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
             }
             Ok(Some(ids.len() as i64))
         }

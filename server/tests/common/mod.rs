@@ -2,6 +2,8 @@
 //! data directory, and talks to it over HTTP like any client.
 #![allow(dead_code)]
 
+pub mod emu;
+
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -1,6 +1,8 @@
 // One experiment: status (followed live until it ends), metrics, parameters, every channel
 // plotted (drag to zoom, the buttons to pan, double-click to reset; the plots share one
-// cursor), CSV and JSON downloads, "run again", sharing, cancel.
+// cursor), CSV and JSON downloads, "run again", sharing, cancel. A run on a real rig shows its
+// digital twin (the prediction dashed beside the measurement, the twin's error) and offers to
+// carry on with the twin when the rig faults.
 import { get, post, api, esc, fmt } from '../api.js';
 import { navigate } from '../app.js';
 import { chart, dispose, gaps, COLORS, LABELS } from '../plot.js';
@@ -12,18 +14,24 @@ const METRICS = [
   ['residual_vibration_rms_rad', 'Residual vibration (RMS)', 'rad', 6], ['peak_gamma_c_nm', 'Peak coupling torque', 'N m', 4],
   ['peak_voltage_v', 'Peak voltage', 'V', 3], ['saturated_s', 'Time in saturation', 's', 3], ['observer_error_rms_rad', 'Observer error (RMS)', 'rad', 6]];
 const DONE = ['succeeded', 'failed', 'cancelled', 'aborted'];
+// The digital twin's prediction: one colour of its own, dashed, over the measured signal.
+const TWIN_COLOR = '#9c755f';
 
 export async function render(root, [id], ctx) {
   let e = await get(`/api/v1/experiments/${id}`);
   let alive = true, charts = [];
+  const rigs = await get('/api/v1/rigs').catch(() => []);
+  const hardware = rigs.some((x) => x.id === e.rig && x.backend === 'hardware');
   root.innerHTML = `
     <h1>Experiment ${esc(id)}</h1>
     <p class="row"><span id="status"></span>
       <a class="button" id="csv" download>Download CSV</a> <a class="button" id="json" download>Download JSON</a>
-      <button id="again" class="primary">Run again</button> <button id="cancel" hidden>Cancel</button>
+      <button id="again" class="primary">Run again</button> <button id="twin" hidden title="Run this experiment on the rig's simulated twin (it never touches the arm)">Carry on with the twin</button>
+      <button id="cancel" hidden>Cancel</button>
       <a class="button" href="/compare?ids=${esc(id)}">Compare with…</a></p>
     <div class="grid">
       <section class="card"><h2>Metrics</h2><table id="metrics"></table></section>
+      <section class="card" id="twin-card" hidden><h2>Digital twin</h2><table id="twin-table"></table></section>
       <section class="card"><h2>Parameters</h2><table id="params"></table></section>
       <section class="card"><h2>History</h2><ul id="history" class="small"></ul>
         <form id="share" class="row"><label class="inline">Share with <input name="user" autocomplete="off" size="10"></label><button>Share</button></form>
@@ -39,9 +47,23 @@ export async function render(root, [id], ctx) {
     $('#csv').href = e.links.samples_csv; $('#json').href = e.links.samples_json;
     $('#cancel').hidden = DONE.includes(e.status);
     const m = e.metrics;
-    $('#metrics').innerHTML = m ? METRICS.map(([k, l, u, d]) => `<tr><th scope="row">${l}</th><td>${m[k] == null ? '–' : fmt(m[k], d) + ' ' + u}</td></tr>`).join('') : '<tr><td class="muted">When it ends.</td></tr>';
+    const none = DONE.includes(e.status) ? `None: the run did not finish (${esc(e.status)}).` : 'When it ends.';
+    $('#metrics').innerHTML = m ? METRICS.map(([k, l, u, d]) => `<tr><th scope="row">${l}</th><td>${m[k] == null ? '–' : fmt(m[k], d) + ' ' + u}</td></tr>`).join('') : `<tr><td class="muted">${none}</td></tr>`;
+    const tw = e.twin;
+    $('#twin-card').hidden = !tw;
+    if (tw) {
+      const er = tw.error, pm = tw.metrics;
+      const trows = [['Mode', `${tw.mode}, from θm = ${fmt(tw.offset_rad, 4)} rad`], ['Ticks compared', er.samples],
+        ['θm error, RMS / max', `${fmt(er.theta_m_rms_rad, 5)} / ${fmt(er.theta_m_max_rad, 5)} rad`],
+        ['θt est error, RMS', `${fmt(er.theta_t_est_rms_rad, 5)} rad`], ['Γc error, RMS', `${fmt(er.gamma_c_rms_nm, 4)} N m`],
+        ['Voltage error, RMS', `${fmt(er.voltage_rms_v, 3)} V`],
+        ['Overshoot, predicted (Δ)', `${fmt(pm.overshoot_pct, 2)} % (${fmt(er.overshoot_delta_pct, 2)})`],
+        ['Settling, predicted (Δ)', `${fmt(pm.settling_time_s, 3)} s (${fmt(er.settling_time_delta_s, 3)})`]];
+      $('#twin-table').innerHTML = trows.map(([k, v]) => `<tr><th scope="row">${k}</th><td>${esc(v)}</td></tr>`).join('');
+    }
+    $('#twin').hidden = !(hardware && !e.request.twin && DONE.includes(e.status));
     const r = e.request, g = r.gains;
-    const rows = [['Controller', r.controller], ['Plant', r.plant], ['Pacing', r.pacing], ['Payload', r.payload.mass_kg + ' kg'], ['Duration', r.duration_s + ' s'],
+    const rows = [...(r.twin ? [['Runs on', `the digital twin of ${r.rig}`]] : []), ['Controller', r.controller], ['Plant', r.plant], ['Pacing', r.pacing], ['Payload', r.payload.mass_kg + ' kg'], ['Duration', r.duration_s + ' s'],
       ['Seed', r.seed], ['α, α̂, β', `${g.alpha}, ${g.alpha_hat}, ${g.beta} s`], ['Kc, Df', `${g.kc}, ${g.df}`], ['Kp, Kv (derived)', `${fmt(e.derived.kp, 3)}, ${fmt(e.derived.kv, 3)}`],
       ['Trajectory', Object.entries(r.trajectory).map(([k, v]) => `${k} ${v}`).join(', ')],
       ['Eq. (23)', e.stability.eq23.holds ? 'holds' : 'violated']];
@@ -62,16 +84,21 @@ export async function render(root, [id], ctx) {
     $('#plots').innerHTML = '<div class="plot" id="d-angles"></div><div class="plot" id="d-gamma"></div><div class="plot" id="d-volt"></div><div class="plot" id="d-err"></div>';
     const sync = { key: 'exp' + id };
     const opts = (h) => ({ height: h, sync });
-    const tipErr = new Float64Array(n); for (let i = 0; i < n; i++) tipErr[i] = (s[i].theta_t_ref ?? NaN) - (s[i].theta_t ?? NaN);
+    const tipErr = new Float64Array(n); for (let i = 0; i < n; i++) tipErr[i] = (s[i].theta_t_ref ?? NaN) - (s[i].theta_t ?? s[i].theta_t_est ?? NaN);
+    // The twin's prediction, dashed, where the record has one.
+    const twin = s.some((x) => x.twin);
+    const tcol = (k) => gaps(Float64Array.from(s, (x) => (x.twin ? x.twin[k] ?? NaN : NaN)));
+    const tw = (k) => (twin ? [{ label: 'twin ' + LABELS[k], color: TWIN_COLOR, dash: [6, 4] }] : []);
     charts = [
-      chart($('#d-angles'), 'Angles (rad)', ANGLES.map((k) => ({ label: LABELS[k], color: COLORS[k] })), opts(240)),
-      chart($('#d-gamma'), 'Coupling torque Γc (N m)', [{ label: LABELS.gamma_c, color: COLORS.gamma_c }], opts(160)),
-      chart($('#d-volt'), 'Motor voltage (V)', [{ label: LABELS.voltage, color: COLORS.voltage }], opts(160)),
-      chart($('#d-err'), 'Tip error θt ref − θt (rad)', [{ label: 'tip error', color: '#e15759' }], opts(160)),
+      chart($('#d-angles'), 'Angles (rad)', [...ANGLES.map((k) => ({ label: LABELS[k], color: COLORS[k] })), ...tw('theta_m')], opts(240)),
+      chart($('#d-gamma'), 'Coupling torque Γc (N m)', [{ label: LABELS.gamma_c, color: COLORS.gamma_c }, ...tw('gamma_c')], opts(160)),
+      chart($('#d-volt'), 'Motor voltage (V)', [{ label: LABELS.voltage, color: COLORS.voltage }, ...tw('voltage')], opts(160)),
+      chart($('#d-err'), (s[0] && s[0].theta_t == null ? 'Tip error θt ref − θt est (rad)' : 'Tip error θt ref − θt (rad)'), [{ label: 'tip error', color: '#e15759' }], opts(160)),
     ];
-    charts[0].setData([t, ...ANGLES.map(col)]);
-    charts[1].setData([t, col('gamma_c')]);
-    charts[2].setData([t, col('voltage')]);
+    const with_twin = (cols, k) => (twin ? [...cols, tcol(k)] : cols);
+    charts[0].setData(with_twin([t, ...ANGLES.map(col)], 'theta_m'));
+    charts[1].setData(with_twin([t, col('gamma_c')], 'gamma_c'));
+    charts[2].setData(with_twin([t, col('voltage')], 'voltage'));
     charts[3].setData([t, gaps(tipErr)]);
     const span = () => { const x = charts[0].scales.x; return [x.min, x.max]; };
     const setX = (a, b) => { for (const c of charts) c.setScale('x', { min: a, max: b }); };
@@ -91,6 +118,10 @@ export async function render(root, [id], ctx) {
   follow();
 
   $('#again').onclick = () => navigate('/experiments/new', false, { request: e.request });
+  $('#twin').onclick = async () => {
+    try { const a = await post(`/api/v1/experiments/${id}/twin`); navigate(`/experiments/${a.id}`); }
+    catch (err) { $('#err').textContent = err.message; }
+  };
   $('#cancel').onclick = () => post(`/api/v1/experiments/${id}/cancel`).catch((err) => { $('#err').textContent = err.message; });
   $('#share').onsubmit = async (ev) => {
     ev.preventDefault();
