@@ -558,6 +558,139 @@ pub struct FrfDto {
     pub tip_dc_gain: f64,
 }
 
+/// A signal of a record, as the FRF of a record names its input and output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SignalDto {
+    ThetaTRef,
+    ThetaMRef,
+    ThetaM,
+    ThetaT,
+    ThetaTEst,
+    GammaC,
+    Voltage,
+}
+
+impl SignalDto {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::ThetaTRef => "theta_t_ref",
+            Self::ThetaMRef => "theta_m_ref",
+            Self::ThetaM => "theta_m",
+            Self::ThetaT => "theta_t",
+            Self::ThetaTEst => "theta_t_est",
+            Self::GammaC => "gamma_c",
+            Self::Voltage => "voltage",
+        }
+    }
+    pub fn of(self, s: &Sample) -> f64 {
+        match self {
+            Self::ThetaTRef => s.theta_t_ref,
+            Self::ThetaMRef => s.theta_m_ref,
+            Self::ThetaM => s.theta_m,
+            Self::ThetaT => s.theta_t,
+            Self::ThetaTEst => s.theta_t_est,
+            Self::GammaC => s.gamma_c,
+            Self::Voltage => s.voltage,
+        }
+    }
+}
+
+/// `GET /api/v1/experiments/{id}/frf`: the FRF of a stored record (Fig. 5), Welch's H1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RecordFrfDto {
+    pub experiment: i64,
+    pub input: SignalDto,
+    pub output: SignalDto,
+    /// "H1 (Welch)": S_uy / S_uu averaged over segments.
+    pub estimator: String,
+    /// "hann".
+    pub window: String,
+    /// Fraction of a segment shared with the next (0.5).
+    pub overlap: f64,
+    /// Samples per segment, and how many segments were averaged.
+    pub nperseg: u32,
+    pub segments: u32,
+    pub sample_rate_hz: f64,
+    /// Frequency spacing, Hz (sample rate / nperseg).
+    pub resolution_hz: f64,
+    pub frequency_hz: Vec<f64>,
+    /// |H| in dB; null where H is 0.
+    #[schema(value_type = Vec<Option<f64>>)]
+    pub magnitude_db: Vec<f64>,
+    pub phase_deg: Vec<f64>,
+    /// Magnitude-squared coherence, 0..1: where the estimate can be trusted.
+    pub coherence: Vec<f64>,
+}
+
+/// `POST /api/v1/analysis/identify` body.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct IdentifyRequest {
+    /// The stored experiment whose theta_m -> Gamma_c FRF (G2) is fitted: a noise
+    /// trajectory's record (Fig. 5).
+    #[serde(deserialize_with = "integer::de")]
+    #[schema(minimum = 1)]
+    pub experiment: i64,
+    /// Modes to fit, 1..=8 (default 3, as Eq. 24).
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
+    #[schema(minimum = 1, maximum = 8, default = 3)]
+    pub modes: Option<u32>,
+    /// The band fitted, Hz; default the record's noise band (else 0.3-25 Hz).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0, maximum = 250.0)]
+    pub f_min_hz: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0, maximum = 250.0)]
+    pub f_max_hz: Option<f64>,
+    /// Samples per Welch segment (default: the power of two nearest a sixth of the record).
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
+    #[schema(minimum = 64, maximum = 65536)]
+    pub nperseg: Option<u32>,
+}
+
+/// One identified mode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct FittedModeDto {
+    pub frequency_hz: f64,
+    pub omega_rad_s: f64,
+    pub damping_ratio: f64,
+    /// r_i = b0_i, N m/rad: Eq. (24)'s numerator.
+    pub residue: f64,
+    /// The numerator's s term, N m s/rad.
+    pub b1: f64,
+    /// 0..1: the coherence around the mode less the misfit there.
+    pub confidence: f64,
+    /// Mean coherence over [0.8, 1.25] of the mode's frequency.
+    pub coherence: f64,
+    /// Relative RMS misfit over that band.
+    pub local_error: f64,
+}
+
+/// An identified model of the arm (stored; usable by its id).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct IdentifiedModelDto {
+    pub id: i64,
+    /// The record it was fitted to, and what that record's arm carried.
+    pub experiment: i64,
+    pub rig: String,
+    pub payload: PayloadDto,
+    pub owner: String,
+    pub created_at: String,
+    /// "vector fitting (Gustavsen and Semlyen), G2 = theta_m -> Gamma_c, sensor divided out".
+    pub method: String,
+    pub modes: Vec<FittedModeDto>,
+    /// J_res: the inertia of the modes left out (the fit's feed-through), kg m^2.
+    pub feedthrough_kgm2: f64,
+    /// Relative RMS misfit over the band, coherence-weighted.
+    pub fit_error: f64,
+    pub band_hz: [f64; 2],
+    /// FRF points fitted.
+    pub points: u32,
+    pub nperseg: u32,
+    pub segments: u32,
+}
+
 /// Metrics of a finished experiment (SI units).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct MetricsDto {

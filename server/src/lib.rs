@@ -31,6 +31,7 @@ pub(crate) mod rig;
 pub mod state;
 pub mod store;
 pub(crate) mod time;
+pub mod workflow;
 
 use std::future::Future;
 

@@ -116,6 +116,14 @@ async fn every_route_for_every_kind_of_caller() {
         wait_done(ada, &base, id).await;
         doomed.push(id);
     }
+    // A noise record, and a model identified from it, for the workflow's rows.
+    let noise = json!({"rig": "sim", "controller": "pd", "duration_s": 30,
+        "trajectory": {"kind": "noise", "rms_rad": 0.02, "f_lo_hz": 0.3, "f_hi_hz": 25}});
+    let nz = submit(ada, &base, &noise).await;
+    wait_done(ada, &base, nz).await;
+    let (st, model) = post(ada, &u("/api/v1/analysis/identify"), &json!({"experiment": nz})).await;
+    assert_eq!(st, 201, "{model}");
+    let model = model["id"].as_i64().unwrap();
     let day = 86_400_000i64;
     let now = jiff::Timestamp::now().as_millisecond();
     let (_, b) = post(
@@ -200,6 +208,16 @@ async fn every_route_for_every_kind_of_caller() {
             move |_| format!("/api/v1/experiments/{a}/cancel"),
             known(409, 403, 409, 409),
         ),
+        row(
+            "GET /api/v1/experiments/{id}/frf",
+            move |_| format!("/api/v1/experiments/{nz}/frf"),
+            known(200, 403, 200, 200),
+        ),
+        with_body(
+            row("POST /api/v1/analysis/identify", |_| "/api/v1/analysis/identify".into(), known(201, 403, 201, 201)),
+            move |_| json!({"experiment": nz}),
+        ),
+        row("GET /api/v1/models/{id}", move |_| format!("/api/v1/models/{model}"), known(200, 403, 200, 200)),
         // A simulated rig's record has no twin: past the checks, the answer is 409.
         row(
             "POST /api/v1/experiments/{id}/twin",

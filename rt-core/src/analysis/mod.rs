@@ -10,6 +10,7 @@
 pub mod closed_loop;
 pub mod eq23;
 pub mod frf;
+pub mod identify;
 pub mod welch;
 
 use crate::model::ModalModel;

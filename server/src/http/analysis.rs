@@ -174,3 +174,72 @@ pub async fn trajectory(
     }
     Ok(Json(out))
 }
+
+/// Identify the arm from a stored record (Fig. 5 -> Eq. 24): the FRF of theta_m -> Gamma_c
+/// (G2) by Welch's H1, the strain bridge divided out, fitted by vector fitting with `modes`
+/// lightly damped modes and a feed-through (the inertia of the modes left out). The model is
+/// stored; the answer gives each mode's frequency, damping, residue (Eq. 24's numerator) and
+/// confidence, and the fit's error.
+#[utoipa::path(post, path = "/api/v1/analysis/identify", tag = "analysis", request_body = crate::dto::IdentifyRequest,
+    responses((status = 201, body = crate::dto::IdentifiedModelDto, description = "The model, stored",
+            headers(("location" = String, description = "The model's URL"))),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 403, body = Problem, content_type = "application/problem+json", description = "The record is not visible to the caller"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "The experiment has not ended, or its record cannot give a model (too short, not excited, too few FRF points in the band: the detail says why)"),
+        (status = 410, body = Problem, content_type = "application/problem+json", description = "Its samples were pruned"),
+        (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter"),
+        (status = 503, body = Problem, content_type = "application/problem+json", description = "A storage fault")))]
+pub async fn identify(
+    axum::extract::State(state): axum::extract::State<crate::state::AppState>,
+    axum::Extension(p): axum::Extension<crate::auth::Principal>,
+    ApiJson(r): ApiJson<crate::dto::IdentifyRequest>,
+) -> ApiResult<axum::response::Response> {
+    use axum::response::IntoResponse;
+    super::access::require(&p, crate::auth::Scope::ExperimentsWrite)?;
+    let id = r.experiment;
+    let row = state.jobs.store().get(id).await?.ok_or_else(|| ApiError::NotFound(format!("no experiment {id}")))?;
+    super::access::require_visible(&state, &p, &row.owner, id).await?;
+    if !row.status.is_terminal() {
+        return Err(ApiError::Conflict(format!(
+            "experiment {id} is {}: identify it once it ends",
+            row.status.as_str()
+        )));
+    }
+    let m = crate::workflow::identify::identify(state.jobs.store(), &row, &r, &p.name).await?;
+    let loc = format!("/api/v1/models/{}", m.id);
+    Ok((axum::http::StatusCode::CREATED, [(axum::http::header::LOCATION, loc)], Json(m)).into_response())
+}
+
+/// Path parameter: a model id. For the OpenAPI document only.
+#[derive(Debug, IntoParams)]
+#[into_params(parameter_in = Path)]
+#[allow(dead_code)]
+pub struct ModelPath {
+    /// Model id (positive integer).
+    #[param(minimum = 1)]
+    id: i64,
+}
+
+/// An identified model, as `POST /api/v1/analysis/identify` made it. Its owner and staff
+/// may read it.
+#[utoipa::path(get, path = "/api/v1/models/{id}", tag = "analysis", params(ModelPath),
+    responses((status = 200, body = crate::dto::IdentifiedModelDto),
+        (status = 403, body = Problem, content_type = "application/problem+json", description = "Another user's model"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such model")))]
+pub async fn get_model(
+    axum::extract::State(state): axum::extract::State<crate::state::AppState>,
+    axum::Extension(p): axum::Extension<crate::auth::Principal>,
+    axum::extract::Path(id): axum::extract::Path<String>,
+) -> ApiResult<Json<crate::dto::IdentifiedModelDto>> {
+    super::access::require(&p, crate::auth::Scope::ExperimentsRead)?;
+    let id = id.parse::<i64>().ok().filter(|v| *v > 0).ok_or_else(|| ApiError::NotFound(format!("no model {id:?}")))?;
+    let m = crate::workflow::identify::load(state.jobs.store(), id).await?;
+    if !p.owns_or_staff(&m.owner) {
+        return Err(ApiError::Forbidden(format!("model {id} belongs to another user")));
+    }
+    Ok(Json(m))
+}

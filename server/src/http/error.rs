@@ -54,6 +54,19 @@ impl From<rt_core::error::ParamError> for ApiError {
     }
 }
 
+impl From<crate::workflow::WorkflowError> for ApiError {
+    fn from(e: crate::workflow::WorkflowError) -> Self {
+        use crate::workflow::WorkflowError as W;
+        match e {
+            W::Invalid { field, reason } => Self::Invalid { field, reason },
+            W::Unfit(m) => Self::Conflict(m),
+            W::Gone(m) => Self::Gone(m),
+            W::NotFound(m) => Self::NotFound(m),
+            W::Store(s) => s.into(),
+        }
+    }
+}
+
 impl From<crate::store::StoreError> for ApiError {
     fn from(e: crate::store::StoreError) -> Self {
         use crate::store::{Fault, StoreError};

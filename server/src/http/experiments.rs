@@ -450,6 +450,81 @@ pub async fn samples(
     })
 }
 
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct FrfQuery {
+    /// The FRF's input signal (default theta_m: with gamma_c, the paper's G2).
+    #[param(inline)]
+    input: Option<crate::dto::SignalDto>,
+    /// The output signal (default gamma_c).
+    #[param(inline)]
+    output: Option<crate::dto::SignalDto>,
+    /// Samples per Welch segment, 64..=65536 and at most half the record (default: the power
+    /// of two nearest a sixth of the record).
+    #[param(minimum = 64, maximum = 65536)]
+    nperseg: Option<u32>,
+    /// Highest frequency in the answer, Hz (default 250, the Nyquist frequency).
+    #[param(exclusive_minimum = 0.0, maximum = 250.0)]
+    f_max_hz: Option<f64>,
+}
+
+/// The frequency response of a stored record (Fig. 5): Welch's H1 estimate of `output` over
+/// `input` (default theta_m -> gamma_c, the paper's G2), Hann windows with 50 % overlap, and
+/// the coherence. Refused (422, naming the reason) for a record that cannot give one: too
+/// short, a signal it does not measure, or no excitation in its band: 409, as the record,
+/// not the request, is at fault.
+#[utoipa::path(get, path = "/api/v1/experiments/{id}/frf", tag = "experiments", params(IdPath, FrfQuery),
+    responses((status = 200, body = crate::dto::RecordFrfDto),
+        (status = 403, body = Problem, content_type = "application/problem+json", description = "Not visible to the caller"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
+        (status = 410, body = Problem, content_type = "application/problem+json", description = "Samples pruned"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "The record cannot give an FRF (too short, not measured, not excited: the detail says why), or it has not ended"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter")))]
+pub async fn frf(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    Path(id): Path<String>,
+    ApiQuery(q): ApiQuery<FrfQuery>,
+) -> ApiResult<Json<crate::dto::RecordFrfDto>> {
+    require(&p, Scope::ExperimentsRead)?;
+    let id = parse_id(&id)?;
+    let row = load(&state, id).await?;
+    require_visible(&state, &p, &row.owner, id).await?;
+    if !row.status.is_terminal() {
+        return Err(ApiError::Conflict(format!(
+            "experiment {id} is {}: its FRF is estimated once it ends",
+            row.status.as_str()
+        )));
+    }
+    let f_max = q.f_max_hz.unwrap_or(250.0);
+    if !(f_max.is_finite() && f_max > 0.0 && f_max <= 250.0) {
+        return Err(ApiError::invalid("f_max_hz", format!("must be in (0, 250] Hz, got {f_max}")));
+    }
+    let (input, output) =
+        (q.input.unwrap_or(crate::dto::SignalDto::ThetaM), q.output.unwrap_or(crate::dto::SignalDto::GammaC));
+    let r = crate::workflow::frf::record_frf(state.jobs.store(), &row, input, output, q.nperseg).await?;
+    let keep = r.est.frequency_hz.iter().take_while(|f| **f <= f_max + 1e-9).count();
+    let e = &r.est;
+    Ok(Json(crate::dto::RecordFrfDto {
+        experiment: id,
+        input,
+        output,
+        estimator: "H1 (Welch)".into(),
+        window: "hann".into(),
+        overlap: 0.5,
+        nperseg: r.nperseg as u32,
+        segments: e.segments as u32,
+        sample_rate_hz: 1.0 / rt_core::params::TS,
+        resolution_hz: 1.0 / (rt_core::params::TS * r.nperseg as f64),
+        frequency_hz: e.frequency_hz[..keep].to_vec(),
+        magnitude_db: e.h[..keep].iter().map(|h| 20.0 * h.norm().log10()).collect(),
+        phase_deg: e.h[..keep].iter().map(|h| h.arg().to_degrees()).collect(),
+        coherence: e.coherence[..keep].to_vec(),
+    }))
+}
+
 /// Path parameters of a share: an experiment id and a user name. For the OpenAPI document only.
 #[derive(Debug, IntoParams)]
 #[into_params(parameter_in = Path)]

@@ -235,6 +235,21 @@ impl Store {
         self.call(|ack| WriteOp::Insert(e, ack)).await
     }
 
+    /// Stores an identified model (JSON) made from `experiment` by `owner`; its id.
+    pub async fn insert_model(&self, experiment: i64, owner: &str, model: String) -> StoreResult<i64> {
+        let owner = owner.to_string();
+        self.call(|ack| WriteOp::Model(experiment, owner, model, ack)).await
+    }
+
+    /// An identified model: (experiment, owner, created_at, model JSON).
+    pub async fn model(&self, id: i64) -> StoreResult<Option<(i64, String, String, String)>> {
+        let row = sqlx::query("SELECT experiment_id, owner, created_at, model FROM models WHERE id = ?")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(|r| (r.get(0), r.get(1), r.get(2), r.get(3))))
+    }
+
     pub async fn set_running(&self, id: i64) -> StoreResult<()> {
         self.writer.send(WriteOp::Running(id)).await.map_err(|_| StoreError::Closed)
     }

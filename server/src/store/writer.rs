@@ -56,6 +56,8 @@ pub(crate) type Ack<T> = oneshot::Sender<Result<T, StoreError>>;
 /// One write, with where to acknowledge it.
 pub(crate) enum WriteOp {
     Insert(NewExperiment, Ack<i64>),
+    /// An identified model: (experiment, owner, model JSON); acks its id.
+    Model(i64, String, String, Ack<i64>),
     Running(i64),
     Samples(i64, Vec<Sample>),
     Finish(i64, Finish, Ack<()>),
@@ -153,6 +155,18 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>,
             .fetch_one(&mut *conn)
             .await?;
             history(conn, id, Status::Queued, e.note.as_deref()).await?;
+            Ok(Some(id))
+        }
+        WriteOp::Model(experiment, owner, model, _) => {
+            let id: i64 = sqlx::query_scalar(
+                "INSERT INTO models (experiment_id, owner, created_at, model) VALUES (?, ?, ?, ?) RETURNING id",
+            )
+            .bind(experiment)
+            .bind(owner)
+            .bind(now_rfc3339())
+            .bind(model)
+            .fetch_one(&mut *conn)
+            .await?;
             Ok(Some(id))
         }
         WriteOp::Running(id) => {
@@ -289,7 +303,7 @@ fn injected(deps: &WriterDeps) -> Result<(), Failure> {
 
 fn ack(op: WriteOp, r: Result<Option<i64>, StoreError>) {
     match op {
-        WriteOp::Insert(_, a) => {
+        WriteOp::Insert(_, a) | WriteOp::Model(_, _, _, a) => {
             let _ = a.send(r.and_then(|id| id.ok_or_else(|| StoreError::Write("no id".into()))));
         }
         WriteOp::Delete(_, a) | WriteOp::Prune(_, a) => {

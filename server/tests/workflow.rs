@@ -1,0 +1,119 @@
+//! The paper's workflow on stored records, against the real binary: the FRF of a noise
+//! experiment (Fig. 5), the arm identified from it (Eq. 24's form) at 0 and 0.3 kg against the
+//! model the simulation runs, and the refusals that say what is wrong with a record.
+
+mod common;
+
+use common::*;
+use serde_json::{json, Value};
+
+fn noise(mass: f64) -> Value {
+    json!({"rig": "sim", "controller": "pd", "duration_s": 120, "payload": {"mass_kg": mass},
+        "trajectory": {"kind": "noise", "rms_rad": 0.02, "f_lo_hz": 0.3, "f_hi_hz": 25}})
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_noise_record_gives_its_frf_and_the_arm_identified_from_it() {
+    let dir = temp_dir("workflow");
+    user_add(&dir, "admin", "admin");
+    user_add(&dir, "ada", "student");
+    user_add(&dir, "bob", "student");
+    let gw = Gateway::start(&dir);
+    let (ada, bob) = (client_with(&token_for(&dir, "ada")), client_with(&token_for(&dir, "bob")));
+    let u = |p: &str| format!("{}{p}", gw.url);
+
+    for mass in [0.0, 0.3] {
+        let id = submit(&ada, &gw.url, &noise(mass)).await;
+        assert_eq!(wait_done(&ada, &gw.url, id).await["status"], "succeeded");
+        let (s, f) = get(&ada, &u(&format!("/api/v1/experiments/{id}/frf"))).await;
+        assert_eq!(s, 200, "{f}");
+        assert_eq!((f["input"].as_str(), f["output"].as_str()), (Some("theta_m"), Some("gamma_c")));
+        assert_eq!(
+            (f["nperseg"].as_u64(), f["window"].as_str(), f["overlap"].as_f64()),
+            (Some(8192), Some("hann"), Some(0.5))
+        );
+        assert_eq!(f["segments"], 13, "60 000 samples in half-overlapping segments of 8192");
+        let n = f["frequency_hz"].as_array().unwrap().len();
+        assert_eq!(n, 4097);
+        for k in ["magnitude_db", "phase_deg", "coherence"] {
+            assert_eq!(f[k].as_array().unwrap().len(), n, "{k}");
+        }
+        // Inside the excited band the estimate is coherent.
+        let coh: Vec<f64> = f["coherence"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let freq: Vec<f64> = f["frequency_hz"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let band: Vec<f64> = freq.iter().zip(&coh).filter(|(f, _)| (2.0..20.0).contains(*f)).map(|(_, c)| *c).collect();
+        let mean = band.iter().sum::<f64>() / band.len() as f64;
+        assert!(mean > 0.6, "mean coherence in 2-20 Hz {mean}");
+
+        let (s, m) = post(&ada, &u("/api/v1/analysis/identify"), &json!({"experiment": id, "modes": 3})).await;
+        assert_eq!(s, 201, "{m}");
+        let (_, truth) = get(&ada, &u(&format!("/api/v1/model?payload_kg={mass}"))).await;
+        for (i, (a, b)) in m["modes"].as_array().unwrap().iter().zip(truth["modes"].as_array().unwrap()).enumerate() {
+            let rel =
+                |k: &str, l: &str| (a[k].as_f64().unwrap() - b[l].as_f64().unwrap()).abs() / b[l].as_f64().unwrap();
+            assert!(rel("frequency_hz", "frequency_hz") < 0.02, "M_P {mass} mode {}: {a} vs {b}", i + 1);
+            assert!(rel("residue", "residue") < 0.15, "M_P {mass} mode {}: {a} vs {b}", i + 1);
+            let c = a["confidence"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&c), "{a}");
+        }
+        assert_eq!(m["payload"]["mass_kg"], mass);
+        assert!(m["fit_error"].as_f64().unwrap() < 0.5, "{m}");
+        assert_eq!((m["band_hz"][0].as_f64(), m["band_hz"][1].as_f64()), (Some(0.3), Some(25.0)), "the record's band");
+        // Stored: its owner reads it back; another student may not.
+        let mid = m["id"].as_i64().unwrap();
+        let (s, back) = get(&ada, &u(&format!("/api/v1/models/{mid}"))).await;
+        assert_eq!((s, &back), (200, &m));
+        assert_eq!(get(&bob, &u(&format!("/api/v1/models/{mid}"))).await.0, 403);
+        assert_eq!(get(&bob, &u(&format!("/api/v1/experiments/{id}/frf"))).await.0, 403);
+    }
+
+    // Records that cannot give an FRF say why.
+    let idle = submit(
+        &ada,
+        &gw.url,
+        &json!({"rig": "sim", "duration_s": 10, "trajectory": {"kind": "step", "target_rad": 0}}),
+    )
+    .await;
+    wait_done(&ada, &gw.url, idle).await;
+    // (409: the record, not the request, is at fault.)
+    let (s, v) = get(&ada, &u(&format!("/api/v1/experiments/{idle}/frf"))).await;
+    assert_eq!(s, 409, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("shows no excitation of theta_m -> gamma_c"), "{v}");
+    let (s, v) = post(&ada, &u("/api/v1/analysis/identify"), &json!({"experiment": idle})).await;
+    assert_eq!(s, 409, "{v}");
+    let short = submit(&ada, &gw.url, &json!({"rig": "sim", "duration_s": 0.1})).await;
+    wait_done(&ada, &gw.url, short).await;
+    let (s, v) = get(&ada, &u(&format!("/api/v1/experiments/{short}/frf"))).await;
+    assert_eq!(s, 409, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("has 50 samples"), "{v}");
+    let id = submit(&ada, &gw.url, &noise(0.0)).await;
+    wait_done(&ada, &gw.url, id).await;
+    let (s, v) = get(&ada, &u(&format!("/api/v1/experiments/{id}/frf?nperseg=40000"))).await;
+    assert_eq!(s, 409, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("more than half"), "{v}");
+    for (q, field) in [("nperseg=10", "nperseg"), ("f_max_hz=900", "f_max_hz"), ("input=speed", "input")] {
+        let (s, v) = get(&ada, &u(&format!("/api/v1/experiments/{id}/frf?{q}"))).await;
+        assert_eq!(s, 422, "{q}: {v}");
+        assert!(v["detail"].as_str().unwrap().contains(field), "{q}: {v}");
+    }
+    let (s, v) = get(
+        &ada,
+        &u(&format!("/api/v1/experiments/{id}/frf?input=theta_t_ref&output=theta_t&nperseg=4096&f_max_hz=30")),
+    )
+    .await;
+    assert_eq!(s, 200, "{v}");
+    assert_eq!(v["frequency_hz"].as_array().unwrap().len(), 1 + (30.0 * 4096.0 / 500.0) as usize);
+    for (body, field) in [
+        (json!({"experiment": id, "modes": 9}), "modes"),
+        (json!({"experiment": id, "f_min_hz": 30, "f_max_hz": 20}), "f_max_hz"),
+    ] {
+        let (s, v) = post(&ada, &u("/api/v1/analysis/identify"), &body).await;
+        assert_eq!((s, v["field"].as_str()), (422, Some(field)), "{body}: {v}");
+    }
+    let narrow = json!({"experiment": id, "modes": 8, "f_min_hz": 1, "f_max_hz": 1.5});
+    let (s, v) = post(&ada, &u("/api/v1/analysis/identify"), &narrow).await;
+    assert_eq!(s, 409, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("too few for 8 modes"), "{v}");
+    assert_eq!(post(&ada, &u("/api/v1/analysis/identify"), &json!({"experiment": 99999})).await.0, 404);
+    gw.stop();
+}
