@@ -18,6 +18,12 @@
 //!   supervisor, timing histograms, the loop thread).
 //! * [`error`]: `ParamError` naming the field and the allowed range.
 
+/// The version of the simulated arm and the controller as they compute samples: bumped
+/// whenever the same request would give different samples (the plant, the sensors, the
+/// integrator, the controller, the noise streams). A record keeps the one it was made with,
+/// so a replay can tell a model change from an unexplained difference.
+pub const MODEL_VERSION: &str = "1";
+
 pub mod analysis;
 pub mod beam;
 pub mod controller;

@@ -691,6 +691,43 @@ pub struct IdentifiedModelDto {
     pub segments: u32,
 }
 
+/// `POST /api/v1/experiments/{id}/replay` (and `rig-gateway verify ID`): the record run
+/// again from what it stored, and whether the samples are the same bit for bit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ReplayDto {
+    pub experiment: i64,
+    /// "identical"; "different" (same model version: unexplained); "model-changed" (the
+    /// record was made by another version of the simulation: a difference is expected).
+    pub verdict: String,
+    pub identical: bool,
+    /// Samples compared one by one (0 when the samples were pruned: digests only).
+    pub compared: u64,
+    pub stored_samples: u64,
+    pub replayed_samples: u64,
+    /// SHA-256 of the samples (the timing flag cleared); null for a record made before
+    /// digests were kept.
+    pub digest_stored: Option<String>,
+    pub digest_replayed: String,
+    pub model_version_stored: Option<String>,
+    pub model_version_now: String,
+    pub code_version_stored: String,
+    pub code_version_now: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub first_difference: Option<DifferenceDto>,
+    /// What the verdict means for this record, in a sentence.
+    pub detail: String,
+}
+
+/// The first sample where a replay differs from the record.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct DifferenceDto {
+    pub seq: u64,
+    /// A sample field (`t`, `seq`, a signal, `flags`), or "length".
+    pub field: String,
+    pub stored: Option<f64>,
+    pub replayed: Option<f64>,
+}
+
 /// Metrics of a finished experiment (SI units).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct MetricsDto {

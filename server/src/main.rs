@@ -22,6 +22,7 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Submit(args)) => exit_with(server::cli::commands::submit(&args)),
         Some(Command::Backup(args)) => exit_with(server::cli::storage::backup(&args)),
         Some(Command::Prune(args)) => exit_with(server::cli::storage::prune(&args)),
+        Some(Command::Verify(args)) => exit_with(server::cli::storage::verify(&args)),
         Some(Command::User(cmd)) => exit_with(server::cli::accounts::user(&cmd)),
         Some(Command::Token(cmd)) => exit_with(server::cli::accounts::token(&cmd)),
         Some(Command::CheckRt(args)) => std::process::exit(check_rt(&args)),

@@ -217,6 +217,11 @@ async fn every_route_for_every_kind_of_caller() {
             row("POST /api/v1/analysis/identify", |_| "/api/v1/analysis/identify".into(), known(201, 403, 201, 201)),
             move |_| json!({"experiment": nz}),
         ),
+        row(
+            "POST /api/v1/experiments/{id}/replay",
+            move |_| format!("/api/v1/experiments/{a}/replay"),
+            known(200, 403, 200, 200),
+        ),
         row("GET /api/v1/models/{id}", move |_| format!("/api/v1/models/{model}"), known(200, 403, 200, 200)),
         // A simulated rig's record has no twin: past the checks, the answer is 409.
         row(

@@ -117,3 +117,86 @@ async fn a_noise_record_gives_its_frf_and_the_arm_identified_from_it() {
     assert_eq!(post(&ada, &u("/api/v1/analysis/identify"), &json!({"experiment": 99999})).await.0, 404);
     gw.stop();
 }
+
+/// Replays `id` over HTTP.
+async fn replay(c: &reqwest::Client, base: &str, id: i64) -> Value {
+    let (s, v) = post(c, &format!("{base}/api/v1/experiments/{id}/replay"), &json!(null)).await;
+    assert_eq!(s, 200, "{v}");
+    v
+}
+
+/// `rig-gateway verify ID`: its exit code and JSON.
+fn verify(dir: &std::path::Path, id: i64) -> (i32, Value) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
+        .args(["verify", &id.to_string(), "--data-dir"])
+        .arg(dir)
+        .env("RIG_GATEWAY_LOG", "error")
+        .output()
+        .unwrap();
+    let v = serde_json::from_slice(&out.stdout).unwrap_or(Value::Null);
+    (out.status.code().unwrap_or(-1), v)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn batch_and_realtime_records_replay_bit_for_bit_and_a_changed_model_is_named() {
+    let dir = temp_dir("replay");
+    user_add(&dir, "admin", "admin");
+    let gw = Gateway::start(&dir);
+    let c = gw.client();
+    let batch = submit(&c, &gw.url, &json!({"rig": "sim", "seed": 9, "payload": {"mass_kg": 0.2}})).await;
+    let rt = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 2, "seed": 3})).await;
+    for id in [batch, rt] {
+        let done = wait_done(&c, &gw.url, id).await;
+        assert_eq!(done["status"], "succeeded", "{done}");
+        let r = replay(&c, &gw.url, id).await;
+        assert_eq!((r["verdict"].as_str(), r["identical"].as_bool()), (Some("identical"), Some(true)), "{r}");
+        assert_eq!(r["compared"], done["sample_count"], "{r}");
+        assert_eq!(r["digest_stored"], r["digest_replayed"], "{r}");
+        assert!(r["digest_stored"].as_str().unwrap().starts_with("sha256:"));
+        assert_eq!(r["model_version_stored"], r["model_version_now"]);
+        assert!(r.get("first_difference").is_none());
+    }
+    let (s, v) = post(&c, &format!("{}/api/v1/experiments/999/replay", gw.url), &json!(null)).await;
+    assert_eq!(s, 404, "{v}");
+    // The same from the command line, for CI, beside the serving gateway.
+    let (code, v) = verify(&dir, batch);
+    assert_eq!((code, v["verdict"].as_str()), (0, Some("identical")), "{v}");
+    gw.stop();
+
+    // A record whose samples another model made: change one sample of each record, and for
+    // the realtime one the model version it names too.
+    let db = dir.join("gateway.sqlite");
+    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display())).await.unwrap();
+    for id in [batch, rt] {
+        let (first, mut data): (i64, Vec<u8>) = sqlx::query_as(
+            "SELECT first_seq, data FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq LIMIT 1",
+        )
+        .bind(id)
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+        // Sample 7's theta_m (bytes 32..40 of its 76-byte record), one ulp away.
+        let at = 7 * 76 + 32;
+        let v = f64::from_le_bytes(data[at..at + 8].try_into().unwrap());
+        data[at..at + 8].copy_from_slice(&f64::from_bits(v.to_bits() + 1).to_le_bytes());
+        sqlx::query("UPDATE sample_blocks SET data = ? WHERE experiment_id = ? AND first_seq = ?")
+            .bind(data)
+            .bind(id)
+            .bind(first)
+            .execute(&pool)
+            .await
+            .unwrap();
+    }
+    sqlx::query("UPDATE experiments SET model_version = '0' WHERE id = ?").bind(rt).execute(&pool).await.unwrap();
+    pool.close().await;
+    let (code, v) = verify(&dir, batch);
+    assert_eq!((code, v["verdict"].as_str(), v["identical"].as_bool()), (1, Some("different"), Some(false)), "{v}");
+    assert_eq!(
+        (v["first_difference"]["seq"].as_u64(), v["first_difference"]["field"].as_str()),
+        (Some(7), Some("theta_m"))
+    );
+    let (code, v) = verify(&dir, rt);
+    assert_eq!((code, v["verdict"].as_str()), (1, Some("model-changed")), "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("model version 0"), "{v}");
+    assert_eq!(verify(&dir, 999).0, 2);
+}

@@ -39,6 +39,10 @@ pub enum Command {
     /// API tokens: create (printed once), revoke.
     #[command(subcommand)]
     Token(super::accounts::TokenCommand),
+    /// Replay a stored experiment from its record and check that its samples come out the
+    /// same bit for bit. Prints the verdict as JSON; exits 0 if identical, 1 if not, 2 if it
+    /// cannot be replayed.
+    Verify(super::storage::VerifyArgs),
     /// Can this host give a real rig's loop SCHED_FIFO, locked memory and a quiet core?
     /// Prints each check and what to change; exits 1 if the loop could not run real-time.
     CheckRt(CheckRtArgs),

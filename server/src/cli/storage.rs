@@ -1,5 +1,6 @@
 //! The storage commands an operator runs beside (or without) a serving gateway: `backup`
-//! (a consistent copy while it writes) and `prune` (the retention policy by hand).
+//! (a consistent copy while it writes), `prune` (the retention policy by hand) and `verify`
+//! (replay a record and check it bit for bit, for CI).
 #![allow(clippy::print_stdout)]
 
 use std::path::PathBuf;
@@ -29,6 +30,60 @@ pub struct PruneArgs {
     /// Say what would be removed, remove nothing.
     #[arg(long)]
     pub dry_run: bool,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct VerifyArgs {
+    /// The gateway's data directory.
+    #[arg(long, env = "RIG_GATEWAY_DATA_DIR", default_value = "./data")]
+    pub data_dir: PathBuf,
+    /// The config file, to know which rigs are real arms (their runs are not replayable).
+    #[arg(long, env = "RIG_GATEWAY_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// The experiment's id.
+    pub id: i64,
+}
+
+/// `verify ID`: 0 identical, 1 not, 2 cannot be replayed (printed on stderr).
+pub async fn verify(a: &VerifyArgs) -> Result<i32, StoreError> {
+    let store = Store::open(&a.data_dir).await?;
+    let Some(row) = store.get(a.id).await? else {
+        eprintln!("no experiment {} in {}", a.id, a.data_dir.display());
+        return Ok(2);
+    };
+    let hardware = match &a.config {
+        Some(path) => {
+            let text =
+                std::fs::read_to_string(path).map_err(|e| StoreError::Write(format!("{}: {e}", path.display())))?;
+            hardware_rigs(&text).contains(&row.rig)
+        }
+        None => false,
+    };
+    match crate::workflow::replay::replay(&store, &row, hardware).await {
+        Ok(r) => {
+            println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+            Ok(if r.identical { 0 } else { 1 })
+        }
+        Err(crate::workflow::WorkflowError::Store(e)) => Err(e),
+        Err(e) => {
+            eprintln!("experiment {} cannot be replayed: {e}", a.id);
+            Ok(2)
+        }
+    }
+}
+
+/// The ids of the `[[rigs]]` of a config file whose kind is a real arm.
+fn hardware_rigs(toml_text: &str) -> Vec<String> {
+    let v: toml::Value = toml_text.parse().unwrap_or(toml::Value::Table(Default::default()));
+    v.get("rigs")
+        .and_then(|r| r.as_array())
+        .map(|rigs| {
+            rigs.iter()
+                .filter(|r| matches!(r.get("kind").and_then(|k| k.as_str()), Some("udp" | "serial")))
+                .filter_map(|r| r.get("id").and_then(|i| i.as_str()).map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 pub async fn backup(a: &BackupArgs) -> Result<i32, BackupError> {

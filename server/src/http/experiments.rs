@@ -525,6 +525,31 @@ pub async fn frf(
     }))
 }
 
+/// Replay a stored record: run its request again (every default and the seed are stored
+/// with it) and compare the samples with the record's bit for bit (the host's timing flag
+/// aside) and by digest. A simulated record is deterministic, so the verdict is
+/// "identical", or "model-changed" when the record was made by another version of the
+/// simulation, or "different" (a fault: report it). A run on a real arm cannot be replayed
+/// (409); its twin can.
+#[utoipa::path(post, path = "/api/v1/experiments/{id}/replay", tag = "experiments", params(IdPath),
+    responses((status = 200, body = crate::dto::ReplayDto),
+        (status = 403, body = Problem, content_type = "application/problem+json", description = "Not visible to the caller"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "Not ended yet, or a run on a real arm")))]
+pub async fn replay(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    Path(id): Path<String>,
+) -> ApiResult<Json<crate::dto::ReplayDto>> {
+    require(&p, Scope::ExperimentsRead)?;
+    let id = parse_id(&id)?;
+    let row = load(&state, id).await?;
+    require_visible(&state, &p, &row.owner, id).await?;
+    let hardware = state.jobs.rigs().get(&row.rig).is_some_and(|r| r.kind().is_hardware());
+    Ok(Json(crate::workflow::replay::replay(state.jobs.store(), &row, hardware).await?))
+}
+
 /// Path parameters of a share: an experiment id and a user name. For the OpenAPI document only.
 #[derive(Debug, IntoParams)]
 #[into_params(parameter_in = Path)]

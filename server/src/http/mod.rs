@@ -42,6 +42,7 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(experiments::cancel))
         .routes(routes!(experiments::twin))
         .routes(routes!(experiments::frf))
+        .routes(routes!(experiments::replay))
         .routes(routes!(experiments::samples))
         .routes(routes!(experiments::share))
         .routes(routes!(experiments::unshare))

@@ -50,6 +50,33 @@ pub fn encode(samples: &[Sample]) -> Vec<u8> {
     v
 }
 
+/// Flags a digest leaves out: the host's timing (a tick that woke late), which no replay
+/// can reproduce and which does not change the physics.
+pub const DIGEST_MASK: u32 = !rt_core::sample::flags::OVERRUN;
+
+/// A record's digest: SHA-256 over its samples in the block layout, in order, with the
+/// timing flag cleared; `sha256:` and 64 hex digits.
+#[derive(Debug, Clone, Default)]
+pub struct Digest(sha2::Sha256);
+
+impl Digest {
+    pub fn update(&mut self, samples: &[Sample]) {
+        use sha2::Digest as _;
+        let masked: Vec<Sample> = samples.iter().map(|s| Sample { flags: s.flags & DIGEST_MASK, ..*s }).collect();
+        self.0.update(encode(&masked));
+    }
+    pub fn finish(self) -> String {
+        use sha2::Digest as _;
+        let h = self.0.finalize();
+        let mut out = String::with_capacity(71);
+        out.push_str("sha256:");
+        for b in h {
+            out.push_str(&format!("{b:02x}"));
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

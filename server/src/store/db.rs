@@ -560,5 +560,8 @@ fn to_row(r: &sqlx::sqlite::SqliteRow) -> Result<ExperimentRow, sqlx::Error> {
         samples_pruned_at: r.try_get("samples_pruned_at")?,
         twin: r.try_get("twin")?,
         twin_count: r.try_get::<i64, _>("twin_count")? as u64,
+        model_version: r.try_get("model_version")?,
+        digest: r.try_get("digest")?,
+        version: r.try_get("version")?,
     })
 }

@@ -5,7 +5,7 @@
 //! [`fault`] storage faults and the store's health, [`space`] the free-space watermark and
 //! the reserve, and [`error`] the typed failures the HTTP layer maps to answers.
 
-pub(crate) mod blocks;
+pub mod blocks;
 pub mod db;
 pub(crate) mod error;
 pub(crate) mod fault;

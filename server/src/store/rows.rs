@@ -44,6 +44,12 @@ pub struct ExperimentRow {
     pub twin: Option<String>,
     /// Samples of the twin's prediction stored.
     pub twin_count: u64,
+    /// rt-core's MODEL_VERSION when it was made (None: made before replay existed).
+    pub model_version: Option<String>,
+    /// SHA-256 of its samples, written with its end (see `blocks::Digest`).
+    pub digest: Option<String>,
+    /// The gateway's version that made it.
+    pub version: String,
 }
 
 /// The end of an experiment, written in one transaction.

@@ -31,7 +31,7 @@ use sqlx::sqlite::SqliteConnectOptions;
 use sqlx::{Connection, SqliteConnection};
 use tokio::sync::{mpsc, oneshot};
 
-use super::blocks::{encode, BLOCK, LAYOUT};
+use super::blocks::{decode, encode, Digest, BLOCK, LAYOUT};
 use super::error::StoreError;
 use super::fault::{Fault, Health};
 use super::rows::{Finish, NewExperiment};
@@ -118,6 +118,23 @@ async fn insert_samples(conn: &mut SqliteConnection, id: i64, samples: &[Sample]
     Ok(())
 }
 
+/// The digest of what is stored of experiment `id` (see [`Digest`]), read back inside the
+/// transaction that closes the record.
+async fn digest_of(conn: &mut SqliteConnection, id: i64) -> Result<String, sqlx::Error> {
+    let rows = sqlx::query("SELECT data FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq")
+        .bind(id)
+        .fetch_all(&mut *conn)
+        .await?;
+    let mut d = Digest::default();
+    let mut page = Vec::with_capacity(BLOCK);
+    for r in rows {
+        page.clear();
+        decode(sqlx::Row::get::<&[u8], _>(&r, 0), &mut page);
+        d.update(&page);
+    }
+    Ok(d.finish())
+}
+
 async fn history(
     conn: &mut SqliteConnection,
     id: i64,
@@ -140,8 +157,8 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>,
         WriteOp::Insert(e, _) => {
             let now = now_rfc3339();
             let id: i64 = sqlx::query_scalar(
-                "INSERT INTO experiments (rig, owner, pacing, status, request, derived, stability, ticks, version, created_at) \
-                 VALUES (?, ?, ?, 'queued', ?, ?, ?, ?, ?, ?) RETURNING id",
+                "INSERT INTO experiments (rig, owner, pacing, status, request, derived, stability, ticks, version, created_at, \
+                 model_version) VALUES (?, ?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?) RETURNING id",
             )
             .bind(&e.rig)
             .bind(&e.owner)
@@ -152,6 +169,7 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>,
             .bind(e.ticks as i64)
             .bind(env!("CARGO_PKG_VERSION"))
             .bind(&now)
+            .bind(rt_core::MODEL_VERSION)
             .fetch_one(&mut *conn)
             .await?;
             history(conn, id, Status::Queued, e.note.as_deref()).await?;
@@ -196,6 +214,12 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>,
             .bind(id)
             .execute(&mut *conn)
             .await?;
+            let digest = digest_of(conn, *id).await?;
+            sqlx::query("UPDATE experiments SET digest = ? WHERE id = ?")
+                .bind(digest)
+                .bind(id)
+                .execute(&mut *conn)
+                .await?;
             if let Some(t) = &f.twin {
                 // A retried end must not insert the prediction twice.
                 sqlx::query("DELETE FROM twin_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;

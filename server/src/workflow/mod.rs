@@ -1,5 +1,6 @@
 //! The paper's workflow on stored records (issue 15): estimate a record's FRF ([`frf`]),
-//! identify the arm from it ([`identify`]), and (see ARCHITECTURE.md) design and verify.
+//! identify the arm from it ([`identify`]), run a record again and check it bit for bit
+//! ([`replay`]).
 //!
 //! Pure computation lives in rt-core (`analysis::welch`, `analysis::identify`); this layer
 //! reads the record from the store, checks that it can give what is asked (long enough,
@@ -7,6 +8,7 @@
 
 pub mod frf;
 pub mod identify;
+pub mod replay;
 
 use crate::store::StoreError;
 
