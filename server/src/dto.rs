@@ -169,6 +169,12 @@ impl Default for GainsDto {
     }
 }
 
+impl From<Gains> for GainsDto {
+    fn from(g: Gains) -> Self {
+        Self { alpha: g.alpha, alpha_hat: g.alpha_hat, beta: g.beta, kc: g.kc, df: g.df, kp: g.kp, kv: g.kv }
+    }
+}
+
 impl From<GainsDto> for Gains {
     fn from(g: GainsDto) -> Self {
         Self { alpha: g.alpha, alpha_hat: g.alpha_hat, beta: g.beta, kc: g.kc, df: g.df, kp: g.kp, kv: g.kv }
@@ -726,6 +732,132 @@ pub struct DifferenceDto {
     pub field: String,
     pub stored: Option<f64>,
     pub replayed: Option<f64>,
+}
+
+/// `POST /api/v1/analysis/tune` body: every field has a default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TuneRequest {
+    /// The plant the search designs on (default table1).
+    #[serde(default)]
+    pub plant: PlantDto,
+    /// The base gains: alpha, alpha_hat, beta are kept; their Kc, Df are the reference the
+    /// answer compares with (default the paper's).
+    #[serde(default)]
+    pub gains: GainsDto,
+    /// Payload range, kg, within [0, 0.3] (default 0 to 0.3; the two ends in either order).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0, maximum = 0.3, default = 0.0)]
+    pub payload_min_kg: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0, maximum = 0.3, default = 0.3)]
+    pub payload_max_kg: Option<f64>,
+    /// Payloads across the range the damping is taken over, 1..=16 (default 4).
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
+    #[schema(minimum = 1, maximum = 16, default = 4)]
+    pub payloads: Option<u32>,
+    /// The Kc and Df ranges searched (a log grid), each end in (0, 100] (defaults 0.1 to 4
+    /// and 0.2 to 4; the ends in either order; equal ends search one value).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0, maximum = 100.0, default = 0.1)]
+    pub kc_min: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0, maximum = 100.0, default = 4.0)]
+    pub kc_max: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0, maximum = 100.0, default = 0.2)]
+    pub df_min: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0, maximum = 100.0, default = 4.0)]
+    pub df_max: Option<f64>,
+    /// Grid points per axis, 2..=60 (default 40).
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
+    #[schema(minimum = 2, maximum = 60, default = 40)]
+    pub points: Option<u32>,
+    /// The first modes whose damping counts, 1..=4 (default 2).
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
+    #[schema(minimum = 1, maximum = 4, default = 2)]
+    pub modes: Option<u32>,
+    /// Stability margin: every pole within |z| <= 1 - margin, in [0, 0.5) (default 1e-4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0, exclusive_maximum = 0.5, default = 0.0001)]
+    pub margin: Option<f64>,
+    /// Slowest decay rate any pole may have, 1/s (default: that of the base gains).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0, maximum = 1000.0)]
+    pub min_decay_per_s: Option<f64>,
+    /// Candidates checked by simulation, 1..=20 (default 5).
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
+    #[schema(minimum = 1, maximum = 20, default = 5)]
+    pub verify: Option<u32>,
+}
+
+/// A gain pair as the search judged it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TuneCandidateDto {
+    pub gains: GainsDto,
+    /// The smallest damping ratio of the counted modes over the payloads (null: unstable).
+    pub min_damping: Option<f64>,
+    /// Per payload: the damping ratio of each counted mode.
+    pub damping: Vec<Vec<f64>>,
+    /// The slowest pole's decay rate over the payloads, 1/s.
+    pub decay_per_s: f64,
+    pub max_z_abs: f64,
+    pub eq23_holds: bool,
+    pub feasible: bool,
+    /// Per verification payload, the attenuation of each mode, dB (Fig. 6).
+    #[schema(value_type = Vec<Vec<Option<f64>>>)]
+    pub attenuation_db: Vec<Vec<f64>>,
+}
+
+/// One candidate run on the simulated arm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TuneRunDto {
+    pub kc: f64,
+    pub df: f64,
+    /// Worst case over the payloads of (settling / base's + residual vibration / base's)/2;
+    /// below 1 beats the base gains; null when a run never settled.
+    pub score: Option<f64>,
+    pub runs: Vec<TuneMetricsDto>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TuneMetricsDto {
+    pub payload_kg: f64,
+    pub settling_time_s: Option<f64>,
+    pub residual_vibration_rms_rad: f64,
+    pub overshoot_pct: f64,
+}
+
+/// The damping the search found over Kc x Df, for a map.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TuneMapDto {
+    pub kc: Vec<f64>,
+    pub df: Vec<f64>,
+    /// `damping[i][j]` at kc[i], df[j]; null where the point is infeasible.
+    pub damping: Vec<Vec<Option<f64>>>,
+}
+
+/// `POST /api/v1/analysis/tune` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TuneDto {
+    /// The model designed on: the plant and the payloads.
+    pub plant: PlantDto,
+    pub payloads_kg: Vec<f64>,
+    pub verify_payloads_kg: Vec<f64>,
+    pub modes: u32,
+    /// What was maximised, under which constraints.
+    pub objective: String,
+    /// The gains proposed (the best simulated candidate).
+    pub best: TuneCandidateDto,
+    /// The base gains, judged the same way.
+    pub base: TuneCandidateDto,
+    /// The simulated candidates, best first, and the base gains' runs.
+    pub verification: Vec<TuneRunDto>,
+    pub base_verification: TuneRunDto,
+    pub map: TuneMapDto,
+    /// Time the search and its simulations took, s.
+    pub elapsed_s: f64,
 }
 
 /// Metrics of a finished experiment (SI units).

@@ -214,6 +214,10 @@ async fn every_route_for_every_kind_of_caller() {
             known(200, 403, 200, 200),
         ),
         with_body(
+            row("POST /api/v1/analysis/tune", |_| "/api/v1/analysis/tune".into(), known(200, 200, 200, 200)),
+            |_| json!({"points": 12}),
+        ),
+        with_body(
             row("POST /api/v1/analysis/identify", |_| "/api/v1/analysis/identify".into(), known(201, 403, 201, 201)),
             move |_| json!({"experiment": nz}),
         ),

@@ -200,3 +200,61 @@ async fn batch_and_realtime_records_replay_bit_for_bit_and_a_changed_model_is_na
     assert!(v["detail"].as_str().unwrap().contains("model version 0"), "{v}");
     assert_eq!(verify(&dir, 999).0, 2);
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn tuned_gains_beat_the_papers_in_simulation_and_pass_eq23() {
+    let dir = temp_dir("tune");
+    user_add(&dir, "admin", "admin");
+    let gw = Gateway::start(&dir);
+    let c = gw.client();
+    let u = |p: &str| format!("{}{p}", gw.url);
+    let (s, t) = post(&c, &u("/api/v1/analysis/tune"), &json!({})).await;
+    assert_eq!(s, 200, "{t}");
+    let (best, base) = (&t["best"], &t["base"]);
+    assert_eq!((best["eq23_holds"].as_bool(), best["feasible"].as_bool()), (Some(true), Some(true)), "{best}");
+    assert_eq!((base["gains"]["kc"].as_f64(), base["gains"]["df"].as_f64()), (Some(0.7), Some(1.0)), "the paper's");
+    assert!(best["decay_per_s"].as_f64().unwrap() > base["decay_per_s"].as_f64().unwrap(), "{best}\n{base}");
+    assert!(best["min_damping"].as_f64().unwrap() > 0.0, "{best}");
+    let payloads: Vec<f64> = t["payloads_kg"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert!(payloads.iter().zip([0.0, 0.1, 0.2, 0.3]).all(|(a, b)| (a - b).abs() < 1e-12), "{payloads:?}");
+    assert_eq!(t["map"]["kc"].as_array().unwrap().len(), 40);
+    assert!(t["map"]["damping"].as_array().unwrap().iter().all(|r| r.as_array().unwrap().len() == 40));
+    assert_eq!(best["attenuation_db"].as_array().unwrap().len(), 2, "per verification payload");
+    // In simulation at 0.3 kg, the proposal settles sooner and vibrates less than the paper's.
+    let (mine, paper) = (&t["verification"][0], &t["base_verification"]);
+    assert_eq!(
+        (mine["kc"].as_f64(), mine["df"].as_f64()),
+        (best["gains"]["kc"].as_f64(), best["gains"]["df"].as_f64())
+    );
+    let at = |r: &Value, k: &str| r["runs"][1][k].as_f64().unwrap();
+    assert_eq!(mine["runs"][1]["payload_kg"], 0.3);
+    assert!(at(mine, "settling_time_s") < at(paper, "settling_time_s"), "{mine}\n{paper}");
+    assert!(at(mine, "residual_vibration_rms_rad") < at(paper, "residual_vibration_rms_rad"), "{mine}\n{paper}");
+    assert!(mine["score"].as_f64().unwrap() < 1.0);
+    // And it runs as an experiment: the proposed gains at 0.3 kg beat the paper's there too.
+    let run = |g: &Value| json!({"rig": "sim", "gains": g, "payload": {"mass_kg": 0.3}});
+    let a = submit(&c, &gw.url, &run(&best["gains"])).await;
+    let b = submit(&c, &gw.url, &run(&json!({}))).await;
+    let (a, b) = (wait_done(&c, &gw.url, a).await, wait_done(&c, &gw.url, b).await);
+    assert!(a["metrics"]["settling_time_s"].as_f64() < b["metrics"]["settling_time_s"].as_f64(), "{a}\n{b}");
+
+    for (body, field) in [
+        (json!({"kc_min": 0}), "kc_min"),
+        (json!({"df_max": 101}), "df_max"),
+        (json!({"points": 1}), "points"),
+        (json!({"payload_max_kg": 0.5}), "payload_max_kg"),
+        (json!({"modes": 9}), "modes"),
+    ] {
+        let (s, v) = post(&c, &u("/api/v1/analysis/tune"), &body).await;
+        assert_eq!((s, v["field"].as_str()), (422, Some(field)), "{body}: {v}");
+    }
+    let (s, v) = post(
+        &c,
+        &u("/api/v1/analysis/tune"),
+        &json!({"kc_min": 60, "kc_max": 100, "df_min": 60, "df_max": 100, "points": 3}),
+    )
+    .await;
+    assert_eq!(s, 409, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("Eq. (23)"), "{v}");
+    gw.stop();
+}

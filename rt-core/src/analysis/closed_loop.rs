@@ -26,6 +26,22 @@ pub struct ClosedLoop {
     pub c2: f64,
 }
 
+/// A model's continuous state space and its ZOH discretisation at Ts.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    pub ss: crate::model::StateSpace,
+    pub phi: DMatrix<f64>,
+    pub gam: DVector<f64>,
+}
+
+impl Plant {
+    pub fn new(model: &ModalModel) -> Self {
+        let ss = model.state_space();
+        let (phi, gam) = ss.discretize(TS);
+        Self { ss, phi, gam }
+    }
+}
+
 /// Adds a filter's `order` states at `at`; returns (A, B, C, D) rows to place.
 fn filter_blocks(f: &Biquad) -> (usize, [[f64; 2]; 2], [f64; 2], f64) {
     let (a, b, d) = f.state_space();
@@ -40,10 +56,21 @@ impl ClosedLoop {
         design: &DesignModel,
         nk: f64,
     ) -> Result<Self, ParamError> {
+        Self::with_plant(&Plant::new(model), kind, gains, design, nk)
+    }
+
+    /// [`ClosedLoop::new`] on a plant discretised once (a gain search builds many loops
+    /// around the same plant).
+    pub fn with_plant(
+        plant: &Plant,
+        kind: ControllerKind,
+        gains: &Gains,
+        design: &DesignModel,
+        nk: f64,
+    ) -> Result<Self, ParamError> {
         let ctl = Controller::new(kind, gains, design)?;
         let p = ctl.parts();
-        let ss = model.state_space();
-        let (phi, gam) = ss.discretize(TS);
+        let (ss, phi, gam) = (&plant.ss, &plant.phi, &plant.gam);
         let n = phi.nrows();
         let (np, pa, pb, pd) = filter_blocks(&p.pre);
         let (nf, fa, fb, fd) = filter_blocks(&p.fb);
@@ -76,7 +103,7 @@ impl ClosedLoop {
         let mut a = DMatrix::<f64>::zeros(dim, dim);
         let mut b = DVector::<f64>::zeros(dim);
         // plant
-        a.view_mut((0, 0), (n, n)).copy_from(&phi);
+        a.view_mut((0, 0), (n, n)).copy_from(phi);
         for i in 0..n {
             for j in 0..dim {
                 a[(i, j)] += gam[i] * nk * v[j];

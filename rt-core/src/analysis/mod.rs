@@ -11,6 +11,7 @@ pub mod closed_loop;
 pub mod eq23;
 pub mod frf;
 pub mod identify;
+pub mod tune;
 pub mod welch;
 
 use crate::model::ModalModel;

@@ -243,3 +243,20 @@ pub async fn get_model(
     }
     Ok(Json(m))
 }
+
+/// Propose IRC gains (Kc, Df) that damp the first modes most over the payload range, under
+/// Eq. (23), a stability margin and a decay-rate floor, searched on a Kc x Df grid and
+/// checked on the simulated arm. The answer names the model it designed on, the map it
+/// searched (damping over Kc x Df, for a plot), the predicted attenuation per mode, and how
+/// the proposal and the base gains fared in simulation.
+#[utoipa::path(post, path = "/api/v1/analysis/tune", tag = "analysis", request_body = crate::dto::TuneRequest,
+    responses((status = 200, body = crate::dto::TuneDto),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "No point of the grid is feasible (the detail says what to widen)"),
+        (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid")))]
+pub async fn tune(ApiJson(r): ApiJson<crate::dto::TuneRequest>) -> ApiResult<Json<crate::dto::TuneDto>> {
+    Ok(Json(crate::workflow::tune::tune(&r).await?))
+}

@@ -56,6 +56,7 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(analysis::frf_route))
         .routes(routes!(analysis::trajectory))
         .routes(routes!(analysis::identify))
+        .routes(routes!(analysis::tune))
         .routes(routes!(analysis::get_model))
         .routes(routes!(rigs::rigs))
         .routes(routes!(rigs::estop))

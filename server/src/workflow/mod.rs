@@ -1,6 +1,7 @@
 //! The paper's workflow on stored records (issue 15): estimate a record's FRF ([`frf`]),
 //! identify the arm from it ([`identify`]), run a record again and check it bit for bit
-//! ([`replay`]).
+//! ([`replay`]), and choose the IRC gains for the best damping over the payload range
+//! ([`tune`]).
 //!
 //! Pure computation lives in rt-core (`analysis::welch`, `analysis::identify`); this layer
 //! reads the record from the store, checks that it can give what is asked (long enough,
@@ -9,6 +10,7 @@
 pub mod frf;
 pub mod identify;
 pub mod replay;
+pub mod tune;
 
 use crate::store::StoreError;
 
