@@ -55,6 +55,9 @@ impl ExperimentSpec {
         Range::closed(TS, MAX_DURATION_S, "s").check("duration_s", self.duration_s)?;
         self.arm.validate()?;
         self.sensors.validate()?;
+        if let PlantPreset::Identified(id) = &self.plant {
+            id.validate()?;
+        }
         Ok(())
     }
 

@@ -13,6 +13,8 @@
 //!
 //! * `table1`: gamma_i, omega_i, tip_i from the finite-element link for the payload, J_res
 //!   from the truncated modes, damping from Eq. (24).
+//! * `identified`: a model fitted to a record (`analysis::identify`), used like `eq24`
+//!   (scaled from the payload it was identified at; its feed-through is J_res).
 //! * `eq24`: omega_i^2 and r_i of Eq. (24) (identified at M_P = 0; for another payload each is
 //!   scaled by the ratio Table I's physics predicts between that payload and M_P = 0), J_res = 0,
 //!   gamma_i = sqrt(r_i)/omega_i, and the tip deflection per mode taken from the physics
@@ -90,6 +92,21 @@ impl ModalModel {
                     })
                     .collect();
                 (0.0, modes)
+            }
+            PlantPreset::Identified(id) => {
+                let at = beam_modes(arm, &Payload::new(id.payload_kg));
+                let k = id.modes.min(phys.modes.len()).min(at.modes.len());
+                let modes = (0..k)
+                    .map(|i| {
+                        let (p, p0) = (phys.modes[i], at.modes[i]);
+                        let w_ratio = p.omega / p0.omega;
+                        let r_ratio = (p.gamma * p.omega).powi(2) / (p0.gamma * p0.omega).powi(2);
+                        let omega = id.omega[i] * w_ratio;
+                        let gamma = (id.residue[i] * r_ratio).sqrt() / omega;
+                        ModalTerm { omega, zeta: id.zeta[i], gamma, tip: p.tip * p.gamma / gamma }
+                    })
+                    .collect();
+                (id.j_res, modes)
             }
         };
         Self {

@@ -18,13 +18,18 @@ pub const MAX_PAYLOAD_KG: f64 = 0.3;
 pub const MAX_PAYLOAD_INERTIA: f64 = 0.01;
 
 /// Which simulated arm to build.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+// 224 bytes with an identified model inline: on purpose, so that a spec stays `Copy` and
+// allocation-free (it is copied into the loop thread's experiment).
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum PlantPreset {
     /// Physics from Table I: Euler-Bernoulli link by finite elements, truncated modes.
     #[default]
     Table1,
     /// The identified model of Eq. (24), a linear 3-mode plant in measured units.
     Eq24,
+    /// A model identified from a record (`analysis::identify`), used like Eq. (24).
+    Identified(IdentifiedPlant),
 }
 
 impl PlantPreset {
@@ -32,7 +37,46 @@ impl PlantPreset {
         match self {
             Self::Table1 => "table1",
             Self::Eq24 => "eq24",
+            Self::Identified(_) => "identified",
         }
+    }
+}
+
+/// An identified modal model as a plant (fixed size, so a spec stays `Copy` and the loop
+/// never allocates for it): omega_i, zeta_i, r_i of G2 and the feed-through J_res, fitted at
+/// payload `payload_kg`. For another payload each mode is scaled by the ratio Table I's
+/// physics predicts between the two payloads, as the `eq24` plant is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IdentifiedPlant {
+    pub modes: usize,
+    pub omega: [f64; MAX_MODES],
+    pub zeta: [f64; MAX_MODES],
+    pub residue: [f64; MAX_MODES],
+    pub j_res: f64,
+    pub payload_kg: f64,
+}
+
+impl IdentifiedPlant {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        if !(1..=MAX_MODES).contains(&self.modes) {
+            return Err(ParamError::new(
+                "plant.modes",
+                format!("must hold 1 to {MAX_MODES} modes, got {}", self.modes),
+            ));
+        }
+        for i in 0..self.modes {
+            let (w, z, r) = (self.omega[i], self.zeta[i], self.residue[i]);
+            if !(w.is_finite() && w > 0.0 && z.is_finite() && (0.0..1.0).contains(&z) && r.is_finite() && r > 0.0) {
+                return Err(ParamError::new(
+                    format!("plant.modes[{i}]"),
+                    format!("needs omega > 0, 0 <= zeta < 1 and a residue > 0, got {w}, {z}, {r}"),
+                ));
+            }
+        }
+        if !(self.j_res.is_finite() && self.j_res >= 0.0) {
+            return Err(ParamError::new("plant.feedthrough_kgm2", format!("must be >= 0, got {}", self.j_res)));
+        }
+        Payload::new(self.payload_kg).validate()
     }
 }
 

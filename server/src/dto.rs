@@ -95,6 +95,103 @@ impl From<PlantDto> for PlantPreset {
     }
 }
 
+/// The plant of a request: a preset (`"table1"`, `"eq24"`) or a model identified from a
+/// record (`{"identified": ID}`, from `POST /api/v1/analysis/identify`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum PlantSpecDto {
+    Preset(PlantDto),
+    Identified(IdentifiedPlantRef),
+}
+
+impl Default for PlantSpecDto {
+    fn default() -> Self {
+        Self::Preset(PlantDto::Table1)
+    }
+}
+
+impl From<PlantDto> for PlantSpecDto {
+    fn from(p: PlantDto) -> Self {
+        Self::Preset(p)
+    }
+}
+
+/// `{"identified": ID}`: a stored model as the plant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct IdentifiedPlantRef {
+    /// The model's id.
+    #[serde(deserialize_with = "integer::de")]
+    #[schema(minimum = 1)]
+    pub identified: i64,
+    /// The model itself, filled in by the gateway from the stored one when the request is
+    /// taken (whatever the client sent), so that a record keeps the plant it ran on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<IdentifiedPlantDto>,
+}
+
+/// An identified model's parameters as a plant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct IdentifiedPlantDto {
+    /// The payload the record it was fitted to carried, kg.
+    pub payload_kg: f64,
+    /// J_res, kg m^2 (a negative fit is taken as 0).
+    pub feedthrough_kgm2: f64,
+    pub modes: Vec<IdentifiedModeDto>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct IdentifiedModeDto {
+    pub omega_rad_s: f64,
+    pub damping_ratio: f64,
+    pub residue: f64,
+}
+
+impl From<&PlantSpecDto> for PlantPreset {
+    /// An unresolved `{"identified": ID}` (no `model`) is refused by the handlers before it
+    /// gets here; it would build Table I.
+    fn from(p: &PlantSpecDto) -> Self {
+        match p {
+            PlantSpecDto::Preset(p) => (*p).into(),
+            PlantSpecDto::Identified(IdentifiedPlantRef { model: Some(m), .. }) => {
+                let mut id = rt_core::params::IdentifiedPlant {
+                    modes: m.modes.len().min(rt_core::params::MAX_MODES),
+                    omega: [0.0; rt_core::params::MAX_MODES],
+                    zeta: [0.0; rt_core::params::MAX_MODES],
+                    residue: [0.0; rt_core::params::MAX_MODES],
+                    j_res: m.feedthrough_kgm2.max(0.0),
+                    payload_kg: m.payload_kg,
+                };
+                for (i, x) in m.modes.iter().take(rt_core::params::MAX_MODES).enumerate() {
+                    id.omega[i] = x.omega_rad_s;
+                    id.zeta[i] = x.damping_ratio;
+                    id.residue[i] = x.residue;
+                }
+                Self::Identified(id)
+            }
+            PlantSpecDto::Identified(_) => Self::Table1,
+        }
+    }
+}
+
+impl From<&IdentifiedModelDto> for IdentifiedPlantDto {
+    fn from(m: &IdentifiedModelDto) -> Self {
+        Self {
+            payload_kg: m.payload.mass_kg,
+            feedthrough_kgm2: m.feedthrough_kgm2,
+            modes: m
+                .modes
+                .iter()
+                .map(|x| IdentifiedModeDto {
+                    omega_rad_s: x.omega_rad_s,
+                    damping_ratio: x.damping_ratio,
+                    residue: x.residue,
+                })
+                .collect(),
+        }
+    }
+}
+
 /// How an experiment runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -329,7 +426,7 @@ pub struct ExperimentRequest {
     #[schema(minimum = 0.002, maximum = 600.0, default = 5.0)]
     pub duration_s: f64,
     #[serde(default)]
-    pub plant: PlantDto,
+    pub plant: PlantSpecDto,
     /// Seed of the simulated sensor noise (and the noise trajectory).
     #[serde(default = "d_seed", deserialize_with = "integer::de")]
     #[schema(default = 1)]
@@ -358,7 +455,7 @@ impl ExperimentRequest {
             trajectory: self.trajectory.into(),
             payload: self.payload.into(),
             duration_s: self.duration_s,
-            plant: self.plant.into(),
+            plant: (&self.plant).into(),
             seed: self.seed,
             ..ExperimentSpec::default()
         }
@@ -376,7 +473,7 @@ pub struct StabilityRequest {
     #[serde(default)]
     pub payload: PayloadDto,
     #[serde(default)]
-    pub plant: PlantDto,
+    pub plant: PlantSpecDto,
     /// Payload range for the sweep, kg, [low, high] within [0, 0.3] (default [0, 0.3]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(value_type = Option<Vec<f64>>, min_items = 2, max_items = 2)]
@@ -397,7 +494,7 @@ pub struct FrfRequest {
     #[serde(default)]
     pub payload: PayloadDto,
     #[serde(default)]
-    pub plant: PlantDto,
+    pub plant: PlantSpecDto,
     /// Hz, in [0.001, 240), default 0.1.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 0.001, exclusive_maximum = 240.0, default = 0.1)]
@@ -740,7 +837,7 @@ pub struct DifferenceDto {
 pub struct TuneRequest {
     /// The plant the search designs on (default table1).
     #[serde(default)]
-    pub plant: PlantDto,
+    pub plant: PlantSpecDto,
     /// The base gains: alpha, alpha_hat, beta are kept; their Kc, Df are the reference the
     /// answer compares with (default the paper's).
     #[serde(default)]
@@ -842,7 +939,7 @@ pub struct TuneMapDto {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct TuneDto {
     /// The model designed on: the plant and the payloads.
-    pub plant: PlantDto,
+    pub plant: PlantSpecDto,
     pub payloads_kg: Vec<f64>,
     pub verify_payloads_kg: Vec<f64>,
     pub modes: u32,

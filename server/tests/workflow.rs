@@ -103,13 +103,15 @@ async fn a_noise_record_gives_its_frf_and_the_arm_identified_from_it() {
     .await;
     assert_eq!(s, 200, "{v}");
     assert_eq!(v["frequency_hz"].as_array().unwrap().len(), 1 + (30.0 * 4096.0 / 500.0) as usize);
-    for (body, field) in [
-        (json!({"experiment": id, "modes": 9}), "modes"),
-        (json!({"experiment": id, "f_min_hz": 30, "f_max_hz": 20}), "f_max_hz"),
-    ] {
+    for (body, field) in
+        [(json!({"experiment": id, "modes": 9}), "modes"), (json!({"experiment": id, "f_max_hz": 300}), "f_max_hz")]
+    {
         let (s, v) = post(&ada, &u("/api/v1/analysis/identify"), &body).await;
         assert_eq!((s, v["field"].as_str()), (422, Some(field)), "{body}: {v}");
     }
+    let (s, v) =
+        post(&ada, &u("/api/v1/analysis/identify"), &json!({"experiment": id, "f_min_hz": 5, "f_max_hz": 5})).await;
+    assert_eq!(s, 409, "an empty band: {v}");
     let narrow = json!({"experiment": id, "modes": 8, "f_min_hz": 1, "f_max_hz": 1.5});
     let (s, v) = post(&ada, &u("/api/v1/analysis/identify"), &narrow).await;
     assert_eq!(s, 409, "{v}");
@@ -256,5 +258,55 @@ async fn tuned_gains_beat_the_papers_in_simulation_and_pass_eq23() {
     .await;
     assert_eq!(s, 409, "{v}");
     assert!(v["detail"].as_str().unwrap().contains("Eq. (23)"), "{v}");
+    gw.stop();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn an_identified_model_is_a_plant_for_runs_and_analyses() {
+    let dir = temp_dir("identified-plant");
+    user_add(&dir, "admin", "admin");
+    user_add(&dir, "ada", "student");
+    user_add(&dir, "bob", "student");
+    let gw = Gateway::start(&dir);
+    let (ada, bob) = (client_with(&token_for(&dir, "ada")), client_with(&token_for(&dir, "bob")));
+    let u = |p: &str| format!("{}{p}", gw.url);
+    let rec = submit(&ada, &gw.url, &noise(0.0)).await;
+    wait_done(&ada, &gw.url, rec).await;
+    let (s, m) = post(&ada, &u("/api/v1/analysis/identify"), &json!({"experiment": rec})).await;
+    assert_eq!(s, 201, "{m}");
+    let mid = m["id"].as_i64().unwrap();
+    let plant = json!({"identified": mid});
+
+    // The paper's experiment on the identified arm, beside the same on Table I's.
+    let on_model = submit(&ada, &gw.url, &json!({"rig": "sim", "plant": plant})).await;
+    let on_table1 = submit(&ada, &gw.url, &json!({"rig": "sim"})).await;
+    let (a, b) = (wait_done(&ada, &gw.url, on_model).await, wait_done(&ada, &gw.url, on_table1).await);
+    assert_eq!(a["status"], "succeeded", "{a}");
+    let stored = &a["request"]["plant"];
+    assert_eq!(stored["identified"], mid);
+    assert_eq!(stored["model"]["modes"].as_array().unwrap().len(), 3, "the record keeps the plant it ran on: {stored}");
+    let (ma, mb) = (&a["metrics"], &b["metrics"]);
+    let d = |k: &str| (ma[k].as_f64().unwrap() - mb[k].as_f64().unwrap()).abs();
+    assert!(d("overshoot_pct") < 3.0 && d("settling_time_s") < 0.3 && d("peak_gamma_c_nm") < 0.1, "{ma}\n{mb}");
+    assert_ne!(ma, mb, "another plant, other samples");
+    let r = replay(&ada, &gw.url, on_model).await;
+    assert_eq!(r["verdict"], "identical", "{r}");
+
+    // Analyses take it too, and say so.
+    let (s, v) = post(&ada, &u("/api/v1/analysis/stability"), &json!({"plant": plant})).await;
+    assert_eq!((s, v["closed_loop"]["stable"].as_bool()), (200, Some(true)), "{v}");
+    let (s, v) = post(&ada, &u("/api/v1/analysis/frf"), &json!({"plant": plant})).await;
+    assert_eq!(s, 200, "{v}");
+    let (s, t) = post(&ada, &u("/api/v1/analysis/tune"), &json!({"plant": plant, "points": 12})).await;
+    assert_eq!(s, 200, "{t}");
+    assert_eq!(t["plant"]["identified"], mid, "the answer names the model it designed on");
+    assert!(t["plant"]["model"]["modes"].is_array());
+
+    // Another student's model is not a plant for bob; a missing one is a 404.
+    let (s, v) = post(&bob, &u("/api/v1/experiments"), &json!({"rig": "sim", "plant": plant})).await;
+    assert_eq!(s, 403, "{v}");
+    let (s, v) = post(&ada, &u("/api/v1/analysis/stability"), &json!({"plant": {"identified": 999}})).await;
+    assert_eq!(s, 404, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("no model 999"), "{v}");
     gw.stop();
 }

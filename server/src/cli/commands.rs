@@ -49,7 +49,7 @@ fn request(e: &ExperimentArgs, rig: &str) -> CliResult<ExperimentRequest> {
         trajectory,
         payload: PayloadDto { mass_kg: e.payload_kg, inertia_kgm2: e.payload_inertia },
         duration_s: e.duration_s,
-        plant: e.plant,
+        plant: e.plant.into(),
         seed: e.seed,
         pacing: PacingDto::Batch,
         owner: None,

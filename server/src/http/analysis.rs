@@ -12,7 +12,7 @@ use utoipa::IntoParams;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiQuery};
 use crate::dto::{
-    ControllerDto, FrfDto, FrfRequest, GainsDto, ModeDto, ModelDto, PayloadDto, PlantDto, StabilityDto,
+    ControllerDto, FrfDto, FrfRequest, GainsDto, ModeDto, ModelDto, PayloadDto, PlantDto, PlantSpecDto, StabilityDto,
     StabilityRequest,
 };
 
@@ -47,17 +47,20 @@ pub async fn model(ApiQuery(q): ApiQuery<ModelQuery>) -> ApiResult<Json<ModelDto
     }))
 }
 
-fn analysis_spec(
+async fn analysis_spec(
+    state: &crate::state::AppState,
+    who: &crate::auth::Principal,
     controller: ControllerDto,
     gains: GainsDto,
     payload: PayloadDto,
-    plant: PlantDto,
+    mut plant: PlantSpecDto,
 ) -> ApiResult<ExperimentSpec> {
+    crate::workflow::identify::resolve(state.jobs.store(), &mut plant, who).await?;
     let spec = ExperimentSpec {
         controller: controller.into(),
         gains: gains.into(),
         payload: payload.into(),
-        plant: plant.into(),
+        plant: (&plant).into(),
         ..ExperimentSpec::default()
     };
     spec.gains.validate()?;
@@ -72,12 +75,18 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> 
 /// Eq. (23), the alpha interval it allows, and the closed-loop poles over the payload range.
 #[utoipa::path(post, path = "/api/v1/analysis/stability", tag = "analysis", request_body = StabilityRequest,
     responses((status = 200, body = StabilityDto),
+        (status = 403, body = Problem, content_type = "application/problem+json", description = "The plant is another user's identified model"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "The plant names no identified model"),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
         (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid")))]
-pub async fn stability(ApiJson(r): ApiJson<StabilityRequest>) -> ApiResult<Json<StabilityDto>> {
-    let spec = analysis_spec(r.controller, r.gains, r.payload, r.plant)?;
+pub async fn stability(
+    axum::extract::State(state): axum::extract::State<crate::state::AppState>,
+    axum::Extension(p): axum::Extension<crate::auth::Principal>,
+    ApiJson(r): ApiJson<StabilityRequest>,
+) -> ApiResult<Json<StabilityDto>> {
+    let spec = analysis_spec(&state, &p, r.controller, r.gains, r.payload, r.plant).await?;
     let range = r.payload_range_kg.unwrap_or([0.0, MAX_PAYLOAD_KG]);
     for (i, v) in range.iter().enumerate() {
         if !(v.is_finite() && (0.0..=MAX_PAYLOAD_KG).contains(v)) {
@@ -101,12 +110,18 @@ pub async fn stability(ApiJson(r): ApiJson<StabilityRequest>) -> ApiResult<Json<
 /// Open- and closed-loop frequency responses and the attenuation of each mode (Fig. 6).
 #[utoipa::path(post, path = "/api/v1/analysis/frf", tag = "analysis", request_body = FrfRequest,
     responses((status = 200, body = FrfDto),
+        (status = 403, body = Problem, content_type = "application/problem+json", description = "The plant is another user's identified model"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "The plant names no identified model"),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
         (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid")))]
-pub async fn frf_route(ApiJson(r): ApiJson<FrfRequest>) -> ApiResult<Json<FrfDto>> {
-    let spec = analysis_spec(r.controller, r.gains, r.payload, r.plant)?;
+pub async fn frf_route(
+    axum::extract::State(state): axum::extract::State<crate::state::AppState>,
+    axum::Extension(p): axum::Extension<crate::auth::Principal>,
+    ApiJson(r): ApiJson<FrfRequest>,
+) -> ApiResult<Json<FrfDto>> {
+    let spec = analysis_spec(&state, &p, r.controller, r.gains, r.payload, r.plant).await?;
     let lo = r.f_min_hz.unwrap_or(0.1);
     let hi = r.f_max_hz.unwrap_or(50.0);
     if !(lo.is_finite() && (0.001..240.0).contains(&lo)) {
@@ -251,12 +266,19 @@ pub async fn get_model(
 /// the proposal and the base gains fared in simulation.
 #[utoipa::path(post, path = "/api/v1/analysis/tune", tag = "analysis", request_body = crate::dto::TuneRequest,
     responses((status = 200, body = crate::dto::TuneDto),
+        (status = 403, body = Problem, content_type = "application/problem+json", description = "The plant is another user's identified model"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "The plant names no identified model"),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 409, body = Problem, content_type = "application/problem+json",
             description = "No point of the grid is feasible (the detail says what to widen)"),
         (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
         (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid")))]
-pub async fn tune(ApiJson(r): ApiJson<crate::dto::TuneRequest>) -> ApiResult<Json<crate::dto::TuneDto>> {
+pub async fn tune(
+    axum::extract::State(state): axum::extract::State<crate::state::AppState>,
+    axum::Extension(p): axum::Extension<crate::auth::Principal>,
+    ApiJson(mut r): ApiJson<crate::dto::TuneRequest>,
+) -> ApiResult<Json<crate::dto::TuneDto>> {
+    crate::workflow::identify::resolve(state.jobs.store(), &mut r.plant, &p).await?;
     Ok(Json(crate::workflow::tune::tune(&r).await?))
 }

@@ -62,6 +62,7 @@ impl From<crate::workflow::WorkflowError> for ApiError {
             W::Unfit(m) => Self::Conflict(m),
             W::Gone(m) => Self::Gone(m),
             W::NotFound(m) => Self::NotFound(m),
+            W::Forbidden(m) => Self::Forbidden(m),
             W::Store(s) => s.into(),
         }
     }

@@ -52,7 +52,9 @@ async fn view(state: &AppState, id: i64) -> ApiResult<ExperimentView> {
             headers(("location" = String, description = "The experiment's URL"))),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 403, body = Problem, content_type = "application/problem+json",
-            description = "A realtime run on a rig booked by someone else (the detail names the slot)"),
+            description = "A realtime run on a rig booked by someone else (the detail names the slot), or a plant that is another user's identified model"),
+        (status = 404, body = Problem, content_type = "application/problem+json",
+            description = "The plant names no identified model"),
         (status = 409, body = Problem, content_type = "application/problem+json",
             description = "A realtime run with a payload other than the rig's mounted one, or a stale Lease-Epoch"),
         (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
@@ -85,6 +87,7 @@ pub async fn submit(
         Some(_) => {}
         None => req.owner = Some(p.name.clone()),
     }
+    crate::workflow::identify::resolve(state.jobs.store(), &mut req.plant, &p).await?;
     let rig = req.rig.clone();
     let who = caller(&p, &headers)?;
     let (id, pos, stability, derived, lease_epoch) = state.jobs.submit(req, &who).await?;

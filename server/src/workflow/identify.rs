@@ -36,13 +36,9 @@ pub async fn identify(
             }
         }
     }
-    if let (Some(lo), Some(hi)) = (r.f_min_hz, r.f_max_hz) {
-        if hi <= lo {
-            return Err(WorkflowError::invalid("f_max_hz", format!("must be above f_min_hz ({lo} Hz), got {hi}")));
-        }
-    }
-    let lo = r.f_min_hz.unwrap_or(record_band[0]);
-    let hi = r.f_max_hz.unwrap_or(record_band[1]).min(nyquist);
+    // The two ends in either order.
+    let (lo, hi) = (r.f_min_hz.unwrap_or(record_band[0]), r.f_max_hz.unwrap_or(record_band[1]).min(nyquist));
+    let (lo, hi) = (lo.min(hi), lo.max(hi));
     if hi <= lo {
         return Err(WorkflowError::Unfit(format!(
             "the band to fit, {lo}-{hi} Hz (from the request and experiment {}'s trajectory), is empty: give f_min_hz \
@@ -110,4 +106,31 @@ pub async fn load(store: &Store, id: i64) -> Result<IdentifiedModelDto, Workflow
     m.id = id;
     m.created_at = at;
     Ok(m)
+}
+
+/// Fills a request's `{"identified": ID}` plant with the stored model (the caller must be
+/// its owner or staff), so that the request, and the record made from it, carry the plant
+/// they run on. Presets pass unchanged.
+pub async fn resolve(
+    store: &Store,
+    plant: &mut crate::dto::PlantSpecDto,
+    who: &crate::auth::Principal,
+) -> Result<(), WorkflowError> {
+    if let crate::dto::PlantSpecDto::Identified(r) = plant {
+        if r.identified < 1 {
+            return Err(WorkflowError::invalid(
+                "plant.identified",
+                format!("must be a model id (a positive integer), got {}", r.identified),
+            ));
+        }
+        let m = load(store, r.identified).await.map_err(|e| match e {
+            WorkflowError::NotFound(_) => WorkflowError::NotFound(format!("plant: no model {}", r.identified)),
+            e => e,
+        })?;
+        if !who.owns_or_staff(&m.owner) {
+            return Err(WorkflowError::Forbidden(format!("plant: model {} belongs to another user", r.identified)));
+        }
+        r.model = Some((&m).into());
+    }
+    Ok(())
 }

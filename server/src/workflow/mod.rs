@@ -29,6 +29,8 @@ pub enum WorkflowError {
     Gone(String),
     #[error("{0}")]
     NotFound(String),
+    #[error("{0}")]
+    Forbidden(String),
     #[error(transparent)]
     Store(#[from] StoreError),
 }

@@ -57,7 +57,7 @@ fn spec_of(r: &TuneRequest) -> Result<TuneSpec, WorkflowError> {
             return Err(WorkflowError::invalid("min_decay_per_s", format!("must be in [0, 1000] 1/s, got {d}")));
         }
     }
-    let base = ExperimentSpec { gains: r.gains.into(), plant: r.plant.into(), ..ExperimentSpec::default() };
+    let base = ExperimentSpec { gains: r.gains.into(), plant: (&r.plant).into(), ..ExperimentSpec::default() };
     base.gains.validate()?;
     let t = TuneSpec {
         base,
@@ -125,7 +125,7 @@ fn run(t: &TuneSpec, v: &Verified) -> TuneRunDto {
 /// Runs the search of `r`.
 pub async fn tune(r: &TuneRequest) -> Result<TuneDto, WorkflowError> {
     let t = spec_of(r)?;
-    let plant = r.plant;
+    let plant = r.plant.clone();
     tokio::task::spawn_blocking(move || {
         let t0 = std::time::Instant::now();
         let res = search(&t)?;
