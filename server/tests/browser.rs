@@ -79,6 +79,7 @@ async fn a_student_and_an_instructor_use_the_dashboard_in_chromium() {
         "01-login",
         "05-detail",
         "07-compare",
+        "08b-tune",
         "09-live",
         "11-estop",
         "12-bookings",
@@ -89,6 +90,7 @@ async fn a_student_and_an_instructor_use_the_dashboard_in_chromium() {
         let f = out.join(format!("{name}.png"));
         assert!(std::fs::metadata(&f).map(|m| m.len() > 1000).unwrap_or(false), "screenshot {}", f.display());
     }
+    assert!(seen["tuned_kc"].as_f64().is_some_and(|k| k != 0.7), "the tune's proposal went into the form: {seen}");
     assert_eq!(seen["console_errors"].as_array().unwrap().len(), 0);
 }
 

@@ -225,6 +225,15 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         expect(page.locator("#att")).to_contain_text("mode 1")
         expect(page.locator("#modes tr")).to_have_count(5)  # a header and the model's 4 modes
         shot(page, "08-frf")
+        # Tune: the map is drawn, the proposal named, and "use" puts it in the form.
+        page.get_by_role("button", name="Tune").click()
+        expect(page.locator("#tune-out")).to_contain_text("Proposal", timeout=60_000)
+        expect(page.locator("#map")).to_be_visible()
+        page.get_by_role("button", name="Use these gains").click()
+        expect(page.get_by_label("Kc", exact=True)).not_to_have_value("0.7")
+        seen["tuned_kc"] = float(page.get_by_label("Kc", exact=True).input_value())
+        page.locator("#tune-card").scroll_into_view_if_needed()
+        shot(page, "08b-tune")
 
         # Live: a realtime run, submitted from a second tab, moves the live plot.
         page.goto(a.base + "/live/sim")

@@ -1,6 +1,8 @@
 // Frequency response: the Bode magnitude of the model's open loop G_m G_2 (theta_m_ref to
 // Gamma_c, the model of Fig. 5) and of the closed loop theta_t_ref to Gamma_c with the chosen
-// gains (Fig. 6), beside the model's modes for the payload. Recomputed as you type.
+// gains (Fig. 6), beside the model's modes for the payload. Recomputed as you type. "Tune"
+// asks the gateway for the Kc, Df that damp the modes most over the payload range (the map
+// it searched drawn as a heat map, the proposal marked) and can put them in the form.
 import { get, post, esc, fmt } from '../api.js';
 import { chart, dispose } from '../plot.js';
 
@@ -19,7 +21,11 @@ export async function render(root) {
     </div><p class="err" id="err" role="alert"></p></form>
     <div class="plot" id="bode"></div>
     <div class="grid"><section class="card"><h2>The model's modes</h2><table id="modes"></table></section>
-      <section class="card"><h2>Attenuation at the modes</h2><p id="att" class="muted"></p></section></div>`;
+      <section class="card"><h2>Attenuation at the modes</h2><p id="att" class="muted"></p></section></div>
+    <section class="card" id="tune-card"><h2>Tune Kc, Df over 0–0.3 kg</h2>
+      <p class="row"><button id="tune" class="primary">Tune</button> <button id="use" hidden>Use these gains</button>
+        <span id="tune-out" class="small muted" role="status">The damping of the first two modes over Kc × Df, under Eq. (23), checked on the simulated arm.</span></p>
+      <canvas id="map" class="map" width="480" height="360" aria-label="Damping over Kc and Df" hidden></canvas></section>`;
   const f = root.querySelector('#f');
   const bode = chart(root.querySelector('#bode'), 'Magnitude (dB): open loop Gm·G2 (θm ref → Γc) and closed loop (θt ref → Γc), Fig. 6', [
     { label: 'open loop Gm G2', color: '#888888', dash: [5, 3] }, { label: 'closed loop', color: '#e15759' }], { height: 300, xlog: true, xlabel: 'f (Hz)', ylabel: 'dB' });
@@ -44,5 +50,56 @@ export async function render(root) {
   };
   f.addEventListener('input', update);
   update();
+
+  // The tune's map: damping ratio over the log grid, infeasible points blank, the proposal
+  // ringed. Colours from low (light) to high (dark) damping.
+  const draw = (t) => {
+    const c = root.querySelector('#map'), g = c.getContext('2d');
+    c.hidden = false;
+    const { kc, df, damping } = t.map;
+    const fg = getComputedStyle(document.documentElement).getPropertyValue('--fg').trim() || '#1b1d21';
+    const vals = damping.flat().filter((v) => v != null);
+    const lo = Math.min(...vals), hi = Math.max(...vals);
+    const L = 56, B = 40, W = c.width - L - 10, H = c.height - B - 10;
+    g.clearRect(0, 0, c.width, c.height);
+    const cw = W / kc.length, ch = H / df.length;
+    damping.forEach((row, i) => row.forEach((v, j) => {
+      if (v == null) return;
+      const x = (v - lo) / Math.max(hi - lo, 1e-12);
+      g.fillStyle = `hsl(210, 70%, ${85 - 60 * x}%)`;
+      g.fillRect(L + i * cw, 10 + H - (j + 1) * ch, Math.ceil(cw), Math.ceil(ch));
+    }));
+    const lx = (k) => L + W * Math.log(k / kc[0]) / Math.log(kc[kc.length - 1] / kc[0]);
+    const ly = (d) => 10 + H - H * Math.log(d / df[0]) / Math.log(df[df.length - 1] / df[0]);
+    g.strokeStyle = '#e15759'; g.lineWidth = 2;
+    for (const [gs, r] of [[t.best.gains, 7], [t.base.gains, 4]]) { g.beginPath(); g.arc(lx(gs.kc), ly(gs.df), r, 0, 2 * Math.PI); g.stroke(); }
+    g.fillStyle = fg; g.font = '12px sans-serif';
+    g.fillText('Kc (log)', L + W / 2 - 20, c.height - 8);
+    g.fillText(kc[0].toPrecision(2), L, 10 + H + 14); g.fillText(kc[kc.length - 1].toPrecision(2), L + W - 20, 10 + H + 14);
+    g.save(); g.translate(14, 10 + H / 2 + 20); g.rotate(-Math.PI / 2); g.fillText('Df (log)', 0, 0); g.restore();
+    g.fillText(df[0].toPrecision(2), 22, 10 + H); g.fillText(df[df.length - 1].toPrecision(2), 22, 20);
+    g.fillText(`ζ ${lo.toFixed(3)}–${hi.toFixed(3)}; big ring: proposal, small: yours`, L + 4, 24);
+  };
+  let tuned = null;
+  root.querySelector('#tune').onclick = async () => {
+    const out = root.querySelector('#tune-out');
+    out.textContent = 'Searching…';
+    const n = (k) => Number(f.elements[k].value);
+    try {
+      const t = await post('/api/v1/analysis/tune', { plant: f.plant.value, gains: { alpha: n('alpha'), alpha_hat: n('alpha_hat'), beta: n('beta'), kc: n('kc'), df: n('df') } });
+      tuned = t;
+      const b = t.best.gains, mine = t.verification[0], base = t.base_verification;
+      const at = (r, k) => r.runs[r.runs.length - 1][k];
+      out.innerHTML = `Proposal <strong>Kc ${fmt(b.kc, 3)}, Df ${fmt(b.df, 3)}</strong> (Eq. 23 ${t.best.eq23_holds ? 'holds' : 'violated'}): at ${fmt(t.verify_payloads_kg[t.verify_payloads_kg.length - 1], 1)} kg settles in ${fmt(at(mine, 'settling_time_s'), 2)} s (yours ${fmt(at(base, 'settling_time_s'), 2)} s), residual vibration ${fmt(at(mine, 'residual_vibration_rms_rad'), 4)} rad (yours ${fmt(at(base, 'residual_vibration_rms_rad'), 4)}); searched in ${fmt(t.elapsed_s, 2)} s.`;
+      root.querySelector('#use').hidden = false;
+      draw(t);
+    } catch (e) { out.textContent = (e.field ? e.field + ': ' : '') + e.message; }
+  };
+  root.querySelector('#use').onclick = () => {
+    if (!tuned) return;
+    f.elements.kc.value = tuned.best.gains.kc.toFixed(4);
+    f.elements.df.value = tuned.best.gains.df.toFixed(4);
+    update();
+  };
   return () => { clearTimeout(t); dispose(bode); };
 }
