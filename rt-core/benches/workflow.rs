@@ -64,6 +64,7 @@ fn main() {
         margin: 1e-4,
         min_decay: None,
         verify: 5,
+        alpha_beta: false,
     };
     let mut times = Vec::new();
     for _ in 0..5 {

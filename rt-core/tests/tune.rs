@@ -17,6 +17,7 @@ fn spec(points: usize) -> TuneSpec {
         margin: 1e-4,
         min_decay: None,
         verify: 5,
+        alpha_beta: false,
     }
 }
 
@@ -48,4 +49,15 @@ fn tuned_gains_beat_the_papers_at_the_largest_payload_and_pass_eq23() {
     assert!(mine.residual_vibration_rms_rad < paper.residual_vibration_rms_rad, "{mine:?} vs {paper:?}");
     assert_eq!(r.damping.len(), 40);
     assert!(r.damping.iter().all(|row| row.len() == 40));
+}
+
+#[test]
+fn varying_alpha_hat_and_beta_too_does_no_worse_and_keeps_eq23() {
+    let plain = tune(&spec(16)).unwrap();
+    let t = TuneSpec { alpha_beta: true, ..spec(16) };
+    let r = tune(&t).unwrap();
+    let g = r.best.gains;
+    eprintln!("with alpha_hat, beta: {g:?} score {}", r.verified[0].score);
+    assert!(eq23::check(&g).holds && r.best.feasible);
+    assert!(r.verified[0].score <= plain.verified[0].score, "more candidates, never a worse proposal");
 }

@@ -883,6 +883,10 @@ pub struct TuneRequest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 0.0, maximum = 1000.0)]
     pub min_decay_per_s: Option<f64>,
+    /// Also vary alpha_hat (x 0.7 to 1.4) and beta (x 0.5 to 4) around the base gains' at the
+    /// best Kc, Df points (default false).
+    #[serde(default)]
+    pub tune_alpha_beta: bool,
     /// Candidates checked by simulation, 1..=20 (default 5).
     #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
     #[schema(minimum = 1, maximum = 20, default = 5)]

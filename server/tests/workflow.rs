@@ -240,6 +240,10 @@ async fn tuned_gains_beat_the_papers_in_simulation_and_pass_eq23() {
     let (a, b) = (wait_done(&c, &gw.url, a).await, wait_done(&c, &gw.url, b).await);
     assert!(a["metrics"]["settling_time_s"].as_f64() < b["metrics"]["settling_time_s"].as_f64(), "{a}\n{b}");
 
+    // alpha_hat and beta too, on request: never a worse proposal, Eq. (23) still holds.
+    let (s, t2) = post(&c, &u("/api/v1/analysis/tune"), &json!({"tune_alpha_beta": true})).await;
+    assert_eq!((s, t2["best"]["eq23_holds"].as_bool()), (200, Some(true)), "{t2}");
+    assert!(t2["verification"][0]["score"].as_f64() <= t["verification"][0]["score"].as_f64(), "{t2}");
     for (body, field) in [
         (json!({"kc_min": 0}), "kc_min"),
         (json!({"df_max": 101}), "df_max"),

@@ -53,7 +53,14 @@ pub struct TuneSpec {
     pub min_decay: Option<f64>,
     /// Candidates simulated: this many best by damping, and as many best by decay rate.
     pub verify: usize,
+    /// Also vary alpha_hat and beta around the base's (x 0.7 .. 1.4 and x 0.5 .. 4) at the
+    /// best Kc, Df points, and simulate the best of those too.
+    pub alpha_beta: bool,
 }
+
+/// Factors applied to the base alpha_hat and beta when `alpha_beta` is asked.
+pub const ALPHA_HAT_FACTORS: [f64; 5] = [0.7, 0.85, 1.0, 1.2, 1.4];
+pub const BETA_FACTORS: [f64; 4] = [0.5, 1.0, 2.0, 4.0];
 
 /// A gain pair, evaluated.
 #[derive(Debug, Clone, PartialEq)]
@@ -266,6 +273,30 @@ pub fn tune(t: &TuneSpec) -> Result<TuneResult, ParamError> {
     let mut candidates: Vec<Evaluated> = all.iter().take(t.verify).cloned().collect();
     by_decay.retain(|e| !candidates.iter().any(|c| c.gains == e.gains));
     candidates.append(&mut by_decay);
+    if t.alpha_beta {
+        let seeds: Vec<Gains> = candidates.iter().map(|c| c.gains).collect();
+        let mut more: Vec<Evaluated> = Vec::new();
+        for g in seeds {
+            for fa in ALPHA_HAT_FACTORS {
+                for fb in BETA_FACTORS {
+                    if fa == 1.0 && fb == 1.0 {
+                        continue;
+                    }
+                    let g2 = Gains { alpha_hat: t.base.gains.alpha_hat * fa, beta: t.base.gains.beta * fb, ..g };
+                    if g2.validate().is_err() {
+                        continue;
+                    }
+                    let e = evaluate(t, &p, g2, min_decay);
+                    if e.feasible {
+                        more.push(e);
+                    }
+                }
+            }
+        }
+        more.sort_by(|a, b| b.decay.total_cmp(&a.decay));
+        more.truncate(t.verify);
+        candidates.append(&mut more);
+    }
     let paper_metrics = simulate(t, &t.base.gains)?;
     let paper_verified = Verified { gains: t.base.gains, metrics: paper_metrics.clone(), score: 1.0 };
     let mut verified: Vec<(Verified, usize)> = candidates

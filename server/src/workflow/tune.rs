@@ -70,6 +70,7 @@ fn spec_of(r: &TuneRequest) -> Result<TuneSpec, WorkflowError> {
         margin: r.margin.unwrap_or(1e-4),
         min_decay: r.min_decay_per_s,
         verify: r.verify.unwrap_or(5) as usize,
+        alpha_beta: r.tune_alpha_beta,
     };
     rt_core::analysis::tune::validate(&t)?;
     Ok(t)
