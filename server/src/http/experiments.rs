@@ -37,6 +37,22 @@ async fn load(state: &AppState, id: i64) -> ApiResult<ExperimentRow> {
     state.jobs.store().get(id).await?.ok_or_else(|| ApiError::NotFound(format!("no experiment {id}")))
 }
 
+/// Record `id` (a path segment) as `p` may read it: their own, shared with them, or staff.
+async fn visible(state: &AppState, p: &Principal, id: &str) -> ApiResult<(i64, ExperimentRow)> {
+    let id = parse_id(id)?;
+    let row = load(state, id).await?;
+    require_visible(state, p, &row.owner, id).await?;
+    Ok((id, row))
+}
+
+/// Record `id` (a path segment) as `p` may act on it: their own, or staff.
+async fn owned(state: &AppState, p: &Principal, id: &str) -> ApiResult<(i64, ExperimentRow)> {
+    let id = parse_id(id)?;
+    let row = load(state, id).await?;
+    require_owner(p, &row.owner, id)?;
+    Ok((id, row))
+}
+
 async fn view(state: &AppState, id: i64) -> ApiResult<ExperimentView> {
     Ok(state.jobs.view(load(state, id).await?).await?)
 }
@@ -215,9 +231,7 @@ pub async fn get_one(
     ApiQuery(q): ApiQuery<WaitQuery>,
 ) -> ApiResult<Json<ExperimentView>> {
     require(&p, Scope::ExperimentsRead)?;
-    let id = parse_id(&id)?;
-    let row = load(&state, id).await?;
-    require_visible(&state, &p, &row.owner, id).await?;
+    let (id, row) = visible(&state, &p, &id).await?;
     if let Some(w) = q.wait {
         if !(0.0..=60.0).contains(&w) {
             return Err(ApiError::invalid("wait", format!("must be a number of seconds in [0, 60], got {w}")));
@@ -264,9 +278,7 @@ pub async fn twin(
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
     require(&p, Scope::ExperimentsWrite)?;
-    let id = parse_id(&id)?;
-    let row = load(&state, id).await?;
-    require_owner(&p, &row.owner, id)?;
+    let (id, row) = owned(&state, &p, &id).await?;
     let mut req: ExperimentRequest = crate::store::rows::column(&row, "request", &row.request)?;
     if req.twin {
         return Err(ApiError::Conflict(format!(
@@ -336,9 +348,7 @@ pub async fn cancel(
     Path(id): Path<String>,
 ) -> ApiResult<Json<ExperimentView>> {
     require(&p, Scope::ExperimentsWrite)?;
-    let id = parse_id(&id)?;
-    let row = load(&state, id).await?;
-    require_owner(&p, &row.owner, id)?;
+    let (id, row) = owned(&state, &p, &id).await?;
     state
         .accounts
         .audit(&p.name, "experiment.cancel", Some(&format!("experiment {id}")), from(&p, &headers).as_deref(), None)
@@ -369,9 +379,7 @@ pub async fn delete(
     Path(id): Path<String>,
 ) -> ApiResult<StatusCode> {
     require(&p, Scope::ExperimentsWrite)?;
-    let id = parse_id(&id)?;
-    let row = load(&state, id).await?;
-    require_owner(&p, &row.owner, id)?;
+    let (id, row) = owned(&state, &p, &id).await?;
     state
         .accounts
         .audit(&p.name, "experiment.delete", Some(&format!("experiment {id}")), from(&p, &headers).as_deref(), None)
@@ -426,9 +434,7 @@ pub async fn samples(
     ApiQuery(q): ApiQuery<SamplesQuery>,
 ) -> ApiResult<Response> {
     require(&p, Scope::ExperimentsRead)?;
-    let id = parse_id(&id)?;
-    let row = load(&state, id).await?;
-    require_visible(&state, &p, &row.owner, id).await?;
+    let (id, row) = visible(&state, &p, &id).await?;
     if let Some(at) = &row.samples_pruned_at {
         return Err(ApiError::Gone(format!(
             "the samples of experiment {id} were removed at {at} by the retention policy \
@@ -492,9 +498,7 @@ pub async fn frf(
     ApiQuery(q): ApiQuery<FrfQuery>,
 ) -> ApiResult<Json<crate::dto::RecordFrfDto>> {
     require(&p, Scope::ExperimentsRead)?;
-    let id = parse_id(&id)?;
-    let row = load(&state, id).await?;
-    require_visible(&state, &p, &row.owner, id).await?;
+    let (id, row) = visible(&state, &p, &id).await?;
     if !row.status.is_terminal() {
         return Err(ApiError::Conflict(format!(
             "experiment {id} is {}: its FRF is estimated once it ends",
@@ -546,9 +550,7 @@ pub async fn replay(
     Path(id): Path<String>,
 ) -> ApiResult<Json<crate::dto::ReplayDto>> {
     require(&p, Scope::ExperimentsRead)?;
-    let id = parse_id(&id)?;
-    let row = load(&state, id).await?;
-    require_visible(&state, &p, &row.owner, id).await?;
+    let (_, row) = visible(&state, &p, &id).await?;
     let hardware = state.jobs.rigs().get(&row.rig).is_some_and(|r| r.kind().is_hardware());
     Ok(Json(crate::workflow::replay::replay(state.jobs.store(), &row, hardware).await?))
 }
@@ -583,9 +585,7 @@ pub async fn share(
     ApiJson(req): ApiJson<crate::dto::ShareRequest>,
 ) -> ApiResult<Json<crate::dto::SharesDto>> {
     require(&p, Scope::ExperimentsWrite)?;
-    let id = parse_id(&id)?;
-    let row = load(&state, id).await?;
-    require_owner(&p, &row.owner, id)?;
+    let (id, _) = owned(&state, &p, &id).await?;
     if !state.accounts.user_exists(&req.user).await? {
         return Err(ApiError::invalid("user", format!("no user {:?}", req.user)));
     }
@@ -611,9 +611,7 @@ pub async fn unshare(
     Path((id, user)): Path<(String, String)>,
 ) -> ApiResult<StatusCode> {
     require(&p, Scope::ExperimentsWrite)?;
-    let id = parse_id(&id)?;
-    let row = load(&state, id).await?;
-    require_owner(&p, &row.owner, id)?;
+    let (id, _) = owned(&state, &p, &id).await?;
     if !state.accounts.unshare(id, &user).await? {
         return Err(ApiError::NotFound(format!("experiment {id} is not shared with {user:?}")));
     }
