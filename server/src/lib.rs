@@ -13,8 +13,8 @@
 //! * [`booking`]: bookings of a rig, their policy and iCalendar feed (the lease that acts on
 //!   them is in `jobs`); [`auth`]: accounts, tokens, sessions, the audit log.
 //! * [`store`]: SQLite (one writer task with group commit, reads on a pool, sample blocks).
-//! * [`export`], [`dto`], [`config`], [`cli`], [`time`]: formats, wire types, configuration,
-//!   the command line, timestamps.
+//! * [`export`], [`dto`], [`sample_schema`], [`config`], [`cli`], [`time`]: formats, wire
+//!   types, the JSON Schemas of a sample message, configuration, the command line, timestamps.
 //!
 //! Each layer has its own typed error; `anyhow` is only in `main.rs`. See ARCHITECTURE.md.
 
@@ -28,6 +28,7 @@ pub mod http;
 pub(crate) mod jobs;
 pub mod live;
 pub(crate) mod rig;
+pub(crate) mod sample_schema;
 pub mod state;
 pub mod store;
 pub(crate) mod time;

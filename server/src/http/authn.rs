@@ -27,7 +27,21 @@ pub fn session_cookie(headers: &axum::http::HeaderMap) -> Option<String> {
     })
 }
 
-async fn principal(state: &AppState, headers: &axum::http::HeaderMap) -> Result<Principal, AuthError> {
+/// The `?token=` of a WebSocket upgrade to a live route (`http::ws`): tools that open a
+/// WebSocket from a browser, or Foxglove, cannot set a header.
+fn upgrade_token(req: &Request) -> Option<String> {
+    let path = req.uri().path();
+    if !(path == "/api/v1/ws" || path == "/api/v1/foxglove") || !req.headers().contains_key(header::UPGRADE) {
+        return None;
+    }
+    form_urlencoded::parse(req.uri().query()?.as_bytes()).find(|(k, _)| k == "token").map(|(_, v)| v.into_owned())
+}
+
+async fn principal(
+    state: &AppState,
+    headers: &axum::http::HeaderMap,
+    query_token: Option<String>,
+) -> Result<Principal, AuthError> {
     if let Some(v) = headers.get(header::AUTHORIZATION) {
         let v = v.to_str().unwrap_or("");
         let token = v
@@ -35,6 +49,9 @@ async fn principal(state: &AppState, headers: &axum::http::HeaderMap) -> Result<
             .or_else(|| v.strip_prefix("bearer "))
             .ok_or_else(|| AuthError::Unauthenticated("the Authorization header must be `Bearer TOKEN`".into()))?;
         return state.accounts.authenticate_token(token.trim()).await;
+    }
+    if let Some(t) = query_token {
+        return state.accounts.authenticate_token(t.trim()).await;
     }
     match session_cookie(headers) {
         Some(c) => state.accounts.authenticate_session(&c).await,
@@ -74,7 +91,7 @@ pub async fn authenticate(State(state): State<AppState>, mut req: Request, next:
     if ANONYMOUS.contains(&req.uri().path()) || calendar_by_key(&req) || dashboard(req.uri().path()) {
         return next.run(req).await;
     }
-    match principal(&state, req.headers()).await {
+    match principal(&state, req.headers(), upgrade_token(&req)).await {
         Ok(mut p) => {
             p.from = req
                 .extensions()

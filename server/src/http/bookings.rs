@@ -9,6 +9,7 @@ use axum::extract::{Path, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
+use futures::StreamExt;
 use serde::Deserialize;
 use utoipa::IntoParams;
 
@@ -348,4 +349,101 @@ pub async fn calendar_key(
     state.accounts.audit(&p.name, "calendar.key", None, from(&p, &headers).as_deref(), None).await;
     let url = format!("/api/v1/calendar.ics?key={key}");
     Ok((StatusCode::CREATED, Json(CalendarKeyDto { url })).into_response())
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct SessionSamplesQuery {
+    /// mcap (the only format of a session: one file, a channel per run).
+    #[param(inline)]
+    format: Option<SessionFormat>,
+}
+
+/// Export formats of a booked session.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum SessionFormat {
+    /// MCAP: each run of the slot a channel `/experiments/{id}/samples` and an `experiment`
+    /// metadata record; a `session` record names the booking.
+    #[default]
+    Mcap,
+}
+
+/// Every run of a booked slot in one MCAP file (holder and staff).
+///
+/// The runs are the holder's experiments on the slot's rig created during the slot (until it
+/// was cancelled, if it was), oldest first, that have ended and still have their samples;
+/// the `session` metadata record lists them and those left out, with why.
+#[utoipa::path(get, path = "/api/v1/bookings/{id}/samples", tag = "bookings", params(BookingPath, SessionSamplesQuery),
+    responses((status = 200, content_type = "application/x-mcap", body = Vec<u8>,
+            description = "The session's MCAP file"),
+        (status = 403, body = Problem, content_type = "application/problem+json", description = "Another user's"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such booking"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "A maintenance block, which has no runs"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad parameter")))]
+pub async fn session_samples(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    Path(id): Path<String>,
+    ApiQuery(q): ApiQuery<SessionSamplesQuery>,
+) -> ApiResult<Response> {
+    require(&p, Scope::ExperimentsRead)?;
+    let SessionFormat::Mcap = q.format.unwrap_or_default();
+    let b = load(&state, &id).await?;
+    require_holder(&p, &b, "export")?;
+    if b.kind == Kind::Maintenance {
+        return Err(ApiError::Conflict(format!("booking {} is a maintenance block: it has no runs", b.id)));
+    }
+    let end = b.cancelled_at.as_deref().and_then(parse_rfc3339).map_or(b.end_ms, |c| c.min(b.end_ms));
+    let stored = |ms: i64| crate::time::parse_filter(&rfc3339(ms));
+    let f = crate::store::ListFilter {
+        rig: Some(b.rig.clone()),
+        owner: Some(b.holder.clone()),
+        since: stored(b.start_ms),
+        until: stored(end),
+        limit: 10_000,
+        ..Default::default()
+    };
+    let store = state.jobs.store();
+    let mut rows = store.list(&f).await?;
+    rows.reverse();
+    let (mut runs, mut included, mut left_out) = (Vec::new(), Vec::new(), Vec::new());
+    for row in rows {
+        let why = if !row.status.is_terminal() {
+            Some("not ended")
+        } else if row.samples_pruned_at.is_some() {
+            Some("samples removed by the retention policy")
+        } else {
+            None
+        };
+        if let Some(why) = why {
+            left_out.push(format!("{}: {why}", row.id));
+            continue;
+        }
+        let meta = crate::export::metadata(&row)?;
+        let pages = match row.twin.is_some() {
+            true => crate::export::with_twin(store.samples(row.id), store.twin_samples(row.id)).boxed(),
+            false => crate::export::alone(store.samples(row.id)).boxed(),
+        };
+        included.push(row.id.to_string());
+        runs.push(crate::export::mcap::Run { row, meta, pages });
+    }
+    let session = std::collections::BTreeMap::from([
+        ("booking".to_string(), b.id.to_string()),
+        ("rig".to_string(), b.rig.clone()),
+        ("holder".to_string(), b.holder.clone()),
+        ("start".to_string(), rfc3339(b.start_ms)),
+        ("end".to_string(), rfc3339(end)),
+        ("experiments".to_string(), included.join(",")),
+        ("left_out".to_string(), left_out.join("; ")),
+    ]);
+    let body = crate::export::mcap::body(runs, Some(session)).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let name = format!("attachment; filename=\"session-{}.mcap\"", b.id);
+    Ok((
+        [(header::CONTENT_TYPE, crate::export::mcap::CONTENT_TYPE.to_string()), (header::CONTENT_DISPOSITION, name)],
+        body,
+    )
+        .into_response())
 }

@@ -406,13 +406,16 @@ pub enum SampleFormat {
     Csv,
     /// `{"metadata": {...}, "samples": [...]}`.
     Json,
+    /// MCAP (Foxglove, PlotJuggler): a JSON channel, one message per sample, and the
+    /// experiment's metadata record.
+    Mcap,
 }
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
 pub struct SamplesQuery {
-    /// csv (default) or json.
+    /// csv (default), json or mcap.
     #[param(inline)]
     format: Option<SampleFormat>,
 }
@@ -422,7 +425,8 @@ pub struct SamplesQuery {
     responses(
         (status = 200, description = "The samples (fields t, seq, theta_t_ref, theta_m_ref, theta_m, theta_t, \
             theta_t_est, gamma_c, voltage, flags; SI units)",
-            content((String = "text/csv"), (crate::dto::SampleExport = "application/json"))),
+            content((String = "text/csv"), (crate::dto::SampleExport = "application/json"),
+                (Vec<u8> = "application/x-mcap"))),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
         (status = 410, body = Problem, content_type = "application/problem+json",
             description = "The samples were removed by the retention policy (the record stays)"),
@@ -455,6 +459,19 @@ pub async fn samples(
         }
         SampleFormat::Json => {
             ([(header::CONTENT_TYPE, "application/json")], crate::export::json_body(meta, rows)).into_response()
+        }
+        SampleFormat::Mcap => {
+            let name = format!("attachment; filename=\"experiment-{id}.mcap\"");
+            let run = crate::export::mcap::Run { row, meta, pages: rows };
+            let body = crate::export::mcap::body(vec![run], None).map_err(|e| ApiError::Internal(e.to_string()))?;
+            (
+                [
+                    (header::CONTENT_TYPE, crate::export::mcap::CONTENT_TYPE.to_string()),
+                    (header::CONTENT_DISPOSITION, name),
+                ],
+                body,
+            )
+                .into_response()
         }
     })
 }

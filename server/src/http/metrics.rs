@@ -137,6 +137,19 @@ pub async fn metrics(
             "Frames slow WebSocket clients lost (drop-oldest).",
             &c.ws_frames_dropped,
         ),
+        ("rig_gateway_foxglove_clients", "gauge", "Open Foxglove WebSocket connections.", &c.foxglove_clients),
+        (
+            "rig_gateway_foxglove_messages_sent_total",
+            "counter",
+            "Message Data frames (one sample or event each) sent to Foxglove clients.",
+            &c.foxglove_messages_sent,
+        ),
+        (
+            "rig_gateway_foxglove_frames_dropped_total",
+            "counter",
+            "Batches of samples (up to 50) slow Foxglove clients lost (drop-oldest).",
+            &c.foxglove_frames_dropped,
+        ),
         (
             "rig_gateway_live_batches_dropped_total",
             "counter",

@@ -81,11 +81,22 @@ pub struct Event {
     pub audience: Option<Arc<Audience>>,
 }
 
+/// Samples one message each (the Foxglove channel's), encoded once for every viewer.
+#[derive(Debug)]
+pub struct SampleMessages {
+    /// (the tick's time as UNIX ns, the sample's JSON).
+    pub messages: Vec<(u64, Bytes)>,
+    /// Set when the samples are an experiment's.
+    pub audience: Option<Arc<Audience>>,
+}
+
 /// A rig's live streams.
 #[derive(Debug)]
 pub struct RigLive {
     pub full: broadcast::Sender<Arc<Frame>>,
     pub decimated: HashMap<u32, broadcast::Sender<Arc<Frame>>>,
+    /// Full rate, one JSON message per sample (`live::foxglove`).
+    pub per_sample: broadcast::Sender<Arc<SampleMessages>>,
 }
 
 /// All live streams of the gateway.
@@ -99,6 +110,9 @@ pub struct Live {
     /// Who may see each live experiment (registered by the jobs while it is queued or
     /// running). An experiment not in here is seen by staff only.
     audiences: std::sync::Mutex<HashMap<i64, Arc<Audience>>>,
+    /// UNIX time minus CLOCK_MONOTONIC at start, ns: a tick's wall-clock time for tools that
+    /// show one (Foxglove).
+    unix_minus_mono_ns: i128,
 }
 
 /// The drain's end of a rig's hub.
@@ -129,7 +143,8 @@ impl Live {
             .iter()
             .map(|r| {
                 let decimated = RATES.iter().map(|&hz| (hz, broadcast::channel(CAPACITY).0)).collect();
-                (r.clone(), RigLive { full: broadcast::channel(CAPACITY).0, decimated })
+                let per_sample = broadcast::channel(CAPACITY).0;
+                (r.clone(), RigLive { full: broadcast::channel(CAPACITY).0, decimated, per_sample })
             })
             .collect();
         Arc::new(Self {
@@ -138,7 +153,13 @@ impl Live {
             counters: Arc::new(Counters::default()),
             closing: tokio::sync::watch::channel(false).0,
             audiences: std::sync::Mutex::new(HashMap::new()),
+            unix_minus_mono_ns: unix_now_ns() - i128::from(rt_core::rt::clock::monotonic_ns()),
         })
+    }
+
+    /// The UNIX time (ns) of CLOCK_MONOTONIC `mono_ns`.
+    pub fn unix_ns(&self, mono_ns: u64) -> u64 {
+        u64::try_from(i128::from(mono_ns) + self.unix_minus_mono_ns).unwrap_or(0)
     }
 
     /// Experiment `id`, owned by `owner`, is live: its samples and events go to its audience.
@@ -238,6 +259,17 @@ impl Live {
                         Frame { json: json.into(), binary: Bytes::from(wire::binary_full(chunk)), mono_ns, audience };
                     let _ = streams.full.send(Arc::new(f));
                 }
+                if streams.per_sample.receiver_count() > 0 {
+                    let messages = chunk
+                        .iter()
+                        .map(|l| {
+                            let json = serde_json::to_vec(&wire::WireSample::from(l)).unwrap_or_default();
+                            (self.unix_ns(l.wake_ns), Bytes::from(json))
+                        })
+                        .collect();
+                    let m = SampleMessages { messages, audience: self.audience_of(chunk) };
+                    let _ = streams.per_sample.send(Arc::new(m));
+                }
             }
             for (&hz, slot) in windows.iter_mut() {
                 let factor = u64::from(500 / hz);
@@ -301,6 +333,11 @@ impl Live {
         };
         let _ = tx.send(Arc::new(f));
     }
+}
+
+/// The wall clock, ns since the UNIX epoch.
+pub fn unix_now_ns() -> i128 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i128)
 }
 
 #[cfg(test)]

@@ -1,7 +1,10 @@
 //! Sample export: CSV and JSON, streamed page by page from the store, each with a metadata
 //! header (gains, trajectory, payload, plant, seed, version) so a file says how it was made.
 //! A record of a real rig carries its digital twin's prediction at each tick beside the
-//! measurement (CSV columns `twin_*`, a JSON sample's `twin`), joined by `seq`.
+//! measurement (CSV columns `twin_*`, a JSON sample's `twin`), joined by `seq`. MCAP, for
+//! Foxglove and PlotJuggler, is [`mcap`].
+
+pub mod mcap;
 
 use std::collections::VecDeque;
 use std::pin::Pin;
