@@ -10,8 +10,10 @@ fi
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
 # Python clients nobody here wrote (from PyPI) in a local venv: eclipse-zenoh and websockets
-# for the interop tests, schemathesis for the API contract test, Playwright (its driver only:
-# it drives Debian's /usr/bin/chromium, never a downloaded browser) for the dashboard test.
+# for the interop tests, mcap (Foxglove's reader) for the MCAP export, schemathesis for the
+# API contract test, Playwright (its driver only: it drives Debian's /usr/bin/chromium, never
+# a downloaded browser) for the dashboard test; and the repository's own Python client
+# (clients/python, editable, with pandas and matplotlib) with mypy to check its types.
 if [ ! -x /usr/bin/chromium ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "== installing Debian's chromium for the browser tests"
@@ -22,11 +24,13 @@ if [ ! -x /usr/bin/chromium ]; then
     exit 1
   fi
 fi
-if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c 'import zenoh, websockets, schemathesis, playwright' 2>/dev/null; then
-  echo "== creating .venv for the Python interop and contract tests"
+if [ ! -x .venv/bin/python ] \
+  || ! .venv/bin/python -c 'import zenoh, websockets, schemathesis, playwright, mcap, mypy, rig_gateway, pandas, matplotlib' 2>/dev/null; then
+  echo "== creating .venv for the Python interop, contract and client tests"
   python3 -m venv .venv
   .venv/bin/pip install -q --disable-pip-version-check \
-    'eclipse-zenoh~=1.10.0' 'websockets>=13,<18' 'schemathesis==4.32.5' 'playwright==1.58.0'
+    'eclipse-zenoh~=1.10.0' 'websockets>=13,<18' 'schemathesis==4.32.5' 'playwright==1.58.0' \
+    'mcap==1.3.0' 'mypy==2.4.1' 'pandas-stubs' -e './clients/python[pandas,plot]'
 fi
 export RIG_GATEWAY_TEST_PYTHON="$PWD/.venv/bin/python"
 

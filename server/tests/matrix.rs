@@ -161,6 +161,7 @@ async fn every_route_for_every_kind_of_caller() {
         row("GET /api/v1/storage", |_| "/api/v1/storage".into(), known(403, 403, 200, 200)),
         // Not an upgrade: past authentication, the handshake is refused (400).
         row("GET /api/v1/ws", |_| "/api/v1/ws".into(), known(400, 400, 400, 400)),
+        row("GET /api/v1/foxglove", |_| "/api/v1/foxglove".into(), known(400, 400, 400, 400)),
         row("GET /api/v1/model", |_| "/api/v1/model".into(), known(200, 200, 200, 200)),
         with_body(
             row("POST /api/v1/analysis/stability", |_| "/api/v1/analysis/stability".into(), known(200, 200, 200, 200)),
@@ -247,6 +248,11 @@ async fn every_route_for_every_kind_of_caller() {
             json!({"rig": "sim", "start": at_ms(s), "end": at_ms(s + 600_000)})
         }),
         row("GET /api/v1/bookings/{id}", move |_| format!("/api/v1/bookings/{b_id}"), known(200, 200, 200, 200)),
+        row(
+            "GET /api/v1/bookings/{id}/samples",
+            move |_| format!("/api/v1/bookings/{b_id}/samples"),
+            known(200, 403, 200, 200),
+        ),
         with_body(
             row(
                 "POST /api/v1/bookings/{id}/extend",
