@@ -18,20 +18,16 @@
 //! `[quotas]`, so the bench also runs against builds older than the quotas).
 #![allow(clippy::print_stdout)]
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
+mod support;
+
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use futures::{SinkExt, StreamExt};
 use serde_json::{json, Value};
+use support::*;
 use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 use tokio_tungstenite::tungstenite::Message;
-
-fn arg(name: &str, default: u64) -> u64 {
-    let a: Vec<String> = std::env::args().collect();
-    a.iter().position(|x| x == name).and_then(|i| a.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
-}
 
 /// The token the experiments are submitted and watched with.
 static TOKEN: std::sync::OnceLock<String> = std::sync::OnceLock::new();
@@ -50,49 +46,8 @@ fn mono_ns() -> u64 {
     rt_core::rt::clock::monotonic_ns()
 }
 
-fn pct(v: &mut [u64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_unstable();
-    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
-    v[rank - 1] as f64 / 1e6
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
 async fn overruns(_: &reqwest::Client, base: &str) -> u64 {
-    let c = ADMIN.get().unwrap();
-    let m = c.get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
-    m.lines()
-        .find(|l| l.starts_with("rig_gateway_loop_overruns_total{rig=\"sim\"}"))
-        .and_then(|l| l.rsplit(' ').next()?.parse().ok())
-        .unwrap_or(0)
-}
-
-async fn run_exp(c: &reqwest::Client, base: &str, rig: &str, secs: f64) -> i64 {
-    let r: Value = c
-        .post(format!("{base}/api/v1/experiments"))
-        .json(&json!({"rig": rig, "pacing": "realtime", "duration_s": secs}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    r["id"].as_i64().unwrap_or_else(|| panic!("{r}"))
-}
-
-async fn wait(c: &reqwest::Client, base: &str, id: i64) {
-    loop {
-        let v: Value =
-            c.get(format!("{base}/api/v1/experiments/{id}?wait=30")).send().await.unwrap().json().await.unwrap();
-        if !matches!(v["status"].as_str(), Some("queued" | "running")) {
-            return;
-        }
-    }
+    support::overruns(ADMIN.get().unwrap(), base).await
 }
 
 /// What the clients of one step share: how many are subscribed, and the phase
@@ -182,48 +137,17 @@ async fn fan_out(c: &reqwest::Client, base: &str, ws_url: &str, n: u64, secs: u6
 async fn main() {
     let secs = arg("--seconds", 10);
     let max_clients = arg("--max-clients", 8000);
-    let dir = std::env::temp_dir().join(format!("rig-gw-live-bench-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
     let zport = free_port();
-    let cfg = dir.join("gw.toml");
     let admin_viewers = arg("--admin-viewers", 0) == 1;
     let mut toml = "[[rigs]]\nid = \"sim\"\n[[rigs]]\nid = \"fast\"\npacing = \"unpaced\"\n".to_string();
     if !admin_viewers {
         toml.push_str("[quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n");
     }
-    std::fs::write(&cfg, toml).unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
-        .args(["--listen", "127.0.0.1:0", "--zenoh-listen", &format!("tcp/127.0.0.1:{zport}"), "--data-dir"])
-        .arg(&dir)
-        .arg("--config")
-        .arg(&cfg)
-        .env("RIG_GATEWAY_LOG", "error")
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("start the gateway");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-    let base = line.trim().strip_prefix("listening on ").unwrap().to_string();
-    let ws_url = base.replace("http://", "ws://") + "/api/v1/ws";
-    // Every request and WebSocket authenticated, as in the lab (API tokens).
-    let cli = |args: &[&str]| {
-        let out = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
-            .args(args)
-            .arg("--data-dir")
-            .arg(&dir)
-            .env("RIG_GATEWAY_LOG", "error")
-            .output()
-            .expect("rig-gateway cli");
-        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
-        String::from_utf8_lossy(&out.stdout).trim().to_string()
-    };
-    let client = |token: &str| {
-        let mut auth = reqwest::header::HeaderMap::new();
-        auth.insert(reqwest::header::AUTHORIZATION, format!("Bearer {token}").parse().unwrap());
-        reqwest::Client::builder().default_headers(auth).build().unwrap()
-    };
-    let admin_token = cli(&["token", "create", "--user", "admin"]);
+    let gw = Gateway::start("live", &toml, &["--zenoh-listen", &format!("tcp/127.0.0.1:{zport}")]);
+    let base = gw.base.clone();
+    let ws_url = gw.ws_base() + "/api/v1/ws";
+    let cli = |args: &[&str]| gw.cli(args);
+    let admin_token = gw.admin_token.clone();
     ADMIN.set(client(&admin_token)).unwrap();
     let token = if admin_viewers {
         admin_token
@@ -234,7 +158,7 @@ async fn main() {
     TOKEN.set(token.clone()).unwrap();
     let c = client(&token);
     println!("# viewers and submitter: {}", if admin_viewers { "admin" } else { "a student (ada)" });
-    println!("# live telemetry benchmarks (gateway pid {}, release)", child.id());
+    println!("# live telemetry benchmarks (gateway pid {}, release)", gw.child.id());
     println!();
 
     // Latency: one WebSocket client and one Zenoh subscriber during a paced experiment.
@@ -381,9 +305,6 @@ async fn main() {
         counter("rig_gateway_zenoh_dropped_total "),
         counter("rig_gateway_live_batches_dropped_total "),
     );
-    // SAFETY: kill(2) on our child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let _ = child.wait();
+    gw.stop();
     let _ = z.close().await;
-    let _ = std::fs::remove_dir_all(&dir);
 }
