@@ -25,12 +25,12 @@ if [ ! -x /usr/bin/chromium ]; then
   fi
 fi
 if [ ! -x .venv/bin/python ] \
-  || ! .venv/bin/python -c 'import zenoh, websockets, schemathesis, playwright, mcap, mypy, rig_gateway, pandas, matplotlib' 2>/dev/null; then
+  || ! .venv/bin/python -c 'import zenoh, websockets, schemathesis, playwright, mcap, mypy, rig_gateway, pandas, matplotlib, json5, yaml' 2>/dev/null; then
   echo "== creating .venv for the Python interop, contract and client tests"
   python3 -m venv .venv
   .venv/bin/pip install -q --disable-pip-version-check \
     'eclipse-zenoh~=1.10.0' 'websockets>=13,<18' 'schemathesis==4.32.5' 'playwright==1.58.0' \
-    'mcap==1.3.0' 'mypy==2.4.1' 'pandas-stubs' -e './clients/python[pandas,plot]'
+    'mcap==1.3.0' 'mypy==2.4.1' 'pandas-stubs' 'json5' 'pyyaml' -e './clients/python[pandas,plot]'
 fi
 export RIG_GATEWAY_TEST_PYTHON="$PWD/.venv/bin/python"
 

@@ -93,6 +93,7 @@ async fn main() {
             payload: Default::default(),
             pacing: server::config::RigPacing::Paced,
             hw: None,
+            cpu: None,
         }],
         zenoh: server::config::ZenohMode::Off,
         zenoh_prefix: "lab".into(),
@@ -103,6 +104,8 @@ async fn main() {
         // A student's submissions pass the quota check (two lookups); limits high enough
         // that the bench's jobs all fit.
         quotas: server::config::Quotas { max_live_jobs: Some(1_000_000), jobs_per_hour: Some(1_000_000) },
+        fleet: Default::default(),
+        zenoh_security: Default::default(),
     };
     let listener = tokio::net::TcpListener::bind(config.listen).await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());

@@ -58,6 +58,10 @@ pub struct ServeArgs {
     /// Prefix of every Zenoh key [default: lab].
     #[arg(long, env = "RIG_GATEWAY_ZENOH_PREFIX")]
     pub zenoh_prefix: Option<String>,
+    /// List every rig of the Zenoh network in /api/v1/rigs and forward requests for other
+    /// gateways' rigs to them (needs Zenoh and `[fleet] credential`).
+    #[arg(long, env = "RIG_GATEWAY_FLEET")]
+    pub fleet: bool,
 }
 
 /// What drives a rig's arm.
@@ -125,6 +129,9 @@ pub struct RigConfig {
     pub pacing: RigPacing,
     /// For kinds "udp" and "serial".
     pub hw: Option<HwRigConfig>,
+    /// Pin the rig's loop thread to this CPU (`cpu = N`; an isolated core, see `check-rt`);
+    /// None: the OS chooses.
+    pub cpu: Option<usize>,
 }
 
 /// How to join the Zenoh network.
@@ -136,6 +143,60 @@ pub enum ZenohMode {
     Connect(Vec<String>),
     /// No Zenoh at all.
     Off,
+}
+
+/// How the gateway proves itself to a secured Zenoh network (`[zenoh_security]`): the
+/// router's user/password authentication and TLS (`tls/HOST:PORT` endpoints; with a
+/// certificate and key, mutual TLS). Zenoh's own features; the router's access control then
+/// decides what this user may publish (docker/router-secure.json5).
+#[derive(Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohSecurity {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub user: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub password: Option<String>,
+    /// PEM file of the CA that signed the router's (or the peers') certificate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub root_ca: Option<PathBuf>,
+    /// PEM certificate and key of this gateway: its TLS listener in peer mode, its client
+    /// certificate (mutual TLS) in client mode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub certificate: Option<PathBuf>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub private_key: Option<PathBuf>,
+}
+
+impl std::fmt::Debug for ZenohSecurity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohSecurity")
+            .field("user", &self.user)
+            .field("password", &self.password.as_ref().map(|_| "(set)"))
+            .field("root_ca", &self.root_ca)
+            .field("certificate", &self.certificate)
+            .field("private_key", &self.private_key)
+            .finish()
+    }
+}
+
+/// This gateway in a fleet of gateways (`fleet/`).
+#[derive(Clone, PartialEq, Eq, Default)]
+pub struct FleetConfig {
+    /// List the network's rigs and forward to them.
+    pub enabled: bool,
+    pub name: String,
+    /// The shared secret; None: this gateway neither forwards nor accepts forwarded requests.
+    pub credential: Option<String>,
+}
+
+impl std::fmt::Debug for FleetConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FleetConfig")
+            .field("enabled", &self.enabled)
+            .field("name", &self.name)
+            .field("credential", &self.credential.as_ref().map(|_| "(set)"))
+            .finish()
+    }
 }
 
 /// Per-student submission quotas (`[quotas]`, enforced by `jobs/quota.rs`); None: no limit.
@@ -174,6 +235,10 @@ pub struct Config {
     pub bookings: crate::booking::Policy,
     /// Per-student submission quotas (TOML `[quotas]`).
     pub quotas: Quotas,
+    /// The fleet (`--fleet`, TOML `[fleet]`).
+    pub fleet: FleetConfig,
+    /// Credentials for a secured Zenoh network (TOML `[zenoh_security]`).
+    pub zenoh_security: ZenohSecurity,
 }
 
 /// `[bookings]`; every key optional.
@@ -271,10 +336,29 @@ struct Layers {
     bookings: Option<FileBookings>,
     #[serde(skip_serializing_if = "Option::is_none")]
     quotas: Option<FileQuotas>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    fleet: Option<FileFleet>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    zenoh_security: Option<ZenohSecurity>,
+}
+
+/// `[fleet]`.
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileFleet {
+    /// `--fleet`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    enabled: Option<bool>,
+    /// This gateway's name in the fleet (default: the first rig's id).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    name: Option<String>,
+    /// The secret every gateway of the fleet shares (forwarded requests are signed with it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    credential: Option<String>,
 }
 
 /// Top-level keys, the only environment variables the config layer reads.
-const KEYS: [&str; 15] = [
+const KEYS: [&str; 17] = [
     "listen",
     "data_dir",
     "workers",
@@ -290,6 +374,8 @@ const KEYS: [&str; 15] = [
     "cors_origins",
     "bookings",
     "quotas",
+    "fleet",
+    "zenoh_security",
 ];
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -316,6 +402,8 @@ struct FileRig {
     silence_ms: Option<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     applied_tolerance_mv: Option<u16>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    cpu: Option<usize>,
 }
 
 impl FileRig {
@@ -404,6 +492,7 @@ impl Layers {
             zenoh_listen: a.zenoh_listen.clone(),
             zenoh_connect: a.zenoh_connect.clone(),
             zenoh_prefix: a.zenoh_prefix.clone(),
+            fleet: a.fleet.then(|| FileFleet { enabled: Some(true), ..FileFleet::default() }),
             ..Self::default()
         }
     }
@@ -438,12 +527,20 @@ impl Config {
                 let mut out = Vec::with_capacity(rs.len());
                 for (i, r) in rs.into_iter().enumerate() {
                     let hw = r.hw().map_err(|e| ConfigError::Invalid(format!("rigs[{i}].{e}")))?;
+                    let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+                    if let Some(c) = r.cpu.filter(|c| *c >= cpus) {
+                        return Err(ConfigError::Invalid(format!(
+                            "rigs[{i}].cpu: must be a CPU of this machine, 0..={}, got {c}",
+                            cpus - 1
+                        )));
+                    }
                     out.push(RigConfig {
                         id: r.id,
                         kind: r.kind,
                         payload: Payload::new(r.payload_kg),
                         pacing: r.pacing,
                         hw,
+                        cpu: r.cpu,
                     });
                 }
                 out
@@ -454,6 +551,7 @@ impl Config {
                 payload: Payload::default(),
                 pacing: RigPacing::Paced,
                 hw: None,
+                cpu: None,
             }],
         };
         let prio = l.rt_priority.unwrap_or(50);
@@ -513,7 +611,15 @@ impl Config {
             max_live_jobs: fq.max_live_jobs.map_or(qd.max_live_jobs, |v| (v > 0).then_some(v)),
             jobs_per_hour: fq.jobs_per_hour.map_or(qd.jobs_per_hour, |v| (v > 0).then_some(v)),
         };
+        let ff = l.fleet.unwrap_or_default();
+        let fleet = FleetConfig {
+            enabled: ff.enabled.unwrap_or(false),
+            name: ff.name.unwrap_or_else(|| rigs.first().map_or_else(|| "gateway".into(), |r| r.id.clone())),
+            credential: ff.credential.filter(|c| !c.is_empty()),
+        };
         let cfg = Self {
+            fleet,
+            zenoh_security: l.zenoh_security.unwrap_or_default(),
             listen: l.listen.unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080))),
             data_dir: l.data_dir.unwrap_or_else(|| PathBuf::from("./data")),
             workers: l.workers.unwrap_or(workers_default),
@@ -544,6 +650,26 @@ impl Config {
 
     fn validate(&self) -> Result<(), ConfigError> {
         let bad = |m: String| Err(ConfigError::Invalid(m));
+        let z = &self.zenoh_security;
+        if z.user.is_some() != z.password.is_some() {
+            return bad("zenoh_security: give both user and password, or neither".into());
+        }
+        if z.certificate.is_some() != z.private_key.is_some() {
+            return bad("zenoh_security: give both certificate and private_key, or neither".into());
+        }
+        for (k, p) in [("root_ca", &z.root_ca), ("certificate", &z.certificate), ("private_key", &z.private_key)] {
+            if let Some(p) = p.as_ref().filter(|p| !p.is_file()) {
+                return bad(format!("zenoh_security.{k}: no such file {}", p.display()));
+            }
+        }
+        if self.fleet.enabled && self.zenoh == ZenohMode::Off {
+            return bad("fleet: a fleet needs Zenoh (zenoh_connect to the router, or zenoh_listen)".into());
+        }
+        if !self.fleet.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+            || self.fleet.name.is_empty()
+        {
+            return bad(format!("fleet.name: letters, digits, - and _ only, got {:?}", self.fleet.name));
+        }
         if !(1..=256).contains(&self.workers) {
             return bad(format!("workers: must be in [1, 256], got {}", self.workers));
         }
@@ -560,9 +686,9 @@ impl Config {
         }
         if let ZenohMode::Listen(eps) | ZenohMode::Connect(eps) = &self.zenoh {
             for e in eps {
-                if !e.starts_with("tcp/") {
+                if !(e.starts_with("tcp/") || e.starts_with("tls/")) {
                     return bad(format!(
-                        "zenoh endpoint: must be tcp/HOST:PORT (this build has only the TCP transport), got {e:?}"
+                        "zenoh endpoint: must be tcp/HOST:PORT or tls/HOST:PORT (this build has the TCP and TLS transports), got {e:?}"
                     ));
                 }
             }
@@ -693,7 +819,10 @@ mod tests {
         assert_eq!(h.calibration.encoder_counts_per_rev, 4096.0);
         assert_eq!(c.rigs[1].hw.as_ref().unwrap().link, NodeLink::Serial("/dev/ttyACM0".into()));
         assert!(c.rigs[1].kind.is_hardware());
+        assert_eq!(c.rigs[0].cpu, None);
+        assert_eq!(load("[[rigs]]\nid = \"a\"\ncpu = 0\n").unwrap().rigs[0].cpu, Some(0));
         for (text, starts) in [
+            ("[[rigs]]\nid = \"a\"\ncpu = 4096\n", "rigs[0].cpu: must be a CPU of this machine"),
             ("[[rigs]]\nid = \"a\"\nkind = \"udp\"\n", "rigs[0].node: a udp rig needs"),
             ("[[rigs]]\nid = \"a\"\nkind = \"udp\"\nnode = \"nowhere\"\n", "rigs[0].node: must be HOST:PORT"),
             ("[[rigs]]\nid = \"a\"\nkind = \"serial\"\n", "rigs[0].device: a serial rig needs"),

@@ -1282,6 +1282,8 @@ pub struct RigView {
     /// Whether the loop thread got SCHED_FIFO and mlockall.
     pub realtime_scheduling: bool,
     pub memory_locked: bool,
+    /// Whether the loop thread is pinned to the rig's configured `cpu`.
+    pub loop_pinned: bool,
     pub overruns: u64,
     pub ticks: u64,
     /// Who may drive the rig now: a booked slot, a maintenance block, or walk-up.
@@ -1291,6 +1293,12 @@ pub struct RigView {
     /// A real rig's link to its I/O node (absent on a simulated rig).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub link: Option<LinkDto>,
+    /// The gateway that owns the rig (`[fleet] name`). A gateway started with `--fleet` also
+    /// lists the other gateways' rigs: their state comes from the fleet, their queue, lease
+    /// and timing from their own gateway (here zero, lease state "remote").
+    pub gateway: String,
+    /// False once a remote rig's gateway has left the fleet (the rig stays listed).
+    pub online: bool,
 }
 
 /// A real rig's link to its I/O node: where it is, whether it answers, and what the
@@ -1353,8 +1361,8 @@ pub struct LeaseDto {
     /// Grows every time the lease changes hands. Send it back as the `Lease-Epoch` header
     /// with a command: a stale one is refused (409).
     pub epoch: u64,
-    /// "walk-up" (no booking: realtime runs queue first come, first served), "booked" or
-    /// "maintenance".
+    /// "walk-up" (no booking: realtime runs queue first come, first served), "booked",
+    /// "maintenance", or "remote" (another gateway's rig: ask it).
     pub state: String,
     /// Whether the caller holds the lease now (their slot; or walk-up: anyone).
     pub yours: bool,

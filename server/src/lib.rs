@@ -9,6 +9,9 @@
 //! * [`state`]: [`AppState`], what every route shares; start-up and the two-step shutdown.
 //! * [`live`]: live telemetry: the per-rig hub, WebSocket sessions, Zenoh, frame formats.
 //! * [`jobs`]: experiments as jobs: the stability gate, queues, workers, the record's view.
+//! * [`fleet`]: this gateway among others on one Zenoh network: discovery of their rigs,
+//!   requests forwarded to them with the caller's identity signed (the owner's side of it is
+//!   `http/fleet.rs`).
 //! * [`rig`]: a rig's loop thread and drain thread, driven only through `Rig`'s methods.
 //! * [`booking`]: bookings of a rig, their policy and iCalendar feed (the lease that acts on
 //!   them is in `jobs`); [`auth`]: accounts, tokens, sessions, the audit log.
@@ -24,6 +27,7 @@ pub mod cli;
 pub mod config;
 pub mod dto;
 pub(crate) mod export;
+pub(crate) mod fleet;
 pub mod http;
 pub(crate) mod jobs;
 pub mod live;
@@ -73,6 +77,7 @@ pub async fn run(
 ) -> std::io::Result<()> {
     use axum::serve::ListenerExt;
     let listener = listener.tap_io(tune);
+    tokio::spawn(http::fleet::serve(state.clone()));
     let st = state.clone();
     let arm_first = async move {
         shutdown.await;

@@ -26,6 +26,7 @@ fn main() -> anyhow::Result<()> {
         Some(Command::User(cmd)) => exit_with(server::cli::accounts::user(&cmd)),
         Some(Command::Token(cmd)) => exit_with(server::cli::accounts::token(&cmd)),
         Some(Command::CheckRt(args)) => std::process::exit(check_rt(&args)),
+        Some(Command::Health(args)) => exit_with(server::cli::commands::health(&args)),
         Some(Command::Serve(args)) => serve(&args),
         None => serve(&cli.serve),
     }

@@ -53,6 +53,8 @@ pub struct AppState {
     pub(crate) logins: Arc<crate::auth::throttle::Throttle>,
     /// On a first start: the generated admin password (if not given) and the one-time code.
     first_login: Option<Arc<(Option<String>, String)>>,
+    /// This gateway's part in a fleet of gateways.
+    pub(crate) fleet: Arc<crate::fleet::Fleet>,
 }
 
 impl FromRef<AppState> for Arc<Live> {
@@ -109,7 +111,16 @@ impl AppState {
             .map_err(|e| StartError::Jobs(e.to_string()))?;
         let jobs = Jobs::new(store, rigs, config.workers, live.clone(), Arc::new(leases), config.quotas);
         jobs.start().await.map_err(|e| StartError::Jobs(e.to_string()))?;
+        let f = &config.fleet;
+        let fleet = crate::fleet::Fleet::new(
+            f.enabled,
+            f.name.clone(),
+            f.credential.clone(),
+            Keys::new(&config.zenoh_prefix),
+            ids,
+        );
         let state = Self {
+            fleet,
             jobs,
             config: Arc::new(config),
             live,
@@ -125,7 +136,9 @@ impl AppState {
             match &state.config.zenoh {
                 // Our own listener: a failure is a configuration error, said at once.
                 ZenohMode::Listen(_) => {
-                    let session = zio::open_session(&state.config.zenoh).await.map_err(StartError::Zenoh)?;
+                    let session = zio::open_session(&state.config.zenoh, &state.config.zenoh_security)
+                        .await
+                        .map_err(StartError::Zenoh)?;
                     state.serve_zenoh(session, rx).await.map_err(StartError::Zenoh)?;
                 }
                 // A router may start after us, or restart: the rig and the HTTP API do not
@@ -133,7 +146,7 @@ impl AppState {
                 ZenohMode::Connect(_) => {
                     let st = state.clone();
                     let task = tokio::spawn(async move {
-                        let session = match zio::open_session(&st.config.zenoh).await {
+                        let session = match zio::open_session(&st.config.zenoh, &st.config.zenoh_security).await {
                             Ok(s) => s,
                             Err(e) => return tracing::error!(error = %e, "zenoh is off"),
                         };
@@ -162,11 +175,13 @@ impl AppState {
         }
         let keys = Keys::new(&self.config.zenoh_prefix);
         let lanes = self.lanes.to_vec();
+        let session_of_fleet = session.clone();
         let io =
             ZenohIo::serve(session, feed, keys, self.jobs.clone(), self.live.clone(), lanes, self.accounts.clone())
                 .await?;
         tracing::info!("zenoh session up");
         *self.zenoh.lock().await = Some(io);
+        self.fleet.attach(session_of_fleet).await?;
         Ok(())
     }
 

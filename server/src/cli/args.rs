@@ -46,6 +46,20 @@ pub enum Command {
     /// Can this host give a real rig's loop SCHED_FIFO, locked memory and a quiet core?
     /// Prints each check and what to change; exits 1 if the loop could not run real-time.
     CheckRt(CheckRtArgs),
+    /// Is a gateway up and ready (`GET /api/v1/health`)? Exits 0 if ready, 1 if not or
+    /// unreachable: a container's or a supervisor's health check, with no curl needed.
+    Health(HealthArgs),
+}
+
+/// `health` flags.
+#[derive(Debug, Clone, Args)]
+pub struct HealthArgs {
+    /// Gateway URL.
+    #[arg(long, env = "RIG_GATEWAY_URL", default_value = "http://127.0.0.1:8080")]
+    pub url: String,
+    /// Give up after this many seconds, 1-60.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=60))]
+    pub timeout_s: u64,
 }
 
 /// `check-rt` flags.

@@ -174,3 +174,27 @@ pub async fn submit(args: &SubmitArgs) -> CliResult<i32> {
         Ok(1)
     }
 }
+
+/// `rig-gateway health`: 0 if the gateway at `--url` answers ready, 1 otherwise (why, on
+/// stderr; the health document's status on stdout).
+pub async fn health(args: &super::args::HealthArgs) -> CliResult<i32> {
+    let base = args.url.trim_end_matches('/');
+    let client = reqwest::Client::builder().timeout(Duration::from_secs(args.timeout_s)).build()?;
+    let resp = match client.get(format!("{base}/api/v1/health")).send().await {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("unreachable: {base}: {e}");
+            return Ok(1);
+        }
+    };
+    let code = resp.status();
+    let body: serde_json::Value = resp.json().await.unwrap_or_default();
+    let status = body["status"].as_str().unwrap_or("?");
+    println!("{status}");
+    if code.is_success() && body["ready"] == true {
+        Ok(0)
+    } else {
+        eprintln!("not ready ({code}): {status}");
+        Ok(1)
+    }
+}

@@ -89,9 +89,26 @@ pub async fn submit(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
     headers: HeaderMap,
-    ApiJson(mut req): ApiJson<ExperimentRequest>,
+    ApiJson(req): ApiJson<ExperimentRequest>,
 ) -> ApiResult<Response> {
     require(&p, Scope::ExperimentsWrite)?;
+    if !state.jobs.rigs().contains_key(&req.rig) && state.fleet.is_remote(&req.rig) {
+        return super::fleet::forward_submit(&state, &p, &headers, req).await;
+    }
+    let who = caller(&p, &headers)?;
+    let body = submit_as(&state, &p, who, from(&p, &headers), req).await?;
+    let loc = format!("/api/v1/experiments/{}", body.id);
+    Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response())
+}
+
+/// A submission by `p` (from HTTP, or forwarded by another gateway of the fleet).
+pub(crate) async fn submit_as(
+    state: &AppState,
+    p: &Principal,
+    who: crate::jobs::Caller,
+    from: Option<String>,
+    mut req: ExperimentRequest,
+) -> ApiResult<AcceptedDto> {
     // Students submit as themselves; instructors may name another owner.
     match &req.owner {
         Some(o) if *o != p.name && !p.role.staff() => {
@@ -103,21 +120,14 @@ pub async fn submit(
         Some(_) => {}
         None => req.owner = Some(p.name.clone()),
     }
-    crate::workflow::identify::resolve(state.jobs.store(), &mut req.plant, &p).await?;
+    crate::workflow::identify::resolve(state.jobs.store(), &mut req.plant, p).await?;
     let rig = req.rig.clone();
-    let who = caller(&p, &headers)?;
     let (id, pos, stability, derived, lease_epoch) = state.jobs.submit(req, &who).await?;
     state
         .accounts
-        .audit(
-            &p.name,
-            "experiment.submit",
-            Some(&format!("experiment {id} on {rig}")),
-            from(&p, &headers).as_deref(),
-            None,
-        )
+        .audit(&p.name, "experiment.submit", Some(&format!("experiment {id} on {rig}")), from.as_deref(), None)
         .await;
-    let body = AcceptedDto {
+    Ok(AcceptedDto {
         id,
         status: Status::Queued,
         queue_position: pos,
@@ -127,9 +137,7 @@ pub async fn submit(
         stability,
         derived,
         continues: None,
-    };
-    let loc = format!("/api/v1/experiments/{id}");
-    Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response())
+    })
 }
 
 #[derive(Debug, Deserialize, IntoParams)]
@@ -229,10 +237,27 @@ pub async fn get_one(
     Extension(p): Extension<Principal>,
     Path(id): Path<String>,
     ApiQuery(q): ApiQuery<WaitQuery>,
-) -> ApiResult<Json<ExperimentView>> {
+) -> ApiResult<Response> {
     require(&p, Scope::ExperimentsRead)?;
-    let (id, row) = visible(&state, &p, &id).await?;
-    if let Some(w) = q.wait {
+    if let Some((rig, rid)) = crate::fleet::parse_id(&id) {
+        if state.fleet.is_remote(rig) {
+            return super::fleet::forward_get(&state, &p, rig, rid, q.wait).await;
+        }
+    }
+    let (id, _) = visible(&state, &p, &id).await?;
+    Ok(Json(record_for(&state, &p, id, q.wait).await?).into_response())
+}
+
+/// Record `id` as `p` may see it; with `wait`, once it has ended or `wait` seconds passed.
+pub(crate) async fn record_for(
+    state: &AppState,
+    p: &Principal,
+    id: i64,
+    wait: Option<f64>,
+) -> ApiResult<ExperimentView> {
+    let row = load(state, id).await?;
+    require_visible(state, p, &row.owner, id).await?;
+    if let Some(w) = wait {
         if !(0.0..=60.0).contains(&w) {
             return Err(ApiError::invalid("wait", format!("must be a number of seconds in [0, 60], got {w}")));
         }
@@ -245,10 +270,10 @@ pub async fn get_one(
                     _ = closing.wait_for(|c| *c) => {}
                 }
             }
-            return Ok(Json(view(&state, id).await?));
+            return view(state, id).await;
         }
     }
-    Ok(Json(state.jobs.view(row).await?))
+    Ok(state.jobs.view(row).await?)
 }
 
 /// Carry on with the digital twin: run experiment `id`'s request again on the simulated

@@ -11,6 +11,7 @@ pub(crate) mod bookings;
 pub mod error;
 pub(crate) mod experiments;
 pub(crate) mod extract;
+pub(crate) mod fleet;
 pub(crate) mod headers;
 pub(crate) mod health;
 pub(crate) mod metrics;

@@ -74,11 +74,45 @@ pub(crate) fn rig_view(state: &AppState, rig: &Rig, p: &Principal) -> RigView {
         queue_length: rig.queue_len() as u64,
         realtime_scheduling: snap.rt.fifo,
         memory_locked: snap.rt.mlock,
+        loop_pinned: snap.rt.pinned,
         overruns: snap.timing.overruns,
         ticks: snap.tick,
         lease,
         queue,
         link: rig.link().map(|(s, node)| LinkDto::new(rig.kind().as_str(), node, &s)),
+        gateway: state.fleet.name.clone(),
+        online: true,
+    }
+}
+
+/// Another gateway's rig, as the fleet knows it.
+fn remote_view(r: crate::fleet::RemoteRig) -> RigView {
+    RigView {
+        id: r.rig.id,
+        backend: r.rig.backend,
+        state: if r.online { r.rig.state } else { "offline".into() },
+        mounted_payload: crate::dto::PayloadDto { mass_kg: r.rig.mounted_payload_kg, inertia_kgm2: 0.0 },
+        current_job: None,
+        fault: None,
+        queue_length: 0,
+        realtime_scheduling: false,
+        memory_locked: false,
+        loop_pinned: false,
+        overruns: 0,
+        ticks: 0,
+        lease: crate::dto::LeaseDto {
+            epoch: 0,
+            state: "remote".into(),
+            yours: false,
+            booking: None,
+            holder: None,
+            ends_at: None,
+            next_booking_at: None,
+        },
+        queue: Vec::new(),
+        link: None,
+        gateway: r.rig.gateway,
+        online: r.online,
     }
 }
 
@@ -86,6 +120,9 @@ pub(crate) fn rig_view(state: &AppState, rig: &Rig, p: &Principal) -> RigView {
 #[utoipa::path(get, path = "/api/v1/rigs", tag = "rigs", responses((status = 200, body = [RigView])))]
 pub async fn rigs(State(state): State<AppState>, Extension(p): Extension<Principal>) -> Json<Vec<RigView>> {
     let mut v: Vec<RigView> = state.jobs.rigs().values().map(|r| rig_view(&state, r, &p)).collect();
+    if state.fleet.enabled {
+        v.extend(state.fleet.remote_rigs().into_iter().map(remote_view));
+    }
     v.sort_by(|a, b| a.id.cmp(&b.id));
     Json(v)
 }

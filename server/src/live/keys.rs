@@ -26,6 +26,27 @@ impl Keys {
     pub fn alive(&self, rig: &str) -> String {
         format!("{}/rigs/{rig}/alive", self.prefix)
     }
+    /// Every rig's liveliness token (fleet discovery).
+    pub fn all_alive(&self) -> String {
+        format!("{}/rigs/*/alive", self.prefix)
+    }
+    /// Every rig's status key.
+    pub fn all_status(&self) -> String {
+        format!("{}/rigs/*/status", self.prefix)
+    }
+    /// A rig's descriptor (queryable; `fleet::Descriptor`).
+    pub fn info(&self, rig: &str) -> String {
+        format!("{}/rigs/{rig}/info", self.prefix)
+    }
+    /// Requests forwarded to a rig's gateway (queryable; a signed `fleet::envelope`).
+    pub fn forward(&self, rig: &str) -> String {
+        format!("{}/rigs/{rig}/forward", self.prefix)
+    }
+    /// The rig a key under `{prefix}/rigs/{rig}/...` is about.
+    pub fn rig_of(&self, key: &str) -> Option<String> {
+        let rest = key.strip_prefix(&format!("{}/rigs/", self.prefix))?;
+        rest.split('/').next().filter(|r| !r.is_empty()).map(str::to_string)
+    }
     /// Queryable over stored experiments: `.../experiments/{id}` (the record) and
     /// `.../experiments/{id}/samples` (every sample, JSON).
     pub fn experiments_queryable(&self, rig: &str) -> String {
@@ -55,5 +76,8 @@ mod tests {
         assert_eq!(k.parse_experiment("sim", "lab/rigs/sim/experiments/12/samples"), Some((12, true)));
         assert_eq!(k.parse_experiment("sim", "lab/rigs/sim/experiments/12/events"), None);
         assert_eq!(k.parse_experiment("sim", "lab/rigs/other/experiments/12"), None);
+        assert_eq!(k.rig_of("lab/rigs/arm2/alive").as_deref(), Some("arm2"));
+        assert_eq!(k.rig_of("other/rigs/arm2/alive"), None);
+        assert_eq!(k.forward("arm2"), "lab/rigs/arm2/forward");
     }
 }

@@ -22,7 +22,7 @@ use super::hub::{BurstMessage, Live, ZenohFeed};
 use super::keys::Keys;
 use super::lane::Lane;
 use crate::auth::{Accounts, Principal, Scope};
-use crate::config::ZenohMode;
+use crate::config::{ZenohMode, ZenohSecurity};
 use crate::jobs::Jobs;
 
 /// Telemetry messages larger than this come from a burst (paced ones carry 1-2 samples).
@@ -30,10 +30,33 @@ const BURST_BYTES: usize = 64 * 1024;
 /// Pause after each burst message (~300 kB): caps a burst at ~150 MB/s, ~500 k samples/s.
 const BURST_PAUSE_US: u64 = 2000;
 
-/// Builds the session configuration (multicast scouting off, explicit endpoints).
-pub fn config(mode: &ZenohMode) -> zenoh::Result<zenoh::Config> {
+/// Builds the session configuration (multicast scouting off, explicit endpoints), with the
+/// credentials of a secured network.
+pub fn config(mode: &ZenohMode, sec: &ZenohSecurity) -> zenoh::Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     c.insert_json5("scouting/multicast/enabled", "false")?;
+    let js = |v: &str| serde_json::to_string(v).unwrap_or_default();
+    let path = |p: &std::path::Path| js(&p.to_string_lossy());
+    if let (Some(u), Some(p)) = (&sec.user, &sec.password) {
+        c.insert_json5("transport/auth/usrpwd/user", &js(u))?;
+        c.insert_json5("transport/auth/usrpwd/password", &js(p))?;
+    }
+    if let Some(ca) = &sec.root_ca {
+        c.insert_json5("transport/link/tls/root_ca_certificate", &path(ca))?;
+    }
+    if let (Some(cert), Some(key)) = (&sec.certificate, &sec.private_key) {
+        match mode {
+            ZenohMode::Connect(_) => {
+                c.insert_json5("transport/link/tls/connect_certificate", &path(cert))?;
+                c.insert_json5("transport/link/tls/connect_private_key", &path(key))?;
+                c.insert_json5("transport/link/tls/enable_mtls", "true")?;
+            }
+            _ => {
+                c.insert_json5("transport/link/tls/listen_certificate", &path(cert))?;
+                c.insert_json5("transport/link/tls/listen_private_key", &path(key))?;
+            }
+        }
+    }
     match mode {
         ZenohMode::Listen(eps) => {
             c.insert_json5("mode", "\"peer\"")?;
@@ -72,8 +95,8 @@ pub fn feed() -> (ZenohFeed, mpsc::Receiver<BurstMessage>) {
 }
 
 /// Opens the session. In client mode this waits until the router answers (see [`config`]).
-pub async fn open_session(mode: &ZenohMode) -> Result<zenoh::Session, zenoh::Error> {
-    zenoh::open(config(mode)?).await
+pub async fn open_session(mode: &ZenohMode, sec: &ZenohSecurity) -> Result<zenoh::Session, zenoh::Error> {
+    zenoh::open(config(mode, sec)?).await
 }
 
 impl ZenohIo {

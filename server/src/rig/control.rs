@@ -135,7 +135,7 @@ impl Rig {
             std::thread::Builder::new().name(format!("drain-{}", cfg.id)).spawn(move || drain_loop(d))?
         };
         let prio = deps.rt_priority;
-        let th = RtThread::spawn(lp, ThreadConfig { fifo_priority: prio, lock_memory: prio.is_some(), cpu: None })?;
+        let th = RtThread::spawn(lp, ThreadConfig { fifo_priority: prio, lock_memory: prio.is_some(), cpu: cfg.cpu })?;
         let rig = Arc::new(Self {
             id: cfg.id.clone(),
             kind: cfg.kind,

@@ -1,0 +1,164 @@
+//! A fleet: three real gateways (client mode) through a real Zenoh router on loopback (a
+//! zenoh session in router mode, the code `zenohd` runs). Each lists the others' rigs; a
+//! student's submission for another gateway's rig runs there under their name and its record
+//! reads back through the first; a request with a forged identity is refused; a killed
+//! gateway's rig goes offline for the others and comes back when it restarts.
+
+mod common;
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use common::*;
+use serde_json::{json, Value};
+
+const CREDENTIAL: &str = "lab-fleet-secret-for-tests";
+
+fn router(port: u16) -> zenoh::Config {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"router\"").unwrap();
+    c.insert_json5("listen/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]")).unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    c
+}
+
+fn client_of(endpoint: &str) -> zenoh::Config {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"client\"").unwrap();
+    c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    c
+}
+
+fn start(dir: &Path, name: &str, rig: &str, endpoint: &str) -> Gateway {
+    let cfg = dir.join("gw.toml");
+    std::fs::write(
+        &cfg,
+        format!("[[rigs]]\nid = \"{rig}\"\n[fleet]\nname = \"{name}\"\ncredential = \"{CREDENTIAL}\"\n"),
+    )
+    .unwrap();
+    Gateway::start_with(dir, &["--zenoh-connect", endpoint, "--config", cfg.to_str().unwrap(), "--fleet"])
+}
+
+/// The rigs `gw` lists: id -> (online, gateway).
+async fn rigs(c: &reqwest::Client, gw: &str) -> Vec<(String, bool, String)> {
+    let (_, v) = get(c, &format!("{gw}/api/v1/rigs")).await;
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            (r["id"].as_str().unwrap().into(), r["online"].as_bool().unwrap(), r["gateway"].as_str().unwrap().into())
+        })
+        .collect()
+}
+
+/// Polls until `gw` lists `rig` with `online` (bounded); the time it took.
+async fn until_listed(c: &reqwest::Client, gw: &str, rig: &str, online: bool) -> Duration {
+    let t0 = Instant::now();
+    poll(&format!("{gw} lists {rig} online={online}"), 30, || async {
+        rigs(c, gw).await.iter().any(|(id, on, _)| id == rig && *on == online).then_some(())
+    })
+    .await;
+    t0.elapsed()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn three_gateways_through_a_router() {
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let router = zenoh::open(router(port)).await.unwrap();
+    let dirs: Vec<_> = ["fleet-a", "fleet-b", "fleet-c"].iter().map(|n| temp_dir(n)).collect();
+    user_add(&dirs[0], "admin", "admin");
+    user_add(&dirs[0], "ana", "student");
+    let ana = client_with(&token_for(&dirs[0], "ana"));
+    let a = start(&dirs[0], "gw-a", "armA", &endpoint);
+    let b = start(&dirs[1], "gw-b", "armB", &endpoint);
+    let mut c = Some(start(&dirs[2], "gw-c", "armC", &endpoint));
+    let urls = [a.url.clone(), b.url.clone(), c.as_ref().unwrap().url.clone()];
+    let admins = [a.client(), b.client(), c.as_ref().unwrap().client()];
+
+    // Each lists all three rigs, the others' marked with their gateway.
+    let mut seen = Vec::new();
+    for (k, url) in urls.iter().enumerate() {
+        for rig in ["armA", "armB", "armC"] {
+            seen.push(until_listed(&admins[k], url, rig, true).await);
+        }
+    }
+    let listed = rigs(&admins[0], &urls[0]).await;
+    assert_eq!(
+        listed,
+        vec![
+            ("armA".into(), true, "gw-a".into()),
+            ("armB".into(), true, "gw-b".into()),
+            ("armC".into(), true, "gw-c".into())
+        ]
+    );
+    eprintln!("discovery: every gateway listed every rig after at most {:?}", seen.iter().max().unwrap());
+
+    // A student of gw-a runs on gw-b's rig through gw-a.
+    let (st, acc) =
+        post(&ana, &format!("{}/api/v1/experiments", urls[0]), &json!({"rig": "armB", "duration_s": 1})).await;
+    assert_eq!(st, 202, "{acc}");
+    let fid = acc["id"].as_str().unwrap().to_string();
+    assert!(fid.starts_with("armB:"), "{acc}");
+    let remote_id: i64 = fid["armB:".len()..].parse().unwrap();
+    let rec = poll("the forwarded run ends", 60, || async {
+        let (s, v) = get(&ana, &format!("{}/api/v1/experiments/{fid}?wait=10", urls[0])).await;
+        assert_eq!(s, 200, "{v}");
+        (v["status"] == "succeeded").then_some(v)
+    })
+    .await;
+    assert_eq!(
+        (rec["id"].as_str(), rec["owner"].as_str(), rec["rig"].as_str()),
+        (Some(fid.as_str()), Some("ana"), Some("armB"))
+    );
+    assert_eq!(rec["sample_count"], 500);
+    // On the owner, the record is its own, under ana's name.
+    let (_, own) = get(&admins[1], &format!("{}/api/v1/experiments/{remote_id}", urls[1])).await;
+    assert_eq!((own["owner"].as_str(), own["sample_count"].as_u64()), (Some("ana"), Some(500)));
+    // A bad request is refused by the owner, with its problem relayed.
+    let (st, p) =
+        post(&ana, &format!("{}/api/v1/experiments", urls[0]), &json!({"rig": "armB", "duration_s": 1000})).await;
+    assert_eq!((st, p["field"].as_str()), (422, Some("duration_s")), "{p}");
+
+    // A forged identity: a Zenoh client that does not hold the credential asks gw-b to run
+    // as an admin.
+    let z = zenoh::open(client_of(&endpoint)).await.unwrap();
+    let forged = json!({"envelope": {"caller": {"name": "admin", "role": "admin", "via": "gw-a"},
+        "at_ms": jiff::Timestamp::now().as_millisecond(), "nonce": "00112233445566778899aabbccddeeff",
+        "op": "submit", "body": {"request": {"rig": "armB", "duration_s": 1}, "lease_epoch": null}},
+        "mac": "00".repeat(32)});
+    let before = get(&admins[1], &format!("{}/api/v1/experiments", urls[1])).await.1["items"].as_array().unwrap().len();
+    let replies = z.get("lab/rigs/armB/forward").payload(forged.to_string()).await.unwrap();
+    let reply = replies.recv_async().await.unwrap();
+    let answer: Value = serde_json::from_slice(&reply.result().unwrap().payload().to_bytes()).unwrap();
+    assert_eq!(answer["status"], 401, "{answer}");
+    assert!(answer["body"]["detail"].as_str().unwrap().contains("credential"), "{answer}");
+    let after = get(&admins[1], &format!("{}/api/v1/experiments", urls[1])).await.1["items"].as_array().unwrap().len();
+    assert_eq!(before, after, "nothing ran");
+
+    // gw-c is killed: the others mark armC offline; restarted, it is back.
+    c.take().unwrap().kill9();
+    let off = [
+        until_listed(&admins[0], &urls[0], "armC", false).await,
+        until_listed(&admins[1], &urls[1], "armC", false).await,
+    ];
+    eprintln!("offline: armC marked offline after {off:?}");
+    let (_, v) = get(&admins[0], &format!("{}/api/v1/rigs", urls[0])).await;
+    let armc = v.as_array().unwrap().iter().find(|r| r["id"] == "armC").unwrap().clone();
+    assert_eq!(armc["state"], "offline");
+    let c2 = start(&dirs[2], "gw-c", "armC", &endpoint);
+    let back = until_listed(&admins[0], &urls[0], "armC", true).await;
+    eprintln!("back: armC online again after {back:?}");
+    // A request for a rig whose gateway is gone says so.
+    c2.kill9();
+    until_listed(&admins[0], &urls[0], "armC", false).await;
+    let (st, p) = post(&ana, &format!("{}/api/v1/experiments", urls[0]), &json!({"rig": "armC"})).await;
+    assert_eq!(st, 503, "{p}");
+    assert!(p["detail"].as_str().unwrap().contains("offline"), "{p}");
+
+    let _ = z.close().await;
+    a.stop();
+    b.stop();
+    let _ = router.close().await;
+}
