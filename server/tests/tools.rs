@@ -238,3 +238,39 @@ async fn another_students_run_is_withheld_from_a_foxglove_viewer() {
     assert!(got.seqs.is_empty() && after.seqs.is_empty() && !got.finished && !after.finished, "{got:?} {after:?}");
     gw.stop();
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_slot_holder_is_warned_in_a_foxglove_status_before_the_slot_ends() {
+    let dir = temp_dir("foxglove-slot");
+    let cfg = dir.join("gw.toml");
+    std::fs::write(&cfg, "[bookings]\nwarn_before_s = [3]\n").unwrap();
+    user_add(&dir, "admin", "admin");
+    user_add(&dir, "ana", "student");
+    user_add(&dir, "ben", "student");
+    let (ana, ben) = (token_for(&dir, "ana"), token_for(&dir, "ben"));
+    let gw = Gateway::start_with(&dir, &["--zenoh-listen", "off", "--config", cfg.to_str().unwrap()]);
+    let topics = ["/rigs/sim/samples", "/rigs/sim/events"];
+    let (mut a, _) = foxglove(&gw, &ana, &topics, None).await;
+    let (mut b, _) = foxglove(&gw, &ben, &topics, None).await;
+    // ben reads all along, for the whole slot and after it (4 000 samples: 8 s).
+    let ben_reads = tokio::spawn(async move { read_until(&mut b, 0, 60, |g| g.idle >= 4000).await });
+    let at =
+        |ms: i64| jiff::Timestamp::from_millisecond(jiff::Timestamp::now().as_millisecond() + ms).unwrap().to_string();
+    let (st, slot) = post(
+        &gw.client(),
+        &format!("{}/api/v1/bookings", gw.url),
+        &json!({"rig": "sim", "start": at(0), "end": at(6_000), "user": "ana"}),
+    )
+    .await;
+    assert_eq!(st, 201, "{slot}");
+    let warned = |g: &Got| g.statuses.iter().any(|s| s["message"].as_str().is_some_and(|m| m.contains("your slot")));
+    let got = read_until(&mut a, 0, 30, warned).await;
+    let s = got.statuses.iter().find(|s| s["message"].as_str().is_some_and(|m| m.contains("your slot"))).unwrap();
+    assert_eq!(s["level"], 1, "a warning: {s}");
+    assert!(s["message"].as_str().unwrap().contains("sim"), "{s}");
+    assert_eq!(s["id"], format!("booking-ending-{}", slot["id"]), "{s}");
+    // ben is not told of ana's slot.
+    let seen = ben_reads.await.unwrap();
+    assert!(!warned(&seen), "{:?}", seen.statuses);
+    gw.stop();
+}
