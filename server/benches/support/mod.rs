@@ -62,9 +62,12 @@ impl Gateway {
             .stdout(Stdio::piped())
             .spawn()
             .expect("start the gateway");
+        let mut out = BufReader::new(child.stdout.take().unwrap());
         let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        out.read_line(&mut line).unwrap();
         let base = line.trim().strip_prefix("listening on ").unwrap().to_string();
+        // Keep reading what it prints later (a closed pipe would make its next print fail).
+        std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
         let mut gw = Self { child, base, dir, admin_token: String::new() };
         gw.admin_token = gw.cli(&["token", "create", "--user", "admin"]);
         gw

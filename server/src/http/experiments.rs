@@ -13,6 +13,7 @@ use utoipa::{IntoParams, ToSchema};
 use super::access::{caller, from, require, require_owner, require_visible};
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiQuery};
+use super::records::{load, record_for, submit_as, view};
 use crate::auth::{Principal, Scope};
 use crate::dto::{AcceptedDto, ExperimentPage, ExperimentRequest, ExperimentView, LinksDto, Status};
 use crate::state::AppState;
@@ -33,10 +34,6 @@ fn parse_id(s: &str) -> ApiResult<i64> {
     s.parse::<i64>().ok().filter(|v| *v > 0).ok_or_else(|| ApiError::NotFound(format!("no experiment {s:?}")))
 }
 
-async fn load(state: &AppState, id: i64) -> ApiResult<ExperimentRow> {
-    state.jobs.store().get(id).await?.ok_or_else(|| ApiError::NotFound(format!("no experiment {id}")))
-}
-
 /// Record `id` (a path segment) as `p` may read it: their own, shared with them, or staff.
 async fn visible(state: &AppState, p: &Principal, id: &str) -> ApiResult<(i64, ExperimentRow)> {
     let id = parse_id(id)?;
@@ -51,10 +48,6 @@ async fn owned(state: &AppState, p: &Principal, id: &str) -> ApiResult<(i64, Exp
     let row = load(state, id).await?;
     require_owner(p, &row.owner, id)?;
     Ok((id, row))
-}
-
-async fn view(state: &AppState, id: i64) -> ApiResult<ExperimentView> {
-    Ok(state.jobs.view(load(state, id).await?).await?)
 }
 
 /// Submit an experiment.
@@ -99,45 +92,6 @@ pub async fn submit(
     let body = submit_as(&state, &p, who, from(&p, &headers), req).await?;
     let loc = format!("/api/v1/experiments/{}", body.id);
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response())
-}
-
-/// A submission by `p` (from HTTP, or forwarded by another gateway of the fleet).
-pub(crate) async fn submit_as(
-    state: &AppState,
-    p: &Principal,
-    who: crate::jobs::Caller,
-    from: Option<String>,
-    mut req: ExperimentRequest,
-) -> ApiResult<AcceptedDto> {
-    // Students submit as themselves; instructors may name another owner.
-    match &req.owner {
-        Some(o) if *o != p.name && !p.role.staff() => {
-            return Err(ApiError::Forbidden(format!(
-                "owner: students submit as themselves ({:?}); leave owner out",
-                p.name
-            )))
-        }
-        Some(_) => {}
-        None => req.owner = Some(p.name.clone()),
-    }
-    crate::workflow::identify::resolve(state.jobs.store(), &mut req.plant, p).await?;
-    let rig = req.rig.clone();
-    let (id, pos, stability, derived, lease_epoch) = state.jobs.submit(req, &who).await?;
-    state
-        .accounts
-        .audit(&p.name, "experiment.submit", Some(&format!("experiment {id} on {rig}")), from.as_deref(), None)
-        .await;
-    Ok(AcceptedDto {
-        id,
-        status: Status::Queued,
-        queue_position: pos,
-        eta_s: state.jobs.eta(id),
-        lease_epoch,
-        links: LinksDto::new(id),
-        stability,
-        derived,
-        continues: None,
-    })
 }
 
 #[derive(Debug, Deserialize, IntoParams)]
@@ -246,34 +200,6 @@ pub async fn get_one(
     }
     let (id, _) = visible(&state, &p, &id).await?;
     Ok(Json(record_for(&state, &p, id, q.wait).await?).into_response())
-}
-
-/// Record `id` as `p` may see it; with `wait`, once it has ended or `wait` seconds passed.
-pub(crate) async fn record_for(
-    state: &AppState,
-    p: &Principal,
-    id: i64,
-    wait: Option<f64>,
-) -> ApiResult<ExperimentView> {
-    let row = load(state, id).await?;
-    require_visible(state, p, &row.owner, id).await?;
-    if let Some(w) = wait {
-        if !(0.0..=60.0).contains(&w) {
-            return Err(ApiError::invalid("wait", format!("must be a number of seconds in [0, 60], got {w}")));
-        }
-        if !row.status.is_terminal() {
-            if let Some(h) = state.jobs.handle(id) {
-                let mut rx = h.status.subscribe();
-                let mut closing = state.jobs.closing();
-                tokio::select! {
-                    _ = tokio::time::timeout(Duration::from_secs_f64(w), rx.wait_for(|s| s.is_terminal())) => {}
-                    _ = closing.wait_for(|c| *c) => {}
-                }
-            }
-            return view(state, id).await;
-        }
-    }
-    Ok(state.jobs.view(row).await?)
 }
 
 /// Carry on with the digital twin: run experiment `id`'s request again on the simulated

@@ -159,12 +159,12 @@ async fn handle(state: &AppState, rig: &str, payload: &[u8]) -> Answer {
                     staff: p.role.staff(),
                     lease_epoch: env.body["lease_epoch"].as_u64(),
                 };
-                let a = super::experiments::submit_as(state, &p, who, p.from.clone(), req).await?;
+                let a = super::records::submit_as(state, &p, who, p.from.clone(), req).await?;
                 Ok(Answer { status: 202, body: serde_json::to_value(a).unwrap_or_default() })
             }
             "get" => {
                 let id = env.body["id"].as_i64().unwrap_or(0);
-                let v = super::experiments::record_for(state, &p, id, env.body["wait"].as_f64()).await?;
+                let v = super::records::record_for(state, &p, id, env.body["wait"].as_f64()).await?;
                 if v.rig != rig {
                     return Err(ApiError::NotFound(format!("no experiment {id} on {rig}")));
                 }

@@ -17,6 +17,7 @@ pub(crate) mod health;
 pub(crate) mod metrics;
 pub(crate) mod openapi;
 mod problems;
+pub(crate) mod records;
 pub(crate) mod rigs;
 pub(crate) mod storage;
 pub(crate) mod web;
