@@ -114,7 +114,8 @@ def main():
     connect = gw["environment"]["RIG_GATEWAY_ZENOH_CONNECT"]
     c["gateway_connects_to_router"] = connect == f"tcp/zenohd:{router_port}" \
         and [p.rsplit(":", 1)[1] for p in router["ports"]] == [router_port]
-    c["router_no_multicast"] = router_cfg["scouting"]["multicast"]["enabled"] is False
+    c["router_no_multicast"] = router_cfg["scouting"]["multicast"]["enabled"] is False \
+        and router_cfg["scouting"]["gossip"]["enabled"] is False
     mounted = router["volumes"][0].split(":")
     c["router_config_mounted"] = mounted[0] == "./router.json5" and router["command"][-1] == mounted[1]
 
@@ -122,6 +123,8 @@ def main():
     sec = json5.loads(read("docker/router-secure.json5"))
     c["secure_router_tls_only"] = all(e.startswith("tls/") for e in sec["listen"]["endpoints"]) \
         and "dictionary_file" in sec["transport"]["auth"]["usrpwd"]
+    c["secure_router_no_scouting"] = sec["scouting"]["multicast"]["enabled"] is False \
+        and sec["scouting"]["gossip"]["enabled"] is False
     acl = sec["access_control"]
     c["secure_router_acl_default_deny"] = acl["enabled"] is True and acl["default_permission"] == "deny"
     rules = {r["id"]: r for r in acl["rules"]}
