@@ -212,31 +212,9 @@ async fn main() {
             );
             f.p99 <= 50.0
         };
-        let mut n = arg("--min-clients", 25);
-        let (mut pass, mut fail) = (0u64, None);
-        loop {
-            if row(n, &fan_out(&gw, &c, &admin, &token, proto, n, secs).await) {
-                pass = n;
-            } else {
-                fail = Some(n);
-                break;
-            }
-            if n * 2 > max_clients {
-                break;
-            }
-            n *= 2;
-        }
-        while let Some(f) = fail {
-            if f - pass <= 25 {
-                break;
-            }
-            let mid = (pass + f) / 2 / 25 * 25;
-            if row(mid, &fan_out(&gw, &c, &admin, &token, proto, mid, secs).await) {
-                pass = mid;
-            } else {
-                fail = Some(mid);
-            }
-        }
+        let (gw, c, admin, token, row) = (&gw, &c, &admin, &token, &row);
+        let probe = move |n| async move { row(n, &fan_out(gw, c, admin, token, proto, n, secs).await) };
+        let (pass, fail) = largest_passing(arg("--min-clients", 25), max_clients, 25, probe).await;
         largest.push(match fail {
             Some(f) => format!("{name}: **{pass}** ({f} failed)"),
             None => format!("{name}: **>= {pass}** (stopped at --max-clients {max_clients})"),

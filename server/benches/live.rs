@@ -243,31 +243,9 @@ async fn main() {
     };
     // Baseline: the full-rate client alone, for the loop's overruns on this machine.
     row(0, fan_out(&c, &base, &ws_url, 0, secs).await);
-    let mut n = arg("--min-clients", 250);
-    let (mut pass, mut fail) = (0u64, None);
-    loop {
-        if row(n, fan_out(&c, &base, &ws_url, n, secs).await) {
-            pass = n;
-        } else {
-            fail = Some(n);
-            break;
-        }
-        if n * 2 > max_clients {
-            break;
-        }
-        n *= 2;
-    }
-    while let Some(f) = fail {
-        if f - pass <= 250 {
-            break;
-        }
-        let mid = (pass + f) / 2 / 250 * 250;
-        if row(mid, fan_out(&c, &base, &ws_url, mid, secs).await) {
-            pass = mid;
-        } else {
-            fail = Some(mid);
-        }
-    }
+    let (cr, br, wr, rr) = (&c, &base, &ws_url, &row);
+    let probe = move |n| async move { rr(n, fan_out(cr, br, wr, n, secs).await) };
+    let (pass, fail) = largest_passing(arg("--min-clients", 250), max_clients, 250, probe).await;
     println!();
     match fail {
         Some(f) => println!("Largest N with p99 <= 50 ms: **{pass} + 1** ({f} + 1 failed)."),

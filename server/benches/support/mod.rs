@@ -128,3 +128,38 @@ pub async fn overruns(admin: &reqwest::Client, base: &str) -> u64 {
         .and_then(|l| l.rsplit(' ').next()?.parse().ok())
         .unwrap_or(0)
 }
+
+/// The largest N that passes `probe`: N doubles from `start` until it fails (or would pass
+/// `max`), then the gap is bisected down to `step`. (largest passing N, the smallest failing
+/// one seen, if any).
+pub async fn largest_passing<F, Fut>(start: u64, max: u64, step: u64, mut probe: F) -> (u64, Option<u64>)
+where
+    F: FnMut(u64) -> Fut,
+    Fut: std::future::Future<Output = bool>,
+{
+    let (mut n, mut pass, mut fail) = (start, 0u64, None);
+    loop {
+        if probe(n).await {
+            pass = n;
+        } else {
+            fail = Some(n);
+            break;
+        }
+        if n * 2 > max {
+            break;
+        }
+        n *= 2;
+    }
+    while let Some(f) = fail {
+        if f - pass <= step {
+            break;
+        }
+        let mid = (pass + f) / 2 / step * step;
+        if probe(mid).await {
+            pass = mid;
+        } else {
+            fail = Some(mid);
+        }
+    }
+    (pass, fail)
+}

@@ -130,6 +130,15 @@ impl Accounts {
             .collect())
     }
 
+    /// User `name`'s role and whether it is disabled, if the user exists.
+    pub async fn user_role(&self, name: &str) -> Result<Option<(Role, bool)>, AuthError> {
+        let row = sqlx::query("SELECT role, disabled FROM users WHERE name = ?")
+            .bind(name)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(|r| (Role::parse(r.get::<&str, _>(0)).unwrap_or(Role::Student), r.get::<i64, _>(1) != 0)))
+    }
+
     /// Whether an enabled user `name` exists.
     pub async fn user_exists(&self, name: &str) -> Result<bool, AuthError> {
         let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM users WHERE name = ? AND disabled = 0")

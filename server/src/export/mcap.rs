@@ -13,23 +13,21 @@
 
 use std::collections::BTreeMap;
 use std::io::Write;
-use std::pin::Pin;
 use std::sync::{Arc, Mutex};
 
 use axum::body::{Body, Bytes};
-use futures::{Stream, StreamExt};
+use futures::StreamExt;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::write::{NoSeek, WriteOptions, Writer};
 
-use super::Row;
-use crate::store::{ExperimentRow, StoreError};
+use crate::store::ExperimentRow;
 
 /// The media type of an MCAP file (none is registered; the one Foxglove's tools use).
 pub const CONTENT_TYPE: &str = "application/x-mcap";
 /// Uncompressed chunk size: a few thousand samples.
 const CHUNK_BYTES: u64 = 1 << 20;
 
-type Pages = Pin<Box<dyn Stream<Item = Result<Vec<Row>, StoreError>> + Send>>;
+type Pages = super::RowPages;
 
 /// One experiment to write: its record, its CSV-style metadata and its samples.
 pub struct Run {
@@ -198,6 +196,7 @@ pub fn body(runs: Vec<Run>, session: Option<BTreeMap<String, String>>) -> Result
 
 #[cfg(test)]
 mod tests {
+    use super::super::Row;
     use super::*;
     use rt_core::sample::Sample;
 

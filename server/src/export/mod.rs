@@ -61,6 +61,18 @@ pub fn with_twin(
     })
 }
 
+/// The rows of stored record `row` from sample `from` on: with its twin's prediction when it
+/// has one (every export and the Zenoh samples query read them so).
+pub fn rows_from(store: &crate::store::Store, row: &ExperimentRow, from: u64) -> RowPages {
+    match row.twin.is_some() {
+        true => with_twin(store.samples_from(row.id, from), store.twin_samples_from(row.id, from)).boxed(),
+        false => alone(store.samples_from(row.id, from)).boxed(),
+    }
+}
+
+/// A boxed stream of pages of rows.
+pub type RowPages = futures::stream::BoxStream<'static, Result<Vec<Row>, StoreError>>;
+
 /// `# key: value` lines describing the experiment, for the top of a CSV file; the twin's
 /// columns when the record has one.
 pub fn csv_header(meta: &serde_json::Value, twin: bool) -> String {

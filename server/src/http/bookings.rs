@@ -9,7 +9,6 @@ use axum::extract::{Path, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
-use futures::StreamExt;
 use serde::Deserialize;
 use utoipa::IntoParams;
 
@@ -423,10 +422,7 @@ pub async fn session_samples(
             continue;
         }
         let meta = crate::export::metadata(&row)?;
-        let pages = match row.twin.is_some() {
-            true => crate::export::with_twin(store.samples(row.id), store.twin_samples(row.id)).boxed(),
-            false => crate::export::alone(store.samples(row.id)).boxed(),
-        };
+        let pages = crate::export::rows_from(store, &row, 0);
         included.push(row.id.to_string());
         runs.push(crate::export::mcap::Run { row, meta, pages });
     }

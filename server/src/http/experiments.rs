@@ -6,7 +6,6 @@ use axum::extract::{Path, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
-use futures::StreamExt;
 use serde::Deserialize;
 use utoipa::{IntoParams, ToSchema};
 
@@ -397,12 +396,8 @@ pub async fn samples(
         )));
     }
     let meta = crate::export::metadata(&row)?;
-    let store = state.jobs.store();
     let twin = row.twin.is_some();
-    let rows = match twin {
-        true => crate::export::with_twin(store.samples(id), store.twin_samples(id)).boxed(),
-        false => crate::export::alone(store.samples(id)).boxed(),
-    };
+    let rows = crate::export::rows_from(state.jobs.store(), &row, 0);
     Ok(match q.format.unwrap_or_default() {
         SampleFormat::Csv => {
             ([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], crate::export::csv_body(meta, twin, rows))

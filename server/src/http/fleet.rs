@@ -108,12 +108,9 @@ async fn answer_of(e: ApiError) -> Answer {
 /// of that name decides the role (a disabled one is refused); otherwise the role the
 /// forwarding gateway vouches for. Reads and writes of experiments only.
 async fn principal(state: &AppState, c: &Vouched) -> Result<Principal, ApiError> {
-    let users = state.accounts().list_users().await.map_err(|e| ApiError::Internal(e.to_string()))?;
-    let role = match users.iter().find(|u| u.name == c.name) {
-        Some(u) if u.disabled => {
-            return Err(ApiError::Forbidden(format!("user {:?} is disabled on this gateway", c.name)))
-        }
-        Some(u) => u.role,
+    let role = match state.accounts().user_role(&c.name).await.map_err(|e| ApiError::Internal(e.to_string()))? {
+        Some((_, true)) => return Err(ApiError::Forbidden(format!("user {:?} is disabled on this gateway", c.name))),
+        Some((role, false)) => role,
         None => c.role,
     };
     let scopes = Scopes::parse("experiments:read,experiments:write").unwrap_or_else(|_| Scopes::all());

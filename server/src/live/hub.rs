@@ -251,15 +251,20 @@ impl Live {
                 }
             }
             for chunk in batch.chunks(MAX_FRAME) {
-                if streams.full.receiver_count() > 0 {
+                let (full, per_sample) = (streams.full.receiver_count() > 0, streams.per_sample.receiver_count() > 0);
+                if !(full || per_sample) {
+                    continue;
+                }
+                let audience = self.audience_of(chunk);
+                if full {
                     let mono_ns = chunk[0].wake_ns;
                     let json = wire::json_full(&rig, chunk);
-                    let audience = self.audience_of(chunk);
+                    let audience = audience.clone();
                     let f =
                         Frame { json: json.into(), binary: Bytes::from(wire::binary_full(chunk)), mono_ns, audience };
                     let _ = streams.full.send(Arc::new(f));
                 }
-                if streams.per_sample.receiver_count() > 0 {
+                if per_sample {
                     let messages = chunk
                         .iter()
                         .map(|l| {
@@ -267,8 +272,7 @@ impl Live {
                             (self.unix_ns(l.wake_ns), Bytes::from(json))
                         })
                         .collect();
-                    let m = SampleMessages { messages, audience: self.audience_of(chunk) };
-                    let _ = streams.per_sample.send(Arc::new(m));
+                    let _ = streams.per_sample.send(Arc::new(SampleMessages { messages, audience }));
                 }
             }
             for (&hz, slot) in windows.iter_mut() {

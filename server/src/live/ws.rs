@@ -53,12 +53,14 @@ const READ_BUFFER: usize = 4096;
 /// 64 MiB, would let one client make the gateway buffer that much).
 const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
 
+/// The read buffer and message limits of every live WebSocket (this one and `live::foxglove`).
+pub fn limited(ws: WebSocketUpgrade) -> WebSocketUpgrade {
+    ws.read_buffer_size(READ_BUFFER).max_message_size(MAX_CLIENT_MESSAGE).max_frame_size(MAX_CLIENT_MESSAGE)
+}
+
 /// Starts the session of `viewer` once the upgrade completes (the route is `http/ws.rs`).
 pub fn upgrade(ws: WebSocketUpgrade, live: Arc<Live>, viewer: Viewer) -> Response {
-    ws.read_buffer_size(READ_BUFFER)
-        .max_message_size(MAX_CLIENT_MESSAGE)
-        .max_frame_size(MAX_CLIENT_MESSAGE)
-        .on_upgrade(move |socket| session(socket, live, viewer))
+    limited(ws).on_upgrade(move |socket| session(socket, live, viewer))
 }
 
 struct Sub {

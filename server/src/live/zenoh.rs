@@ -293,12 +293,7 @@ async fn answer(
     );
     let mut first = true;
     // A real rig's record carries its digital twin's prediction per sample, as the export does.
-    let store = jobs.store();
-    let mut pages = match row.twin.is_some() {
-        true => crate::export::with_twin(store.samples_from(id, page.offset), store.twin_samples_from(id, page.offset))
-            .boxed(),
-        false => crate::export::alone(store.samples_from(id, page.offset)).boxed(),
-    };
+    let mut pages = crate::export::rows_from(jobs.store(), &row, page.offset);
     'pages: while let Some(p) = pages.next().await {
         for (s, twin) in p.map_err(|e| e.to_string())? {
             if s.seq < page.offset {

@@ -39,10 +39,6 @@ use tokio_stream::StreamMap;
 use self::protocol::{Channel, ClientMsg, ServerMsg, ERROR, INFO, WARNING};
 use super::hub::{Event, Live, SampleMessages, Viewer};
 
-/// Same limits as `/api/v1/ws` (see `live::ws`).
-const READ_BUFFER: usize = 4096;
-const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
-
 /// What a channel carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 enum Kind {
@@ -105,14 +101,13 @@ pub fn choose(ws: WebSocketUpgrade) -> Option<WebSocketUpgrade> {
 /// Starts the session of `viewer` once the upgrade completes (the route is `http/ws.rs`);
 /// `ws` has its subprotocol chosen ([`choose`]).
 pub fn upgrade(ws: WebSocketUpgrade, live: Arc<Live>, viewer: Viewer) -> Response {
-    ws.read_buffer_size(READ_BUFFER).max_message_size(MAX_CLIENT_MESSAGE).max_frame_size(MAX_CLIENT_MESSAGE).on_upgrade(
-        move |socket| async move {
-            live.counters.foxglove_clients.fetch_add(1, Ordering::Relaxed);
-            let counters = live.counters.clone();
-            Session::new(live, viewer).run(socket).await;
-            counters.foxglove_clients.fetch_sub(1, Ordering::Relaxed);
-        },
-    )
+    // Same limits as `/api/v1/ws`.
+    super::ws::limited(ws).on_upgrade(move |socket| async move {
+        live.counters.foxglove_clients.fetch_add(1, Ordering::Relaxed);
+        let counters = live.counters.clone();
+        Session::new(live, viewer).run(socket).await;
+        counters.foxglove_clients.fetch_sub(1, Ordering::Relaxed);
+    })
 }
 
 /// One client's subscriptions.
@@ -124,8 +119,8 @@ struct Session {
     subs: HashMap<u32, u32>,
     /// The samples of each subscribed samples channel, by channel id.
     samples: StreamMap<u32, BroadcastStream<Arc<SampleMessages>>>,
-    /// Rigs whose experiment's samples are being withheld from this viewer (told once).
-    hidden: HashSet<String>,
+    /// Samples channels whose rig's experiment is being withheld from this viewer (told once).
+    hidden: HashSet<u32>,
 }
 
 /// Why a session ends.
@@ -297,11 +292,13 @@ impl Session {
         m: Result<Arc<SampleMessages>, BroadcastStreamRecvError>,
     ) -> bool {
         let Some(sub) = self.sub_of(channel) else { return true };
-        let rig = self.channels.get(channel).map(|c| c.0.to_string()).unwrap_or_default();
+        // The rig's name, for a status only (not per batch).
+        let rig = |me: &Self| me.channels.get(channel).map_or_else(String::new, |c| c.0.to_string());
         let m = match m {
             Ok(m) => m,
             Err(BroadcastStreamRecvError::Lagged(n)) => {
                 self.live.counters.foxglove_frames_dropped.fetch_add(n, Ordering::Relaxed);
+                let rig = rig(self);
                 let s = ServerMsg::status(
                     WARNING,
                     format!("{rig}: this connection fell behind and lost the oldest {n} batches of samples"),
@@ -311,7 +308,8 @@ impl Session {
             }
         };
         if !self.viewer.sees(m.audience.as_deref()) {
-            if self.hidden.insert(rig.clone()) {
+            if self.hidden.insert(channel) {
+                let rig = rig(self);
                 let s = ServerMsg::status(
                     INFO,
                     format!("{rig} is running another user's experiment: its samples are private until it ends"),
@@ -321,7 +319,7 @@ impl Session {
             }
             return true;
         }
-        self.hidden.remove(&rig);
+        self.hidden.remove(&channel);
         let n = m.messages.len() as u64;
         let send = async {
             for (ts, json) in &m.messages {
