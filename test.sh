@@ -34,6 +34,12 @@ if [ ! -x .venv/bin/python ] \
 fi
 export RIG_GATEWAY_TEST_PYTHON="$PWD/.venv/bin/python"
 
+start=$SECONDS
+# Tests that cannot run on this machine fail, unless RIG_GATEWAY_ALLOW_SKIP=1 lets them skip
+# (a developer's machine without root); the skipped ones are listed at the end.
+skipped="${CARGO_TARGET_DIR:-target}/tmp/skipped-tests.txt"
+rm -f "$skipped"
+
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy -D warnings, in the build of every target"
@@ -48,5 +54,10 @@ if [ -x "$driver" ]; then
 else
   cargo clippy --workspace --all-targets --locked -- -D warnings
 fi
-echo "== cargo test"
+echo "== cargo test (built in $((SECONDS - start)) s)"
 cargo test --workspace --locked
+echo "== all tests passed in $((SECONDS - start)) s"
+if [ -s "$skipped" ]; then
+  echo "== SKIPPED (RIG_GATEWAY_ALLOW_SKIP=1):"
+  cat "$skipped"
+fi

@@ -8,5 +8,5 @@ out="${1:?usage: docker/build.sh OUT_DIR}"
 cd "$(dirname "$0")/.."
 cargo build --release --locked -p server --bin rig-gateway
 mkdir -p "$out"
-install -m 0755 target/release/rig-gateway "$out/rig-gateway"
+install -m 0755 "${CARGO_TARGET_DIR:-target}/release/rig-gateway" "$out/rig-gateway"
 "$out/rig-gateway" --version

@@ -33,19 +33,25 @@ impl Calibration {
     }
 
     /// Checks every field; the error names the field and its allowed range.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::HwError> {
         if !(self.encoder_counts_per_rev.is_finite() && (16.0..=1e9).contains(&self.encoder_counts_per_rev)) {
-            return Err(format!("encoder_counts_per_rev: must be in [16, 1e9], got {}", self.encoder_counts_per_rev));
+            return Err(crate::HwError::invalid(
+                "encoder_counts_per_rev",
+                format!("must be in [16, 1e9], got {}", self.encoder_counts_per_rev),
+            ));
         }
         let g = self.gauge_nm_per_code.abs();
         if !(g.is_finite() && (1e-9..=1.0).contains(&g)) {
-            return Err(format!(
-                "gauge_nm_per_code: |value| must be in [1e-9, 1] N m per code, got {}",
-                self.gauge_nm_per_code
+            return Err(crate::HwError::invalid(
+                "gauge_nm_per_code",
+                format!("|value| must be in [1e-9, 1] N m per code, got {}", self.gauge_nm_per_code),
             ));
         }
         if !(self.gauge_offset_code.is_finite() && self.gauge_offset_code.abs() <= 8_388_608.0) {
-            return Err(format!("gauge_offset_code: must be in [-2^23, 2^23], got {}", self.gauge_offset_code));
+            return Err(crate::HwError::invalid(
+                "gauge_offset_code",
+                format!("must be in [-2^23, 2^23], got {}", self.gauge_offset_code),
+            ));
         }
         Ok(())
     }
@@ -83,6 +89,6 @@ mod tests {
         assert!((m.gamma_c + 100.0 * d.gauge_nm_per_code).abs() < 1e-15);
         assert!(d.validate().is_ok());
         let bad = Calibration { encoder_counts_per_rev: 0.0, ..d };
-        assert!(bad.validate().unwrap_err().starts_with("encoder_counts_per_rev"));
+        assert!(bad.validate().unwrap_err().to_string().starts_with("encoder_counts_per_rev"));
     }
 }

@@ -15,11 +15,13 @@
 pub mod backend;
 pub mod calib;
 pub mod emulator;
+pub mod error;
 pub mod host;
 pub mod link;
 pub mod stats;
 
 pub use backend::HwBackend;
 pub use calib::Calibration;
+pub use error::HwError;
 pub use rig_proto as proto;
 pub use stats::{HwSnapshot, HwStats};

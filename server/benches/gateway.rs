@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use rt_core::sample::Sample;
 use serde_json::{json, Value};
 use server::config::{Config, RigConfig};
-use server::store::{NewExperiment, Store};
+use server::{NewExperiment, Store};
 
 fn arg(name: &str, default: usize) -> usize {
     let a: Vec<String> = std::env::args().collect();
@@ -118,9 +118,9 @@ async fn main() {
     // runs), or the admin's with `--as-admin 1`.
     let user = if arg("--as-admin", 0) == 1 { "admin" } else { "ada" };
     if user == "ada" {
-        state.accounts().add_user("ada", server::auth::Role::Student, "bench-password").await.unwrap();
+        state.accounts().add_user("ada", server::Role::Student, "bench-password").await.unwrap();
     }
-    let token = state.accounts().create_token(user, server::auth::principal::Scopes::all(), None).await.unwrap();
+    let token = state.accounts().create_token(user, server::Scopes::all(), None).await.unwrap();
     let mut auth = reqwest::header::HeaderMap::new();
     auth.insert(reqwest::header::AUTHORIZATION, format!("Bearer {token}").parse().unwrap());
     let c = reqwest::Client::builder()

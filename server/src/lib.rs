@@ -2,41 +2,54 @@
 //!
 //! # Layout
 //!
-//! Dependencies point one way, down this list (no module imports one above it):
+//! Dependencies point one way, down this list (a module uses only those below it; the test
+//! `invariants::modules_use_only_the_floors_below_them` checks it on the source):
 //!
-//! * [`http`]: the axum routes, one file per resource; the OpenAPI document generated from
-//!   them; the one error type (`ApiError`, problem+json); extractors. [`app`] is the router.
-//! * [`state`]: [`AppState`], what every route shares; start-up and the two-step shutdown.
-//! * [`live`]: live telemetry: the per-rig hub, WebSocket sessions, Zenoh, frame formats.
-//! * [`jobs`]: experiments as jobs: the stability gate, queues, workers, the record's view.
-//! * [`fleet`]: this gateway among others on one Zenoh network: discovery of their rigs,
-//!   requests forwarded to them with the caller's identity signed (the owner's side of it is
-//!   `http/fleet.rs`).
-//! * [`rig`]: a rig's loop thread and drain thread, driven only through `Rig`'s methods.
-//! * [`booking`]: bookings of a rig, their policy and iCalendar feed (the lease that acts on
-//!   them is in `jobs`); [`auth`]: accounts, tokens, sessions, the audit log.
-//! * [`store`]: SQLite (one writer task with group commit, reads on a pool, sample blocks).
-//! * [`export`], [`dto`], [`sample_schema`], [`config`], [`cli`], [`time`]: formats, wire
-//!   types, the JSON Schemas of a sample message, configuration, the command line, timestamps.
+//! * `cli`: the command line (`serve` is [`run`]; `run`, `submit`, `backup`, `user` ...).
+//! * [`app`] and [`run`] (this file), then `http`: the axum routes, one file per resource;
+//!   the OpenAPI document generated from them; the one error type (`ApiError`,
+//!   problem+json); the extractors and the access rules.
+//! * `state`: [`AppState`], what every route shares; start-up and the two-step shutdown.
+//! * `queryable`: stored records over Zenoh (the same view as HTTP).
+//! * `jobs`: experiments as jobs, by stage: admission, batch runs, realtime runs, the lease
+//!   loop, retention; the record's view.
+//! * `rig`: a rig's loop thread and drain thread, driven only through `Rig`'s methods;
+//!   `fleet`: this gateway among others on one Zenoh network.
+//! * `live`: live telemetry: the per-rig hub, WebSocket and Foxglove sessions, Zenoh
+//!   publishers, frame formats.
+//! * `export` (CSV, JSON, MCAP), then `workflow` (FRF, identify, tune, replay) and
+//!   `sample_schema` (the JSON Schemas of a sample message).
+//! * `dto` (the wire types, one file per resource) and [`config`] (parsed once).
+//! * `store` (SQLite: one writer task with group commit, reads on a pool, sample blocks),
+//!   `auth` (accounts, tokens, sessions, the audit log), `booking` (slots, policy, iCalendar).
+//! * `domain` (`Status`, `RunMode`) and `time`: the vocabulary everything shares.
 //!
-//! Each layer has its own typed error; `anyhow` is only in `main.rs`. See ARCHITECTURE.md.
+//! Modules are private to the crate; the binary, the tests and the benches use the surface
+//! re-exported here. Each layer has its own typed error; `anyhow` is only in `main.rs`.
+//! See ARCHITECTURE.md.
 
-pub mod auth;
-pub mod booking;
+pub(crate) mod auth;
+pub(crate) mod booking;
 pub mod cli;
 pub mod config;
-pub mod dto;
+pub(crate) mod domain;
+pub(crate) mod dto;
 pub(crate) mod export;
 pub(crate) mod fleet;
-pub mod http;
+pub(crate) mod http;
+#[cfg(test)]
+mod invariants;
 pub(crate) mod jobs;
-pub mod live;
+pub(crate) mod live;
+pub(crate) mod queryable;
 pub(crate) mod rig;
 pub(crate) mod sample_schema;
-pub mod state;
-pub mod store;
+pub(crate) mod state;
+pub(crate) mod store;
+#[cfg(test)]
+mod testing;
 pub(crate) mod time;
-pub mod workflow;
+pub(crate) mod workflow;
 
 use std::future::Future;
 
@@ -44,6 +57,13 @@ use tokio::net::TcpListener;
 
 pub use http::app;
 pub use state::AppState;
+
+// The surface the tests and the benches use besides the binary's.
+pub use auth::{Accounts, Role, Scopes};
+pub use dto::MetricsDto;
+pub use live::foxglove::protocol::parse_message_data;
+pub use live::wire::{decode_binary, BinaryFrame};
+pub use store::{NewExperiment, Store};
 
 /// Kernel send buffer of every client connection. A fixed size turns off the kernel's
 /// autotuning (up to 4 MB per socket): a viewer that stops reading holds at most this much

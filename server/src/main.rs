@@ -1,5 +1,7 @@
 //! `rig-gateway`: serve (default), `run` one simulated experiment, `submit` one to a
-//! running gateway, `backup` the database, `prune` old samples, `check-rt` the host.
+//! running gateway, `backup` the database, `prune` old samples, `verify` a record by replay,
+//! `user` and `token` for accounts, `check-rt` the host, `health` of a running gateway.
+//! `rig-gateway --help` lists them all.
 
 #![allow(clippy::print_stdout)]
 

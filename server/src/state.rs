@@ -176,9 +176,10 @@ impl AppState {
         let keys = Keys::new(&self.config.zenoh_prefix);
         let lanes = self.lanes.to_vec();
         let session_of_fleet = session.clone();
-        let io =
-            ZenohIo::serve(session, feed, keys, self.jobs.clone(), self.live.clone(), lanes, self.accounts.clone())
-                .await?;
+        let rigs: Vec<String> = self.jobs.rigs().keys().cloned().collect();
+        crate::queryable::serve(&session, &keys, self.jobs.clone(), self.live.counters.clone(), self.accounts.clone())
+            .await?;
+        let io = ZenohIo::serve(session, feed, keys, &rigs, self.live.clone(), lanes).await?;
         tracing::info!("zenoh session up");
         *self.zenoh.lock().await = Some(io);
         self.fleet.attach(session_of_fleet).await?;

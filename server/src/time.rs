@@ -1,6 +1,7 @@
-//! UTC timestamps as fixed-width RFC 3339 strings (`2026-12-13T07:30:00.123Z`), which sort
-//! lexicographically in time order, so SQLite can filter on them as text. Parsing and
-//! formatting are jiff's; what this module adds is the one stored form.
+//! Time, in one place: UTC timestamps as fixed-width RFC 3339 strings
+//! (`2026-12-13T07:30:00.123Z`), which sort lexicographically in time order, so SQLite can
+//! filter on them as text; and Unix milliseconds, the bookings' and the lease's unit.
+//! Parsing and formatting are jiff's; what this module adds is the one stored form.
 
 use jiff::civil::Date;
 use jiff::{Timestamp, Unit};
@@ -41,6 +42,21 @@ pub fn parse_filter(s: &str) -> Option<String> {
         return None;
     }
     d.to_zoned(jiff::tz::TimeZone::UTC).ok().map(|z| stored(z.timestamp()))
+}
+
+/// Now, in Unix milliseconds.
+pub fn now_ms() -> i64 {
+    jiff::Timestamp::now().as_millisecond()
+}
+
+/// Unix milliseconds as RFC 3339 UTC (`2026-12-14T09:00:00Z`, milliseconds only if any).
+pub fn rfc3339(ms: i64) -> String {
+    jiff::Timestamp::from_millisecond(ms).map(|t| t.to_string()).unwrap_or_else(|_| ms.to_string())
+}
+
+/// Parses an RFC 3339 time with any offset to Unix milliseconds.
+pub fn parse_rfc3339(s: &str) -> Option<i64> {
+    s.parse::<jiff::Timestamp>().ok().map(|t| t.as_millisecond())
 }
 
 #[cfg(test)]

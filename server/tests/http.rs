@@ -10,7 +10,7 @@ use serde_json::{json, Value};
 
 fn metrics_of(spec: &ExperimentSpec) -> Value {
     let r = run_experiment(spec).unwrap();
-    serde_json::to_value(server::dto::MetricsDto::from(r.metrics)).unwrap()
+    serde_json::to_value(server::MetricsDto::from(r.metrics)).unwrap()
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -291,7 +291,14 @@ async fn bad_input_gets_a_problem_naming_the_field() {
 #[tokio::test(flavor = "multi_thread")]
 async fn health_says_ready_and_why_not() {
     let dir = temp_dir("health");
-    let gw = Gateway::start(&dir);
+    // The database's writes fail with "read-only" while this file says so: the store's own
+    // fault hook, so the check runs the same as root (CI) and as any user (file modes do not
+    // stop root).
+    let fault = dir.join("fault");
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("gw.toml");
+    std::fs::write(&cfg, format!("[storage]\nfault_injection_file = {:?}\n", fault.to_str().unwrap())).unwrap();
+    let gw = Gateway::start_with(&dir, &["--config", cfg.to_str().unwrap()]);
     let c = gw.client();
     let (s, h) = get(&c, &format!("{}/api/v1/health", gw.url)).await;
     assert_eq!(s, 200, "{h}");
@@ -300,21 +307,22 @@ async fn health_says_ready_and_why_not() {
     assert_eq!(h["rigs"][0]["id"], "sim");
     assert_eq!(h["rigs"][0]["ok"], true);
     assert_eq!(h["zenoh"]["mode"], "off");
-    // The probe really writes: a read-only database file makes the gateway unready.
-    let db = dir.join("gateway.sqlite");
-    let mut perms = std::fs::metadata(&db).unwrap().permissions();
-    perms.set_readonly(true);
-    std::fs::set_permissions(&db, perms.clone()).unwrap();
-    // Root ignores file modes; only assert the failure where the mode can bite.
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        let (s, h) = get(&c, &format!("{}/api/v1/health", gw.url)).await;
-        assert_eq!(s, 503, "{h}");
-        assert_eq!(h["database"]["ok"], false);
-    }
-    #[allow(clippy::permissions_set_readonly_false)]
-    perms.set_readonly(false);
-    std::fs::set_permissions(&db, perms).unwrap();
+    // The probe really writes: a database that refuses writes makes the gateway unready,
+    // with the reason, and ready again once writes commit.
+    std::fs::write(&fault, "read_only").unwrap();
+    let (s, h) = get(&c, &format!("{}/api/v1/health", gw.url)).await;
+    assert_eq!(s, 503, "{h}");
+    assert_eq!(h["database"]["ok"], false, "{h}");
+    assert_eq!(h["ready"], false, "{h}");
+    std::fs::remove_file(&fault).unwrap();
+    poll("the database to take writes again", 30, || {
+        let (c, url) = (c.clone(), format!("{}/api/v1/health", gw.url));
+        async move {
+            let (s, h) = get(&c, &url).await;
+            (s == 200 && h["database"]["ok"] == true).then_some(())
+        }
+    })
+    .await;
     gw.stop();
 }
 

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use common::*;
 use futures::{SinkExt, StreamExt};
 use serde_json::{json, Value};
-use server::live::wire::{decode_binary, BinaryFrame};
+use server::{decode_binary, BinaryFrame};
 use tokio_tungstenite::tungstenite::Message;
 
 type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;

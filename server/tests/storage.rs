@@ -197,15 +197,15 @@ fn fill(dir: &Path) -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_full_filesystem_refuses_new_work_fails_what_it_must_and_heals_when_space_returns() {
+    const TEST: &str = "storage::a_full_filesystem_refuses_new_work_fails_what_it_must_and_heals_when_space_returns";
     // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        eprintln!("skipped: mounting a tmpfs needs root (CI runs as root)");
+    if unsafe { libc::geteuid() } != 0 && cannot_run(TEST, "mounting a tmpfs needs root (CI runs as root)") {
         return;
     }
     let dir = temp_dir("storage-full");
     let Some(mnt) = Tmpfs::mount(&dir.join("mnt"), "24m") else {
         // A container without CAP_SYS_ADMIN: the injected-fault test covers the same paths.
-        eprintln!("skipped: running as root, but this machine does not allow mount -t tmpfs");
+        let _ = cannot_run(TEST, "running as root, but this machine does not allow mount -t tmpfs");
         return;
     };
     let data = mnt.0.join("data");

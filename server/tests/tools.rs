@@ -165,7 +165,7 @@ async fn read_until(ws: &mut Ws, id: i64, secs: u64, until: impl Fn(&Got) -> boo
         match m {
             Message::Text(t) => got.statuses.push(serde_json::from_str(&t).unwrap()),
             Message::Binary(b) => {
-                let (sub, _ts, payload) = server::live::foxglove::protocol::parse_message_data(&b).unwrap();
+                let (sub, _ts, payload) = server::parse_message_data(&b).unwrap();
                 let v: Value = serde_json::from_slice(payload).unwrap();
                 match sub {
                     100 if v["experiment"] == id => got.seqs.push(v["seq"].as_u64().unwrap()),

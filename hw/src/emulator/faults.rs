@@ -18,6 +18,8 @@
 //! experiment": a gateway answers every frame, but enables the amplifier only to run one). Random draws come from `--seed`, so a
 //! run is repeatable tick for tick.
 
+use crate::HwError;
+
 /// The encoder jump of a glitch, counts (about 3 rad with the default calibration).
 pub const GLITCH_COUNTS: i32 = 100_000;
 
@@ -43,17 +45,19 @@ const KEYS: &str = "loss, dup, reorder, corrupt, delay_ms, jitter_ms, silence_at
 impl FaultSpec {
     /// Parses `key=value,key=value`; an empty string is no fault. Errors name the key and
     /// its allowed range.
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, HwError> {
         let mut f = FaultSpec { silence_for_s: 0.5, ..FaultSpec::default() };
         for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-            let (k, v) = part.split_once('=').ok_or_else(|| format!("{part:?}: expected key=value (keys: {KEYS})"))?;
+            let (k, v) = part
+                .split_once('=')
+                .ok_or_else(|| HwError::invalid(format!("{part:?}"), format!("expected key=value (keys: {KEYS})")))?;
             let (k, v) = (k.trim(), v.trim());
-            let num = |lo: f64, hi: f64, unit: &str| -> Result<f64, String> {
-                let x: f64 = v.parse().map_err(|_| format!("{k}: {v:?} is not a number"))?;
+            let num = |lo: f64, hi: f64, unit: &str| -> Result<f64, HwError> {
+                let x: f64 = v.parse().map_err(|_| HwError::invalid(k, format!("{v:?} is not a number")))?;
                 if x.is_finite() && (lo..=hi).contains(&x) {
                     Ok(x)
                 } else {
-                    Err(format!("{k}: must be in [{lo}, {hi}]{unit}, got {v}"))
+                    Err(HwError::invalid(k, format!("must be in [{lo}, {hi}]{unit}, got {v}")))
                 }
             };
             match k {
@@ -68,7 +72,7 @@ impl FaultSpec {
                 "reboot_at_s" => f.reboot_at_s = Some(num(0.0, 3600.0, " s")?),
                 "stuck_sensor_at_s" => f.stuck_sensor_at_s = Some(num(0.0, 3600.0, " s")?),
                 "glitch_at_s" => f.glitch_at_s = Some(num(0.0, 3600.0, " s")?),
-                _ => return Err(format!("{k}: unknown fault (keys: {KEYS})")),
+                _ => return Err(HwError::invalid(k, format!("unknown fault (keys: {KEYS})"))),
             }
         }
         Ok(f)
@@ -92,10 +96,10 @@ mod tests {
         assert_eq!(f.reboot_at_s, Some(2.0));
         assert_eq!(f.silence_for_s, 0.5);
         assert_eq!(FaultSpec::parse("").unwrap().loss, 0.0);
-        assert!(FaultSpec::parse("loss=2").unwrap_err().contains("loss: must be in [0, 1]"));
-        assert!(FaultSpec::parse("lose=0.1").unwrap_err().starts_with("lose: unknown fault"));
-        assert!(FaultSpec::parse("glitch_at_s").unwrap_err().contains("key=value"));
-        assert!(FaultSpec::parse("delay_ms=x").unwrap_err().contains("not a number"));
-        assert!(FaultSpec::parse("jitter_ms=NaN").unwrap_err().contains("jitter_ms: must be in"));
+        assert!(FaultSpec::parse("loss=2").unwrap_err().to_string().contains("loss: must be in [0, 1]"));
+        assert!(FaultSpec::parse("lose=0.1").unwrap_err().to_string().starts_with("lose: unknown fault"));
+        assert!(FaultSpec::parse("glitch_at_s").unwrap_err().to_string().contains("key=value"));
+        assert!(FaultSpec::parse("delay_ms=x").unwrap_err().to_string().contains("not a number"));
+        assert!(FaultSpec::parse("jitter_ms=NaN").unwrap_err().to_string().contains("jitter_ms: must be in"));
     }
 }

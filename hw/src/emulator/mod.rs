@@ -110,8 +110,8 @@ pub struct Emulator {
 }
 
 impl Emulator {
-    pub fn new(cfg: EmulatorConfig) -> Result<Self, String> {
-        cfg.payload.validate().map_err(|e| e.to_string())?;
+    pub fn new(cfg: EmulatorConfig) -> Result<Self, crate::HwError> {
+        cfg.payload.validate().map_err(|e| crate::HwError::invalid(e.field, e.reason))?;
         let spec = ExperimentSpec { payload: cfg.payload, seed: cfg.seed, ..ExperimentSpec::default() };
         let arm = SimArm::from_model(&spec.model(), &spec.arm, &spec.sensors, cfg.seed, DEFAULT_SUBSTEPS);
         Ok(Self {

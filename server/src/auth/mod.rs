@@ -13,4 +13,4 @@ pub mod secret;
 pub mod throttle;
 
 pub use accounts::{Accounts, AuthError};
-pub use principal::{Principal, Role, Scope};
+pub use principal::{Principal, Role, Scope, Scopes};

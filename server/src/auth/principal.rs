@@ -113,6 +113,12 @@ impl Principal {
     pub fn owns_or_staff(&self, owner: &str) -> bool {
         self.role.staff() || self.name == owner
     }
+    /// The one visibility rule of a record, for every face of the gateway (HTTP, the live
+    /// streams, Zenoh): its owner and staff see it, and so do the users it is shared with
+    /// (`shared_with_caller`: whether this caller is one of them).
+    pub fn sees(&self, owner: &str, shared_with_caller: bool) -> bool {
+        self.owns_or_staff(owner) || shared_with_caller
+    }
 }
 
 #[cfg(test)]

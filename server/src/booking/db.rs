@@ -117,8 +117,8 @@ impl Bookings {
             Some((id, s, e, kind)) => format!(
                 "rig {rig:?} is already booked from {} to {} ({} {id}); choose a free time (GET \
                  /api/v1/bookings?rig={rig})",
-                super::rfc3339(s),
-                super::rfc3339(e),
+                crate::time::rfc3339(s),
+                crate::time::rfc3339(e),
                 if kind == Kind::Maintenance { "maintenance block" } else { "booking" },
             ),
             None => format!("rig {rig:?} is already booked in that time"),

@@ -56,18 +56,3 @@ pub struct Booking {
     pub created_at: String,
     pub cancelled_at: Option<String>,
 }
-
-/// Now, in Unix milliseconds.
-pub fn now_ms() -> i64 {
-    jiff::Timestamp::now().as_millisecond()
-}
-
-/// Unix milliseconds as RFC 3339 UTC (`2026-12-14T09:00:00Z`, milliseconds only if any).
-pub fn rfc3339(ms: i64) -> String {
-    jiff::Timestamp::from_millisecond(ms).map(|t| t.to_string()).unwrap_or_else(|_| ms.to_string())
-}
-
-/// Parses an RFC 3339 time with any offset to Unix milliseconds.
-pub fn parse_rfc3339(s: &str) -> Option<i64> {
-    s.parse::<jiff::Timestamp>().ok().map(|t| t.as_millisecond())
-}

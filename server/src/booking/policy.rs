@@ -127,7 +127,7 @@ impl Policy {
         if end_ms <= b.end_ms {
             return Err(policy(
                 "end",
-                format!("must be after the booking's current end, {}", super::rfc3339(b.end_ms)),
+                format!("must be after the booking's current end, {}", crate::time::rfc3339(b.end_ms)),
             ));
         }
         if (end_ms - b.start_ms) / 1000 > MAX_ANY_S {

@@ -1,12 +1,13 @@
-//! The command line: `rig-gateway [serve]`, `run`, `submit`, `backup`, `prune`. Parsed by clap; every choice
-//! is a `ValueEnum`, so `--help` lists the values and a typo is refused with them.
+//! The command line: `rig-gateway [serve]`, `run`, `submit`, `backup`, `prune`, `verify`,
+//! `user`, `token`, `check-rt`, `health`. Parsed by clap; every choice is a `ValueEnum`, so
+//! `--help` lists the values and a typo is refused with them.
 
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
 
 pub use crate::config::ServeArgs;
-use crate::dto::{ControllerDto, PacingDto, PlantDto};
+use crate::dto::{ControllerDto, PlantDto, RunMode};
 
 /// rig-gateway: remote experiments on a single-link flexible arm (simulated or real).
 #[derive(Debug, Parser)]
@@ -120,8 +121,8 @@ pub struct SubmitArgs {
     /// Rig id.
     #[arg(long, default_value = "sim")]
     pub rig: String,
-    #[arg(long, value_enum, default_value_t = PacingDto::Batch)]
-    pub pacing: PacingDto,
+    #[arg(long, value_enum, default_value_t = RunMode::Batch)]
+    pub pacing: RunMode,
     #[arg(long)]
     pub owner: Option<String>,
     #[command(flatten)]

@@ -7,9 +7,7 @@ use std::time::Duration;
 use rt_core::runner::run_experiment;
 
 use super::args::{ExperimentArgs, RunArgs, SubmitArgs};
-use crate::dto::{
-    ExperimentRequest, ExperimentView, GainsDto, MetricsDto, PacingDto, PayloadDto, Status, TrajectoryDto,
-};
+use crate::dto::{ExperimentRequest, ExperimentView, GainsDto, MetricsDto, PayloadDto, RunMode, Status, TrajectoryDto};
 use crate::http::error::ApiError;
 
 /// Why a command could not do its work.
@@ -51,7 +49,7 @@ fn request(e: &ExperimentArgs, rig: &str) -> CliResult<ExperimentRequest> {
         duration_s: e.duration_s,
         plant: e.plant.into(),
         seed: e.seed,
-        pacing: PacingDto::Batch,
+        pacing: RunMode::Batch,
         owner: None,
         allow_unstable: false,
         twin: false,

@@ -108,7 +108,7 @@ pub fn csv_line(out: &mut String, s: &Sample, twin: Option<Option<&Sample>>) {
     use std::fmt::Write;
     num(out, s.t);
     let _ = write!(out, ",{}", s.seq);
-    for v in [s.theta_t_ref, s.theta_m_ref, s.theta_m, s.theta_t, s.theta_t_est, s.gamma_c, s.voltage] {
+    for v in s.signals() {
         out.push(',');
         num(out, v);
     }

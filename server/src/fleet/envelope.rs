@@ -82,7 +82,7 @@ pub fn seal(credential: &[u8], envelope: Envelope) -> Vec<u8> {
 /// A new envelope from `caller` for `op` with `body`, made now.
 pub fn envelope(caller: Caller, op: &str, body: serde_json::Value) -> Envelope {
     let nonce: [u8; 16] = rand::random();
-    Envelope { caller, at_ms: crate::booking::now_ms(), nonce: hex::encode(nonce), op: op.into(), body }
+    Envelope { caller, at_ms: crate::time::now_ms(), nonce: hex::encode(nonce), op: op.into(), body }
 }
 
 /// The owner's side: checks envelopes against the credential, the clock and the nonces seen.

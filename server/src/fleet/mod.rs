@@ -7,7 +7,7 @@
 //!   gateway owns it and how it is set up; its status key (`lab/rigs/{rig}/status`) keeps
 //!   its state current. A rig whose token goes is kept, marked offline.
 //! * Forwarding: a submission or a record read for a remote rig goes to the owner as a
-//!   Zenoh query (`lab/rigs/{rig}/submit`, `lab/rigs/{rig}/experiments/{id}`) carrying a
+//!   Zenoh query on the owner's `lab/rigs/{rig}/forward` (the operation in the envelope) carrying a
 //!   [`envelope`]: the caller's identity, signed with the fleet credential. The owner checks
 //!   it (the signature, its age, its nonce) and applies its own rules to that caller (the
 //!   route is `http/fleet.rs`); its answer (status and body) is relayed as it is.

@@ -48,7 +48,8 @@ pub fn require_owner(p: &Principal, owner: &str, id: i64) -> Result<(), ApiError
 
 /// Students see their own experiments and those shared with them.
 pub async fn require_visible(state: &AppState, p: &Principal, owner: &str, id: i64) -> Result<(), ApiError> {
-    if p.owns_or_staff(owner) || state.jobs.store().shared_with(id, &p.name).await? {
+    let shared = !p.owns_or_staff(owner) && state.jobs.store().shared_with(id, &p.name).await?;
+    if p.sees(owner, shared) {
         return Ok(());
     }
     Err(ApiError::Forbidden(format!(

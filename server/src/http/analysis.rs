@@ -99,7 +99,7 @@ pub async fn stability(
     if range[0] > range[1] {
         return Err(ApiError::invalid("payload_range_kg", "must be [low, high] with low <= high"));
     }
-    let points = r.points.unwrap_or(7);
+    let points = r.points.unwrap_or_else(crate::dto::defaults::stability_points);
     if !(2..=31).contains(&points) {
         return Err(ApiError::invalid("points", format!("must be an integer in [2, 31], got {points}")));
     }
@@ -122,15 +122,15 @@ pub async fn frf_route(
     ApiJson(r): ApiJson<FrfRequest>,
 ) -> ApiResult<Json<FrfDto>> {
     let spec = analysis_spec(&state, &p, r.controller, r.gains, r.payload, r.plant).await?;
-    let lo = r.f_min_hz.unwrap_or(0.1);
-    let hi = r.f_max_hz.unwrap_or(50.0);
+    let lo = r.f_min_hz.unwrap_or_else(crate::dto::defaults::frf_f_min_hz);
+    let hi = r.f_max_hz.unwrap_or_else(crate::dto::defaults::frf_f_max_hz);
     if !(lo.is_finite() && (0.001..240.0).contains(&lo)) {
         return Err(ApiError::invalid("f_min_hz", format!("must be in [0.001, 240) Hz, got {lo}")));
     }
     if !(hi.is_finite() && hi > lo && hi <= 240.0) {
         return Err(ApiError::invalid("f_max_hz", format!("must be in (f_min_hz, 240] Hz, got {hi}")));
     }
-    let points = r.points.unwrap_or(400);
+    let points = r.points.unwrap_or_else(crate::dto::defaults::frf_points);
     if !(2..=2000).contains(&points) {
         return Err(ApiError::invalid("points", format!("must be an integer in [2, 2000], got {points}")));
     }
@@ -158,11 +158,11 @@ pub async fn frf_route(
 pub async fn trajectory(
     ApiJson(r): ApiJson<crate::dto::TrajectoryRequest>,
 ) -> ApiResult<Json<crate::dto::TrajectoryPreviewDto>> {
-    let duration = r.duration_s.unwrap_or(5.0);
+    let duration = r.duration_s.unwrap_or_else(crate::dto::defaults::preview_duration_s);
     if !(duration > 0.0 && duration <= 600.0) {
         return Err(ApiError::invalid("duration_s", format!("must be in (0, 600] s, got {duration}")));
     }
-    let points = r.points.unwrap_or(250);
+    let points = r.points.unwrap_or_else(crate::dto::defaults::preview_points);
     if !(2..=2000).contains(&points) {
         return Err(ApiError::invalid("points", format!("must be an integer in [2, 2000], got {points}")));
     }

@@ -17,9 +17,10 @@ use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiQuery};
 use crate::auth::{Principal, Scope};
 use crate::booking::policy::Request;
-use crate::booking::{now_ms, parse_rfc3339, rfc3339, Booking, Kind};
+use crate::booking::{Booking, Kind};
 use crate::dto::{BookingPage, BookingRequest, BookingView, CalendarKeyDto, ExtendRequest};
 use crate::state::AppState;
+use crate::time::{now_ms, parse_rfc3339, rfc3339};
 
 /// Path parameter: a booking id. For the OpenAPI document only.
 #[derive(Debug, IntoParams)]

@@ -33,8 +33,6 @@ pub enum ApiError {
     #[error("{0}")]
     PayloadTooLarge(String),
     #[error("{0}")]
-    MethodNotAllowed(String),
-    #[error("{0}")]
     Unsupported(String),
     #[error("service unavailable: {0}")]
     Unavailable(String),
@@ -154,7 +152,6 @@ impl ApiError {
             Self::Conflict(_) => StatusCode::CONFLICT,
             Self::Gone(_) => StatusCode::GONE,
             Self::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
-            Self::MethodNotAllowed(_) => StatusCode::METHOD_NOT_ALLOWED,
             Self::Unsupported(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             Self::InsufficientStorage(_) => StatusCode::INSUFFICIENT_STORAGE,
@@ -174,7 +171,6 @@ impl ApiError {
             Self::Conflict(d) => ("conflict", d.clone(), None),
             Self::Gone(d) => ("gone", d.clone(), None),
             Self::PayloadTooLarge(d) => ("payload-too-large", d.clone(), None),
-            Self::MethodNotAllowed(d) => ("method-not-allowed", d.clone(), None),
             Self::Unsupported(d) => ("unsupported-media-type", d.clone(), None),
             Self::Unavailable(d) => ("unavailable", d.clone(), None),
             Self::InsufficientStorage(d) => ("insufficient-storage", d.clone(), None),

@@ -107,9 +107,16 @@ pub struct ListQuery {
     #[param(min_length = 1)]
     owner: Option<String>,
     /// Created at or after: RFC 3339 (any offset); a date (YYYY-MM-DD, midnight UTC) works too.
+    /// Every list of the API filters time with `from` and `to`.
+    #[param(format = DateTime)]
+    from: Option<String>,
+    /// Created before (same forms as `from`).
+    #[param(format = DateTime)]
+    to: Option<String>,
+    /// The former name of `from`, still accepted.
     #[param(format = DateTime)]
     since: Option<String>,
-    /// Created before (same forms as `since`).
+    /// The former name of `to`, still accepted.
     #[param(format = DateTime)]
     until: Option<String>,
     /// Page size, 1..=500.
@@ -149,8 +156,10 @@ pub async fn list(
             return Err(ApiError::invalid(name, "must not be empty (leave it out to match every value)"));
         }
     }
-    let since = time("since", q.since)?;
-    let until = time("until", q.until)?;
+    // `since`/`until` are the older names of `from`/`to`; given both, both bounds hold.
+    // (The stored form sorts in time order, so the tighter bound is the larger or smaller.)
+    let since = [time("from", q.from)?, time("since", q.since)?].into_iter().flatten().max();
+    let until = [time("to", q.to)?, time("until", q.until)?].into_iter().flatten().min();
     let before_id = match q.cursor.as_deref() {
         None => None,
         Some(c) => Some(
@@ -250,7 +259,7 @@ pub async fn twin(
         }
     }
     req.twin = true;
-    req.pacing = crate::dto::PacingDto::Batch;
+    req.pacing = crate::dto::RunMode::Batch;
     req.owner = Some(p.name.clone());
     let rig = req.rig.clone();
     let who = caller(&p, &headers)?;
@@ -259,7 +268,8 @@ pub async fn twin(
         None => row.status.as_str().to_string(),
     };
     let note = format!("carries on from experiment {id} ({ended}) on the digital twin of rig {rig:?}");
-    let (new, pos, stability, derived, _) = state.jobs.submit_noted(req, &who, Some(note)).await?;
+    let a = state.jobs.submit_noted(req, &who, Some(note)).await?;
+    let new = a.id;
     state
         .accounts
         .audit(
@@ -273,12 +283,12 @@ pub async fn twin(
     let body = AcceptedDto {
         id: new,
         status: Status::Queued,
-        queue_position: pos,
+        queue_position: a.queue_position,
         eta_s: state.jobs.eta(new),
         lease_epoch: None,
         links: LinksDto::new(new),
-        stability,
-        derived,
+        stability: a.stability,
+        derived: a.derived,
         continues: Some(id),
     };
     let loc = format!("/api/v1/experiments/{new}");

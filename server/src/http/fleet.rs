@@ -126,7 +126,7 @@ async fn principal(state: &AppState, c: &Vouched) -> Result<Principal, ApiError>
 
 /// Runs one forwarded request for `rig`.
 async fn handle(state: &AppState, rig: &str, payload: &[u8]) -> Answer {
-    let env = match state.fleet.verifier.open(payload, crate::booking::now_ms()) {
+    let env = match state.fleet.verifier.open(payload, crate::time::now_ms()) {
         Ok(e) => e,
         Err(e) => {
             tracing::warn!(rig, error = %e, "a forwarded request was refused");

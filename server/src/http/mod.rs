@@ -1,5 +1,5 @@
 //! The HTTP API under `/api/v1`: one file per resource ([`experiments`], [`analysis`],
-//! [`rigs`], [`health`], [`metrics`]), the extractors and error type every route shares
+//! [`rigs`], [`health`], [`prometheus`]), the extractors and error type every route shares
 //! ([`extract`], [`error`], [`problems`]), and the OpenAPI document generated from the
 //! routes ([`openapi`]). [`app`] is the whole router, testable with `oneshot`.
 
@@ -14,12 +14,14 @@ pub(crate) mod extract;
 pub(crate) mod fleet;
 pub(crate) mod headers;
 pub(crate) mod health;
-pub(crate) mod metrics;
 pub(crate) mod openapi;
 mod problems;
+pub(crate) mod prometheus;
 pub(crate) mod records;
 pub(crate) mod rigs;
 pub(crate) mod storage;
+#[cfg(test)]
+mod tests;
 pub(crate) mod web;
 pub(crate) mod ws;
 
@@ -67,7 +69,7 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(rigs::set_payload))
         .routes(routes!(health::health))
         .routes(routes!(storage::storage))
-        .routes(routes!(metrics::metrics))
+        .routes(routes!(prometheus::exposition))
         .routes(routes!(ws::handler))
         .routes(routes!(ws::foxglove))
         .routes(routes!(auth::login))

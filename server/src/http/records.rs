@@ -42,7 +42,8 @@ pub(crate) async fn submit_as(
     }
     crate::workflow::identify::resolve(state.jobs.store(), &mut req.plant, p).await?;
     let rig = req.rig.clone();
-    let (id, pos, stability, derived, lease_epoch) = state.jobs.submit(req, &who).await?;
+    let a = state.jobs.submit(req, &who).await?;
+    let id = a.id;
     state
         .accounts
         .audit(&p.name, "experiment.submit", Some(&format!("experiment {id} on {rig}")), from.as_deref(), None)
@@ -50,12 +51,12 @@ pub(crate) async fn submit_as(
     Ok(AcceptedDto {
         id,
         status: Status::Queued,
-        queue_position: pos,
+        queue_position: a.queue_position,
         eta_s: state.jobs.eta(id),
-        lease_epoch,
+        lease_epoch: a.lease_epoch,
         links: LinksDto::new(id),
-        stability,
-        derived,
+        stability: a.stability,
+        derived: a.derived,
         continues: None,
     })
 }

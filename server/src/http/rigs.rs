@@ -14,11 +14,12 @@ use super::access::{caller, from, require};
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::ApiJson;
 use crate::auth::{Principal, Scope};
-use crate::booking::{rfc3339, Kind};
+use crate::booking::Kind;
 use crate::dto::{FaultDto, LeaseDto, LinkDto, PayloadDto, QueueEntryDto, RigActionDto, RigView};
 use crate::jobs::lease::Stamp;
 use crate::rig::Rig;
 use crate::state::AppState;
+use crate::time::rfc3339;
 
 /// Path parameter: a rig id. For the OpenAPI document only.
 #[derive(Debug, IntoParams)]

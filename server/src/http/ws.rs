@@ -13,7 +13,7 @@ use axum::Extension;
 use super::access::require;
 use super::error::ApiError;
 use crate::auth::{Principal, Scope};
-use crate::live::hub::{Live, Viewer};
+use crate::live::hub::Live;
 
 /// Live samples and events over WebSocket (upgrade with `GET`; messages in TELEMETRY.md).
 ///
@@ -32,8 +32,7 @@ pub async fn handler(
     Extension(p): Extension<Principal>,
 ) -> Result<Response, ApiError> {
     require(&p, Scope::ExperimentsRead)?;
-    let viewer = Viewer { name: p.name.clone(), staff: p.role.staff() };
-    Ok(crate::live::ws::upgrade(ws, live, viewer))
+    Ok(crate::live::ws::upgrade(ws, live, p))
 }
 
 /// The credential of a WebSocket upgrade, for tools that cannot set the `Authorization`
@@ -71,6 +70,5 @@ pub async fn foxglove(
             crate::live::foxglove::protocol::SUBPROTOCOLS.join(" or ")
         ))
     })?;
-    let viewer = Viewer { name: p.name.clone(), staff: p.role.staff() };
-    Ok(crate::live::foxglove::upgrade(ws, live, viewer))
+    Ok(crate::live::foxglove::upgrade(ws, live, p))
 }

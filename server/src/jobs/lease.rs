@@ -189,7 +189,7 @@ pub fn refusal(rig: &str, b: &Booking, viewer_sees_holder: bool) -> String {
         "rig {rig:?} is {whose} until {} (booking {}): during a slot only its holder and instructors run realtime \
          experiments, set the payload or clear a fault. Run it as a batch job (pacing \"batch\"), or book a free slot \
          (GET /api/v1/bookings?rig={rig})",
-        crate::booking::rfc3339(b.end_ms),
+        crate::time::rfc3339(b.end_ms),
         b.id
     )
 }

@@ -1,6 +1,8 @@
-//! Experiments as jobs: the stability gate ([`validate`]), the queues and workers
-//! ([`scheduler`]), the view clients get of a record ([`view`]), and the typed errors
-//! ([`error`]).
+//! Experiments as jobs, by stage: admission (`admission.rs`: every check of a submission,
+//! the stability gate in [`validate`]), the queues and the one way a job ends
+//! ([`scheduler`]), batch runs (`batch.rs`), realtime runs (`realtime.rs`), the lease loop
+//! (`handover.rs`), retention (`retention.rs`); the view clients get of a record
+//! ([`view`]) and the typed errors ([`error`]).
 //!
 //! * Batch jobs (simulated rigs) run unpaced on a pool of workers, concurrently, each in
 //!   `spawn_blocking`, streaming samples to the store in batches.
@@ -13,9 +15,14 @@
 //! while it is queued or running; everything else is in the store. An experiment's final
 //! state is written once, in one transaction.
 
+mod admission;
+mod batch;
 pub mod error;
+mod handover;
 pub mod lease;
 pub mod quota;
+mod realtime;
+mod retention;
 pub mod scheduler;
 pub mod twin;
 pub mod validate;

@@ -1,12 +1,9 @@
-//! Experiments as jobs: validation, queues, workers, cancellation, and the record of how
-//! each one ended.
-//!
-//! * Batch jobs (simulated rigs) run unpaced on a pool of `workers` tasks, concurrently,
-//!   each in `spawn_blocking`, streaming samples to the store in batches.
-//! * Realtime jobs go to their rig's queue and run one at a time through its 500 Hz loop.
-//!
-//! A job's live state (progress, cancel flag, status channel for long-polls) lives here
-//! while it is queued or running; everything else is in the store.
+//! The jobs' hub: [`Jobs`] holds every queued or running job's live state (progress, cancel
+//! flag, status channel for long-polls), the queues, and the one way a job ends
+//! ([`Jobs::end`]: its final state stored in one transaction, then the viewers told).
+//! The stages live beside it: admission (`admission.rs`), batch runs (`batch.rs`),
+//! realtime runs (`realtime.rs`), the lease loop (`handover.rs`), retention
+//! (`retention.rs`). Everything that outlives a job is in the store.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -14,31 +11,22 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use rt_core::experiment::ExperimentSpec;
-use rt_core::metrics;
-use rt_core::rt::timing::Summary;
-use rt_core::rt::{Experiment, Outcome};
-use rt_core::runner::run_with;
+use rt_core::sample::Sample;
 use tokio::sync::{watch, Notify};
 
-use super::error::{JobError, JobResult};
-use super::lease::{self, Admit, Change, Leases, Stamp};
-use super::quota;
-use super::twin;
-use super::validate::{refusal, stability};
-use crate::booking::{now_ms, rfc3339, Kind};
+use super::error::JobResult;
+use super::lease::{Leases, Stamp};
 use crate::config::Quotas;
-use crate::config::RigKind;
-use crate::dto::{DerivedGainsDto, ExperimentRequest, MetricsDto, PacingDto, StabilityDto, Status, TimingDto, TwinDto};
+use crate::dto::{ExperimentRequest, MetricsDto, RunMode, Status, TimingDto, TwinDto};
 use crate::live::hub::Live;
 use crate::live::wire::EventFrame;
-use crate::rig::{Pick, Rig};
+use crate::rig::Rig;
 use crate::store::space::{record_bytes, Ticket};
-use crate::store::{Fault, Finish, NewExperiment, Store, TwinWrite};
+use crate::store::{Fault, Finish, Store, TwinWrite};
+use crate::time::now_ms;
 
 /// The owner of experiments submitted without one.
-const ANONYMOUS: &str = "anonymous";
-/// Samples per store batch from a batch worker.
-const BATCH: usize = 1000;
+pub(super) const ANONYMOUS: &str = "anonymous";
 
 /// Live state of a queued or running job.
 #[derive(Debug)]
@@ -46,7 +34,7 @@ pub(crate) struct JobHandle {
     pub id: i64,
     pub rig: String,
     pub owner: String,
-    pub pacing: PacingDto,
+    pub pacing: RunMode,
     pub spec: ExperimentSpec,
     pub ticks: u64,
     pub progress: Arc<AtomicU64>,
@@ -79,7 +67,7 @@ pub const BOOKING_ENDED: &str = "booking ended";
 pub const BOOKING_STARTED: &str = "a booked slot began";
 
 impl JobHandle {
-    fn storage_fault(&self) -> Option<Fault> {
+    pub(super) fn storage_fault(&self) -> Option<Fault> {
         *self.storage.lock().expect("storage lock")
     }
 }
@@ -87,23 +75,23 @@ impl JobHandle {
 /// All jobs.
 #[derive(Debug)]
 pub struct Jobs {
-    store: Store,
-    rigs: HashMap<String, Arc<Rig>>,
-    live: Mutex<HashMap<i64, Arc<JobHandle>>>,
-    batch: Mutex<VecDeque<i64>>,
-    batch_notify: Notify,
-    workers: usize,
+    pub(super) store: Store,
+    pub(super) rigs: HashMap<String, Arc<Rig>>,
+    pub(super) live: Mutex<HashMap<i64, Arc<JobHandle>>>,
+    pub(super) batch: Mutex<VecDeque<i64>>,
+    pub(super) batch_notify: Notify,
+    pub(super) workers: usize,
     /// Mean wall seconds per simulated second of batch jobs (f64 bits), for ETAs.
-    batch_rate: AtomicU64,
-    shutting_down: AtomicBool,
+    pub(super) batch_rate: AtomicU64,
+    pub(super) shutting_down: AtomicBool,
     /// Turns true when the gateway starts to shut down (long-polls answer at once).
-    closing: watch::Sender<bool>,
+    pub(super) closing: watch::Sender<bool>,
     /// Live events for WebSocket viewers and Zenoh.
-    bus: Arc<Live>,
+    pub(super) bus: Arc<Live>,
     /// Who holds each rig (bookings) and the epochs.
-    leases: Arc<Leases>,
+    pub(super) leases: Arc<Leases>,
     /// Per-user limits on submissions.
-    quotas: Quotas,
+    pub(super) quotas: Quotas,
 }
 
 impl Jobs {
@@ -165,7 +153,7 @@ impl Jobs {
         tokio::spawn(async move { me.lease_loop().await });
         if let Some(days) = self.store.options().retention_days {
             let store = self.store.clone();
-            tokio::spawn(async move { retention(store, days).await });
+            tokio::spawn(async move { super::retention::retention(store, days).await });
         }
         if let Some(lost) = self.store.take_lost_writes() {
             let me = self.clone();
@@ -174,19 +162,20 @@ impl Jobs {
         for row in queued {
             let Ok(req) = serde_json::from_str::<ExperimentRequest>(&row.request) else {
                 tracing::error!(id = row.id, "stored request does not parse; failing it");
-                let _ = self.store.finish(row.id, fail("the stored request could not be read")).await;
+                let _ = self.store.finish(row.id, fail_row("the stored request could not be read")).await;
                 continue;
             };
             if !self.rigs.contains_key(&req.rig) {
-                let _ = self.store.finish(row.id, fail(&format!("rig {:?} is no longer configured", req.rig))).await;
+                let _ =
+                    self.store.finish(row.id, fail_row(&format!("rig {:?} is no longer configured", req.rig))).await;
                 continue;
             }
             let ticket = self.store.space().promise(record_bytes(row.ticks));
             // A realtime job from before the restart: its slot's lease is over (the epoch
             // moved); it waits for the walk-up queue.
-            let stamp = (req.pacing == PacingDto::Realtime).then_some(Stamp::WalkUp);
+            let stamp = (req.pacing == RunMode::Realtime).then_some(Stamp::WalkUp);
             self.register_audience(row.id, &req);
-            self.enqueue(row.id, &req, ticket, stamp);
+            self.enqueue(row.id, &req, req.spec(), ticket, stamp);
         }
         Ok(())
     }
@@ -199,7 +188,7 @@ impl Jobs {
             let Some(h) = self.handle(id) else { continue };
             *h.storage.lock().expect("storage lock") = Some(fault);
             h.cancel.store(true, Ordering::Release);
-            if h.pacing == PacingDto::Realtime {
+            if h.pacing == RunMode::Realtime {
                 let _ = self.rigs[&h.rig].abort(id);
             }
             tracing::error!(id, cause = fault.cause(), "stopping an experiment whose record cannot be written");
@@ -213,7 +202,7 @@ impl Jobs {
     }
 
     /// Why a run must not start now: a storage fault, or too little room for its record.
-    fn storage_refusal(&self, h: &JobHandle) -> Option<String> {
+    pub(super) fn storage_refusal(&self, h: &JobHandle) -> Option<String> {
         if let Some((fault, _)) = self.store.fault() {
             return Some(format!("{}; the run was not started", fault.cause()));
         }
@@ -223,187 +212,14 @@ impl Jobs {
         }
     }
 
-    /// The lease a realtime submission by `who` on `rig` joins, or why it may not.
-    fn lease_for(&self, rig: &str, who: &Caller) -> JobResult<(Stamp, u64)> {
-        let l = self.leases.get(rig);
-        if let Some(e) = who.lease_epoch {
-            if e != l.epoch {
-                return Err(JobError::Conflict(stale(rig, e, l.epoch)));
-            }
-        }
-        Ok(match &l.holder {
-            Some(b) if who.staff || (b.kind == Kind::Slot && b.holder == who.name) => (Stamp::Slot(l.epoch), l.epoch),
-            Some(b) => return Err(JobError::Forbidden(lease::refusal(rig, b, false))),
-            None => (Stamp::WalkUp, l.epoch),
-        })
-    }
-
-    /// Whether `who` may act on `rig` now (payload, clear a fault): during a slot only its
-    /// holder and instructors; a stale `Lease-Epoch` is refused.
-    pub fn may_control(&self, rig: &str, who: &Caller) -> JobResult<u64> {
-        self.lease_for(rig, who).map(|(_, e)| e)
-    }
-
-    /// Validates, stores and queues a request.
-    pub async fn submit(
+    pub(super) fn enqueue(
         &self,
-        req: ExperimentRequest,
-        who: &Caller,
-    ) -> JobResult<(i64, u64, StabilityDto, DerivedGainsDto, Option<u64>)> {
-        self.submit_noted(req, who, None).await
-    }
-
-    /// [`Jobs::submit`], with the detail of the record's first status (`note`).
-    pub async fn submit_noted(
-        &self,
-        req: ExperimentRequest,
-        who: &Caller,
-        note: Option<String>,
-    ) -> JobResult<(i64, u64, StabilityDto, DerivedGainsDto, Option<u64>)> {
-        if self.shutting_down.load(Ordering::Acquire) {
-            return Err(JobError::ShuttingDown);
-        }
-        let Some(rig) = self.rigs.get(&req.rig) else {
-            let mut ids: Vec<&String> = self.rigs.keys().collect();
-            ids.sort();
-            return Err(JobError::invalid("rig", format!("must be one of {ids:?}, got {:?}", req.rig)));
-        };
-        if let Some(o) = &req.owner {
-            if o.is_empty() || o.chars().count() > 64 || o.chars().any(char::is_control) {
-                return Err(JobError::invalid("owner", "must be 1-64 printable characters"));
-            }
-        }
-        let spec = req.spec();
-        spec.validate()?;
-        if req.twin && !rig.kind().is_hardware() {
-            return Err(JobError::invalid(
-                "twin",
-                format!("rig {:?} is simulated: it has no twin (submit without \"twin\")", rig.id()),
-            ));
-        }
-        if req.twin && req.pacing == PacingDto::Realtime {
-            return Err(JobError::invalid(
-                "pacing",
-                format!("a twin run simulates rig {:?} unpaced: pacing must be \"batch\" (the default)", rig.id()),
-            ));
-        }
-        if rig.kind().is_hardware() && req.pacing == PacingDto::Batch && !req.twin {
-            return Err(JobError::invalid(
-                "pacing",
-                format!(
-                    "rig {:?} is a real arm: only \"realtime\" experiments run on it (run batch simulations on a \
-                     sim rig, or on this rig's digital twin with \"twin\": true)",
-                    rig.id()
-                ),
-            ));
-        }
-        let lease = match req.pacing {
-            PacingDto::Realtime => Some(self.lease_for(&req.rig, who)?),
-            // A twin run does not touch the arm, but during a slot it belongs to the slot's
-            // holder like the rig does.
-            PacingDto::Batch if req.twin => {
-                self.lease_for(&req.rig, who)?;
-                None
-            }
-            PacingDto::Batch => None,
-        };
-        if !who.staff {
-            quota::check(
-                &self.quotas,
-                &self.store,
-                req.owner.as_deref().unwrap_or(ANONYMOUS),
-                self.live_of(req.owner.as_deref()),
-            )
-            .await?;
-        }
-        if req.pacing == PacingDto::Realtime {
-            // Realtime runs use the arm as mounted, exactly like the real rig.
-            let mounted = rig.mounted_payload();
-            if mounted != spec.payload {
-                return Err(JobError::Conflict(format!(
-                    "rig {:?} has {} kg ({} kg m^2) mounted; a realtime experiment must use the mounted payload \
-                     (change it with PUT /api/v1/rigs/{}/payload, or run it as a batch job)",
-                    rig.id(),
-                    mounted.mass_kg,
-                    mounted.inertia_kgm2,
-                    rig.id()
-                )));
-            }
-        }
-        let stab = {
-            let spec = spec.clone();
-            tokio::task::spawn_blocking(move || stability(&spec, [0.0, rt_core::params::MAX_PAYLOAD_KG], 7))
-                .await
-                .map_err(|e| JobError::Internal(e.to_string()))??
-        };
-        if let Some(why) = refusal(&spec, &stab) {
-            if !(req.allow_unstable && (rig.kind() == RigKind::Sim || req.twin)) {
-                return Err(JobError::invalid(
-                    "gains",
-                    format!(
-                        "unstable design refused: {why}. Set allow_unstable: true to run it on a simulated rig anyway"
-                    ),
-                ));
-            }
-        }
-        let derived: DerivedGainsDto = spec.gains.derive(&spec.design).into();
-        // A run on a real arm stores its twin's prediction too.
-        let ticks = if rig.kind().is_hardware() && !req.twin { 2 * spec.ticks() } else { spec.ticks() };
-        let new = NewExperiment {
-            rig: req.rig.clone(),
-            owner: req.owner.clone().unwrap_or_else(|| ANONYMOUS.into()),
-            pacing: req.pacing.as_str().into(),
-            request: to_json(&req)?,
-            derived: to_json(&derived)?,
-            stability: to_json(&stab)?,
-            ticks: spec.ticks(),
-            note,
-        };
-        // Room on disk for the whole record, promised before the row exists.
-        self.check_quota(&new.owner, ticks).await?;
-        let ticket = self.store.admit(ticks)?;
-        let id = self.store.insert(new).await?;
-        self.register_audience(id, &req);
-        let pos = self.enqueue(id, &req, ticket, lease.map(|l| l.0));
-        let mut e = EventFrame::new(&req.rig, "queued", Some(id));
-        e.status = Some("queued".into());
-        e.detail = serde_json::json!({"queue_position": pos, "eta_s": self.eta(id), "pacing": req.pacing,
-            "lease_epoch": lease.map(|l| l.1)});
-        self.bus.event(e);
-        Ok((id, pos, stab, derived, lease.map(|l| l.1)))
-    }
-
-    /// Jobs of `owner` queued or running now.
-    fn live_of(&self, owner: Option<&str>) -> u64 {
-        let owner = owner.unwrap_or(ANONYMOUS);
-        self.live.lock().expect("live lock").values().filter(|h| h.owner == owner).count() as u64
-    }
-
-    /// Tells the live streams who may see experiment `id` (its owner, those it is shared
-    /// with, staff).
-    fn register_audience(&self, id: i64, req: &ExperimentRequest) {
-        self.bus.register(id, req.owner.as_deref().unwrap_or(ANONYMOUS));
-    }
-
-    /// Refuses a record that would take its owner past `storage.quota_mb_per_owner`.
-    async fn check_quota(&self, owner: &str, ticks: u64) -> JobResult<()> {
-        let Some(quota) = self.store.options().quota_bytes_per_owner else { return Ok(()) };
-        let stored = self.store.owner_bytes(owner).await?;
-        let pending: u64 = {
-            let live = self.live.lock().expect("live lock");
-            live.values().filter(|h| h.owner == owner).map(|h| h.ticket.bytes()).sum()
-        };
-        let needed = record_bytes(ticks);
-        if stored + pending + needed > quota {
-            return Err(
-                crate::store::StoreError::Quota { owner: owner.into(), used: stored + pending, needed, quota }.into()
-            );
-        }
-        Ok(())
-    }
-
-    fn enqueue(&self, id: i64, req: &ExperimentRequest, ticket: Ticket, stamp: Option<Stamp>) -> u64 {
-        let spec = req.spec();
+        id: i64,
+        req: &ExperimentRequest,
+        spec: ExperimentSpec,
+        ticket: Ticket,
+        stamp: Option<Stamp>,
+    ) -> u64 {
         let (status, _) = watch::channel(Status::Queued);
         let h = Arc::new(JobHandle {
             id,
@@ -423,19 +239,19 @@ impl Jobs {
         });
         self.live.lock().expect("live lock").insert(id, h);
         match req.pacing {
-            PacingDto::Batch => {
+            RunMode::Batch => {
                 let mut q = self.batch.lock().expect("batch lock");
                 q.push_back(id);
                 drop(q);
                 self.batch_notify.notify_one();
                 self.position(id).unwrap_or(0)
             }
-            PacingDto::Realtime => self.rigs[&req.rig].enqueue(id),
+            RunMode::Realtime => self.rigs[&req.rig].enqueue(id),
         }
     }
 
     /// Jobs running now.
-    fn running(&self) -> Vec<Arc<JobHandle>> {
+    pub(super) fn running(&self) -> Vec<Arc<JobHandle>> {
         let live = self.live.lock().expect("live lock");
         live.values().filter(|h| *h.status.borrow() == Status::Running).cloned().collect()
     }
@@ -451,8 +267,8 @@ impl Jobs {
             return None;
         }
         let pos = match h.pacing {
-            PacingDto::Batch => self.batch.lock().expect("batch lock").iter().position(|x| *x == id),
-            PacingDto::Realtime => return self.rigs[&h.rig].position(id),
+            RunMode::Batch => self.batch.lock().expect("batch lock").iter().position(|x| *x == id),
+            RunMode::Realtime => return self.rigs[&h.rig].position(id),
         };
         pos.map(|p| p as u64)
     }
@@ -462,7 +278,7 @@ impl Jobs {
         let h = self.handle(id)?;
         let status = *h.status.borrow();
         match h.pacing {
-            PacingDto::Batch => {
+            RunMode::Batch => {
                 let rate = f64::from_bits(self.batch_rate.load(Ordering::Relaxed));
                 let own = h.spec.duration_s * rate;
                 match status {
@@ -476,7 +292,7 @@ impl Jobs {
                     _ => None,
                 }
             }
-            PacingDto::Realtime => {
+            RunMode::Realtime => {
                 let rig = &self.rigs[&h.rig];
                 let remaining = |j: &JobHandle| {
                     (j.ticks.saturating_sub(j.progress.load(Ordering::Relaxed))) as f64 * rt_core::params::TS
@@ -515,12 +331,12 @@ impl Jobs {
         let Some(h) = self.handle(id) else { return Ok(false) };
         h.cancel.store(true, Ordering::Release);
         let removed = match h.pacing {
-            PacingDto::Batch => remove(&self.batch, id),
-            PacingDto::Realtime => self.rigs[&h.rig].dequeue(id),
+            RunMode::Batch => remove(&self.batch, id),
+            RunMode::Realtime => self.rigs[&h.rig].dequeue(id),
         };
         if removed {
             self.end(&h, finish(Status::Cancelled, "cancelled while queued", None, None, None)).await?;
-        } else if h.pacing == PacingDto::Realtime {
+        } else if h.pacing == RunMode::Realtime {
             // Running on the rig: the loop stops the arm safely; the runner records the end.
             let _ = self.rigs[&h.rig].abort(id);
         }
@@ -533,7 +349,7 @@ impl Jobs {
         let running = self.running();
         for h in &running {
             h.cancel.store(true, Ordering::Release);
-            if h.pacing == PacingDto::Realtime {
+            if h.pacing == RunMode::Realtime {
                 let _ = self.rigs[&h.rig].abort(h.id);
             }
         }
@@ -548,15 +364,15 @@ impl Jobs {
         let _ = self.store.flush().await;
     }
 
-    async fn end(&self, h: &JobHandle, f: Finish) -> JobResult<()> {
-        let status = f.status;
+    /// The one way a job ends: its final state stored (one transaction), the viewers told,
+    /// its live state dropped, and its waiters answered.
+    pub(super) async fn end(&self, h: &JobHandle, end: Ending) -> JobResult<()> {
+        let status = end.status;
         let mut e = EventFrame::new(&h.rig, "finished", Some(h.id));
         e.status = Some(status.as_str().into());
         e.progress = Some(h.progress.load(Ordering::Relaxed) as f64 / h.ticks.max(1) as f64);
-        e.detail = serde_json::json!({
-            "metrics": f.metrics.as_deref().and_then(|m| serde_json::from_str::<serde_json::Value>(m).ok()),
-            "error": f.error,
-        });
+        e.detail = serde_json::json!({"metrics": end.metrics, "error": end.error});
+        let f = end.into_finish();
         // The store retries a final status through a storage fault (see store/writer.rs);
         // if it still fails, the job ends here anyway (waiters are answered, the rig moves
         // on) and the next start marks the record aborted.
@@ -570,307 +386,7 @@ impl Jobs {
         Ok(stored?)
     }
 
-    async fn batch_worker(self: Arc<Self>) {
-        loop {
-            let next = self.batch.lock().expect("batch lock").pop_front();
-            let Some(id) = next else {
-                self.batch_notify.notified().await;
-                continue;
-            };
-            if self.batch.lock().expect("batch lock").front().is_some() {
-                self.batch_notify.notify_one();
-            }
-            let Some(h) = self.handle(id) else { continue };
-            if let Err(e) = self.run_batch(&h).await {
-                tracing::error!(id, error = %e, "batch job failed to record");
-            }
-        }
-    }
-
-    async fn run_batch(&self, h: &Arc<JobHandle>) -> JobResult<()> {
-        if self.shutting_down.load(Ordering::Acquire) {
-            return Ok(()); // stays queued; resumes after a restart
-        }
-        if let Some(why) = self.storage_refusal(h) {
-            return self.end(h, fail(&why)).await;
-        }
-        self.store.set_running(h.id).await?;
-        h.status.send_replace(Status::Running);
-        *h.started.lock().expect("started lock") = Some(Instant::now());
-        self.started_event(h);
-        let sink = self.store.sink();
-        let job = h.clone();
-        let t0 = Instant::now();
-        let result = tokio::task::spawn_blocking(move || {
-            let mut acc = metrics::Accumulator::new(job.spec.trajectory.target());
-            let mut n = 0u64;
-            let mut buf = Vec::with_capacity(BATCH);
-            let mut store_error = None;
-            let r = run_with(&job.spec, |s| {
-                acc.push(s);
-                n += 1;
-                buf.push(*s);
-                if buf.len() == BATCH {
-                    if let Err(e) = sink.blocking_send(job.id, std::mem::replace(&mut buf, Vec::with_capacity(BATCH))) {
-                        store_error = Some(e);
-                        return false;
-                    }
-                    job.progress.store(s.seq + 1, Ordering::Relaxed);
-                }
-                !job.cancel.load(Ordering::Relaxed)
-            });
-            if !buf.is_empty() && store_error.is_none() {
-                if let Err(e) = sink.blocking_send(job.id, buf) {
-                    store_error = Some(e);
-                }
-            }
-            job.progress.store(n, Ordering::Relaxed);
-            (r, (n, acc.finish()), store_error)
-        })
-        .await;
-        let wall = t0.elapsed().as_secs_f64();
-        let f = match result {
-            _ if h.storage_fault().is_some() => fail(h.storage_fault().map_or("storage", Fault::cause)),
-            Err(e) => fail(&format!("the simulation panicked: {e}")),
-            Ok((Err(e), _, _)) => fail(&e.to_string()),
-            Ok((_, _, Some(e))) => fail(&format!("samples could not be stored: {e}")),
-            Ok((Ok(_), (ticks, m), None)) => {
-                let timing = TimingDto {
-                    mode: "batch".into(),
-                    ticks,
-                    wall_s: wall,
-                    realtime_factor: ticks as f64 * rt_core::params::TS / wall.max(1e-9),
-                    wake_latency_us: None,
-                    compute_us: None,
-                    overruns: None,
-                };
-                if ticks == h.ticks {
-                    let rate = wall / h.spec.duration_s.max(1e-9);
-                    let old = f64::from_bits(self.batch_rate.load(Ordering::Relaxed));
-                    self.batch_rate.store((0.8 * old + 0.2 * rate).to_bits(), Ordering::Relaxed);
-                    finish(Status::Succeeded, "", Some(m.into()), Some(timing), None)
-                } else if self.shutting_down.load(Ordering::Acquire) {
-                    finish(Status::Aborted, "the gateway shut down", None, Some(timing), Some("aborted by shutdown"))
-                } else {
-                    finish(Status::Cancelled, "cancelled while running", None, Some(timing), None)
-                }
-            }
-        };
-        self.end(h, f).await
-    }
-
-    /// Whether queued realtime job `id` may start now (its lease).
-    fn pick(&self, rig: &str, id: i64) -> Pick {
-        let Some(h) = self.handle(id) else { return Pick::Drop };
-        let Some(stamp) = h.stamp else { return Pick::Run };
-        let ms = (h.spec.duration_s * 1000.0) as i64 + 1000;
-        match self.leases.get(rig).admits(stamp, now_ms(), ms) {
-            Admit::Now => Pick::Run,
-            Admit::Later => Pick::Wait,
-            Admit::Never => Pick::Drop,
-        }
-    }
-
-    async fn rig_runner(self: Arc<Self>, rig: Arc<Rig>) {
-        loop {
-            self.queue_events(&rig);
-            let (id, pick) = rig.next_job(|id| self.pick(rig.id(), id)).await;
-            let Some(h) = self.handle(id) else {
-                rig.job_done();
-                continue;
-            };
-            if pick == Pick::Drop {
-                let why = "its booking ended before it could run";
-                let _ = self.end(&h, finish(Status::Cancelled, why, None, None, Some(BOOKING_ENDED))).await;
-                continue;
-            }
-            if !self.shutting_down.load(Ordering::Acquire) {
-                self.queue_events(&rig);
-                if let Err(e) = self.run_realtime(&rig, &h).await {
-                    tracing::error!(id, error = %e, "realtime job failed to record");
-                }
-            }
-            rig.job_done();
-        }
-    }
-
-    /// Every job waiting in `rig`'s queue hears its position and ETA.
-    fn queue_events(&self, rig: &Rig) {
-        for (pos, id) in rig.queued().into_iter().enumerate() {
-            let mut e = EventFrame::new(rig.id(), "queue", Some(id));
-            e.status = Some("queued".into());
-            e.detail = serde_json::json!({"queue_position": pos, "eta_s": self.eta(id)});
-            self.bus.event(e);
-        }
-    }
-
-    async fn run_realtime(&self, rig: &Rig, h: &Arc<JobHandle>) -> JobResult<()> {
-        let spec = h.spec.clone();
-        let id = h.id;
-        let pacing = rig.pacing();
-        // A simulated rig runs each experiment on a fresh arm (its seed); a real rig on its own.
-        let hardware = rig.kind().is_hardware();
-        let exp = tokio::task::spawn_blocking(move || {
-            if hardware {
-                Experiment::with_backend(id as u64, &spec, None)
-            } else {
-                Experiment::simulated(id as u64, &spec, pacing)
-            }
-        })
-        .await
-        .map_err(|e| JobError::Internal(e.to_string()))??;
-        if let Some(why) = self.storage_refusal(h) {
-            return self.end(h, fail(&why)).await;
-        }
-        // A run stopped just before this one may still be ramping the arm down.
-        rig.wait_until_stopped(std::time::Duration::from_secs(30)).await;
-        let before = rig.snapshot().timing;
-        self.store.set_running(h.id).await?;
-        h.status.send_replace(Status::Running);
-        *h.started.lock().expect("started lock") = Some(Instant::now());
-        self.started_event(h);
-        let t0 = Instant::now();
-        let target = h.spec.trajectory.target();
-        // The lease is checked, and the run started, under the lease's lock: a change of
-        // hands comes wholly before (refused here) or after (it stops the run it finds).
-        let started = {
-            let lease = self.leases.dispatch(rig.id());
-            let ms = (h.spec.duration_s * 1000.0) as i64;
-            let admit = match (&lease, h.stamp) {
-                (Some(l), Some(s)) => l.admits(s, now_ms(), ms),
-                _ => Admit::Now,
-            };
-            match admit {
-                Admit::Never => Err(Some(BOOKING_ENDED)),
-                Admit::Later => Err(Some(BOOKING_STARTED)),
-                Admit::Now if h.cancel.load(Ordering::Acquire) => Err(*h.stop_cause.lock().expect("cause lock")),
-                Admit::Now => Ok(rig.run(exp, h.progress.clone(), target)),
-            }
-        };
-        let rx = match started {
-            Ok(Ok(rx)) => rx,
-            Ok(Err(e)) => return self.end(h, fail(&e.to_string())).await,
-            Err(Some(cause)) => {
-                let detail = format!("not started: {cause}");
-                return self.end(h, finish(Status::Cancelled, &detail, None, None, Some(cause))).await;
-            }
-            Err(None) => {
-                return self.end(h, finish(Status::Cancelled, "cancelled before it started", None, None, None)).await
-            }
-        };
-        let res = rx.await.map_err(|_| JobError::Internal("the rig's drain stopped".into()))?;
-        let wall = t0.elapsed().as_secs_f64();
-        let twin = match hardware && res.recorded > 0 && h.storage_fault().is_none() {
-            true => self.twin(h, res.offset, res.recorded).await,
-            false => None,
-        };
-        let after = rig.snapshot().timing;
-        let wake = after.wake_latency.since(&before.wake_latency);
-        let comp = after.compute.since(&before.compute);
-        let timing = TimingDto {
-            mode: "realtime".into(),
-            ticks: res.recorded,
-            wall_s: wall,
-            realtime_factor: res.recorded as f64 * rt_core::params::TS / wall.max(1e-9),
-            wake_latency_us: Some(Summary::from(&wake).into()),
-            compute_us: Some(Summary::from(&comp).into()),
-            overruns: Some(after.overruns - before.overruns),
-        };
-        let f = match res.outcome {
-            _ if h.storage_fault().is_some() => {
-                let cause = h.storage_fault().map_or("storage", Fault::cause);
-                finish(Status::Failed, &format!("{cause}; the arm was stopped safely"), None, Some(timing), Some(cause))
-            }
-            Ok(Outcome::Succeeded) => {
-                let mut m = MetricsDto::from(res.metrics);
-                m.twin_error = twin.as_ref().map(|(t, _)| t.error);
-                finish(Status::Succeeded, "", Some(m), Some(timing), None)
-            }
-            Ok(Outcome::Aborted) if h.stop_cause.lock().expect("cause lock").is_some() => {
-                let cause = h.stop_cause.lock().expect("cause lock").unwrap_or(BOOKING_ENDED);
-                let detail = format!("{cause}; the arm was stopped safely");
-                finish(Status::Aborted, &detail, None, Some(timing), Some(cause))
-            }
-            Ok(Outcome::Aborted) if self.shutting_down.load(Ordering::Acquire) => finish(
-                Status::Aborted,
-                "the gateway shut down; the arm was stopped safely",
-                None,
-                Some(timing),
-                Some("aborted by shutdown"),
-            ),
-            Ok(Outcome::Aborted) => finish(
-                Status::Cancelled,
-                "cancelled while running; the arm was stopped safely",
-                None,
-                Some(timing),
-                None,
-            ),
-            Ok(Outcome::Failed(reason)) => finish(Status::Failed, reason, None, Some(timing), Some(reason)),
-            Err(reason) => {
-                finish(Status::Failed, reason, None, None, Some(&format!("the rig refused to start: {reason}")))
-            }
-        };
-        let f = Finish {
-            twin: twin.and_then(|(t, samples)| Some(TwinWrite { summary: serde_json::to_string(&t).ok()?, samples })),
-            ..f
-        };
-        self.end(h, f).await
-    }
-
-    /// The digital twin of the realtime run `h` on a real rig: its prediction of the
-    /// `recorded` ticks from start angle `offset`, compared with the stored measurement.
-    /// None (logged) if it cannot be made; the run's own record never depends on it.
-    async fn twin(&self, h: &JobHandle, offset: f64, recorded: u64) -> Option<(TwinDto, Vec<rt_core::sample::Sample>)> {
-        let t0 = Instant::now();
-        let spec = h.spec.clone();
-        let predicted = tokio::task::spawn_blocking(move || twin::predict(&spec, offset, recorded)).await;
-        let predicted = match predicted {
-            Ok(Ok(p)) => p,
-            Ok(Err(e)) => {
-                tracing::warn!(id = h.id, error = %e, "no digital twin for this run");
-                return None;
-            }
-            Err(e) => {
-                tracing::warn!(id = h.id, error = %e, "the digital twin's thread failed");
-                return None;
-            }
-        };
-        // The measured record is read back from the store: wait until its last samples are
-        // committed.
-        if let Err(e) = self.store.flush().await {
-            tracing::warn!(id = h.id, error = %e, "no digital twin: the record cannot be read back");
-            return None;
-        }
-        let mut cmp = twin::Compare::new(h.spec.trajectory.target() + offset);
-        let mut pages = std::pin::pin!(self.store.samples(h.id));
-        let mut next = predicted.iter().peekable();
-        while let Some(page) = futures::StreamExt::next(&mut pages).await {
-            let page = match page {
-                Ok(p) => p,
-                Err(e) => {
-                    tracing::warn!(id = h.id, error = %e, "no digital twin: the record cannot be read back");
-                    return None;
-                }
-            };
-            for m in &page {
-                while next.next_if(|t| t.seq < m.seq).is_some() {}
-                if let Some(t) = next.next_if(|t| t.seq == m.seq) {
-                    cmp.push(m, t);
-                }
-            }
-        }
-        let summary = cmp.finish(offset, predicted.len() as u64);
-        tracing::info!(
-            id = h.id,
-            ticks = predicted.len(),
-            ms = t0.elapsed().as_secs_f64() * 1e3,
-            theta_m_rms_rad = summary.error.theta_m_rms_rad,
-            "digital twin compared"
-        );
-        Some((summary, predicted))
-    }
-
-    fn started_event(&self, h: &JobHandle) {
+    pub(super) fn started_event(&self, h: &JobHandle) {
         let mut e = EventFrame::new(&h.rig, "started", Some(h.id));
         e.status = Some("running".into());
         e.progress = Some(0.0);
@@ -894,123 +410,7 @@ impl Jobs {
     }
 }
 
-impl Jobs {
-    /// Follows the bookings: hands each rig's lease over at a slot's start and end (bumping
-    /// the epoch, stopping what no longer belongs on the arm), and warns the holder before
-    /// the end. Wakes at the next boundary, when bookings change, and at least every second.
-    async fn lease_loop(self: Arc<Self>) {
-        let rigs: Vec<String> = self.leases.rigs().cloned().collect();
-        loop {
-            let mut wake = now_ms() + 1000;
-            for rig in &rigs {
-                match self.lease_step(rig).await {
-                    Ok(w) => wake = wake.min(w),
-                    Err(e) => tracing::warn!(rig = %rig, error = %e, "lease: bookings unreadable; retrying"),
-                }
-            }
-            let ms = (wake - now_ms()).clamp(1, 1000) as u64;
-            tokio::select! {
-                _ = tokio::time::sleep(std::time::Duration::from_millis(ms)) => {}
-                _ = self.leases.changed.notified() => {}
-            }
-        }
-    }
-
-    async fn lease_step(&self, rig: &str) -> Result<i64, crate::booking::BookingError> {
-        let now = now_ms();
-        let (cur, next) = self.leases.bookings.current_and_next(rig, now).await?;
-        let warn = self.leases.policy.warn_before_s.clone();
-        let mut st = self.leases.get(rig);
-        let (changes, wake) = lease::step(&mut st, now, cur, next, &warn);
-        let new_epoch = match changes.iter().any(|c| matches!(c, Change::Holder { .. })) {
-            true => Some(self.leases.bookings.bump_epoch(rig).await?),
-            false => None,
-        };
-        let running = {
-            let Some(mut l) = self.leases.dispatch(rig) else { return Ok(wake) };
-            if let Some(e) = new_epoch {
-                st.epoch = e;
-            }
-            *l = st.clone();
-            self.rigs[rig].current()
-        };
-        for c in changes {
-            match c {
-                Change::Holder { old, new } => {
-                    if let Some(h) = running.and_then(|id| self.handle(id)) {
-                        self.stop_for_lease(&h, &st);
-                    }
-                    let mut e = EventFrame::new(rig, "lease", None);
-                    e.detail = serde_json::json!({
-                        "epoch": st.epoch,
-                        "booking": new.as_ref().map(|b| b.id),
-                        "kind": new.as_ref().map(|b| b.kind),
-                        "ends_at": new.as_ref().map(|b| rfc3339(b.end_ms)),
-                        "previous_booking": old.as_ref().map(|b| b.id),
-                    });
-                    self.bus.event(e);
-                    tracing::info!(rig, epoch = st.epoch, booking = ?new.as_ref().map(|b| b.id), "lease changed hands");
-                    self.rigs[rig].wake();
-                }
-                Change::Warn { booking, threshold_s, left_ms } => {
-                    let mut e = EventFrame::new(rig, "booking-ending", None);
-                    let extendable = st.next.as_ref().is_none_or(|n| n.start_ms > booking.end_ms);
-                    e.detail = serde_json::json!({
-                        "booking": booking.id,
-                        "ends_at": rfc3339(booking.end_ms),
-                        "seconds_left": (left_ms as f64 / 1000.0).round(),
-                        "warning_s": threshold_s,
-                        "extendable": extendable,
-                        "epoch": st.epoch,
-                    });
-                    self.bus.event_for(e, Some(&booking.holder));
-                }
-            }
-        }
-        Ok(wake)
-    }
-
-    /// Stops the run on the arm when the new lease does not cover it.
-    fn stop_for_lease(&self, h: &JobHandle, st: &lease::LeaseState) {
-        let Some(stamp) = h.stamp else { return };
-        let cause = match stamp {
-            Stamp::Slot(e) if e != st.epoch => BOOKING_ENDED,
-            Stamp::WalkUp if st.holder.is_some() => BOOKING_STARTED,
-            _ => return,
-        };
-        *h.stop_cause.lock().expect("cause lock") = Some(cause);
-        h.cancel.store(true, Ordering::Release);
-        let _ = self.rigs[&h.rig].abort(h.id);
-        tracing::info!(id = h.id, rig = %h.rig, cause, "stopping a run its lease no longer covers");
-    }
-}
-
-fn stale(rig: &str, sent: u64, now: u64) -> String {
-    format!(
-        "Lease-Epoch {sent} is stale: the lease of rig {rig:?} is at epoch {now} (it changed hands since); reload the \
-         rig's state (GET /api/v1/rigs) and try again"
-    )
-}
-
-/// The retention policy: hourly, the samples of experiments finished more than `days` days
-/// ago are removed (their records and metrics stay).
-async fn retention(store: Store, days: u32) {
-    let mut every = tokio::time::interval(std::time::Duration::from_secs(3600));
-    loop {
-        every.tick().await;
-        match store.prune(&crate::time::days_ago(days)).await {
-            Ok(p) if p.experiments > 0 => tracing::info!(
-                experiments = p.experiments,
-                samples = p.samples,
-                bytes = p.bytes,
-                days,
-                "retention: removed the samples of old experiments"
-            ),
-            Ok(_) => {}
-            Err(e) => tracing::warn!(error = %e, "retention: prune failed; will retry in an hour"),
-        }
-    }
-}
+impl Jobs {}
 
 fn remove(q: &Mutex<VecDeque<i64>>, id: i64) -> bool {
     let mut q = q.lock().expect("queue lock");
@@ -1023,21 +423,58 @@ fn remove(q: &Mutex<VecDeque<i64>>, id: i64) -> bool {
     }
 }
 
-fn fail(reason: &str) -> Finish {
-    finish(Status::Failed, reason, None, None, Some(reason))
+/// How a job ended, as values; [`Jobs::end`] stores it and tells the viewers.
+#[derive(Debug)]
+pub(super) struct Ending {
+    pub status: Status,
+    /// The detail of the final status.
+    pub detail: Option<String>,
+    pub metrics: Option<MetricsDto>,
+    pub timing: Option<TimingDto>,
+    /// The record's `error`.
+    pub error: Option<String>,
+    /// A run on a real rig: its twin's summary and prediction.
+    pub twin: Option<(TwinDto, Vec<Sample>)>,
 }
 
-fn finish(status: Status, detail: &str, m: Option<MetricsDto>, t: Option<TimingDto>, error: Option<&str>) -> Finish {
-    Finish {
-        status,
-        detail: (!detail.is_empty()).then(|| detail.to_string()),
-        metrics: m.and_then(|m| serde_json::to_string(&m).ok()),
-        timing: t.and_then(|t| serde_json::to_string(&t).ok()),
-        error: error.map(str::to_string),
-        twin: None,
+impl Ending {
+    /// The store's row update (JSON columns encoded here, once).
+    fn into_finish(self) -> Finish {
+        Finish {
+            status: self.status,
+            detail: self.detail,
+            metrics: self.metrics.and_then(|m| serde_json::to_string(&m).ok()),
+            timing: self.timing.and_then(|t| serde_json::to_string(&t).ok()),
+            error: self.error,
+            twin: self
+                .twin
+                .and_then(|(t, samples)| Some(TwinWrite { summary: serde_json::to_string(&t).ok()?, samples })),
+        }
     }
 }
 
-fn to_json<T: serde::Serialize>(v: &T) -> JobResult<String> {
-    serde_json::to_string(v).map_err(|e| JobError::Internal(format!("encoding a record: {e}")))
+/// A record failed at start-up, before it had a job.
+fn fail_row(reason: &str) -> Finish {
+    fail(reason).into_finish()
+}
+
+pub(super) fn fail(reason: &str) -> Ending {
+    finish(Status::Failed, reason, None, None, Some(reason))
+}
+
+pub(super) fn finish(
+    status: Status,
+    detail: &str,
+    m: Option<MetricsDto>,
+    t: Option<TimingDto>,
+    error: Option<&str>,
+) -> Ending {
+    Ending {
+        status,
+        detail: (!detail.is_empty()).then(|| detail.to_string()),
+        metrics: m,
+        timing: t,
+        error: error.map(str::to_string),
+        twin: None,
+    }
 }

@@ -26,6 +26,7 @@ use tokio::sync::{broadcast, mpsc};
 pub use super::counters::Counters;
 use super::lane::{Lane, Route};
 use super::wire::{self, EventFrame, Window};
+use crate::domain::ExperimentId;
 
 /// Decimated rates offered, Hz (500 Hz = full rate).
 pub const RATES: [u32; 3] = [100, 50, 10];
@@ -43,21 +44,13 @@ pub struct Audience {
     pub shared: Vec<String>,
 }
 
-/// A viewer, as the live streams filter for it.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Viewer {
-    pub name: String,
-    pub staff: bool,
-}
+/// A viewer of the live streams: the authenticated caller.
+pub type Viewer = crate::auth::Principal;
 
-impl Viewer {
-    /// Whether this viewer may see what `a` restricts (None: public to the rig's viewers).
-    pub fn sees(&self, a: Option<&Audience>) -> bool {
-        match a {
-            None => true,
-            Some(a) => self.staff || a.owner == self.name || a.shared.contains(&self.name),
-        }
-    }
+/// Whether `viewer` may see what `a` restricts (None: public to the rig's viewers), by the
+/// one visibility rule ([`crate::auth::Principal::sees`]).
+pub fn sees(viewer: &Viewer, a: Option<&Audience>) -> bool {
+    a.is_none_or(|a| viewer.sees(&a.owner, a.shared.contains(&viewer.name)))
 }
 
 /// One encoded frame, shared by every viewer.
@@ -195,7 +188,7 @@ impl Live {
     }
 
     fn audience_of(&self, samples: &[LoopSample]) -> Option<Arc<Audience>> {
-        samples.iter().find(|l| l.experiment != 0).map(|l| self.audience(l.experiment as i64))
+        samples.iter().find_map(|l| ExperimentId::from_loop(l.experiment)).map(|e| self.audience(e.0))
     }
 
     /// Starts the hub of `rig`; returns the drain's sender. With `zenoh` (the rig's lane and
@@ -328,7 +321,7 @@ impl Live {
             return;
         }
         let ws = std::slice::from_ref(w);
-        let audience = (w.experiment != 0).then(|| self.audience(w.experiment as i64));
+        let audience = ExperimentId::from_loop(w.experiment).map(|e| self.audience(e.0));
         let f = Frame {
             json: wire::json_decimated(rig, ws, mono_ns).into(),
             binary: Bytes::from(wire::binary_decimated(ws, mono_ns)),

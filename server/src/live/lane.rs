@@ -24,7 +24,7 @@ use zenoh::Wait;
 use super::counters::Counters;
 use super::wire;
 
-/// Batches up to this many samples are published from the drain directly (~14 kB of JSON).
+/// Batches up to this many samples are published by the hub directly (~14 kB of JSON).
 const DIRECT_MAX: usize = 64;
 
 /// The rig's telemetry lane (one per rig, shared by its drain, hub and publisher task).

@@ -1,7 +1,8 @@
 //! Live telemetry: the per-rig hub that encodes each frame once ([`hub`]), the frame and
 //! event formats ([`wire`]), the WebSocket sessions ([`ws`], and [`foxglove`] in the
 //! Foxglove WebSocket protocol), and the Zenoh side
-//! ([`zenoh`]: publishers, liveliness, queryable) with its key expressions ([`keys`]) and
+//! ([`zenoh`]: publishers and liveliness; the queryable of stored records is
+//! `crate::queryable`, above the jobs it reads) with its key expressions ([`keys`]) and
 //! each rig's telemetry lane to it ([`lane`]).
 //! Live is lossy by design: a slow viewer loses the oldest frames, never the stored record.
 

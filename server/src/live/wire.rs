@@ -39,7 +39,7 @@
 //! gap flag; a WebSocket viewer that fell behind gets a lag notice; Zenoh, which discards
 //! inside its transport, tells no one: count the gaps in `tick`.
 
-pub use crate::dto::{opt, sample_signals, Signals, SIGNALS};
+pub use crate::dto::{sample_signals, Signals, SIGNALS};
 use rt_core::rt::{LoopSample, Phase};
 use serde::{Deserialize, Serialize};
 

@@ -121,7 +121,7 @@ async fn session(mut socket: WebSocket, live: Arc<Live>, viewer: Viewer) {
             }
             f = recv_frame(&mut sub.frames) => {
                 if let Ok(f) = &f {
-                    let sees = viewer.sees(f.audience.as_deref());
+                    let sees = super::hub::sees(&viewer, f.audience.as_deref());
                     if !sees && hidden {
                         continue;
                     }
@@ -154,7 +154,7 @@ async fn session(mut socket: WebSocket, live: Arc<Live>, viewer: Viewer) {
             }
             e = recv_event(&mut sub.events) => {
                 match e {
-                    Ok(e) if (sub.rig.is_empty() || e.rig == sub.rig) && viewer.sees(e.audience.as_deref()) => {
+                    Ok(e) if (sub.rig.is_empty() || e.rig == sub.rig) && super::hub::sees(&viewer, e.audience.as_deref()) => {
                         if socket.send(Message::Text(e.json.clone())).await.is_err() {
                             break;
                         }

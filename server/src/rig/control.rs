@@ -11,7 +11,6 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use rt_core::experiment::ExperimentSpec;
-use rt_core::metrics::Accumulator;
 use rt_core::params::Payload;
 use rt_core::rt::thread::{RtThread, ThreadConfig};
 use rt_core::rt::{
@@ -23,8 +22,9 @@ use tokio::sync::{oneshot, Notify};
 
 use super::drain::{drain_loop, Active, Drain, RtResult, BATCH};
 use crate::config::{NodeLink, RigConfig, RigKind, RigPacing};
+use crate::domain::ExperimentId;
 use crate::live::hub::{Live, LiveTx};
-use crate::store::SampleSink;
+use crate::store::{Recorder, SampleSink};
 
 /// The loop counts as stalled when its tick has not moved for this long.
 const STALLED_AFTER: Duration = Duration::from_secs(1);
@@ -63,6 +63,8 @@ pub struct Rig {
     commands: Mutex<rtrb::Producer<RtCommand>>,
     snapshot: Mutex<triple_buffer::Output<Snapshot>>,
     active: Arc<Mutex<Option<Active>>>,
+    /// Where a run's samples go (through its `Recorder`).
+    sink: SampleSink,
     /// Realtime jobs waiting, oldest first.
     queue: Mutex<VecDeque<i64>>,
     queued: Notify,
@@ -127,7 +129,6 @@ impl Rig {
                 heartbeat,
                 doorbell,
                 active: active.clone(),
-                sink: deps.sink,
                 stop: stop.clone(),
                 live_tx,
                 live: deps.live,
@@ -148,6 +149,7 @@ impl Rig {
             commands: Mutex::new(commands),
             snapshot: Mutex::new(snapshot),
             active,
+            sink: deps.sink,
             queue: Mutex::new(VecDeque::new()),
             queued: Notify::new(),
             current: Mutex::new(None),
@@ -222,7 +224,7 @@ impl Rig {
 
     /// Stops experiment `id` safely, if it is the one on the arm.
     pub fn abort(&self, id: i64) -> Result<(), RigError> {
-        self.send(RtCommand::Abort { id: id as u64 })
+        self.send(RtCommand::Abort { id: ExperimentId(id).to_loop() })
     }
 
     /// Waits (bounded) until the arm has finished the safe stop of a previous run: the loop
@@ -247,13 +249,11 @@ impl Rig {
         target: f64,
     ) -> Result<oneshot::Receiver<RtResult>, RigError> {
         let (tx, rx) = oneshot::channel();
-        let id = exp.id as i64;
+        // Ids come from the store (positive); the loop's 0 would match no sample.
+        let id = ExperimentId::from_loop(exp.id).map_or(0, |e| e.0);
         *self.active.lock().expect("active lock") = Some(Active {
-            id,
-            buf: Vec::with_capacity(BATCH),
-            acc: Accumulator::new(target),
+            rec: Recorder::new(id, self.sink.clone(), target, BATCH),
             target,
-            count: 0,
             offset: 0.0,
             progress,
             done: Some(tx),

@@ -16,15 +16,15 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use rt_core::metrics::{Accumulator, Metrics};
+use rt_core::metrics::Metrics;
 use rt_core::rt::clock::monotonic_ns;
 use rt_core::rt::{CommandKind, Doorbell, Garbage, LoopSample, Outcome, RtEvent};
-use rt_core::sample::Sample;
 use tokio::sync::oneshot;
 
+use crate::domain::ExperimentId;
 use crate::live::hub::{Live, LiveTx};
 use crate::live::wire::EventFrame;
-use crate::store::SampleSink;
+use crate::store::Recorder;
 
 /// Samples per store batch from the drain.
 pub(super) const BATCH: usize = 500;
@@ -45,13 +45,10 @@ pub(crate) struct RtResult {
 
 /// The experiment whose samples are being recorded.
 pub(super) struct Active {
-    pub id: i64,
-    pub buf: Vec<Sample>,
-    pub acc: Accumulator,
+    /// Its samples on their way to the store, and its metrics.
+    pub rec: Recorder,
     /// The trajectory's end, relative to where the joint starts.
     pub target: f64,
-    /// Samples routed to the store.
-    pub count: u64,
     /// The joint angle the run started from (see [`RtResult::offset`]).
     pub offset: f64,
     pub progress: Arc<AtomicU64>,
@@ -66,7 +63,6 @@ pub(super) struct Drain {
     pub heartbeat: Arc<AtomicU64>,
     pub doorbell: Arc<Doorbell>,
     pub active: Arc<Mutex<Option<Active>>>,
-    pub sink: SampleSink,
     pub stop: Arc<AtomicBool>,
     pub live_tx: LiveTx,
     pub live: Arc<Live>,
@@ -85,17 +81,12 @@ fn pump_samples(d: &mut Drain) {
     }
     let mut guard = d.active.lock().expect("active lock");
     if let Some(a) = guard.as_mut() {
-        for ls in batch.iter().filter(|ls| ls.phase.recorded() && ls.experiment == a.id as u64) {
-            a.buf.push(ls.sample);
-            a.acc.push(&ls.sample);
-            a.count += 1;
-            a.progress.store(ls.sample.seq + 1, Ordering::Relaxed);
-            if a.buf.len() >= BATCH {
-                let b = std::mem::replace(&mut a.buf, Vec::with_capacity(BATCH));
-                if let Err(e) = d.sink.blocking_send(a.id, b) {
-                    tracing::error!(rig = d.rig, error = %e, "cannot store samples");
-                }
+        let id = ExperimentId(a.rec.id()).to_loop();
+        for ls in batch.iter().filter(|ls| ls.phase.recorded() && ls.experiment == id) {
+            if let Err(e) = a.rec.push(&ls.sample) {
+                tracing::error!(rig = d.rig, error = %e, "cannot store samples");
             }
+            a.progress.store(ls.sample.seq + 1, Ordering::Relaxed);
         }
     }
     drop(guard);
@@ -126,11 +117,9 @@ pub(super) fn handle_events(d: &mut Drain) {
                 // The loop pushed the experiment's last samples before this event, maybe
                 // after the pump above: take them first, or the record would lose its tail.
                 pump_samples(d);
-                finish(&d.active, &d.sink, id, Ok(outcome), n)
+                finish(&d.active, id, Ok(outcome), n)
             }
-            RtEvent::Rejected { what: CommandKind::Start, id, reason } => {
-                finish(&d.active, &d.sink, id, Err(reason), 0)
-            }
+            RtEvent::Rejected { what: CommandKind::Start, id, reason } => finish(&d.active, id, Err(reason), 0),
             RtEvent::Trip(t) => {
                 tracing::warn!(
                     rig = d.rig,
@@ -140,7 +129,7 @@ pub(super) fn handle_events(d: &mut Drain) {
                     detail = t.detail,
                     "safety trip"
                 );
-                let mut e = EventFrame::new(&d.rig, "trip", (t.experiment != 0).then_some(t.experiment as i64));
+                let mut e = EventFrame::new(&d.rig, "trip", ExperimentId::from_loop(t.experiment).map(|e| e.0));
                 e.detail = serde_json::to_value(crate::dto::FaultDto::from(t)).unwrap_or_default();
                 d.live.event(e);
             }
@@ -150,13 +139,16 @@ pub(super) fn handle_events(d: &mut Drain) {
             RtEvent::Phase { phase, experiment, tick } => {
                 let mut e = EventFrame::new(&d.rig, "rig-state", None);
                 e.status = Some(phase.as_str().into());
-                e.detail = serde_json::json!({"tick": tick, "experiment": (experiment != 0).then_some(experiment)});
+                e.detail =
+                    serde_json::json!({"tick": tick, "experiment": ExperimentId::from_loop(experiment).map(|e| e.0)});
                 d.live.event(e);
             }
             RtEvent::Started { id, offset, .. } if offset != 0.0 => {
                 // A real rig starts from wherever the joint is: score against where it goes.
-                if let Some(a) = d.active.lock().expect("active lock").as_mut().filter(|a| a.id as u64 == id) {
-                    a.acc = Accumulator::new(a.target + offset);
+                if let Some(a) =
+                    d.active.lock().expect("active lock").as_mut().filter(|a| ExperimentId(a.rec.id()).to_loop() == id)
+                {
+                    a.rec.rescore(a.target + offset);
                     a.offset = offset;
                 }
             }
@@ -165,21 +157,20 @@ pub(super) fn handle_events(d: &mut Drain) {
     }
 }
 
-fn finish(active: &Mutex<Option<Active>>, sink: &SampleSink, id: u64, outcome: Result<Outcome, &'static str>, n: u64) {
+fn finish(active: &Mutex<Option<Active>>, id: u64, outcome: Result<Outcome, &'static str>, n: u64) {
     let mut guard = active.lock().expect("active lock");
-    let Some(mut a) = guard.take_if(|a| a.id as u64 == id) else { return };
-    if !a.buf.is_empty() {
-        let _ = sink.blocking_send(a.id, std::mem::take(&mut a.buf));
-    }
+    let Some(mut a) = guard.take_if(|a| ExperimentId(a.rec.id()).to_loop() == id) else { return };
+    let done = a.done.take();
+    let rec = a.rec.finish();
     // Never report success on a record with a gap.
     let outcome = match outcome {
-        Ok(Outcome::Succeeded) if a.count != n => {
-            tracing::error!(id, stored = a.count, pushed = n, "the record of a realtime experiment is incomplete");
+        Ok(Outcome::Succeeded) if rec.count != n || rec.error.is_some() => {
+            tracing::error!(id, stored = rec.count, pushed = n, "the record of a realtime experiment is incomplete");
             Ok(Outcome::Failed("the stored record is incomplete: samples were lost between the loop and the store"))
         }
         o => o,
     };
-    if let Some(done) = a.done.take() {
-        let _ = done.send(RtResult { outcome, metrics: a.acc.finish(), recorded: n, offset: a.offset });
+    if let Some(done) = done {
+        let _ = done.send(RtResult { outcome, metrics: rec.metrics, recorded: n, offset: a.offset });
     }
 }

@@ -5,7 +5,6 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use rt_core::experiment::ExperimentSpec;
-use rt_core::metrics::Accumulator;
 use rt_core::params::Payload;
 use rt_core::rt::{Experiment, LoopConfig, Outcome, Pacing, RtCommand, RtLoop, RtPorts};
 use tokio::sync::oneshot;
@@ -13,7 +12,7 @@ use tokio::sync::oneshot;
 use super::control::idle_arm;
 use super::drain::{handle_events, Active, Drain};
 use crate::live::hub::Live;
-use crate::store::{NewExperiment, Store};
+use crate::store::{NewExperiment, Recorder, Store};
 use rt_core::rt::{Clock, ManualClock, TICK_NS};
 
 /// The loop may push an experiment's last samples and then its end between two pumps of
@@ -45,11 +44,8 @@ async fn an_experiment_that_ends_between_two_pumps_keeps_every_sample() {
     let exp = Experiment::simulated(id as u64, &spec, Pacing::Unpaced).unwrap();
     let (done, result) = oneshot::channel();
     let active = Arc::new(Mutex::new(Some(Active {
-        id,
-        buf: Vec::new(),
-        acc: Accumulator::new(spec.trajectory.target()),
+        rec: Recorder::new(id, store.sink(), spec.trajectory.target(), 500),
         target: spec.trajectory.target(),
-        count: 0,
         offset: 0.0,
         progress: Arc::new(AtomicU64::new(0)),
         done: Some(done),
@@ -73,7 +69,6 @@ async fn an_experiment_that_ends_between_two_pumps_keeps_every_sample() {
         heartbeat,
         doorbell,
         active,
-        sink: store.sink(),
         stop: Arc::new(AtomicBool::new(false)),
         live_tx: live.start_hub("sim", None),
         live: live.clone(),

@@ -21,18 +21,10 @@ pub const LAYOUT: i64 = 1;
 pub fn decode(data: &[u8], out: &mut Vec<Sample>) {
     let f = |b: &[u8], i: usize| f64::from_le_bytes(b[i..i + 8].try_into().expect("8 bytes"));
     for b in data.chunks_exact(RECORD) {
-        out.push(Sample {
-            t: f(b, 0),
-            seq: u64::from_le_bytes(b[8..16].try_into().expect("8 bytes")),
-            theta_t_ref: f(b, 16),
-            theta_m_ref: f(b, 24),
-            theta_m: f(b, 32),
-            theta_t: f(b, 40),
-            theta_t_est: f(b, 48),
-            gamma_c: f(b, 56),
-            voltage: f(b, 64),
-            flags: u32::from_le_bytes(b[72..76].try_into().expect("4 bytes")),
-        });
+        let signals = std::array::from_fn(|i| f(b, 16 + 8 * i));
+        let seq = u64::from_le_bytes(b[8..16].try_into().expect("8 bytes"));
+        let flags = u32::from_le_bytes(b[72..76].try_into().expect("4 bytes"));
+        out.push(Sample::from_signals(f(b, 0), seq, signals, flags));
     }
 }
 
@@ -42,7 +34,7 @@ pub fn encode(samples: &[Sample]) -> Vec<u8> {
     for s in samples {
         v.extend_from_slice(&s.t.to_le_bytes());
         v.extend_from_slice(&s.seq.to_le_bytes());
-        for x in [s.theta_t_ref, s.theta_m_ref, s.theta_m, s.theta_t, s.theta_t_est, s.gamma_c, s.voltage] {
+        for x in s.signals() {
             v.extend_from_slice(&x.to_le_bytes());
         }
         v.extend_from_slice(&s.flags.to_le_bytes());

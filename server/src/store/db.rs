@@ -28,7 +28,7 @@ use super::fault::{Fault, Health};
 use super::rows::{ExperimentRow, Finish, ListFilter, NewExperiment};
 use super::space::{Space, Ticket};
 use super::writer::{writer, Ack, CommitTimes, WriteOp, WriterDeps};
-use crate::dto::Status;
+use crate::domain::Status;
 
 /// How the store guards its disk (TOML `[storage]`).
 #[derive(Debug, Clone, PartialEq)]

@@ -10,11 +10,13 @@ pub mod db;
 pub(crate) mod error;
 pub(crate) mod fault;
 pub(crate) mod integrity;
+mod recorder;
 pub(crate) mod rows;
 pub(crate) mod space;
 mod writer;
 
 pub use db::{SampleSink, Store, StoreOptions};
-pub use error::{StoreError, StoreResult};
+pub use error::StoreError;
 pub use fault::Fault;
+pub use recorder::Recorder;
 pub use rows::{ExperimentRow, Finish, ListFilter, NewExperiment, TwinWrite};

@@ -3,7 +3,7 @@
 //! decodes them (and reports a corrupt one as such).
 
 use super::error::StoreError;
-use crate::dto::Status;
+use crate::domain::Status;
 
 /// A new experiment row.
 #[derive(Debug, Clone)]

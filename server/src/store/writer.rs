@@ -36,7 +36,7 @@ use super::error::StoreError;
 use super::fault::{Fault, Health};
 use super::rows::{Finish, NewExperiment};
 use super::space::Space;
-use crate::dto::Status;
+use crate::domain::Status;
 use crate::time::now_rfc3339;
 
 /// Writes the writer commits together at most.

@@ -20,7 +20,7 @@ pub async fn identify(
     r: &IdentifyRequest,
     owner: &str,
 ) -> Result<IdentifiedModelDto, WorkflowError> {
-    let modes = r.modes.unwrap_or(3) as usize;
+    let modes = r.modes.unwrap_or_else(crate::dto::defaults::identify_modes) as usize;
     if !(1..=MAX_FIT_MODES).contains(&modes) {
         return Err(WorkflowError::invalid(
             "modes",

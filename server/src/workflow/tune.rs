@@ -33,7 +33,7 @@ fn spec_of(r: &TuneRequest) -> Result<TuneSpec, WorkflowError> {
         "payload",
         r.payload_min_kg,
         r.payload_max_kg,
-        [0.0, MAX_PAYLOAD_KG],
+        [crate::dto::defaults::tune_payload_min_kg(), crate::dto::defaults::tune_payload_max_kg()],
         &|v| (0.0..=MAX_PAYLOAD_KG).contains(&v),
         "[0, 0.3] kg",
     )
@@ -42,9 +42,23 @@ fn spec_of(r: &TuneRequest) -> Result<TuneSpec, WorkflowError> {
         e => e,
     })?;
     let positive = |v: f64| v > 0.0 && v <= 100.0;
-    let kc = ends("kc", r.kc_min, r.kc_max, [0.1, 4.0], &positive, "(0, 100]")?;
-    let df = ends("df", r.df_min, r.df_max, [0.2, 4.0], &positive, "(0, 100]")?;
-    let n = r.payloads.unwrap_or(4) as usize;
+    let kc = ends(
+        "kc",
+        r.kc_min,
+        r.kc_max,
+        [crate::dto::defaults::tune_kc_min(), crate::dto::defaults::tune_kc_max()],
+        &positive,
+        "(0, 100]",
+    )?;
+    let df = ends(
+        "df",
+        r.df_min,
+        r.df_max,
+        [crate::dto::defaults::tune_df_min(), crate::dto::defaults::tune_df_max()],
+        &positive,
+        "(0, 100]",
+    )?;
+    let n = r.payloads.unwrap_or_else(crate::dto::defaults::tune_payloads) as usize;
     if !(1..=16).contains(&n) {
         return Err(WorkflowError::invalid("payloads", format!("must be an integer in [1, 16], got {n}")));
     }
@@ -63,13 +77,13 @@ fn spec_of(r: &TuneRequest) -> Result<TuneSpec, WorkflowError> {
         base,
         kc,
         df,
-        points: r.points.unwrap_or(40) as usize,
+        points: r.points.unwrap_or_else(crate::dto::defaults::tune_points) as usize,
         payloads,
         verify_payloads,
-        modes: r.modes.unwrap_or(2) as usize,
-        margin: r.margin.unwrap_or(1e-4),
+        modes: r.modes.unwrap_or_else(crate::dto::defaults::tune_modes) as usize,
+        margin: r.margin.unwrap_or_else(crate::dto::defaults::tune_margin),
         min_decay: r.min_decay_per_s,
-        verify: r.verify.unwrap_or(5) as usize,
+        verify: r.verify.unwrap_or_else(crate::dto::defaults::tune_verify) as usize,
         alpha_beta: r.tune_alpha_beta,
     };
     rt_core::analysis::tune::validate(&t)?;

@@ -259,3 +259,20 @@ impl Gateway {
         r
     }
 }
+
+/// A test that cannot run on this machine (no root, no tmpfs): it fails, unless
+/// `RIG_GATEWAY_ALLOW_SKIP=1` says a skip is acceptable here (a developer's machine); CI never
+/// sets it. A skip is written to `target/tmp/skipped-tests.txt` (under `CARGO_TARGET_DIR` if set), which `test.sh` prints.
+/// Returns whether the caller should return early (skipped).
+#[must_use]
+pub fn cannot_run(test: &str, why: &str) -> bool {
+    assert!(
+        std::env::var("RIG_GATEWAY_ALLOW_SKIP").as_deref() == Ok("1"),
+        "{test} cannot run here: {why} (RIG_GATEWAY_ALLOW_SKIP=1 lets it skip on a developer's machine)"
+    );
+    let list = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("skipped-tests.txt");
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(list).expect("skip list");
+    let _ = std::io::Write::write_all(&mut f, format!("{test}: {why}\n").as_bytes());
+    eprintln!("SKIPPED {test}: {why}");
+    true
+}

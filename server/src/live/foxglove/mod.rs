@@ -307,7 +307,7 @@ impl Session {
                 return socket.send(text(&s)).await.is_ok();
             }
         };
-        if !self.viewer.sees(m.audience.as_deref()) {
+        if !super::hub::sees(&self.viewer, m.audience.as_deref()) {
             if self.hidden.insert(channel) {
                 let rig = rig(self);
                 let s = ServerMsg::status(
@@ -338,7 +338,7 @@ impl Session {
 
     /// Sends an event on its channel if subscribed, and the `status` it calls for.
     async fn event_out(&mut self, socket: &mut WebSocket, e: &Event) -> bool {
-        if !self.viewer.sees(e.audience.as_deref()) {
+        if !super::hub::sees(&self.viewer, e.audience.as_deref()) {
             return true;
         }
         let kind = if e.experiment.is_none() || e.frame.event == "rig-state" { Kind::Status } else { Kind::Events };

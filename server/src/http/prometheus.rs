@@ -37,7 +37,7 @@ fn head(body: &mut String, name: &str, kind: &str, help: &str) {
 /// Prometheus metrics.
 #[utoipa::path(get, path = "/metrics", tag = "service",
     responses((status = 200, description = "Prometheus text exposition (version 0.0.4)", content_type = "text/plain")))]
-pub async fn metrics(
+pub async fn exposition(
     State(state): State<AppState>,
     axum::Extension(p): axum::Extension<crate::auth::Principal>,
 ) -> axum::response::Response {

@@ -1,0 +1,368 @@
+//! Loading: flags over the environment over the TOML file over defaults, then every value
+//! checked in one place, each error naming its key and the allowed range.
+
+use figment::providers::{Env, Format, Serialized, Toml};
+use figment::Figment;
+use rt_core::params::Payload;
+
+use super::file::*;
+use super::*;
+
+impl Config {
+    /// Merges flags over the environment over the TOML file over defaults, and validates.
+    pub fn load(args: &ServeArgs) -> Result<Self, ConfigError> {
+        let mut fig = Figment::new();
+        if let Some(p) = &args.config {
+            if !p.is_file() {
+                return Err(ConfigError::Missing(p.clone()));
+            }
+            fig = fig.merge(Toml::file_exact(p));
+        }
+        let env = Env::prefixed("RIG_GATEWAY_").split("__").filter(|k| {
+            let top = k.as_str().split('.').next().unwrap_or("");
+            KEYS.iter().any(|x| x.eq_ignore_ascii_case(top))
+        });
+        let layers: Layers = fig
+            .merge(env)
+            .merge(Serialized::defaults(Layers::from_args(args)))
+            .extract()
+            .map_err(|e| ConfigError::Parse(Box::new(e)))?;
+        Self::from_layers(layers)
+    }
+
+    fn from_layers(l: Layers) -> Result<Self, ConfigError> {
+        let workers_default = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
+        let rigs = match l.rigs {
+            Some(rs) => {
+                let mut out = Vec::with_capacity(rs.len());
+                for (i, r) in rs.into_iter().enumerate() {
+                    let hw = r.hw().map_err(|e| ConfigError::Invalid(format!("rigs[{i}].{e}")))?;
+                    let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+                    if let Some(c) = r.cpu.filter(|c| *c >= cpus) {
+                        return Err(ConfigError::Invalid(format!(
+                            "rigs[{i}].cpu: must be a CPU of this machine, 0..={}, got {c}",
+                            cpus - 1
+                        )));
+                    }
+                    out.push(RigConfig {
+                        id: r.id,
+                        kind: r.kind,
+                        payload: Payload::new(r.payload_kg),
+                        pacing: r.pacing,
+                        hw,
+                        cpu: r.cpu,
+                    });
+                }
+                out
+            }
+            None => vec![RigConfig {
+                id: "sim".into(),
+                kind: RigKind::Sim,
+                payload: Payload::default(),
+                pacing: RigPacing::Paced,
+                hw: None,
+                cpu: None,
+            }],
+        };
+        let prio = l.rt_priority.unwrap_or(50);
+        let zenoh = match (l.zenoh_connect, l.zenoh_listen) {
+            (Some(c), None) => ZenohMode::Connect(vec![c]),
+            (Some(_), Some(_)) => {
+                return Err(ConfigError::Invalid("zenoh_listen and zenoh_connect: give one or the other".into()))
+            }
+            (None, Some(l)) if l == "off" => ZenohMode::Off,
+            (None, Some(l)) => ZenohMode::Listen(vec![l]),
+            (None, None) => ZenohMode::Listen(vec!["tcp/127.0.0.1:7447".into()]),
+        };
+        let d = rt_core::rt::SafetyLimits::default();
+        let f = l.limits.unwrap_or_default();
+        let sd = crate::store::StoreOptions::default();
+        let st = l.storage.unwrap_or_default();
+        if let Some(d) = st.retention_days {
+            if !(1..=36_500).contains(&d) {
+                return Err(ConfigError::Invalid(format!("storage.retention_days: must be in [1, 36500], got {d}")));
+            }
+        }
+        for (name, v) in [
+            ("storage.min_free_mb", st.min_free_mb),
+            ("storage.reserve_mb", st.reserve_mb),
+            ("storage.quota_mb_per_owner", st.quota_mb_per_owner),
+        ] {
+            if let Some(v) = v {
+                if v > 1_048_576 {
+                    return Err(ConfigError::Invalid(format!("{name}: must be in [0, 1048576], got {v}")));
+                }
+            }
+        }
+        let storage = crate::store::StoreOptions {
+            min_free_bytes: st.min_free_mb.map_or(sd.min_free_bytes, |m| m * MB),
+            reserve_bytes: st.reserve_mb.map_or(sd.reserve_bytes, |m| m * MB),
+            fault_injection_file: st.fault_injection_file,
+            retention_days: st.retention_days,
+            quota_bytes_per_owner: st.quota_mb_per_owner.map(|m| m * MB),
+        };
+        let bd = crate::booking::Policy::default();
+        let fb = l.bookings.unwrap_or_default();
+        let mut warn = fb.warn_before_s.unwrap_or_else(|| bd.warn_before_s.clone());
+        warn.sort_unstable_by(|a, b| b.cmp(a));
+        warn.dedup();
+        let bookings = crate::booking::Policy {
+            min_slot_s: fb.min_slot_s.unwrap_or(bd.min_slot_s),
+            max_slot_s: fb.max_slot_s.unwrap_or(bd.max_slot_s),
+            horizon_days: fb.horizon_days.unwrap_or(bd.horizon_days),
+            max_upcoming: fb.max_upcoming.unwrap_or(bd.max_upcoming),
+            max_per_week: fb.max_per_week.or(bd.max_per_week),
+            warn_before_s: warn,
+            grace_s: bd.grace_s,
+        };
+        let qd = Quotas::default();
+        let fq = l.quotas.unwrap_or_default();
+        let quotas = Quotas {
+            max_live_jobs: fq.max_live_jobs.map_or(qd.max_live_jobs, |v| (v > 0).then_some(v)),
+            jobs_per_hour: fq.jobs_per_hour.map_or(qd.jobs_per_hour, |v| (v > 0).then_some(v)),
+        };
+        let ff = l.fleet.unwrap_or_default();
+        let fleet = FleetConfig {
+            enabled: ff.enabled.unwrap_or(false),
+            name: ff.name.unwrap_or_else(|| rigs.first().map_or_else(|| "gateway".into(), |r| r.id.clone())),
+            credential: ff.credential.filter(|c| !c.is_empty()),
+        };
+        let cfg = Self {
+            fleet,
+            zenoh_security: l.zenoh_security.unwrap_or_default(),
+            listen: l.listen.unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080))),
+            data_dir: l.data_dir.unwrap_or_else(|| PathBuf::from("./data")),
+            workers: l.workers.unwrap_or(workers_default),
+            max_body_bytes: l.max_body_bytes.unwrap_or(64 * 1024),
+            rt_priority: (prio != 0).then_some(prio),
+            heartbeat_ms: l.heartbeat_ms.unwrap_or(1000),
+            rigs,
+            zenoh,
+            zenoh_prefix: l.zenoh_prefix.unwrap_or_else(|| "lab".into()),
+            cors_origins: l.cors_origins.unwrap_or_default(),
+            limits: rt_core::rt::SafetyLimits {
+                joint_limit_rad: f.joint_limit_rad.unwrap_or(d.joint_limit_rad),
+                gamma_limit_nm: f.gamma_limit_nm.unwrap_or(d.gamma_limit_nm),
+                velocity_limit_rad_s: f.velocity_limit_rad_s.unwrap_or(d.velocity_limit_rad_s),
+                max_overrun_streak: f.max_overrun_streak.unwrap_or(d.max_overrun_streak),
+                hold_s: f.hold_s.unwrap_or(d.hold_s),
+                ramp_s: f.ramp_s.unwrap_or(d.ramp_s),
+                hold_v_max: f.hold_v_max.unwrap_or(d.hold_v_max),
+                ..d
+            },
+            storage,
+            bookings,
+            quotas,
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        let z = &self.zenoh_security;
+        if z.user.is_some() != z.password.is_some() {
+            return bad("zenoh_security: give both user and password, or neither".into());
+        }
+        if z.certificate.is_some() != z.private_key.is_some() {
+            return bad("zenoh_security: give both certificate and private_key, or neither".into());
+        }
+        for (k, p) in [("root_ca", &z.root_ca), ("certificate", &z.certificate), ("private_key", &z.private_key)] {
+            if let Some(p) = p.as_ref().filter(|p| !p.is_file()) {
+                return bad(format!("zenoh_security.{k}: no such file {}", p.display()));
+            }
+        }
+        if self.fleet.enabled && self.zenoh == ZenohMode::Off {
+            return bad("fleet: a fleet needs Zenoh (zenoh_connect to the router, or zenoh_listen)".into());
+        }
+        if !self.fleet.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+            || self.fleet.name.is_empty()
+        {
+            return bad(format!("fleet.name: letters, digits, - and _ only, got {:?}", self.fleet.name));
+        }
+        if !(1..=256).contains(&self.workers) {
+            return bad(format!("workers: must be in [1, 256], got {}", self.workers));
+        }
+        if !(1024..=16 * 1024 * 1024).contains(&self.max_body_bytes) {
+            return bad(format!("max_body_bytes: must be in [1024, 16777216], got {}", self.max_body_bytes));
+        }
+        if let Some(p) = self.rt_priority {
+            if !(1..=99).contains(&p) {
+                return bad(format!("rt_priority: must be 0 (off) or in [1, 99], got {p}"));
+            }
+        }
+        if !(100..=60_000).contains(&self.heartbeat_ms) {
+            return bad(format!("heartbeat_ms: must be in [100, 60000], got {}", self.heartbeat_ms));
+        }
+        if let ZenohMode::Listen(eps) | ZenohMode::Connect(eps) = &self.zenoh {
+            for e in eps {
+                if !(e.starts_with("tcp/") || e.starts_with("tls/")) {
+                    return bad(format!(
+                        "zenoh endpoint: must be tcp/HOST:PORT or tls/HOST:PORT (this build has the TCP and TLS transports), got {e:?}"
+                    ));
+                }
+            }
+        }
+        if self.zenoh_prefix.is_empty() || self.zenoh_prefix.contains(['*', '$', '?', '#']) {
+            return bad(format!("zenoh_prefix: must be a plain key expression, got {:?}", self.zenoh_prefix));
+        }
+        let l = &self.limits;
+        for (name, v, lo, hi) in [
+            ("limits.joint_limit_rad", l.joint_limit_rad, 0.01, 3.2),
+            ("limits.gamma_limit_nm", l.gamma_limit_nm, 0.01, 100.0),
+            ("limits.velocity_limit_rad_s", l.velocity_limit_rad_s, 0.01, 100.0),
+            ("limits.hold_s", l.hold_s, 0.0, 10.0),
+            ("limits.ramp_s", l.ramp_s, 0.002, 10.0),
+            ("limits.hold_v_max", l.hold_v_max, 0.0, 10.0),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return bad(format!("{name}: must be in [{lo}, {hi}], got {v}"));
+            }
+        }
+        if !(1..=10_000).contains(&l.max_overrun_streak) {
+            return bad(format!("limits.max_overrun_streak: must be in [1, 10000], got {}", l.max_overrun_streak));
+        }
+        for o in &self.cors_origins {
+            if !(o.starts_with("http://") || o.starts_with("https://")) || o.ends_with('/') {
+                return bad(format!("cors_origins: each must be scheme://host[:port] without a path, got {o:?}"));
+            }
+        }
+        let b = &self.bookings;
+        if !(1..=86_400).contains(&b.min_slot_s) || !(b.min_slot_s..=86_400 * 7).contains(&b.max_slot_s) {
+            return bad(format!(
+                "bookings.min_slot_s, max_slot_s: need 1 <= min_slot_s <= max_slot_s <= 604800, got {} and {}",
+                b.min_slot_s, b.max_slot_s
+            ));
+        }
+        if !(1..=366).contains(&b.horizon_days) {
+            return bad(format!("bookings.horizon_days: must be in [1, 366], got {}", b.horizon_days));
+        }
+        if !(1..=1000).contains(&b.max_upcoming) {
+            return bad(format!("bookings.max_upcoming: must be in [1, 1000], got {}", b.max_upcoming));
+        }
+        if b.warn_before_s.len() > 8 || b.warn_before_s.iter().any(|w| !(1..=86_400).contains(w)) {
+            return bad(format!("bookings.warn_before_s: at most 8 values in [1, 86400], got {:?}", b.warn_before_s));
+        }
+        if self.rigs.is_empty() {
+            return bad("rigs: at least one rig is needed".into());
+        }
+        let mut seen = std::collections::HashSet::new();
+        for (i, r) in self.rigs.iter().enumerate() {
+            let ok = !r.id.is_empty()
+                && r.id.len() <= 32
+                && r.id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+            if !ok {
+                return bad(format!("rigs[{i}].id: must be 1-32 characters of [A-Za-z0-9_-], got {:?}", r.id));
+            }
+            if !seen.insert(r.id.clone()) {
+                return bad(format!("rigs[{i}].id: {:?} is used twice", r.id));
+            }
+            if let Err(e) = r.payload.validate() {
+                return bad(format!("rigs[{i}].{e}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_override_the_file_and_defaults_fill_the_rest() {
+        let dir = std::env::temp_dir().join(format!("rg-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("gw.toml");
+        std::fs::write(
+            &f,
+            "listen = \"127.0.0.1:9000\"\nworkers = 3\n[[rigs]]\nid = \"a\"\n[[rigs]]\nid = \"b\"\npayload_kg = 0.3\n\
+             pacing = \"unpaced\"\n[limits]\nhold_s = 0.25\n",
+        )
+        .unwrap();
+        let args = ServeArgs { config: Some(f.clone()), workers: Some(5), ..ServeArgs::default() };
+        let c = Config::load(&args).unwrap();
+        assert_eq!(c.listen.port(), 9000);
+        assert_eq!(c.workers, 5);
+        assert_eq!(c.rigs.len(), 2);
+        assert_eq!(c.rigs[1].payload.mass_kg, 0.3);
+        assert_eq!(c.rigs[1].pacing, RigPacing::Unpaced);
+        assert_eq!(c.limits.hold_s, 0.25);
+        assert_eq!(c.data_dir, PathBuf::from("./data"));
+        // A typo in an enum is an error naming the allowed values, never a silent default.
+        std::fs::write(&f, "[[rigs]]\nid = \"x\"\npacing = \"pacde\"\n").unwrap();
+        let e = Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap_err();
+        assert!(e.to_string().contains("paced") && e.to_string().contains("unpaced"), "{e}");
+        std::fs::write(&f, "[[rigs]]\nid = \"x\"\nkind = \"hardware\"\n").unwrap();
+        let e = Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap_err();
+        assert!(e.to_string().contains("kind") || e.to_string().contains("sim"), "{e}");
+        std::fs::write(&f, "colour = 1\n").unwrap();
+        assert!(matches!(
+            Config::load(&ServeArgs { config: Some(f), ..ServeArgs::default() }),
+            Err(ConfigError::Parse(_))
+        ));
+        let e = Config::load(&ServeArgs { workers: Some(0), ..ServeArgs::default() }).unwrap_err();
+        assert!(e.to_string().starts_with("workers"), "{e}");
+        assert!(matches!(
+            Config::load(&ServeArgs { config: Some(dir.join("nope.toml")), ..ServeArgs::default() }),
+            Err(ConfigError::Missing(_))
+        ));
+    }
+
+    #[test]
+    fn real_rigs_need_their_link_and_name_the_key_that_is_wrong() {
+        let dir = std::env::temp_dir().join(format!("rg-config-hw-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("gw.toml");
+        let load = |text: &str| {
+            std::fs::write(&f, text).unwrap();
+            Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() })
+        };
+        let c = load(
+            "[[rigs]]\nid = \"arm1\"\nkind = \"udp\"\nnode = \"127.0.0.1:9100\"\nsilence_ms = 40\n\
+             encoder_counts_per_rev = 4096\n[[rigs]]\nid = \"arm2\"\nkind = \"serial\"\ndevice = \"/dev/ttyACM0\"\n",
+        )
+        .unwrap();
+        let h = c.rigs[0].hw.as_ref().unwrap();
+        assert_eq!(h.link, NodeLink::Udp("127.0.0.1:9100".parse().unwrap()));
+        assert_eq!(h.limits.silence_us, 40_000);
+        assert_eq!(h.calibration.encoder_counts_per_rev, 4096.0);
+        assert_eq!(c.rigs[1].hw.as_ref().unwrap().link, NodeLink::Serial("/dev/ttyACM0".into()));
+        assert!(c.rigs[1].kind.is_hardware());
+        assert_eq!(c.rigs[0].cpu, None);
+        assert_eq!(load("[[rigs]]\nid = \"a\"\ncpu = 0\n").unwrap().rigs[0].cpu, Some(0));
+        for (text, starts) in [
+            ("[[rigs]]\nid = \"a\"\ncpu = 4096\n", "rigs[0].cpu: must be a CPU of this machine"),
+            ("[[rigs]]\nid = \"a\"\nkind = \"udp\"\n", "rigs[0].node: a udp rig needs"),
+            ("[[rigs]]\nid = \"a\"\nkind = \"udp\"\nnode = \"nowhere\"\n", "rigs[0].node: must be HOST:PORT"),
+            ("[[rigs]]\nid = \"a\"\nkind = \"serial\"\n", "rigs[0].device: a serial rig needs"),
+            ("[[rigs]]\nid = \"a\"\nnode = \"127.0.0.1:1\"\n", "rigs[0].node: only for a real rig"),
+            (
+                "[[rigs]]\nid = \"a\"\nkind = \"udp\"\nnode = \"127.0.0.1:1\"\nsilence_ms = 5\n",
+                "rigs[0].silence_ms: must be in [10, 1000]",
+            ),
+            (
+                "[[rigs]]\nid = \"a\"\nkind = \"udp\"\nnode = \"127.0.0.1:1\"\ngauge_nm_per_code = 0\n",
+                "rigs[0].gauge_nm_per_code",
+            ),
+        ] {
+            let e = load(text).unwrap_err().to_string();
+            assert!(e.starts_with(starts), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn nested_keys_come_from_the_environment() {
+        #[allow(clippy::result_large_err)]
+        figment::Jail::expect_with(|jail| {
+            jail.set_env("RIG_GATEWAY_LIMITS__HOLD_S", "0.3");
+            jail.set_env("RIG_GATEWAY_WORKERS", "3");
+            // Variables of other parts of the product are not config keys.
+            jail.set_env("RIG_GATEWAY_LOG", "debug");
+            let c = Config::load(&ServeArgs::default()).map_err(|e| e.to_string())?;
+            assert_eq!(c.limits.hold_s, 0.3);
+            assert_eq!(c.workers, 3);
+            Ok(())
+        });
+    }
+}

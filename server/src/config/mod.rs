@@ -1,0 +1,209 @@
+//! Configuration, parsed once into [`Config`]: defaults, then an optional TOML file, then
+//! `RIG_GATEWAY_*` environment variables (nested keys with `__`, e.g.
+//! `RIG_GATEWAY_LIMITS__HOLD_S`), then command-line flags, merged by figment and validated
+//! in one place. Every choice is an enum, so a typo (`pacing = "pacde"`) is an error naming
+//! the key and the allowed values, never a silent default.
+//!
+//! [`Config`] and its parts are here; `args.rs` holds the flags of `serve`, `file.rs` the
+//! TOML file's layout (every key of every section), and `load.rs` the merge and the
+//! validation.
+
+mod args;
+mod file;
+mod load;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use rt_core::params::Payload;
+use serde::{Deserialize, Serialize};
+
+pub use args::ServeArgs;
+
+/// What drives a rig's arm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RigKind {
+    /// The simulated arm (rt-core's plant).
+    #[default]
+    Sim,
+    /// A real arm behind an I/O node on the network (`node = "HOST:PORT"`).
+    Udp,
+    /// A real arm behind an I/O node on a serial line (`device = "/dev/ttyACM0"`).
+    Serial,
+}
+
+impl RigKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Sim => "sim",
+            Self::Udp => "udp",
+            Self::Serial => "serial",
+        }
+    }
+
+    /// A real arm (realtime experiments only).
+    pub fn is_hardware(self) -> bool {
+        self != Self::Sim
+    }
+}
+
+/// Where a real rig's I/O node is.
+#[derive(Debug, Clone, PartialEq)]
+pub enum NodeLink {
+    Udp(SocketAddr),
+    Serial(PathBuf),
+}
+
+/// A real rig's link and calibration (`[[rigs]]` of kind "udp" or "serial").
+#[derive(Debug, Clone, PartialEq)]
+pub struct HwRigConfig {
+    pub link: NodeLink,
+    pub calibration: hw::Calibration,
+    /// The protocol's checks; only the silence limit and the applied-voltage tolerance can
+    /// be set (for rehearsals on a host that is not real-time).
+    pub limits: hw::proto::link::Limits,
+}
+
+/// How a simulated rig paces its realtime jobs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RigPacing {
+    /// 500 Hz, like the real arm.
+    #[default]
+    Paced,
+    /// As fast as the CPU allows, still through the loop (live replays and tests).
+    Unpaced,
+}
+
+/// One rig of the gateway.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RigConfig {
+    pub id: String,
+    pub kind: RigKind,
+    pub payload: Payload,
+    pub pacing: RigPacing,
+    /// For kinds "udp" and "serial".
+    pub hw: Option<HwRigConfig>,
+    /// Pin the rig's loop thread to this CPU (`cpu = N`; an isolated core, see `check-rt`);
+    /// None: the OS chooses.
+    pub cpu: Option<usize>,
+}
+
+/// How to join the Zenoh network.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ZenohMode {
+    /// Peer, listening on these endpoints.
+    Listen(Vec<String>),
+    /// Client of a router at these endpoints.
+    Connect(Vec<String>),
+    /// No Zenoh at all.
+    Off,
+}
+
+/// How the gateway proves itself to a secured Zenoh network (`[zenoh_security]`): the
+/// router's user/password authentication and TLS (`tls/HOST:PORT` endpoints; with a
+/// certificate and key, mutual TLS). Zenoh's own features; the router's access control then
+/// decides what this user may publish (docker/router-secure.json5).
+#[derive(Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohSecurity {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub user: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub password: Option<String>,
+    /// PEM file of the CA that signed the router's (or the peers') certificate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub root_ca: Option<PathBuf>,
+    /// PEM certificate and key of this gateway: its TLS listener in peer mode, its client
+    /// certificate (mutual TLS) in client mode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub certificate: Option<PathBuf>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub private_key: Option<PathBuf>,
+}
+
+impl std::fmt::Debug for ZenohSecurity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohSecurity")
+            .field("user", &self.user)
+            .field("password", &self.password.as_ref().map(|_| "(set)"))
+            .field("root_ca", &self.root_ca)
+            .field("certificate", &self.certificate)
+            .field("private_key", &self.private_key)
+            .finish()
+    }
+}
+
+/// This gateway in a fleet of gateways (`fleet/`).
+#[derive(Clone, PartialEq, Eq, Default)]
+pub struct FleetConfig {
+    /// List the network's rigs and forward to them.
+    pub enabled: bool,
+    pub name: String,
+    /// The shared secret; None: this gateway neither forwards nor accepts forwarded requests.
+    pub credential: Option<String>,
+}
+
+impl std::fmt::Debug for FleetConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FleetConfig")
+            .field("enabled", &self.enabled)
+            .field("name", &self.name)
+            .field("credential", &self.credential.as_ref().map(|_| "(set)"))
+            .finish()
+    }
+}
+
+/// Per-student submission quotas (`[quotas]`, enforced by `jobs/quota.rs`); None: no limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Quotas {
+    pub max_live_jobs: Option<u64>,
+    pub jobs_per_hour: Option<u64>,
+}
+
+impl Default for Quotas {
+    fn default() -> Self {
+        Self { max_live_jobs: Some(10), jobs_per_hour: Some(300) }
+    }
+}
+
+/// The whole configuration of a serving gateway.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    pub listen: SocketAddr,
+    pub data_dir: PathBuf,
+    pub workers: usize,
+    pub max_body_bytes: usize,
+    pub rt_priority: Option<i32>,
+    pub heartbeat_ms: u64,
+    pub rigs: Vec<RigConfig>,
+    pub zenoh: ZenohMode,
+    pub zenoh_prefix: String,
+    /// Origins (besides the gateway's own) whose pages may use a session cookie to write and
+    /// open WebSockets, e.g. `https://lab.example.edu`; none by default.
+    pub cors_origins: Vec<String>,
+    /// Safety limits of every rig's loop (TOML `[limits]`).
+    pub limits: rt_core::rt::SafetyLimits,
+    /// How the store guards its disk (TOML `[storage]`).
+    pub storage: crate::store::StoreOptions,
+    /// The booking policy (TOML `[bookings]`).
+    pub bookings: crate::booking::Policy,
+    /// Per-student submission quotas (TOML `[quotas]`).
+    pub quotas: Quotas,
+    /// The fleet (`--fleet`, TOML `[fleet]`).
+    pub fleet: FleetConfig,
+    /// Credentials for a secured Zenoh network (TOML `[zenoh_security]`).
+    pub zenoh_security: ZenohSecurity,
+}
+
+/// A configuration problem, named precisely.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config file {0}: no such file")]
+    Missing(PathBuf),
+    #[error("configuration: {0}")]
+    Parse(Box<figment::Error>),
+    #[error("{0}")]
+    Invalid(String),
+}

@@ -1,0 +1,212 @@
+//! The layout's invariants, checked on the source itself (ARCHITECTURE.md names each one
+//! and this test beside it). They read the code as text, like a reviewer would: a `crate::`
+//! path is an import, comments do not count.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The floors of the server crate, bottom up: a module may use only modules on lower floors
+/// (and its own). The crate root (`lib.rs`: `run`, `app`) stands above `http`.
+const FLOORS: &[(&str, u8)] = &[
+    ("time", 0),
+    ("domain", 0),
+    ("auth", 1),
+    ("booking", 1),
+    ("store", 1),
+    ("dto", 2),
+    ("config", 2),
+    ("sample_schema", 3),
+    ("workflow", 3),
+    ("export", 4),
+    ("live", 5),
+    ("rig", 6),
+    ("fleet", 6),
+    ("jobs", 7),
+    ("queryable", 8),
+    ("state", 9),
+    ("http", 10),
+    ("cli", 12),
+];
+/// Items of the crate root and the floor they stand on.
+const ROOT: &[&str] = &["run", "shutdown_signal", "app", "AppState", "SEND_BUFFER_BYTES"];
+const ROOT_FLOOR: u8 = 11;
+
+fn rs_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for e in std::fs::read_dir(dir).expect("source folder") {
+        let p = e.expect("entry").path();
+        if p.is_dir() {
+            rs_files(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+/// The code of a file without comments and without its `#[cfg(test)] mod tests` (tests may
+/// reach anywhere).
+fn code(text: &str) -> String {
+    let body = match text.find("#[cfg(test)]\nmod tests") {
+        Some(i) => &text[..i],
+        None => text,
+    };
+    body.lines()
+        .map(|l| match l.find("//") {
+            Some(i) => &l[..i],
+            None => l,
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Every `crate::NAME` in `code`.
+fn crate_paths(code: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut rest = code;
+    while let Some(i) = rest.find("crate::") {
+        let before = rest[..i].chars().last();
+        rest = &rest[i + "crate::".len()..];
+        if before.is_some_and(|c| c.is_alphanumeric() || c == '_' || c == ':' || c == '$') {
+            continue; // e.g. `rig_proto::...` is not ours, nor `$crate::`
+        }
+        let name: String = rest.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
+        if !name.is_empty() {
+            out.push(name);
+        }
+    }
+    out
+}
+
+fn src() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("src")
+}
+
+/// The top-level module a file of `server/src` belongs to (`None` for the crate root).
+fn module_of(file: &Path) -> Option<String> {
+    let rel = file.strip_prefix(src()).expect("under src");
+    let first = rel.components().next()?.as_os_str().to_string_lossy().to_string();
+    match first.as_str() {
+        "lib.rs" | "main.rs" => None,
+        f => Some(f.trim_end_matches(".rs").to_string()),
+    }
+}
+
+#[test]
+fn modules_use_only_the_floors_below_them() {
+    let floors: BTreeMap<&str, u8> = FLOORS.iter().copied().collect();
+    let floor = |m: &str| -> u8 {
+        if ROOT.contains(&m) {
+            return ROOT_FLOOR;
+        }
+        *floors.get(m).unwrap_or_else(|| panic!("module {m} has no floor: add it to FLOORS (and ARCHITECTURE.md)"))
+    };
+    let mut files = Vec::new();
+    rs_files(&src(), &mut files);
+    let mut bad = Vec::new();
+    for f in &files {
+        let Some(m) = module_of(f) else { continue };
+        // Test code may reach anywhere: this file, the test support, and `tests.rs` modules.
+        if m == "invariants" || m == "testing" || f.file_name().is_some_and(|n| n == "tests.rs") {
+            continue;
+        }
+        let text = std::fs::read_to_string(f).expect("read");
+        for used in crate_paths(&code(&text)) {
+            if used != m && floor(&used) >= floor(&m) {
+                bad.push(format!("{}: {m} (floor {}) uses {used} (floor {})", f.display(), floor(&m), floor(&used)));
+            }
+        }
+    }
+    bad.sort();
+    bad.dedup();
+    assert!(bad.is_empty(), "imports that run up or sideways:\n{}", bad.join("\n"));
+}
+
+/// The checker itself finds an upward import (so the test above can fail).
+#[test]
+fn the_floor_check_sees_imports_and_skips_comments_and_tests() {
+    let text = "use crate::jobs::Jobs;\n// crate::http in a comment\nlet x = rig_proto::crate::no;\n\
+                #[cfg(test)]\nmod tests { use crate::state; }";
+    assert_eq!(crate_paths(&code(text)), vec!["jobs".to_string()]);
+}
+
+/// rt-core is pure computation plus the loop thread: no I/O crate, no async runtime, no
+/// serialisation; the only OS calls are the loop thread's clock and scheduling.
+#[test]
+fn rt_core_does_no_io() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../rt-core");
+    let manifest = std::fs::read_to_string(root.join("Cargo.toml")).expect("rt-core manifest");
+    let deps = manifest.split("[dependencies]").nth(1).expect("dependencies").split("\n[").next().unwrap_or("");
+    for forbidden in ["tokio", "sqlx", "zenoh", "axum", "serde", "reqwest", "tracing", "hw", "server"] {
+        assert!(
+            !deps.lines().any(|l| l.trim_start().starts_with(&format!("{forbidden} "))
+                || l.trim_start().starts_with(&format!("{forbidden}."))),
+            "rt-core depends on {forbidden}"
+        );
+    }
+    let mut files = Vec::new();
+    rs_files(&root.join("src"), &mut files);
+    for f in files {
+        let text = code(&std::fs::read_to_string(&f).expect("read"));
+        for io in ["std::fs", "std::net", "std::process", "File::", "TcpStream", "UdpSocket", "println!", "eprintln!"] {
+            assert!(!text.contains(io), "{} uses {io}: rt-core does no I/O", f.display());
+        }
+    }
+}
+
+/// Every connection that can write the database is opened by the store's writer (and
+/// `store/integrity.rs`, which checks or copies a file before the writer opens it). Listed
+/// below with the reason: the modules that still open their own pool (issue 24, item 4).
+#[test]
+fn only_the_writer_opens_a_write_connection() {
+    const STILL_OWN_POOL: &[&str] = &["auth/accounts.rs", "booking/db.rs"];
+    let mut files = Vec::new();
+    rs_files(&src(), &mut files);
+    let mut openers = Vec::new();
+    for f in &files {
+        let rel = f.strip_prefix(src()).expect("under src").to_string_lossy().replace('\\', "/");
+        if rel == "invariants.rs" {
+            continue;
+        }
+        let text = code(&std::fs::read_to_string(f).expect("read"));
+        if text.contains("connect_with(") || text.contains("SqlitePool::connect") {
+            openers.push(rel);
+        }
+    }
+    openers.sort();
+    let mut allowed: Vec<String> = ["store/writer.rs", "store/db.rs", "store/integrity.rs"]
+        .iter()
+        .chain(STILL_OWN_POOL)
+        .map(|s| s.to_string())
+        .collect();
+    allowed.sort();
+    for o in &openers {
+        assert!(allowed.contains(o), "{o} opens a database connection outside the store's writer");
+    }
+    // store/db.rs opens only the read-only pool.
+    let db = std::fs::read_to_string(src().join("store/db.rs")).expect("db.rs");
+    assert!(db.contains(".read_only(true)"), "store/db.rs's pool must be read-only");
+}
+
+/// The quoted names in the first `open`...`close` after `marker` in `text`.
+fn quoted_list(text: &str, marker: &str, close: char) -> Vec<String> {
+    let start = text.find(marker).unwrap_or_else(|| panic!("{marker:?} not found")) + marker.len();
+    let body = &text[start..start + text[start..].find(close).expect("closing bracket")];
+    body.split(',')
+        .map(|s| s.trim().trim_matches(|c| c == '\'' || c == '"').to_string())
+        .filter(|s| !s.is_empty())
+        .collect()
+}
+
+/// The seven signals have one order, rt-core's `Sample::SIGNALS`; the stored layout 1, the
+/// dashboard and the Python client follow it.
+#[test]
+fn one_signal_order_everywhere() {
+    let want: Vec<String> = rt_core::sample::Sample::SIGNALS.iter().map(|s| s.to_string()).collect();
+    // Layout 1 of the stored blocks is on disk: a reorder must never change it silently.
+    let layout1 = ["theta_t_ref", "theta_m_ref", "theta_m", "theta_t", "theta_t_est", "gamma_c", "voltage"];
+    assert_eq!(want, layout1, "Sample::SIGNALS is stored as layout 1: a new order needs a new layout");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let js = std::fs::read_to_string(root.join("web-ui/js/plot.js")).expect("plot.js");
+    assert_eq!(quoted_list(&js, "export const SIGNALS = [", ']'), want, "web-ui/js/plot.js SIGNALS");
+    let py = std::fs::read_to_string(root.join("clients/python/src/rig_gateway/samples.py")).expect("samples.py");
+    assert_eq!(quoted_list(&py, "SIGNALS = (", ')'), want, "the Python client's SIGNALS");
+}

@@ -1,0 +1,307 @@
+//! Admission: a submission checked against its rig, the lease, the quotas, the stability
+//! gate and the disk, then stored and queued, or refused naming the field and the reason.
+//! Nothing is stored for a refused request, and no row exists without its room on disk.
+
+use std::sync::atomic::Ordering;
+
+use rt_core::experiment::ExperimentSpec;
+
+use super::error::{JobError, JobResult};
+use super::lease::{self, Stamp};
+use super::quota;
+use super::scheduler::{Caller, Jobs, ANONYMOUS};
+use super::validate::{refusal, stability};
+use crate::booking::Kind;
+use crate::config::RigKind;
+use crate::dto::{DerivedGainsDto, ExperimentRequest, RunMode, StabilityDto};
+use crate::live::wire::EventFrame;
+use crate::rig::Rig;
+use crate::store::space::record_bytes;
+use crate::store::NewExperiment;
+
+/// What an admitted submission got: its id and place, and what the gate found.
+#[derive(Debug, Clone)]
+pub struct Admitted {
+    pub id: i64,
+    /// Jobs ahead of it in its queue.
+    pub queue_position: u64,
+    pub stability: StabilityDto,
+    pub derived: DerivedGainsDto,
+    /// Realtime runs: the lease epoch they were queued under.
+    pub lease_epoch: Option<u64>,
+}
+
+impl Jobs {
+    /// The lease a realtime submission by `who` on `rig` joins, or why it may not.
+    fn lease_for(&self, rig: &str, who: &Caller) -> JobResult<(Stamp, u64)> {
+        let l = self.leases.get(rig);
+        if let Some(e) = who.lease_epoch {
+            if e != l.epoch {
+                return Err(JobError::Conflict(stale(rig, e, l.epoch)));
+            }
+        }
+        Ok(match &l.holder {
+            Some(b) if who.staff || (b.kind == Kind::Slot && b.holder == who.name) => (Stamp::Slot(l.epoch), l.epoch),
+            Some(b) => return Err(JobError::Forbidden(lease::refusal(rig, b, false))),
+            None => (Stamp::WalkUp, l.epoch),
+        })
+    }
+
+    /// Whether `who` may act on `rig` now (payload, clear a fault): during a slot only its
+    /// holder and instructors; a stale `Lease-Epoch` is refused.
+    pub fn may_control(&self, rig: &str, who: &Caller) -> JobResult<u64> {
+        self.lease_for(rig, who).map(|(_, e)| e)
+    }
+
+    /// Validates, stores and queues a request.
+    pub async fn submit(&self, req: ExperimentRequest, who: &Caller) -> JobResult<Admitted> {
+        self.submit_noted(req, who, None).await
+    }
+
+    /// [`Jobs::submit`], with the detail of the record's first status (`note`).
+    ///
+    /// The request is checked in this order, each refusal naming its field: the rig, the
+    /// request itself ([`Jobs::checked_spec`]), the lease, the quotas, the mounted payload,
+    /// the stability gate, then the disk (room promised before the row exists).
+    pub async fn submit_noted(
+        &self,
+        req: ExperimentRequest,
+        who: &Caller,
+        note: Option<String>,
+    ) -> JobResult<Admitted> {
+        if self.shutting_down.load(Ordering::Acquire) {
+            return Err(JobError::ShuttingDown);
+        }
+        let Some(rig) = self.rigs.get(&req.rig) else {
+            let mut ids: Vec<&String> = self.rigs.keys().collect();
+            ids.sort();
+            return Err(JobError::invalid("rig", format!("must be one of {ids:?}, got {:?}", req.rig)));
+        };
+        let spec = checked_spec(&req, rig)?;
+        let lease = match req.pacing {
+            RunMode::Realtime => Some(self.lease_for(&req.rig, who)?),
+            // A twin run does not touch the arm, but during a slot it belongs to the slot's
+            // holder like the rig does.
+            RunMode::Batch if req.twin => {
+                self.lease_for(&req.rig, who)?;
+                None
+            }
+            RunMode::Batch => None,
+        };
+        if !who.staff {
+            quota::check(
+                &self.quotas,
+                &self.store,
+                req.owner.as_deref().unwrap_or(ANONYMOUS),
+                self.live_of(req.owner.as_deref()),
+            )
+            .await?;
+        }
+        if req.pacing == RunMode::Realtime {
+            mounted_payload_matches(rig, &spec)?;
+        }
+        let stab = stability_gate(&req, rig, &spec).await?;
+        let derived: DerivedGainsDto = spec.gains.derive(&spec.design).into();
+        // A run on a real arm stores its twin's prediction too.
+        let ticks = if rig.kind().is_hardware() && !req.twin { 2 * spec.ticks() } else { spec.ticks() };
+        let new = NewExperiment {
+            rig: req.rig.clone(),
+            owner: req.owner.clone().unwrap_or_else(|| ANONYMOUS.into()),
+            pacing: req.pacing.as_str().into(),
+            request: to_json(&req)?,
+            derived: to_json(&derived)?,
+            stability: to_json(&stab)?,
+            ticks: spec.ticks(),
+            note,
+        };
+        // Room on disk for the whole record, promised before the row exists.
+        self.check_quota(&new.owner, ticks).await?;
+        let ticket = self.store.admit(ticks)?;
+        let id = self.store.insert(new).await?;
+        self.register_audience(id, &req);
+        let queue_position = self.enqueue(id, &req, spec, ticket, lease.map(|l| l.0));
+        let lease_epoch = lease.map(|l| l.1);
+        let mut e = EventFrame::new(&req.rig, "queued", Some(id));
+        e.status = Some("queued".into());
+        e.detail = serde_json::json!({"queue_position": queue_position, "eta_s": self.eta(id), "pacing": req.pacing,
+            "lease_epoch": lease_epoch});
+        self.bus.event(e);
+        Ok(Admitted { id, queue_position, stability: stab, derived, lease_epoch })
+    }
+
+    /// Jobs of `owner` queued or running now.
+    fn live_of(&self, owner: Option<&str>) -> u64 {
+        let owner = owner.unwrap_or(ANONYMOUS);
+        self.live.lock().expect("live lock").values().filter(|h| h.owner == owner).count() as u64
+    }
+
+    /// Tells the live streams who may see experiment `id` (its owner, those it is shared
+    /// with, staff).
+    pub(super) fn register_audience(&self, id: i64, req: &ExperimentRequest) {
+        self.bus.register(id, req.owner.as_deref().unwrap_or(ANONYMOUS));
+    }
+
+    /// Refuses a record that would take its owner past `storage.quota_mb_per_owner`.
+    async fn check_quota(&self, owner: &str, ticks: u64) -> JobResult<()> {
+        let Some(quota) = self.store.options().quota_bytes_per_owner else { return Ok(()) };
+        let stored = self.store.owner_bytes(owner).await?;
+        let pending: u64 = {
+            let live = self.live.lock().expect("live lock");
+            live.values().filter(|h| h.owner == owner).map(|h| h.ticket.bytes()).sum()
+        };
+        let needed = record_bytes(ticks);
+        if stored + pending + needed > quota {
+            return Err(
+                crate::store::StoreError::Quota { owner: owner.into(), used: stored + pending, needed, quota }.into()
+            );
+        }
+        Ok(())
+    }
+}
+
+/// The request's rt-core spec, built and validated once, and the rules of its run mode on
+/// this rig.
+fn checked_spec(req: &ExperimentRequest, rig: &Rig) -> JobResult<ExperimentSpec> {
+    if let Some(o) = &req.owner {
+        if o.is_empty() || o.chars().count() > 64 || o.chars().any(char::is_control) {
+            return Err(JobError::invalid("owner", "must be 1-64 printable characters"));
+        }
+    }
+    let spec = req.spec();
+    spec.validate()?;
+    if req.twin && !rig.kind().is_hardware() {
+        return Err(JobError::invalid(
+            "twin",
+            format!("rig {:?} is simulated: it has no twin (submit without \"twin\")", rig.id()),
+        ));
+    }
+    if req.twin && req.pacing == RunMode::Realtime {
+        return Err(JobError::invalid(
+            "pacing",
+            format!("a twin run simulates rig {:?} unpaced: pacing must be \"batch\" (the default)", rig.id()),
+        ));
+    }
+    if rig.kind().is_hardware() && req.pacing == RunMode::Batch && !req.twin {
+        return Err(JobError::invalid(
+            "pacing",
+            format!(
+                "rig {:?} is a real arm: only \"realtime\" experiments run on it (run batch simulations on a \
+                 sim rig, or on this rig's digital twin with \"twin\": true)",
+                rig.id()
+            ),
+        ));
+    }
+    Ok(spec)
+}
+
+/// Realtime runs use the arm as mounted, exactly like the real rig.
+fn mounted_payload_matches(rig: &Rig, spec: &ExperimentSpec) -> JobResult<()> {
+    let mounted = rig.mounted_payload();
+    if mounted == spec.payload {
+        return Ok(());
+    }
+    Err(JobError::Conflict(format!(
+        "rig {:?} has {} kg ({} kg m^2) mounted; a realtime experiment must use the mounted payload \
+         (change it with PUT /api/v1/rigs/{}/payload, or run it as a batch job)",
+        rig.id(),
+        mounted.mass_kg,
+        mounted.inertia_kgm2,
+        rig.id()
+    )))
+}
+
+/// The stability gate (Eq. 23 and the closed-loop sweep over the payload range), off the
+/// runtime; an unstable design runs only on a simulated arm and only when asked for.
+async fn stability_gate(req: &ExperimentRequest, rig: &Rig, spec: &ExperimentSpec) -> JobResult<StabilityDto> {
+    let stab = {
+        let spec = spec.clone();
+        let points = crate::dto::defaults::stability_points();
+        tokio::task::spawn_blocking(move || stability(&spec, [0.0, rt_core::params::MAX_PAYLOAD_KG], points))
+            .await
+            .map_err(|e| JobError::Internal(e.to_string()))??
+    };
+    if let Some(why) = refusal(spec, &stab) {
+        if !(req.allow_unstable && (rig.kind() == RigKind::Sim || req.twin)) {
+            return Err(JobError::invalid(
+                "gains",
+                format!("unstable design refused: {why}. Set allow_unstable: true to run it on a simulated rig anyway"),
+            ));
+        }
+    }
+    Ok(stab)
+}
+
+fn stale(rig: &str, sent: u64, now: u64) -> String {
+    format!(
+        "Lease-Epoch {sent} is stale: the lease of rig {rig:?} is at epoch {now} (it changed hands since); reload the \
+         rig's state (GET /api/v1/rigs) and try again"
+    )
+}
+
+fn to_json<T: serde::Serialize>(v: &T) -> JobResult<String> {
+    serde_json::to_string(v).map_err(|e| JobError::Internal(format!("encoding a record: {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::json;
+
+    use super::*;
+    use crate::testing::gateway;
+
+    fn req(v: serde_json::Value) -> ExperimentRequest {
+        serde_json::from_value(v).expect("a request")
+    }
+
+    fn staff() -> Caller {
+        Caller { name: "admin".into(), staff: true, lease_epoch: None }
+    }
+
+    fn field_of(e: &JobError) -> &str {
+        match e {
+            JobError::Invalid { field, .. } => field,
+            _ => "",
+        }
+    }
+
+    /// Each refusal of admission names its field or its reason, and leaves no record; an
+    /// admitted request says where it queued and under which lease.
+    #[tokio::test(flavor = "multi_thread")]
+    async fn admission_refuses_by_field_and_admits_with_its_lease() {
+        let gw = gateway("admission").await;
+        let jobs = &gw.state.jobs;
+        let refused = [
+            (json!({"rig": "arm9"}), "rig"),
+            (json!({"rig": "sim", "owner": ""}), "owner"),
+            (json!({"rig": "sim", "duration_s": 0.0}), "duration_s"),
+            (json!({"rig": "sim", "twin": true}), "twin"),
+            (json!({"rig": "sim", "gains": {"kp": 9000, "kv": 200}}), "gains"),
+        ];
+        for (body, field) in refused {
+            let e = jobs.submit(req(body.clone()), &staff()).await.expect_err("refused");
+            assert_eq!(field_of(&e), field, "{body}: {e}");
+        }
+        // A realtime run must use the payload the rig carries; a stale lease epoch is refused.
+        let heavy = json!({"rig": "sim", "pacing": "realtime", "payload": {"mass_kg": 0.3}});
+        assert!(matches!(jobs.submit(req(heavy), &staff()).await, Err(JobError::Conflict(m)) if m.contains("mounted")));
+        let stale = Caller { lease_epoch: Some(999), ..staff() };
+        let rt = json!({"rig": "sim", "pacing": "realtime", "duration_s": 0.01});
+        assert!(
+            matches!(jobs.submit(req(rt.clone()), &stale).await, Err(JobError::Conflict(m)) if m.contains("stale"))
+        );
+        let all = crate::store::ListFilter { limit: 100, ..Default::default() };
+        assert_eq!(jobs.store().list(&all).await.expect("list").len(), 0, "a refusal left a record");
+
+        // Unstable on a simulated rig when asked for; batch runs hold no lease, realtime ones do.
+        let unstable =
+            json!({"rig": "sim", "gains": {"kp": 9000, "kv": 200}, "allow_unstable": true, "duration_s": 0.01});
+        let a = jobs.submit(req(unstable), &staff()).await.expect("admitted");
+        assert!(!a.stability.closed_loop.stable);
+        assert_eq!(a.lease_epoch, None);
+        let b = jobs.submit(req(rt), &staff()).await.expect("admitted");
+        assert!(b.id > a.id);
+        assert_eq!(b.lease_epoch, Some(jobs.leases().get("sim").epoch));
+        assert!(b.derived.from_eq14);
+        assert_eq!(jobs.store().list(&all).await.expect("list").len(), 2);
+    }
+}

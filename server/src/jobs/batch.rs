@@ -1,0 +1,97 @@
+//! Batch runs: simulated rigs' experiments run unpaced on a pool of workers, concurrently,
+//! each on a blocking thread, their samples stored and scored as they are made.
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Instant;
+
+use rt_core::runner::run_with;
+
+use super::error::JobResult;
+use super::scheduler::{fail, finish, JobHandle, Jobs};
+use crate::dto::{Status, TimingDto};
+use crate::store::{Fault, Recorder};
+
+/// Samples per store batch from a batch worker.
+const BATCH: usize = 1000;
+
+impl Jobs {
+    pub(super) async fn batch_worker(self: Arc<Self>) {
+        loop {
+            let next = self.batch.lock().expect("batch lock").pop_front();
+            let Some(id) = next else {
+                self.batch_notify.notified().await;
+                continue;
+            };
+            if self.batch.lock().expect("batch lock").front().is_some() {
+                self.batch_notify.notify_one();
+            }
+            let Some(h) = self.handle(id) else { continue };
+            if let Err(e) = self.run_batch(&h).await {
+                tracing::error!(id, error = %e, "batch job failed to record");
+            }
+        }
+    }
+
+    async fn run_batch(&self, h: &Arc<JobHandle>) -> JobResult<()> {
+        if self.shutting_down.load(Ordering::Acquire) {
+            return Ok(()); // stays queued; resumes after a restart
+        }
+        if let Some(why) = self.storage_refusal(h) {
+            return self.end(h, fail(&why)).await;
+        }
+        self.store.set_running(h.id).await?;
+        h.status.send_replace(Status::Running);
+        *h.started.lock().expect("started lock") = Some(Instant::now());
+        self.started_event(h);
+        let mut rec = Recorder::new(h.id, self.store.sink(), h.spec.trajectory.target(), BATCH);
+        let job = h.clone();
+        let t0 = Instant::now();
+        let result = tokio::task::spawn_blocking(move || {
+            let mut store_error = None;
+            let r = run_with(&job.spec, |s| {
+                if let Err(e) = rec.push(s) {
+                    store_error = Some(e);
+                    return false;
+                }
+                if rec.count() % BATCH as u64 == 0 {
+                    job.progress.store(s.seq + 1, Ordering::Relaxed);
+                }
+                !job.cancel.load(Ordering::Relaxed)
+            });
+            let done = rec.finish();
+            job.progress.store(done.count, Ordering::Relaxed);
+            (r, (done.count, done.metrics), store_error.or(done.error))
+        })
+        .await;
+        let wall = t0.elapsed().as_secs_f64();
+        let f = match result {
+            _ if h.storage_fault().is_some() => fail(h.storage_fault().map_or("storage", Fault::cause)),
+            Err(e) => fail(&format!("the simulation panicked: {e}")),
+            Ok((Err(e), _, _)) => fail(&e.to_string()),
+            Ok((_, _, Some(e))) => fail(&format!("samples could not be stored: {e}")),
+            Ok((Ok(_), (ticks, m), None)) => {
+                let timing = TimingDto {
+                    mode: "batch".into(),
+                    ticks,
+                    wall_s: wall,
+                    realtime_factor: ticks as f64 * rt_core::params::TS / wall.max(1e-9),
+                    wake_latency_us: None,
+                    compute_us: None,
+                    overruns: None,
+                };
+                if ticks == h.ticks {
+                    let rate = wall / h.spec.duration_s.max(1e-9);
+                    let old = f64::from_bits(self.batch_rate.load(Ordering::Relaxed));
+                    self.batch_rate.store((0.8 * old + 0.2 * rate).to_bits(), Ordering::Relaxed);
+                    finish(Status::Succeeded, "", Some(m.into()), Some(timing), None)
+                } else if self.shutting_down.load(Ordering::Acquire) {
+                    finish(Status::Aborted, "the gateway shut down", None, Some(timing), Some("aborted by shutdown"))
+                } else {
+                    finish(Status::Cancelled, "cancelled while running", None, Some(timing), None)
+                }
+            }
+        };
+        self.end(h, f).await
+    }
+}

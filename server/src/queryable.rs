@@ -1,0 +1,173 @@
+//! Stored records over Zenoh: a queryable per rig on `{prefix}/rigs/{rig}/experiments/**`
+//! answering an experiment's record (the same view as HTTP's) or a page of its samples.
+//!
+//! It answers only a query that carries an API token (`lab/rigs/sim/experiments/7?token=rgw_...`),
+//! with the same rule as HTTP (students get their own experiments and those shared with
+//! them); an experiment the caller may not see is answered like one that does not exist.
+//! It sits above `jobs` (it reads their live progress), beside `state`, which starts it on
+//! the gateway's Zenoh session. See TELEMETRY.md.
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+
+use futures::StreamExt;
+
+use crate::auth::{Accounts, Principal, Scope};
+use crate::jobs::Jobs;
+use crate::live::counters::Counters;
+use crate::live::keys::Keys;
+
+/// Declares the queryable of each rig of `jobs` on `session` and answers it in a task.
+pub(crate) async fn serve(
+    session: &zenoh::Session,
+    keys: &Keys,
+    jobs: Arc<Jobs>,
+    counters: Arc<Counters>,
+    accounts: Accounts,
+) -> Result<(), zenoh::Error> {
+    let rigs: Vec<String> = jobs.rigs().keys().cloned().collect();
+    for rig in rigs {
+        let q = session.declare_queryable(keys.experiments_queryable(&rig)).await?;
+        let (keys, jobs, counters) = (keys.clone(), jobs.clone(), counters.clone());
+        let accounts = accounts.clone();
+        tokio::spawn(async move {
+            while let Ok(query) = q.recv_async().await {
+                counters.zenoh_queries.fetch_add(1, Ordering::Relaxed);
+                let key = query.key_expr().as_str().to_string();
+                let page = Page::parse(|k| query.parameters().get(k).map(str::to_string));
+                let token = query.parameters().get("token").map(str::to_string);
+                let reply = match (page, caller(&accounts, token.as_deref()).await) {
+                    (Ok(page), Ok(p)) => answer(&jobs, &keys, &rig, &key, page, &p).await,
+                    (Err(e), _) | (_, Err(e)) => Err(e),
+                };
+                match reply {
+                    Ok(Some(body)) => {
+                        let _ = query.reply(key, body).await;
+                    }
+                    Ok(None) => {}
+                    Err(e) => {
+                        let _ = query.reply_err(e).await;
+                    }
+                }
+            }
+        });
+    }
+    Ok(())
+}
+
+/// Which samples a query on `.../experiments/{id}/samples` asks for: selector parameters
+/// `offset` (first `seq`, default 0) and `limit` (how many, default all), e.g.
+/// `lab/rigs/sim/experiments/7/samples?offset=100000;limit=50000`. A 600 s experiment is
+/// 300 000 samples (~65 MB of JSON in one reply); paging keeps each reply small.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Page {
+    pub offset: u64,
+    pub limit: Option<u64>,
+}
+
+/// Largest `limit` (~100 MB of JSON).
+pub const MAX_LIMIT: u64 = 500_000;
+
+impl Page {
+    pub fn parse(get: impl Fn(&str) -> Option<String>) -> Result<Self, String> {
+        let num = |k: &str, lo: u64, hi: u64| -> Result<Option<u64>, String> {
+            match get(k) {
+                None => Ok(None),
+                Some(v) => match v.parse::<u64>() {
+                    Ok(n) if (lo..=hi).contains(&n) => Ok(Some(n)),
+                    _ => Err(format!("{k}: must be an integer in [{lo}, {hi}], got {v:?}")),
+                },
+            }
+        };
+        Ok(Self { offset: num("offset", 0, u64::from(u32::MAX))?.unwrap_or(0), limit: num("limit", 1, MAX_LIMIT)? })
+    }
+}
+
+/// Who asks: the query's `token` parameter, checked like a Bearer token.
+async fn caller(accounts: &Accounts, token: Option<&str>) -> Result<Principal, String> {
+    let Some(t) = token else {
+        return Err("stored records need a credential: add ?token=TOKEN to the selector (rig-gateway token create;                     see TELEMETRY.md)"
+            .into());
+    };
+    let p = accounts.authenticate_token(t).await.map_err(|e| format!("token: {e}"))?;
+    if !p.may(Scope::ExperimentsRead) {
+        return Err("token: this needs the experiments:read scope".into());
+    }
+    Ok(p)
+}
+
+/// The reply to a query on `key`: the experiment record, or (a page of) its samples as JSON:
+/// `{"metadata": {...}, "offset": n, "total": n, "next_offset": n | null, "samples": [...]}`.
+/// An experiment the caller may not see is answered like one that does not exist.
+async fn answer(
+    jobs: &Jobs,
+    keys: &Keys,
+    rig: &str,
+    key: &str,
+    page: Page,
+    who: &Principal,
+) -> Result<Option<String>, String> {
+    let Some((id, samples)) = keys.parse_experiment(rig, key) else {
+        return Err(format!("unknown key {key:?}: ask for .../experiments/{{id}} or .../experiments/{{id}}/samples"));
+    };
+    let Some(row) = jobs.store().get(id).await.map_err(|e| e.to_string())? else { return Ok(None) };
+    if row.rig != rig {
+        return Ok(None);
+    }
+    let shared =
+        !who.owns_or_staff(&row.owner) && jobs.store().shared_with(id, &who.name).await.map_err(|e| e.to_string())?;
+    if !who.sees(&row.owner, shared) {
+        return Ok(None);
+    }
+    if !samples {
+        let v = jobs.view(row).await.map_err(|e| e.to_string())?;
+        return serde_json::to_string(&v).map(Some).map_err(|e| e.to_string());
+    }
+    let meta = crate::export::metadata(&row).map_err(|e| e.to_string())?;
+    let total = jobs.store().sample_count(id).await.map_err(|e| e.to_string())?;
+    let end = page.limit.map_or(total, |l| total.min(page.offset.saturating_add(l)));
+    let next = if end < total { end.to_string() } else { "null".to_string() };
+    let mut out = format!(
+        "{{\"metadata\":{meta},\"offset\":{},\"total\":{total},\"next_offset\":{next},\"samples\":[",
+        page.offset
+    );
+    let mut first = true;
+    // A real rig's record carries its digital twin's prediction per sample, as the export does.
+    let mut pages = crate::export::rows_from(jobs.store(), &row, page.offset);
+    'pages: while let Some(p) = pages.next().await {
+        for (s, twin) in p.map_err(|e| e.to_string())? {
+            if s.seq < page.offset {
+                continue;
+            }
+            if s.seq >= end {
+                break 'pages;
+            }
+            if !first {
+                out.push(',');
+            }
+            first = false;
+            let dto = crate::dto::ExportSampleDto { sample: (&s).into(), twin: twin.as_ref().map(Into::into) };
+            out.push_str(&serde_json::to_string(&dto).unwrap_or_default());
+        }
+    }
+    out.push_str("]}");
+    Ok(Some(out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(pairs: &[(&str, &str)]) -> Result<Page, String> {
+        Page::parse(|k| pairs.iter().find(|(n, _)| *n == k).map(|(_, v)| v.to_string()))
+    }
+
+    #[test]
+    fn paging_parameters_are_checked_by_name_and_range() {
+        assert_eq!(parse(&[]), Ok(Page { offset: 0, limit: None }));
+        assert_eq!(parse(&[("offset", "100"), ("limit", "50")]), Ok(Page { offset: 100, limit: Some(50) }));
+        assert_eq!(parse(&[("limit", "0")]), Err("limit: must be an integer in [1, 500000], got \"0\"".into()));
+        assert_eq!(parse(&[("offset", "-1")]), Err("offset: must be an integer in [0, 4294967295], got \"-1\"".into()));
+        assert!(parse(&[("limit", "500001")]).unwrap_err().starts_with("limit: "));
+    }
+}

@@ -1,0 +1,77 @@
+//! Store-and-score: the one path from a producer of a run's samples (a batch worker, a rig's
+//! drain thread) to the store and to the run's metrics.
+//!
+//! Both producers hand every recorded sample to a [`Recorder`], which batches them for the
+//! writer and scores them as they pass (rt-core's one-pass `metrics::Accumulator`), so a
+//! record's stored samples and its metrics are always made from the same sequence.
+
+use rt_core::metrics::{Accumulator, Metrics};
+use rt_core::sample::Sample;
+
+use super::db::SampleSink;
+use super::error::StoreResult;
+
+/// The samples of one run on their way to the store, and its metrics so far.
+#[derive(Debug)]
+pub struct Recorder {
+    id: i64,
+    sink: SampleSink,
+    batch: usize,
+    buf: Vec<Sample>,
+    acc: Accumulator,
+    count: u64,
+}
+
+/// What a recorder ends with.
+#[derive(Debug)]
+pub struct Recorded {
+    /// Samples handed to the store.
+    pub count: u64,
+    pub metrics: Metrics,
+    /// The last batch could not be queued (the writer is gone).
+    pub error: Option<super::StoreError>,
+}
+
+impl Recorder {
+    /// Records experiment `id` through `sink` in batches of `batch` samples, scoring
+    /// against the trajectory's end `target`.
+    pub fn new(id: i64, sink: SampleSink, target: f64, batch: usize) -> Self {
+        Self { id, sink, batch, buf: Vec::with_capacity(batch), acc: Accumulator::new(target), count: 0 }
+    }
+
+    pub fn id(&self) -> i64 {
+        self.id
+    }
+
+    /// Samples taken so far.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// Scores from here on against `target` instead (a real rig starts wherever its joint
+    /// is: its metrics are taken against where the joint goes). Only before the first sample.
+    pub fn rescore(&mut self, target: f64) {
+        self.acc = Accumulator::new(target);
+    }
+
+    /// Takes one sample; a full batch goes to the store (waiting while the writer is behind).
+    pub fn push(&mut self, s: &Sample) -> StoreResult<()> {
+        self.buf.push(*s);
+        self.acc.push(s);
+        self.count += 1;
+        if self.buf.len() >= self.batch {
+            let b = std::mem::replace(&mut self.buf, Vec::with_capacity(self.batch));
+            self.sink.blocking_send(self.id, b)?;
+        }
+        Ok(())
+    }
+
+    /// Sends what is left and returns the count and the metrics.
+    pub fn finish(mut self) -> Recorded {
+        let error = match self.buf.is_empty() {
+            true => None,
+            false => self.sink.blocking_send(self.id, std::mem::take(&mut self.buf)).err(),
+        };
+        Recorded { count: self.count, metrics: self.acc.finish(), error }
+    }
+}
