@@ -2,6 +2,7 @@
 # Runs every check and test of the workspace. Installs what the tests need first.
 set -euo pipefail
 cd "$(dirname "$0")"
+start=$SECONDS
 
 if ! command -v cargo >/dev/null; then
   echo "cargo not found: install Rust (https://rustup.rs) first" >&2
@@ -34,13 +35,12 @@ if [ ! -x .venv/bin/python ] \
 fi
 export RIG_GATEWAY_TEST_PYTHON="$PWD/.venv/bin/python"
 
-start=$SECONDS
 # Tests that cannot run on this machine fail, unless RIG_GATEWAY_ALLOW_SKIP=1 lets them skip
 # (a developer's machine without root); the skipped ones are listed at the end.
 skipped="${CARGO_TARGET_DIR:-target}/tmp/skipped-tests.txt"
 rm -f "$skipped"
 
-echo "== cargo fmt --check"
+echo "== cargo fmt --check (set-up took $((SECONDS - start)) s)"
 cargo fmt --all -- --check
 echo "== cargo clippy -D warnings, in the build of every target"
 # clippy-driver as the workspace's compiler: the lints run in the very build the tests use,

@@ -34,7 +34,8 @@ pub(crate) struct JobHandle {
     pub id: i64,
     pub rig: String,
     pub owner: String,
-    pub pacing: RunMode,
+    /// Batch or realtime (the request's `pacing`).
+    pub mode: RunMode,
     pub spec: ExperimentSpec,
     pub ticks: u64,
     pub progress: Arc<AtomicU64>,
@@ -188,7 +189,7 @@ impl Jobs {
             let Some(h) = self.handle(id) else { continue };
             *h.storage.lock().expect("storage lock") = Some(fault);
             h.cancel.store(true, Ordering::Release);
-            if h.pacing == RunMode::Realtime {
+            if h.mode == RunMode::Realtime {
                 let _ = self.rigs[&h.rig].abort(id);
             }
             tracing::error!(id, cause = fault.cause(), "stopping an experiment whose record cannot be written");
@@ -225,7 +226,7 @@ impl Jobs {
             id,
             rig: req.rig.clone(),
             owner: req.owner.clone().unwrap_or_else(|| ANONYMOUS.into()),
-            pacing: req.pacing,
+            mode: req.pacing,
             ticks: spec.ticks(),
             spec,
             progress: Arc::new(AtomicU64::new(0)),
@@ -266,7 +267,7 @@ impl Jobs {
         if *h.status.borrow() != Status::Queued {
             return None;
         }
-        let pos = match h.pacing {
+        let pos = match h.mode {
             RunMode::Batch => self.batch.lock().expect("batch lock").iter().position(|x| *x == id),
             RunMode::Realtime => return self.rigs[&h.rig].position(id),
         };
@@ -277,7 +278,7 @@ impl Jobs {
     pub fn eta(&self, id: i64) -> Option<f64> {
         let h = self.handle(id)?;
         let status = *h.status.borrow();
-        match h.pacing {
+        match h.mode {
             RunMode::Batch => {
                 let rate = f64::from_bits(self.batch_rate.load(Ordering::Relaxed));
                 let own = h.spec.duration_s * rate;
@@ -330,13 +331,13 @@ impl Jobs {
     pub async fn cancel(&self, id: i64) -> JobResult<bool> {
         let Some(h) = self.handle(id) else { return Ok(false) };
         h.cancel.store(true, Ordering::Release);
-        let removed = match h.pacing {
+        let removed = match h.mode {
             RunMode::Batch => remove(&self.batch, id),
             RunMode::Realtime => self.rigs[&h.rig].dequeue(id),
         };
         if removed {
             self.end(&h, finish(Status::Cancelled, "cancelled while queued", None, None, None)).await?;
-        } else if h.pacing == RunMode::Realtime {
+        } else if h.mode == RunMode::Realtime {
             // Running on the rig: the loop stops the arm safely; the runner records the end.
             let _ = self.rigs[&h.rig].abort(id);
         }
@@ -349,7 +350,7 @@ impl Jobs {
         let running = self.running();
         for h in &running {
             h.cancel.store(true, Ordering::Release);
-            if h.pacing == RunMode::Realtime {
+            if h.mode == RunMode::Realtime {
                 let _ = self.rigs[&h.rig].abort(h.id);
             }
         }
