@@ -104,19 +104,26 @@ async fn only_credentialed_gateways_publish_on_a_secured_network() {
     assert!(!matches!(wrong, Ok(Ok(_))), "a wrong password joined");
 
     // The tool's own publication under lab/rigs/* reaches no subscriber, while the gateway's
-    // keep arriving.
+    // keep arriving. The positive twin on the same subscription: a put by a participant with
+    // the gateway's credentials, sent after the forged one, does arrive (so the watch would
+    // have seen the forgery had the access control let it through).
     let other = zenoh::open(client(port, &pki, Some(("tool", "tool-password")))).await.unwrap();
     let watch = other.declare_subscriber("lab/rigs/sim/telemetry").await.unwrap();
     let put =
         tool.put("lab/rigs/sim/telemetry", "FORGED by a tool").congestion_control(zenoh::qos::CongestionControl::Drop);
     let _ = tokio::time::timeout(Duration::from_secs(5), put).await;
-    let mut genuine = 0;
-    while genuine < 200 {
+    let peer = zenoh::open(client(port, &pki, Some(("gateway", "gw-password")))).await.unwrap();
+    peer.put("lab/rigs/sim/telemetry", "PERMITTED by a gateway").await.unwrap();
+    let (mut genuine, mut permitted) = (0, false);
+    while genuine < 200 || !permitted {
         let s = tokio::time::timeout(Duration::from_secs(30), watch.recv_async()).await.expect("telemetry").unwrap();
         let text = String::from_utf8_lossy(&s.payload().to_bytes()).to_string();
         assert!(!text.contains("FORGED"), "the tool's put got through the access control");
+        permitted |= text.contains("PERMITTED");
         genuine += 1;
+        assert!(genuine < 100_000, "the permitted put never arrived");
     }
+    let _ = peer.close().await;
 
     let _ = other.close().await;
     let _ = tool.close().await;
