@@ -257,7 +257,10 @@ fn assert_close(hw: &[Sample], spec: &ExperimentSpec) {
     assert!(d_gamma < 0.02, "gamma_c differs by {d_gamma} N m RMS");
     let (a, b) = (metrics_of(hw, spec), metrics_of(&sim, spec));
     assert!((a.overshoot_pct - b.overshoot_pct).abs() < 1.0, "overshoot {a:?} vs {b:?}");
-    assert!((a.steady_state_error_m_rad - b.steady_state_error_m_rad).abs() < 2e-3, "{a:?} vs {b:?}");
+    // The steady-state error is itself about 2.4e-3 rad (1.5 encoder counts) and differed by
+    // 5e-6 to 5e-5 rad when measured (2026-12-21): a tenth of its own size bounds it.
+    let sse_tol = 0.1 * b.steady_state_error_m_rad.abs().max(1e-4);
+    assert!((a.steady_state_error_m_rad - b.steady_state_error_m_rad).abs() < sse_tol, "{a:?} vs {b:?}");
     // Not the peak voltage: one ADC step of noise on Gamma_c in the first tick is a 0.8 V
     // kick from the IRC, and the emulated arm's noise has run on while the rig idled.
     assert!((a.peak_gamma_c_nm - b.peak_gamma_c_nm).abs() < 0.05 * b.peak_gamma_c_nm, "{a:?} vs {b:?}");

@@ -83,7 +83,10 @@ async fn udp_and_serial_rigs_run_the_paper_experiment_close_to_the_simulation() 
         // The stated tolerance (ARCHITECTURE.md, "The hardware path").
         close("overshoot_pct", 2.0);
         close("settling_time_s", 0.1);
-        close("steady_state_error_m_rad", 2e-3);
+        // The steady-state error is itself about 2.4e-3 rad (1.5 encoder counts); it differed
+        // by 1e-5 to 1e-4 rad in real time here (2026-12-21): a fifth of its own size bounds it.
+        let sse = sm["steady_state_error_m_rad"].as_f64().unwrap();
+        close("steady_state_error_m_rad", 0.2 * sse.abs().max(1e-4));
         close("peak_gamma_c_nm", 0.03);
         // Not the peak voltage: one ADC step of noise on Gamma_c in the first tick is a
         // 0.8 V kick from the IRC, and the emulated arm's noise has run on while it idled.
