@@ -54,7 +54,7 @@ if [ -x "$driver" ]; then
 else
   cargo clippy --workspace --all-targets --locked -- -D warnings
 fi
-echo "== cargo test (built in $((SECONDS - start)) s)"
+echo "== cargo test (set-up and build took $((SECONDS - start)) s)"
 cargo test --workspace --locked
 echo "== all tests passed in $((SECONDS - start)) s"
 if [ -s "$skipped" ]; then

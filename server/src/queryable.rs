@@ -114,9 +114,7 @@ async fn answer(
     if row.rig != rig {
         return Ok(None);
     }
-    let shared =
-        !who.owns_or_staff(&row.owner) && jobs.store().shared_with(id, &who.name).await.map_err(|e| e.to_string())?;
-    if !who.sees(&row.owner, shared) {
+    if !jobs.may_see(who, &row.owner, id).await.map_err(|e| e.to_string())? {
         return Ok(None);
     }
     if !samples {

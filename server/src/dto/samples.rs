@@ -13,11 +13,6 @@ pub fn opt(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
 }
 
-/// The 7 signals of a sample, in wire order.
-pub fn sample_signals(s: &Sample) -> [f64; SIGNALS] {
-    s.signals()
-}
-
 /// The 7 signals as JSON fields (every sample format: live, stored, exported); NaN is null.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Signals {
@@ -128,7 +123,7 @@ pub struct SampleDto {
 
 impl From<&Sample> for SampleDto {
     fn from(s: &Sample) -> Self {
-        Self { t: s.t, seq: s.seq, signals: sample_signals(s).into(), flags: s.flags }
+        Self { t: s.t, seq: s.seq, signals: s.signals().into(), flags: s.flags }
     }
 }
 

@@ -48,8 +48,7 @@ pub fn require_owner(p: &Principal, owner: &str, id: i64) -> Result<(), ApiError
 
 /// Students see their own experiments and those shared with them.
 pub async fn require_visible(state: &AppState, p: &Principal, owner: &str, id: i64) -> Result<(), ApiError> {
-    let shared = !p.owns_or_staff(owner) && state.jobs.store().shared_with(id, &p.name).await?;
-    if p.sees(owner, shared) {
+    if state.jobs.may_see(p, owner, id).await? {
         return Ok(());
     }
     Err(ApiError::Forbidden(format!(

@@ -39,7 +39,7 @@
 //! gap flag; a WebSocket viewer that fell behind gets a lag notice; Zenoh, which discards
 //! inside its transport, tells no one: count the gaps in `tick`.
 
-pub use crate::dto::{sample_signals, Signals, SIGNALS};
+pub use crate::dto::{Signals, SIGNALS};
 use rt_core::rt::{LoopSample, Phase};
 use serde::{Deserialize, Serialize};
 
@@ -81,15 +81,10 @@ impl From<&LoopSample> for WireSample {
             phase: l.phase.as_str().into(),
             t: s.t,
             seq: s.seq,
-            signals: signals(l).into(),
+            signals: l.sample.signals().into(),
             flags: s.flags,
         }
     }
-}
-
-/// The 7 signals of a loop sample, in wire order.
-pub fn signals(l: &LoopSample) -> [f64; SIGNALS] {
-    sample_signals(&l.sample)
 }
 
 /// Min/max envelope of consecutive samples.
@@ -107,7 +102,7 @@ pub struct Window {
 
 impl Window {
     pub fn start(l: &LoopSample) -> Self {
-        let v = signals(l);
+        let v = l.sample.signals();
         Self {
             tick: l.tick,
             experiment: l.experiment,
@@ -120,7 +115,7 @@ impl Window {
         }
     }
     pub fn add(&mut self, l: &LoopSample) {
-        for ((lo, hi), x) in self.min.iter_mut().zip(self.max.iter_mut()).zip(signals(l)) {
+        for ((lo, hi), x) in self.min.iter_mut().zip(self.max.iter_mut()).zip(l.sample.signals()) {
             // NaN-aware: a NaN never wins against a number.
             *lo = if lo.is_nan() { x } else { lo.min(x) };
             *hi = if hi.is_nan() { x } else { hi.max(x) };
@@ -215,7 +210,7 @@ pub fn binary_full(batch: &[LoopSample]) -> Vec<u8> {
         v.extend_from_slice(&[phase_code(l.phase), 0, 0, 0, 0, 0, 0, 0]);
         v.extend_from_slice(&l.sample.t.to_le_bytes());
         v.extend_from_slice(&l.sample.seq.to_le_bytes());
-        for x in signals(l) {
+        for x in l.sample.signals() {
             v.extend_from_slice(&x.to_le_bytes());
         }
         v.extend_from_slice(&l.sample.flags.to_le_bytes());
