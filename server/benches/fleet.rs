@@ -89,16 +89,16 @@ async fn main() {
     let port = free_port();
     let ep = format!("tcp/127.0.0.1:{port}");
     let r = zenoh::open(router(port)).await.unwrap();
-    let a = Gateway::start("fleet-a", &fleet_toml("gw-a", "armA"), &["--zenoh-connect", &ep, "--fleet"]);
-    let b = Gateway::start("fleet-b", &fleet_toml("gw-b", "armB"), &["--zenoh-connect", &ep]);
+    let a = support::start("fleet-a", &fleet_toml("gw-a", "armA"), &["--zenoh-connect", &ep, "--fleet"]);
+    let b = support::start("fleet-b", &fleet_toml("gw-b", "armB"), &["--zenoh-connect", &ep]);
     let ppeer = free_port();
     let pep = format!("tcp/127.0.0.1:{ppeer}");
-    let p = Gateway::start("fleet-p2p", &fleet_toml("gw-p", "armP"), &["--zenoh-listen", &pep]);
-    let ca = client(&a.admin_token);
+    let p = support::start("fleet-p2p", &fleet_toml("gw-p", "armP"), &["--zenoh-listen", &pep]);
+    let ca = client(&a.token);
     // Wait until gw-a lists armB.
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
-        let v: Value = ca.get(format!("{}/api/v1/rigs", a.base)).send().await.unwrap().json().await.unwrap();
+        let v: Value = ca.get(format!("{}/api/v1/rigs", a.url)).send().await.unwrap().json().await.unwrap();
         if v.as_array().unwrap().iter().any(|r| r["id"] == "armB" && r["online"] == true) {
             break;
         }
@@ -109,19 +109,19 @@ async fn main() {
     println!();
     println!("| submit (202), batch run of 0.002 s | p50 ms | p99 ms | max ms |");
     println!("|---|---|---|---|");
-    let local = submit_latency(&ca, &a.base, "armA", n).await;
+    let local = submit_latency(&ca, &a.url, "armA", n).await;
     println!("| local rig, gw-a | {:.3} | {:.3} | {:.3} |", local.0, local.1, local.2);
-    let fwd = submit_latency(&ca, &a.base, "armB", n).await;
+    let fwd = submit_latency(&ca, &a.url, "armB", n).await;
     println!("| gw-b's rig forwarded by gw-a through the router | {:.3} | {:.3} | {:.3} |", fwd.0, fwd.1, fwd.2);
 
     println!();
     println!("| telemetry tick -> subscriber ({secs} s paced run) | messages | p50 ms | p99 ms | max ms |");
     println!("|---|---|---|---|---|");
     let via_router = zenoh::open(session("client", &ep)).await.unwrap();
-    let cb = client(&b.admin_token);
+    let cb = client(&b.token);
     let mut v = telemetry(&via_router, "armB", async {
-        let id = run_exp(&cb, &b.base, "armB", secs as f64).await;
-        wait(&cb, &b.base, id).await;
+        let id = run_exp(&cb, &b.url, "armB", secs as f64).await;
+        wait(&cb, &b.url, id).await;
     })
     .await;
     println!(
@@ -132,10 +132,10 @@ async fn main() {
         pct(&mut v, 1.0)
     );
     let direct = zenoh::open(session("peer", &pep)).await.unwrap();
-    let cp = client(&p.admin_token);
+    let cp = client(&p.token);
     let mut v = telemetry(&direct, "armP", async {
-        let id = run_exp(&cp, &p.base, "armP", secs as f64).await;
-        wait(&cp, &p.base, id).await;
+        let id = run_exp(&cp, &p.url, "armP", secs as f64).await;
+        wait(&cp, &p.url, id).await;
     })
     .await;
     println!(
@@ -147,8 +147,8 @@ async fn main() {
     );
     let _ = via_router.close().await;
     let _ = direct.close().await;
-    a.stop();
-    b.stop();
-    p.stop();
+    support::stop(a);
+    support::stop(b);
+    support::stop(p);
     let _ = r.close().await;
 }

@@ -139,14 +139,14 @@ async fn fan_out(
     while step.ready.load(Relaxed) < n as usize && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    let before = overruns(admin, &gw.base).await;
+    let before = overruns(admin, &gw.url).await;
     let t0 = Instant::now();
     step.phase.store(1, Relaxed);
-    let id = run_exp(c, &gw.base, "sim", secs as f64).await;
-    wait(c, &gw.base, id).await;
+    let id = run_exp(c, &gw.url, "sim", secs as f64).await;
+    wait(c, &gw.url, id).await;
     step.phase.store(2, Relaxed);
     let dt = t0.elapsed().as_secs_f64();
-    let during = overruns(admin, &gw.base).await - before;
+    let during = overruns(admin, &gw.url).await - before;
     for t in tasks {
         let _ = t.await;
     }
@@ -192,12 +192,12 @@ async fn main() {
     let max_clients = arg("--max-clients", 3200);
     let toml = "[[rigs]]\nid = \"sim\"\n[[rigs]]\nid = \"fast\"\npacing = \"unpaced\"\n\
                 [quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n";
-    let gw = Gateway::start("foxglove", toml, &["--zenoh-listen", "off"]);
-    let admin = client(&gw.admin_token);
+    let gw = support::start("foxglove", toml, &["--zenoh-listen", "off"]);
+    let admin = client(&gw.token);
     gw.cli(&["user", "add", "ada", "--role", "student"]);
     let token = gw.cli(&["token", "create", "--user", "ada"]);
     let c = client(&token);
-    println!("# Foxglove and MCAP benchmarks (gateway pid {}, release; viewers: a student)", gw.child.id());
+    println!("# Foxglove and MCAP benchmarks (gateway pid {}, release; viewers: a student)", gw.pid());
     println!();
     println!(
         "| fan-out at full rate ({secs} s paced run) | clients | samples received | p50 ms | p99 ms | max ms | loop overruns |"
@@ -224,8 +224,8 @@ async fn main() {
     println!("Largest N with p99 <= 50 ms: {}.", largest.join("; "));
 
     // Export of a 60 s record.
-    let id = submit(&c, &gw.base, &json!({"rig": "sim", "duration_s": 60, "pacing": "batch"})).await;
-    let rec: Value = wait(&c, &gw.base, id).await;
+    let id = submit(&c, &gw.url, &json!({"rig": "sim", "duration_s": 60, "pacing": "batch"})).await;
+    let rec: Value = wait(&c, &gw.url, id).await;
     println!();
     println!(
         "| export of a 60 s record ({} samples), median of 5 | ms | first byte ms | bytes | MB/s |",
@@ -233,8 +233,8 @@ async fn main() {
     );
     println!("|---|---|---|---|---|");
     for format in ["mcap", "csv", "json"] {
-        let (ms, first, size) = export_time(&c, &gw.base, id, format).await;
+        let (ms, first, size) = export_time(&c, &gw.url, id, format).await;
         println!("| {format} | {ms:.1} | {first:.1} | {size} | {:.1} |", size as f64 / 1e6 / (ms / 1e3));
     }
-    gw.stop();
+    support::stop(gw);
 }

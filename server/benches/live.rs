@@ -143,11 +143,11 @@ async fn main() {
     if !admin_viewers {
         toml.push_str("[quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n");
     }
-    let gw = Gateway::start("live", &toml, &["--zenoh-listen", &format!("tcp/127.0.0.1:{zport}")]);
-    let base = gw.base.clone();
-    let ws_url = gw.ws_base() + "/api/v1/ws";
+    let gw = support::start("live", &toml, &["--zenoh-listen", &format!("tcp/127.0.0.1:{zport}")]);
+    let base = gw.url.clone();
+    let ws_url = gw.ws_url();
     let cli = |args: &[&str]| gw.cli(args);
-    let admin_token = gw.admin_token.clone();
+    let admin_token = gw.token.clone();
     ADMIN.set(client(&admin_token)).unwrap();
     let token = if admin_viewers {
         admin_token
@@ -158,7 +158,7 @@ async fn main() {
     TOKEN.set(token.clone()).unwrap();
     let c = client(&token);
     println!("# viewers and submitter: {}", if admin_viewers { "admin" } else { "a student (ada)" });
-    println!("# live telemetry benchmarks (gateway pid {}, release)", gw.child.id());
+    println!("# live telemetry benchmarks (gateway pid {}, release)", gw.pid());
     println!();
 
     // Latency: one WebSocket client and one Zenoh subscriber during a paced experiment.
@@ -283,6 +283,6 @@ async fn main() {
         counter("rig_gateway_zenoh_dropped_total "),
         counter("rig_gateway_live_batches_dropped_total "),
     );
-    gw.stop();
+    support::stop(gw);
     let _ = z.close().await;
 }

@@ -10,26 +10,26 @@ use std::path::{Path, PathBuf};
 const FLOORS: &[(&str, u8)] = &[
     ("time", 0),
     ("domain", 0),
-    ("auth", 1),
-    ("booking", 1),
     ("store", 1),
-    ("dto", 2),
-    ("config", 2),
-    ("sample_schema", 3),
-    ("workflow", 3),
-    ("export", 4),
-    ("live", 5),
-    ("rig", 6),
-    ("fleet", 6),
-    ("jobs", 7),
-    ("queryable", 8),
-    ("state", 9),
-    ("http", 10),
-    ("cli", 12),
+    ("auth", 2),
+    ("booking", 2),
+    ("dto", 3),
+    ("config", 3),
+    ("sample_schema", 4),
+    ("workflow", 4),
+    ("export", 5),
+    ("live", 6),
+    ("rig", 7),
+    ("fleet", 7),
+    ("jobs", 8),
+    ("queryable", 9),
+    ("state", 10),
+    ("http", 11),
+    ("cli", 13),
 ];
 /// Items of the crate root and the floor they stand on.
 const ROOT: &[&str] = &["run", "shutdown_signal", "app", "AppState", "SEND_BUFFER_BYTES"];
-const ROOT_FLOOR: u8 = 11;
+const ROOT_FLOOR: u8 = 12;
 
 fn rs_files(dir: &Path, out: &mut Vec<PathBuf>) {
     for e in std::fs::read_dir(dir).expect("source folder") {
@@ -153,11 +153,10 @@ fn rt_core_does_no_io() {
 }
 
 /// Every connection that can write the database is opened by the store's writer (and
-/// `store/integrity.rs`, which checks or copies a file before the writer opens it). Listed
-/// below with the reason: the modules that still open their own pool (issue 24, item 4).
+/// `store/integrity.rs`, which checks or copies a file before the writer opens it): the
+/// accounts, sessions, bookings and the audit log write through it too (`Store::write`).
 #[test]
 fn only_the_writer_opens_a_write_connection() {
-    const STILL_OWN_POOL: &[&str] = &["auth/accounts.rs", "booking/db.rs"];
     let mut files = Vec::new();
     rs_files(&src(), &mut files);
     let mut openers = Vec::new();
@@ -172,11 +171,8 @@ fn only_the_writer_opens_a_write_connection() {
         }
     }
     openers.sort();
-    let mut allowed: Vec<String> = ["store/writer.rs", "store/db.rs", "store/integrity.rs"]
-        .iter()
-        .chain(STILL_OWN_POOL)
-        .map(|s| s.to_string())
-        .collect();
+    let mut allowed: Vec<String> =
+        ["store/writer.rs", "store/db.rs", "store/integrity.rs"].iter().map(|s| s.to_string()).collect();
     allowed.sort();
     for o in &openers {
         assert!(allowed.contains(o), "{o} opens a database connection outside the store's writer");

@@ -1,12 +1,14 @@
-//! What the benches that drive the real binary share: arguments, percentiles, starting the
-//! gateway on loopback with a token, submitting and waiting.
+//! What the benches add to the tests' support (`tests/common`, included below, starts the
+//! release binary and talks to it): arguments, percentiles, the loop's overruns, and the
+//! search for the largest passing load.
 #![allow(dead_code)]
 
-use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+#[path = "../../tests/common/mod.rs"]
+mod common;
 
-use serde_json::{json, Value};
+#[allow(unused_imports)] // each bench uses some of them
+pub use common::{client_with as client, free_port, submit, wait_done as wait, Gateway};
+use serde_json::json;
 
 /// `--name VALUE` from the command line, or `default`.
 pub fn arg(name: &str, default: u64) -> u64 {
@@ -24,100 +26,28 @@ pub fn pct(v: &mut [u64], q: f64) -> f64 {
     v[rank - 1] as f64 / 1e6
 }
 
-pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+/// Starts the release `rig-gateway` in a fresh directory named after the bench, with `toml`
+/// as its config and `args`; the admin's token is the gateway's `token`.
+pub fn start(name: &str, toml: &str, args: &[&str]) -> Gateway {
+    let dir = common::temp_dir(&format!("{name}-bench"));
+    let cfg = dir.join("gw.toml");
+    std::fs::write(&cfg, toml).expect("write the config");
+    let cfg = cfg.to_string_lossy().into_owned();
+    let mut all = vec!["--config", cfg.as_str()];
+    all.extend_from_slice(args);
+    Gateway::start_quiet(&dir, &all)
 }
 
-/// An HTTP client sending `token`.
-pub fn client(token: &str) -> reqwest::Client {
-    let mut auth = reqwest::header::HeaderMap::new();
-    auth.insert(reqwest::header::AUTHORIZATION, format!("Bearer {token}").parse().unwrap());
-    reqwest::Client::builder().default_headers(auth).build().unwrap()
-}
-
-/// The release gateway, started on a loopback port with its own data directory.
-pub struct Gateway {
-    pub child: Child,
-    pub base: String,
-    pub dir: PathBuf,
-    pub admin_token: String,
-}
-
-impl Gateway {
-    /// Starts `rig-gateway` with `toml` as its config and `args`; creates the admin's token.
-    pub fn start(name: &str, toml: &str, args: &[&str]) -> Self {
-        let dir = std::env::temp_dir().join(format!("rig-gw-{name}-bench-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let cfg = dir.join("gw.toml");
-        std::fs::write(&cfg, toml).unwrap();
-        let mut child = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
-            .args(["--listen", "127.0.0.1:0"])
-            .args(args)
-            .arg("--data-dir")
-            .arg(&dir)
-            .arg("--config")
-            .arg(&cfg)
-            .env("RIG_GATEWAY_LOG", "error")
-            .stdout(Stdio::piped())
-            .spawn()
-            .expect("start the gateway");
-        let mut out = BufReader::new(child.stdout.take().unwrap());
-        let mut line = String::new();
-        out.read_line(&mut line).unwrap();
-        let base = line.trim().strip_prefix("listening on ").unwrap().to_string();
-        // Keep reading what it prints later (a closed pipe would make its next print fail).
-        std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
-        let mut gw = Self { child, base, dir, admin_token: String::new() };
-        gw.admin_token = gw.cli(&["token", "create", "--user", "admin"]);
-        gw
-    }
-
-    /// A `rig-gateway` command on this gateway's data directory; its stdout.
-    pub fn cli(&self, args: &[&str]) -> String {
-        let out = Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
-            .args(args)
-            .arg("--data-dir")
-            .arg(&self.dir)
-            .env("RIG_GATEWAY_LOG", "error")
-            .output()
-            .expect("rig-gateway cli");
-        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
-        String::from_utf8_lossy(&out.stdout).trim().to_string()
-    }
-
-    pub fn ws_base(&self) -> String {
-        self.base.replace("http://", "ws://")
-    }
-
-    pub fn stop(mut self) {
-        // SAFETY: kill(2) on our child.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let _ = self.child.wait();
-        let _ = std::fs::remove_dir_all(&self.dir);
-    }
+/// Stops the gateway (SIGTERM) and removes its directory.
+pub fn stop(gw: Gateway) {
+    let dir = gw.dir.clone();
+    let _ = gw.stop();
+    let _ = std::fs::remove_dir_all(dir);
 }
 
 /// Submits an experiment on `rig` (realtime, `secs` long); its id.
 pub async fn run_exp(c: &reqwest::Client, base: &str, rig: &str, secs: f64) -> i64 {
     submit(c, base, &json!({"rig": rig, "pacing": "realtime", "duration_s": secs})).await
-}
-
-/// Submits `body`; its id.
-pub async fn submit(c: &reqwest::Client, base: &str, body: &Value) -> i64 {
-    let r: Value = c.post(format!("{base}/api/v1/experiments")).json(body).send().await.unwrap().json().await.unwrap();
-    r["id"].as_i64().unwrap_or_else(|| panic!("{r}"))
-}
-
-/// Waits for experiment `id` to end.
-pub async fn wait(c: &reqwest::Client, base: &str, id: i64) -> Value {
-    loop {
-        let v: Value =
-            c.get(format!("{base}/api/v1/experiments/{id}?wait=30")).send().await.unwrap().json().await.unwrap();
-        if !matches!(v["status"].as_str(), Some("queued" | "running")) {
-            return v;
-        }
-    }
 }
 
 /// The `sim` rig's loop overruns so far (an admin's client: /metrics).

@@ -3,16 +3,16 @@
 //! The gateway and the `user` / `token` commands share this, so an admin can add a student or
 //! revoke a token while the gateway runs: every request looks its credential up here (an
 //! indexed read), so a revocation holds from the next request on.
+//!
+//! Reads use the store's read-only pool; every write goes through the store's one writer
+//! ([`Store::write`]), so a full disk or a read-only file during a login or a grant is
+//! handled like any other storage fault (507 / 503, counted, healed by the next commit).
 
-use std::path::Path;
-use std::str::FromStr;
-use std::time::Duration;
-
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions};
-use sqlx::{Row, SqlitePool};
+use sqlx::Row;
 
 use super::principal::{Principal, Role, Scopes};
 use super::secret::{hash_password, new_token, random_hex, same, sha256, token_prefix, verify_password};
+use crate::store::{Store, StoreError};
 use crate::time::now_rfc3339;
 
 /// How long a browser session lasts.
@@ -35,6 +35,9 @@ pub enum AuthError {
     NoUser(String),
     #[error("database: {0}")]
     Db(#[from] sqlx::Error),
+    /// A write the store could not make (a storage fault, or the gateway stopping).
+    #[error("{0}")]
+    Store(#[from] StoreError),
 }
 
 /// A user, as `user list` shows it.
@@ -50,7 +53,7 @@ pub struct UserRow {
 /// The accounts of one gateway database.
 #[derive(Debug, Clone)]
 pub struct Accounts {
-    pool: SqlitePool,
+    store: Store,
 }
 
 fn later(hours: i64) -> String {
@@ -74,18 +77,13 @@ pub fn check_name(name: &str) -> Result<(), AuthError> {
 }
 
 impl Accounts {
-    /// Opens the accounts of the database at `path` (migrated already by the store).
-    pub async fn open(path: &Path) -> Result<Self, AuthError> {
-        let opts = SqliteConnectOptions::from_str(&format!("sqlite://{}", path.display()))?
-            .journal_mode(SqliteJournalMode::Wal)
-            .busy_timeout(Duration::from_secs(10))
-            .foreign_keys(true);
-        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(opts).await?;
-        Ok(Self { pool })
+    /// The accounts of the store's database (its migrations made the tables).
+    pub fn new(store: Store) -> Self {
+        Self { store }
     }
 
     pub async fn count_users(&self) -> Result<u64, AuthError> {
-        let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM users").fetch_one(&self.pool).await?;
+        let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM users").fetch_one(self.store.reader()).await?;
         Ok(n as u64)
     }
 
@@ -97,18 +95,27 @@ impl Accounts {
         }
         let pw = password.to_string();
         let phc = tokio::task::spawn_blocking(move || hash_password(&pw)).await.unwrap_or_default();
-        let r = sqlx::query("INSERT INTO users (name, role, password_hash, created_at) VALUES (?, ?, ?, ?)")
-            .bind(name)
-            .bind(role.as_str())
-            .bind(phc)
-            .bind(now_rfc3339())
-            .execute(&self.pool)
-            .await;
-        match r {
-            Err(sqlx::Error::Database(d)) if d.is_unique_violation() => Err(AuthError::Exists(name.into())),
-            Err(e) => Err(e.into()),
-            Ok(_) => Ok(()),
-        }
+        let name = name.to_string();
+        self.store
+            .write(move |c| {
+                let (name, phc) = (name.clone(), phc.clone());
+                Box::pin(async move {
+                    let r =
+                        sqlx::query("INSERT INTO users (name, role, password_hash, created_at) VALUES (?, ?, ?, ?)")
+                            .bind(&name)
+                            .bind(role.as_str())
+                            .bind(phc)
+                            .bind(now_rfc3339())
+                            .execute(&mut *c)
+                            .await;
+                    match r {
+                        Err(sqlx::Error::Database(d)) if d.is_unique_violation() => Ok(Err(AuthError::Exists(name))),
+                        Err(e) => Err(e),
+                        Ok(_) => Ok(Ok(())),
+                    }
+                })
+            })
+            .await?
     }
 
     pub async fn list_users(&self) -> Result<Vec<UserRow>, AuthError> {
@@ -116,7 +123,7 @@ impl Accounts {
             "SELECT u.name, u.role, u.disabled, u.created_at, (SELECT COUNT(*) FROM tokens t WHERE t.user_id = u.id \
              AND t.revoked_at IS NULL) FROM users u ORDER BY u.name",
         )
-        .fetch_all(&self.pool)
+        .fetch_all(self.store.reader())
         .await?;
         Ok(rows
             .iter()
@@ -134,7 +141,7 @@ impl Accounts {
     pub async fn user_role(&self, name: &str) -> Result<Option<(Role, bool)>, AuthError> {
         let row = sqlx::query("SELECT role, disabled FROM users WHERE name = ?")
             .bind(name)
-            .fetch_optional(&self.pool)
+            .fetch_optional(self.store.reader())
             .await?;
         Ok(row.map(|r| (Role::parse(r.get::<&str, _>(0)).unwrap_or(Role::Student), r.get::<i64, _>(1) != 0)))
     }
@@ -143,43 +150,72 @@ impl Accounts {
     pub async fn user_exists(&self, name: &str) -> Result<bool, AuthError> {
         let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM users WHERE name = ? AND disabled = 0")
             .bind(name)
-            .fetch_one(&self.pool)
+            .fetch_one(self.store.reader())
             .await?;
         Ok(n > 0)
     }
 
     /// Shares experiment `id` with `user` (read-only); sharing twice is a no-op.
     pub async fn share(&self, id: i64, user: &str) -> Result<(), AuthError> {
-        sqlx::query("INSERT OR IGNORE INTO experiment_shares (experiment_id, user, created_at) VALUES (?, ?, ?)")
-            .bind(id)
-            .bind(user)
-            .bind(now_rfc3339())
-            .execute(&self.pool)
-            .await?;
-        Ok(())
+        let user = user.to_string();
+        self.store
+            .write(move |c| {
+                let user = user.clone();
+                Box::pin(async move {
+                    sqlx::query(
+                        "INSERT OR IGNORE INTO experiment_shares (experiment_id, user, created_at) VALUES (?, ?, ?)",
+                    )
+                    .bind(id)
+                    .bind(user)
+                    .bind(now_rfc3339())
+                    .execute(&mut *c)
+                    .await?;
+                    Ok(Ok::<_, AuthError>(()))
+                })
+            })
+            .await?
     }
 
     /// Stops sharing experiment `id` with `user`; false if it was not shared.
     pub async fn unshare(&self, id: i64, user: &str) -> Result<bool, AuthError> {
-        let r = sqlx::query("DELETE FROM experiment_shares WHERE experiment_id = ? AND user = ?")
-            .bind(id)
-            .bind(user)
-            .execute(&self.pool)
-            .await?;
-        Ok(r.rows_affected() > 0)
+        let user = user.to_string();
+        self.store
+            .write(move |c| {
+                let user = user.clone();
+                Box::pin(async move {
+                    let r = sqlx::query("DELETE FROM experiment_shares WHERE experiment_id = ? AND user = ?")
+                        .bind(id)
+                        .bind(user)
+                        .execute(&mut *c)
+                        .await?;
+                    Ok(Ok::<_, AuthError>(r.rows_affected() > 0))
+                })
+            })
+            .await?
     }
 
     /// Disables a user: their tokens and sessions stop working at once.
     pub async fn disable_user(&self, name: &str) -> Result<(), AuthError> {
-        let r = sqlx::query("UPDATE users SET disabled = 1 WHERE name = ?").bind(name).execute(&self.pool).await?;
-        if r.rows_affected() == 0 {
-            return Err(AuthError::NoUser(name.into()));
-        }
-        sqlx::query("DELETE FROM sessions WHERE user_id = (SELECT id FROM users WHERE name = ?)")
-            .bind(name)
-            .execute(&self.pool)
-            .await?;
-        Ok(())
+        let name = name.to_string();
+        self.store
+            .write(move |c| {
+                let name = name.clone();
+                Box::pin(async move {
+                    let r = sqlx::query("UPDATE users SET disabled = 1 WHERE name = ?")
+                        .bind(&name)
+                        .execute(&mut *c)
+                        .await?;
+                    if r.rows_affected() == 0 {
+                        return Ok(Err(AuthError::NoUser(name)));
+                    }
+                    sqlx::query("DELETE FROM sessions WHERE user_id = (SELECT id FROM users WHERE name = ?)")
+                        .bind(&name)
+                        .execute(&mut *c)
+                        .await?;
+                    Ok(Ok(()))
+                })
+            })
+            .await?
     }
 
     /// Creates a token for `user`; returns it (shown once: only its hash is kept).
@@ -189,34 +225,54 @@ impl Accounts {
         scopes: Scopes,
         expires_days: Option<u32>,
     ) -> Result<String, AuthError> {
-        let id: Option<i64> =
-            sqlx::query_scalar("SELECT id FROM users WHERE name = ?").bind(user).fetch_optional(&self.pool).await?;
-        let id = id.ok_or_else(|| AuthError::NoUser(user.into()))?;
         let (token, prefix) = new_token();
-        sqlx::query(
-            "INSERT INTO tokens (prefix, hash, user_id, scopes, created_at, expires_at) VALUES (?, ?, ?, ?, ?, ?)",
-        )
-        .bind(&prefix)
-        .bind(sha256(&token))
-        .bind(id)
-        .bind(scopes.names().join(","))
-        .bind(now_rfc3339())
-        .bind(expires_days.map(|d| later(24 * i64::from(d))))
-        .execute(&self.pool)
-        .await?;
+        let (user, hash) = (user.to_string(), sha256(&token));
+        let expires = expires_days.map(|d| later(24 * i64::from(d)));
+        self.store
+            .write(move |c| {
+                let (user, prefix, hash, expires) = (user.clone(), prefix.clone(), hash.clone(), expires.clone());
+                Box::pin(async move {
+                    let id: Option<i64> = sqlx::query_scalar("SELECT id FROM users WHERE name = ?")
+                        .bind(&user)
+                        .fetch_optional(&mut *c)
+                        .await?;
+                    let Some(id) = id else { return Ok(Err(AuthError::NoUser(user))) };
+                    sqlx::query(
+                        "INSERT INTO tokens (prefix, hash, user_id, scopes, created_at, expires_at) VALUES (?, ?, ?, \
+                         ?, ?, ?)",
+                    )
+                    .bind(prefix)
+                    .bind(hash)
+                    .bind(id)
+                    .bind(scopes.names().join(","))
+                    .bind(now_rfc3339())
+                    .bind(expires)
+                    .execute(&mut *c)
+                    .await?;
+                    Ok(Ok(()))
+                })
+            })
+            .await??;
         Ok(token)
     }
 
     /// Revokes the token whose prefix is `prefix` (the 8 characters after `rgw_`).
     pub async fn revoke_token(&self, prefix: &str) -> Result<bool, AuthError> {
         let prefix = prefix.strip_prefix("rgw_").unwrap_or(prefix);
-        let prefix = prefix.split('_').next().unwrap_or(prefix);
-        let r = sqlx::query("UPDATE tokens SET revoked_at = ? WHERE prefix = ? AND revoked_at IS NULL")
-            .bind(now_rfc3339())
-            .bind(prefix)
-            .execute(&self.pool)
-            .await?;
-        Ok(r.rows_affected() > 0)
+        let prefix = prefix.split('_').next().unwrap_or(prefix).to_string();
+        self.store
+            .write(move |c| {
+                let prefix = prefix.clone();
+                Box::pin(async move {
+                    let r = sqlx::query("UPDATE tokens SET revoked_at = ? WHERE prefix = ? AND revoked_at IS NULL")
+                        .bind(now_rfc3339())
+                        .bind(prefix)
+                        .execute(&mut *c)
+                        .await?;
+                    Ok(Ok::<_, AuthError>(r.rows_affected() > 0))
+                })
+            })
+            .await?
     }
 
     /// The caller a bearer token stands for.
@@ -228,7 +284,7 @@ impl Accounts {
              JOIN users u ON u.id = t.user_id WHERE t.prefix = ?",
         )
         .bind(prefix)
-        .fetch_optional(&self.pool)
+        .fetch_optional(self.store.reader())
         .await?
         .ok_or_else(|| bad("unknown token"))?;
         if !same(&row.get::<Vec<u8>, _>(0), &sha256(token)) {
@@ -259,7 +315,7 @@ impl Accounts {
     pub async fn login(&self, name: &str, password: &str) -> Result<(String, Principal), AuthError> {
         let row = sqlx::query("SELECT id, role, password_hash, disabled FROM users WHERE name = ?")
             .bind(name)
-            .fetch_optional(&self.pool)
+            .fetch_optional(self.store.reader())
             .await?;
         // Same work for an unknown name, so timing does not tell which names exist.
         static DUMMY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
@@ -283,16 +339,18 @@ impl Accounts {
         Ok((cookie, Principal { user_id, name: name.into(), role, scopes: Scopes::all(), by_cookie: true, from: None }))
     }
 
-    async fn new_session(&self, user_id: i64, kind: &str, hours: i64) -> Result<String, AuthError> {
+    async fn new_session(&self, user_id: i64, kind: &'static str, hours: i64) -> Result<String, AuthError> {
         let secret = random_hex(32);
-        sqlx::query("INSERT INTO sessions (hash, user_id, kind, created_at, expires_at) VALUES (?, ?, ?, ?, ?)")
-            .bind(sha256(&secret))
-            .bind(user_id)
-            .bind(kind)
-            .bind(now_rfc3339())
-            .bind(later(hours))
-            .execute(&self.pool)
-            .await?;
+        let hash = sha256(&secret);
+        self.store
+            .write(move |c| {
+                let hash = hash.clone();
+                Box::pin(async move {
+                    insert_session(c, &hash, user_id, kind, hours).await?;
+                    Ok(Ok::<_, AuthError>(()))
+                })
+            })
+            .await??;
         Ok(secret)
     }
 
@@ -303,7 +361,7 @@ impl Accounts {
              WHERE s.hash = ? AND s.kind = 'session'",
         )
         .bind(sha256(cookie))
-        .fetch_optional(&self.pool)
+        .fetch_optional(self.store.reader())
         .await?
         .ok_or_else(|| AuthError::Unauthenticated("the session is unknown or has ended; log in again".into()))?;
         if row.get::<String, _>(4) <= now_rfc3339() || row.get::<i64, _>(3) != 0 {
@@ -320,8 +378,16 @@ impl Accounts {
     }
 
     pub async fn logout(&self, cookie: &str) -> Result<(), AuthError> {
-        sqlx::query("DELETE FROM sessions WHERE hash = ?").bind(sha256(cookie)).execute(&self.pool).await?;
-        Ok(())
+        let hash = sha256(cookie);
+        self.store
+            .write(move |c| {
+                let hash = hash.clone();
+                Box::pin(async move {
+                    sqlx::query("DELETE FROM sessions WHERE hash = ?").bind(hash).execute(&mut *c).await?;
+                    Ok(Ok::<_, AuthError>(()))
+                })
+            })
+            .await?
     }
 
     /// On a first start (no users): creates `admin` with `password` (or a random one, then
@@ -338,22 +404,38 @@ impl Accounts {
             }
         };
         self.add_user("admin", Role::Admin, &pw).await?;
-        let id: i64 = sqlx::query_scalar("SELECT id FROM users WHERE name = 'admin'").fetch_one(&self.pool).await?;
+        let id: i64 =
+            sqlx::query_scalar("SELECT id FROM users WHERE name = 'admin'").fetch_one(self.store.reader()).await?;
         let code = self.new_session(id, "once", ONCE_HOURS).await?;
         Ok(Some((shown, code)))
     }
 
     /// Trades a one-time login code for a session cookie (the code works once).
     pub async fn redeem_once(&self, code: &str) -> Result<(String, Principal), AuthError> {
-        let row =
-            sqlx::query("DELETE FROM sessions WHERE hash = ? AND kind = 'once' AND expires_at > ? RETURNING user_id")
-                .bind(sha256(code))
-                .bind(now_rfc3339())
-                .fetch_optional(&self.pool)
-                .await?
-                .ok_or_else(|| AuthError::Unauthenticated("this login link was used already or has expired".into()))?;
-        let user_id: i64 = row.get(0);
-        let cookie = self.new_session(user_id, "session", SESSION_HOURS).await?;
+        let cookie = random_hex(32);
+        let (once, hash) = (sha256(code), sha256(&cookie));
+        // The code's use and the session it buys, in one transaction.
+        self.store
+            .write(move |c| {
+                let (once, hash) = (once.clone(), hash.clone());
+                Box::pin(async move {
+                    let user: Option<i64> = sqlx::query_scalar(
+                        "DELETE FROM sessions WHERE hash = ? AND kind = 'once' AND expires_at > ? RETURNING user_id",
+                    )
+                    .bind(once)
+                    .bind(now_rfc3339())
+                    .fetch_optional(&mut *c)
+                    .await?;
+                    let Some(user_id) = user else {
+                        return Ok(Err(AuthError::Unauthenticated(
+                            "this login link was used already or has expired".into(),
+                        )));
+                    };
+                    insert_session(c, &hash, user_id, "session", SESSION_HOURS).await?;
+                    Ok(Ok(()))
+                })
+            })
+            .await??;
         let p = self.authenticate_session(&cookie).await?;
         Ok((cookie, p))
     }
@@ -367,16 +449,27 @@ impl Accounts {
         origin: Option<&str>,
         detail: Option<&str>,
     ) {
-        let r =
-            sqlx::query("INSERT INTO audit_log (at, actor, action, target, origin, detail) VALUES (?, ?, ?, ?, ?, ?)")
-                .bind(now_rfc3339())
-                .bind(actor)
-                .bind(action)
-                .bind(target)
-                .bind(origin)
-                .bind(detail)
-                .execute(&self.pool)
-                .await;
+        let row = [Some(actor), Some(action), target, origin, detail].map(|v| v.map(str::to_string));
+        let r = self
+            .store
+            .write(move |c| {
+                let [actor, action, target, origin, detail] = row.clone();
+                Box::pin(async move {
+                    sqlx::query(
+                        "INSERT INTO audit_log (at, actor, action, target, origin, detail) VALUES (?, ?, ?, ?, ?, ?)",
+                    )
+                    .bind(now_rfc3339())
+                    .bind(actor)
+                    .bind(action)
+                    .bind(target)
+                    .bind(origin)
+                    .bind(detail)
+                    .execute(&mut *c)
+                    .await?;
+                    Ok(Ok::<_, AuthError>(()))
+                })
+            })
+            .await;
         if let Err(e) = r {
             tracing::error!(error = %e, action, "audit log write failed");
         }
@@ -387,7 +480,7 @@ impl Accounts {
         let rows =
             sqlx::query("SELECT at, actor, action, target, origin, detail FROM audit_log ORDER BY id DESC LIMIT ?")
                 .bind(i64::from(limit))
-                .fetch_all(&self.pool)
+                .fetch_all(self.store.reader())
                 .await?;
         Ok(rows
             .iter()
@@ -401,6 +494,25 @@ impl Accounts {
             })
             .collect())
     }
+}
+
+/// Inserts a session (or a one-time code) row: `hash` of its secret, for `hours`.
+async fn insert_session(
+    c: &mut sqlx::SqliteConnection,
+    hash: &[u8],
+    user_id: i64,
+    kind: &str,
+    hours: i64,
+) -> Result<(), sqlx::Error> {
+    sqlx::query("INSERT INTO sessions (hash, user_id, kind, created_at, expires_at) VALUES (?, ?, ?, ?, ?)")
+        .bind(hash)
+        .bind(user_id)
+        .bind(kind)
+        .bind(now_rfc3339())
+        .bind(later(hours))
+        .execute(&mut *c)
+        .await?;
+    Ok(())
 }
 
 /// One audit entry.

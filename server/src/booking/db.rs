@@ -1,27 +1,24 @@
 //! Bookings and lease epochs in SQLite (tables of `migrations/0005_bookings.sql`).
 //!
-//! A booking is created in one `BEGIN IMMEDIATE` transaction: the policy counts (upcoming
-//! slots, slots this week) and the insert see the same database, and the overlap trigger
-//! refuses a clash inside that transaction. So however many requests race for one slot,
-//! exactly one commits; the others get [`BookingError::Overlap`]. The transaction is
-//! sqlx's: dropped (a client that hung up), it rolls back.
+//! Every write goes through the store's one writer ([`Store::write`]), which runs writes one
+//! after another: a booking's policy counts (upcoming slots, slots this week) and its insert
+//! run in one transaction of that writer, and the overlap trigger refuses a clash inside
+//! it. So however many requests race for one slot, exactly one commits; the others get
+//! [`BookingError::Overlap`] (their savepoint rolled back, nothing stored). A storage fault
+//! reaches the caller as the store's error. Reads use the store's read-only pool.
 
-use std::path::Path;
-use std::str::FromStr;
-use std::time::Duration;
-
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions};
-use sqlx::{Row, SqlitePool};
+use sqlx::{Row, SqliteConnection};
 
 use super::error::BookingError;
 use super::policy::{Policy, Request};
 use super::{Booking, Kind};
+use crate::store::Store;
 use crate::time::now_rfc3339;
 
 /// The bookings of one gateway database.
 #[derive(Debug, Clone)]
 pub struct Bookings {
-    pool: SqlitePool,
+    store: Store,
 }
 
 const COLUMNS: &str = "id, rig, holder, kind, start_ms, end_ms, note, created_by, created_at, cancelled_at";
@@ -48,64 +45,77 @@ fn overlap(e: &sqlx::Error) -> bool {
 /// Milliseconds in a week.
 const WEEK_MS: i64 = 7 * 24 * 3600 * 1000;
 
+/// The policy counts and the insert of one booking, inside the writer's transaction. A
+/// clash is `Ok(Err(Overlap))` (its detail is made by the caller, from a read).
+async fn insert(
+    c: &mut SqliteConnection,
+    req: &Request,
+    policy: &Policy,
+    now_ms: i64,
+) -> Result<Result<Booking, BookingError>, sqlx::Error> {
+    if policy.applies_to(req) {
+        let upcoming: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM bookings WHERE holder = ? AND cancelled_at IS NULL AND end_ms > ?",
+        )
+        .bind(&req.holder)
+        .bind(now_ms)
+        .fetch_one(&mut *c)
+        .await?;
+        let week_start = req.start_ms - req.start_ms.rem_euclid(WEEK_MS);
+        let this_week: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM bookings WHERE holder = ? AND cancelled_at IS NULL AND start_ms >= ? AND start_ms < ?",
+        )
+        .bind(&req.holder)
+        .bind(week_start)
+        .bind(week_start + WEEK_MS)
+        .fetch_one(&mut *c)
+        .await?;
+        if let Err(e) = policy.check_counts(upcoming as u64, this_week as u64) {
+            return Ok(Err(e));
+        }
+    }
+    let r = sqlx::query(&format!(
+        "INSERT INTO bookings (rig, holder, kind, start_ms, end_ms, note, created_by, created_at) VALUES (?, ?, ?, ?, \
+         ?, ?, ?, ?) RETURNING {COLUMNS}"
+    ))
+    .bind(&req.rig)
+    .bind(&req.holder)
+    .bind(req.kind.as_str())
+    .bind(req.start_ms)
+    .bind(req.end_ms)
+    .bind(&req.note)
+    .bind(&req.created_by)
+    .bind(now_rfc3339())
+    .fetch_one(&mut *c)
+    .await;
+    match r {
+        Ok(r) => Ok(Ok(row(&r))),
+        Err(e) if overlap(&e) => Ok(Err(BookingError::Overlap(String::new()))),
+        Err(e) => Err(e),
+    }
+}
+
 impl Bookings {
-    /// Opens the bookings of the database at `path` (migrated already by the store).
-    pub async fn open(path: &Path) -> Result<Self, BookingError> {
-        let opts = SqliteConnectOptions::from_str(&format!("sqlite://{}", path.display()))?
-            .journal_mode(SqliteJournalMode::Wal)
-            .busy_timeout(Duration::from_secs(10));
-        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(opts).await?;
-        Ok(Self { pool })
+    /// The bookings of the store's database (its migrations made the tables).
+    pub fn new(store: Store) -> Self {
+        Self { store }
     }
 
     /// Checks `req` against `policy` and stores it, atomically (see the module's doc).
     pub async fn create(&self, req: &Request, policy: &Policy, now_ms: i64) -> Result<Booking, BookingError> {
         policy.check_shape(req, now_ms)?;
-        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
-        if policy.applies_to(req) {
-            let upcoming: i64 = sqlx::query_scalar(
-                "SELECT COUNT(*) FROM bookings WHERE holder = ? AND cancelled_at IS NULL AND end_ms > ?",
-            )
-            .bind(&req.holder)
-            .bind(now_ms)
-            .fetch_one(&mut *tx)
+        let (r, p) = (req.clone(), policy.clone());
+        let made = self
+            .store
+            .write(move |c| {
+                let (req, policy) = (r.clone(), p.clone());
+                Box::pin(async move { insert(c, &req, &policy, now_ms).await })
+            })
             .await?;
-            let week_start = req.start_ms - req.start_ms.rem_euclid(WEEK_MS);
-            let this_week: i64 = sqlx::query_scalar(
-                "SELECT COUNT(*) FROM bookings WHERE holder = ? AND cancelled_at IS NULL AND start_ms >= ? AND \
-                 start_ms < ?",
-            )
-            .bind(&req.holder)
-            .bind(week_start)
-            .bind(week_start + WEEK_MS)
-            .fetch_one(&mut *tx)
-            .await?;
-            policy.check_counts(upcoming as u64, this_week as u64)?;
+        match made {
+            Err(BookingError::Overlap(_)) => Err(self.overlap_error(&req.rig, req.start_ms, req.end_ms, None).await),
+            other => other,
         }
-        let r = sqlx::query(&format!(
-            "INSERT INTO bookings (rig, holder, kind, start_ms, end_ms, note, created_by, created_at) VALUES (?, ?, ?, \
-             ?, ?, ?, ?, ?) RETURNING {COLUMNS}"
-        ))
-        .bind(&req.rig)
-        .bind(&req.holder)
-        .bind(req.kind.as_str())
-        .bind(req.start_ms)
-        .bind(req.end_ms)
-        .bind(&req.note)
-        .bind(&req.created_by)
-        .bind(now_rfc3339())
-        .fetch_one(&mut *tx)
-        .await;
-        let b = match r {
-            Ok(r) => row(&r),
-            Err(e) if overlap(&e) => {
-                drop(tx);
-                return Err(self.overlap_error(&req.rig, req.start_ms, req.end_ms, None).await);
-            }
-            Err(e) => return Err(e.into()),
-        };
-        tx.commit().await?;
-        Ok(b)
     }
 
     async fn overlap_error(&self, rig: &str, start_ms: i64, end_ms: i64, except: Option<i64>) -> BookingError {
@@ -129,7 +139,7 @@ impl Bookings {
     pub async fn get(&self, id: i64) -> Result<Option<Booking>, BookingError> {
         let r = sqlx::query(&format!("SELECT {COLUMNS} FROM bookings WHERE id = ?"))
             .bind(id)
-            .fetch_optional(&self.pool)
+            .fetch_optional(self.store.reader())
             .await?;
         Ok(r.as_ref().map(row))
     }
@@ -143,7 +153,7 @@ impl Bookings {
         .bind(rig)
         .bind(from_ms)
         .bind(to_ms)
-        .fetch_all(&self.pool)
+        .fetch_all(self.store.reader())
         .await?;
         Ok(rows.iter().map(row).collect())
     }
@@ -156,7 +166,7 @@ impl Bookings {
         ))
         .bind(holder)
         .bind(from_ms)
-        .fetch_all(&self.pool)
+        .fetch_all(self.store.reader())
         .await?;
         Ok(rows.iter().map(row).collect())
     }
@@ -174,7 +184,7 @@ impl Bookings {
         .bind(rig)
         .bind(at_ms)
         .bind(at_ms)
-        .fetch_optional(&self.pool)
+        .fetch_optional(self.store.reader())
         .await?;
         let next = sqlx::query(&format!(
             "SELECT {COLUMNS} FROM bookings WHERE rig = ? AND cancelled_at IS NULL AND start_ms > ? ORDER BY start_ms \
@@ -182,22 +192,30 @@ impl Bookings {
         ))
         .bind(rig)
         .bind(at_ms)
-        .fetch_optional(&self.pool)
+        .fetch_optional(self.store.reader())
         .await?;
         Ok((cur.as_ref().map(row), next.as_ref().map(row)))
     }
 
     /// Cancels a live booking; returns it as it was.
     pub async fn cancel(&self, id: i64) -> Result<Booking, BookingError> {
-        let r = sqlx::query(&format!(
-            "UPDATE bookings SET cancelled_at = ? WHERE id = ? AND cancelled_at IS NULL RETURNING {COLUMNS}"
-        ))
-        .bind(now_rfc3339())
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
+        let r = self
+            .store
+            .write(move |c| {
+                Box::pin(async move {
+                    let r = sqlx::query(&format!(
+                        "UPDATE bookings SET cancelled_at = ? WHERE id = ? AND cancelled_at IS NULL RETURNING {COLUMNS}"
+                    ))
+                    .bind(now_rfc3339())
+                    .bind(id)
+                    .fetch_optional(&mut *c)
+                    .await?;
+                    Ok(Ok::<_, BookingError>(r.as_ref().map(row)))
+                })
+            })
+            .await??;
         match r {
-            Some(r) => Ok(row(&r)),
+            Some(b) => Ok(b),
             None => match self.get(id).await? {
                 Some(_) => Err(BookingError::Ended(format!("booking {id} was cancelled already"))),
                 None => Err(BookingError::NotFound(id)),
@@ -216,49 +234,78 @@ impl Bookings {
         now_ms: i64,
     ) -> Result<Booking, BookingError> {
         policy.check_extension(b, end_ms, staff, now_ms)?;
-        let r = sqlx::query(&format!(
-            "UPDATE bookings SET end_ms = ? WHERE id = ? AND cancelled_at IS NULL AND end_ms > ? RETURNING {COLUMNS}"
-        ))
-        .bind(end_ms)
-        .bind(b.id)
-        .bind(now_ms)
-        .fetch_optional(&self.pool)
-        .await;
+        let id = b.id;
+        let r = self
+            .store
+            .write(move |c| {
+                Box::pin(async move {
+                    let r = sqlx::query(&format!(
+                        "UPDATE bookings SET end_ms = ? WHERE id = ? AND cancelled_at IS NULL AND end_ms > ? RETURNING \
+                         {COLUMNS}"
+                    ))
+                    .bind(end_ms)
+                    .bind(id)
+                    .bind(now_ms)
+                    .fetch_optional(&mut *c)
+                    .await;
+                    match r {
+                        Ok(Some(r)) => Ok(Ok(row(&r))),
+                        Ok(None) => Ok(Err(BookingError::Ended(format!("booking {id} has ended or was cancelled")))),
+                        Err(e) if overlap(&e) => Ok(Err(BookingError::Overlap(String::new()))),
+                        Err(e) => Err(e),
+                    }
+                })
+            })
+            .await?;
         match r {
-            Ok(Some(r)) => Ok(row(&r)),
-            Ok(None) => Err(BookingError::Ended(format!("booking {} has ended or was cancelled", b.id))),
-            Err(e) if overlap(&e) => Err(self.overlap_error(&b.rig, b.end_ms, end_ms, Some(b.id)).await),
-            Err(e) => Err(e.into()),
+            Err(BookingError::Overlap(_)) => Err(self.overlap_error(&b.rig, b.end_ms, end_ms, Some(b.id)).await),
+            other => other,
         }
     }
 
     /// Bumps `rig`'s lease epoch and returns the new one.
     pub async fn bump_epoch(&self, rig: &str) -> Result<u64, BookingError> {
-        let e: i64 = sqlx::query_scalar(
-            "INSERT INTO leases (rig, epoch) VALUES (?, 1) ON CONFLICT (rig) DO UPDATE SET epoch = epoch + 1 \
-             RETURNING epoch",
-        )
-        .bind(rig)
-        .fetch_one(&self.pool)
-        .await?;
-        Ok(e as u64)
+        let rig = rig.to_string();
+        self.store
+            .write(move |c| {
+                let rig = rig.clone();
+                Box::pin(async move {
+                    let e: i64 = sqlx::query_scalar(
+                        "INSERT INTO leases (rig, epoch) VALUES (?, 1) ON CONFLICT (rig) DO UPDATE SET epoch = epoch + \
+                         1 RETURNING epoch",
+                    )
+                    .bind(rig)
+                    .fetch_one(&mut *c)
+                    .await?;
+                    Ok(Ok::<_, BookingError>(e as u64))
+                })
+            })
+            .await?
     }
 
     /// Sets `user`'s calendar feed key (its SHA-256); false if there is no such user.
     pub async fn set_calendar_key(&self, user: &str, hash: &[u8]) -> Result<bool, BookingError> {
-        let r = sqlx::query("UPDATE users SET calendar_key = ? WHERE name = ?")
-            .bind(hash)
-            .bind(user)
-            .execute(&self.pool)
-            .await?;
-        Ok(r.rows_affected() > 0)
+        let (user, hash) = (user.to_string(), hash.to_vec());
+        self.store
+            .write(move |c| {
+                let (user, hash) = (user.clone(), hash.clone());
+                Box::pin(async move {
+                    let r = sqlx::query("UPDATE users SET calendar_key = ? WHERE name = ?")
+                        .bind(hash)
+                        .bind(user)
+                        .execute(&mut *c)
+                        .await?;
+                    Ok(Ok::<_, BookingError>(r.rows_affected() > 0))
+                })
+            })
+            .await?
     }
 
     /// The enabled user whose calendar feed key hashes to `hash`.
     pub async fn calendar_owner(&self, hash: &[u8]) -> Result<Option<String>, BookingError> {
         Ok(sqlx::query_scalar("SELECT name FROM users WHERE calendar_key = ? AND disabled = 0")
             .bind(hash)
-            .fetch_optional(&self.pool)
+            .fetch_optional(self.store.reader())
             .await?)
     }
 }

@@ -16,4 +16,7 @@ pub enum BookingError {
     Ended(String),
     #[error("database: {0}")]
     Db(#[from] sqlx::Error),
+    /// A write the store could not make (a storage fault, or the gateway stopping).
+    #[error("{0}")]
+    Store(#[from] crate::store::StoreError),
 }

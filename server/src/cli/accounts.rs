@@ -109,7 +109,7 @@ async fn open(place: &Place) -> Result<Accounts, AccountCliError> {
     let dir = Config::load(&args)?.data_dir;
     // Opening the store creates or migrates the database like the gateway does.
     let store = Store::open(&dir).await?;
-    Ok(Accounts::open(store.path()).await?)
+    Ok(Accounts::new(store))
 }
 
 pub async fn user(cmd: &UserCommand) -> Result<i32, AccountCliError> {

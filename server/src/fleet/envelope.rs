@@ -20,9 +20,11 @@ pub const MAX_SKEW_MS: i64 = 30_000;
 /// Nonces remembered against replay (more than a fleet sends in the skew window).
 const NONCES: usize = 65_536;
 
-/// Who asks, as the forwarding gateway vouches.
+/// Who asks, as the forwarding gateway vouches: the wire form of its
+/// [`Principal`](crate::auth::Principal), which the owner turns back into one under its own
+/// rules (`http/fleet.rs`).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Caller {
+pub struct Vouched {
     pub name: String,
     pub role: Role,
     /// The forwarding gateway's fleet name.
@@ -32,7 +34,7 @@ pub struct Caller {
 /// A forwarded request: what is signed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Envelope {
-    pub caller: Caller,
+    pub caller: Vouched,
     /// Unix milliseconds when it was made.
     pub at_ms: i64,
     /// 16 random bytes, hex.
@@ -80,7 +82,7 @@ pub fn seal(credential: &[u8], envelope: Envelope) -> Vec<u8> {
 }
 
 /// A new envelope from `caller` for `op` with `body`, made now.
-pub fn envelope(caller: Caller, op: &str, body: serde_json::Value) -> Envelope {
+pub fn envelope(caller: Vouched, op: &str, body: serde_json::Value) -> Envelope {
     let nonce: [u8; 16] = rand::random();
     Envelope { caller, at_ms: crate::time::now_ms(), nonce: hex::encode(nonce), op: op.into(), body }
 }
@@ -125,8 +127,8 @@ impl Verifier {
 mod tests {
     use super::*;
 
-    fn caller() -> Caller {
-        Caller { name: "ana".into(), role: Role::Student, via: "gw-a".into() }
+    fn caller() -> Vouched {
+        Vouched { name: "ana".into(), role: Role::Student, via: "gw-a".into() }
     }
 
     #[test]

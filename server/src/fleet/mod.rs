@@ -224,7 +224,7 @@ impl Fleet {
         }
         let cred = self.credential.as_deref().ok_or(FleetError::NoCredential)?;
         let session = self.session.borrow().clone().ok_or(FleetError::NoSession)?;
-        let who = envelope::Caller { name: caller.name.clone(), role: caller.role, via: self.name.clone() };
+        let who = envelope::Vouched { name: caller.name.clone(), role: caller.role, via: self.name.clone() };
         let bytes = envelope::seal(cred, envelope::envelope(who, op, body));
         let replies = session
             .get(key)

@@ -5,7 +5,6 @@ use axum::http::HeaderMap;
 
 use super::error::ApiError;
 use crate::auth::{Principal, Role, Scope};
-use crate::jobs::Caller;
 use crate::state::AppState;
 
 /// The credential must carry scope `s`.
@@ -66,11 +65,6 @@ pub fn lease_epoch(h: &HeaderMap) -> Result<Option<u64>, ApiError> {
             ApiError::invalid("Lease-Epoch", "must be the non-negative integer epoch from GET /api/v1/rigs")
         }),
     }
-}
-
-/// The caller as the lease and the quotas see it.
-pub fn caller(p: &Principal, h: &HeaderMap) -> Result<Caller, ApiError> {
-    Ok(Caller { name: p.name.clone(), staff: p.role.staff(), lease_epoch: lease_epoch(h)? })
 }
 
 /// Where a request came from, for the audit log: a proxy's `X-Forwarded-For`, else the peer.

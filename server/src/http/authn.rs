@@ -110,6 +110,7 @@ pub async fn authenticate(State(state): State<AppState>, mut req: Request, next:
             next.run(req).await
         }
         Err(AuthError::Db(e)) => ApiError::from(crate::store::StoreError::from(e)).into_response(),
+        Err(AuthError::Store(e)) => ApiError::from(e).into_response(),
         Err(e) => ApiError::Unauthenticated(e.to_string()).into_response(),
     }
 }

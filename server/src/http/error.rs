@@ -96,6 +96,7 @@ impl From<crate::auth::AuthError> for ApiError {
             AuthError::Exists(_) => Self::Conflict(e.to_string()),
             AuthError::NoUser(_) => Self::NotFound(e.to_string()),
             AuthError::Db(d) => crate::store::StoreError::from(d).into(),
+            AuthError::Store(s) => s.into(),
         }
     }
 }
@@ -108,6 +109,7 @@ impl From<crate::booking::BookingError> for ApiError {
             BookingError::Policy { field, reason } => Self::Invalid { field: field.into(), reason },
             BookingError::NotFound(id) => Self::NotFound(format!("no booking {id}")),
             BookingError::Db(d) => crate::store::StoreError::from(d).into(),
+            BookingError::Store(s) => s.into(),
         }
     }
 }

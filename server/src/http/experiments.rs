@@ -9,7 +9,7 @@ use axum::{Extension, Json};
 use serde::Deserialize;
 use utoipa::{IntoParams, ToSchema};
 
-use super::access::{caller, from, require, require_owner, require_visible};
+use super::access::{from, lease_epoch, require, require_owner, require_visible};
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiQuery};
 use super::records::{load, record_for, submit_as, view};
@@ -87,8 +87,7 @@ pub async fn submit(
     if !state.jobs.rigs().contains_key(&req.rig) && state.fleet.is_remote(&req.rig) {
         return super::fleet::forward_submit(&state, &p, &headers, req).await;
     }
-    let who = caller(&p, &headers)?;
-    let body = submit_as(&state, &p, who, from(&p, &headers), req).await?;
+    let body = submit_as(&state, &p, lease_epoch(&headers)?, from(&p, &headers), req).await?;
     let loc = format!("/api/v1/experiments/{}", body.id);
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response())
 }
@@ -262,13 +261,13 @@ pub async fn twin(
     req.pacing = crate::dto::RunMode::Batch;
     req.owner = Some(p.name.clone());
     let rig = req.rig.clone();
-    let who = caller(&p, &headers)?;
+    let epoch = lease_epoch(&headers)?;
     let ended = match &row.error {
         Some(e) => format!("{}: {e}", row.status.as_str()),
         None => row.status.as_str().to_string(),
     };
     let note = format!("carries on from experiment {id} ({ended}) on the digital twin of rig {rig:?}");
-    let a = state.jobs.submit_noted(req, &who, Some(note)).await?;
+    let a = state.jobs.submit_noted(req, &p, epoch, Some(note)).await?;
     let new = a.id;
     state
         .accounts

@@ -12,9 +12,8 @@ use super::error::{ApiError, ApiResult};
 use crate::auth::principal::Scopes;
 use crate::auth::Principal;
 use crate::dto::ExperimentRequest;
-use crate::fleet::envelope::{Caller as Vouched, Refused};
+use crate::fleet::envelope::{Refused, Vouched};
 use crate::fleet::{Answer, Descriptor, FleetError};
-use crate::jobs::Caller;
 use crate::state::AppState;
 
 impl From<FleetError> for ApiError {
@@ -151,12 +150,8 @@ async fn handle(state: &AppState, rig: &str, payload: &[u8]) -> Answer {
                 if req.rig != rig {
                     return Err(ApiError::BadRequest(format!("request.rig: {:?} is not this rig ({rig})", req.rig)));
                 }
-                let who = Caller {
-                    name: p.name.clone(),
-                    staff: p.role.staff(),
-                    lease_epoch: env.body["lease_epoch"].as_u64(),
-                };
-                let a = super::records::submit_as(state, &p, who, p.from.clone(), req).await?;
+                let epoch = env.body["lease_epoch"].as_u64();
+                let a = super::records::submit_as(state, &p, epoch, p.from.clone(), req).await?;
                 Ok(Answer { status: 202, body: serde_json::to_value(a).unwrap_or_default() })
             }
             "get" => {

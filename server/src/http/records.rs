@@ -25,7 +25,7 @@ pub(crate) async fn view(state: &AppState, id: i64) -> ApiResult<ExperimentView>
 pub(crate) async fn submit_as(
     state: &AppState,
     p: &Principal,
-    who: crate::jobs::Caller,
+    lease_epoch: Option<u64>,
     from: Option<String>,
     mut req: ExperimentRequest,
 ) -> ApiResult<AcceptedDto> {
@@ -42,7 +42,7 @@ pub(crate) async fn submit_as(
     }
     crate::workflow::identify::resolve(state.jobs.store(), &mut req.plant, p).await?;
     let rig = req.rig.clone();
-    let a = state.jobs.submit(req, &who).await?;
+    let a = state.jobs.submit(req, p, lease_epoch).await?;
     let id = a.id;
     state
         .accounts

@@ -10,7 +10,7 @@ use rt_core::params::Payload;
 use rt_core::rt::Phase;
 use utoipa::IntoParams;
 
-use super::access::{caller, from, require};
+use super::access::{from, lease_epoch, require};
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::ApiJson;
 use crate::auth::{Principal, Scope};
@@ -182,7 +182,7 @@ pub async fn clear_fault(
 ) -> ApiResult<Json<RigActionDto>> {
     require(&p, Scope::RigsControl)?;
     let rig = find_rig(&state, &id)?;
-    state.jobs.may_control(&id, &caller(&p, &headers)?)?;
+    state.jobs.may_control(&id, &p, lease_epoch(&headers)?)?;
     rig.clear_fault()?;
     state.accounts.audit(&p.name, "rig.clear-fault", Some(&id), from(&p, &headers).as_deref(), None).await;
     let phase = wait_phase(&rig, |p| p != Phase::Faulted).await;
@@ -211,7 +211,7 @@ pub async fn set_payload(
 ) -> ApiResult<Json<RigView>> {
     require(&who, Scope::RigsControl)?;
     let rig = find_rig(&state, &id)?;
-    state.jobs.may_control(&id, &caller(&who, &headers)?)?;
+    state.jobs.may_control(&id, &who, lease_epoch(&headers)?)?;
     let payload: Payload = p.into();
     payload.validate()?;
     rig.set_payload(payload)?;

@@ -9,8 +9,9 @@ use rt_core::experiment::ExperimentSpec;
 use super::error::{JobError, JobResult};
 use super::lease::{self, Stamp};
 use super::quota;
-use super::scheduler::{Caller, Jobs, ANONYMOUS};
+use super::scheduler::{Jobs, ANONYMOUS};
 use super::validate::{refusal, stability};
+use crate::auth::Principal;
 use crate::booking::Kind;
 use crate::config::RigKind;
 use crate::dto::{DerivedGainsDto, ExperimentRequest, RunMode, StabilityDto};
@@ -33,15 +34,19 @@ pub struct Admitted {
 
 impl Jobs {
     /// The lease a realtime submission by `who` on `rig` joins, or why it may not.
-    fn lease_for(&self, rig: &str, who: &Caller) -> JobResult<(Stamp, u64)> {
+    /// `lease_epoch` is the epoch the client believes in (header `Lease-Epoch`): a stale one
+    /// is refused.
+    fn lease_for(&self, rig: &str, who: &Principal, lease_epoch: Option<u64>) -> JobResult<(Stamp, u64)> {
         let l = self.leases.get(rig);
-        if let Some(e) = who.lease_epoch {
+        if let Some(e) = lease_epoch {
             if e != l.epoch {
                 return Err(JobError::Conflict(stale(rig, e, l.epoch)));
             }
         }
         Ok(match &l.holder {
-            Some(b) if who.staff || (b.kind == Kind::Slot && b.holder == who.name) => (Stamp::Slot(l.epoch), l.epoch),
+            Some(b) if who.role.staff() || (b.kind == Kind::Slot && b.holder == who.name) => {
+                (Stamp::Slot(l.epoch), l.epoch)
+            }
             Some(b) => return Err(JobError::Forbidden(lease::refusal(rig, b, false))),
             None => (Stamp::WalkUp, l.epoch),
         })
@@ -49,13 +54,19 @@ impl Jobs {
 
     /// Whether `who` may act on `rig` now (payload, clear a fault): during a slot only its
     /// holder and instructors; a stale `Lease-Epoch` is refused.
-    pub fn may_control(&self, rig: &str, who: &Caller) -> JobResult<u64> {
-        self.lease_for(rig, who).map(|(_, e)| e)
+    pub fn may_control(&self, rig: &str, who: &Principal, lease_epoch: Option<u64>) -> JobResult<u64> {
+        self.lease_for(rig, who, lease_epoch).map(|(_, e)| e)
     }
 
-    /// Validates, stores and queues a request.
-    pub async fn submit(&self, req: ExperimentRequest, who: &Caller) -> JobResult<Admitted> {
-        self.submit_noted(req, who, None).await
+    /// Validates, stores and queues a request by `who` (staff: no quota binds them, and they
+    /// drive a booked rig too), under the lease epoch the client believes in.
+    pub async fn submit(
+        &self,
+        req: ExperimentRequest,
+        who: &Principal,
+        lease_epoch: Option<u64>,
+    ) -> JobResult<Admitted> {
+        self.submit_noted(req, who, lease_epoch, None).await
     }
 
     /// [`Jobs::submit`], with the detail of the record's first status (`note`).
@@ -66,7 +77,8 @@ impl Jobs {
     pub async fn submit_noted(
         &self,
         req: ExperimentRequest,
-        who: &Caller,
+        who: &Principal,
+        lease_epoch: Option<u64>,
         note: Option<String>,
     ) -> JobResult<Admitted> {
         if self.shutting_down.load(Ordering::Acquire) {
@@ -79,16 +91,16 @@ impl Jobs {
         };
         let spec = checked_spec(&req, rig)?;
         let lease = match req.pacing {
-            RunMode::Realtime => Some(self.lease_for(&req.rig, who)?),
+            RunMode::Realtime => Some(self.lease_for(&req.rig, who, lease_epoch)?),
             // A twin run does not touch the arm, but during a slot it belongs to the slot's
             // holder like the rig does.
             RunMode::Batch if req.twin => {
-                self.lease_for(&req.rig, who)?;
+                self.lease_for(&req.rig, who, lease_epoch)?;
                 None
             }
             RunMode::Batch => None,
         };
-        if !who.staff {
+        if !who.role.staff() {
             quota::check(
                 &self.quotas,
                 &self.store,
@@ -253,8 +265,15 @@ mod tests {
         serde_json::from_value(v).expect("a request")
     }
 
-    fn staff() -> Caller {
-        Caller { name: "admin".into(), staff: true, lease_epoch: None }
+    fn staff() -> Principal {
+        Principal {
+            user_id: 1,
+            name: "admin".into(),
+            role: crate::auth::Role::Admin,
+            scopes: crate::auth::Scopes::all(),
+            by_cookie: false,
+            from: None,
+        }
     }
 
     fn field_of(e: &JobError) -> &str {
@@ -278,16 +297,17 @@ mod tests {
             (json!({"rig": "sim", "gains": {"kp": 9000, "kv": 200}}), "gains"),
         ];
         for (body, field) in refused {
-            let e = jobs.submit(req(body.clone()), &staff()).await.expect_err("refused");
+            let e = jobs.submit(req(body.clone()), &staff(), None).await.expect_err("refused");
             assert_eq!(field_of(&e), field, "{body}: {e}");
         }
         // A realtime run must use the payload the rig carries; a stale lease epoch is refused.
         let heavy = json!({"rig": "sim", "pacing": "realtime", "payload": {"mass_kg": 0.3}});
-        assert!(matches!(jobs.submit(req(heavy), &staff()).await, Err(JobError::Conflict(m)) if m.contains("mounted")));
-        let stale = Caller { lease_epoch: Some(999), ..staff() };
+        assert!(
+            matches!(jobs.submit(req(heavy), &staff(), None).await, Err(JobError::Conflict(m)) if m.contains("mounted"))
+        );
         let rt = json!({"rig": "sim", "pacing": "realtime", "duration_s": 0.01});
         assert!(
-            matches!(jobs.submit(req(rt.clone()), &stale).await, Err(JobError::Conflict(m)) if m.contains("stale"))
+            matches!(jobs.submit(req(rt.clone()), &staff(), Some(999)).await, Err(JobError::Conflict(m)) if m.contains("stale"))
         );
         let all = crate::store::ListFilter { limit: 100, ..Default::default() };
         assert_eq!(jobs.store().list(&all).await.expect("list").len(), 0, "a refusal left a record");
@@ -295,10 +315,10 @@ mod tests {
         // Unstable on a simulated rig when asked for; batch runs hold no lease, realtime ones do.
         let unstable =
             json!({"rig": "sim", "gains": {"kp": 9000, "kv": 200}, "allow_unstable": true, "duration_s": 0.01});
-        let a = jobs.submit(req(unstable), &staff()).await.expect("admitted");
+        let a = jobs.submit(req(unstable), &staff(), None).await.expect("admitted");
         assert!(!a.stability.closed_loop.stable);
         assert_eq!(a.lease_epoch, None);
-        let b = jobs.submit(req(rt), &staff()).await.expect("admitted");
+        let b = jobs.submit(req(rt), &staff(), None).await.expect("admitted");
         assert!(b.id > a.id);
         assert_eq!(b.lease_epoch, Some(jobs.leases().get("sim").epoch));
         assert!(b.derived.from_eq14);

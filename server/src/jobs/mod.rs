@@ -29,4 +29,4 @@ pub mod validate;
 pub mod view;
 
 pub use error::JobError;
-pub use scheduler::{Caller, Jobs};
+pub use scheduler::Jobs;

@@ -52,16 +52,6 @@ pub(crate) struct JobHandle {
     pub stop_cause: Mutex<Option<&'static str>>,
 }
 
-/// Who submits, as the lease and the quotas see them.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Caller {
-    pub name: String,
-    /// Instructors and admins: they drive a booked rig too, and no quota binds them.
-    pub staff: bool,
-    /// The lease epoch the client believes in (header `Lease-Epoch`); a stale one is refused.
-    pub lease_epoch: Option<u64>,
-}
-
 /// The cause recorded when a slot's end stops its experiment.
 pub const BOOKING_ENDED: &str = "booking ended";
 /// The cause recorded when a walk-up run is stopped because a booked slot begins.

@@ -10,11 +10,13 @@
 //! single transaction (never half a record); `recover` marks experiments that were running
 //! when the gateway died as `aborted` and returns the queue to resume.
 
+use std::any::Any;
 use std::path::Path;
 use std::str::FromStr;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use futures::future::BoxFuture;
 use futures::Stream;
 use rt_core::rt::timing::Histogram;
 use rt_core::sample::Sample;
@@ -27,7 +29,7 @@ use super::error::{StoreError, StoreResult};
 use super::fault::{Fault, Health};
 use super::rows::{ExperimentRow, Finish, ListFilter, NewExperiment};
 use super::space::{Space, Ticket};
-use super::writer::{writer, Ack, CommitTimes, WriteOp, WriterDeps};
+use super::writer::{writer, Ack, CommitTimes, ExecFn, WriteOp, WriterDeps};
 use crate::domain::Status;
 
 /// How the store guards its disk (TOML `[storage]`).
@@ -229,6 +231,43 @@ impl Store {
         let (tx, rx) = oneshot::channel();
         self.writer.send(make(tx)).await.map_err(|_| StoreError::Closed)?;
         rx.await.map_err(|_| StoreError::Closed)?
+    }
+
+    /// Runs `f` in the one writer, in a savepoint of its transaction: how accounts,
+    /// sessions, shares, bookings, lease epochs and the audit log write, so that the storage
+    /// fault rules cover them too (their callers hear a fault as the store's error).
+    ///
+    /// `f` may run more than once (a failed group is redone one write at a time): it reads
+    /// what it needs inside. `Ok(Err(e))` is a refusal (`e`, e.g. a clash): its writes are
+    /// rolled back, the rest of the group commits, and no storage fault is set.
+    pub(crate) async fn write<T, E, F>(&self, f: F) -> StoreResult<Result<T, E>>
+    where
+        T: Send + 'static,
+        E: Send + 'static,
+        F: for<'c> Fn(&'c mut SqliteConnection) -> BoxFuture<'c, Result<Result<T, E>, sqlx::Error>>
+            + Send
+            + Sync
+            + 'static,
+    {
+        let op: ExecFn = Box::new(move |c| {
+            let run = f(c);
+            Box::pin(async move {
+                Ok(match run.await? {
+                    Ok(t) => Ok(Box::new(t) as Box<dyn Any + Send>),
+                    Err(e) => Err(Box::new(e) as Box<dyn Any + Send>),
+                })
+            })
+        });
+        let mistyped = || StoreError::Write("a write came back with another type".into());
+        Ok(match self.call(|ack| WriteOp::Exec(op, ack)).await? {
+            Ok(t) => Ok(*t.downcast::<T>().map_err(|_| mistyped())?),
+            Err(e) => Err(*e.downcast::<E>().map_err(|_| mistyped())?),
+        })
+    }
+
+    /// The read-only pool, for the other tables' reads (accounts, bookings).
+    pub(crate) fn reader(&self) -> &SqlitePool {
+        &self.pool
     }
 
     pub async fn insert(&self, e: NewExperiment) -> StoreResult<i64> {

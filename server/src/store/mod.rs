@@ -15,6 +15,9 @@ pub(crate) mod rows;
 pub(crate) mod space;
 mod writer;
 
+#[cfg(test)]
+mod tests;
+
 pub use db::{SampleSink, Store, StoreOptions};
 pub use error::StoreError;
 pub use fault::Fault;

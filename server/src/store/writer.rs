@@ -14,17 +14,22 @@
 //!   safely, and fails it with the cause), and its final status is written as `failed`;
 //! * a final status: kept and retried every second until it commits, for up to
 //!   [`DEFER_FOR`] (then its waiter hears the fault; a restart marks the run aborted);
-//! * a busy database: retried a few times at once.
+//! * a busy database: retried a few times at once;
+//! * any other write ([`WriteOp::Exec`]: accounts, sessions, shares, bookings, lease epochs,
+//!   the audit log): its caller hears the fault (507 for a full disk, else 503). These run
+//!   in a savepoint of their own, so a refusal (a clash, a name taken) rolls back only them.
 //!
 //! At the first "disk full" the writer deletes the reserve file (see [`super::space`]) so
 //! final statuses still fit. While a fault is set it probes every second, and the first
 //! commit clears it: the store heals without a restart.
 
+use std::any::Any;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use futures::future::BoxFuture;
 use rt_core::rt::timing::Histogram;
 use rt_core::sample::Sample;
 use sqlx::sqlite::SqliteConnectOptions;
@@ -53,6 +58,16 @@ const BUSY_TRIES: usize = 3;
 
 pub(crate) type Ack<T> = oneshot::Sender<Result<T, StoreError>>;
 
+/// What a [`WriteOp::Exec`] yields: `Ok` is committed with the group, `Err` is a refusal
+/// whose savepoint is rolled back. Typed again by `Store::write`, which made it.
+pub(crate) type Outcome = Result<Box<dyn Any + Send>, Box<dyn Any + Send>>;
+
+/// A write of the other tables: run inside the writer's transaction, in a savepoint. It may
+/// run more than once (a failed group is redone one write at a time), so it reads what it
+/// needs inside and keeps no state between runs.
+pub(crate) type ExecFn =
+    Box<dyn for<'c> Fn(&'c mut SqliteConnection) -> BoxFuture<'c, Result<Outcome, sqlx::Error>> + Send + Sync>;
+
 /// One write, with where to acknowledge it.
 pub(crate) enum WriteOp {
     Insert(NewExperiment, Ack<i64>),
@@ -72,6 +87,25 @@ pub(crate) enum WriteOp {
     Barrier(Ack<()>),
     /// Copies the WAL into the database and empties it (a clean stop leaves one file).
     Checkpoint(Ack<()>),
+    /// Any other write (accounts, sessions, bookings, the audit log), see [`ExecFn`].
+    Exec(ExecFn, Ack<Outcome>),
+}
+
+/// What an applied op acknowledges with.
+enum Done {
+    /// An id or a count (records), or nothing.
+    Value(Option<i64>),
+    /// What an [`WriteOp::Exec`] returned.
+    Exec(Outcome),
+}
+
+impl Done {
+    fn value(self) -> Option<i64> {
+        match self {
+            Done::Value(v) => v,
+            Done::Exec(_) => None,
+        }
+    }
 }
 
 impl std::fmt::Debug for WriteOp {
@@ -152,7 +186,24 @@ async fn history(
 }
 
 /// Applies one op inside the current transaction; returns what to acknowledge with.
-async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>, sqlx::Error> {
+async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Done, sqlx::Error> {
+    if let WriteOp::Exec(f, _) = op {
+        // A savepoint (sqlx nests `begin` inside the open transaction): a refusal undoes
+        // this op's writes only.
+        let mut sp = conn.begin().await?;
+        let out = f(&mut sp).await?;
+        if out.is_ok() {
+            sp.commit().await?;
+        } else {
+            sp.rollback().await?;
+        }
+        return Ok(Done::Exec(out));
+    }
+    apply_record(conn, op).await.map(Done::Value)
+}
+
+/// Applies one op of the experiment records.
+async fn apply_record(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>, sqlx::Error> {
     match op {
         WriteOp::Insert(e, _) => {
             let now = now_rfc3339();
@@ -275,7 +326,7 @@ async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>,
             .await?;
             Ok(None)
         }
-        WriteOp::Barrier(_) | WriteOp::Checkpoint(_) => Ok(None),
+        WriteOp::Barrier(_) | WriteOp::Checkpoint(_) | WriteOp::Exec(..) => Ok(None),
     }
 }
 
@@ -325,7 +376,15 @@ fn injected(deps: &WriterDeps) -> Result<(), Failure> {
     Err(Failure { fault, detail: format!("injected by {}", p.display()) })
 }
 
-fn ack(op: WriteOp, r: Result<Option<i64>, StoreError>) {
+fn ack(op: WriteOp, r: Result<Done, StoreError>) {
+    if let WriteOp::Exec(_, a) = op {
+        let _ = a.send(r.and_then(|d| match d {
+            Done::Exec(o) => Ok(o),
+            Done::Value(_) => Err(StoreError::Write("a write without its outcome".into())),
+        }));
+        return;
+    }
+    let r = r.map(Done::value);
     match op {
         WriteOp::Insert(_, a) | WriteOp::Model(_, _, _, a) => {
             let _ = a.send(r.and_then(|id| id.ok_or_else(|| StoreError::Write("no id".into()))));
@@ -341,7 +400,7 @@ fn ack(op: WriteOp, r: Result<Option<i64>, StoreError>) {
                 let _ = a.send(r.map(|_| ()));
             }
         }
-        WriteOp::Running(_) | WriteOp::Samples(..) => {}
+        WriteOp::Running(_) | WriteOp::Samples(..) | WriteOp::Exec(..) => {}
     }
 }
 
@@ -362,10 +421,10 @@ struct Writer {
 impl Writer {
     /// One transaction over `ops`; on failure the connection is closed (next attempt opens
     /// a fresh one).
-    async fn commit(&mut self, ops: &[WriteOp]) -> Result<Vec<Option<i64>>, Failure> {
+    async fn commit(&mut self, ops: &[WriteOp]) -> Result<Vec<Done>, Failure> {
         injected(&self.deps)?;
         let conn = self.connection().await?;
-        let r: Result<Vec<Option<i64>>, sqlx::Error> = async {
+        let r: Result<Vec<Done>, sqlx::Error> = async {
             let mut tx = conn.begin().await?;
             let mut out = Vec::with_capacity(ops.len());
             for op in ops {
@@ -448,14 +507,16 @@ impl Writer {
         let mut freed = false;
         let r = loop {
             match self.commit(std::slice::from_ref(&op)).await {
-                Ok(mut r) => break Ok(r.pop().flatten()),
+                Ok(mut r) => break Ok(r.pop().unwrap_or(Done::Value(None))),
                 Err(f) => {
                     self.failed(&f);
                     tries += 1;
                     if f.fault.transient() && tries < BUSY_TRIES {
                         continue;
                     }
-                    if f.fault == Fault::Full && !freed && self.deps.space.release_reserve() {
+                    // The reserve is for closing records, not for the other tables.
+                    let record = !matches!(op, WriteOp::Exec(..));
+                    if f.fault == Fault::Full && record && !freed && self.deps.space.release_reserve() {
                         tracing::warn!("disk full: released the reserve file so that records can be closed");
                         freed = true;
                         continue;
@@ -560,7 +621,7 @@ pub(crate) async fn writer(conn: SqliteConnection, mut rx: mpsc::Receiver<WriteO
                 }
             }
             let r = w.checkpoint().await;
-            ack(cp, r.map(|_| None));
+            ack(cp, r.map(|_| Done::Value(None)));
             for op in rest {
                 w.alone(op).await;
             }

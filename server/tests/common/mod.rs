@@ -1,5 +1,6 @@
 //! Starts the real `rig-gateway` binary on a loopback port chosen by the OS, with its own
-//! data directory, and talks to it over HTTP like any client.
+//! data directory, and talks to it over HTTP like any client. The one test support of the
+//! integration tests and of the benches (`benches/support` adds only what measures).
 #![allow(dead_code)]
 
 pub mod emu;
@@ -77,6 +78,11 @@ impl Gateway {
     /// Zenoh is off unless `extra` configures it (tests run gateways side by side).
     pub fn start_with(dir: &Path, extra: &[&str]) -> Self {
         Self::spawn(dir, extra, "warn", Stdio::inherit())
+    }
+
+    /// Like [`Gateway::start_with`], logging errors only (the benches).
+    pub fn start_quiet(dir: &Path, extra: &[&str]) -> Self {
+        Self::spawn(dir, extra, "error", Stdio::inherit())
     }
 
     /// Like [`Gateway::start_with`], logging at `level` into `log` (a file).
@@ -239,6 +245,14 @@ pub fn rss_kb(pid: u32) -> u64 {
 impl Gateway {
     pub fn pid(&self) -> u32 {
         self.child.as_ref().unwrap().id()
+    }
+    /// `rig-gateway ARGS` on this gateway's data directory; its stdout, trimmed.
+    pub fn cli(&self, args: &[&str]) -> String {
+        cli(args, &self.dir).trim().to_string()
+    }
+    /// The WebSocket base URL (`ws://host:port`).
+    pub fn ws_base(&self) -> String {
+        self.url.replace("http://", "ws://")
     }
     pub fn ws_url(&self) -> String {
         self.url.replace("http://", "ws://") + "/api/v1/ws"
