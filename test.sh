@@ -42,20 +42,23 @@ rm -f "$skipped"
 
 echo "== cargo fmt --check (set-up took $((SECONDS - start)) s)"
 cargo fmt --all -- --check
-echo "== cargo clippy -D warnings, in the build of every target"
-# clippy-driver as the workspace's compiler: the lints run in the very build the tests use,
-# so the dependencies compile once (`cargo clippy` would compile them all again in check
-# mode). Dependencies are built by plain rustc, as with `cargo clippy`.
+echo "== cargo clippy -D warnings, in the release build of every target"
+# One build for everything: the tests run the release binary, the artefact that ships, so
+# `cargo run --release` and the Dockerfile's build reuse what this compiled (the
+# dependencies are built once, not once per profile; see BENCHMARKS.md, "Build and CI time").
+# clippy-driver is the workspace's compiler: the lints run in that very build (`cargo
+# clippy` would compile every dependency again in check mode). Dependencies are built by
+# plain rustc, as with `cargo clippy`.
 driver="$(rustc --print sysroot)/bin/clippy-driver"
 if [ -x "$driver" ]; then
   export RUSTC_WORKSPACE_WRAPPER="$driver"
   export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
-  cargo test --workspace --all-targets --locked --no-run
+  cargo test --release --workspace --all-targets --locked --no-run
 else
-  cargo clippy --workspace --all-targets --locked -- -D warnings
+  cargo clippy --release --workspace --all-targets --locked -- -D warnings
 fi
-echo "== cargo test (set-up and build took $((SECONDS - start)) s)"
-cargo test --workspace --locked
+echo "== cargo test --release (set-up and build took $((SECONDS - start)) s)"
+cargo test --release --workspace --locked
 echo "== all tests passed in $((SECONDS - start)) s"
 if [ -s "$skipped" ]; then
   echo "== SKIPPED (RIG_GATEWAY_ALLOW_SKIP=1):"

@@ -243,8 +243,8 @@ async fn browser_sessions_by_cookie_and_the_origin_check() {
     assert!(gw.stop().success());
 }
 
-#[test]
-fn the_first_start_creates_admin_with_a_one_time_login_link() {
+#[tokio::test(flavor = "multi_thread")]
+async fn the_first_start_creates_admin_with_a_one_time_login_link() {
     use std::io::{BufRead, BufReader};
     let dir = temp_dir("auth-first");
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
@@ -262,15 +262,16 @@ fn the_first_start_creates_admin_with_a_one_time_login_link() {
     let link = link.rsplit(' ').next().unwrap().to_string();
     assert!(link.starts_with(&format!("{base}/api/v1/auth/once?code=")), "{link}");
     let password = pw_line.split_whitespace().nth(4).unwrap().to_string();
-    let c = reqwest::blocking::Client::builder().redirect(reqwest::redirect::Policy::none()).build().unwrap();
-    let r = c.get(&link).send().unwrap();
+    let c = reqwest::Client::builder().redirect(reqwest::redirect::Policy::none()).build().unwrap();
+    let r = c.get(&link).send().await.unwrap();
     assert_eq!(r.status(), 303);
     assert!(r.headers()["set-cookie"].to_str().unwrap().starts_with("rgw_session="));
-    assert_eq!(c.get(&link).send().unwrap().status(), 401, "the link works once");
+    assert_eq!(c.get(&link).send().await.unwrap().status(), 401, "the link works once");
     let r = c
         .post(format!("{base}/api/v1/auth/login"))
         .json(&json!({"username": "admin", "password": password}))
         .send()
+        .await
         .unwrap();
     assert_eq!(r.status(), 200, "the printed password logs in");
     child.kill().unwrap();

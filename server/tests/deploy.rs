@@ -36,3 +36,34 @@ fn health_says_why_a_gateway_is_not_ready() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("unreachable") && err.contains(&closed), "{err}");
 }
+
+/// The environment is a config layer with nested keys (`__` splits them), as the systemd
+/// unit and the compose file use it; the product's other variables (`RIG_GATEWAY_LOG`) are
+/// not config keys. A bad nested value is refused naming its field; good ones start.
+#[test]
+fn nested_keys_come_from_the_environment() {
+    let gateway = |env: &[(&str, &str)]| {
+        let dir = temp_dir("env-keys");
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_rig-gateway"));
+        c.args(["--listen", "127.0.0.1:0", "--zenoh-listen", "off", "--data-dir"]).arg(&dir);
+        c.env("RIG_GATEWAY_LOG", "debug").stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
+        for (k, v) in env {
+            c.env(k, v);
+        }
+        c.spawn().expect("start rig-gateway")
+    };
+    let refused = gateway(&[("RIG_GATEWAY_LIMITS__HOLD_S", "11")]).wait_with_output().expect("exits");
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("limits.hold_s"), "{err}");
+    let refused = gateway(&[("RIG_GATEWAY_WORKERS", "0")]).wait_with_output().expect("exits");
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("workers"), "{err}");
+
+    let mut ok = gateway(&[("RIG_GATEWAY_LIMITS__HOLD_S", "0.3"), ("RIG_GATEWAY_WORKERS", "3")]);
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(ok.stdout.take().expect("stdout")), &mut line)
+        .expect("a line");
+    let _ = ok.kill();
+    let out = ok.wait_with_output().expect("stopped");
+    assert!(line.starts_with("listening on "), "{line}\n{}", String::from_utf8_lossy(&out.stderr));
+}

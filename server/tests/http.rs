@@ -529,8 +529,8 @@ fn cli_run_prints_the_headless_metrics_and_writes_the_csv() {
     assert_eq!(o.status.code(), Some(2));
 }
 
-#[test]
-fn cli_submit_waits_and_sets_the_exit_code() {
+#[tokio::test(flavor = "multi_thread")]
+async fn cli_submit_waits_and_sets_the_exit_code() {
     let dir = temp_dir("submit");
     let gw = Gateway::start(&dir);
     let bin = env!("CARGO_BIN_EXE_rig-gateway");
@@ -550,8 +550,7 @@ fn cli_submit_waits_and_sets_the_exit_code() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
     // Accepted but failed -> non-zero: an e-stopped rig refuses a realtime job.
-    let c = reqwest::blocking::Client::new();
-    let estop = c.post(format!("{}/api/v1/rigs/sim/estop", gw.url)).bearer_auth(&gw.token).send().unwrap();
+    let estop = gw.client().post(format!("{}/api/v1/rigs/sim/estop", gw.url)).send().await.unwrap();
     assert_eq!(estop.status(), 202);
     let o = std::process::Command::new(bin)
         .args([

@@ -350,19 +350,4 @@ mod tests {
             assert!(e.starts_with(starts), "{text}: {e}");
         }
     }
-
-    #[test]
-    fn nested_keys_come_from_the_environment() {
-        #[allow(clippy::result_large_err)]
-        figment::Jail::expect_with(|jail| {
-            jail.set_env("RIG_GATEWAY_LIMITS__HOLD_S", "0.3");
-            jail.set_env("RIG_GATEWAY_WORKERS", "3");
-            // Variables of other parts of the product are not config keys.
-            jail.set_env("RIG_GATEWAY_LOG", "debug");
-            let c = Config::load(&ServeArgs::default()).map_err(|e| e.to_string())?;
-            assert_eq!(c.limits.hold_s, 0.3);
-            assert_eq!(c.workers, 3);
-            Ok(())
-        });
-    }
 }
