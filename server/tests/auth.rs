@@ -2,9 +2,7 @@
 //! made with the `user` and `token` commands while the gateway runs, every credential kind
 //! tried on the routes that matter.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use serde_json::{json, Value};
 
 async fn status(c: &reqwest::Client, method: &str, url: &str, body: Option<Value>) -> u16 {

@@ -6,9 +6,7 @@
 //! page land in `target/tmp/browser/`; any console error fails the script. A second script
 //! (`tests/browser/hardware.py`) shows a real rig (the emulator) and its digital twin.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use serde_json::Value;
 
 fn chromium() -> String {
@@ -101,8 +99,15 @@ async fn a_student_and_an_instructor_use_the_dashboard_in_chromium() {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_student_sees_a_real_rig_and_carries_on_with_its_twin_in_chromium() {
     let dir = temp_dir("browser-hw");
-    let mut emu =
-        common::emu::Emu::spawn(&["--udp", "127.0.0.1:0", "--lockstep", "--seed", "5", "--faults", "silence_at_s=1"]);
+    let mut emu = crate::common::emu::Emu::spawn(&[
+        "--udp",
+        "127.0.0.1:0",
+        "--lockstep",
+        "--seed",
+        "5",
+        "--faults",
+        "silence_at_s=1",
+    ]);
     let addr = emu.wait_for("listening", 20)["udp"].as_str().unwrap().to_string();
     let cfg = dir.join("gateway.toml");
     std::fs::write(&cfg, format!("[[rigs]]\nid = \"arm1\"\nkind = \"udp\"\nnode = \"{addr}\"\nsilence_ms = 50\n"))

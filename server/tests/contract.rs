@@ -4,9 +4,7 @@
 //! schema-valid input accepted, 405s, stateful links) against the real binary. The two
 //! allowances, and why, are in tests/schemathesis/schemathesis.toml.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 
 fn schemathesis() -> String {
     let python = std::env::var("RIG_GATEWAY_TEST_PYTHON")

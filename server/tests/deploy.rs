@@ -4,9 +4,7 @@
 //! gateway up and a closed port down (tests/deploy/check.py; there is no Docker engine here,
 //! and CI runs the Dockerfile's build script, docker/build.sh).
 
-mod common;
-
-use common::*;
+use crate::common::*;
 
 #[test]
 fn the_deployment_files_agree_with_the_binary() {

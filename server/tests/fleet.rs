@@ -4,12 +4,10 @@
 //! reads back through the first; a request with a forged identity is refused; a killed
 //! gateway's rig goes offline for the others and comes back when it restarts.
 
-mod common;
-
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::*;
+use crate::common::*;
 use serde_json::{json, Value};
 
 const CREDENTIAL: &str = "lab-fleet-secret-for-tests";

@@ -8,10 +8,8 @@
 //! One test at a time: each runs the gateway's loop and an emulator, two busy processes on a
 //! two-core host.
 
-mod common;
-
-use common::emu::Emu;
-use common::*;
+use crate::common::emu::Emu;
+use crate::common::*;
 use serde_json::{json, Value};
 
 static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
@@ -196,11 +194,18 @@ async fn kill_9_of_the_gateway_makes_the_node_latch_safe_within_5_periods() {
     assert_eq!(w["periods"], 5, "{w}");
     let (tick, last) = (w["tick"].as_u64().unwrap(), w["last_command_tick"].as_u64().unwrap());
     assert_eq!(tick - last, 5, "{w}");
-    // And nothing drives the motor after that.
-    let after = emu.seen.len();
-    for v in &emu.drain()[after..] {
-        assert_ne!(v["motor"], "enabled", "{v}");
-    }
+    // And nothing drives the motor after that: up to the emulator's last line (at a stop), no
+    // line after the latch enables the motor or clears the latch. The same scan over the
+    // lines before the latch finds the run's "enabled" (so it would see one after it).
+    let latched_at = emu.seen.len();
+    // SAFETY: kill(2) on our own child, the emulator.
+    unsafe { libc::kill(emu.id() as i32, libc::SIGTERM) };
+    let exit = emu.wait_for("exit", 20);
+    assert!(exit["counters"]["ticks"].as_u64().unwrap() >= tick, "the node stopped before the latch: {exit}");
+    let drives = |v: &Value| v["motor"] == "enabled" || v["event"] == "cleared";
+    assert!(emu.seen[..latched_at].iter().any(drives), "the scan misses the run's enable: {:?}", emu.seen);
+    let after: Vec<&Value> = emu.seen[latched_at..].iter().filter(|v| drives(v)).collect();
+    assert!(after.is_empty(), "driven after the latch: {after:?}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -1,8 +1,6 @@
 //! The gateway as clients use it: the real binary on a loopback port, a real SQLite file.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use rt_core::experiment::ExperimentSpec;
 use rt_core::params::Payload;
 use rt_core::runner::run_experiment;

@@ -1,9 +1,7 @@
 //! Clients nobody here wrote: Python `eclipse-zenoh` and `websockets` (PyPI), run from the
 //! venv that `./test.sh` creates (RIG_GATEWAY_TEST_PYTHON points at its interpreter).
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use serde_json::Value;
 
 fn script(name: &str) -> String {

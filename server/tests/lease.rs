@@ -4,11 +4,9 @@
 //! experiment safely (recorded `booking ended`), a stale lease epoch is refused, walk-up
 //! runs wait for booked slots, and the live streams keep a student's run private.
 
-mod common;
-
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 use futures::{SinkExt, StreamExt};
 use serde_json::{json, Value};
 use tokio_tungstenite::tungstenite::Message;

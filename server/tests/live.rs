@@ -1,11 +1,9 @@
 //! Live telemetry over WebSocket with a real client (tokio-tungstenite), and over Zenoh with
 //! a real Zenoh session acting as the router a lab would run.
 
-mod common;
-
 use std::time::{Duration, Instant};
 
-use common::*;
+use crate::common::*;
 use futures::{SinkExt, StreamExt};
 use serde_json::{json, Value};
 use server::{decode_binary, BinaryFrame};

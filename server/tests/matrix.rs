@@ -5,12 +5,10 @@
 //! token, a student (who owns the experiments and bookings used), another student, an
 //! instructor, an admin. Each cell is the status that caller must get.
 
-mod common;
-
 use std::collections::BTreeSet;
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 use serde_json::{json, Value};
 
 const WHO: [&str; 9] = [

@@ -3,13 +3,11 @@
 //! run. Every 202 must be accounted for (stored, or failed with a storage cause), ids unique,
 //! 507 and health 503 while the fault lasts, and recovery without a restart.
 
-mod common;
-
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 use futures::StreamExt;
 use serde_json::{json, Value};
 

@@ -4,11 +4,9 @@
 //! repository's Python client package (its unittest suite, mypy --strict, and the Fig. 7-8
 //! example).
 
-mod common;
-
 use std::time::{Duration, Instant};
 
-use common::*;
+use crate::common::*;
 use futures::{SinkExt, StreamExt};
 use serde_json::{json, Value};
 use tokio_tungstenite::tungstenite::Message;

@@ -2,9 +2,7 @@
 //! experiment (Fig. 5), the arm identified from it (Eq. 24's form) at 0 and 0.3 kg against the
 //! model the simulation runs, and the refusals that say what is wrong with a record.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use serde_json::{json, Value};
 
 fn noise(mass: f64) -> Value {

@@ -5,12 +5,10 @@
 //! the read-only role reads the rig's telemetry but what it publishes under `lab/rigs/*`
 //! reaches no one. Certificates are made for the test (rcgen); everything is on loopback.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 
 struct Pki {
     ca: PathBuf,
@@ -96,11 +94,18 @@ async fn only_credentialed_gateways_publish_on_a_secured_network() {
     // Without credentials: the router does not let it in.
     let anon = tokio::time::timeout(Duration::from_secs(30), zenoh::open(client(port, &pki, None))).await.unwrap();
     assert!(anon.is_err(), "a client without credentials joined the secured network");
-    // Wrong password: the same.
-    // (Refused, or still not let in after 10 s: zenoh's client retries a refused handshake.)
-    let wrong =
-        tokio::time::timeout(Duration::from_secs(10), zenoh::open(client(port, &pki, Some(("gateway", "guess")))))
-            .await;
+    // Wrong password: the same. (Refused, or still not let in after 10 s: zenoh's client
+    // retries a refused handshake.) The positive twin: the right password for that user joins
+    // within the same 10 s, so a wrong one that times out was kept out, not merely slow.
+    let open_as = |user: &'static str, password: &'static str| {
+        tokio::time::timeout(Duration::from_secs(10), zenoh::open(client(port, &pki, Some((user, password)))))
+    };
+    let right = open_as("gateway", "gw-password").await;
+    assert!(matches!(right, Ok(Ok(_))), "the right password did not join within 10 s");
+    if let Ok(Ok(s)) = right {
+        let _ = s.close().await;
+    }
+    let wrong = open_as("gateway", "guess").await;
     assert!(!matches!(wrong, Ok(Ok(_))), "a wrong password joined");
 
     // The tool's own publication under lab/rigs/* reaches no subscriber, while the gateway's

@@ -27,9 +27,10 @@ use tokio::sync::{mpsc, oneshot};
 use super::blocks::{decode, BLOCK, LAYOUT};
 use super::error::{StoreError, StoreResult};
 use super::fault::{Fault, Health};
+use super::ops::{Ack, ExecFn, WriteOp};
 use super::rows::{ExperimentRow, Finish, ListFilter, NewExperiment};
 use super::space::{Space, Ticket};
-use super::writer::{writer, Ack, CommitTimes, ExecFn, WriteOp, WriterDeps};
+use super::writer::{writer, CommitTimes, WriterDeps};
 use crate::domain::Status;
 
 /// How the store guards its disk (TOML `[storage]`).

@@ -10,6 +10,7 @@ pub mod db;
 pub(crate) mod error;
 pub(crate) mod fault;
 pub(crate) mod integrity;
+mod ops;
 mod recorder;
 pub(crate) mod rows;
 pub(crate) mod space;

@@ -23,32 +23,25 @@
 //! final statuses still fit. While a fault is set it probes every second, and the first
 //! commit clears it: the store heals without a restart.
 
-use std::any::Any;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use futures::future::BoxFuture;
 use rt_core::rt::timing::Histogram;
-use rt_core::sample::Sample;
 use sqlx::sqlite::SqliteConnectOptions;
 use sqlx::{Connection, SqliteConnection};
-use tokio::sync::{mpsc, oneshot};
+use tokio::sync::mpsc;
 
-use super::blocks::{decode, encode, Digest, BLOCK, LAYOUT};
 use super::error::StoreError;
 use super::fault::{Fault, Health};
-use super::rows::{Finish, NewExperiment};
+use super::ops::{apply, Done, WriteOp};
 use super::space::Space;
 use crate::domain::Status;
-use crate::time::now_rfc3339;
 
 /// Writes the writer commits together at most.
 const GROUP: usize = 256;
 
-/// Experiments pruned per transaction.
-pub(crate) const PRUNE_BATCH: i64 = 20;
 /// How long a final status is retried before its waiter hears the fault.
 const DEFER_FOR: Duration = Duration::from_secs(30 * 60);
 /// The writer's pace while a fault is set: probe, retry what waits.
@@ -56,279 +49,8 @@ const RETRY_EVERY: Duration = Duration::from_secs(1);
 /// Immediate attempts at a busy database (each after SQLite's own busy timeout).
 const BUSY_TRIES: usize = 3;
 
-pub(crate) type Ack<T> = oneshot::Sender<Result<T, StoreError>>;
-
-/// What a [`WriteOp::Exec`] yields: `Ok` is committed with the group, `Err` is a refusal
-/// whose savepoint is rolled back. Typed again by `Store::write`, which made it.
-pub(crate) type Outcome = Result<Box<dyn Any + Send>, Box<dyn Any + Send>>;
-
-/// A write of the other tables: run inside the writer's transaction, in a savepoint. It may
-/// run more than once (a failed group is redone one write at a time), so it reads what it
-/// needs inside and keeps no state between runs.
-pub(crate) type ExecFn =
-    Box<dyn for<'c> Fn(&'c mut SqliteConnection) -> BoxFuture<'c, Result<Outcome, sqlx::Error>> + Send + Sync>;
-
-/// One write, with where to acknowledge it.
-pub(crate) enum WriteOp {
-    Insert(NewExperiment, Ack<i64>),
-    /// An identified model: (experiment, owner, model JSON); acks its id.
-    Model(i64, String, String, Ack<i64>),
-    Running(i64),
-    Samples(i64, Vec<Sample>),
-    Finish(i64, Finish, Ack<()>),
-    /// Removes a finished experiment, its history and its samples; acks whether it existed.
-    Delete(i64, Ack<i64>),
-    /// Removes the samples of up to [`PRUNE_BATCH`] experiments finished before the cutoff
-    /// (stored form), marking them pruned; acks how many.
-    Prune(String, Ack<i64>),
-    /// Rewrites the health probe row (proves the database takes writes); the writer sends
-    /// its own, without an ack, while a fault is set.
-    Probe(Option<Ack<()>>),
-    Barrier(Ack<()>),
-    /// Copies the WAL into the database and empties it (a clean stop leaves one file).
-    Checkpoint(Ack<()>),
-    /// Any other write (accounts, sessions, bookings, the audit log), see [`ExecFn`].
-    Exec(ExecFn, Ack<Outcome>),
-}
-
-/// What an applied op acknowledges with.
-enum Done {
-    /// An id or a count (records), or nothing.
-    Value(Option<i64>),
-    /// What an [`WriteOp::Exec`] returned.
-    Exec(Outcome),
-}
-
-impl Done {
-    fn value(self) -> Option<i64> {
-        match self {
-            Done::Value(v) => v,
-            Done::Exec(_) => None,
-        }
-    }
-}
-
-impl std::fmt::Debug for WriteOp {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("WriteOp")
-    }
-}
-
 /// Durations of the group commits, ns (the loop's log-linear histogram), for /metrics.
 pub(crate) type CommitTimes = Arc<Mutex<Histogram>>;
-
-const INSERT_SAMPLES: &str =
-    "INSERT INTO sample_blocks (experiment_id, first_seq, count, data, layout) VALUES (?, ?, ?, ?, ?)";
-const INSERT_TWIN: &str =
-    "INSERT INTO twin_blocks (experiment_id, first_seq, count, data, layout) VALUES (?, ?, ?, ?, ?)";
-
-/// Inserts `samples` as blocks with `sql` ([`INSERT_SAMPLES`] or [`INSERT_TWIN`]).
-async fn insert_blocks(
-    conn: &mut SqliteConnection,
-    sql: &'static str,
-    id: i64,
-    samples: &[Sample],
-) -> Result<(), sqlx::Error> {
-    for block in samples.chunks(BLOCK) {
-        sqlx::query(sql)
-            .bind(id)
-            .bind(block[0].seq as i64)
-            .bind(block.len() as i64)
-            .bind(encode(block))
-            .bind(LAYOUT)
-            .execute(&mut *conn)
-            .await?;
-    }
-    Ok(())
-}
-
-async fn insert_samples(conn: &mut SqliteConnection, id: i64, samples: &[Sample]) -> Result<(), sqlx::Error> {
-    insert_blocks(conn, INSERT_SAMPLES, id, samples).await?;
-    sqlx::query("UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?")
-        .bind(samples.len() as i64)
-        .bind(id)
-        .execute(&mut *conn)
-        .await?;
-    Ok(())
-}
-
-/// The digest of what is stored of experiment `id` (see [`Digest`]), read back inside the
-/// transaction that closes the record.
-async fn digest_of(conn: &mut SqliteConnection, id: i64) -> Result<String, sqlx::Error> {
-    let rows = sqlx::query("SELECT data FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq")
-        .bind(id)
-        .fetch_all(&mut *conn)
-        .await?;
-    let mut d = Digest::default();
-    let mut page = Vec::with_capacity(BLOCK);
-    for r in rows {
-        page.clear();
-        decode(sqlx::Row::get::<&[u8], _>(&r, 0), &mut page);
-        d.update(&page);
-    }
-    Ok(d.finish())
-}
-
-async fn history(
-    conn: &mut SqliteConnection,
-    id: i64,
-    status: Status,
-    detail: Option<&str>,
-) -> Result<(), sqlx::Error> {
-    sqlx::query("INSERT INTO status_history (experiment_id, at, status, detail) VALUES (?, ?, ?, ?)")
-        .bind(id)
-        .bind(now_rfc3339())
-        .bind(status.as_str())
-        .bind(detail)
-        .execute(&mut *conn)
-        .await?;
-    Ok(())
-}
-
-/// Applies one op inside the current transaction; returns what to acknowledge with.
-async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Done, sqlx::Error> {
-    if let WriteOp::Exec(f, _) = op {
-        // A savepoint (sqlx nests `begin` inside the open transaction): a refusal undoes
-        // this op's writes only.
-        let mut sp = conn.begin().await?;
-        let out = f(&mut sp).await?;
-        if out.is_ok() {
-            sp.commit().await?;
-        } else {
-            sp.rollback().await?;
-        }
-        return Ok(Done::Exec(out));
-    }
-    apply_record(conn, op).await.map(Done::Value)
-}
-
-/// Applies one op of the experiment records.
-async fn apply_record(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>, sqlx::Error> {
-    match op {
-        WriteOp::Insert(e, _) => {
-            let now = now_rfc3339();
-            let id: i64 = sqlx::query_scalar(
-                "INSERT INTO experiments (rig, owner, pacing, status, request, derived, stability, ticks, version, created_at, \
-                 model_version) VALUES (?, ?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?) RETURNING id",
-            )
-            .bind(&e.rig)
-            .bind(&e.owner)
-            .bind(&e.pacing)
-            .bind(&e.request)
-            .bind(&e.derived)
-            .bind(&e.stability)
-            .bind(e.ticks as i64)
-            .bind(env!("CARGO_PKG_VERSION"))
-            .bind(&now)
-            .bind(rt_core::MODEL_VERSION)
-            .fetch_one(&mut *conn)
-            .await?;
-            history(conn, id, Status::Queued, e.note.as_deref()).await?;
-            Ok(Some(id))
-        }
-        WriteOp::Model(experiment, owner, model, _) => {
-            let id: i64 = sqlx::query_scalar(
-                "INSERT INTO models (experiment_id, owner, created_at, model) VALUES (?, ?, ?, ?) RETURNING id",
-            )
-            .bind(experiment)
-            .bind(owner)
-            .bind(now_rfc3339())
-            .bind(model)
-            .fetch_one(&mut *conn)
-            .await?;
-            Ok(Some(id))
-        }
-        WriteOp::Running(id) => {
-            sqlx::query("UPDATE experiments SET status = 'running', started_at = ? WHERE id = ? AND status = 'queued'")
-                .bind(now_rfc3339())
-                .bind(id)
-                .execute(&mut *conn)
-                .await?;
-            history(conn, *id, Status::Running, None).await?;
-            Ok(None)
-        }
-        WriteOp::Samples(id, s) => {
-            insert_samples(conn, *id, s).await?;
-            Ok(None)
-        }
-        WriteOp::Finish(id, f, _) => {
-            sqlx::query(
-                "UPDATE experiments SET status = ?, metrics = ?, timing = ?, error = ?, finished_at = ?, \
-                 started_at = COALESCE(started_at, ?) WHERE id = ?",
-            )
-            .bind(f.status.as_str())
-            .bind(&f.metrics)
-            .bind(&f.timing)
-            .bind(&f.error)
-            .bind(now_rfc3339())
-            .bind(now_rfc3339())
-            .bind(id)
-            .execute(&mut *conn)
-            .await?;
-            let digest = digest_of(conn, *id).await?;
-            sqlx::query("UPDATE experiments SET digest = ? WHERE id = ?")
-                .bind(digest)
-                .bind(id)
-                .execute(&mut *conn)
-                .await?;
-            if let Some(t) = &f.twin {
-                // A retried end must not insert the prediction twice.
-                sqlx::query("DELETE FROM twin_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
-                insert_blocks(conn, INSERT_TWIN, *id, &t.samples).await?;
-                sqlx::query("UPDATE experiments SET twin = ?, twin_count = ? WHERE id = ?")
-                    .bind(&t.summary)
-                    .bind(t.samples.len() as i64)
-                    .bind(id)
-                    .execute(&mut *conn)
-                    .await?;
-            }
-            history(conn, *id, f.status, f.detail.as_deref()).await?;
-            Ok(None)
-        }
-        WriteOp::Delete(id, _) => {
-            let finished: Option<i64> =
-                sqlx::query_scalar("SELECT id FROM experiments WHERE id = ? AND status NOT IN ('queued', 'running')")
-                    .bind(id)
-                    .fetch_optional(&mut *conn)
-                    .await?;
-            if finished.is_none() {
-                return Ok(Some(0));
-            }
-            sqlx::query("DELETE FROM status_history WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
-            sqlx::query("DELETE FROM sample_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
-            sqlx::query("DELETE FROM twin_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
-            sqlx::query("DELETE FROM experiments WHERE id = ?").bind(id).execute(&mut *conn).await?;
-            Ok(Some(1))
-        }
-        WriteOp::Prune(cutoff, _) => {
-            let ids: Vec<i64> = sqlx::query_scalar(
-                "UPDATE experiments SET samples_pruned_at = ? WHERE id IN (SELECT id FROM experiments \
-                 WHERE status NOT IN ('queued', 'running') AND finished_at < ? AND samples_pruned_at IS NULL \
-                 AND EXISTS (SELECT 1 FROM sample_blocks WHERE experiment_id = experiments.id) LIMIT ?) RETURNING id",
-            )
-            .bind(now_rfc3339())
-            .bind(cutoff)
-            .bind(PRUNE_BATCH)
-            .fetch_all(&mut *conn)
-            .await?;
-            for id in &ids {
-                sqlx::query("DELETE FROM sample_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
-                sqlx::query("DELETE FROM twin_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
-            }
-            Ok(Some(ids.len() as i64))
-        }
-        WriteOp::Probe(_) => {
-            sqlx::query(
-                "INSERT INTO health_probe (id, at) VALUES (1, ?) ON CONFLICT (id) DO UPDATE SET at = excluded.at",
-            )
-            .bind(now_rfc3339())
-            .execute(&mut *conn)
-            .await?;
-            Ok(None)
-        }
-        WriteOp::Barrier(_) | WriteOp::Checkpoint(_) | WriteOp::Exec(..) => Ok(None),
-    }
-}
 
 /// A failed write attempt, sorted.
 #[derive(Debug, Clone)]
