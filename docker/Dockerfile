@@ -10,7 +10,7 @@
 # (compose.yaml sets these); without them the loop runs at normal priority and says so
 # (`rig-gateway check-rt` tells what is missing).
 
-FROM rust:1.85-bookworm AS build
+FROM rust:1.88-bookworm AS build
 WORKDIR /src
 COPY . .
 RUN ./docker/build.sh /out

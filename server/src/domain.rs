@@ -70,12 +70,26 @@ impl Status {
 }
 
 /// An experiment's id as the gateway knows it: its record's row id (positive, `i64` as
-/// SQLite keeps it). rt-core's loop carries ids as `u64` with 0 for "no experiment"; these
-/// two functions are the only place the two conventions meet.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+/// SQLite keeps it, a plain integer on the wire). rt-core's loop carries ids as `u64` with 0
+/// for "no experiment"; [`ExperimentId::to_loop`] and [`ExperimentId::from_loop`] are the
+/// only place the two conventions meet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, sqlx::Type)]
+#[serde(transparent)]
+#[sqlx(transparent)]
 pub struct ExperimentId(pub i64);
 
+impl std::fmt::Display for ExperimentId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
 impl ExperimentId {
+    /// An id from a path or a query (`"42"`), if it is one (positive).
+    pub fn parse(s: &str) -> Option<Self> {
+        s.parse::<i64>().ok().filter(|v| *v > 0).map(Self)
+    }
+
     /// The id as the loop carries it.
     pub fn to_loop(self) -> u64 {
         u64::try_from(self.0).unwrap_or(0)

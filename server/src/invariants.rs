@@ -177,7 +177,8 @@ fn only_the_writer_opens_a_write_connection() {
     for o in &openers {
         assert!(allowed.contains(o), "{o} opens a database connection outside the store's writer");
     }
-    // store/db.rs opens only the read-only pool.
+    // store/db.rs opens the writer's first connection (then handed to the writer task) and
+    // the read-only pool.
     let db = std::fs::read_to_string(src().join("store/db.rs")).expect("db.rs");
     assert!(db.contains(".read_only(true)"), "store/db.rs's pool must be read-only");
 }

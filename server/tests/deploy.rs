@@ -65,3 +65,64 @@ fn nested_keys_come_from_the_environment() {
     let out = ok.wait_with_output().expect("stopped");
     assert!(line.starts_with("listening on "), "{line}\n{}", String::from_utf8_lossy(&out.stderr));
 }
+
+/// One toolchain floor, and a true one: the workspace's `rust-version` is the Rust the
+/// Dockerfile builds with, and no locked package this platform compiles declares a newer one
+/// (`cargo metadata`, offline: the build fetched every package already).
+#[test]
+fn the_declared_toolchain_floor_is_true() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let manifest = std::fs::read_to_string(root.join("Cargo.toml")).expect("Cargo.toml");
+    let floor = manifest
+        .lines()
+        .find_map(|l| l.strip_prefix("rust-version = \""))
+        .and_then(|v| v.strip_suffix('"'))
+        .expect("rust-version in [workspace.package]")
+        .to_string();
+    // "1.88" and "1.88.0" are the same version: major, minor, patch (missing ones are 0).
+    let version = |v: &str| -> [u64; 3] {
+        let mut out = [0; 3];
+        for (slot, part) in out.iter_mut().zip(v.split('.')) {
+            *slot = part.parse().unwrap_or(0);
+        }
+        out
+    };
+    let dockerfile = std::fs::read_to_string(root.join("docker/Dockerfile")).expect("Dockerfile");
+    assert!(
+        dockerfile.contains(&format!("FROM rust:{floor}-bookworm AS build")),
+        "docker/Dockerfile must build with rust:{floor}, the workspace's rust-version"
+    );
+    let host = std::process::Command::new("rustc").arg("-vV").output().expect("rustc -vV");
+    let host = String::from_utf8_lossy(&host.stdout)
+        .lines()
+        .find_map(|l| l.strip_prefix("host: ").map(str::to_string))
+        .expect("the host triple");
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = std::process::Command::new(cargo)
+        .args(["metadata", "--format-version", "1", "--locked", "--offline", "--filter-platform", &host])
+        .current_dir(&root)
+        .output()
+        .expect("cargo metadata");
+    assert!(out.status.success(), "cargo metadata: {}", String::from_utf8_lossy(&out.stderr));
+    let m: serde_json::Value = serde_json::from_slice(&out.stdout).expect("metadata JSON");
+    let built: std::collections::HashSet<&str> =
+        m["resolve"]["nodes"].as_array().unwrap().iter().filter_map(|n| n["id"].as_str()).collect();
+    let needing_more_than = |floor: &str| -> Vec<String> {
+        let mut v: Vec<String> = m["packages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|p| p["id"].as_str().is_some_and(|id| built.contains(id)))
+            .filter_map(|p| {
+                let need = p["rust_version"].as_str()?;
+                (version(need) > version(floor)).then(|| format!("{} {} needs {need}", p["name"], p["version"]))
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    // The positive twin: against an old floor the same scan finds the packages that need more.
+    assert!(!needing_more_than("1.60").is_empty(), "the scan reads no package's rust-version");
+    let newer = needing_more_than(&floor);
+    assert!(newer.is_empty(), "the lockfile needs a newer Rust than rust-version = {floor}: {newer:?}");
+}

@@ -72,7 +72,7 @@ impl Drop for EmulatorProcess {
 }
 
 /// `rig-emulator` beside the running executable's directory's parent (a test binary in
-/// `target/debug/deps` finds `target/debug/rig-emulator`), if it is there.
+/// `target/release/deps` finds `target/release/rig-emulator`), if it is there.
 pub fn next_to_current_exe() -> Option<PathBuf> {
     let exe = std::env::current_exe().ok()?;
     let p = exe.parent()?.parent()?.join("rig-emulator");

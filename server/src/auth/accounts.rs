@@ -12,6 +12,7 @@ use sqlx::Row;
 
 use super::principal::{Principal, Role, Scopes};
 use super::secret::{hash_password, new_token, random_hex, same, sha256, token_prefix, verify_password};
+use crate::domain::ExperimentId;
 use crate::store::{Store, StoreError};
 use crate::time::now_rfc3339;
 
@@ -156,7 +157,7 @@ impl Accounts {
     }
 
     /// Shares experiment `id` with `user` (read-only); sharing twice is a no-op.
-    pub async fn share(&self, id: i64, user: &str) -> Result<(), AuthError> {
+    pub async fn share(&self, id: ExperimentId, user: &str) -> Result<(), AuthError> {
         let user = user.to_string();
         self.store
             .write(move |c| {
@@ -177,7 +178,7 @@ impl Accounts {
     }
 
     /// Stops sharing experiment `id` with `user`; false if it was not shared.
-    pub async fn unshare(&self, id: i64, user: &str) -> Result<bool, AuthError> {
+    pub async fn unshare(&self, id: ExperimentId, user: &str) -> Result<bool, AuthError> {
         let user = user.to_string();
         self.store
             .write(move |c| {

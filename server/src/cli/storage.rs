@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
+use crate::domain::ExperimentId;
 use crate::store::integrity::{backup as copy, BackupError};
 use crate::store::{Store, StoreError};
 
@@ -47,7 +48,7 @@ pub struct VerifyArgs {
 /// `verify ID`: 0 identical, 1 not, 2 cannot be replayed (printed on stderr).
 pub async fn verify(a: &VerifyArgs) -> Result<i32, StoreError> {
     let store = Store::open(&a.data_dir).await?;
-    let Some(row) = store.get(a.id).await? else {
+    let Some(row) = store.get(ExperimentId(a.id)).await? else {
         eprintln!("no experiment {} in {}", a.id, a.data_dir.display());
         return Ok(2);
     };

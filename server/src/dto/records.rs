@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::*;
+use crate::domain::ExperimentId;
 
 /// Metrics of a finished experiment (SI units).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -98,7 +99,7 @@ pub struct LinksDto {
 }
 
 impl LinksDto {
-    pub fn new(id: i64) -> Self {
+    pub fn new(id: ExperimentId) -> Self {
         Self {
             this: format!("/api/v1/experiments/{id}"),
             samples_csv: format!("/api/v1/experiments/{id}/samples?format=csv"),
@@ -145,7 +146,8 @@ impl From<rt_core::rt::timing::Summary> for DistDto {
 /// An experiment as the API shows it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct ExperimentView {
-    pub id: i64,
+    #[schema(value_type = i64)]
+    pub id: ExperimentId,
     pub rig: String,
     pub owner: String,
     pub status: Status,
@@ -208,13 +210,15 @@ pub struct ShareRequest {
 /// Who an experiment is shared with.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct SharesDto {
-    pub experiment: i64,
+    #[schema(value_type = i64)]
+    pub experiment: ExperimentId,
     pub users: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct AcceptedDto {
-    pub id: i64,
+    #[schema(value_type = i64)]
+    pub id: ExperimentId,
     pub status: Status,
     pub queue_position: u64,
     /// Estimated seconds until it ends.
@@ -228,5 +232,6 @@ pub struct AcceptedDto {
     pub derived: DerivedGainsDto,
     /// A twin run started with `POST /api/v1/experiments/{id}/twin`: the run it carries on from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub continues: Option<i64>,
+    #[schema(value_type = Option<i64>)]
+    pub continues: Option<ExperimentId>,
 }

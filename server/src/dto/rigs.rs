@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::*;
+use crate::domain::ExperimentId;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct FaultDto {
@@ -36,7 +37,8 @@ pub struct RigView {
     /// I/O node does not answer while the arm is unpowered.
     pub state: String,
     pub mounted_payload: PayloadDto,
-    pub current_job: Option<i64>,
+    #[schema(value_type = Option<i64>)]
+    pub current_job: Option<ExperimentId>,
     pub fault: Option<FaultDto>,
     /// Realtime jobs waiting.
     pub queue_length: u64,
@@ -146,7 +148,8 @@ pub struct QueueEntryDto {
     pub position: u64,
     /// The experiment (shown to its owner and to staff only).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub experiment: Option<i64>,
+    #[schema(value_type = Option<i64>)]
+    pub experiment: Option<ExperimentId>,
     pub yours: bool,
     /// Estimated seconds until it ends.
     #[serde(skip_serializing_if = "Option::is_none")]

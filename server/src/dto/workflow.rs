@@ -5,11 +5,13 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::*;
+use crate::domain::ExperimentId;
 
 /// `GET /api/v1/experiments/{id}/frf`: the FRF of a stored record (Fig. 5), Welch's H1.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct RecordFrfDto {
-    pub experiment: i64,
+    #[schema(value_type = i64)]
+    pub experiment: ExperimentId,
     pub input: SignalDto,
     pub output: SignalDto,
     /// "H1 (Welch)": S_uy / S_uu averaged over segments.
@@ -82,7 +84,8 @@ pub struct FittedModeDto {
 pub struct IdentifiedModelDto {
     pub id: i64,
     /// The record it was fitted to, and what that record's arm carried.
-    pub experiment: i64,
+    #[schema(value_type = i64)]
+    pub experiment: ExperimentId,
     pub rig: String,
     pub payload: PayloadDto,
     pub owner: String,
@@ -105,7 +108,8 @@ pub struct IdentifiedModelDto {
 /// again from what it stored, and whether the samples are the same bit for bit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct ReplayDto {
-    pub experiment: i64,
+    #[schema(value_type = i64)]
+    pub experiment: ExperimentId,
     /// "identical"; "different" (same model version: unexplained); "model-changed" (the
     /// record was made by another version of the simulation: a difference is expected).
     pub verdict: String,

@@ -202,7 +202,7 @@ mod tests {
 
     fn row(id: i64) -> ExperimentRow {
         ExperimentRow {
-            id,
+            id: crate::domain::ExperimentId(id),
             rig: "sim".into(),
             owner: "ana".into(),
             pacing: "batch".into(),

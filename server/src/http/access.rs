@@ -5,6 +5,7 @@ use axum::http::HeaderMap;
 
 use super::error::ApiError;
 use crate::auth::{Principal, Role, Scope};
+use crate::domain::ExperimentId;
 use crate::state::AppState;
 
 /// The credential must carry scope `s`.
@@ -36,7 +37,7 @@ pub fn require_admin(p: &Principal) -> Result<(), ApiError> {
 }
 
 /// Students see and act on their own experiments only.
-pub fn require_owner(p: &Principal, owner: &str, id: i64) -> Result<(), ApiError> {
+pub fn require_owner(p: &Principal, owner: &str, id: ExperimentId) -> Result<(), ApiError> {
     if p.owns_or_staff(owner) {
         return Ok(());
     }
@@ -46,7 +47,7 @@ pub fn require_owner(p: &Principal, owner: &str, id: i64) -> Result<(), ApiError
 }
 
 /// Students see their own experiments and those shared with them.
-pub async fn require_visible(state: &AppState, p: &Principal, owner: &str, id: i64) -> Result<(), ApiError> {
+pub async fn require_visible(state: &AppState, p: &Principal, owner: &str, id: ExperimentId) -> Result<(), ApiError> {
     if state.jobs.may_see(p, owner, id).await? {
         return Ok(());
     }

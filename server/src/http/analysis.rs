@@ -11,6 +11,7 @@ use utoipa::IntoParams;
 
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiQuery};
+use crate::domain::ExperimentId;
 use crate::dto::{
     ControllerDto, FrfDto, FrfRequest, GainsDto, ModeDto, ModelDto, PayloadDto, PlantDto, PlantSpecDto, StabilityDto,
     StabilityRequest,
@@ -215,7 +216,7 @@ pub async fn identify(
 ) -> ApiResult<axum::response::Response> {
     use axum::response::IntoResponse;
     super::access::require(&p, crate::auth::Scope::ExperimentsWrite)?;
-    let id = r.experiment;
+    let id = ExperimentId(r.experiment);
     let row = state.jobs.store().get(id).await?.ok_or_else(|| ApiError::NotFound(format!("no experiment {id}")))?;
     super::access::require_visible(&state, &p, &row.owner, id).await?;
     if !row.status.is_terminal() {

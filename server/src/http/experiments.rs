@@ -14,6 +14,7 @@ use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiQuery};
 use super::records::{load, record_for, submit_as, view};
 use crate::auth::{Principal, Scope};
+use crate::domain::ExperimentId;
 use crate::dto::{AcceptedDto, ExperimentPage, ExperimentRequest, ExperimentView, LinksDto, Status};
 use crate::state::AppState;
 use crate::store::{ExperimentRow, ListFilter};
@@ -29,12 +30,12 @@ pub struct IdPath {
     id: i64,
 }
 
-fn parse_id(s: &str) -> ApiResult<i64> {
-    s.parse::<i64>().ok().filter(|v| *v > 0).ok_or_else(|| ApiError::NotFound(format!("no experiment {s:?}")))
+fn parse_id(s: &str) -> ApiResult<ExperimentId> {
+    ExperimentId::parse(s).ok_or_else(|| ApiError::NotFound(format!("no experiment {s:?}")))
 }
 
 /// Record `id` (a path segment) as `p` may read it: their own, shared with them, or staff.
-async fn visible(state: &AppState, p: &Principal, id: &str) -> ApiResult<(i64, ExperimentRow)> {
+async fn visible(state: &AppState, p: &Principal, id: &str) -> ApiResult<(ExperimentId, ExperimentRow)> {
     let id = parse_id(id)?;
     let row = load(state, id).await?;
     require_visible(state, p, &row.owner, id).await?;
@@ -42,7 +43,7 @@ async fn visible(state: &AppState, p: &Principal, id: &str) -> ApiResult<(i64, E
 }
 
 /// Record `id` (a path segment) as `p` may act on it: their own, or staff.
-async fn owned(state: &AppState, p: &Principal, id: &str) -> ApiResult<(i64, ExperimentRow)> {
+async fn owned(state: &AppState, p: &Principal, id: &str) -> ApiResult<(ExperimentId, ExperimentRow)> {
     let id = parse_id(id)?;
     let row = load(state, id).await?;
     require_owner(p, &row.owner, id)?;
@@ -162,9 +163,7 @@ pub async fn list(
     let before_id = match q.cursor.as_deref() {
         None => None,
         Some(c) => Some(
-            c.parse::<i64>()
-                .ok()
-                .filter(|c| *c > 0)
+            ExperimentId::parse(c)
                 .ok_or_else(|| ApiError::invalid("cursor", format!("not a cursor from this API: {c:?}")))?,
         ),
     };

@@ -11,6 +11,7 @@ use serde_json::{json, Value};
 use super::error::{ApiError, ApiResult};
 use crate::auth::principal::Scopes;
 use crate::auth::Principal;
+use crate::domain::ExperimentId;
 use crate::dto::ExperimentRequest;
 use crate::fleet::envelope::{Refused, Vouched};
 use crate::fleet::{Answer, Descriptor, FleetError};
@@ -155,7 +156,7 @@ async fn handle(state: &AppState, rig: &str, payload: &[u8]) -> Answer {
                 Ok(Answer { status: 202, body: serde_json::to_value(a).unwrap_or_default() })
             }
             "get" => {
-                let id = env.body["id"].as_i64().unwrap_or(0);
+                let id = ExperimentId(env.body["id"].as_i64().unwrap_or(0));
                 let v = super::records::record_for(state, &p, id, env.body["wait"].as_f64()).await?;
                 if v.rig != rig {
                     return Err(ApiError::NotFound(format!("no experiment {id} on {rig}")));

@@ -7,17 +7,18 @@ use std::time::Duration;
 use super::access::require_visible;
 use super::error::{ApiError, ApiResult};
 use crate::auth::Principal;
+use crate::domain::ExperimentId;
 use crate::dto::{AcceptedDto, ExperimentRequest, ExperimentView, LinksDto, Status};
 use crate::state::AppState;
 use crate::store::ExperimentRow;
 
 /// A stored record, or 404.
-pub(crate) async fn load(state: &AppState, id: i64) -> ApiResult<ExperimentRow> {
+pub(crate) async fn load(state: &AppState, id: ExperimentId) -> ApiResult<ExperimentRow> {
     state.jobs.store().get(id).await?.ok_or_else(|| ApiError::NotFound(format!("no experiment {id}")))
 }
 
 /// Record `id`'s view now.
-pub(crate) async fn view(state: &AppState, id: i64) -> ApiResult<ExperimentView> {
+pub(crate) async fn view(state: &AppState, id: ExperimentId) -> ApiResult<ExperimentView> {
     Ok(state.jobs.view(load(state, id).await?).await?)
 }
 
@@ -65,7 +66,7 @@ pub(crate) async fn submit_as(
 pub(crate) async fn record_for(
     state: &AppState,
     p: &Principal,
-    id: i64,
+    id: ExperimentId,
     wait: Option<f64>,
 ) -> ApiResult<ExperimentView> {
     let row = load(state, id).await?;

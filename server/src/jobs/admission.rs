@@ -14,6 +14,7 @@ use super::validate::{refusal, stability};
 use crate::auth::Principal;
 use crate::booking::Kind;
 use crate::config::RigKind;
+use crate::domain::ExperimentId;
 use crate::dto::{DerivedGainsDto, ExperimentRequest, RunMode, StabilityDto};
 use crate::live::wire::EventFrame;
 use crate::rig::Rig;
@@ -23,7 +24,7 @@ use crate::store::NewExperiment;
 /// What an admitted submission got: its id and place, and what the gate found.
 #[derive(Debug, Clone)]
 pub struct Admitted {
-    pub id: i64,
+    pub id: ExperimentId,
     /// Jobs ahead of it in its queue.
     pub queue_position: u64,
     pub stability: StabilityDto,
@@ -149,7 +150,7 @@ impl Jobs {
 
     /// Tells the live streams who may see experiment `id` (its owner, those it is shared
     /// with, staff).
-    pub(super) fn register_audience(&self, id: i64, req: &ExperimentRequest) {
+    pub(super) fn register_audience(&self, id: ExperimentId, req: &ExperimentRequest) {
         self.bus.register(id, req.owner.as_deref().unwrap_or(ANONYMOUS));
     }
 

@@ -28,7 +28,7 @@ impl Jobs {
             }
             let Some(h) = self.handle(id) else { continue };
             if let Err(e) = self.run_batch(&h).await {
-                tracing::error!(id, error = %e, "batch job failed to record");
+                tracing::error!(id = id.0, error = %e, "batch job failed to record");
             }
         }
     }
@@ -54,7 +54,7 @@ impl Jobs {
                     store_error = Some(e);
                     return false;
                 }
-                if rec.count() % BATCH as u64 == 0 {
+                if rec.count().is_multiple_of(BATCH as u64) {
                     job.progress.store(s.seq + 1, Ordering::Relaxed);
                 }
                 !job.cancel.load(Ordering::Relaxed)

@@ -97,6 +97,6 @@ impl Jobs {
         *h.stop_cause.lock().expect("cause lock") = Some(cause);
         h.cancel.store(true, Ordering::Release);
         let _ = self.rigs[&h.rig].abort(h.id);
-        tracing::info!(id = h.id, rig = %h.rig, cause, "stopping a run its lease no longer covers");
+        tracing::info!(id = h.id.0, rig = %h.rig, cause, "stopping a run its lease no longer covers");
     }
 }

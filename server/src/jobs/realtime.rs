@@ -22,7 +22,7 @@ use crate::time::now_ms;
 
 impl Jobs {
     /// Whether queued realtime job `id` may start now (its lease).
-    fn pick(&self, rig: &str, id: i64) -> Pick {
+    fn pick(&self, rig: &str, id: ExperimentId) -> Pick {
         let Some(h) = self.handle(id) else { return Pick::Drop };
         let Some(stamp) = h.stamp else { return Pick::Run };
         let ms = (h.spec.duration_s * 1000.0) as i64 + 1000;
@@ -49,7 +49,7 @@ impl Jobs {
             if !self.shutting_down.load(Ordering::Acquire) {
                 self.queue_events(&rig);
                 if let Err(e) = self.run_realtime(&rig, &h).await {
-                    tracing::error!(id, error = %e, "realtime job failed to record");
+                    tracing::error!(id = id.0, error = %e, "realtime job failed to record");
                 }
             }
             rig.job_done();
@@ -74,9 +74,9 @@ impl Jobs {
         let hardware = rig.kind().is_hardware();
         let exp = tokio::task::spawn_blocking(move || {
             if hardware {
-                Experiment::with_backend(ExperimentId(id).to_loop(), &spec, None)
+                Experiment::with_backend(id.to_loop(), &spec, None)
             } else {
-                Experiment::simulated(ExperimentId(id).to_loop(), &spec, pacing)
+                Experiment::simulated(id.to_loop(), &spec, pacing)
             }
         })
         .await
@@ -185,18 +185,18 @@ impl Jobs {
         let predicted = match predicted {
             Ok(Ok(p)) => p,
             Ok(Err(e)) => {
-                tracing::warn!(id = h.id, error = %e, "no digital twin for this run");
+                tracing::warn!(id = h.id.0, error = %e, "no digital twin for this run");
                 return None;
             }
             Err(e) => {
-                tracing::warn!(id = h.id, error = %e, "the digital twin's thread failed");
+                tracing::warn!(id = h.id.0, error = %e, "the digital twin's thread failed");
                 return None;
             }
         };
         // The measured record is read back from the store: wait until its last samples are
         // committed.
         if let Err(e) = self.store.flush().await {
-            tracing::warn!(id = h.id, error = %e, "no digital twin: the record cannot be read back");
+            tracing::warn!(id = h.id.0, error = %e, "no digital twin: the record cannot be read back");
             return None;
         }
         let mut cmp = twin::Compare::new(h.spec.trajectory.target() + offset);
@@ -206,7 +206,7 @@ impl Jobs {
             let page = match page {
                 Ok(p) => p,
                 Err(e) => {
-                    tracing::warn!(id = h.id, error = %e, "no digital twin: the record cannot be read back");
+                    tracing::warn!(id = h.id.0, error = %e, "no digital twin: the record cannot be read back");
                     return None;
                 }
             };
@@ -219,7 +219,7 @@ impl Jobs {
         }
         let summary = cmp.finish(offset, predicted.len() as u64);
         tracing::info!(
-            id = h.id,
+            id = h.id.0,
             ticks = predicted.len(),
             ms = t0.elapsed().as_secs_f64() * 1e3,
             theta_m_rms_rad = summary.error.theta_m_rms_rad,

@@ -17,6 +17,7 @@ use tokio::sync::{watch, Notify};
 use super::error::JobResult;
 use super::lease::{Leases, Stamp};
 use crate::config::Quotas;
+use crate::domain::ExperimentId;
 use crate::dto::{ExperimentRequest, MetricsDto, RunMode, Status, TimingDto, TwinDto};
 use crate::live::hub::Live;
 use crate::live::wire::EventFrame;
@@ -31,7 +32,7 @@ pub(super) const ANONYMOUS: &str = "anonymous";
 /// Live state of a queued or running job.
 #[derive(Debug)]
 pub(crate) struct JobHandle {
-    pub id: i64,
+    pub id: ExperimentId,
     pub rig: String,
     pub owner: String,
     /// Batch or realtime (the request's `pacing`).
@@ -68,8 +69,8 @@ impl JobHandle {
 pub struct Jobs {
     pub(super) store: Store,
     pub(super) rigs: HashMap<String, Arc<Rig>>,
-    pub(super) live: Mutex<HashMap<i64, Arc<JobHandle>>>,
-    pub(super) batch: Mutex<VecDeque<i64>>,
+    pub(super) live: Mutex<HashMap<ExperimentId, Arc<JobHandle>>>,
+    pub(super) batch: Mutex<VecDeque<ExperimentId>>,
     pub(super) batch_notify: Notify,
     pub(super) workers: usize,
     /// Mean wall seconds per simulated second of batch jobs (f64 bits), for ETAs.
@@ -152,7 +153,7 @@ impl Jobs {
         }
         for row in queued {
             let Ok(req) = serde_json::from_str::<ExperimentRequest>(&row.request) else {
-                tracing::error!(id = row.id, "stored request does not parse; failing it");
+                tracing::error!(id = row.id.0, "stored request does not parse; failing it");
                 let _ = self.store.finish(row.id, fail_row("the stored request could not be read")).await;
                 continue;
             };
@@ -182,7 +183,7 @@ impl Jobs {
             if h.mode == RunMode::Realtime {
                 let _ = self.rigs[&h.rig].abort(id);
             }
-            tracing::error!(id, cause = fault.cause(), "stopping an experiment whose record cannot be written");
+            tracing::error!(id = id.0, cause = fault.cause(), "stopping an experiment whose record cannot be written");
             // Viewers hear it now; "finished" (failed) follows once the status is stored.
             let mut e = EventFrame::new(&h.rig, "storage-fault", Some(id));
             e.status = Some("running".into());
@@ -205,7 +206,7 @@ impl Jobs {
 
     pub(super) fn enqueue(
         &self,
-        id: i64,
+        id: ExperimentId,
         req: &ExperimentRequest,
         spec: ExperimentSpec,
         ticket: Ticket,
@@ -247,12 +248,12 @@ impl Jobs {
         live.values().filter(|h| *h.status.borrow() == Status::Running).cloned().collect()
     }
 
-    pub fn handle(&self, id: i64) -> Option<Arc<JobHandle>> {
+    pub fn handle(&self, id: ExperimentId) -> Option<Arc<JobHandle>> {
         self.live.lock().expect("live lock").get(&id).cloned()
     }
 
     /// Jobs ahead of `id` in its queue (None unless queued).
-    pub fn position(&self, id: i64) -> Option<u64> {
+    pub fn position(&self, id: ExperimentId) -> Option<u64> {
         let h = self.handle(id)?;
         if *h.status.borrow() != Status::Queued {
             return None;
@@ -265,7 +266,7 @@ impl Jobs {
     }
 
     /// Seconds until the job should end.
-    pub fn eta(&self, id: i64) -> Option<f64> {
+    pub fn eta(&self, id: ExperimentId) -> Option<f64> {
         let h = self.handle(id)?;
         let status = *h.status.borrow();
         match h.mode {
@@ -318,7 +319,7 @@ impl Jobs {
     }
 
     /// Cancels a queued or running job. Returns false if it is not live (already ended).
-    pub async fn cancel(&self, id: i64) -> JobResult<bool> {
+    pub async fn cancel(&self, id: ExperimentId) -> JobResult<bool> {
         let Some(h) = self.handle(id) else { return Ok(false) };
         h.cancel.store(true, Ordering::Release);
         let removed = match h.mode {
@@ -403,7 +404,7 @@ impl Jobs {
 
 impl Jobs {}
 
-fn remove(q: &Mutex<VecDeque<i64>>, id: i64) -> bool {
+fn remove(q: &Mutex<VecDeque<ExperimentId>>, id: ExperimentId) -> bool {
     let mut q = q.lock().expect("queue lock");
     match q.iter().position(|x| *x == id) {
         Some(p) => {

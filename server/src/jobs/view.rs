@@ -7,6 +7,7 @@ use std::sync::atomic::Ordering;
 use super::error::JobResult;
 use super::scheduler::Jobs;
 use crate::auth::Principal;
+use crate::domain::ExperimentId;
 use crate::dto::{ExperimentView, LinksDto, Status, StatusChangeDto};
 use crate::store::rows::column;
 use crate::store::ExperimentRow;
@@ -14,7 +15,7 @@ use crate::store::ExperimentRow;
 impl Jobs {
     /// Whether `who` may read stored experiment `id` of `owner`, by the one visibility rule
     /// ([`Principal::sees`]); the shares are looked up only when the rule needs them.
-    pub async fn may_see(&self, who: &Principal, owner: &str, id: i64) -> JobResult<bool> {
+    pub async fn may_see(&self, who: &Principal, owner: &str, id: ExperimentId) -> JobResult<bool> {
         let shared = !who.owns_or_staff(owner) && self.store().shared_with(id, &who.name).await?;
         Ok(who.sees(owner, shared))
     }

@@ -67,7 +67,7 @@ pub struct Frame {
 #[derive(Debug)]
 pub struct Event {
     pub rig: String,
-    pub experiment: Option<i64>,
+    pub experiment: Option<ExperimentId>,
     pub frame: EventFrame,
     pub json: Utf8Bytes,
     /// Who may hear it (None: everyone watching the rig).
@@ -102,7 +102,7 @@ pub struct Live {
     pub closing: tokio::sync::watch::Sender<bool>,
     /// Who may see each live experiment (registered by the jobs while it is queued or
     /// running). An experiment not in here is seen by staff only.
-    audiences: std::sync::Mutex<HashMap<i64, Arc<Audience>>>,
+    audiences: std::sync::Mutex<HashMap<ExperimentId, Arc<Audience>>>,
     /// UNIX time minus CLOCK_MONOTONIC at start, ns: a tick's wall-clock time for tools that
     /// show one (Foxglove).
     unix_minus_mono_ns: i128,
@@ -156,13 +156,13 @@ impl Live {
     }
 
     /// Experiment `id`, owned by `owner`, is live: its samples and events go to its audience.
-    pub fn register(&self, id: i64, owner: &str) {
+    pub fn register(&self, id: ExperimentId, owner: &str) {
         let a = Arc::new(Audience { owner: owner.into(), shared: Vec::new() });
         self.audiences.lock().expect("audiences lock").insert(id, a);
     }
 
     /// Experiment `id` is now also shared with `user` (if it is live).
-    pub fn share(&self, id: i64, user: &str) {
+    pub fn share(&self, id: ExperimentId, user: &str) {
         let mut m = self.audiences.lock().expect("audiences lock");
         if let Some(a) = m.get_mut(&id) {
             let mut n = (**a).clone();
@@ -174,12 +174,12 @@ impl Live {
     }
 
     /// Experiment `id` has ended.
-    pub fn unregister(&self, id: i64) {
+    pub fn unregister(&self, id: ExperimentId) {
         self.audiences.lock().expect("audiences lock").remove(&id);
     }
 
     /// The audience of experiment `id` (staff only if it is not live).
-    fn audience(&self, id: i64) -> Arc<Audience> {
+    fn audience(&self, id: ExperimentId) -> Arc<Audience> {
         static NOBODY: std::sync::OnceLock<Arc<Audience>> = std::sync::OnceLock::new();
         match self.audiences.lock().expect("audiences lock").get(&id) {
             Some(a) => a.clone(),
@@ -188,7 +188,7 @@ impl Live {
     }
 
     fn audience_of(&self, samples: &[LoopSample]) -> Option<Arc<Audience>> {
-        samples.iter().find_map(|l| ExperimentId::from_loop(l.experiment)).map(|e| self.audience(e.0))
+        samples.iter().find_map(|l| ExperimentId::from_loop(l.experiment)).map(|e| self.audience(e))
     }
 
     /// Starts the hub of `rig`; returns the drain's sender. With `zenoh` (the rig's lane and
@@ -321,7 +321,7 @@ impl Live {
             return;
         }
         let ws = std::slice::from_ref(w);
-        let audience = ExperimentId::from_loop(w.experiment).map(|e| self.audience(e.0));
+        let audience = ExperimentId::from_loop(w.experiment).map(|e| self.audience(e));
         let f = Frame {
             json: wire::json_decimated(rig, ws, mono_ns).into(),
             binary: Bytes::from(wire::binary_decimated(ws, mono_ns)),

@@ -1,6 +1,8 @@
 //! Every Zenoh key expression the gateway uses (listed in TELEMETRY.md), built in one place.
 //! The prefix is configurable (default `lab`).
 
+use crate::domain::ExperimentId;
+
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Keys {
     prefix: String,
@@ -19,7 +21,7 @@ impl Keys {
         format!("{}/rigs/{rig}/status", self.prefix)
     }
     /// An experiment's lifecycle events.
-    pub fn events(&self, rig: &str, id: i64) -> String {
+    pub fn events(&self, rig: &str, id: ExperimentId) -> String {
         format!("{}/rigs/{rig}/experiments/{id}/events", self.prefix)
     }
     /// Liveliness token while the rig is online.
@@ -53,10 +55,10 @@ impl Keys {
         format!("{}/rigs/{rig}/experiments/**", self.prefix)
     }
     /// Parses a queried key: (experiment id, wants samples).
-    pub fn parse_experiment(&self, rig: &str, key: &str) -> Option<(i64, bool)> {
+    pub fn parse_experiment(&self, rig: &str, key: &str) -> Option<(ExperimentId, bool)> {
         let rest = key.strip_prefix(&format!("{}/rigs/{rig}/experiments/", self.prefix))?;
         let mut parts = rest.split('/');
-        let id = parts.next()?.parse().ok()?;
+        let id = ExperimentId::parse(parts.next()?)?;
         match (parts.next(), parts.next()) {
             (None, _) => Some((id, false)),
             (Some("samples"), None) => Some((id, true)),
@@ -71,9 +73,15 @@ mod tests {
     fn keys() {
         let k = super::Keys::new("lab/");
         assert_eq!(k.telemetry("sim"), "lab/rigs/sim/telemetry");
-        assert_eq!(k.events("sim", 4), "lab/rigs/sim/experiments/4/events");
-        assert_eq!(k.parse_experiment("sim", "lab/rigs/sim/experiments/12"), Some((12, false)));
-        assert_eq!(k.parse_experiment("sim", "lab/rigs/sim/experiments/12/samples"), Some((12, true)));
+        assert_eq!(k.events("sim", crate::domain::ExperimentId(4)), "lab/rigs/sim/experiments/4/events");
+        assert_eq!(
+            k.parse_experiment("sim", "lab/rigs/sim/experiments/12"),
+            Some((crate::domain::ExperimentId(12), false))
+        );
+        assert_eq!(
+            k.parse_experiment("sim", "lab/rigs/sim/experiments/12/samples"),
+            Some((crate::domain::ExperimentId(12), true))
+        );
         assert_eq!(k.parse_experiment("sim", "lab/rigs/sim/experiments/12/events"), None);
         assert_eq!(k.parse_experiment("sim", "lab/rigs/other/experiments/12"), None);
         assert_eq!(k.rig_of("lab/rigs/arm2/alive").as_deref(), Some("arm2"));

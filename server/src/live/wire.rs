@@ -39,6 +39,7 @@
 //! gap flag; a WebSocket viewer that fell behind gets a lag notice; Zenoh, which discards
 //! inside its transport, tells no one: count the gaps in `tick`.
 
+use crate::domain::ExperimentId;
 pub use crate::dto::{Signals, SIGNALS};
 use rt_core::rt::{LoopSample, Phase};
 use serde::{Deserialize, Serialize};
@@ -323,7 +324,7 @@ pub struct EventFrame {
     /// queued, started, progress, trip, finished, rig-state.
     pub event: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub experiment: Option<i64>,
+    pub experiment: Option<ExperimentId>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub status: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -335,7 +336,7 @@ pub struct EventFrame {
 }
 
 impl EventFrame {
-    pub fn new(rig: &str, event: &str, experiment: Option<i64>) -> Self {
+    pub fn new(rig: &str, event: &str, experiment: Option<ExperimentId>) -> Self {
         Self {
             kind: "event".into(),
             v: VERSION,

@@ -66,10 +66,10 @@ pub struct Rig {
     /// Where a run's samples go (through its `Recorder`).
     sink: SampleSink,
     /// Realtime jobs waiting, oldest first.
-    queue: Mutex<VecDeque<i64>>,
+    queue: Mutex<VecDeque<ExperimentId>>,
     queued: Notify,
     /// The realtime job on the arm now.
-    current: Mutex<Option<i64>>,
+    current: Mutex<Option<ExperimentId>>,
     payload: Mutex<Payload>,
     thread: Mutex<Option<RtThread<MonotonicClock>>>,
     drain: Mutex<Option<JoinHandle<()>>>,
@@ -223,8 +223,8 @@ impl Rig {
     }
 
     /// Stops experiment `id` safely, if it is the one on the arm.
-    pub fn abort(&self, id: i64) -> Result<(), RigError> {
-        self.send(RtCommand::Abort { id: ExperimentId(id).to_loop() })
+    pub fn abort(&self, id: ExperimentId) -> Result<(), RigError> {
+        self.send(RtCommand::Abort { id: id.to_loop() })
     }
 
     /// Waits (bounded) until the arm has finished the safe stop of a previous run: the loop
@@ -250,7 +250,7 @@ impl Rig {
     ) -> Result<oneshot::Receiver<RtResult>, RigError> {
         let (tx, rx) = oneshot::channel();
         // Ids come from the store (positive); the loop's 0 would match no sample.
-        let id = ExperimentId::from_loop(exp.id).map_or(0, |e| e.0);
+        let id = ExperimentId::from_loop(exp.id).unwrap_or(ExperimentId(0));
         *self.active.lock().expect("active lock") = Some(Active {
             rec: Recorder::new(id, self.sink.clone(), target, BATCH),
             target,
@@ -277,7 +277,7 @@ impl Rig {
     }
 
     /// Adds a realtime job to the queue; returns its position (0: next).
-    pub fn enqueue(&self, id: i64) -> u64 {
+    pub fn enqueue(&self, id: ExperimentId) -> u64 {
         let mut q = self.queue.lock().expect("queue lock");
         q.push_back(id);
         let pos = q.len() as u64 - 1;
@@ -287,7 +287,7 @@ impl Rig {
     }
 
     /// Takes a queued job out; false if it is not queued here.
-    pub fn dequeue(&self, id: i64) -> bool {
+    pub fn dequeue(&self, id: ExperimentId) -> bool {
         let mut q = self.queue.lock().expect("queue lock");
         match q.iter().position(|x| *x == id) {
             Some(p) => q.remove(p).is_some(),
@@ -296,7 +296,7 @@ impl Rig {
     }
 
     /// Jobs ahead of `id` in the queue.
-    pub fn position(&self, id: i64) -> Option<u64> {
+    pub fn position(&self, id: ExperimentId) -> Option<u64> {
         self.queue.lock().expect("queue lock").iter().position(|x| *x == id).map(|p| p as u64)
     }
 
@@ -306,14 +306,14 @@ impl Rig {
     }
 
     /// The queue, oldest first.
-    pub fn queued(&self) -> Vec<i64> {
+    pub fn queued(&self) -> Vec<ExperimentId> {
         self.queue.lock().expect("queue lock").iter().copied().collect()
     }
 
     /// Waits for the first queued job `pick` lets run and marks it as the one on the arm.
     /// Jobs `pick` says will never run leave the queue and are returned as dropped, for the
     /// caller to record. `pick` runs under the queue's lock: it must not touch the queue.
-    pub async fn next_job(&self, pick: impl Fn(i64) -> Pick) -> (i64, Pick) {
+    pub async fn next_job(&self, pick: impl Fn(ExperimentId) -> Pick) -> (ExperimentId, Pick) {
         loop {
             let notified = self.queued.notified();
             {
@@ -346,7 +346,7 @@ impl Rig {
     }
 
     /// The realtime job on the arm now.
-    pub fn current(&self) -> Option<i64> {
+    pub fn current(&self) -> Option<ExperimentId> {
         *self.current.lock().expect("current lock")
     }
 

@@ -81,7 +81,7 @@ fn pump_samples(d: &mut Drain) {
     }
     let mut guard = d.active.lock().expect("active lock");
     if let Some(a) = guard.as_mut() {
-        let id = ExperimentId(a.rec.id()).to_loop();
+        let id = a.rec.id().to_loop();
         for ls in batch.iter().filter(|ls| ls.phase.recorded() && ls.experiment == id) {
             if let Err(e) = a.rec.push(&ls.sample) {
                 tracing::error!(rig = d.rig, error = %e, "cannot store samples");
@@ -129,7 +129,7 @@ pub(super) fn handle_events(d: &mut Drain) {
                     detail = t.detail,
                     "safety trip"
                 );
-                let mut e = EventFrame::new(&d.rig, "trip", ExperimentId::from_loop(t.experiment).map(|e| e.0));
+                let mut e = EventFrame::new(&d.rig, "trip", ExperimentId::from_loop(t.experiment));
                 e.detail = serde_json::to_value(crate::dto::FaultDto::from(t)).unwrap_or_default();
                 d.live.event(e);
             }
@@ -145,9 +145,7 @@ pub(super) fn handle_events(d: &mut Drain) {
             }
             RtEvent::Started { id, offset, .. } if offset != 0.0 => {
                 // A real rig starts from wherever the joint is: score against where it goes.
-                if let Some(a) =
-                    d.active.lock().expect("active lock").as_mut().filter(|a| ExperimentId(a.rec.id()).to_loop() == id)
-                {
+                if let Some(a) = d.active.lock().expect("active lock").as_mut().filter(|a| a.rec.id().to_loop() == id) {
                     a.rec.rescore(a.target + offset);
                     a.offset = offset;
                 }
@@ -159,7 +157,7 @@ pub(super) fn handle_events(d: &mut Drain) {
 
 fn finish(active: &Mutex<Option<Active>>, id: u64, outcome: Result<Outcome, &'static str>, n: u64) {
     let mut guard = active.lock().expect("active lock");
-    let Some(mut a) = guard.take_if(|a| ExperimentId(a.rec.id()).to_loop() == id) else { return };
+    let Some(mut a) = guard.take_if(|a| a.rec.id().to_loop() == id) else { return };
     let done = a.done.take();
     let rec = a.rec.finish();
     // Never report success on a record with a gap.

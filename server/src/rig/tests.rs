@@ -41,7 +41,7 @@ async fn an_experiment_that_ends_between_two_pumps_keeps_every_sample() {
     let payload = Payload::default();
     let (mut lp, ports) = RtLoop::new(idle_arm(&payload), payload, LoopConfig::default(), clock.clone());
     let RtPorts { mut commands, samples, events, garbage, heartbeat, doorbell, .. } = ports;
-    let exp = Experiment::simulated(id as u64, &spec, Pacing::Unpaced).unwrap();
+    let exp = Experiment::simulated(id.to_loop(), &spec, Pacing::Unpaced).unwrap();
     let (done, result) = oneshot::channel();
     let active = Arc::new(Mutex::new(Some(Active {
         rec: Recorder::new(id, store.sink(), spec.trajectory.target(), 500),

@@ -31,7 +31,7 @@ use super::ops::{Ack, ExecFn, WriteOp};
 use super::rows::{ExperimentRow, Finish, ListFilter, NewExperiment};
 use super::space::{Space, Ticket};
 use super::writer::{writer, CommitTimes, WriterDeps};
-use crate::domain::Status;
+use crate::domain::{ExperimentId, Status};
 
 /// How the store guards its disk (TOML `[storage]`).
 #[derive(Debug, Clone, PartialEq)]
@@ -70,7 +70,7 @@ pub struct PrunePlan {
 }
 
 /// Experiments that lost a write to a storage fault, with the fault.
-pub type LostWrites = mpsc::UnboundedReceiver<(i64, Fault)>;
+pub type LostWrites = mpsc::UnboundedReceiver<(ExperimentId, Fault)>;
 
 /// Handle to the store; cheap to clone.
 #[derive(Debug, Clone)]
@@ -93,11 +93,11 @@ pub struct SampleSink {
 
 impl SampleSink {
     /// Queues a batch (waits while the writer is behind: back-pressure on batch jobs only).
-    pub fn blocking_send(&self, id: i64, batch: Vec<Sample>) -> StoreResult<()> {
+    pub fn blocking_send(&self, id: ExperimentId, batch: Vec<Sample>) -> StoreResult<()> {
         self.tx.blocking_send(WriteOp::Samples(id, batch)).map_err(|_| StoreError::Closed)
     }
     /// Queues a batch from async code (the ingest benchmark).
-    pub async fn send(&self, id: i64, batch: Vec<Sample>) -> StoreResult<()> {
+    pub async fn send(&self, id: ExperimentId, batch: Vec<Sample>) -> StoreResult<()> {
         self.tx.send(WriteOp::Samples(id, batch)).await.map_err(|_| StoreError::Closed)
     }
 }
@@ -271,18 +271,18 @@ impl Store {
         &self.pool
     }
 
-    pub async fn insert(&self, e: NewExperiment) -> StoreResult<i64> {
+    pub async fn insert(&self, e: NewExperiment) -> StoreResult<ExperimentId> {
         self.call(|ack| WriteOp::Insert(e, ack)).await
     }
 
     /// Stores an identified model (JSON) made from `experiment` by `owner`; its id.
-    pub async fn insert_model(&self, experiment: i64, owner: &str, model: String) -> StoreResult<i64> {
+    pub async fn insert_model(&self, experiment: ExperimentId, owner: &str, model: String) -> StoreResult<i64> {
         let owner = owner.to_string();
         self.call(|ack| WriteOp::Model(experiment, owner, model, ack)).await
     }
 
     /// An identified model: (experiment, owner, created_at, model JSON).
-    pub async fn model(&self, id: i64) -> StoreResult<Option<(i64, String, String, String)>> {
+    pub async fn model(&self, id: i64) -> StoreResult<Option<(ExperimentId, String, String, String)>> {
         let row = sqlx::query("SELECT experiment_id, owner, created_at, model FROM models WHERE id = ?")
             .bind(id)
             .fetch_optional(&self.pool)
@@ -290,12 +290,12 @@ impl Store {
         Ok(row.map(|r| (r.get(0), r.get(1), r.get(2), r.get(3))))
     }
 
-    pub async fn set_running(&self, id: i64) -> StoreResult<()> {
+    pub async fn set_running(&self, id: ExperimentId) -> StoreResult<()> {
         self.writer.send(WriteOp::Running(id)).await.map_err(|_| StoreError::Closed)
     }
 
     /// Removes a finished experiment with its samples; false if there is no finished one.
-    pub async fn delete(&self, id: i64) -> StoreResult<bool> {
+    pub async fn delete(&self, id: ExperimentId) -> StoreResult<bool> {
         Ok(self.call(|ack| WriteOp::Delete(id, ack)).await? > 0)
     }
 
@@ -304,7 +304,7 @@ impl Store {
         self.call(|a| WriteOp::Probe(Some(a))).await
     }
 
-    pub async fn finish(&self, id: i64, f: Finish) -> StoreResult<()> {
+    pub async fn finish(&self, id: ExperimentId, f: Finish) -> StoreResult<()> {
         self.call(|ack| WriteOp::Finish(id, f, ack)).await
     }
 
@@ -319,12 +319,12 @@ impl Store {
         self.call(WriteOp::Barrier).await
     }
 
-    pub async fn get(&self, id: i64) -> StoreResult<Option<ExperimentRow>> {
+    pub async fn get(&self, id: ExperimentId) -> StoreResult<Option<ExperimentRow>> {
         let row = sqlx::query("SELECT * FROM experiments WHERE id = ?").bind(id).fetch_optional(&self.pool).await?;
         Ok(row.map(|r| to_row(&r)).transpose()?)
     }
 
-    pub async fn history(&self, id: i64) -> StoreResult<Vec<(Status, String, Option<String>)>> {
+    pub async fn history(&self, id: ExperimentId) -> StoreResult<Vec<(Status, String, Option<String>)>> {
         let rows = sqlx::query("SELECT status, at, detail FROM status_history WHERE experiment_id = ? ORDER BY rowid")
             .bind(id)
             .fetch_all(&self.pool)
@@ -370,13 +370,13 @@ impl Store {
 
     /// At start-up: experiments left `running` by a crash become `aborted`; returns the
     /// ids marked and the queued experiments (oldest first) to resume.
-    pub async fn recover(&self) -> StoreResult<(Vec<i64>, Vec<ExperimentRow>)> {
+    pub async fn recover(&self) -> StoreResult<(Vec<ExperimentId>, Vec<ExperimentRow>)> {
         let running = sqlx::query("SELECT id FROM experiments WHERE status = 'running' ORDER BY id")
             .fetch_all(&self.pool)
             .await?;
         let mut aborted = Vec::new();
         for r in running {
-            let id: i64 = r.get("id");
+            let id: ExperimentId = r.get("id");
             self.finish(
                 id,
                 Finish {
@@ -465,7 +465,7 @@ impl Store {
     }
 
     /// Whether experiment `id` is shared with `user`.
-    pub async fn shared_with(&self, id: i64, user: &str) -> StoreResult<bool> {
+    pub async fn shared_with(&self, id: ExperimentId, user: &str) -> StoreResult<bool> {
         let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM experiment_shares WHERE experiment_id = ? AND user = ?")
             .bind(id)
             .bind(user)
@@ -475,7 +475,7 @@ impl Store {
     }
 
     /// The users experiment `id` is shared with.
-    pub async fn shares(&self, id: i64) -> StoreResult<Vec<String>> {
+    pub async fn shares(&self, id: ExperimentId) -> StoreResult<Vec<String>> {
         Ok(sqlx::query_scalar("SELECT user FROM experiment_shares WHERE experiment_id = ? ORDER BY user")
             .bind(id)
             .fetch_all(&self.pool)
@@ -484,20 +484,20 @@ impl Store {
 
     /// Streams an experiment's samples in order, a page of blocks at a time (no
     /// whole-record buffer).
-    pub fn samples(&self, id: i64) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
+    pub fn samples(&self, id: ExperimentId) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
         self.samples_from(id, 0)
     }
 
     /// Streams the digital twin's prediction of a hardware record, like [`Store::samples`]
     /// (empty when the record has none).
-    pub fn twin_samples(&self, id: i64) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
+    pub fn twin_samples(&self, id: ExperimentId) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
         self.twin_samples_from(id, 0)
     }
 
     /// Like [`Store::twin_samples`], from the block holding sample `from` on.
     pub fn twin_samples_from(
         &self,
-        id: i64,
+        id: ExperimentId,
         from: u64,
     ) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
         self.blocks(Series::Twin, id, from)
@@ -505,14 +505,18 @@ impl Store {
 
     /// Like [`Store::samples`], from the block holding sample `from` on (the first page may
     /// start up to one block earlier: callers skip `seq < from`).
-    pub fn samples_from(&self, id: i64, from: u64) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
+    pub fn samples_from(
+        &self,
+        id: ExperimentId,
+        from: u64,
+    ) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
         self.blocks(Series::Measured, id, from)
     }
 
     fn blocks(
         &self,
         series: Series,
-        id: i64,
+        id: ExperimentId,
         from: u64,
     ) -> impl Stream<Item = StoreResult<Vec<Sample>>> + Send + 'static {
         const PAGE: i64 = 8;
@@ -534,7 +538,7 @@ impl Store {
                     let layout: i64 = r.get(2);
                     if layout != LAYOUT {
                         return Err(StoreError::Corrupt {
-                            id,
+                            id: id.0,
                             what: "sample block",
                             detail: format!("layout {layout} is not one this build reads ({LAYOUT})"),
                         });
@@ -547,7 +551,7 @@ impl Store {
         })
     }
 
-    pub async fn sample_count(&self, id: i64) -> StoreResult<u64> {
+    pub async fn sample_count(&self, id: ExperimentId) -> StoreResult<u64> {
         let n: i64 = sqlx::query_scalar("SELECT COALESCE(SUM(count), 0) FROM sample_blocks WHERE experiment_id = ?")
             .bind(id)
             .fetch_one(&self.pool)

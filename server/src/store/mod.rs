@@ -1,9 +1,11 @@
 //! SQLite storage (sqlx, WAL): experiments, their status history and every sample.
 //!
 //! [`db`] is the handle (`Store`: reads on a read-only pool, writes sent to the one
-//! [`writer`] task), [`rows`] the row types, [`blocks`] the bit-exact sample layout,
-//! [`fault`] storage faults and the store's health, [`space`] the free-space watermark and
-//! the reserve, and [`error`] the typed failures the HTTP layer maps to answers.
+//! [`writer`] task; `Store::write` for the other tables), [`ops`] each write and its SQL,
+//! [`recorder`] the store-and-score path of a run, [`rows`] the row types, [`blocks`] the
+//! bit-exact sample layout, [`fault`] storage faults and the store's health, [`space`] the
+//! free-space watermark and the reserve, [`integrity`] the check before opening and the
+//! backup, and [`error`] the typed failures the HTTP layer maps to answers.
 
 pub mod blocks;
 pub mod db;

@@ -12,7 +12,7 @@ use tokio::sync::oneshot;
 use super::blocks::{decode, encode, Digest, BLOCK, LAYOUT};
 use super::error::StoreError;
 use super::rows::{Finish, NewExperiment};
-use crate::domain::Status;
+use crate::domain::{ExperimentId, Status};
 use crate::time::now_rfc3339;
 
 /// Experiments pruned per transaction.
@@ -32,14 +32,14 @@ pub(crate) type ExecFn =
 
 /// One write, with where to acknowledge it.
 pub(crate) enum WriteOp {
-    Insert(NewExperiment, Ack<i64>),
+    Insert(NewExperiment, Ack<ExperimentId>),
     /// An identified model: (experiment, owner, model JSON); acks its id.
-    Model(i64, String, String, Ack<i64>),
-    Running(i64),
-    Samples(i64, Vec<Sample>),
-    Finish(i64, Finish, Ack<()>),
+    Model(ExperimentId, String, String, Ack<i64>),
+    Running(ExperimentId),
+    Samples(ExperimentId, Vec<Sample>),
+    Finish(ExperimentId, Finish, Ack<()>),
     /// Removes a finished experiment, its history and its samples; acks whether it existed.
-    Delete(i64, Ack<i64>),
+    Delete(ExperimentId, Ack<i64>),
     /// Removes the samples of up to [`PRUNE_BATCH`] experiments finished before the cutoff
     /// (stored form), marking them pruned; acks how many.
     Prune(String, Ack<i64>),
@@ -85,7 +85,7 @@ const INSERT_TWIN: &str =
 async fn insert_blocks(
     conn: &mut SqliteConnection,
     sql: &'static str,
-    id: i64,
+    id: ExperimentId,
     samples: &[Sample],
 ) -> Result<(), sqlx::Error> {
     for block in samples.chunks(BLOCK) {
@@ -101,7 +101,7 @@ async fn insert_blocks(
     Ok(())
 }
 
-async fn insert_samples(conn: &mut SqliteConnection, id: i64, samples: &[Sample]) -> Result<(), sqlx::Error> {
+async fn insert_samples(conn: &mut SqliteConnection, id: ExperimentId, samples: &[Sample]) -> Result<(), sqlx::Error> {
     insert_blocks(conn, INSERT_SAMPLES, id, samples).await?;
     sqlx::query("UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?")
         .bind(samples.len() as i64)
@@ -113,7 +113,7 @@ async fn insert_samples(conn: &mut SqliteConnection, id: i64, samples: &[Sample]
 
 /// The digest of what is stored of experiment `id` (see [`Digest`]), read back inside the
 /// transaction that closes the record.
-async fn digest_of(conn: &mut SqliteConnection, id: i64) -> Result<String, sqlx::Error> {
+async fn digest_of(conn: &mut SqliteConnection, id: ExperimentId) -> Result<String, sqlx::Error> {
     let rows = sqlx::query("SELECT data FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq")
         .bind(id)
         .fetch_all(&mut *conn)
@@ -130,7 +130,7 @@ async fn digest_of(conn: &mut SqliteConnection, id: i64) -> Result<String, sqlx:
 
 async fn history(
     conn: &mut SqliteConnection,
-    id: i64,
+    id: ExperimentId,
     status: Status,
     detail: Option<&str>,
 ) -> Result<(), sqlx::Error> {
@@ -182,7 +182,7 @@ async fn apply_record(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Optio
             .bind(rt_core::MODEL_VERSION)
             .fetch_one(&mut *conn)
             .await?;
-            history(conn, id, Status::Queued, e.note.as_deref()).await?;
+            history(conn, ExperimentId(id), Status::Queued, e.note.as_deref()).await?;
             Ok(Some(id))
         }
         WriteOp::Model(experiment, owner, model, _) => {

@@ -10,11 +10,12 @@ use rt_core::sample::Sample;
 
 use super::db::SampleSink;
 use super::error::StoreResult;
+use crate::domain::ExperimentId;
 
 /// The samples of one run on their way to the store, and its metrics so far.
 #[derive(Debug)]
 pub struct Recorder {
-    id: i64,
+    id: ExperimentId,
     sink: SampleSink,
     batch: usize,
     buf: Vec<Sample>,
@@ -35,11 +36,11 @@ pub struct Recorded {
 impl Recorder {
     /// Records experiment `id` through `sink` in batches of `batch` samples, scoring
     /// against the trajectory's end `target`.
-    pub fn new(id: i64, sink: SampleSink, target: f64, batch: usize) -> Self {
+    pub fn new(id: ExperimentId, sink: SampleSink, target: f64, batch: usize) -> Self {
         Self { id, sink, batch, buf: Vec::with_capacity(batch), acc: Accumulator::new(target), count: 0 }
     }
 
-    pub fn id(&self) -> i64 {
+    pub fn id(&self) -> ExperimentId {
         self.id
     }
 

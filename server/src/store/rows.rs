@@ -3,7 +3,7 @@
 //! decodes them (and reports a corrupt one as such).
 
 use super::error::StoreError;
-use crate::domain::Status;
+use crate::domain::{ExperimentId, Status};
 
 /// A new experiment row.
 #[derive(Debug, Clone)]
@@ -22,7 +22,7 @@ pub struct NewExperiment {
 /// An experiment row.
 #[derive(Debug, Clone)]
 pub struct ExperimentRow {
-    pub id: i64,
+    pub id: ExperimentId,
     pub rig: String,
     pub owner: String,
     pub pacing: String,
@@ -86,7 +86,7 @@ pub struct ListFilter {
     pub since: Option<String>,
     pub until: Option<String>,
     /// Only ids below this (cursor).
-    pub before_id: Option<i64>,
+    pub before_id: Option<ExperimentId>,
     pub limit: u32,
     /// Only what this user may see: their own experiments and those shared with them.
     pub visible_to: Option<String>,
@@ -98,5 +98,5 @@ pub(crate) fn column<T: serde::de::DeserializeOwned>(
     what: &'static str,
     text: &str,
 ) -> Result<T, StoreError> {
-    serde_json::from_str(text).map_err(|e| StoreError::Corrupt { id: row.id, what, detail: e.to_string() })
+    serde_json::from_str(text).map_err(|e| StoreError::Corrupt { id: row.id.0, what, detail: e.to_string() })
 }

@@ -37,7 +37,7 @@ use super::error::StoreError;
 use super::fault::{Fault, Health};
 use super::ops::{apply, Done, WriteOp};
 use super::space::Space;
-use crate::domain::Status;
+use crate::domain::{ExperimentId, Status};
 
 /// Writes the writer commits together at most.
 const GROUP: usize = 256;
@@ -78,7 +78,7 @@ pub(crate) struct WriterDeps {
     pub health: Arc<Health>,
     pub space: Arc<Space>,
     /// Experiments that lost a write, with the cause, for the jobs layer.
-    pub lost: mpsc::UnboundedSender<(i64, Fault)>,
+    pub lost: mpsc::UnboundedSender<(ExperimentId, Fault)>,
     /// Test hook (`storage.fault_injection_file`): while this file exists and names a fault
     /// (`full`, `io`, `read_only`, `busy`), every write attempt fails with it.
     pub inject: Option<PathBuf>,
@@ -108,7 +108,10 @@ fn ack(op: WriteOp, r: Result<Done, StoreError>) {
     }
     let r = r.map(Done::value);
     match op {
-        WriteOp::Insert(_, a) | WriteOp::Model(_, _, _, a) => {
+        WriteOp::Insert(_, a) => {
+            let _ = a.send(r.and_then(|id| id.map(ExperimentId).ok_or_else(|| StoreError::Write("no id".into()))));
+        }
+        WriteOp::Model(_, _, _, a) => {
             let _ = a.send(r.and_then(|id| id.ok_or_else(|| StoreError::Write("no id".into()))));
         }
         WriteOp::Delete(_, a) | WriteOp::Prune(_, a) => {
@@ -136,7 +139,7 @@ struct Writer {
     conn: Option<SqliteConnection>,
     deps: WriterDeps,
     /// Experiments that lost a write: their later samples are dropped, their end is `failed`.
-    lost: HashMap<i64, Fault>,
+    lost: HashMap<ExperimentId, Fault>,
     deferred: Vec<Deferred>,
 }
 
@@ -271,9 +274,9 @@ impl Writer {
     }
 
     /// Experiment `id` lost a write: tell the jobs layer (once).
-    fn lose(&mut self, id: i64, fault: Fault) {
+    fn lose(&mut self, id: ExperimentId, fault: Fault) {
         if self.lost.insert(id, fault).is_none() {
-            tracing::error!(id, fault = fault.as_str(), "an experiment lost a write; it fails");
+            tracing::error!(id = id.0, fault = fault.as_str(), "an experiment lost a write; it fails");
             let _ = self.deps.lost.send((id, fault));
         }
     }

@@ -30,7 +30,7 @@ pub async fn replay(store: &Store, row: &ExperimentRow, hardware_rig: bool) -> R
         )));
     }
     let req: ExperimentRequest = serde_json::from_str(&row.request).map_err(|e| {
-        WorkflowError::Store(crate::store::StoreError::Corrupt { id, what: "request", detail: e.to_string() })
+        WorkflowError::Store(crate::store::StoreError::Corrupt { id: id.0, what: "request", detail: e.to_string() })
     })?;
     if on_real_arm(row, hardware_rig, &req) {
         return Err(WorkflowError::Unfit(format!(

@@ -6,13 +6,15 @@ use std::time::Duration;
 use hw::emulator::process::{next_to_current_exe, EmulatorProcess};
 use serde_json::Value;
 
-/// A running `rig-emulator` (`target/debug/rig-emulator`, built with the workspace).
+/// A running `rig-emulator` (`target/release/rig-emulator`, built with the workspace).
 pub struct Emu(EmulatorProcess);
 
 impl Emu {
     pub fn spawn(args: &[&str]) -> Self {
         let bin =
-            next_to_current_exe().expect("target/debug/rig-emulator: build the workspace (cargo test --workspace)");
+            next_to_current_exe().expect(
+            "no rig-emulator beside the test binary: build it (cargo build --release -p hw --bin rig-emulator, or ./test.sh)",
+        );
         Self(EmulatorProcess::spawn(&bin, args).expect("rig-emulator starts"))
     }
 
