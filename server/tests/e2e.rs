@@ -3,7 +3,7 @@
 //! WebSocket, Zenoh, the Python clients, the dashboard in Chromium). One test binary, not
 //! one per file: each file would otherwise compile and link the support and the client
 //! crates again (see BENCHMARKS.md, "Build and CI time"). `cargo test --release --test e2e
-//! storage::` runs one module.
+//! http::` runs one module (after `./test.sh` has made the `.venv` some modules use).
 
 mod common;
 
