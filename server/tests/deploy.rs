@@ -126,3 +126,43 @@ fn the_declared_toolchain_floor_is_true() {
     let newer = needing_more_than(&floor);
     assert!(newer.is_empty(), "the lockfile needs a newer Rust than rust-version = {floor}: {newer:?}");
 }
+
+/// `rig-gateway check-rt`, as a lab's IT runs it before connecting a real arm: every check
+/// with a status, the exit code saying whether the loop could run real-time (1 if any check
+/// fails), the JSON and the text saying the same, and a bad priority refused naming the flag.
+#[test]
+fn check_rt_reports_each_check_and_its_exit_code_agrees() {
+    let bin = env!("CARGO_BIN_EXE_rig-gateway");
+    let json = std::process::Command::new(bin).args(["check-rt", "--json"]).output().expect("check-rt --json");
+    let v: serde_json::Value = serde_json::from_slice(&json.stdout).expect("check-rt prints JSON");
+    let checks = v["checks"].as_array().expect("checks");
+    let names: Vec<&str> = checks.iter().filter_map(|c| c["name"].as_str()).collect();
+    for want in ["SCHED_FIFO", "locked memory", "isolated core", "PREEMPT_RT kernel", "RT throttling"] {
+        assert!(names.contains(&want), "no {want:?} check: {names:?}");
+    }
+    for c in checks {
+        let status = c["status"].as_str().unwrap_or("");
+        assert!(["ok", "warn", "fail"].contains(&status), "{c}");
+        // Whatever is not fine says what to change.
+        if status != "ok" {
+            assert!(c["advice"].as_str().is_some_and(|a| !a.is_empty()), "{c}");
+        }
+    }
+    let failed = checks.iter().any(|c| c["status"] == "fail");
+    assert_eq!(v["ok"], !failed, "{v}");
+    assert_eq!(json.status.code(), Some(i32::from(failed)), "{v}");
+    let cpus = std::thread::available_parallelism().map(|n| n.get() as u64).unwrap_or(0);
+    assert_eq!(v["facts"]["cpus"].as_u64(), Some(cpus), "{v}");
+
+    let text = std::process::Command::new(bin).arg("check-rt").output().expect("check-rt");
+    assert_eq!(text.status.code(), json.status.code(), "the text and the JSON disagree");
+    let out = String::from_utf8_lossy(&text.stdout);
+    for c in checks {
+        let line = format!("[{:<4}] {}", c["status"].as_str().unwrap_or(""), c["name"].as_str().unwrap_or(""));
+        assert!(out.contains(&line), "{line:?} not in:\n{out}");
+    }
+
+    let bad = std::process::Command::new(bin).args(["check-rt", "--priority", "0"]).output().expect("check-rt");
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(bad.status.code() == Some(2) && err.contains("--priority") && err.contains("1..=99"), "{err}");
+}
