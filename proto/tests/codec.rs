@@ -109,7 +109,7 @@ fn arbitrary_bytes_never_panic_the_decoders() {
             *b = r.next() as u8;
         }
         // Often a valid header, to reach the deeper checks.
-        if n >= 2 && r.next() % 2 == 0 {
+        if n >= 2 && r.next().is_multiple_of(2) {
             buf[0] = 1;
             buf[1] = 1 + (r.next() % 2) as u8;
         }

@@ -286,7 +286,7 @@ impl<C: Clock> RtLoop<C> {
         let end = self.clock.now_ns();
         self.timing.compute.record(end.saturating_sub(wake_ns));
         self.tick += 1;
-        if self.tick % self.cfg.snapshot_every.max(1) == 0 {
+        if self.tick.is_multiple_of(self.cfg.snapshot_every.max(1)) {
             self.publish();
         }
     }
