@@ -94,7 +94,7 @@ async fn main() {
     let ppeer = free_port();
     let pep = format!("tcp/127.0.0.1:{ppeer}");
     let p = support::start("fleet-p2p", &fleet_toml("gw-p", "armP"), &["--zenoh-listen", &pep]);
-    let ca = client(&a.token);
+    let ca = client_with(&a.token);
     // Wait until gw-a lists armB.
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
@@ -118,10 +118,10 @@ async fn main() {
     println!("| telemetry tick -> subscriber ({secs} s paced run) | messages | p50 ms | p99 ms | max ms |");
     println!("|---|---|---|---|---|");
     let via_router = zenoh::open(session("client", &ep)).await.unwrap();
-    let cb = client(&b.token);
+    let cb = client_with(&b.token);
     let mut v = telemetry(&via_router, "armB", async {
         let id = run_exp(&cb, &b.url, "armB", secs as f64).await;
-        wait(&cb, &b.url, id).await;
+        wait_done(&cb, &b.url, id).await;
     })
     .await;
     println!(
@@ -132,10 +132,10 @@ async fn main() {
         pct(&mut v, 1.0)
     );
     let direct = zenoh::open(session("peer", &pep)).await.unwrap();
-    let cp = client(&p.token);
+    let cp = client_with(&p.token);
     let mut v = telemetry(&direct, "armP", async {
         let id = run_exp(&cp, &p.url, "armP", secs as f64).await;
-        wait(&cp, &p.url, id).await;
+        wait_done(&cp, &p.url, id).await;
     })
     .await;
     println!(

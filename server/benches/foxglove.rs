@@ -143,7 +143,7 @@ async fn fan_out(
     let t0 = Instant::now();
     step.phase.store(1, Relaxed);
     let id = run_exp(c, &gw.url, "sim", secs as f64).await;
-    wait(c, &gw.url, id).await;
+    wait_done(c, &gw.url, id).await;
     step.phase.store(2, Relaxed);
     let dt = t0.elapsed().as_secs_f64();
     let during = overruns(admin, &gw.url).await - before;
@@ -193,10 +193,10 @@ async fn main() {
     let toml = "[[rigs]]\nid = \"sim\"\n[[rigs]]\nid = \"fast\"\npacing = \"unpaced\"\n\
                 [quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n";
     let gw = support::start("foxglove", toml, &["--zenoh-listen", "off"]);
-    let admin = client(&gw.token);
+    let admin = client_with(&gw.token);
     gw.cli(&["user", "add", "ada", "--role", "student"]);
     let token = gw.cli(&["token", "create", "--user", "ada"]);
-    let c = client(&token);
+    let c = client_with(&token);
     println!("# Foxglove and MCAP benchmarks (gateway pid {}, release; viewers: a student)", gw.pid());
     println!();
     println!(
@@ -225,7 +225,7 @@ async fn main() {
 
     // Export of a 60 s record.
     let id = submit(&c, &gw.url, &json!({"rig": "sim", "duration_s": 60, "pacing": "batch"})).await;
-    let rec: Value = wait(&c, &gw.url, id).await;
+    let rec: Value = wait_done(&c, &gw.url, id).await;
     println!();
     println!(
         "| export of a 60 s record ({} samples), median of 5 | ms | first byte ms | bytes | MB/s |",

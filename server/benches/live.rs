@@ -119,7 +119,7 @@ async fn fan_out(c: &reqwest::Client, base: &str, ws_url: &str, n: u64, secs: u6
     let t0 = Instant::now();
     step.phase.store(1, std::sync::atomic::Ordering::Relaxed);
     let id = run_exp(c, base, "sim", secs as f64).await;
-    wait(c, base, id).await;
+    wait_done(c, base, id).await;
     step.phase.store(2, std::sync::atomic::Ordering::Relaxed);
     let dt = t0.elapsed().as_secs_f64();
     let during = overruns(c, base).await - before;
@@ -148,7 +148,7 @@ async fn main() {
     let ws_url = gw.ws_url();
     let cli = |args: &[&str]| gw.cli(args);
     let admin_token = gw.token.clone();
-    ADMIN.set(client(&admin_token)).unwrap();
+    ADMIN.set(client_with(&admin_token)).unwrap();
     let token = if admin_viewers {
         admin_token
     } else {
@@ -156,7 +156,7 @@ async fn main() {
         cli(&["token", "create", "--user", "ada"])
     };
     TOKEN.set(token.clone()).unwrap();
-    let c = client(&token);
+    let c = client_with(&token);
     println!("# viewers and submitter: {}", if admin_viewers { "admin" } else { "a student (ada)" });
     println!("# live telemetry benchmarks (gateway pid {}, release)", gw.pid());
     println!();
@@ -211,7 +211,7 @@ async fn main() {
     step.phase.store(1, std::sync::atomic::Ordering::Relaxed);
     zlat.lock().unwrap().clear();
     let id = run_exp(&c, &base, "sim", secs as f64).await;
-    wait(&c, &base, id).await;
+    wait_done(&c, &base, id).await;
     step.phase.store(2, std::sync::atomic::Ordering::Relaxed);
     t.await.unwrap();
     let mut w = std::mem::take(&mut *wlat.lock().unwrap());
@@ -257,7 +257,7 @@ async fn main() {
     *zspan.lock().unwrap() = (u64::MAX, 0);
     let t0 = Instant::now();
     let id = run_exp(&c, &base, "fast", 60.0).await;
-    wait(&c, &base, id).await;
+    wait_done(&c, &base, id).await;
     let deadline = Instant::now() + Duration::from_secs(5);
     while zsamples.load(std::sync::atomic::Ordering::Relaxed) < 30_000 && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(10)).await;

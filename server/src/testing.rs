@@ -8,19 +8,31 @@ use crate::auth::{Role, Scopes};
 use crate::config::{Config, Quotas, RigConfig, RigKind, RigPacing, ZenohMode};
 use crate::state::AppState;
 
+/// A fresh data directory for one test (`name`), removed when dropped.
+#[derive(Debug)]
+pub(crate) struct TempDir(pub PathBuf);
+
+impl TempDir {
+    pub fn new(name: &str) -> Self {
+        let d = std::env::temp_dir().join(format!("rig-gw-unit-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        Self(d)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
 /// A running gateway for one test, removed with its directory when dropped.
 #[derive(Debug)]
 pub(crate) struct TestGateway {
     pub state: AppState,
     pub admin: String,
     pub student: String,
-    dir: PathBuf,
-}
-
-impl Drop for TestGateway {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.dir);
-    }
+    _dir: TempDir,
 }
 
 /// The configuration of a test gateway in `dir`: one paced simulated rig `sim`, Zenoh off.
@@ -54,11 +66,10 @@ pub(crate) fn config(dir: PathBuf) -> Config {
 
 /// Starts a gateway named after the test (`name`), with an admin token and a student `ana`.
 pub(crate) async fn gateway(name: &str) -> TestGateway {
-    let dir = std::env::temp_dir().join(format!("rig-gw-unit-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let state = AppState::start(config(dir.clone())).await.expect("gateway starts");
+    let dir = TempDir::new(name);
+    let state = AppState::start(config(dir.0.clone())).await.expect("gateway starts");
     let admin = state.accounts().create_token("admin", Scopes::all(), None).await.expect("admin token");
     state.accounts().add_user("ana", Role::Student, "ana-password-1").await.expect("student");
     let student = state.accounts().create_token("ana", Scopes::all(), None).await.expect("student token");
-    TestGateway { state, admin, student, dir }
+    TestGateway { state, admin, student, _dir: dir }
 }

@@ -7,7 +7,7 @@
 mod common;
 
 #[allow(unused_imports)] // each bench uses some of them
-pub use common::{client_with as client, free_port, submit, wait_done as wait, Gateway};
+pub use common::{client_with, free_port, submit, wait_done, Gateway};
 use serde_json::json;
 
 /// `--name VALUE` from the command line, or `default`.

@@ -2,29 +2,11 @@
 //! only its own writes and sets no fault; a storage fault reaches an account's or a
 //! booking's caller as the store's error, and the next commit heals it.
 
-use std::path::PathBuf;
-
 use super::{Fault, Store, StoreError, StoreOptions};
 use crate::auth::{Accounts, AuthError, Role};
 use crate::booking::policy::Request;
 use crate::booking::{BookingError, Bookings, Kind, Policy};
-
-/// A fresh data directory for one test, removed when dropped.
-struct Dir(PathBuf);
-
-impl Dir {
-    fn new(name: &str) -> Self {
-        let d = std::env::temp_dir().join(format!("rig-gw-store-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        Self(d)
-    }
-}
-
-impl Drop for Dir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
+use crate::testing::TempDir;
 
 async fn actions(store: &Store) -> Vec<String> {
     sqlx::query_scalar("SELECT action FROM audit_log ORDER BY id").fetch_all(store.reader()).await.expect("read")
@@ -32,7 +14,7 @@ async fn actions(store: &Store) -> Vec<String> {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_refused_write_rolls_back_only_itself_and_sets_no_fault() {
-    let dir = Dir::new("refusal");
+    let dir = TempDir::new("store-refusal");
     let store = Store::open(&dir.0).await.expect("store");
     let refused = store.write(|c| {
         Box::pin(async move {
@@ -58,7 +40,7 @@ async fn a_refused_write_rolls_back_only_itself_and_sets_no_fault() {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_storage_fault_reaches_accounts_and_bookings_and_the_next_commit_heals_it() {
-    let dir = Dir::new("fault");
+    let dir = TempDir::new("store-fault");
     let inject = dir.0.join("inject-fault");
     let opts = StoreOptions { fault_injection_file: Some(inject.clone()), ..StoreOptions::default() };
     let store = Store::open_with(&dir.0, &opts).await.expect("store");
