@@ -95,6 +95,17 @@ pub async fn run(
     state: AppState,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    serve(listener, state, Box::pin(shutdown)).await
+}
+
+/// [`run`] for one kind of shutdown future, so that the HTTP server (axum, hyper) is
+/// compiled once, here, and not again in every binary that calls `run` with its own future:
+/// that was most of the `rig-gateway` binary's build time.
+async fn serve(
+    listener: TcpListener,
+    state: AppState,
+    shutdown: std::pin::Pin<Box<dyn Future<Output = ()> + Send + 'static>>,
+) -> std::io::Result<()> {
     use axum::serve::ListenerExt;
     let listener = listener.tap_io(tune);
     tokio::spawn(http::fleet::serve(state.clone()));

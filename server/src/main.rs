@@ -12,13 +12,7 @@ use server::config::Config;
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("RIG_GATEWAY_LOG")
-                .unwrap_or_else(|_| "info,tower_http=warn".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    server::cli::init_logging();
     match cli.command {
         Some(Command::Run(args)) => std::process::exit(server::cli::commands::run(&args)?),
         Some(Command::Submit(args)) => exit_with(server::cli::commands::submit(&args)),

@@ -137,7 +137,7 @@ impl Store {
         super::integrity::check(&path).await.map_err(|e| StoreError::Refused(Box::new(e)))?;
         let opts = options(&path, o.min_free_bytes)?;
         let mut conn = SqliteConnection::connect_with(&opts).await?;
-        sqlx::migrate!("../migrations").run(&mut conn).await.map_err(sqlx::Error::from)?;
+        super::schema::migrator().run(&mut conn).await.map_err(sqlx::Error::from)?;
         sqlx::query(&format!("PRAGMA application_id = {}", super::integrity::APPLICATION_ID))
             .execute(&mut conn)
             .await?;

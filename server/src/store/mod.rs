@@ -2,7 +2,7 @@
 //!
 //! [`db`] is the handle (`Store`: reads on a read-only pool, writes sent to the one
 //! [`writer`] task; `Store::write` for the other tables), [`ops`] each write and its SQL,
-//! [`recorder`] the store-and-score path of a run, [`rows`] the row types, [`blocks`] the
+//! [`recorder`] the store-and-score path of a run, [`rows`] the row types, [`schema`] the embedded migrations, [`blocks`] the
 //! bit-exact sample layout, [`fault`] storage faults and the store's health, [`space`] the
 //! free-space watermark and the reserve, [`integrity`] the check before opening and the
 //! backup, and [`error`] the typed failures the HTTP layer maps to answers.
@@ -15,6 +15,7 @@ pub(crate) mod integrity;
 mod ops;
 mod recorder;
 pub(crate) mod rows;
+mod schema;
 pub(crate) mod space;
 mod writer;
 

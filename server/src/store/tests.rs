@@ -78,3 +78,20 @@ async fn a_storage_fault_reaches_accounts_and_bookings_and_the_next_commit_heals
     assert!(matches!(taken, AuthError::Exists(_)), "{taken:?}");
     assert!(store.fault().is_none());
 }
+
+/// The embedded list is the `migrations/` folder exactly as sqlx's own resolver reads it:
+/// every file, in order, with the same version, description and checksum (so a database
+/// migrated by an earlier build, which used `sqlx::migrate!`, opens without a checksum error).
+#[tokio::test]
+async fn schema_matches_the_migration_files() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../migrations");
+    let from_files = sqlx::migrate::Migrator::new(dir).await.expect("resolve migrations/");
+    let embedded = super::schema::migrator();
+    let key = |m: &sqlx::migrate::Migration| {
+        (m.version, m.description.to_string(), m.checksum.to_vec(), m.no_tx, m.migration_type)
+    };
+    let a: Vec<_> = from_files.iter().map(key).collect();
+    let b: Vec<_> = embedded.iter().map(key).collect();
+    assert!(!a.is_empty(), "no migration files found");
+    assert_eq!(b, a, "store/schema.rs must list every file of migrations/ in order");
+}
