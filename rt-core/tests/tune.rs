@@ -47,6 +47,26 @@ fn tuned_gains_beat_the_papers_at_the_largest_payload_and_pass_eq23() {
     let (mine, paper) = (&r.verified[0].metrics[1], &r.paper_verified.metrics[1]);
     assert!(mine.settling_time_s.unwrap() < paper.settling_time_s.unwrap(), "{mine:?} vs {paper:?}");
     assert!(mine.residual_vibration_rms_rad < paper.residual_vibration_rms_rad, "{mine:?} vs {paper:?}");
+    // The empty arm counts as much: the score is the worse payload's, each half settling and
+    // half residual vibration against the paper's gains, and it is below 1 at 0 kg too.
+    let per = |k: usize| {
+        let (a, b) = (&r.verified[0].metrics[k], &r.paper_verified.metrics[k]);
+        0.5 * (a.settling_time_s.unwrap() / b.settling_time_s.unwrap()
+            + a.residual_vibration_rms_rad / b.residual_vibration_rms_rad)
+    };
+    assert!(
+        per(0) < 1.0,
+        "no worse than the paper's at 0 kg: {:?} vs {:?}",
+        r.verified[0].metrics[0],
+        r.paper_verified.metrics[0]
+    );
+    assert!(
+        (r.verified[0].score - per(0).max(per(1))).abs() < 1e-12,
+        "score {} vs {} {}",
+        r.verified[0].score,
+        per(0),
+        per(1)
+    );
     assert_eq!(r.damping.len(), 40);
     assert!(r.damping.iter().all(|row| row.len() == 40));
 }

@@ -4,6 +4,11 @@
 
 use std::path::PathBuf;
 
+use axum::body::Body;
+use axum::http::{header, Request, StatusCode};
+use serde_json::Value;
+use tower::ServiceExt;
+
 use crate::auth::{Role, Scopes};
 use crate::config::{Config, Quotas, RigConfig, RigKind, RigPacing, ZenohMode};
 use crate::state::AppState;
@@ -66,10 +71,45 @@ pub(crate) fn config(dir: PathBuf) -> Config {
 
 /// Starts a gateway named after the test (`name`), with an admin token and a student `ana`.
 pub(crate) async fn gateway(name: &str) -> TestGateway {
+    gateway_with(name, |_| {}).await
+}
+
+/// [`gateway`], its configuration changed by `change` first.
+pub(crate) async fn gateway_with(name: &str, change: impl FnOnce(&mut Config)) -> TestGateway {
     let dir = TempDir::new(name);
-    let state = AppState::start(config(dir.0.clone())).await.expect("gateway starts");
+    let mut cfg = config(dir.0.clone());
+    change(&mut cfg);
+    let state = AppState::start(cfg).await.expect("gateway starts");
     let admin = state.accounts().create_token("admin", Scopes::all(), None).await.expect("admin token");
     state.accounts().add_user("ana", Role::Student, "ana-password-1").await.expect("student");
     let student = state.accounts().create_token("ana", Scopes::all(), None).await.expect("student token");
     TestGateway { state, admin, student, _dir: dir }
+}
+
+/// One request through `http::app(state)`: its status, content type and JSON body (null if
+/// it has none).
+pub(crate) async fn call(state: &AppState, req: Request<Body>) -> (StatusCode, String, Value) {
+    let res = crate::http::app(state.clone()).oneshot(req).await.expect("infallible");
+    let status = res.status();
+    let ctype = res.headers().get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("").to_string();
+    let bytes = axum::body::to_bytes(res.into_body(), 1 << 24).await.expect("body");
+    (status, ctype, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
+}
+
+/// A GET, with a bearer token if given.
+pub(crate) fn get(path: &str, token: Option<&str>) -> Request<Body> {
+    let mut b = Request::get(path);
+    if let Some(t) = token {
+        b = b.header(header::AUTHORIZATION, format!("Bearer {t}"));
+    }
+    b.body(Body::empty()).expect("request")
+}
+
+/// A POST of JSON with a bearer token.
+pub(crate) fn post(path: &str, token: &str, body: Value) -> Request<Body> {
+    Request::post(path)
+        .header(header::AUTHORIZATION, format!("Bearer {token}"))
+        .header(header::CONTENT_TYPE, "application/json")
+        .body(Body::from(body.to_string()))
+        .expect("request")
 }

@@ -49,6 +49,28 @@ pub fn now_ms() -> i64 {
     jiff::Timestamp::now().as_millisecond()
 }
 
+/// The clock of bookings and the lease: the system's, plus an offset that only the crate's
+/// own tests move ([`Clock::advance`]), so that a slot's start, its warnings and its end are
+/// stepped by hand instead of waited for (`jobs::tests`). Stored timestamps and the fleet's
+/// envelopes keep the system clock.
+#[derive(Debug, Clone, Default)]
+pub struct Clock {
+    offset_ms: std::sync::Arc<std::sync::atomic::AtomicI64>,
+}
+
+impl Clock {
+    /// Now, in Unix milliseconds, on this clock.
+    pub fn now_ms(&self) -> i64 {
+        now_ms() + self.offset_ms.load(std::sync::atomic::Ordering::Acquire)
+    }
+
+    /// Moves this clock `ms` milliseconds ahead.
+    #[cfg(test)]
+    pub(crate) fn advance(&self, ms: i64) {
+        self.offset_ms.fetch_add(ms, std::sync::atomic::Ordering::AcqRel);
+    }
+}
+
 /// Unix milliseconds as RFC 3339 UTC (`2026-12-14T09:00:00Z`, milliseconds only if any).
 pub fn rfc3339(ms: i64) -> String {
     jiff::Timestamp::from_millisecond(ms).map(|t| t.to_string()).unwrap_or_else(|_| ms.to_string())

@@ -374,3 +374,86 @@ async fn no_secret_reaches_the_log_and_answers_carry_the_security_headers() {
         assert!(!m.contains(secret), "the {what} is in /metrics");
     }
 }
+
+/// What a share grants: the user it names reads the record (the record, its samples, the
+/// list) and nothing more (no cancel, no delete, no share onward); a third student still
+/// reads nothing; unsharing takes it all back. Each refusal has its twin: the same request by
+/// the owner succeeds.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_share_lets_one_user_read_a_record_and_nothing_more() {
+    let dir = temp_dir("shares");
+    user_add(&dir, "admin", "admin");
+    for s in ["ada", "bob", "cy"] {
+        user_add(&dir, s, "student");
+    }
+    let gw = Gateway::start(&dir);
+    let u = |p: &str| format!("{}{p}", gw.url);
+    let (ada, bob, cy) = (
+        client_with(&token_for(&dir, "ada")),
+        client_with(&token_for(&dir, "bob")),
+        client_with(&token_for(&dir, "cy")),
+    );
+    let id = submit(&ada, &gw.url, &json!({"rig": "sim", "duration_s": 0.5, "seed": 4})).await;
+    let other = submit(&ada, &gw.url, &json!({"rig": "sim", "duration_s": 0.5})).await;
+    wait_done(&ada, &gw.url, id).await;
+    wait_done(&ada, &gw.url, other).await;
+    let rec = u(&format!("/api/v1/experiments/{id}"));
+    let samples = u(&format!("/api/v1/experiments/{id}/samples?format=json"));
+    let listed = |c: reqwest::Client| {
+        let url = u("/api/v1/experiments?limit=100");
+        async move {
+            let (s, page) = get(&c, &url).await;
+            assert_eq!(s, 200, "{page}");
+            page["items"].as_array().unwrap().iter().map(|e| e["id"].as_i64().unwrap()).collect::<Vec<_>>()
+        }
+    };
+    // Before: only ada reads it.
+    assert_eq!(get(&bob, &rec).await.0, 403);
+    assert!(!listed(bob.clone()).await.contains(&id));
+    // A student may not share what is not theirs, nor share with a user who does not exist.
+    let (s, v) = post(&bob, &u(&format!("/api/v1/experiments/{id}/shares")), &json!({"user": "bob"})).await;
+    assert_eq!(s, 403, "{v}");
+    let (s, v) = post(&ada, &u(&format!("/api/v1/experiments/{id}/shares")), &json!({"user": "nobody"})).await;
+    assert_eq!((s, v["field"].as_str()), (422, Some("user")), "{v}");
+    let (s, v) = post(&ada, &u(&format!("/api/v1/experiments/{id}/shares")), &json!({"user": "bob"})).await;
+    assert_eq!((s, &v["users"]), (200, &json!(["bob"])), "{v}");
+
+    // bob reads the record and its samples, exactly as ada does, and finds it in his list.
+    let (s, mine) = get(&ada, &rec).await;
+    let (s2, his) = get(&bob, &rec).await;
+    assert_eq!((s, s2), (200, 200), "{his}");
+    assert_eq!(his["id"], mine["id"]);
+    assert_eq!(his["owner"], "ada", "{his}");
+    let (s, mine) = get(&ada, &samples).await;
+    let (s2, his) = get(&bob, &samples).await;
+    assert_eq!((s, s2), (200, 200));
+    assert_eq!(his, mine, "the same samples");
+    assert!(listed(bob.clone()).await.contains(&id), "a shared record is in the list");
+    // Only that record: ada's other one stays hers.
+    assert_eq!(get(&bob, &u(&format!("/api/v1/experiments/{other}"))).await.0, 403);
+    assert!(!listed(bob.clone()).await.contains(&other));
+    // Reading is all: bob cannot share it onward, unshare it, cancel or delete it.
+    let (s, v) = post(&bob, &u(&format!("/api/v1/experiments/{id}/shares")), &json!({"user": "cy"})).await;
+    assert_eq!(s, 403, "share onward: {v}");
+    assert_eq!(status(&bob, "DELETE", &u(&format!("/api/v1/experiments/{id}/shares/bob")), None).await, 403);
+    assert_eq!(status(&bob, "POST", &u(&format!("/api/v1/experiments/{id}/cancel")), None).await, 403);
+    assert_eq!(status(&bob, "DELETE", &rec, None).await, 403);
+    assert_eq!(get(&ada, &rec).await.0, 200, "still there");
+    // cy, whom nobody shared it with, reads nothing.
+    assert_eq!(get(&cy, &rec).await.0, 403);
+    assert_eq!(get(&cy, &samples).await.0, 403);
+    assert!(!listed(cy.clone()).await.contains(&id));
+
+    // Unshared: bob is back to nothing; unsharing again is a 404 naming the user.
+    assert_eq!(status(&ada, "DELETE", &u(&format!("/api/v1/experiments/{id}/shares/bob")), None).await, 204);
+    assert_eq!(get(&bob, &rec).await.0, 403);
+    assert_eq!(get(&bob, &samples).await.0, 403);
+    assert!(!listed(bob.clone()).await.contains(&id));
+    let r = ada.delete(u(&format!("/api/v1/experiments/{id}/shares/bob"))).send().await.unwrap();
+    assert_eq!(r.status(), 404);
+    assert!(r.text().await.unwrap().contains("bob"));
+    // The twin of bob's refused delete: ada's own is taken.
+    assert_eq!(status(&ada, "DELETE", &rec, None).await, 204);
+    assert_eq!(get(&ada, &rec).await.0, 404);
+    gw.stop();
+}

@@ -68,7 +68,9 @@ async fn three_gateways_through_a_router() {
     let dirs: Vec<_> = ["fleet-a", "fleet-b", "fleet-c"].iter().map(|n| temp_dir(n)).collect();
     user_add(&dirs[0], "admin", "admin");
     user_add(&dirs[0], "ana", "student");
+    user_add(&dirs[0], "ben", "student");
     let ana = client_with(&token_for(&dirs[0], "ana"));
+    let ben = client_with(&token_for(&dirs[0], "ben"));
     let a = start(&dirs[0], "gw-a", "armA", &endpoint);
     let b = start(&dirs[1], "gw-b", "armB", &endpoint);
     let mut c = Some(start(&dirs[2], "gw-c", "armC", &endpoint));
@@ -114,6 +116,26 @@ async fn three_gateways_through_a_router() {
     // On the owner, the record is its own, under ana's name.
     let (_, own) = get(&admins[1], &format!("{}/api/v1/experiments/{remote_id}", urls[1])).await;
     assert_eq!((own["owner"].as_str(), own["sample_count"].as_u64()), (Some("ana"), Some(500)));
+    // Two students of gw-a: through the fleet each record stays its owner's, as on one
+    // gateway. ben cannot read ana's; his own run is his and she cannot read it.
+    let rec_of = |id: &str| format!("{}/api/v1/experiments/{id}", urls[0]);
+    let (st, v) = get(&ben, &rec_of(&fid)).await;
+    assert_eq!(st, 403, "ben reads ana's forwarded record: {v}");
+    let (st, acc) =
+        post(&ben, &format!("{}/api/v1/experiments", urls[0]), &json!({"rig": "armB", "duration_s": 0.5})).await;
+    assert_eq!(st, 202, "{acc}");
+    let bid = acc["id"].as_str().unwrap().to_string();
+    let his = poll("ben's forwarded run ends", 60, || async {
+        let (s, v) = get(&ben, &format!("{}?wait=10", rec_of(&bid))).await;
+        assert_eq!(s, 200, "{v}");
+        (v["status"] == "succeeded").then_some(v)
+    })
+    .await;
+    assert_eq!((his["owner"].as_str(), his["sample_count"].as_u64()), (Some("ben"), Some(250)), "{his}");
+    assert_eq!(get(&ana, &rec_of(&bid)).await.0, 403, "ana reads ben's forwarded record");
+    // The twin of both refusals: each reads their own, and the admin reads both.
+    assert_eq!(get(&ana, &rec_of(&fid)).await.0, 200);
+    assert_eq!(get(&admins[0], &rec_of(&bid)).await.0, 200);
     // A bad request is refused by the owner, with its problem relayed.
     let (st, p) =
         post(&ana, &format!("{}/api/v1/experiments", urls[0]), &json!({"rig": "armB", "duration_s": 1000})).await;

@@ -154,8 +154,10 @@ async fn udp_and_serial_rigs_run_the_paper_experiment_close_to_the_simulation() 
 async fn kill_9_of_the_gateway_makes_the_node_latch_safe_within_5_periods() {
     let _one = ONE_AT_A_TIME.lock().await;
     let dir = temp_dir("hw-kill9");
-    // Real time, the protocol's own watchdog: the node counts its own periods.
-    let mut emu = Emu::spawn(&["--udp", "127.0.0.1:0", "--seed", "2"]);
+    // The protocol's own watchdog: the node counts its own periods. In lockstep the node
+    // ticks on each command (waiting up to 20 ms for it), so a busy host cannot starve it into
+    // a latch during the run; once the gateway is gone it ticks on its own and counts.
+    let mut emu = Emu::spawn(&["--udp", "127.0.0.1:0", "--seed", "2", "--lockstep"]);
     let addr = emu.wait_for("listening", 20)["udp"].as_str().unwrap().to_string();
     let cfg = dir.join("gateway.toml");
     std::fs::write(&cfg, format!("[[rigs]]\nid = \"arm1\"\nkind = \"udp\"\nnode = \"{addr}\"\nsilence_ms = 100\n"))
@@ -179,9 +181,7 @@ async fn kill_9_of_the_gateway_makes_the_node_latch_safe_within_5_periods() {
     .await;
     let enabled = emu.wait_for("motor", 20);
     assert_eq!(enabled["motor"], "enabled", "{enabled}");
-    // A latch while the gateway connected (this host is not real-time: a 10 ms stall at its
-    // start trips the node, and the gateway clears it) is not what this test is about; the
-    // watchdog that counts is the one after the motor was enabled for the run.
+    // The watchdog that counts is the one after the motor was enabled for the run.
     let (_, v) = get(&c, &format!("{}/api/v1/experiments/{job}", gw.url)).await;
     assert_eq!(v["status"], "running", "the run was driving the arm when it was killed: {v}");
     gw.kill9();

@@ -347,8 +347,16 @@ async fn sigterm_stops_the_arm_before_pending_long_polls_drain() {
             tokio::spawn(async move { get(&c, &url).await })
         })
         .collect();
-    // Both long-polls are in flight (their experiments have not ended) before the signal.
-    tokio::task::yield_now().await;
+    // Both long-polls are in flight, waiting on the gateway (its gauge says so), before
+    // the signal.
+    poll("both long-polls waiting", 30, || {
+        let (c, url) = (c.clone(), gw.url.clone());
+        async move {
+            let m = c.get(format!("{url}/metrics")).send().await.unwrap().text().await.unwrap();
+            m.lines().any(|l| l == "rig_gateway_http_long_polls 2").then_some(())
+        }
+    })
+    .await;
     let status = tokio::task::spawn_blocking(move || gw.stop()).await.unwrap();
     assert!(status.success(), "{status:?}");
     let mut answers = Vec::new();

@@ -257,12 +257,15 @@ async fn the_slot_holder_drives_the_rig_and_the_slot_end_stops_the_run() {
 
     let (ada_ws, ada_stop) = watch(gw.ws_request_with(&ada_t));
     let (bob_ws, bob_stop) = watch(gw.ws_request_with(&bob_t));
-    // An instructor books ada an 8 s slot from now (shorter than students may book).
+    // An instructor books ada a 20 s slot from now (shorter than students may book; long
+    // enough that no poll below can outlast it on a busy machine). The exact thresholds and
+    // the end on a stepped clock are `jobs::tests` (a unit test); this is the binary on the
+    // system clock.
     let (s, slot) = send(
         &iris,
         "POST",
         &u("/api/v1/bookings"),
-        Some(json!({"rig": "sim", "start": at(0), "end": at(8_000), "user": "ada"})),
+        Some(json!({"rig": "sim", "start": at(0), "end": at(20_000), "user": "ada"})),
         None,
     )
     .await;
@@ -323,10 +326,12 @@ async fn the_slot_holder_drives_the_rig_and_the_slot_end_stops_the_run() {
     ada_stop.send(()).unwrap();
     bob_stop.send(()).unwrap();
     let (ada_msgs, bob_msgs) = (ada_ws.await.unwrap(), bob_ws.await.unwrap());
-    // Warnings before the end, to the holder only.
+    // Warnings before the end, to the holder only: each threshold once, largest first. A
+    // gateway woken late past both announces only the nearest (the rule `jobs::lease::step`
+    // has), so on the system clock [2] is right too; the last is always the 2 s one.
     let warned: Vec<u64> =
         events(&ada_msgs, "booking-ending").map(|e| e["detail"]["warning_s"].as_u64().unwrap()).collect();
-    assert_eq!(warned, [5, 2], "{:?}", events(&ada_msgs, "booking-ending").collect::<Vec<_>>());
+    assert!(warned == [5, 2] || warned == [2], "{:?}", events(&ada_msgs, "booking-ending").collect::<Vec<_>>());
     assert_eq!(events(&bob_msgs, "booking-ending").count(), 0);
     assert!(events(&ada_msgs, "lease").count() >= 2, "the slot's start and end");
     // The run's samples and events went to ada, not to bob (who was told they are private).
@@ -354,28 +359,35 @@ async fn walk_up_runs_queue_around_booked_slots_and_quotas_say_when_to_retry() {
         client_with(&token_for(&dir, "bob")),
         client_with(&token_for(&dir, "iris")),
     );
-    // ada's slot starts in 3 s and lasts 3 s; bob's 4 s walk-up run does not fit before it.
+    // ada's slot starts in 10 s and lasts 2 s; bob's 12 s walk-up run does not fit before it
+    // (nor would it if this machine took seconds to get there: it would then be inside it).
     let (s, slot) = send(
         &iris,
         "POST",
         &u("/api/v1/bookings"),
-        Some(json!({"rig": "sim", "start": at(3_000), "end": at(6_000), "user": "ada"})),
+        Some(json!({"rig": "sim", "start": at(10_000), "end": at(12_000), "user": "ada"})),
         None,
     )
     .await;
     assert_eq!(s, 201);
+    let before = jiff::Timestamp::now().as_millisecond();
     let (s, v) = send(
         &bob,
         "POST",
         &u("/api/v1/experiments"),
-        Some(json!({"rig": "sim", "pacing": "realtime", "duration_s": 4})),
+        Some(json!({"rig": "sim", "pacing": "realtime", "duration_s": 12})),
         None,
     )
     .await;
+    let after = jiff::Timestamp::now().as_millisecond();
     assert_eq!(s, 202, "{v}");
     let id = v["id"].as_i64().unwrap();
+    // The ETA counts the slot in the way: the wait until its end, plus the run, as of the
+    // moment the gateway answered (somewhere between `before` and `after`).
     let eta = v["eta_s"].as_f64().unwrap();
-    assert!(eta >= 6.0, "the ETA counts the slot in the way: {eta}");
+    let end = ms(slot["end"].as_str().unwrap());
+    let (lo, hi) = ((end - after) as f64 / 1000.0 + 12.0, (end - before) as f64 / 1000.0 + 12.0);
+    assert!(eta >= lo - 0.01 && eta <= hi + 0.01, "ETA {eta} s, not in [{lo}, {hi}]");
     let (_, e) = get(&bob, &u(&format!("/api/v1/experiments/{id}"))).await;
     assert_eq!((e["status"].as_str(), e["queue_position"].as_u64()), (Some("queued"), Some(0)), "{e}");
     let r = rig(&bob, &gw.url).await;

@@ -280,9 +280,12 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
                 .map(|x| x["seq"].as_u64().unwrap()),
         );
     }
-    // Telemetry is a live, lossy path (congestion control Drop): samples arrive in order; a
-    // loaded machine may drop some (a gap in `tick` shows them). The stored record is complete.
-    assert!(seqs.len() >= 250, "{} of 500 samples live over Zenoh", seqs.len());
+    // Telemetry is a live, lossy path (congestion control Drop): samples arrive in order, and
+    // Zenoh drops one only when its transmit queue is full, which on loopback takes a
+    // subscriber stalled for longer than the queue holds. So nearly all arrive: at least 95 %,
+    // which a gateway losing one batch in twenty would fail (half, the old bound, would not).
+    // The stored record is complete (checked below).
+    assert!(seqs.len() >= 475, "{} of 500 samples live over Zenoh", seqs.len());
     assert!(seqs.windows(2).all(|w| w[0] < w[1]), "in order");
     wait_done(&c, &gw.url, id).await;
     // The stored records need a token, with the HTTP rule: nothing for an anonymous peer, a
@@ -442,19 +445,21 @@ async fn zenoh_telemetry_stays_in_tick_order_across_a_burst() {
     let peer = zenoh::open(peer_of(&endpoint)).await.unwrap();
     /// The ticks of one message, and how many of its samples belong to the experiment.
     type Message = (Vec<u64>, usize);
-    let seen: Arc<Mutex<Vec<Message>>> = Arc::default();
+    // The callback only keeps the bytes (parsed afterwards): a subscriber that parsed 60 000
+    // samples of JSON as they came would itself be the slow reader that makes Zenoh drop.
+    let seen: Arc<Mutex<Vec<Vec<u8>>>> = Arc::default();
     let s2 = seen.clone();
     let _sub = peer
         .declare_subscriber("lab/rigs/fast/telemetry")
-        .callback(move |s| {
-            let f: Value = serde_json::from_slice(&s.payload().to_bytes()).unwrap();
-            let samples = f["samples"].as_array().unwrap();
-            let ticks = samples.iter().map(|x| x["tick"].as_u64().unwrap()).collect();
-            let n = samples.iter().filter(|x| !x["experiment"].is_null()).count();
-            s2.lock().unwrap().push((ticks, n));
-        })
+        .callback(move |s| s2.lock().unwrap().push(s.payload().to_bytes().into_owned()))
         .await
         .unwrap();
+    let parse = |b: &[u8]| -> Message {
+        let f: Value = serde_json::from_slice(b).unwrap();
+        let samples = f["samples"].as_array().unwrap();
+        let ticks = samples.iter().map(|x| x["tick"].as_u64().unwrap()).collect();
+        (ticks, samples.iter().filter(|x| !x["experiment"].is_null()).count())
+    };
     poll("idle telemetry before the burst", 30, || {
         let n = seen.lock().unwrap().len();
         async move { (n > 0).then_some(()) }
@@ -463,21 +468,35 @@ async fn zenoh_telemetry_stays_in_tick_order_across_a_burst() {
     let c = gw.client();
     let id = submit(&c, &gw.url, &json!({"rig": "fast", "pacing": "realtime", "duration_s": 120})).await;
     let v = wait_done(&c, &gw.url, id).await;
-    assert_eq!(v["status"], "succeeded", "{v}");
-    // Wait for idle ticks after the experiment's samples.
+    assert_eq!((v["status"].as_str(), v["sample_count"].as_u64()), (Some("succeeded"), Some(60_000)), "{v}");
+    // Wait for idle ticks after the experiment's samples: messages come in tick order, so an
+    // idle message last, after the run ended, comes after all of the run's.
+    let ended_at = seen.lock().unwrap().len();
     poll("idle telemetry after the burst", 60, || {
         let m = seen.lock().unwrap();
-        let after = m.iter().rposition(|(_, n)| *n > 0).is_some_and(|i| i + 1 < m.len());
+        let after = m.len() > ended_at && m.last().is_some_and(|b| parse(b).1 == 0);
         async move { after.then_some(()) }
     })
     .await;
-    let msgs = std::mem::take(&mut *seen.lock().unwrap());
+    let msgs: Vec<Message> = std::mem::take(&mut *seen.lock().unwrap()).iter().map(|b| parse(b)).collect();
     let ticks: Vec<u64> = msgs.iter().flat_map(|(t, _)| t.iter().copied()).collect();
     assert!(ticks.windows(2).all(|w| w[0] < w[1]), "telemetry out of tick order");
     assert!(msgs.iter().any(|(t, _)| t.len() > 64), "no message took the burst path");
     assert!(msgs.iter().any(|(t, _)| t.len() <= 2), "no message took the direct path");
+    // The burst path paces its messages so that Zenoh's queue does not overflow for a reader
+    // that keeps up: of the run's 60 000 samples nearly all arrive (95 %, the bound of the
+    // paced path; a burst path that lost whole batches, or the tail after the switch back,
+    // would fall short). A subscriber that parsed as it read lost 5-30 % of them under load,
+    // silently (Zenoh's congestion control Drop; the gateway's own counter stays 0).
     let got: usize = msgs.iter().map(|(_, n)| n).sum();
-    assert!(got > 0, "no experiment sample over Zenoh");
+    let m = c.get(format!("{}/metrics", gw.url)).send().await.unwrap().text().await.unwrap();
+    let dropped = metric(&m, "rig_gateway_zenoh_dropped_total");
+    let published = metric(&m, "rig_gateway_zenoh_publications_total");
+    eprintln!(
+        "burst: {got} of 60 000 experiment samples over Zenoh; gateway: {published:?} published, {dropped:?} dropped"
+    );
+    assert_eq!(dropped, Some(0.0), "the gateway dropped messages of its own: {m}");
+    assert!(got >= 57_000, "{got} of 60 000 experiment samples over Zenoh");
     peer.close().await.unwrap();
     assert!(gw.stop().success());
 }

@@ -241,7 +241,9 @@ async fn another_students_run_is_withheld_from_a_foxglove_viewer() {
 async fn the_slot_holder_is_warned_in_a_foxglove_status_before_the_slot_ends() {
     let dir = temp_dir("foxglove-slot");
     let cfg = dir.join("gw.toml");
-    std::fs::write(&cfg, "[bookings]\nwarn_before_s = [3]\n").unwrap();
+    // A minute's slot, warned 57 s before its end: the warning comes 3 s in (or at once, if
+    // the gateway sees the slot late), and nothing here waits for the slot's end.
+    std::fs::write(&cfg, "[bookings]\nwarn_before_s = [57]\n").unwrap();
     user_add(&dir, "admin", "admin");
     user_add(&dir, "ana", "student");
     user_add(&dir, "ben", "student");
@@ -250,19 +252,32 @@ async fn the_slot_holder_is_warned_in_a_foxglove_status_before_the_slot_ends() {
     let topics = ["/rigs/sim/samples", "/rigs/sim/events"];
     let (mut a, _) = foxglove(&gw, &ana, &topics, None).await;
     let (mut b, _) = foxglove(&gw, &ben, &topics, None).await;
-    // ben reads all along, for the whole slot and after it (4 000 samples: 8 s).
-    let ben_reads = tokio::spawn(async move { read_until(&mut b, 0, 60, |g| g.idle >= 4000).await });
+    // ben reads all along, until half a second (250 samples) after ana has her warning: so
+    // his not being told is not for having stopped listening.
+    let ana_warned = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = ana_warned.clone();
+    let ben_reads = tokio::spawn(async move {
+        let seen_at = std::cell::Cell::new(None);
+        read_until(&mut b, 0, 60, move |g| {
+            if seen_at.get().is_none() && flag.load(std::sync::atomic::Ordering::Acquire) {
+                seen_at.set(Some(g.idle));
+            }
+            seen_at.get().is_some_and(|n| g.idle >= n + 250)
+        })
+        .await
+    });
     let at =
         |ms: i64| jiff::Timestamp::from_millisecond(jiff::Timestamp::now().as_millisecond() + ms).unwrap().to_string();
     let (st, slot) = post(
         &gw.client(),
         &format!("{}/api/v1/bookings", gw.url),
-        &json!({"rig": "sim", "start": at(0), "end": at(6_000), "user": "ana"}),
+        &json!({"rig": "sim", "start": at(0), "end": at(60_000), "user": "ana"}),
     )
     .await;
     assert_eq!(st, 201, "{slot}");
     let warned = |g: &Got| g.statuses.iter().any(|s| s["message"].as_str().is_some_and(|m| m.contains("your slot")));
     let got = read_until(&mut a, 0, 30, warned).await;
+    ana_warned.store(true, std::sync::atomic::Ordering::Release);
     let s = got.statuses.iter().find(|s| s["message"].as_str().is_some_and(|m| m.contains("your slot"))).unwrap();
     assert_eq!(s["level"], 1, "a warning: {s}");
     assert!(s["message"].as_str().unwrap().contains("sim"), "{s}");

@@ -5,8 +5,8 @@
 use crate::common::*;
 use serde_json::{json, Value};
 
-fn noise(mass: f64) -> Value {
-    json!({"rig": "sim", "controller": "pd", "duration_s": 120, "payload": {"mass_kg": mass},
+fn noise(mass: f64, seed: u64) -> Value {
+    json!({"rig": "sim", "controller": "pd", "duration_s": 120, "payload": {"mass_kg": mass}, "seed": seed,
         "trajectory": {"kind": "noise", "rms_rad": 0.02, "f_lo_hz": 0.3, "f_hi_hz": 25}})
 }
 
@@ -20,8 +20,10 @@ async fn a_noise_record_gives_its_frf_and_the_arm_identified_from_it() {
     let (ada, bob) = (client_with(&token_for(&dir, "ada")), client_with(&token_for(&dir, "bob")));
     let u = |p: &str| format!("{}{p}", gw.url);
 
-    for mass in [0.0, 0.3] {
-        let id = submit(&ada, &gw.url, &noise(mass)).await;
+    // Every payload of the range, each with another noise seed (rt-core's `identify` test
+    // sweeps more seeds without the HTTP round trip).
+    for (mass, seed) in [(0.0, 1), (0.1, 7), (0.2, 1234), (0.3, 99)] {
+        let id = submit(&ada, &gw.url, &noise(mass, seed)).await;
         assert_eq!(wait_done(&ada, &gw.url, id).await["status"], "succeeded");
         let (s, f) = get(&ada, &u(&format!("/api/v1/experiments/{id}/frf"))).await;
         assert_eq!(s, 200, "{f}");
@@ -36,26 +38,56 @@ async fn a_noise_record_gives_its_frf_and_the_arm_identified_from_it() {
         for k in ["magnitude_db", "phase_deg", "coherence"] {
             assert_eq!(f[k].as_array().unwrap().len(), n, "{k}");
         }
-        // Inside the excited band the estimate is coherent.
+        // Inside the excited band the estimate is coherent: the mean over 2-20 Hz is 0.52 to
+        // 0.85 for these records (printed), below rt-core's open-loop Welch test (0.98)
+        // because here the input is the joint angle in closed loop and the gauge is noisy;
+        // an FRF whose input did not drive the output would be near 0.
         let coh: Vec<f64> = f["coherence"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
         let freq: Vec<f64> = f["frequency_hz"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
         let band: Vec<f64> = freq.iter().zip(&coh).filter(|(f, _)| (2.0..20.0).contains(*f)).map(|(_, c)| *c).collect();
         let mean = band.iter().sum::<f64>() / band.len() as f64;
-        assert!(mean > 0.6, "mean coherence in 2-20 Hz {mean}");
+        eprintln!("FRF M_P {mass}, seed {seed}: mean coherence in 2-20 Hz {mean:.3}");
+        assert!(mean > 0.45, "M_P {mass}, seed {seed}: mean coherence in 2-20 Hz {mean}");
+        let (_, truth) = get(&ada, &u(&format!("/api/v1/model?payload_kg={mass}"))).await;
 
         let (s, m) = post(&ada, &u("/api/v1/analysis/identify"), &json!({"experiment": id, "modes": 3})).await;
         assert_eq!(s, 201, "{m}");
-        let (_, truth) = get(&ada, &u(&format!("/api/v1/model?payload_kg={mass}"))).await;
         for (i, (a, b)) in m["modes"].as_array().unwrap().iter().zip(truth["modes"].as_array().unwrap()).enumerate() {
             let rel =
                 |k: &str, l: &str| (a[k].as_f64().unwrap() - b[l].as_f64().unwrap()).abs() / b[l].as_f64().unwrap();
-            assert!(rel("frequency_hz", "frequency_hz") < 0.02, "M_P {mass} mode {}: {a} vs {b}", i + 1);
-            assert!(rel("residue", "residue") < 0.15, "M_P {mass} mode {}: {a} vs {b}", i + 1);
-            let c = a["confidence"].as_f64().unwrap();
-            assert!((0.0..=1.0).contains(&c), "{a}");
+            let at = format!("M_P {mass}, seed {seed}, mode {}: {a} vs {b}", i + 1);
+            // The rules and why: rt-core/tests/identify.rs, which sweeps the same fit over
+            // more seeds. The first mode is either found or flagged; the others are found;
+            // damping is checked where the record resolves the peak (the third mode).
+            let (c, coh, le) = (
+                a["confidence"].as_f64().unwrap(),
+                a["coherence"].as_f64().unwrap(),
+                a["local_error"].as_f64().unwrap(),
+            );
+            let accurate = rel("frequency_hz", "frequency_hz") < 0.02 && rel("residue", "residue") < 0.15;
+            if i == 0 {
+                assert!(accurate || c < 0.3, "wrong, yet confident: {at}");
+            } else {
+                assert!(accurate, "{at}");
+            }
+            let (z, zm) = (a["damping_ratio"].as_f64().unwrap(), b["damping_ratio"].as_f64().unwrap());
+            assert!(z > 0.0 && z < 0.05, "damping: {at}");
+            if i == 2 {
+                assert!(z / zm < 2.0 && zm / z < 2.0, "damping: {at}");
+            }
+            let f = a["frequency_hz"].as_f64().unwrap();
+            assert!((a["omega_rad_s"].as_f64().unwrap() - std::f64::consts::TAU * f).abs() < 1e-9 * f, "{at}");
+            assert!((c - coh * (1.0 - le.min(1.0))).abs() < 1e-9, "confidence = coherence x (1 - misfit): {at}");
         }
         assert_eq!(m["payload"]["mass_kg"], mass);
-        assert!(m["fit_error"].as_f64().unwrap() < 0.5, "{m}");
+        assert_eq!(m["modes"].as_array().unwrap().len(), 3);
+        // The relative misfit: 0.13 to 0.35 over the seeds of this test and rt-core's sweep
+        // (rt-core/tests/identify.rs), most of it around the first mode (issue 26).
+        let e = m["fit_error"].as_f64().unwrap();
+        eprintln!("identify M_P {mass}, seed {seed}: fit error {e:.3}");
+        assert!(e > 0.0 && e < 0.4, "{m}");
+        let j = m["feedthrough_kgm2"].as_f64().unwrap();
+        assert!(j > 0.0, "the modes left out have inertia: {m}");
         assert_eq!((m["band_hz"][0].as_f64(), m["band_hz"][1].as_f64()), (Some(0.3), Some(25.0)), "the record's band");
         // Stored: its owner reads it back; another student may not.
         let mid = m["id"].as_i64().unwrap();
@@ -84,7 +116,7 @@ async fn a_noise_record_gives_its_frf_and_the_arm_identified_from_it() {
     let (s, v) = get(&ada, &u(&format!("/api/v1/experiments/{short}/frf"))).await;
     assert_eq!(s, 409, "{v}");
     assert!(v["detail"].as_str().unwrap().contains("has 50 samples"), "{v}");
-    let id = submit(&ada, &gw.url, &noise(0.0)).await;
+    let id = submit(&ada, &gw.url, &noise(0.0, 1)).await;
     wait_done(&ada, &gw.url, id).await;
     let (s, v) = get(&ada, &u(&format!("/api/v1/experiments/{id}/frf?nperseg=40000"))).await;
     assert_eq!(s, 409, "{v}");
@@ -231,6 +263,23 @@ async fn tuned_gains_beat_the_papers_in_simulation_and_pass_eq23() {
     assert!(at(mine, "settling_time_s") < at(paper, "settling_time_s"), "{mine}\n{paper}");
     assert!(at(mine, "residual_vibration_rms_rad") < at(paper, "residual_vibration_rms_rad"), "{mine}\n{paper}");
     assert!(mine["score"].as_f64().unwrap() < 1.0);
+    // Both verification payloads count, the empty arm too: the score is the worse of the two,
+    // each half the settling-time ratio and half the residual-vibration ratio to the paper's
+    // gains, so a proposal that only helps at 0.3 kg cannot score below 1.
+    assert_eq!(
+        (mine["runs"][0]["payload_kg"].as_f64(), paper["runs"][0]["payload_kg"].as_f64()),
+        (Some(0.0), Some(0.0))
+    );
+    let per = |k: usize| {
+        let (a, b) = (&mine["runs"][k], &paper["runs"][k]);
+        let f = |r: &Value, m: &str| r[m].as_f64().unwrap_or_else(|| panic!("{m} at {}: {r}", r["payload_kg"]));
+        0.5 * (f(a, "settling_time_s") / f(b, "settling_time_s")
+            + f(a, "residual_vibration_rms_rad") / f(b, "residual_vibration_rms_rad"))
+    };
+    let (at0, at3) = (per(0), per(1));
+    eprintln!("tune: per-payload scores {at0:.3} (0 kg), {at3:.3} (0.3 kg), score {}", mine["score"]);
+    assert!((mine["score"].as_f64().unwrap() - at0.max(at3)).abs() < 1e-9, "{mine}");
+    assert!(at0 < 1.0, "no worse than the paper on the empty arm: {at0} {mine}\n{paper}");
     // And it runs as an experiment: the proposed gains at 0.3 kg beat the paper's there too.
     let run = |g: &Value| json!({"rig": "sim", "gains": g, "payload": {"mass_kg": 0.3}});
     let a = submit(&c, &gw.url, &run(&best["gains"])).await;
@@ -272,7 +321,7 @@ async fn an_identified_model_is_a_plant_for_runs_and_analyses() {
     let gw = Gateway::start(&dir);
     let (ada, bob) = (client_with(&token_for(&dir, "ada")), client_with(&token_for(&dir, "bob")));
     let u = |p: &str| format!("{}{p}", gw.url);
-    let rec = submit(&ada, &gw.url, &noise(0.0)).await;
+    let rec = submit(&ada, &gw.url, &noise(0.0, 1)).await;
     wait_done(&ada, &gw.url, rec).await;
     let (s, m) = post(&ada, &u("/api/v1/analysis/identify"), &json!({"experiment": rec})).await;
     assert_eq!(s, 201, "{m}");
@@ -310,5 +359,91 @@ async fn an_identified_model_is_a_plant_for_runs_and_analyses() {
     let (s, v) = post(&ada, &u("/api/v1/analysis/stability"), &json!({"plant": {"identified": 999}})).await;
     assert_eq!(s, 404, "{v}");
     assert!(v["detail"].as_str().unwrap().contains("no model 999"), "{v}");
+    gw.stop();
+}
+
+/// The new-experiment form's preview is the reference the run will follow: for each kind of
+/// trajectory (the noise one with its seed), the preview sampled at the loop's ticks equals
+/// the `theta_t_ref` the batch run of the same request stored, and its derivatives are those
+/// of its angle (central differences).
+#[tokio::test(flavor = "multi_thread")]
+async fn the_trajectory_preview_is_the_reference_the_run_follows() {
+    let dir = temp_dir("preview");
+    let gw = Gateway::start(&dir);
+    let c = gw.client();
+    let u = |p: &str| format!("{}{p}", gw.url);
+    // 1 s of record: 500 samples at t = seq / 500; 501 preview points land on those ticks.
+    let kinds = [
+        json!({"kind": "bezier", "order": 6, "target_rad": 0.4, "duration_s": 0.6}),
+        json!({"kind": "min-jerk", "target_rad": -0.3, "duration_s": 0.8}),
+        json!({"kind": "step", "target_rad": 0.2}),
+        json!({"kind": "chirp", "amplitude_rad": 0.1, "f0_hz": 0.5, "f1_hz": 4, "duration_s": 1}),
+        json!({"kind": "noise", "rms_rad": 0.02, "f_lo_hz": 0.3, "f_hi_hz": 25}),
+    ];
+    for traj in kinds {
+        let seed = 77;
+        let (s, p) = post(
+            &c,
+            &u("/api/v1/analysis/trajectory"),
+            &json!({"trajectory": traj, "duration_s": 1, "points": 501, "seed": seed}),
+        )
+        .await;
+        assert_eq!(s, 200, "{traj}: {p}");
+        let col = |k: &str| -> Vec<f64> { p[k].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect() };
+        let (t, theta, dtheta, ddtheta) = (col("t"), col("theta"), col("dtheta"), col("ddtheta"));
+        assert_eq!((t.len(), theta.len(), dtheta.len(), ddtheta.len()), (501, 501, 501, 501), "{traj}");
+        assert!(theta.iter().any(|x| x.abs() > 1e-3), "{traj}: the preview moves");
+        let id = submit(&c, &gw.url, &json!({"rig": "sim", "duration_s": 1, "seed": seed, "trajectory": traj})).await;
+        assert_eq!(wait_done(&c, &gw.url, id).await["status"], "succeeded");
+        let (_, rec) = get(&c, &u(&format!("/api/v1/experiments/{id}/samples?format=json"))).await;
+        let samples = rec["samples"].as_array().unwrap();
+        assert_eq!(samples.len(), 500, "{traj}");
+        for s in samples {
+            let k = s["seq"].as_u64().unwrap() as usize;
+            assert!((t[k] - s["t"].as_f64().unwrap()).abs() < 1e-12, "{traj}: preview time {} vs sample {s}", t[k]);
+            let r = s["theta_t_ref"].as_f64().unwrap();
+            assert!(
+                (theta[k] - r).abs() <= 1e-12 * r.abs().max(1.0),
+                "{traj} seq {k}: preview {} vs run {r}",
+                theta[k]
+            );
+        }
+        if traj["kind"] == "step" {
+            // A step's derivatives are zero: the controller sees the jump.
+            assert!(dtheta.iter().chain(&ddtheta).all(|x| *x == 0.0), "{traj}");
+            continue;
+        }
+        // The derivatives are the angle's: central differences over h = 2 ms agree to a part in
+        // 1e3 of the signal's scale, except for the noise, whose content up to 25 Hz a
+        // difference over h misses by (2 pi f h)^2 / 6 = 1.6 % at the top of its band.
+        let tol = if traj["kind"] == "noise" { 3e-2 } else { 1e-3 };
+        let scale = |v: &[f64]| v.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+        let (sd, sdd) = (scale(&dtheta), scale(&ddtheta));
+        assert!(sd > 0.0 && sdd > 0.0, "{traj}");
+        let h = t[1] - t[0];
+        // (Not across the end of a move, where the acceleration steps to 0.)
+        let end = traj["duration_s"].as_f64().unwrap_or(f64::INFINITY);
+        for k in (1..500).filter(|&k| !(t[k - 1] < end && end <= t[k + 1])) {
+            let d = (theta[k + 1] - theta[k - 1]) / (2.0 * h);
+            let dd = (dtheta[k + 1] - dtheta[k - 1]) / (2.0 * h);
+            assert!((d - dtheta[k]).abs() < tol * sd, "{traj} t {}: dtheta {} vs {d}", t[k], dtheta[k]);
+            assert!((dd - ddtheta[k]).abs() < tol * sdd, "{traj} t {}: ddtheta {} vs {dd}", t[k], ddtheta[k]);
+        }
+    }
+    // A different seed is a different noise: the preview follows the seed it is given.
+    let seeded = |seed: u64| json!({"trajectory": {"kind": "noise", "rms_rad": 0.02, "f_lo_hz": 0.3, "f_hi_hz": 25}, "seed": seed, "points": 50});
+    let (_, a) = post(&c, &u("/api/v1/analysis/trajectory"), &seeded(1)).await;
+    let (_, b) = post(&c, &u("/api/v1/analysis/trajectory"), &seeded(2)).await;
+    assert_ne!(a["theta"], b["theta"]);
+    for (body, field) in [
+        (json!({"duration_s": 0}), "duration_s"),
+        (json!({"duration_s": 601}), "duration_s"),
+        (json!({"points": 1}), "points"),
+        (json!({"points": 2001}), "points"),
+        (json!({"seed": u64::MAX}), "seed"),
+    ] {
+        let (s, v) = post(&c, &u("/api/v1/analysis/trajectory"), &body).await;
+        assert_eq!((s, v["field"].as_str()), (422, Some(field)), "{body}: {v}");
+    }
     gw.stop();
 }

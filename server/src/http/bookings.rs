@@ -20,7 +20,7 @@ use crate::booking::policy::Request;
 use crate::booking::{Booking, Kind};
 use crate::dto::{BookingPage, BookingRequest, BookingView, CalendarKeyDto, ExtendRequest};
 use crate::state::AppState;
-use crate::time::{now_ms, parse_rfc3339, rfc3339};
+use crate::time::{parse_rfc3339, rfc3339};
 
 /// Path parameter: a booking id. For the OpenAPI document only.
 #[derive(Debug, IntoParams)]
@@ -142,7 +142,7 @@ pub async fn create(
         by_staff: staff,
     };
     let leases = state.jobs.leases().clone();
-    let now = now_ms();
+    let now = state.jobs.leases().now_ms();
     // Not cancelled with the request: a client that hangs up leaves a whole booking or none.
     let b = tokio::spawn(async move { leases.bookings.create(&r, &leases.policy, now).await })
         .await
@@ -152,7 +152,8 @@ pub async fn create(
     let target = format!("booking {} on {}", b.id, b.rig);
     state.accounts.audit(&p.name, "booking.create", Some(&target), from(&p, &headers).as_deref(), Some(&what)).await;
     let loc = format!("/api/v1/bookings/{}", b.id);
-    Ok((StatusCode::CREATED, [(header::LOCATION, loc)], Json(view(&b, &p, now_ms()))).into_response())
+    Ok((StatusCode::CREATED, [(header::LOCATION, loc)], Json(view(&b, &p, state.jobs.leases().now_ms())))
+        .into_response())
 }
 
 #[derive(Debug, Deserialize, IntoParams)]
@@ -183,7 +184,7 @@ pub async fn list(
     ApiQuery(q): ApiQuery<ListQuery>,
 ) -> ApiResult<Json<BookingPage>> {
     require(&p, Scope::ExperimentsRead)?;
-    let now = now_ms();
+    let now = state.jobs.leases().now_ms();
     let from_ms = q.from.as_deref().map(|v| time("from", v)).transpose()?.unwrap_or(now);
     let to_ms = q.to.as_deref().map(|v| time("to", v)).transpose()?.unwrap_or(from_ms + 14 * 86_400_000);
     if to_ms <= from_ms || to_ms - from_ms > 366 * 86_400_000 {
@@ -216,7 +217,7 @@ pub async fn get_one(
 ) -> ApiResult<Json<BookingView>> {
     require(&p, Scope::ExperimentsRead)?;
     let b = load(&state, &id).await?;
-    Ok(Json(view(&b, &p, now_ms())))
+    Ok(Json(view(&b, &p, state.jobs.leases().now_ms())))
 }
 
 fn require_holder(p: &Principal, b: &Booking, what: &str) -> ApiResult<()> {
@@ -243,7 +244,7 @@ pub async fn cancel(
     require(&p, Scope::RigsControl)?;
     let b = load(&state, &id).await?;
     require_holder(&p, &b, "cancel")?;
-    if b.cancelled_at.is_none() && b.end_ms <= now_ms() {
+    if b.cancelled_at.is_none() && b.end_ms <= state.jobs.leases().now_ms() {
         return Err(ApiError::Conflict(format!("booking {} is over; there is nothing to cancel", b.id)));
     }
     let b = state.jobs.leases().bookings.cancel(b.id).await?;
@@ -282,12 +283,12 @@ pub async fn extend(
     }
     let end_ms = time("end", &req.end)?;
     let leases = state.jobs.leases();
-    let b = leases.bookings.extend(&b, end_ms, &leases.policy, p.role.staff(), now_ms()).await?;
+    let b = leases.bookings.extend(&b, end_ms, &leases.policy, p.role.staff(), leases.now_ms()).await?;
     leases.poke();
     let target = format!("booking {} on {}", b.id, b.rig);
     let what = format!("to {}", rfc3339(b.end_ms));
     state.accounts.audit(&p.name, "booking.extend", Some(&target), from(&p, &headers).as_deref(), Some(&what)).await;
-    Ok(Json(view(&b, &p, now_ms())))
+    Ok(Json(view(&b, &p, state.jobs.leases().now_ms())))
 }
 
 #[derive(Debug, Deserialize, IntoParams)]
@@ -329,9 +330,9 @@ pub async fn calendar(
         }
         (None, None) => return Err(ApiError::Unauthenticated("this needs a credential or ?key=".into())),
     };
-    let items = state.jobs.leases().bookings.of_holder(&user, now_ms() - 30 * 86_400_000).await?;
+    let items = state.jobs.leases().bookings.of_holder(&user, state.jobs.leases().now_ms() - 30 * 86_400_000).await?;
     let host = headers.get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or("rig-gateway");
-    let body = crate::booking::ics::calendar(&items, host, now_ms());
+    let body = crate::booking::ics::calendar(&items, host, state.jobs.leases().now_ms());
     Ok(([(header::CONTENT_TYPE, "text/calendar; charset=utf-8")], body).into_response())
 }
 

@@ -195,6 +195,8 @@ pub async fn exposition(
             let _ = writeln!(body, "{name} {v}");
         }
     }
+    head(&mut body, "rig_gateway_http_long_polls", "gauge", "Requests waiting for an experiment to end (?wait=).");
+    let _ = writeln!(body, "rig_gateway_http_long_polls {}", state.jobs.long_polls());
     head(&mut body, "rig_gateway_jobs", "gauge", "Experiments by status.");
     if let Ok(counts) = state.jobs.store().counts_by_status().await {
         for (status, n) in counts {

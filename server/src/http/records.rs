@@ -79,6 +79,7 @@ pub(crate) async fn record_for(
             if let Some(h) = state.jobs.handle(id) {
                 let mut rx = h.status.subscribe();
                 let mut closing = state.jobs.closing();
+                let _waiting = state.jobs.long_poll();
                 tokio::select! {
                     _ = tokio::time::timeout(Duration::from_secs_f64(w), rx.wait_for(|s| s.is_terminal())) => {}
                     _ = closing.wait_for(|c| *c) => {}

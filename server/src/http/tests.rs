@@ -2,36 +2,10 @@
 //! (store, rig, jobs). Each test is a contract the binary's tests also rely on, checked here
 //! in milliseconds.
 
-use axum::body::Body;
-use axum::http::{header, Request, StatusCode};
+use axum::http::StatusCode;
 use serde_json::{json, Value};
-use tower::ServiceExt;
 
-use crate::testing::gateway;
-
-async fn call(state: &crate::AppState, req: Request<Body>) -> (StatusCode, String, Value) {
-    let res = super::app(state.clone()).oneshot(req).await.expect("infallible");
-    let status = res.status();
-    let ctype = res.headers().get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("").to_string();
-    let bytes = axum::body::to_bytes(res.into_body(), 1 << 24).await.expect("body");
-    (status, ctype, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
-}
-
-fn get(path: &str, token: Option<&str>) -> Request<Body> {
-    let mut b = Request::get(path);
-    if let Some(t) = token {
-        b = b.header(header::AUTHORIZATION, format!("Bearer {t}"));
-    }
-    b.body(Body::empty()).expect("request")
-}
-
-fn post(path: &str, token: &str, body: Value) -> Request<Body> {
-    Request::post(path)
-        .header(header::AUTHORIZATION, format!("Bearer {token}"))
-        .header(header::CONTENT_TYPE, "application/json")
-        .body(Body::from(body.to_string()))
-        .expect("request")
-}
+use crate::testing::{call, gateway, get, post};
 
 #[tokio::test(flavor = "multi_thread")]
 async fn health_is_anonymous_and_the_api_is_not() {

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use super::lease::{self, Change, Stamp};
 use super::scheduler::{JobHandle, Jobs, BOOKING_ENDED, BOOKING_STARTED};
 use crate::live::wire::EventFrame;
-use crate::time::{now_ms, rfc3339};
+use crate::time::rfc3339;
 
 impl Jobs {
     /// Follows the bookings: hands each rig's lease over at a slot's start and end (bumping
@@ -17,14 +17,14 @@ impl Jobs {
     pub(super) async fn lease_loop(self: Arc<Self>) {
         let rigs: Vec<String> = self.leases.rigs().cloned().collect();
         loop {
-            let mut wake = now_ms() + 1000;
+            let mut wake = self.leases.now_ms() + 1000;
             for rig in &rigs {
                 match self.lease_step(rig).await {
                     Ok(w) => wake = wake.min(w),
                     Err(e) => tracing::warn!(rig = %rig, error = %e, "lease: bookings unreadable; retrying"),
                 }
             }
-            let ms = (wake - now_ms()).clamp(1, 1000) as u64;
+            let ms = (wake - self.leases.now_ms()).clamp(1, 1000) as u64;
             tokio::select! {
                 _ = tokio::time::sleep(std::time::Duration::from_millis(ms)) => {}
                 _ = self.leases.changed.notified() => {}
@@ -33,7 +33,7 @@ impl Jobs {
     }
 
     async fn lease_step(&self, rig: &str) -> Result<i64, crate::booking::BookingError> {
-        let now = now_ms();
+        let now = self.leases.now_ms();
         let (cur, next) = self.leases.bookings.current_and_next(rig, now).await?;
         let warn = self.leases.policy.warn_before_s.clone();
         let mut st = self.leases.get(rig);

@@ -144,6 +144,8 @@ pub struct Leases {
     rigs: HashMap<String, Mutex<LeaseState>>,
     /// Bookings changed: look again now.
     pub(crate) changed: tokio::sync::Notify,
+    /// The time bookings are measured against.
+    pub(crate) clock: crate::time::Clock,
 }
 
 impl Leases {
@@ -154,7 +156,13 @@ impl Leases {
             let epoch = bookings.bump_epoch(r).await?;
             m.insert(r.clone(), Mutex::new(LeaseState { epoch, ..LeaseState::default() }));
         }
-        Ok(Self { bookings, policy, rigs: m, changed: tokio::sync::Notify::new() })
+        Ok(Self {
+            bookings,
+            policy,
+            rigs: m,
+            changed: tokio::sync::Notify::new(),
+            clock: crate::time::Clock::default(),
+        })
     }
 
     /// The lease of `rig` now (a copy).
@@ -170,6 +178,11 @@ impl Leases {
 
     pub fn rigs(&self) -> impl Iterator<Item = &String> {
         self.rigs.keys()
+    }
+
+    /// Now, on the bookings' clock.
+    pub fn now_ms(&self) -> i64 {
+        self.clock.now_ms()
     }
 
     /// Bookings changed: the lease loop looks again now.

@@ -28,5 +28,8 @@ pub mod twin;
 pub mod validate;
 pub mod view;
 
+#[cfg(test)]
+mod tests;
+
 pub use error::JobError;
 pub use scheduler::Jobs;

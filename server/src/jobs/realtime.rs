@@ -18,7 +18,6 @@ use crate::dto::{MetricsDto, Status, TimingDto, TwinDto};
 use crate::live::wire::EventFrame;
 use crate::rig::{Pick, Rig};
 use crate::store::Fault;
-use crate::time::now_ms;
 
 impl Jobs {
     /// Whether queued realtime job `id` may start now (its lease).
@@ -26,7 +25,7 @@ impl Jobs {
         let Some(h) = self.handle(id) else { return Pick::Drop };
         let Some(stamp) = h.stamp else { return Pick::Run };
         let ms = (h.spec.duration_s * 1000.0) as i64 + 1000;
-        match self.leases.get(rig).admits(stamp, now_ms(), ms) {
+        match self.leases.get(rig).admits(stamp, self.leases.now_ms(), ms) {
             Admit::Now => Pick::Run,
             Admit::Later => Pick::Wait,
             Admit::Never => Pick::Drop,
@@ -99,7 +98,7 @@ impl Jobs {
             let lease = self.leases.dispatch(rig.id());
             let ms = (h.spec.duration_s * 1000.0) as i64;
             let admit = match (&lease, h.stamp) {
-                (Some(l), Some(s)) => l.admits(s, now_ms(), ms),
+                (Some(l), Some(s)) => l.admits(s, self.leases.now_ms(), ms),
                 _ => Admit::Now,
             };
             match admit {

@@ -24,7 +24,6 @@ use crate::live::wire::EventFrame;
 use crate::rig::Rig;
 use crate::store::space::{record_bytes, Ticket};
 use crate::store::{Fault, Finish, Store, TwinWrite};
-use crate::time::now_ms;
 
 /// The owner of experiments submitted without one.
 pub(super) const ANONYMOUS: &str = "anonymous";
@@ -84,6 +83,18 @@ pub struct Jobs {
     pub(super) leases: Arc<Leases>,
     /// Per-user limits on submissions.
     pub(super) quotas: Quotas,
+    /// Long-polls (`GET /api/v1/experiments/{id}?wait=`) waiting now, for `/metrics`.
+    long_polls: AtomicU64,
+}
+
+/// A long-poll waiting for its experiment to end, counted while it lives.
+#[derive(Debug)]
+pub(crate) struct LongPoll<'a>(&'a AtomicU64);
+
+impl Drop for LongPoll<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::AcqRel);
+    }
 }
 
 impl Jobs {
@@ -108,7 +119,19 @@ impl Jobs {
             bus: live,
             leases,
             quotas,
+            long_polls: AtomicU64::new(0),
         })
+    }
+
+    /// Counts a long-poll as waiting until the returned guard drops.
+    pub(crate) fn long_poll(&self) -> LongPoll<'_> {
+        self.long_polls.fetch_add(1, Ordering::AcqRel);
+        LongPoll(&self.long_polls)
+    }
+
+    /// Long-polls waiting now.
+    pub fn long_polls(&self) -> u64 {
+        self.long_polls.load(Ordering::Acquire)
     }
 
     pub fn store(&self) -> &Store {
@@ -308,7 +331,7 @@ impl Jobs {
                         if h.stamp == Some(Stamp::WalkUp) {
                             let l = self.leases.get(&h.rig);
                             let own_ms = ((t + h.spec.duration_s) * 1000.0) as i64;
-                            t = t.max(l.walk_up_wait_ms(now_ms(), own_ms) as f64 / 1000.0);
+                            t = t.max(l.walk_up_wait_ms(self.leases.now_ms(), own_ms) as f64 / 1000.0);
                         }
                         Some(t + h.spec.duration_s)
                     }
