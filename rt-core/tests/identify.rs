@@ -95,12 +95,16 @@ fn check(mass: f64, seed: u64) -> Vec<String> {
                     m.residue()
                 ),
             );
+            // The twin of the first mode's flag: a mode found is not flagged (0.39 to 0.88 in
+            // the sweep), so the confidence tells the good modes from the doubtful one.
+            expect(f.confidence() >= 0.3, format!("{mode}: found, yet confidence {}", f.confidence()));
         }
         expect(f.zeta > 0.0 && f.zeta < 0.05, format!("{mode}: zeta {} is not a lightly damped mode", f.zeta));
         if half_power_hz >= 0.8 * bin_hz {
             // A peak about a bin wide or wider is resolved: its damping within a factor of 2.
-            // Narrower ones (the first two modes here: 0.1-0.7 bins) are not resolved by 120 s
-            // of record, and their damping is not checked.
+            // Narrower ones (the first two modes here: 0.1-0.7 bins) are not resolved by the
+            // Welch segments (8192 samples, 16 s: 0.061 Hz bins), and their damping is not
+            // checked beyond being light.
             let q = f.zeta / m.zeta;
             expect((0.5..2.0).contains(&q), format!("{mode}: zeta {} vs {}", f.zeta, m.zeta));
         }

@@ -452,7 +452,9 @@ async fn a_share_lets_one_user_read_a_record_and_nothing_more() {
     let r = ada.delete(u(&format!("/api/v1/experiments/{id}/shares/bob"))).send().await.unwrap();
     assert_eq!(r.status(), 404);
     assert!(r.text().await.unwrap().contains("bob"));
-    // The twin of bob's refused delete: ada's own is taken.
+    // The twins of bob's refused cancel and delete: ada's own cancel reaches the record (it
+    // has ended: 409), her delete is taken.
+    assert_eq!(status(&ada, "POST", &u(&format!("/api/v1/experiments/{id}/cancel")), None).await, 409);
     assert_eq!(status(&ada, "DELETE", &rec, None).await, 204);
     assert_eq!(get(&ada, &rec).await.0, 404);
     gw.stop();

@@ -133,6 +133,9 @@ async fn three_gateways_through_a_router() {
     .await;
     assert_eq!((his["owner"].as_str(), his["sample_count"].as_u64()), (Some("ben"), Some(250)), "{his}");
     assert_eq!(get(&ana, &rec_of(&bid)).await.0, 403, "ana reads ben's forwarded record");
+    let ben_remote: i64 = bid["armB:".len()..].parse().unwrap();
+    let (_, own) = get(&admins[1], &format!("{}/api/v1/experiments/{ben_remote}", urls[1])).await;
+    assert_eq!(own["owner"].as_str(), Some("ben"), "on its owner gw-b: {own}");
     // The twin of both refusals: each reads their own, and the admin reads both.
     assert_eq!(get(&ana, &rec_of(&fid)).await.0, 200);
     assert_eq!(get(&admins[0], &rec_of(&bid)).await.0, 200);

@@ -155,8 +155,9 @@ async fn kill_9_of_the_gateway_makes_the_node_latch_safe_within_5_periods() {
     let _one = ONE_AT_A_TIME.lock().await;
     let dir = temp_dir("hw-kill9");
     // The protocol's own watchdog: the node counts its own periods. In lockstep the node
-    // ticks on each command (waiting up to 20 ms for it), so a busy host cannot starve it into
-    // a latch during the run; once the gateway is gone it ticks on its own and counts.
+    // ticks on each command (waiting up to 20 ms for it), so a host stall under about 100 ms
+    // (5 of those waits) does not latch it during the run; once the gateway is gone it ticks
+    // on its own and counts. What is checked is the count (5 periods), not the latency.
     let mut emu = Emu::spawn(&["--udp", "127.0.0.1:0", "--seed", "2", "--lockstep"]);
     let addr = emu.wait_for("listening", 20)["udp"].as_str().unwrap().to_string();
     let cfg = dir.join("gateway.toml");

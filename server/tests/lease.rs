@@ -309,10 +309,14 @@ async fn the_slot_holder_drives_the_rig_and_the_slot_end_stops_the_run() {
     // The slot ends: the run stops safely and says why.
     let done = wait_done(&ada, &gw.url, id).await;
     assert_eq!((done["status"].as_str(), done["error"].as_str()), (Some("aborted"), Some("booking ended")), "{done}");
+    // Stopped part-way, at the slot's end: no more samples than the 20 s slot holds (the
+    // 30 s run would have 15 000), and finished within 5 s of the end (the lease loop wakes
+    // at the boundary; the rest is a busy machine's slack).
     let n = done["sample_count"].as_u64().unwrap();
-    assert!(n > 0 && n < 15_000, "stopped part-way: {n} samples");
+    assert!(n > 0 && n <= 10_000, "stopped part-way: {n} samples");
     let ended = ms(slot["end"].as_str().unwrap());
-    assert!(ms(done["finished_at"].as_str().unwrap()) >= ended, "not before the slot's end");
+    let fin = ms(done["finished_at"].as_str().unwrap());
+    assert!(fin >= ended && fin - ended < 5_000, "stopped {} ms after the slot's end", fin - ended);
     let after = poll("the lease to be walk-up again", 10, || async {
         let r = rig(&ada, &gw.url).await;
         (r["lease"]["state"] == "walk-up" && r["state"] == "idle").then_some(r)
@@ -328,7 +332,8 @@ async fn the_slot_holder_drives_the_rig_and_the_slot_end_stops_the_run() {
     let (ada_msgs, bob_msgs) = (ada_ws.await.unwrap(), bob_ws.await.unwrap());
     // Warnings before the end, to the holder only: each threshold once, largest first. A
     // gateway woken late past both announces only the nearest (the rule `jobs::lease::step`
-    // has), so on the system clock [2] is right too; the last is always the 2 s one.
+    // has), so on the system clock [2] is right too; the last is always the 2 s one. The
+    // exact [5, 2] on a clock stepped by hand: `jobs::tests`.
     let warned: Vec<u64> =
         events(&ada_msgs, "booking-ending").map(|e| e["detail"]["warning_s"].as_u64().unwrap()).collect();
     assert!(warned == [5, 2] || warned == [2], "{:?}", events(&ada_msgs, "booking-ending").collect::<Vec<_>>());
@@ -370,6 +375,12 @@ async fn walk_up_runs_queue_around_booked_slots_and_quotas_say_when_to_retry() {
     )
     .await;
     assert_eq!(s, 201);
+    // The lease loop knows of the slot (it is the rig's next booking) before bob asks.
+    poll("the slot to be the next booking", 10, || async {
+        let l = rig(&bob, &gw.url).await["lease"].clone();
+        (l["next_booking_at"].as_str().map(ms) == Some(ms(slot["start"].as_str().unwrap()))).then_some(())
+    })
+    .await;
     let before = jiff::Timestamp::now().as_millisecond();
     let (s, v) = send(
         &bob,

@@ -282,10 +282,11 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
     }
     // Telemetry is a live, lossy path (congestion control Drop): samples arrive in order, and
     // Zenoh drops one only when its transmit queue is full, which on loopback takes a
-    // subscriber stalled for longer than the queue holds. So nearly all arrive: at least 95 %,
-    // which a gateway losing one batch in twenty would fail (half, the old bound, would not).
+    // subscriber stalled for longer than the queue holds. So nearly all arrive: more than
+    // 95 %, which a gateway losing one batch in twenty would fail (half, the old bound, would
+    // not).
     // The stored record is complete (checked below).
-    assert!(seqs.len() >= 475, "{} of 500 samples live over Zenoh", seqs.len());
+    assert!(seqs.len() > 475, "{} of 500 samples live over Zenoh", seqs.len());
     assert!(seqs.windows(2).all(|w| w[0] < w[1]), "in order");
     wait_done(&c, &gw.url, id).await;
     // The stored records need a token, with the HTTP rule: nothing for an anonymous peer, a
@@ -496,7 +497,7 @@ async fn zenoh_telemetry_stays_in_tick_order_across_a_burst() {
         "burst: {got} of 60 000 experiment samples over Zenoh; gateway: {published:?} published, {dropped:?} dropped"
     );
     assert_eq!(dropped, Some(0.0), "the gateway dropped messages of its own: {m}");
-    assert!(got >= 57_000, "{got} of 60 000 experiment samples over Zenoh");
+    assert!(got > 57_000, "{got} of 60 000 experiment samples over Zenoh");
     peer.close().await.unwrap();
     assert!(gw.stop().success());
 }

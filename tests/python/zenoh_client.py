@@ -119,10 +119,10 @@ def main():
     session.close()
 
     # Live telemetry may drop under load (congestion control Drop), only when Zenoh's queue
-    # is full: nearly all of it (95 %) arrives, in order, and the stored record, fetched
+    # is full: nearly all of it (more than 95 %) arrives, in order, and the stored record, fetched
     # through the queryable, is complete.
     ok = (
-        len(seqs) >= want * 95 // 100
+        len(seqs) > want * 95 // 100
         and all(a < b for a, b in zip(seqs, seqs[1:]))
         and rec is not None
         and rec["status"] == "succeeded"

@@ -90,6 +90,10 @@ async fn a_slot_begins_warns_and_ends_on_the_bookings_clock() {
     // Each threshold before the end is announced once, to her, as the clock crosses it.
     let mut warned = Vec::new();
     for (to, threshold) in [(end - 5_000, 5), (end - 2_000, 2)] {
+        // None before its time: no warning is waiting when the clock is moved to it.
+        while let Ok(e) = events.try_recv() {
+            assert!(!e.json.as_str().contains("booking-ending"), "early: {}", e.json.as_str());
+        }
         clock.advance(to - clock.now_ms());
         leases.poke();
         let e: Value = tokio::time::timeout(Duration::from_secs(10), async {
@@ -106,6 +110,7 @@ async fn a_slot_begins_warns_and_ends_on_the_bookings_clock() {
         .await
         .expect("a warning");
         assert_eq!(e["detail"]["booking"], b["id"], "{e}");
+        assert_eq!(e["detail"]["seconds_left"].as_f64(), Some(threshold as f64), "{e}");
         warned.push(e["detail"]["warning_s"].as_u64().unwrap());
         assert_eq!(warned.last(), Some(&threshold), "{e}");
     }
@@ -133,4 +138,12 @@ async fn a_slot_begins_warns_and_ends_on_the_bookings_clock() {
     })
     .await;
     assert!(after["epoch"].as_u64().unwrap() > epoch, "{after}");
+    let stale = axum::http::Request::put("/api/v1/rigs/sim/payload")
+        .header("authorization", format!("Bearer {ana}"))
+        .header("content-type", "application/json")
+        .header("lease-epoch", epoch.to_string())
+        .body(axum::body::Body::from(json!({"mass_kg": 0.1}).to_string()))
+        .unwrap();
+    let (s, _, v) = call(&state, stale).await;
+    assert_eq!(s, StatusCode::CONFLICT, "the old epoch is refused: {v}");
 }
