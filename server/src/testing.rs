@@ -105,6 +105,22 @@ pub(crate) fn get(path: &str, token: Option<&str>) -> Request<Body> {
     b.body(Body::empty()).expect("request")
 }
 
+/// Polls `f` until it gives a value, for at most `secs` seconds (every 10 ms).
+pub(crate) async fn until<T, F, Fut>(what: &str, secs: u64, mut f: F) -> T
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Option<T>>,
+{
+    let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(secs);
+    loop {
+        if let Some(v) = f().await {
+            return v;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "timed out waiting for {what}");
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+}
+
 /// A POST of JSON with a bearer token.
 pub(crate) fn post(path: &str, token: &str, body: Value) -> Request<Body> {
     Request::post(path)

@@ -330,9 +330,10 @@ pub async fn calendar(
         }
         (None, None) => return Err(ApiError::Unauthenticated("this needs a credential or ?key=".into())),
     };
-    let items = state.jobs.leases().bookings.of_holder(&user, state.jobs.leases().now_ms() - 30 * 86_400_000).await?;
+    let now = state.jobs.leases().now_ms();
+    let items = state.jobs.leases().bookings.of_holder(&user, now - 30 * 86_400_000).await?;
     let host = headers.get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or("rig-gateway");
-    let body = crate::booking::ics::calendar(&items, host, state.jobs.leases().now_ms());
+    let body = crate::booking::ics::calendar(&items, host, now);
     Ok(([(header::CONTENT_TYPE, "text/calendar; charset=utf-8")], body).into_response())
 }
 

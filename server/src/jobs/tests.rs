@@ -5,27 +5,11 @@
 
 use std::time::Duration;
 
-use axum::http::StatusCode;
+use axum::http::{Method, StatusCode};
 use serde_json::{json, Value};
 
-use crate::testing::{call, gateway_with, get, post};
+use crate::testing::{call, gateway_with, get, post, until};
 use crate::time::rfc3339;
-
-/// Polls `f` until it gives a value, for at most `secs` seconds.
-async fn until<T, F, Fut>(what: &str, secs: u64, mut f: F) -> T
-where
-    F: FnMut() -> Fut,
-    Fut: std::future::Future<Output = Option<T>>,
-{
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(secs);
-    loop {
-        if let Some(v) = f().await {
-            return v;
-        }
-        assert!(tokio::time::Instant::now() < deadline, "timed out waiting for {what}");
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-}
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_slot_begins_warns_and_ends_on_the_bookings_clock() {
@@ -42,6 +26,21 @@ async fn a_slot_begins_warns_and_ends_on_the_bookings_clock() {
             rigs[0]["lease"].clone()
         }
     };
+    // Polls the rig's lease until its state is `want`.
+    let lease_becomes = |want: &'static str, what: &'static str| {
+        let lease = &lease;
+        let ana = ana.clone();
+        async move {
+            until(what, 10, || {
+                let l = lease(ana.clone());
+                async move {
+                    let l = l.await;
+                    (l["state"] == want).then_some(l)
+                }
+            })
+            .await
+        }
+    };
     let walk_up = lease(ana.clone()).await;
     assert_eq!(walk_up["state"], "walk-up", "{walk_up}");
 
@@ -56,24 +55,13 @@ async fn a_slot_begins_warns_and_ends_on_the_bookings_clock() {
     // The clock reaches its start: the lease is ana's, at a new epoch.
     clock.advance(60_000);
     leases.poke();
-    let held = until("the slot to begin", 10, || {
-        let l = lease(ana.clone());
-        async move {
-            let l = l.await;
-            (l["state"] == "booked").then_some(l)
-        }
-    })
-    .await;
+    let held = lease_becomes("booked", "the slot to begin").await;
     assert_eq!((held["yours"].as_bool(), &held["booking"]), (Some(true), &b["id"]), "{held}");
     let epoch = held["epoch"].as_u64().unwrap();
     assert!(epoch > walk_up["epoch"].as_u64().unwrap());
     // She runs on the arm in her slot, for longer than it has left.
-    let req = axum::http::Request::post("/api/v1/experiments")
-        .header("authorization", format!("Bearer {ana}"))
-        .header("content-type", "application/json")
-        .header("lease-epoch", epoch.to_string())
-        .body(axum::body::Body::from(json!({"rig": "sim", "pacing": "realtime", "duration_s": 300}).to_string()))
-        .unwrap();
+    let mut req = post("/api/v1/experiments", &ana, json!({"rig": "sim", "pacing": "realtime", "duration_s": 300}));
+    req.headers_mut().insert("lease-epoch", epoch.into());
     let (s, _, v) = call(&state, req).await;
     assert_eq!(s, StatusCode::ACCEPTED, "{v}");
     let id = v["id"].as_i64().unwrap();
@@ -129,21 +117,11 @@ async fn a_slot_begins_warns_and_ends_on_the_bookings_clock() {
     })
     .await;
     assert_eq!(done["error"], crate::jobs::scheduler::BOOKING_ENDED, "{done}");
-    let after = until("walk-up again", 10, || {
-        let l = lease(ana.clone());
-        async move {
-            let l = l.await;
-            (l["state"] == "walk-up").then_some(l)
-        }
-    })
-    .await;
+    let after = lease_becomes("walk-up", "walk-up again").await;
     assert!(after["epoch"].as_u64().unwrap() > epoch, "{after}");
-    let stale = axum::http::Request::put("/api/v1/rigs/sim/payload")
-        .header("authorization", format!("Bearer {ana}"))
-        .header("content-type", "application/json")
-        .header("lease-epoch", epoch.to_string())
-        .body(axum::body::Body::from(json!({"mass_kg": 0.1}).to_string()))
-        .unwrap();
+    let mut stale = post("/api/v1/rigs/sim/payload", &ana, json!({"mass_kg": 0.1}));
+    *stale.method_mut() = Method::PUT;
+    stale.headers_mut().insert("lease-epoch", epoch.into());
     let (s, _, v) = call(&state, stale).await;
     assert_eq!(s, StatusCode::CONFLICT, "the old epoch is refused: {v}");
 }

@@ -2,7 +2,6 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
 
 use rt_core::experiment::ExperimentSpec;
 use rt_core::params::Payload;
@@ -78,11 +77,10 @@ async fn an_experiment_that_ends_between_two_pumps_keeps_every_sample() {
     let r = result.await.unwrap();
     assert!(matches!(r.outcome, Ok(Outcome::Succeeded)), "{:?}", r.outcome);
     assert_eq!(r.recorded, spec.ticks());
-    let deadline = std::time::Instant::now() + Duration::from_secs(10);
-    while store.sample_count(id).await.unwrap() < spec.ticks() {
-        assert!(std::time::Instant::now() < deadline, "samples not stored");
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
+    crate::testing::until("the samples stored", 10, || async {
+        (store.sample_count(id).await.unwrap() >= spec.ticks()).then_some(())
+    })
+    .await;
     assert_eq!(store.sample_count(id).await.unwrap(), spec.ticks());
     let _ = std::fs::remove_dir_all(&dir);
 }
