@@ -85,10 +85,12 @@ fn the_tick_does_not_allocate() {
     };
     // A consumer parked on the doorbell, so the tick's ring really wakes a thread.
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (registered_tx, registered) = std::sync::mpsc::channel();
     let consumer = {
         let (bell, stop) = (ports.doorbell.clone(), stop.clone());
         std::thread::spawn(move || {
             assert!(bell.register_current());
+            registered_tx.send(()).unwrap();
             let mut wakes = 0u64;
             while !stop.load(Ordering::Acquire) {
                 bell.wait(std::time::Duration::from_secs(5));
@@ -97,6 +99,9 @@ fn the_tick_does_not_allocate() {
             wakes
         })
     };
+    // Parked before the first tick: otherwise a slow thread start leaves the ticks' rings
+    // with no one to wake, and the consumer sees `stop` before it ever waits.
+    registered.recv_timeout(std::time::Duration::from_secs(20)).expect("the consumer registered");
     let (allocs, frees) = counted(|| step(&mut lp, &ports, 3000));
     assert_eq!((allocs, frees), (0, 0), "a 5 s experiment from idle to done");
     assert_eq!(lp.phase(), Phase::Idle);
