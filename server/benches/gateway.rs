@@ -106,6 +106,7 @@ async fn main() {
         quotas: server::config::Quotas { max_live_jobs: Some(1_000_000), jobs_per_hour: Some(1_000_000) },
         fleet: Default::default(),
         zenoh_security: Default::default(),
+        http: Default::default(),
     };
     let listener = tokio::net::TcpListener::bind(config.listen).await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());

@@ -106,8 +106,6 @@ async fn serve(
     state: AppState,
     shutdown: std::pin::Pin<Box<dyn Future<Output = ()> + Send + 'static>>,
 ) -> std::io::Result<()> {
-    use axum::serve::ListenerExt;
-    let listener = listener.tap_io(tune);
     tokio::spawn(http::fleet::serve(state.clone()));
     let st = state.clone();
     let arm_first = async move {
@@ -115,9 +113,9 @@ async fn serve(
         tracing::info!("shutting down: stopping experiments safely");
         st.stop_rigs().await;
     };
-    axum::serve(listener, app(state.clone()).into_make_service_with_connect_info::<std::net::SocketAddr>())
-        .with_graceful_shutdown(arm_first)
-        .await?;
+    let conns = std::sync::Arc::new(http::serve::Connections::default());
+    let router = app(state.clone()).layer(axum::Extension(conns.clone()));
+    http::serve::serve(listener, router, state.config.http.clone(), conns, tune, Box::pin(arm_first)).await?;
     state.shutdown().await;
     tracing::info!("stopped");
     Ok(())

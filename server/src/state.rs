@@ -67,7 +67,7 @@ impl AppState {
     /// Opens the store, starts the rigs and the job workers, and Zenoh.
     pub async fn start(config: Config) -> Result<Self, StartError> {
         let store = Store::open_with(&config.data_dir, &config.storage).await?;
-        let accounts = Accounts::new(store.clone());
+        let accounts = Accounts::with_hash_slots(store.clone(), config.http.max_concurrent_logins);
         let admin_password = std::env::var("RIG_GATEWAY_ADMIN_PASSWORD").ok().filter(|p| !p.is_empty());
         let first_login = accounts.first_admin(admin_password).await.map_err(|e| StartError::Jobs(e.to_string()))?;
         let ids: Vec<String> = config.rigs.iter().map(|r| r.id.clone()).collect();

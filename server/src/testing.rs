@@ -66,6 +66,7 @@ pub(crate) fn config(dir: PathBuf) -> Config {
         quotas: Quotas::default(),
         fleet: Default::default(),
         zenoh_security: Default::default(),
+        http: Default::default(),
     }
 }
 

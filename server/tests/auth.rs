@@ -308,7 +308,9 @@ async fn password_guessing_is_throttled_and_tokens_keep_working() {
 async fn no_secret_reaches_the_log_and_answers_carry_the_security_headers() {
     let dir = temp_dir("auth-log");
     let cfg = dir.join("gw.toml");
-    std::fs::write(&cfg, "cors_origins = [\"https://lab.example.edu\"]\n").unwrap();
+    // The test speaks as the TLS proxy in front of the gateway (its X-Forwarded-Proto counts).
+    std::fs::write(&cfg, "cors_origins = [\"https://lab.example.edu\"]\n[http]\ntrusted_proxies = [\"127.0.0.1\"]\n")
+        .unwrap();
     let log = dir.join("gateway.log");
     let gw = Gateway::start_logging(&dir, &["--config", cfg.to_str().unwrap()], "debug", &log);
     let u = |p: &str| format!("{}{p}", gw.url);

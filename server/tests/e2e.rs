@@ -18,6 +18,7 @@ mod interop;
 mod lease;
 mod live;
 mod matrix;
+mod security;
 mod storage;
 mod tools;
 mod workflow;

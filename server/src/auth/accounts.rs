@@ -39,7 +39,19 @@ pub enum AuthError {
     /// A write the store could not make (a storage fault, or the gateway stopping).
     #[error("{0}")]
     Store(#[from] StoreError),
+    /// Every password check slot stayed taken for [`HASH_WAIT`] (503, retry).
+    #[error("too many password checks at once; try again in a second")]
+    Busy,
 }
+
+/// How long a login waits for one of the password-check slots before it is answered 503.
+pub const HASH_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
+/// The audit log keeps at most this many entries, and none older than [`AUDIT_DAYS`]:
+/// pruned as it is written, so it stays bounded whatever a caller sends (~20 MB at most).
+pub const AUDIT_MAX_ROWS: i64 = 100_000;
+pub const AUDIT_DAYS: i64 = 365;
+/// The longest password a login or an account accepts (Argon2 would hash any length).
+pub const MAX_PASSWORD_CHARS: usize = 1024;
 
 /// A user, as `user list` shows it.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -55,7 +67,50 @@ pub struct UserRow {
 #[derive(Debug, Clone)]
 pub struct Accounts {
     store: Store,
+    /// Password checks running at once (each Argon2id hash takes 19 MiB): a flood of logins
+    /// queues here instead of growing the process by 19 MiB a request.
+    hashes: std::sync::Arc<tokio::sync::Semaphore>,
+    /// Audit writes so far, to prune every [`PRUNE_EVERY`]th.
+    audits: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    /// The threads that hash, one per slot, started at the first hash.
+    pool: std::sync::Arc<std::sync::OnceLock<HashPool>>,
+    slots: usize,
 }
+
+type HashJob = Box<dyn FnOnce() + Send>;
+
+/// `slots` threads taking hash jobs from one queue (the semaphore keeps it at most `slots`
+/// long).
+#[derive(Debug)]
+struct HashPool {
+    jobs: std::sync::Mutex<std::sync::mpsc::Sender<HashJob>>,
+}
+
+impl HashPool {
+    fn start(slots: usize) -> Self {
+        let (tx, rx) = std::sync::mpsc::channel::<HashJob>();
+        let rx = std::sync::Arc::new(std::sync::Mutex::new(rx));
+        for i in 0..slots {
+            let rx = rx.clone();
+            let spawned = std::thread::Builder::new().name(format!("password-hash-{i}")).spawn(move || loop {
+                let job = match rx.lock() {
+                    Ok(r) => r.recv(),
+                    Err(_) => return,
+                };
+                match job {
+                    Ok(job) => job(),
+                    Err(_) => return,
+                }
+            });
+            if let Err(e) = spawned {
+                tracing::error!(error = %e, "cannot start a password-hash thread");
+            }
+        }
+        Self { jobs: std::sync::Mutex::new(tx) }
+    }
+}
+
+const PRUNE_EVERY: u64 = 256;
 
 fn later(hours: i64) -> String {
     let t = jiff::Timestamp::now() + jiff::SignedDuration::from_hours(hours);
@@ -80,7 +135,38 @@ pub fn check_name(name: &str) -> Result<(), AuthError> {
 impl Accounts {
     /// The accounts of the store's database (its migrations made the tables).
     pub fn new(store: Store) -> Self {
-        Self { store }
+        Self::with_hash_slots(store, 2)
+    }
+
+    /// [`Accounts::new`] with `slots` password checks at once (`[http] max_concurrent_logins`).
+    pub fn with_hash_slots(store: Store, slots: usize) -> Self {
+        Self {
+            store,
+            hashes: std::sync::Arc::new(tokio::sync::Semaphore::new(slots.max(1))),
+            audits: std::sync::Arc::default(),
+            pool: std::sync::Arc::default(),
+            slots: slots.max(1),
+        }
+    }
+
+    /// Runs one Argon2 computation in a slot, on one of the slots' own threads (off the
+    /// async runtime). Own threads, not tokio's blocking pool: each thread's allocator keeps
+    /// the 19 MiB it hashed with, so a pool that grows under a flood would keep a hash's
+    /// memory per thread it ever ran on; `slots` threads keep at most `slots` of them.
+    async fn hashing<T: Send + 'static>(&self, f: impl FnOnce() -> T + Send + 'static) -> Result<T, AuthError> {
+        let permit = tokio::time::timeout(HASH_WAIT, self.hashes.clone().acquire_owned())
+            .await
+            .map_err(|_| AuthError::Busy)?
+            .map_err(|_| AuthError::Busy)?;
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let job: HashJob = Box::new(move || {
+            let _ = tx.send(f());
+        });
+        let pool = self.pool.get_or_init(|| HashPool::start(self.slots));
+        pool.jobs.lock().expect("hash pool lock").send(job).map_err(|_| AuthError::Busy)?;
+        let r = rx.await.map_err(|_| AuthError::Busy);
+        drop(permit);
+        r
     }
 
     pub async fn count_users(&self) -> Result<u64, AuthError> {
@@ -94,8 +180,14 @@ impl Accounts {
         if password.chars().count() < 8 {
             return Err(AuthError::Invalid { field: "password", reason: "must have at least 8 characters".into() });
         }
+        if password.chars().count() > MAX_PASSWORD_CHARS {
+            return Err(AuthError::Invalid {
+                field: "password",
+                reason: format!("must have at most {MAX_PASSWORD_CHARS} characters, got {}", password.chars().count()),
+            });
+        }
         let pw = password.to_string();
-        let phc = tokio::task::spawn_blocking(move || hash_password(&pw)).await.unwrap_or_default();
+        let phc = self.hashing(move || hash_password(&pw)).await?;
         let name = name.to_string();
         self.store
             .write(move |c| {
@@ -314,22 +406,25 @@ impl Accounts {
 
     /// Checks a password; returns a new session cookie value and the caller.
     pub async fn login(&self, name: &str, password: &str) -> Result<(String, Principal), AuthError> {
+        let bad = || AuthError::Unauthenticated("wrong user name or password".into());
+        // Neither can be right, and neither costs a hash.
+        if name.len() > 64 || password.chars().count() > MAX_PASSWORD_CHARS {
+            return Err(bad());
+        }
         let row = sqlx::query("SELECT id, role, password_hash, disabled FROM users WHERE name = ?")
             .bind(name)
             .fetch_optional(self.store.reader())
             .await?;
         // Same work for an unknown name, so timing does not tell which names exist.
         static DUMMY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
-        let phc: String = match row.as_ref().and_then(|r| r.get::<Option<String>, _>(2)) {
-            Some(p) => p,
-            None => {
-                let d = tokio::task::spawn_blocking(|| DUMMY.get_or_init(|| hash_password("not a password")).clone());
-                d.await.unwrap_or_default()
-            }
-        };
+        let phc: Option<String> = row.as_ref().and_then(|r| r.get::<Option<String>, _>(2));
         let pw = password.to_string();
-        let ok = tokio::task::spawn_blocking(move || verify_password(&pw, &phc)).await.unwrap_or(false);
-        let bad = || AuthError::Unauthenticated("wrong user name or password".into());
+        let ok = self
+            .hashing(move || {
+                let phc = phc.unwrap_or_else(|| DUMMY.get_or_init(|| hash_password("not a password")).clone());
+                verify_password(&pw, &phc)
+            })
+            .await?;
         let row = row.filter(|_| ok).ok_or_else(bad)?;
         if row.get::<i64, _>(3) != 0 {
             return Err(AuthError::Unauthenticated("the user is disabled".into()));
@@ -450,12 +545,34 @@ impl Accounts {
         origin: Option<&str>,
         detail: Option<&str>,
     ) {
-        let row = [Some(actor), Some(action), target, origin, detail].map(|v| v.map(str::to_string));
+        // Below the storage watermark a flood of failed logins writes nothing more.
+        if action == "login-failed" && self.store.space().low().is_some() {
+            return;
+        }
+        // Each field bounded: whatever a caller sends, an entry stays small.
+        let cut = |v: &str| match v.char_indices().nth(200) {
+            Some((i, _)) => format!("{}...", &v[..i]),
+            None => v.to_string(),
+        };
+        let row = [Some(actor), Some(action), target, origin, detail].map(|v| v.map(cut));
+        let prune = self.audits.fetch_add(1, std::sync::atomic::Ordering::Relaxed).is_multiple_of(PRUNE_EVERY);
+        let oldest = {
+            let t = jiff::Timestamp::now() - jiff::SignedDuration::from_hours(24 * AUDIT_DAYS);
+            format!("{:.3}", t.round(jiff::Unit::Millisecond).unwrap_or(t))
+        };
         let r = self
             .store
             .write(move |c| {
                 let [actor, action, target, origin, detail] = row.clone();
+                let oldest = oldest.clone();
                 Box::pin(async move {
+                    if prune {
+                        sqlx::query("DELETE FROM audit_log WHERE at < ? OR id <= (SELECT MAX(id) FROM audit_log) - ?")
+                            .bind(oldest)
+                            .bind(AUDIT_MAX_ROWS)
+                            .execute(&mut *c)
+                            .await?;
+                    }
                     sqlx::query(
                         "INSERT INTO audit_log (at, actor, action, target, origin, detail) VALUES (?, ?, ?, ?, ?, ?)",
                     )

@@ -1,6 +1,8 @@
-//! Login throttling: after [`MAX_FAILURES`] wrong passwords for one account, or
-//! [`MAX_FAILURES_PER_IP`] from one address, within [`WINDOW`], logins for it are answered
-//! 429 with `Retry-After` until the window ends. Only password logins are throttled: an
+//! Login throttling: after [`MAX_FAILURES`] attempts for one account, or
+//! [`MAX_FAILURES_PER_IP`] from one address, within [`WINDOW`] (a right password gives its
+//! attempt back), logins for it are answered 429 with `Retry-After` until the window ends.
+//! Attempts are counted when they begin, before the password hash, so concurrency cannot
+//! beat the limit; the address is the one `http::client` resolved, never a raw header. Only password logins are throttled: an
 //! attacker guessing a student's password cannot lock that student's API tokens out.
 
 use std::collections::HashMap;
@@ -21,48 +23,49 @@ pub struct Throttle {
 }
 
 impl Throttle {
-    /// Seconds to wait if `key` is over `limit`, else None.
-    fn wait(&self, key: &str, limit: u32, now: Instant) -> Option<u64> {
-        let mut m = self.failures.lock().expect("throttle lock");
-        let (n, since) = *m.get(key)?;
-        if now.duration_since(since) >= WINDOW {
-            m.remove(key);
-            return None;
-        }
-        (n >= limit).then(|| (WINDOW - now.duration_since(since)).as_secs().max(1))
-    }
-
-    /// Whether a login for `user` from `ip` may be tried now; else the seconds to wait.
-    pub fn check(&self, user: &str, ip: Option<&str>) -> Result<(), u64> {
-        let now = Instant::now();
-        let by_user = self.wait(&format!("user:{user}"), MAX_FAILURES, now);
-        let by_ip = ip.and_then(|ip| self.wait(&format!("ip:{ip}"), MAX_FAILURES_PER_IP, now));
-        match by_user.max(by_ip) {
-            Some(s) => Err(s),
-            None => Ok(()),
-        }
-    }
-
-    /// A wrong password.
-    pub fn failed(&self, user: &str, ip: Option<&str>) {
+    /// Reserves one attempt for `user` from `ip`, before any hash: the attempt is counted at
+    /// once, under one lock, so concurrent guesses cannot all pass a check that none has yet
+    /// counted. Err: the seconds to wait (429).
+    pub fn begin(&self, user: &str, ip: Option<&str>) -> Result<(), u64> {
         let now = Instant::now();
         let mut m = self.failures.lock().expect("throttle lock");
         // Forget old windows, so the map stays small under a spray of names.
         if m.len() > 10_000 {
             m.retain(|_, (_, since)| now.duration_since(*since) < WINDOW);
         }
-        for key in std::iter::once(format!("user:{user}")).chain(ip.map(|ip| format!("ip:{ip}"))) {
+        let keys: Vec<(String, u32)> = std::iter::once((format!("user:{user}"), MAX_FAILURES))
+            .chain(ip.map(|ip| (format!("ip:{ip}"), MAX_FAILURES_PER_IP)))
+            .collect();
+        let mut wait = None;
+        for (key, limit) in &keys {
+            if let Some((n, since)) = m.get(key).copied() {
+                let age = now.duration_since(since);
+                if age < WINDOW && n >= *limit {
+                    wait = wait.max(Some((WINDOW - age).as_secs().max(1)));
+                }
+            }
+        }
+        if let Some(w) = wait {
+            return Err(w);
+        }
+        for (key, _) in keys {
             let e = m.entry(key).or_insert((0, now));
             if now.duration_since(e.1) >= WINDOW {
                 *e = (0, now);
             }
             e.0 += 1;
         }
+        Ok(())
     }
 
-    /// A right password: the account's count starts again.
-    pub fn succeeded(&self, user: &str) {
-        self.failures.lock().expect("throttle lock").remove(&format!("user:{user}"));
+    /// A right password: the account's count starts again, and the address gets its attempt
+    /// back (students behind one NAT logging in do not use up its budget).
+    pub fn succeeded(&self, user: &str, ip: Option<&str>) {
+        let mut m = self.failures.lock().expect("throttle lock");
+        m.remove(&format!("user:{user}"));
+        if let Some(e) = ip.and_then(|ip| m.get_mut(&format!("ip:{ip}"))) {
+            e.0 = e.0.saturating_sub(1);
+        }
     }
 }
 
@@ -74,13 +77,20 @@ mod tests {
     fn five_wrong_passwords_lock_the_account_not_the_others() {
         let t = Throttle::default();
         for _ in 0..MAX_FAILURES {
-            assert!(t.check("ada", Some("10.0.0.1")).is_ok());
-            t.failed("ada", Some("10.0.0.1"));
+            assert!(t.begin("ada", Some("10.0.0.1")).is_ok());
         }
-        let wait = t.check("ada", Some("10.0.0.2")).unwrap_err();
+        let wait = t.begin("ada", Some("10.0.0.2")).unwrap_err();
         assert!((1..=60).contains(&wait), "{wait}");
-        assert!(t.check("bob", Some("10.0.0.1")).is_ok(), "the address is not over its own limit");
-        t.succeeded("ada");
-        assert!(t.check("ada", None).is_ok());
+        assert!(t.begin("bob", Some("10.0.0.1")).is_ok(), "the address is not over its own limit");
+        t.succeeded("ada", None);
+        assert!(t.begin("ada", None).is_ok());
+        // An address's budget: every attempt counts; a right password gives one back.
+        let t = Throttle::default();
+        for i in 0..MAX_FAILURES_PER_IP {
+            assert!(t.begin(&format!("u{i}"), Some("10.0.0.9")).is_ok());
+        }
+        assert!(t.begin("another", Some("10.0.0.9")).is_err());
+        t.succeeded("u0", Some("10.0.0.9"));
+        assert!(t.begin("another", Some("10.0.0.9")).is_ok());
     }
 }

@@ -69,6 +69,24 @@ pub(super) struct FileStorage {
     pub(super) quota_mb_per_owner: Option<u64>,
 }
 
+/// `[http]`; every key optional.
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct FileHttp {
+    /// Addresses or networks (`"10.0.0.0/8"`) of reverse proxies whose X-Forwarded-For and
+    /// X-Forwarded-Proto are believed (default: none).
+    pub(super) trusted_proxies: Option<Vec<String>>,
+    /// Seconds a client has to send a request's headers; also an idle connection's life (default 10).
+    pub(super) header_timeout_s: Option<u64>,
+    /// Longest silence inside a request body, seconds (default 10).
+    pub(super) body_timeout_s: Option<u64>,
+    /// Connections at once (default 4096), and from one address (default 256).
+    pub(super) max_connections: Option<usize>,
+    pub(super) max_connections_per_address: Option<usize>,
+    /// Password checks at once (default 2; each takes 19 MiB for ~50 ms).
+    pub(super) max_concurrent_logins: Option<usize>,
+}
+
 /// The merged layers, before defaults and validation. The key names are the TOML file's.
 #[derive(Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -107,6 +125,8 @@ pub(super) struct Layers {
     pub(super) fleet: Option<FileFleet>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) zenoh_security: Option<ZenohSecurity>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) http: Option<FileHttp>,
 }
 
 /// `[fleet]`.
@@ -125,7 +145,7 @@ pub(super) struct FileFleet {
 }
 
 /// Top-level keys, the only environment variables the config layer reads.
-pub(super) const KEYS: [&str; 17] = [
+pub(super) const KEYS: [&str; 18] = [
     "listen",
     "data_dir",
     "workers",
@@ -143,6 +163,7 @@ pub(super) const KEYS: [&str; 17] = [
     "quotas",
     "fleet",
     "zenoh_security",
+    "http",
 ];
 
 #[derive(Debug, Serialize, Deserialize)]

@@ -127,7 +127,43 @@ impl Config {
             name: ff.name.unwrap_or_else(|| rigs.first().map_or_else(|| "gateway".into(), |r| r.id.clone())),
             credential: ff.credential.filter(|c| !c.is_empty()),
         };
+        let hd = HttpLimits::default();
+        let fh = l.http.unwrap_or_default();
+        let mut trusted_proxies = Vec::new();
+        for (i, t) in fh.trusted_proxies.unwrap_or_default().iter().enumerate() {
+            let n = IpNet::parse(t).map_err(|e| ConfigError::Invalid(format!("http.trusted_proxies[{i}]: {e}")))?;
+            trusted_proxies.push(n);
+        }
+        let secs = |key: &str, v: Option<u64>, d: std::time::Duration| match v {
+            None => Ok(d),
+            Some(s) if (1..=3600).contains(&s) => Ok(std::time::Duration::from_secs(s)),
+            Some(s) => Err(ConfigError::Invalid(format!("http.{key}: must be in [1, 3600], got {s}"))),
+        };
+        let count = |key: &str, v: Option<usize>, d: usize, hi: usize| match v {
+            None => Ok(d),
+            Some(n) if (1..=hi).contains(&n) => Ok(n),
+            Some(n) => Err(ConfigError::Invalid(format!("http.{key}: must be in [1, {hi}], got {n}"))),
+        };
+        let http = HttpLimits {
+            trusted_proxies,
+            header_timeout: secs("header_timeout_s", fh.header_timeout_s, hd.header_timeout)?,
+            body_timeout: secs("body_timeout_s", fh.body_timeout_s, hd.body_timeout)?,
+            max_connections: count("max_connections", fh.max_connections, hd.max_connections, 100_000)?,
+            max_connections_per_address: count(
+                "max_connections_per_address",
+                fh.max_connections_per_address,
+                hd.max_connections_per_address,
+                100_000,
+            )?,
+            max_concurrent_logins: count(
+                "max_concurrent_logins",
+                fh.max_concurrent_logins,
+                hd.max_concurrent_logins,
+                64,
+            )?,
+        };
         let cfg = Self {
+            http,
             fleet,
             zenoh_security: l.zenoh_security.unwrap_or_default(),
             listen: l.listen.unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080))),

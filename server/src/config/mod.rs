@@ -168,6 +168,92 @@ impl Default for Quotas {
     }
 }
 
+/// An address or a network (`10.0.0.0/8`, `::1`) in `[http] trusted_proxies`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IpNet {
+    addr: std::net::IpAddr,
+    prefix: u8,
+}
+
+impl IpNet {
+    /// `ADDR` or `ADDR/PREFIX`; an error says what was wrong.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let (a, p) = match s.split_once('/') {
+            Some((a, p)) => (a, Some(p)),
+            None => (s, None),
+        };
+        let addr: std::net::IpAddr = a.trim().parse().map_err(|_| format!("not an IP address: {a:?}"))?;
+        let max = if addr.is_ipv4() { 32 } else { 128 };
+        let prefix = match p {
+            None => max,
+            Some(p) => p
+                .trim()
+                .parse::<u8>()
+                .ok()
+                .filter(|p| *p <= max)
+                .ok_or_else(|| format!("prefix must be in [0, {max}], got {p:?}"))?,
+        };
+        Ok(Self { addr, prefix })
+    }
+
+    /// Whether `ip` is in this network (an IPv4-mapped IPv6 address counts as IPv4).
+    pub fn contains(&self, ip: std::net::IpAddr) -> bool {
+        use std::net::IpAddr::{V4, V6};
+        let ip = match ip {
+            V6(v6) => v6.to_ipv4_mapped().map_or(V6(v6), V4),
+            v4 => v4,
+        };
+        let (a, b, bits) = match (self.addr, ip) {
+            (V4(a), V4(b)) => (u128::from(u32::from(a)), u128::from(u32::from(b)), 32),
+            (V6(a), V6(b)) => (u128::from(a), u128::from(b), 128),
+            _ => return false,
+        };
+        let shift = bits - u32::from(self.prefix);
+        shift >= bits || (a >> shift) == (b >> shift)
+    }
+}
+
+impl std::fmt::Display for IpNet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.addr, self.prefix)
+    }
+}
+
+/// How the HTTP side guards itself (`[http]`): whose forwarded headers it believes, how
+/// long a client may take, how many connections it may hold, how many password hashes run
+/// at once. ARCHITECTURE.md, "Security model".
+#[derive(Debug, Clone, PartialEq)]
+pub struct HttpLimits {
+    /// Proxies whose `X-Forwarded-For` and `X-Forwarded-Proto` are believed; from anyone
+    /// else those headers are ignored. None by default.
+    pub trusted_proxies: Vec<IpNet>,
+    /// A request's headers must arrive within this, and an idle keep-alive connection is
+    /// closed after it (default 10 s).
+    pub header_timeout: std::time::Duration,
+    /// Longest silence between two pieces of a request body (default 10 s).
+    pub body_timeout: std::time::Duration,
+    /// Connections held at once, in total (default 4096) and per client address (default
+    /// 256: a class behind one NAT, each browser with a few connections and a WebSocket; a
+    /// trusted proxy counts in the total only).
+    pub max_connections: usize,
+    pub max_connections_per_address: usize,
+    /// Password checks (Argon2id, 19 MiB each) running at once; more wait (default 2).
+    pub max_concurrent_logins: usize,
+}
+
+impl Default for HttpLimits {
+    fn default() -> Self {
+        Self {
+            trusted_proxies: Vec::new(),
+            header_timeout: std::time::Duration::from_secs(10),
+            body_timeout: std::time::Duration::from_secs(10),
+            max_connections: 4096,
+            max_connections_per_address: 256,
+            max_concurrent_logins: 2,
+        }
+    }
+}
+
 /// The whole configuration of a serving gateway.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Config {
@@ -195,6 +281,8 @@ pub struct Config {
     pub fleet: FleetConfig,
     /// Credentials for a secured Zenoh network (TOML `[zenoh_security]`).
     pub zenoh_security: ZenohSecurity,
+    /// Timeouts, connection caps, trusted proxies (TOML `[http]`).
+    pub http: HttpLimits,
 }
 
 /// A configuration problem, named precisely.

@@ -68,12 +68,8 @@ pub fn lease_epoch(h: &HeaderMap) -> Result<Option<u64>, ApiError> {
     }
 }
 
-/// Where a request came from, for the audit log: a proxy's `X-Forwarded-For`, else the peer.
-pub fn origin(h: &HeaderMap) -> Option<String> {
-    h.get("x-forwarded-for").and_then(|v| v.to_str().ok()).map(str::to_string)
-}
-
-/// Where the caller is, for the audit log.
-pub fn from(p: &Principal, h: &HeaderMap) -> Option<String> {
-    origin(h).or_else(|| p.from.clone())
+/// Where the caller is, for the audit log: the client address `http::client` resolved (a
+/// trusted proxy's `X-Forwarded-For`, else the peer), never a raw header.
+pub fn from(p: &Principal) -> Option<String> {
+    p.from.clone()
 }

@@ -8,7 +8,8 @@ use axum::{Extension, Json};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use super::access::{from, origin, require_admin};
+use super::access::{from, require_admin};
+use super::client::Client;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::ApiJson;
 use crate::auth::accounts::{AuditRow, SESSION_HOURS};
@@ -20,7 +21,10 @@ use crate::state::AppState;
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LoginDto {
+    #[schema(min_length = 1, max_length = 64)]
     pub username: String,
+    /// At most 1024 characters.
+    #[schema(max_length = 1024)]
     pub password: String,
 }
 
@@ -46,9 +50,10 @@ impl From<&Principal> for MeDto {
     }
 }
 
-fn set_cookie(headers: &HeaderMap, value: &str, max_age: i64) -> String {
-    // Secure when the gateway is reached through TLS (a proxy says so).
-    let tls = headers.get("x-forwarded-proto").and_then(|v| v.to_str().ok()) == Some("https");
+fn set_cookie(client: &Client, value: &str, max_age: i64) -> String {
+    // Secure when the gateway is reached through TLS (a trusted proxy says so, in any case:
+    // the same rule as HSTS).
+    let tls = client.tls;
     format!("{COOKIE}={value}; Path=/; HttpOnly; SameSite=Lax; Max-Age={max_age}{}", if tls { "; Secure" } else { "" })
 }
 
@@ -65,12 +70,22 @@ fn set_cookie(headers: &HeaderMap, value: &str, max_age: i64) -> String {
             headers(("retry-after" = u64, description = "Seconds to wait")))))]
 pub async fn login(
     State(state): State<AppState>,
-    peer: Option<Extension<axum::extract::ConnectInfo<std::net::SocketAddr>>>,
+    Extension(client): Extension<Client>,
     headers: HeaderMap,
     ApiJson(l): ApiJson<LoginDto>,
 ) -> ApiResult<Response> {
-    let from = origin(&headers).or_else(|| peer.map(|Extension(c)| c.0.ip().to_string()));
-    if let Err(wait) = state.logins.check(&l.username, from.as_deref()) {
+    let from = client.addr();
+    // Bounded before anything is counted, hashed or written (the audit log keeps the name).
+    let n = l.username.chars().count();
+    if !(1..=64).contains(&n) {
+        return Err(ApiError::invalid("username", format!("must be 1-64 characters, got {n}")));
+    }
+    let max = crate::auth::accounts::MAX_PASSWORD_CHARS;
+    let n = l.password.chars().count();
+    if n > max {
+        return Err(ApiError::invalid("password", format!("must be at most {max} characters, got {n}")));
+    }
+    if let Err(wait) = state.logins.begin(&l.username, from.as_deref()) {
         return Err(ApiError::TooMany {
             detail: format!(
                 "too many wrong passwords for this account or from this address; try again in {wait} s \
@@ -85,13 +100,12 @@ pub async fn login(
             if let Some(old) = session_cookie(&headers) {
                 state.accounts.logout(&old).await?;
             }
-            state.logins.succeeded(&l.username);
+            state.logins.succeeded(&l.username, from.as_deref());
             state.accounts.audit(&p.name, "login", None, from.as_deref(), None).await;
-            let c = set_cookie(&headers, &cookie, SESSION_HOURS * 3600);
+            let c = set_cookie(&client, &cookie, SESSION_HOURS * 3600);
             Ok(([(header::SET_COOKIE, c)], Json(MeDto::from(&p))).into_response())
         }
         Err(e) => {
-            state.logins.failed(&l.username, from.as_deref());
             state.accounts.audit(&l.username, "login-failed", None, from.as_deref(), None).await;
             Err(e.into())
         }
@@ -105,13 +119,14 @@ pub async fn login(
 pub async fn logout(
     State(state): State<AppState>,
     headers: HeaderMap,
+    Extension(client): Extension<Client>,
     Extension(p): Extension<Principal>,
 ) -> ApiResult<Response> {
     if let Some(c) = session_cookie(&headers) {
         state.accounts.logout(&c).await?;
     }
-    state.accounts.audit(&p.name, "logout", None, from(&p, &headers).as_deref(), None).await;
-    Ok((StatusCode::NO_CONTENT, [(header::SET_COOKIE, set_cookie(&headers, "", 0))]).into_response())
+    state.accounts.audit(&p.name, "logout", None, from(&p).as_deref(), None).await;
+    Ok((StatusCode::NO_CONTENT, [(header::SET_COOKIE, set_cookie(&client, "", 0))]).into_response())
 }
 
 /// Who the credential stands for.
@@ -137,12 +152,12 @@ pub struct OnceQuery {
         (status = 422, body = Problem, content_type = "application/problem+json", description = "No code")))]
 pub async fn once(
     State(state): State<AppState>,
-    headers: HeaderMap,
+    Extension(client): Extension<Client>,
     super::extract::ApiQuery(q): super::extract::ApiQuery<OnceQuery>,
 ) -> ApiResult<Response> {
     let (cookie, p) = state.accounts.redeem_once(&q.code).await?;
-    state.accounts.audit(&p.name, "login-once", None, origin(&headers).as_deref(), None).await;
-    let c = set_cookie(&headers, &cookie, SESSION_HOURS * 3600);
+    state.accounts.audit(&p.name, "login-once", None, client.addr().as_deref(), None).await;
+    let c = set_cookie(&client, &cookie, SESSION_HOURS * 3600);
     Ok((StatusCode::SEE_OTHER, [(header::SET_COOKIE, c), (header::LOCATION, "/api/v1/auth/me".to_string())])
         .into_response())
 }

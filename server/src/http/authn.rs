@@ -93,10 +93,7 @@ pub async fn authenticate(State(state): State<AppState>, mut req: Request, next:
     }
     match principal(&state, req.headers(), upgrade_token(&req)).await {
         Ok(mut p) => {
-            p.from = req
-                .extensions()
-                .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
-                .map(|c| c.0.ip().to_string());
+            p.from = req.extensions().get::<super::client::Client>().and_then(super::client::Client::addr);
             let upgrade = req.headers().contains_key(header::UPGRADE);
             let write = !matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS) || upgrade;
             if p.by_cookie && write && !same_origin(&state, &req) {

@@ -97,7 +97,6 @@ async fn load(state: &AppState, id: &str) -> ApiResult<Booking> {
 pub async fn create(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    headers: HeaderMap,
     ApiJson(req): ApiJson<BookingRequest>,
 ) -> ApiResult<Response> {
     require(&p, Scope::RigsControl)?;
@@ -150,7 +149,7 @@ pub async fn create(
     state.jobs.leases().poke();
     let what = format!("{} {} to {} for {}", b.kind.as_str(), rfc3339(b.start_ms), rfc3339(b.end_ms), b.holder);
     let target = format!("booking {} on {}", b.id, b.rig);
-    state.accounts.audit(&p.name, "booking.create", Some(&target), from(&p, &headers).as_deref(), Some(&what)).await;
+    state.accounts.audit(&p.name, "booking.create", Some(&target), from(&p).as_deref(), Some(&what)).await;
     let loc = format!("/api/v1/bookings/{}", b.id);
     Ok((StatusCode::CREATED, [(header::LOCATION, loc)], Json(view(&b, &p, state.jobs.leases().now_ms())))
         .into_response())
@@ -238,7 +237,6 @@ fn require_holder(p: &Principal, b: &Booking, what: &str) -> ApiResult<()> {
 pub async fn cancel(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    headers: HeaderMap,
     Path(id): Path<String>,
 ) -> ApiResult<StatusCode> {
     require(&p, Scope::RigsControl)?;
@@ -250,7 +248,7 @@ pub async fn cancel(
     let b = state.jobs.leases().bookings.cancel(b.id).await?;
     state.jobs.leases().poke();
     let target = format!("booking {} on {}", b.id, b.rig);
-    state.accounts.audit(&p.name, "booking.cancel", Some(&target), from(&p, &headers).as_deref(), None).await;
+    state.accounts.audit(&p.name, "booking.cancel", Some(&target), from(&p).as_deref(), None).await;
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -271,7 +269,6 @@ pub async fn cancel(
 pub async fn extend(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    headers: HeaderMap,
     Path(id): Path<String>,
     ApiJson(req): ApiJson<ExtendRequest>,
 ) -> ApiResult<Json<BookingView>> {
@@ -287,7 +284,7 @@ pub async fn extend(
     leases.poke();
     let target = format!("booking {} on {}", b.id, b.rig);
     let what = format!("to {}", rfc3339(b.end_ms));
-    state.accounts.audit(&p.name, "booking.extend", Some(&target), from(&p, &headers).as_deref(), Some(&what)).await;
+    state.accounts.audit(&p.name, "booking.extend", Some(&target), from(&p).as_deref(), Some(&what)).await;
     Ok(Json(view(&b, &p, state.jobs.leases().now_ms())))
 }
 
@@ -340,15 +337,11 @@ pub async fn calendar(
 /// Make the caller's calendar feed address (shown once; the previous one stops working).
 #[utoipa::path(post, path = "/api/v1/auth/calendar-key", tag = "auth",
     responses((status = 201, body = CalendarKeyDto)))]
-pub async fn calendar_key(
-    State(state): State<AppState>,
-    Extension(p): Extension<Principal>,
-    headers: HeaderMap,
-) -> ApiResult<Response> {
+pub async fn calendar_key(State(state): State<AppState>, Extension(p): Extension<Principal>) -> ApiResult<Response> {
     require(&p, Scope::ExperimentsRead)?;
     let key = crate::auth::secret::random_hex(32);
     state.jobs.leases().bookings.set_calendar_key(&p.name, &crate::auth::secret::sha256(&key)).await?;
-    state.accounts.audit(&p.name, "calendar.key", None, from(&p, &headers).as_deref(), None).await;
+    state.accounts.audit(&p.name, "calendar.key", None, from(&p).as_deref(), None).await;
     let url = format!("/api/v1/calendar.ics?key={key}");
     Ok((StatusCode::CREATED, Json(CalendarKeyDto { url })).into_response())
 }

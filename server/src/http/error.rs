@@ -97,6 +97,7 @@ impl From<crate::auth::AuthError> for ApiError {
             AuthError::NoUser(_) => Self::NotFound(e.to_string()),
             AuthError::Db(d) => crate::store::StoreError::from(d).into(),
             AuthError::Store(s) => s.into(),
+            AuthError::Busy => Self::Unavailable(e.to_string()),
         }
     }
 }

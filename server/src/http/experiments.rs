@@ -88,7 +88,7 @@ pub async fn submit(
     if !state.jobs.rigs().contains_key(&req.rig) && state.fleet.is_remote(&req.rig) {
         return super::fleet::forward_submit(&state, &p, &headers, req).await;
     }
-    let body = submit_as(&state, &p, lease_epoch(&headers)?, from(&p, &headers), req).await?;
+    let body = submit_as(&state, &p, lease_epoch(&headers)?, from(&p), req).await?;
     let loc = format!("/api/v1/experiments/{}", body.id);
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response())
 }
@@ -274,7 +274,7 @@ pub async fn twin(
             &p.name,
             "experiment.twin",
             Some(&format!("experiment {new} on the twin of {rig}")),
-            from(&p, &headers).as_deref(),
+            from(&p).as_deref(),
             Some(&format!("carries on from experiment {id}")),
         )
         .await;
@@ -302,14 +302,13 @@ pub async fn twin(
 pub async fn cancel(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    headers: HeaderMap,
     Path(id): Path<String>,
 ) -> ApiResult<Json<ExperimentView>> {
     require(&p, Scope::ExperimentsWrite)?;
     let (id, row) = owned(&state, &p, &id).await?;
     state
         .accounts
-        .audit(&p.name, "experiment.cancel", Some(&format!("experiment {id}")), from(&p, &headers).as_deref(), None)
+        .audit(&p.name, "experiment.cancel", Some(&format!("experiment {id}")), from(&p).as_deref(), None)
         .await;
     if row.status.is_terminal() {
         return Err(ApiError::Conflict(format!("experiment {id} has already ended ({})", row.status.as_str())));
@@ -333,14 +332,13 @@ pub async fn cancel(
 pub async fn delete(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    headers: HeaderMap,
     Path(id): Path<String>,
 ) -> ApiResult<StatusCode> {
     require(&p, Scope::ExperimentsWrite)?;
     let (id, row) = owned(&state, &p, &id).await?;
     state
         .accounts
-        .audit(&p.name, "experiment.delete", Some(&format!("experiment {id}")), from(&p, &headers).as_deref(), None)
+        .audit(&p.name, "experiment.delete", Some(&format!("experiment {id}")), from(&p).as_deref(), None)
         .await;
     if !row.status.is_terminal() {
         return Err(ApiError::Conflict(format!(
@@ -551,7 +549,6 @@ pub struct SharePath {
 pub async fn share(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    headers: HeaderMap,
     Path(id): Path<String>,
     ApiJson(req): ApiJson<crate::dto::ShareRequest>,
 ) -> ApiResult<Json<crate::dto::SharesDto>> {
@@ -563,10 +560,7 @@ pub async fn share(
     state.accounts.share(id, &req.user).await?;
     state.live.share(id, &req.user);
     let target = format!("experiment {id}");
-    state
-        .accounts
-        .audit(&p.name, "experiment.share", Some(&target), from(&p, &headers).as_deref(), Some(&req.user))
-        .await;
+    state.accounts.audit(&p.name, "experiment.share", Some(&target), from(&p).as_deref(), Some(&req.user)).await;
     Ok(Json(crate::dto::SharesDto { experiment: id, users: state.jobs.store().shares(id).await? }))
 }
 
@@ -578,7 +572,6 @@ pub async fn share(
 pub async fn unshare(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    headers: HeaderMap,
     Path((id, user)): Path<(String, String)>,
 ) -> ApiResult<StatusCode> {
     require(&p, Scope::ExperimentsWrite)?;
@@ -587,9 +580,6 @@ pub async fn unshare(
         return Err(ApiError::NotFound(format!("experiment {id} is not shared with {user:?}")));
     }
     let target = format!("experiment {id}");
-    state
-        .accounts
-        .audit(&p.name, "experiment.unshare", Some(&target), from(&p, &headers).as_deref(), Some(&user))
-        .await;
+    state.accounts.audit(&p.name, "experiment.unshare", Some(&target), from(&p).as_deref(), Some(&user)).await;
     Ok(StatusCode::NO_CONTENT)
 }

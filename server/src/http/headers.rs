@@ -14,7 +14,8 @@ pub const CSP: &str = "default-src 'self'; connect-src 'self'; img-src 'self' da
                        frame-ancestors 'none'; base-uri 'none'; form-action 'self'";
 
 pub async fn security(req: Request, next: Next) -> Response {
-    let tls = req.headers().get("x-forwarded-proto").is_some_and(|v| v.as_bytes().eq_ignore_ascii_case(b"https"));
+    // TLS as a trusted proxy says (`http::client`), the same rule as the cookie's `Secure`.
+    let tls = req.extensions().get::<super::client::Client>().is_some_and(|c| c.tls);
     let api = req.uri().path().starts_with("/api/");
     let mut r = next.run(req).await;
     let h = r.headers_mut();

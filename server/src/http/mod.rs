@@ -8,6 +8,7 @@ pub(crate) mod analysis;
 pub(crate) mod auth;
 pub mod authn;
 pub(crate) mod bookings;
+pub(crate) mod client;
 pub mod error;
 pub(crate) mod experiments;
 pub(crate) mod extract;
@@ -19,6 +20,7 @@ mod problems;
 pub(crate) mod prometheus;
 pub(crate) mod records;
 pub(crate) mod rigs;
+pub(crate) mod serve;
 pub(crate) mod storage;
 #[cfg(test)]
 mod tests;
@@ -92,6 +94,8 @@ pub fn app(state: AppState) -> Router {
         .layer(axum::middleware::map_response(problems::problem_json))
         .layer(DefaultBodyLimit::max(limit))
         .layer(axum::middleware::from_fn(headers::security))
+        // Who the client is (a trusted proxy's forwarded headers), before anything asks.
+        .layer(axum::middleware::from_fn_with_state(state.clone(), client::identify))
         .layer(tower::util::option_layer(headers::cors(&state.config.cors_origins)))
         // The span names the path, never the query (a calendar key, a login code).
         .layer(tower_http::trace::TraceLayer::new_for_http().make_span_with(

@@ -40,6 +40,7 @@ fn head(body: &mut String, name: &str, kind: &str, help: &str) {
 pub async fn exposition(
     State(state): State<AppState>,
     axum::Extension(p): axum::Extension<crate::auth::Principal>,
+    conns: Option<axum::Extension<std::sync::Arc<super::serve::Connections>>>,
 ) -> axum::response::Response {
     if let Err(e) = super::access::require_staff(&p) {
         return e.into_response();
@@ -197,6 +198,17 @@ pub async fn exposition(
     }
     head(&mut body, "rig_gateway_http_long_polls", "gauge", "Requests waiting for an experiment to end (?wait=).");
     let _ = writeln!(body, "rig_gateway_http_long_polls {}", state.jobs.long_polls());
+    if let Some(axum::Extension(c)) = conns {
+        head(&mut body, "rig_gateway_http_connections", "gauge", "Client connections open (WebSockets included).");
+        let _ = writeln!(body, "rig_gateway_http_connections {}", c.open());
+        head(
+            &mut body,
+            "rig_gateway_http_connections_refused_total",
+            "counter",
+            "Connections closed at once: [http] max_connections or max_connections_per_address reached.",
+        );
+        let _ = writeln!(body, "rig_gateway_http_connections_refused_total {}", c.refused());
+    }
     head(&mut body, "rig_gateway_jobs", "gauge", "Experiments by status.");
     if let Ok(counts) = state.jobs.store().counts_by_status().await {
         for (status, n) in counts {

@@ -152,13 +152,12 @@ async fn wait_phase(rig: &Rig, ok: impl Fn(Phase) -> bool) -> Phase {
 pub async fn estop(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    headers: HeaderMap,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
     // Open to every caller who can see the rig: stopping the arm must never wait for a role.
     let rig = find_rig(&state, &id)?;
     rig.estop()?;
-    state.accounts.audit(&p.name, "rig.estop", Some(&id), from(&p, &headers).as_deref(), None).await;
+    state.accounts.audit(&p.name, "rig.estop", Some(&id), from(&p).as_deref(), None).await;
     tracing::warn!(rig = %id, "e-stop requested over HTTP");
     let v = RigActionDto { rig: id, state: rig.snapshot().phase.as_str().into(), detail: "e-stop sent".into() };
     Ok((StatusCode::ACCEPTED, Json(v)).into_response())
@@ -184,7 +183,7 @@ pub async fn clear_fault(
     let rig = find_rig(&state, &id)?;
     state.jobs.may_control(&id, &p, lease_epoch(&headers)?)?;
     rig.clear_fault()?;
-    state.accounts.audit(&p.name, "rig.clear-fault", Some(&id), from(&p, &headers).as_deref(), None).await;
+    state.accounts.audit(&p.name, "rig.clear-fault", Some(&id), from(&p).as_deref(), None).await;
     let phase = wait_phase(&rig, |p| p != Phase::Faulted).await;
     Ok(Json(RigActionDto { rig: id, state: phase.as_str().into(), detail: "fault cleared".into() }))
 }
@@ -216,7 +215,7 @@ pub async fn set_payload(
     payload.validate()?;
     rig.set_payload(payload)?;
     let what = format!("{} kg, {} kg m^2", payload.mass_kg, payload.inertia_kgm2);
-    state.accounts.audit(&who.name, "rig.payload", Some(&id), from(&who, &headers).as_deref(), Some(&what)).await;
+    state.accounts.audit(&who.name, "rig.payload", Some(&id), from(&who).as_deref(), Some(&what)).await;
     let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
     while rig.snapshot().payload != payload && tokio::time::Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(5)).await;
