@@ -103,7 +103,11 @@ async fn main() {
         bookings: Default::default(),
         // A student's submissions pass the quota check (two lookups); limits high enough
         // that the bench's jobs all fit.
-        quotas: server::config::Quotas { max_live_jobs: Some(1_000_000), jobs_per_hour: Some(1_000_000) },
+        quotas: server::config::Quotas {
+            max_live_jobs: Some(1_000_000),
+            jobs_per_hour: Some(1_000_000),
+            analyses_per_hour: None,
+        },
         fleet: Default::default(),
         zenoh_security: Default::default(),
         http: Default::default(),

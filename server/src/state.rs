@@ -22,6 +22,9 @@ use crate::live::zenoh::{self as zio, ZenohIo};
 use crate::rig::{Rig, RigDeps};
 use crate::store::{Store, StoreError};
 
+/// E-stops one user may send a minute (the first latches the fault; the rest change nothing).
+pub const ESTOPS_PER_MINUTE: usize = 10;
+
 /// Why the gateway could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum StartError {
@@ -51,6 +54,8 @@ pub struct AppState {
     pub(crate) accounts: Accounts,
     /// Failed password logins, per account and per address.
     pub(crate) logins: Arc<crate::auth::throttle::Throttle>,
+    /// E-stops per user: [`ESTOPS_PER_MINUTE`] a minute.
+    pub(crate) estops: Arc<crate::auth::throttle::RateLimit>,
     /// On a first start: the generated admin password (if not given) and the one-time code.
     first_login: Option<Arc<(Option<String>, String)>>,
     /// This gateway's part in a fleet of gateways.
@@ -130,6 +135,10 @@ impl AppState {
             lanes: Arc::new(lanes),
             accounts,
             logins: Arc::default(),
+            estops: Arc::new(crate::auth::throttle::RateLimit::new(
+                ESTOPS_PER_MINUTE,
+                std::time::Duration::from_secs(60),
+            )),
             first_login: first_login.map(Arc::new),
         };
         if let Some((_, rx)) = zenoh {

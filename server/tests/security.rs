@@ -200,3 +200,165 @@ async fn silent_half_sent_and_unfinished_connections_are_closed_and_capped() {
     assert!(refused >= 1, "{refused}");
     assert!(gw.stop().success());
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn concurrent_submissions_cannot_beat_a_quota() {
+    let dir = temp_dir("sec-quota");
+    let toml = "[quotas]\nmax_live_jobs = 10\njobs_per_hour = 0\n";
+    let gw = Gateway::start_with(&dir, &["--config", &config(&dir, toml)]);
+    user_add(&dir, "ada", "student");
+    let ada = client_with(&token_for(&dir, "ada"));
+    let url = format!("{}/api/v1/experiments", gw.url);
+    // Realtime runs stay queued behind each other: all 40 are live while the burst lasts.
+    let rt = json!({"rig": "sim", "pacing": "realtime", "duration_s": 5});
+    let codes = futures::future::join_all((0..40).map(|_| post(&ada, &url, &rt))).await;
+    let admitted = codes.iter().filter(|(s, _)| *s == 202).count();
+    let refused = codes.iter().filter(|(s, _)| *s == 429).count();
+    assert_eq!((admitted, refused), (10, 30), "{:?}", codes.iter().map(|c| c.0).collect::<Vec<_>>());
+    assert!(gw.stop().success());
+
+    // Room for four records of one owner: ten at once, four are taken.
+    let dir = temp_dir("sec-quota-mb");
+    let probe = Gateway::start(&dir);
+    let (_, st) = get(&probe.client(), &format!("{}/api/v1/storage", probe.url)).await;
+    let per_minute = st["bytes_per_minute_of_record"].as_u64().unwrap();
+    assert!(probe.stop().success());
+    let quota_mb = (4 * per_minute).div_ceil(1_000_000);
+    assert!(quota_mb * 1_000_000 < 5 * per_minute, "{per_minute}");
+    let gw = Gateway::start_with(
+        &dir,
+        &["--config", &config(&dir, &format!("[storage]\nquota_mb_per_owner = {quota_mb}\n"))],
+    );
+    let c = gw.client();
+    let url = format!("{}/api/v1/experiments", gw.url);
+    let rec = json!({"rig": "sim", "pacing": "batch", "duration_s": 60, "owner": "ada"});
+    let codes = futures::future::join_all((0..10).map(|_| post(&c, &url, &rec))).await;
+    let taken = codes.iter().filter(|(s, _)| *s == 202).count();
+    assert_eq!(taken, 4, "{:?}", codes.iter().map(|c| c.0).collect::<Vec<_>>());
+    assert!(codes.iter().all(|(s, _)| *s == 202 || *s == 507));
+    assert!(gw.stop().success());
+}
+
+/// Every authenticated route and the scope it needs, written out here independently of the
+/// gateway's table (`access::ROUTES`); the matrix test holds the routes to the document.
+const NEEDS: &[(&str, &str, &str)] = &[
+    ("GET", "/api/v1/audit", "admin"),
+    ("GET", "/metrics", "ops:read"),
+    ("GET", "/api/v1/storage", "ops:read"),
+    ("GET", "/api/v1/ws", "experiments:read"),
+    ("GET", "/api/v1/foxglove", "experiments:read"),
+    ("GET", "/api/v1/model", "experiments:read"),
+    ("GET", "/api/v1/models/1", "experiments:read"),
+    ("POST", "/api/v1/analysis/stability", "experiments:write"),
+    ("POST", "/api/v1/analysis/frf", "experiments:write"),
+    ("POST", "/api/v1/analysis/trajectory", "experiments:write"),
+    ("POST", "/api/v1/analysis/tune", "experiments:write"),
+    ("POST", "/api/v1/analysis/identify", "experiments:write"),
+    ("GET", "/api/v1/experiments", "experiments:read"),
+    ("POST", "/api/v1/experiments", "experiments:write"),
+    ("GET", "/api/v1/experiments/1", "experiments:read"),
+    ("DELETE", "/api/v1/experiments/1", "experiments:write"),
+    ("POST", "/api/v1/experiments/1/cancel", "experiments:write"),
+    ("GET", "/api/v1/experiments/1/samples", "experiments:read"),
+    ("GET", "/api/v1/experiments/1/frf", "experiments:read"),
+    ("POST", "/api/v1/experiments/1/replay", "experiments:write"),
+    ("POST", "/api/v1/experiments/1/twin", "experiments:write"),
+    ("POST", "/api/v1/experiments/1/shares", "experiments:write"),
+    ("DELETE", "/api/v1/experiments/1/shares/ada", "experiments:write"),
+    ("GET", "/api/v1/bookings", "experiments:read"),
+    ("POST", "/api/v1/bookings", "rigs:control"),
+    ("GET", "/api/v1/bookings/1", "experiments:read"),
+    ("DELETE", "/api/v1/bookings/1", "rigs:control"),
+    ("POST", "/api/v1/bookings/1/extend", "rigs:control"),
+    ("GET", "/api/v1/bookings/1/samples", "experiments:read"),
+    ("GET", "/api/v1/calendar.ics", "experiments:read"),
+    ("POST", "/api/v1/auth/calendar-key", "rigs:control"),
+    ("GET", "/api/v1/rigs", "experiments:read"),
+    ("POST", "/api/v1/rigs/sim/estop", "experiments:read"),
+    ("POST", "/api/v1/rigs/sim/clear-fault", "rigs:control"),
+    ("PUT", "/api/v1/rigs/sim/payload", "rigs:control"),
+];
+const SCOPES: [&str; 5] = ["experiments:read", "experiments:write", "rigs:control", "ops:read", "admin"];
+
+#[tokio::test(flavor = "multi_thread")]
+async fn every_route_needs_its_scope_and_a_scopeless_token_reaches_nothing() {
+    let dir = temp_dir("sec-scopes");
+    let gw = Gateway::start(&dir);
+    let send = |c: &reqwest::Client, m: &str, p: &str| {
+        let url = format!("{}{p}", gw.url);
+        let r = match m {
+            "GET" => c.get(&url),
+            "POST" => c.post(&url),
+            "PUT" => c.put(&url),
+            _ => c.delete(&url),
+        };
+        r.send()
+    };
+    // An admin's tokens, each lacking one scope: what a route needs is refused by name.
+    for missing in SCOPES {
+        let rest: Vec<&str> = SCOPES.iter().copied().filter(|s| *s != missing).collect();
+        let t = cli(&["token", "create", "--user", "admin", "--scopes", &rest.join(",")], &dir);
+        let c = client_with(t.trim());
+        for (m, p, _) in NEEDS.iter().filter(|n| n.2 == missing) {
+            let r = send(&c, m, p).await.unwrap();
+            let code = r.status().as_u16();
+            let body: Value = r.json().await.unwrap_or_default();
+            assert_eq!(code, 403, "{m} {p} without {missing}: {body}");
+            let d = body["detail"].as_str().unwrap_or("");
+            assert!(d.contains(&format!("needs the {missing} scope")), "{m} {p}: {d}");
+        }
+    }
+    // No scope at all: only "who am I" and logging out.
+    let none = client_with(cli(&["token", "create", "--user", "admin", "--scopes", ""], &dir).trim());
+    for (m, p, _) in NEEDS {
+        assert_eq!(send(&none, m, p).await.unwrap().status(), 403, "{m} {p} with no scope");
+    }
+    assert_eq!(send(&none, "GET", "/api/v1/auth/me").await.unwrap().status(), 200);
+    // The rig was never stopped by a token that may not see it.
+    let (_, rigs) = get(&gw.client(), &format!("{}/api/v1/rigs", gw.url)).await;
+    assert_ne!(rigs[0]["state"], "faulted", "{rigs}");
+    // E-stop: open to any student who sees the rig, ten a minute, each audited.
+    user_add(&dir, "ada", "student");
+    let ada = client_with(&token_for(&dir, "ada"));
+    let mut codes = Vec::new();
+    for _ in 0..11 {
+        codes.push(send(&ada, "POST", "/api/v1/rigs/sim/estop").await.unwrap().status().as_u16());
+    }
+    assert_eq!(codes, [202, 202, 202, 202, 202, 202, 202, 202, 202, 202, 429]);
+    let stops = audit(&gw).await.iter().filter(|e| e["action"] == "rig.estop" && e["actor"] == "ada").count();
+    assert_eq!(stops, 10);
+    assert!(gw.stop().success());
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn heavy_work_is_one_at_a_time_per_student_and_counted() {
+    let dir = temp_dir("sec-heavy");
+    let gw = Gateway::start_with(&dir, &["--config", &config(&dir, "[quotas]\nanalyses_per_hour = 3\n")]);
+    user_add(&dir, "ada", "student");
+    let ada = client_with(&token_for(&dir, "ada"));
+    let url = format!("{}/api/v1/analysis/tune", gw.url);
+    // The largest tune there is, twice at once: the second waits its turn (429), not the CPU.
+    let big = json!({"points": 60, "payloads": 16});
+    let admin = gw.client();
+    let metrics = format!("{}/metrics", gw.url);
+    let (a, b) = tokio::join!(post(&ada, &url, &big), async {
+        poll("the big tune runs", 30, || async {
+            let m = admin.get(&metrics).send().await.ok()?.text().await.ok()?;
+            m.lines().any(|l| l == "rig_gateway_analyses_running 1").then_some(())
+        })
+        .await;
+        post(&ada, &url, &json!({})).await
+    });
+    assert_eq!(a.0, 200, "{}", a.1);
+    assert_eq!(b.0, 429, "{}", b.1);
+    assert!(b.1["detail"].as_str().unwrap().contains("one at a time"), "{}", b.1);
+    // Three an hour: the refused one did not count; the fourth is refused with when.
+    assert_eq!(post(&ada, &url, &json!({})).await.0, 200);
+    assert_eq!(post(&ada, &url, &json!({})).await.0, 200);
+    let (s, v) = post(&ada, &url, &json!({})).await;
+    assert_eq!(s, 429, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("quotas.analyses_per_hour"), "{v}");
+    // Staff are not bound by the student's quota.
+    assert_eq!(post(&gw.client(), &url, &json!({})).await.0, 200);
+    assert!(gw.stop().success());
+}

@@ -40,10 +40,13 @@ pub enum Scope {
     ExperimentsWrite,
     RigsControl,
     Admin,
+    /// The gateway's operation: `/metrics` and `/api/v1/storage` (staff only).
+    OpsRead,
 }
 
 /// Every scope, in the order of their names.
-pub const ALL_SCOPES: [Scope; 4] = [Scope::ExperimentsRead, Scope::ExperimentsWrite, Scope::RigsControl, Scope::Admin];
+pub const ALL_SCOPES: [Scope; 5] =
+    [Scope::ExperimentsRead, Scope::ExperimentsWrite, Scope::RigsControl, Scope::Admin, Scope::OpsRead];
 
 impl Scope {
     pub fn as_str(self) -> &'static str {
@@ -52,6 +55,7 @@ impl Scope {
             Self::ExperimentsWrite => "experiments:write",
             Self::RigsControl => "rigs:control",
             Self::Admin => "admin",
+            Self::OpsRead => "ops:read",
         }
     }
     pub fn parse(s: &str) -> Option<Self> {
@@ -131,7 +135,7 @@ mod tests {
         assert!(s.has(Scope::ExperimentsRead) && s.has(Scope::RigsControl) && !s.has(Scope::Admin));
         assert_eq!(s.names(), ["experiments:read", "rigs:control"]);
         assert!(Scopes::parse("experiments:raed").unwrap_err().contains("experiments:raed"));
-        assert_eq!(Scopes::all().names().len(), 4);
+        assert_eq!(Scopes::all().names().len(), 5);
         let p = Principal {
             user_id: 1,
             name: "ada".into(),

@@ -69,6 +69,41 @@ impl Throttle {
     }
 }
 
+/// At most `n` events per key in any `window` (e-stops per user): Err is the seconds until
+/// the oldest leaves the window.
+#[derive(Debug)]
+pub struct RateLimit {
+    n: usize,
+    window: Duration,
+    events: Mutex<HashMap<String, std::collections::VecDeque<Instant>>>,
+}
+
+impl RateLimit {
+    pub fn new(n: usize, window: Duration) -> Self {
+        Self { n, window, events: Mutex::new(HashMap::new()) }
+    }
+
+    /// Counts one event for `key`, or refuses it.
+    pub fn hit(&self, key: &str) -> Result<(), u64> {
+        let now = Instant::now();
+        let mut m = self.events.lock().expect("rate limit lock");
+        if m.len() > 10_000 {
+            let w = self.window;
+            m.retain(|_, q| q.back().is_some_and(|t| now.duration_since(*t) < w));
+        }
+        let q = m.entry(key.to_string()).or_default();
+        while q.front().is_some_and(|t| now.duration_since(*t) >= self.window) {
+            q.pop_front();
+        }
+        if q.len() >= self.n {
+            let oldest = q.front().copied().unwrap_or(now);
+            return Err((self.window.saturating_sub(now.duration_since(oldest))).as_secs().max(1));
+        }
+        q.push_back(now);
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -92,5 +127,13 @@ mod tests {
         assert!(t.begin("another", Some("10.0.0.9")).is_err());
         t.succeeded("u0", Some("10.0.0.9"));
         assert!(t.begin("another", Some("10.0.0.9")).is_ok());
+    }
+
+    #[test]
+    fn a_rate_limit_counts_per_key() {
+        let r = RateLimit::new(2, WINDOW);
+        assert!(r.hit("ada").is_ok() && r.hit("ada").is_ok());
+        assert!((1..=60).contains(&r.hit("ada").unwrap_err()));
+        assert!(r.hit("bob").is_ok());
     }
 }

@@ -73,7 +73,7 @@ pub enum TokenCommand {
     Create {
         #[arg(long)]
         user: String,
-        /// Comma-separated: experiments:read, experiments:write, rigs:control, admin
+        /// Comma-separated: experiments:read, experiments:write, rigs:control, ops:read, admin
         /// [default: all of them; admin acts only for admins].
         #[arg(long)]
         scopes: Option<String>,

@@ -33,6 +33,8 @@ pub(super) struct FileQuotas {
     pub(super) max_live_jobs: Option<u64>,
     /// Experiments a student may submit per hour (default 300).
     pub(super) jobs_per_hour: Option<u64>,
+    /// Analyses and replays a student may run per hour (default 600).
+    pub(super) analyses_per_hour: Option<u64>,
 }
 
 /// `[limits]`; every key optional.

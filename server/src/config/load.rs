@@ -120,6 +120,7 @@ impl Config {
         let quotas = Quotas {
             max_live_jobs: fq.max_live_jobs.map_or(qd.max_live_jobs, |v| (v > 0).then_some(v)),
             jobs_per_hour: fq.jobs_per_hour.map_or(qd.jobs_per_hour, |v| (v > 0).then_some(v)),
+            analyses_per_hour: fq.analyses_per_hour.map_or(qd.analyses_per_hour, |v| (v > 0).then_some(v)),
         };
         let ff = l.fleet.unwrap_or_default();
         let fleet = FleetConfig {

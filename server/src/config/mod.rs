@@ -160,11 +160,13 @@ impl std::fmt::Debug for FleetConfig {
 pub struct Quotas {
     pub max_live_jobs: Option<u64>,
     pub jobs_per_hour: Option<u64>,
+    /// Analyses and replays a student may run an hour (`jobs/heavy.rs`).
+    pub analyses_per_hour: Option<u64>,
 }
 
 impl Default for Quotas {
     fn default() -> Self {
-        Self { max_live_jobs: Some(10), jobs_per_hour: Some(300) }
+        Self { max_live_jobs: Some(10), jobs_per_hour: Some(300), analyses_per_hour: Some(600) }
     }
 }
 

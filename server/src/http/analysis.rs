@@ -199,6 +199,10 @@ pub async fn trajectory(
 #[utoipa::path(post, path = "/api/v1/analysis/identify", tag = "analysis", request_body = crate::dto::IdentifyRequest,
     responses((status = 201, body = crate::dto::IdentifiedModelDto, description = "The model, stored",
             headers(("location" = String, description = "The model's URL"))),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "The caller's analysis quota: one at a time, quotas.analyses_per_hour an hour",
+            headers(("retry-after" = u64, description = "Seconds to wait"))),
+        (status = 503, body = Problem, content_type = "application/problem+json", description = "Every analysis place is taken; retry"),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "The record is not visible to the caller"),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
@@ -225,6 +229,7 @@ pub async fn identify(
             row.status.as_str()
         )));
     }
+    let _place = state.jobs.heavy().enter(&p, "an identification").await?;
     let m = crate::workflow::identify::identify(state.jobs.store(), &row, &r, &p.name).await?;
     let loc = format!("/api/v1/models/{}", m.id);
     Ok((axum::http::StatusCode::CREATED, [(axum::http::header::LOCATION, loc)], Json(m)).into_response())
@@ -267,6 +272,10 @@ pub async fn get_model(
 /// the proposal and the base gains fared in simulation.
 #[utoipa::path(post, path = "/api/v1/analysis/tune", tag = "analysis", request_body = crate::dto::TuneRequest,
     responses((status = 200, body = crate::dto::TuneDto),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "The caller's analysis quota: one at a time, quotas.analyses_per_hour an hour",
+            headers(("retry-after" = u64, description = "Seconds to wait"))),
+        (status = 503, body = Problem, content_type = "application/problem+json", description = "Every analysis place is taken; retry"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "The plant is another user's identified model"),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "The plant names no identified model"),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
@@ -280,6 +289,8 @@ pub async fn tune(
     axum::Extension(p): axum::Extension<crate::auth::Principal>,
     ApiJson(mut r): ApiJson<crate::dto::TuneRequest>,
 ) -> ApiResult<Json<crate::dto::TuneDto>> {
+    super::access::require(&p, crate::auth::Scope::ExperimentsWrite)?;
     crate::workflow::identify::resolve(state.jobs.store(), &mut r.plant, &p).await?;
+    let _place = state.jobs.heavy().enter(&p, "a tune").await?;
     Ok(Json(crate::workflow::tune::tune(&r).await?))
 }

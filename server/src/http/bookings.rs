@@ -338,7 +338,7 @@ pub async fn calendar(
 #[utoipa::path(post, path = "/api/v1/auth/calendar-key", tag = "auth",
     responses((status = 201, body = CalendarKeyDto)))]
 pub async fn calendar_key(State(state): State<AppState>, Extension(p): Extension<Principal>) -> ApiResult<Response> {
-    require(&p, Scope::ExperimentsRead)?;
+    require(&p, Scope::RigsControl)?;
     let key = crate::auth::secret::random_hex(32);
     state.jobs.leases().bookings.set_calendar_key(&p.name, &crate::auth::secret::sha256(&key)).await?;
     state.accounts.audit(&p.name, "calendar.key", None, from(&p).as_deref(), None).await;

@@ -130,6 +130,7 @@ impl From<crate::jobs::JobError> for ApiError {
         use crate::jobs::JobError;
         match e {
             JobError::ShuttingDown => Self::Unavailable(e.to_string()),
+            JobError::Busy(d) => Self::Unavailable(d),
             JobError::Invalid { field, reason } => Self::Invalid { field, reason },
             JobError::Conflict(d) => Self::Conflict(d),
             JobError::Forbidden(d) => Self::Forbidden(d),

@@ -454,6 +454,10 @@ pub struct FrfQuery {
 /// not the request, is at fault.
 #[utoipa::path(get, path = "/api/v1/experiments/{id}/frf", tag = "experiments", params(IdPath, FrfQuery),
     responses((status = 200, body = crate::dto::RecordFrfDto),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "The caller's analysis quota: one at a time, quotas.analyses_per_hour an hour",
+            headers(("retry-after" = u64, description = "Seconds to wait"))),
+        (status = 503, body = Problem, content_type = "application/problem+json", description = "Every analysis place is taken; retry"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "Not visible to the caller"),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
         (status = 410, body = Problem, content_type = "application/problem+json", description = "Samples pruned"),
@@ -468,6 +472,7 @@ pub async fn frf(
 ) -> ApiResult<Json<crate::dto::RecordFrfDto>> {
     require(&p, Scope::ExperimentsRead)?;
     let (id, row) = visible(&state, &p, &id).await?;
+    let _place = state.jobs.heavy().enter(&p, "a record's FRF").await?;
     if !row.status.is_terminal() {
         return Err(ApiError::Conflict(format!(
             "experiment {id} is {}: its FRF is estimated once it ends",
@@ -509,6 +514,10 @@ pub async fn frf(
 /// (409); its twin can.
 #[utoipa::path(post, path = "/api/v1/experiments/{id}/replay", tag = "experiments", params(IdPath),
     responses((status = 200, body = crate::dto::ReplayDto),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "The caller's analysis quota: one at a time, quotas.analyses_per_hour an hour",
+            headers(("retry-after" = u64, description = "Seconds to wait"))),
+        (status = 503, body = Problem, content_type = "application/problem+json", description = "Every analysis place is taken; retry"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "Not visible to the caller"),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such experiment"),
         (status = 409, body = Problem, content_type = "application/problem+json",
@@ -518,8 +527,9 @@ pub async fn replay(
     Extension(p): Extension<Principal>,
     Path(id): Path<String>,
 ) -> ApiResult<Json<crate::dto::ReplayDto>> {
-    require(&p, Scope::ExperimentsRead)?;
+    require(&p, Scope::ExperimentsWrite)?;
     let (_, row) = visible(&state, &p, &id).await?;
+    let _place = state.jobs.heavy().enter(&p, "a replay").await?;
     let hardware = state.jobs.rigs().get(&row.rig).is_some_and(|r| r.kind().is_hardware());
     Ok(Json(crate::workflow::replay::replay(state.jobs.store(), &row, hardware).await?))
 }

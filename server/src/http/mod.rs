@@ -90,6 +90,8 @@ pub fn app(state: AppState) -> Router {
         .merge(web::router())
         .route("/api/v1/openapi.json", get(move || async move { Json(doc.as_ref().clone()) }))
         .fallback(|| async { error::ApiError::NotFound("no such route (see /api/v1/openapi.json)".into()) })
+        // Inside authentication: each route's scope (`access::ROUTES`).
+        .layer(axum::middleware::from_fn(access::scoped))
         .layer(axum::middleware::from_fn_with_state(state.clone(), crate::http::authn::authenticate))
         .layer(axum::middleware::map_response(problems::problem_json))
         .layer(DefaultBodyLimit::max(limit))

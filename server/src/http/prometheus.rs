@@ -198,6 +198,8 @@ pub async fn exposition(
     }
     head(&mut body, "rig_gateway_http_long_polls", "gauge", "Requests waiting for an experiment to end (?wait=).");
     let _ = writeln!(body, "rig_gateway_http_long_polls {}", state.jobs.long_polls());
+    head(&mut body, "rig_gateway_analyses_running", "gauge", "Analyses and replays running now (jobs/heavy.rs).");
+    let _ = writeln!(body, "rig_gateway_analyses_running {}", state.jobs.heavy().running());
     if let Some(axum::Extension(c)) = conns {
         head(&mut body, "rig_gateway_http_connections", "gauge", "Client connections open (WebSockets included).");
         let _ = writeln!(body, "rig_gateway_http_connections {}", c.open());

@@ -147,6 +147,9 @@ async fn wait_phase(rig: &Rig, ok: impl Fn(Phase) -> bool) -> Phase {
 /// Emergency stop: 0 V in the next tick; the fault latches until cleared.
 #[utoipa::path(post, path = "/api/v1/rigs/{id}/estop", tag = "rigs", params(RigPath),
     responses((status = 202, body = RigActionDto, description = "Sent to the loop"),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "More than 10 e-stops from this user in a minute (the first latched the fault)",
+            headers(("retry-after" = u64, description = "Seconds to wait"))),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such rig"),
         (status = 503, body = Problem, content_type = "application/problem+json", description = "Command queue full")))]
 pub async fn estop(
@@ -156,6 +159,17 @@ pub async fn estop(
 ) -> ApiResult<Response> {
     // Open to every caller who can see the rig: stopping the arm must never wait for a role.
     let rig = find_rig(&state, &id)?;
+    if let Err(wait) = state.estops.hit(&p.name) {
+        return Err(ApiError::TooMany {
+            detail: format!(
+                "{:?} sent {} e-stops in the last minute; the rig is {} (the first latched the fault)",
+                p.name,
+                crate::state::ESTOPS_PER_MINUTE,
+                rig.snapshot().phase.as_str()
+            ),
+            retry_after_s: wait,
+        });
+    }
     rig.estop()?;
     state.accounts.audit(&p.name, "rig.estop", Some(&id), from(&p).as_deref(), None).await;
     tracing::warn!(rig = %id, "e-stop requested over HTTP");

@@ -108,3 +108,23 @@ async fn the_documented_defaults_are_the_ones_applied() {
     assert_eq!(s, StatusCode::OK);
     assert_eq!(p["t"].as_array().map(Vec::len), Some(crate::dto::defaults::preview_points() as usize));
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn every_documented_route_names_its_scope() {
+    let gw = gateway("http-scopes").await;
+    let (s, _, doc) = call(&gw.state, get("/api/v1/openapi.json", None)).await;
+    assert_eq!(s, StatusCode::OK);
+    let mut documented = std::collections::BTreeSet::new();
+    for (path, item) in doc["paths"].as_object().expect("paths") {
+        for method in item.as_object().expect("item").keys() {
+            documented.insert(format!("{} {path}", method.to_uppercase()));
+        }
+    }
+    // Anyone may call these (authentication lets them through; `authn::ANONYMOUS`).
+    for open in ["GET /api/v1/health", "GET /api/v1/auth/once", "POST /api/v1/auth/login"] {
+        assert!(documented.remove(open), "{open}");
+    }
+    let named: std::collections::BTreeSet<String> =
+        crate::http::access::ROUTES.iter().map(|(m, p, _)| format!("{m} {p}")).collect();
+    assert_eq!(documented, named, "every authenticated route, and only those, in access::ROUTES");
+}

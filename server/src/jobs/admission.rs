@@ -101,6 +101,11 @@ impl Jobs {
             }
             RunMode::Batch => None,
         };
+        // Check and reserve in one step: the owner's quotas are checked, and the record made
+        // and queued (which is what they count), under the owner's admission lock.
+        let owner = req.owner.clone().unwrap_or_else(|| ANONYMOUS.into());
+        let lock = self.admitting.lock().expect("admitting lock").entry(owner).or_default().clone();
+        let _admitting = lock.lock().await;
         if !who.role.staff() {
             quota::check(
                 &self.quotas,

@@ -20,6 +20,9 @@ pub enum JobError {
     /// A per-user quota is used up (429): retry after this many seconds.
     #[error("{detail}")]
     TooMany { detail: String, retry_after_s: u64 },
+    /// Every place for heavy work is taken (503); try again shortly.
+    #[error("{0}")]
+    Busy(String),
     #[error(transparent)]
     Store(#[from] StoreError),
     /// A bug or a panic below us; logged, never shown to clients.

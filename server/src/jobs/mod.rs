@@ -19,6 +19,7 @@ mod admission;
 mod batch;
 pub mod error;
 mod handover;
+pub mod heavy;
 pub mod lease;
 pub mod quota;
 mod realtime;

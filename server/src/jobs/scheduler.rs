@@ -85,6 +85,11 @@ pub struct Jobs {
     pub(super) quotas: Quotas,
     /// Long-polls (`GET /api/v1/experiments/{id}?wait=`) waiting now, for `/metrics`.
     long_polls: AtomicU64,
+    /// One admission at a time per owner, from the quota checks to the queue
+    /// (`admission.rs`): concurrent submissions cannot all pass a check none has counted yet.
+    pub(super) admitting: Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>,
+    /// Analyses and replays: bounded like submissions (`heavy.rs`).
+    heavy: super::heavy::Heavy,
 }
 
 /// A long-poll waiting for its experiment to end, counted while it lives.
@@ -110,6 +115,8 @@ impl Jobs {
             store,
             rigs,
             live: Mutex::new(HashMap::new()),
+            admitting: Mutex::new(HashMap::new()),
+            heavy: super::heavy::Heavy::new(workers, quotas.analyses_per_hour),
             batch: Mutex::new(VecDeque::new()),
             batch_notify: Notify::new(),
             workers,
@@ -127,6 +134,11 @@ impl Jobs {
     pub(crate) fn long_poll(&self) -> LongPoll<'_> {
         self.long_polls.fetch_add(1, Ordering::AcqRel);
         LongPoll(&self.long_polls)
+    }
+
+    /// The gate of analyses and replays.
+    pub fn heavy(&self) -> &super::heavy::Heavy {
+        &self.heavy
     }
 
     /// Long-polls waiting now.
