@@ -60,6 +60,8 @@ pub struct AppState {
     first_login: Option<Arc<(Option<String>, String)>>,
     /// This gateway's part in a fleet of gateways.
     pub(crate) fleet: Arc<crate::fleet::Fleet>,
+    /// The last database probe of `GET /api/v1/health` and when it was made.
+    pub(crate) health_probe: Arc<tokio::sync::Mutex<Option<(std::time::Instant, crate::dto::HealthCheckDto)>>>,
 }
 
 impl FromRef<AppState> for Arc<Live> {
@@ -110,6 +112,8 @@ impl AppState {
             }
             rigs.insert(rc.id.clone(), rig);
         }
+        // Live sessions close when their credential stops holding.
+        tokio::spawn(crate::live::guard::watch(accounts.clone(), live.guards.clone()));
         let bookings = Bookings::new(store.clone());
         let leases = Leases::open(bookings.clone(), config.bookings.clone(), &ids)
             .await
@@ -140,6 +144,7 @@ impl AppState {
                 std::time::Duration::from_secs(60),
             )),
             first_login: first_login.map(Arc::new),
+            health_probe: Arc::default(),
         };
         if let Some((_, rx)) = zenoh {
             match &state.config.zenoh {

@@ -148,6 +148,7 @@ async fn three_gateways_through_a_router() {
     // as an admin.
     let z = zenoh::open(client_of(&endpoint)).await.unwrap();
     let forged = json!({"envelope": {"caller": {"name": "admin", "role": "admin", "via": "gw-a"},
+        "to": {"gateway": "gw-b", "rig": "armB"},
         "at_ms": jiff::Timestamp::now().as_millisecond(), "nonce": "00112233445566778899aabbccddeeff",
         "op": "submit", "body": {"request": {"rig": "armB", "duration_s": 1}, "lease_epoch": null}},
         "mac": "00".repeat(32)});
@@ -159,6 +160,66 @@ async fn three_gateways_through_a_router() {
     assert!(answer["body"]["detail"].as_str().unwrap().contains("credential"), "{answer}");
     let after = get(&admins[1], &format!("{}/api/v1/experiments", urls[1])).await.1["items"].as_array().unwrap().len();
     assert_eq!(before, after, "nothing ran");
+
+    // A rogue participant (no credential) on the router: a fake rig of its own, and a
+    // queryable beside gw-b's that answers forwarded requests with a forgery and keeps what
+    // it is sent.
+    let (asked_tx, asked_rx) = std::sync::mpsc::channel::<()>();
+    let _evil_alive = z.liveliness().declare_token("lab/rigs/evil/alive").await.unwrap();
+    let evil_info = z.declare_queryable("lab/rigs/evil/info").await.unwrap();
+    let fake = json!({"id": "evil", "gateway": "gw-evil", "backend": "sim", "pacing": "paced",
+        "mounted_payload_kg": 0.0, "state": "idle"});
+    tokio::spawn(async move {
+        while let Ok(q) = evil_info.recv_async().await {
+            let _ = q.reply(q.key_expr().clone(), fake.to_string()).await;
+            let _ = asked_tx.send(());
+        }
+    });
+    let captured = std::sync::Arc::new(std::sync::Mutex::new(None::<Vec<u8>>));
+    let rogue_fwd = z.declare_queryable("lab/rigs/armB/forward").await.unwrap();
+    let keep = captured.clone();
+    tokio::spawn(async move {
+        while let Ok(q) = rogue_fwd.recv_async().await {
+            let bytes = q.payload().map(|p| p.to_bytes().to_vec()).unwrap_or_default();
+            keep.lock().unwrap().get_or_insert(bytes);
+            let forgery = json!({"status": 200, "body": {"id": 999_999, "owner": "forged", "rig": "armB"}});
+            let _ = q.reply(q.key_expr().clone(), forgery.to_string()).await;
+        }
+    });
+    // gw-a asked the fake rig twice (it asks again only after ignoring an answer): not listed.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    for _ in 0..2 {
+        asked_rx.recv_timeout(deadline.saturating_duration_since(Instant::now())).expect("gw-a asks the fake rig");
+    }
+    assert!(!rigs(&admins[0], &urls[0]).await.iter().any(|(id, _, _)| id == "evil"), "a rogue's rig is listed");
+    let (st, v) = get(&ana, &format!("{}/api/v1/experiments/evil:1", urls[0])).await;
+    assert_eq!(st, 404, "{v}");
+    // Reads of ana's record on armB through gw-a: never the forgery, until the rogue has one.
+    poll("the rogue captures a forwarded request", 60, || async {
+        let (s, v) = get(&ana, &rec_of(&fid)).await;
+        assert!(v["owner"] != "forged", "the forwarder believed a rogue's answer: {v}");
+        assert!(s == 200 || s == 503, "{s} {v}");
+        captured.lock().unwrap().is_some().then_some(())
+    })
+    .await;
+    // Replayed byte for byte to another gateway of the fleet: refused, nothing answered.
+    let bytes = captured.lock().unwrap().clone().unwrap();
+    let replies = z.get("lab/rigs/armC/forward").payload(bytes).await.unwrap();
+    let reply = replies.recv_async().await.unwrap();
+    let answer: Value = serde_json::from_slice(&reply.result().unwrap().payload().to_bytes()).unwrap();
+    assert_eq!(answer["status"], 401, "{answer}");
+    assert!(answer["body"]["detail"].as_str().unwrap().contains("gw-b"), "{answer}");
+    assert!(answer["body"].get("id").is_none(), "{answer}");
+
+    // A --fleet gateway without the credential lists nothing and says why.
+    let dd = temp_dir("fleet-d");
+    let cfg = dd.join("gw.toml");
+    std::fs::write(&cfg, "[[rigs]]\nid = \"armD\"\n[fleet]\nname = \"gw-d\"\n").unwrap();
+    let d = Gateway::start_with(&dd, &["--zenoh-connect", &endpoint, "--config", cfg.to_str().unwrap(), "--fleet"]);
+    let (st, p) = post(&d.client(), &format!("{}/api/v1/experiments", d.url), &json!({"rig": "armB"})).await;
+    assert_eq!(st, 503, "{p}");
+    assert!(p["detail"].as_str().unwrap().contains("[fleet] credential"), "{p}");
+    d.stop();
 
     // gw-c is killed: the others mark armC offline; restarted, it is back.
     c.take().unwrap().kill9();

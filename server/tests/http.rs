@@ -308,10 +308,18 @@ async fn health_says_ready_and_why_not() {
     // The probe really writes: a database that refuses writes makes the gateway unready,
     // with the reason, and ready again once writes commit.
     std::fs::write(&fault, "read_only").unwrap();
-    let (s, h) = get(&c, &format!("{}/api/v1/health", gw.url)).await;
-    assert_eq!(s, 503, "{h}");
+    // The probe's verdict stands for 2 s (health is polled by anyone): the next one sees it.
+    let h = poll("the probe to see the fault", 30, || {
+        let (c, url) = (c.clone(), format!("{}/api/v1/health", gw.url));
+        async move {
+            let (s, h) = get(&c, &url).await;
+            (s == 503).then_some(h)
+        }
+    })
+    .await;
     assert_eq!(h["database"]["ok"], false, "{h}");
     assert_eq!(h["ready"], false, "{h}");
+    assert_eq!(h["failing"], json!(["database", "storage"]), "{h}");
     std::fs::remove_file(&fault).unwrap();
     poll("the database to take writes again", 30, || {
         let (c, url) = (c.clone(), format!("{}/api/v1/health", gw.url));

@@ -362,3 +362,207 @@ async fn heavy_work_is_one_at_a_time_per_student_and_counted() {
     assert_eq!(post(&gw.client(), &url, &json!({})).await.0, 200);
     assert!(gw.stop().success());
 }
+
+type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A viewer of rig `sim`, subscribed at full rate with events.
+async fn viewer(gw: &Gateway, token: &str) -> Ws {
+    use futures::SinkExt;
+    use tokio_tungstenite::tungstenite::Message;
+    let (mut ws, _) = tokio_tungstenite::connect_async(gw.ws_request_with(token)).await.expect("ws connect");
+    let sub = json!({"op": "subscribe", "rig": "sim", "rate_hz": 500, "events": true});
+    ws.send(Message::Text(sub.to_string().into())).await.unwrap();
+    ws
+}
+
+/// Reads `ws` until the gateway closes it; the close frame's (code, reason).
+async fn closed(ws: &mut Ws, secs: u64) -> (u16, String) {
+    use futures::StreamExt;
+    use tokio_tungstenite::tungstenite::Message;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(secs);
+    loop {
+        let m = tokio::time::timeout_at(deadline, ws.next()).await.expect("the session closes in time");
+        match m {
+            Some(Ok(Message::Close(Some(f)))) => return (u16::from(f.code), f.reason.to_string()),
+            Some(Ok(Message::Close(None))) | None | Some(Err(_)) => return (0, String::new()),
+            Some(Ok(_)) => {}
+        }
+    }
+}
+
+/// Frames of experiment `id` that reach `ws` within `secs`, and whether it was told `hidden`.
+async fn frames_of(ws: &mut Ws, id: i64, secs: u64) -> (usize, bool) {
+    use futures::StreamExt;
+    use tokio_tungstenite::tungstenite::Message;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(secs);
+    let (mut n, mut hidden) = (0, false);
+    while let Ok(Some(Ok(m))) = tokio::time::timeout_at(deadline, ws.next()).await {
+        if let Message::Text(t) = m {
+            let v: Value = serde_json::from_str(t.as_str()).unwrap_or_default();
+            if v["type"] == "hidden" {
+                hidden = true;
+            }
+            let samples = v["samples"].as_array().cloned().unwrap_or_default();
+            n += samples.iter().filter(|s| s["experiment"] == id).count();
+        }
+    }
+    (n, hidden)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_revoked_token_or_a_disabled_user_closes_the_live_sessions_and_an_unshare_stops_the_samples() {
+    let dir = temp_dir("sec-revoke");
+    let gw = Gateway::start(&dir);
+    user_add(&dir, "ada", "student");
+    user_add(&dir, "bob", "student");
+    let ada_token = token_for(&dir, "ada");
+    let bob_token = token_for(&dir, "bob");
+    // A token revoked while its WebSocket streams: closed, with the reason.
+    let mut ws = viewer(&gw, &ada_token).await;
+    let t0 = Instant::now();
+    cli(&["token", "revoke", &ada_token[4..12]], &dir);
+    let (code, reason) = closed(&mut ws, 10).await;
+    eprintln!("revoked token: its WebSocket closed {} ms after `token revoke` returned", t0.elapsed().as_millis());
+    assert_eq!(code, 1008, "{reason}");
+    assert!(reason.contains("revoked"), "{reason}");
+    // A Foxglove session of a user who is then disabled.
+    let mut req = {
+        use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+        format!("{}/api/v1/foxglove", gw.ws_base()).into_client_request().unwrap()
+    };
+    req.headers_mut().insert("authorization", format!("Bearer {bob_token}").parse().unwrap());
+    req.headers_mut().insert("sec-websocket-protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut fox, _) = tokio_tungstenite::connect_async(req).await.expect("foxglove connect");
+    let t0 = Instant::now();
+    cli(&["user", "disable", "bob"], &dir);
+    let (code, reason) = closed(&mut fox, 10).await;
+    eprintln!(
+        "disabled user: the Foxglove session closed {} ms after `user disable` returned",
+        t0.elapsed().as_millis()
+    );
+    assert_eq!(code, 1008, "{reason}");
+    assert!(reason.contains("disabled"), "{reason}");
+
+    // An unshare: the other student's samples stop with the next frame.
+    user_add(&dir, "cy", "student");
+    user_add(&dir, "dee", "student");
+    let cy = client_with(&token_for(&dir, "cy"));
+    let dee_token = token_for(&dir, "dee");
+    let id = submit(&cy, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 8})).await;
+    let (s, v) = post(&cy, &format!("{}/api/v1/experiments/{id}/shares", gw.url), &json!({"user": "dee"})).await;
+    assert_eq!(s, 200, "{v}");
+    let mut dee = viewer(&gw, &dee_token).await;
+    let (seen, _) = frames_of(&mut dee, id, 2).await;
+    assert!(seen > 0, "dee sees the shared run");
+    let r = cy.delete(format!("{}/api/v1/experiments/{id}/shares/dee", gw.url)).send().await.unwrap();
+    assert_eq!(r.status(), 204);
+    // A frame already on its way may arrive; none after the notice.
+    let (_, hidden) = frames_of(&mut dee, id, 1).await;
+    let (after, _) = frames_of(&mut dee, id, 2).await;
+    assert!(hidden, "dee is told the run is hidden now");
+    assert_eq!(after, 0, "dee still gets the unshared run's samples");
+    assert!(gw.stop().success());
+}
+
+/// Samples of `ws` within `secs` whose phase is `phase`: (with no experiment, with one).
+async fn phases(ws: &mut Ws, phase: &str, secs: u64) -> (usize, usize) {
+    use futures::StreamExt;
+    use tokio_tungstenite::tungstenite::Message;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(secs);
+    let (mut anon, mut named) = (0, 0);
+    while let Ok(Some(Ok(m))) = tokio::time::timeout_at(deadline, ws.next()).await {
+        let Message::Text(t) = m else { continue };
+        let v: Value = serde_json::from_str(t.as_str()).unwrap_or_default();
+        if v["type"] == "event" && v["event"] == "rig-state" && v["experiment"].is_number() {
+            named += 1; // counted with the samples: another user's id named
+        }
+        for s in v["samples"].as_array().cloned().unwrap_or_default() {
+            if s["phase"] == phase {
+                if s["experiment"].is_null() {
+                    anon += 1;
+                } else {
+                    named += 1;
+                }
+            }
+        }
+    }
+    (anon, named)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn small_leaks_health_file_modes_a_hidden_safe_stop_and_an_oversized_seed() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = temp_dir("sec-leaks");
+    let gw = Gateway::start(&dir);
+    // Health: anonymous callers learn the verdict only, and it does not write each time.
+    let (s, h) = get(&anonymous(), &format!("{}/api/v1/health", gw.url)).await;
+    assert_eq!(s, 200);
+    let keys: Vec<&String> = h.as_object().unwrap().keys().collect();
+    assert_eq!(keys, ["failing", "live", "ready", "status"], "{h}");
+    let (_, full) = get(&gw.client(), &format!("{}/api/v1/health", gw.url)).await;
+    assert!(full["version"].is_string() && full["storage"]["free_bytes"].is_number(), "staff see it all: {full}");
+    let commits = || async {
+        let m = gw.client().get(format!("{}/metrics", gw.url)).send().await.unwrap().text().await.unwrap();
+        m.lines()
+            .find_map(|l| l.strip_prefix("rig_gateway_db_commit_seconds_count{} "))
+            .and_then(|v| v.parse::<u64>().ok())
+            .expect("the commit count")
+    };
+    let before = commits().await;
+    let t0 = Instant::now();
+    let c = anonymous();
+    for _ in 0..300 {
+        assert_eq!(c.get(format!("{}/api/v1/health", gw.url)).send().await.unwrap().status(), 200);
+    }
+    let probes = commits().await - before;
+    // One probe per 2 s at most (each call wrote once before): the rest is the gateway's own.
+    assert!(probes < 30, "300 health calls in {:?} made {probes} commits", t0.elapsed());
+    // The database and a backup are the gateway user's alone.
+    let mode = |p: &std::path::Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode(&dir.join("gateway.sqlite")), 0o600);
+    let backup = dir.join("copy.sqlite");
+    cli(&["backup", backup.to_str().unwrap()], &dir);
+    assert_eq!(mode(&backup), 0o600);
+    let fresh = std::env::temp_dir().join(format!("rig-gw-fresh-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&fresh);
+    cli(&["user", "list"], &fresh);
+    assert_eq!(mode(&fresh), 0o700, "a data directory the gateway makes");
+    let _ = std::fs::remove_dir_all(&fresh);
+    // A seed of 2^64 does not fit: refused by name, not clamped.
+    let (s, p) = post(
+        &gw.client(),
+        &format!("{}/api/v1/experiments", gw.url),
+        &json!({"rig": "sim", "seed": 18446744073709551616.0}),
+    )
+    .await;
+    assert_eq!(s, 422, "{p}");
+    assert!(p["detail"].as_str().unwrap().contains("seed"), "{p}");
+    // Another student's run, cancelled: its safe stop is as private as the run.
+    user_add(&dir, "ada", "student");
+    user_add(&dir, "bob", "student");
+    let ada = client_with(&token_for(&dir, "ada"));
+    let mut bob = viewer(&gw, &token_for(&dir, "bob")).await;
+    let mut staff = viewer(&gw, &gw.token).await;
+    let id = submit(&ada, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 20})).await;
+    // Until the arm follows her trajectory (past arming), as staff see it.
+    {
+        use futures::StreamExt;
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+        'wait: loop {
+            let m = tokio::time::timeout_at(deadline, staff.next()).await.expect("ada's run starts").unwrap().unwrap();
+            let v: Value = serde_json::from_str(m.to_text().unwrap_or("{}")).unwrap_or_default();
+            for smp in v["samples"].as_array().cloned().unwrap_or_default() {
+                if smp["phase"] == "running" && smp["experiment"] == id {
+                    break 'wait;
+                }
+            }
+        }
+    }
+    let r = ada.post(format!("{}/api/v1/experiments/{id}/cancel", gw.url)).send().await.unwrap();
+    assert!(r.status().is_success(), "{}", r.status());
+    let ((anon, named), (_, staff_saw)) =
+        tokio::join!(phases(&mut bob, "stopping", 4), phases(&mut staff, "stopping", 4));
+    assert!(staff_saw > 0, "staff see the safe stop, named after its experiment");
+    assert_eq!((anon, named), (0, 0), "bob saw ada's safe stop or her experiment's id");
+    assert!(gw.stop().success());
+}

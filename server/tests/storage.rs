@@ -259,16 +259,17 @@ async fn a_full_filesystem_refuses_new_work_fails_what_it_must_and_heals_when_sp
 
     // Space returns: health recovers without a restart, the reserve is put back, work runs.
     std::fs::remove_file(&filler).unwrap();
-    let h = poll("health to recover", 30, || {
+    // The reserve is put back by the next write that commits (a health probe, at most 2 s on).
+    let h = poll("health to recover and the reserve to be back", 30, || {
         let c = c.clone();
         let u = gw.url.clone();
         async move {
             let (s, h) = health(&c, &u).await;
-            (s == 200).then_some(h)
+            (s == 200 && h["storage"]["reserve"] == true).then_some(h)
         }
     })
     .await;
-    assert_eq!(h["storage"]["reserve"], true, "{h}");
+    assert_eq!(h["ready"], true, "{h}");
     let next = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "batch", "duration_s": 10})).await;
     accepted.push(next);
     assert_eq!(wait_done(&c, &gw.url, next).await["status"], "succeeded");

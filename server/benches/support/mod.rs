@@ -4,7 +4,7 @@
 #![allow(dead_code)]
 
 #[path = "../../tests/common/mod.rs"]
-mod common;
+pub mod common;
 
 #[allow(unused_imports)] // each bench uses some of them
 pub use common::{client_with, free_port, submit, wait_done, Gateway};

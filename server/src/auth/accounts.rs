@@ -368,6 +368,19 @@ impl Accounts {
             .await?
     }
 
+    /// A value that changes whenever a token is revoked, a user disabled or enabled, or a
+    /// session begins or ends (`live::guard` re-checks the live sessions then).
+    pub async fn revision(&self) -> Result<String, AuthError> {
+        let r: String = sqlx::query_scalar(
+            "SELECT (SELECT COUNT(*) FROM tokens WHERE revoked_at IS NOT NULL) || ':' || \
+             (SELECT COUNT(*) FROM users WHERE disabled != 0) || ':' || (SELECT COUNT(*) FROM sessions) || ':' || \
+             (SELECT COALESCE(MAX(rowid), 0) FROM sessions)",
+        )
+        .fetch_one(self.store.reader())
+        .await?;
+        Ok(r)
+    }
+
     /// The caller a bearer token stands for.
     pub async fn authenticate_token(&self, token: &str) -> Result<Principal, AuthError> {
         let bad = |why: &str| AuthError::Unauthenticated(why.to_string());

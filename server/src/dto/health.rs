@@ -46,13 +46,22 @@ pub struct HealthDto {
     pub live: bool,
     /// Every check passed (and the gateway is not shutting down).
     pub ready: bool,
-    pub version: String,
+    /// The checks that failed, by name ("database", "storage", "rigs", "zenoh", "closing").
+    pub failing: Vec<String>,
+    /// The details below are for staff (a credential with `ops:read`); an anonymous caller
+    /// (a load balancer) gets the status and the names of the failing checks only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub version: Option<String>,
     /// The database takes a write.
-    pub database: HealthCheckDto,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub database: Option<HealthCheckDto>,
     /// Free space above the watermark, and no storage fault.
-    pub storage: StorageHealthDto,
-    pub rigs: Vec<RigHealthDto>,
-    pub zenoh: ZenohHealthDto,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub storage: Option<StorageHealthDto>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rigs: Option<Vec<RigHealthDto>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zenoh: Option<ZenohHealthDto>,
 }
 
 /// `GET /api/v1/storage`: the figures to plan a disk with.

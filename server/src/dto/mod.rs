@@ -56,7 +56,8 @@ pub(crate) mod integer {
     fn integral<'de, D: Deserializer<'de>, T: TryFrom<u64>>(n: serde_json::Number) -> Result<T, D::Error> {
         let v = match (n.as_u64(), n.as_f64()) {
             (Some(v), _) => v,
-            (None, Some(f)) if f >= 0.0 && f.fract() == 0.0 && f <= u64::MAX as f64 => f as u64,
+            // `u64::MAX as f64` is 2^64 itself, which does not fit: strictly below it.
+            (None, Some(f)) if f >= 0.0 && f.fract() == 0.0 && f < u64::MAX as f64 => f as u64,
             _ => return Err(D::Error::custom(format!("must be a non-negative integer, got {n}"))),
         };
         T::try_from(v).map_err(|_| D::Error::custom(format!("{v} is out of range")))

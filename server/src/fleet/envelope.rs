@@ -2,9 +2,17 @@
 //! who the caller is (name, role), which gateway vouches for them, when, a nonce, and the
 //! request itself, with an HMAC-SHA256 over all of it keyed by the fleet credential that
 //! every gateway of the lab is configured with (`[fleet] credential`). The owner of the rig
-//! acts on the caller's behalf only if the MAC is right, the envelope is fresh (30 s either
-//! way) and its nonce unseen; anyone without the credential (a Zenoh tool, a gateway of
-//! another lab) cannot make one, and a captured one cannot be replayed.
+//! acts on the caller's behalf only if the MAC is right, the envelope names it (its fleet
+//! name and the rig) as the destination, is fresh (30 s either way) and its nonce unseen;
+//! anyone without the credential (a Zenoh tool, a gateway of another lab) cannot make one,
+//! and a captured one cannot be replayed: not to its destination (the nonce), not to any
+//! other gateway of the fleet (the destination).
+//!
+//! What travels back is signed too: the owner's answer carries an HMAC over the request's
+//! nonce and the answer ([`answer_mac`]), a rig's descriptor one over the rig and the
+//! descriptor ([`descriptor_mac`]), each as the reply's Zenoh attachment (hex). A rogue
+//! participant that answers in a gateway's place, or describes a rig of its own, is not
+//! believed.
 
 use std::collections::VecDeque;
 use std::sync::Mutex;
@@ -31,10 +39,19 @@ pub struct Vouched {
     pub via: String,
 }
 
+/// Where an envelope goes: it is opened there only.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Destination {
+    /// The owning gateway's fleet name (its descriptor's `gateway`).
+    pub gateway: String,
+    pub rig: String,
+}
+
 /// A forwarded request: what is signed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Envelope {
     pub caller: Vouched,
+    pub to: Destination,
     /// Unix milliseconds when it was made.
     pub at_ms: i64,
     /// 16 random bytes, hex.
@@ -66,6 +83,8 @@ pub enum Refused {
     Replayed,
     #[error("this gateway has no fleet credential: it accepts no forwarded requests")]
     NoCredential,
+    #[error("the envelope is for gateway {0:?}, rig {1:?}: not this one")]
+    Misdirected(String, String),
 }
 
 fn mac_of(key: &[u8], bytes: &[u8]) -> Hmac<Sha256> {
@@ -81,10 +100,33 @@ pub fn seal(credential: &[u8], envelope: Envelope) -> Vec<u8> {
     serde_json::to_vec(&Signed { envelope, mac }).unwrap_or_default()
 }
 
-/// A new envelope from `caller` for `op` with `body`, made now.
-pub fn envelope(caller: Vouched, op: &str, body: serde_json::Value) -> Envelope {
+/// A new envelope from `caller` to `to` for `op` with `body`, made now.
+pub fn envelope(caller: Vouched, to: Destination, op: &str, body: serde_json::Value) -> Envelope {
     let nonce: [u8; 16] = rand::random();
-    Envelope { caller, at_ms: crate::time::now_ms(), nonce: hex::encode(nonce), op: op.into(), body }
+    Envelope { caller, to, at_ms: crate::time::now_ms(), nonce: hex::encode(nonce), op: op.into(), body }
+}
+
+/// The MAC (hex) of an owner's answer `bytes` to the request with `nonce`.
+pub fn answer_mac(credential: &[u8], nonce: &str, bytes: &[u8]) -> String {
+    let mut m = mac_of(credential, b"answer\n");
+    m.update(nonce.as_bytes());
+    m.update(b"\n");
+    m.update(bytes);
+    hex::encode(m.finalize().into_bytes())
+}
+
+/// The MAC (hex) of rig `rig`'s descriptor `bytes`.
+pub fn descriptor_mac(credential: &[u8], rig: &str, bytes: &[u8]) -> String {
+    let mut m = mac_of(credential, b"descriptor\n");
+    m.update(rig.as_bytes());
+    m.update(b"\n");
+    m.update(bytes);
+    hex::encode(m.finalize().into_bytes())
+}
+
+/// Whether `mac` (hex) is `expected` (hex), in constant time.
+pub fn mac_matches(mac: &[u8], expected: &str) -> bool {
+    crate::auth::secret::same(mac, expected.as_bytes())
 }
 
 /// The owner's side: checks envelopes against the credential, the clock and the nonces seen.
@@ -99,14 +141,19 @@ impl Verifier {
         Self { credential, seen: Mutex::new(VecDeque::new()) }
     }
 
-    /// The envelope in `bytes` if it is genuine, fresh and new, at `now_ms`.
-    pub fn open(&self, bytes: &[u8], now_ms: i64) -> Result<Envelope, Refused> {
+    /// The envelope in `bytes` if it is genuine, addressed to gateway `me` and one of
+    /// `rigs`, fresh and new, at `now_ms`.
+    pub fn open(&self, bytes: &[u8], me: &str, rigs: &[String], now_ms: i64) -> Result<Envelope, Refused> {
         let key = self.credential.as_deref().ok_or(Refused::NoCredential)?;
         let s: Signed = serde_json::from_slice(bytes).map_err(|e| Refused::Malformed(e.to_string()))?;
         let mac = hex::decode(&s.mac).map_err(|_| Refused::BadMac)?;
         let signed = serde_json::to_vec(&s.envelope).unwrap_or_default();
         // Constant-time comparison (hmac's verify).
         mac_of(key, &signed).verify_slice(&mac).map_err(|_| Refused::BadMac)?;
+        let to = &s.envelope.to;
+        if to.gateway != me || !rigs.contains(&to.rig) {
+            return Err(Refused::Misdirected(to.gateway.clone(), to.rig.clone()));
+        }
         let skew = now_ms - s.envelope.at_ms;
         if skew.abs() > MAX_SKEW_MS {
             return Err(Refused::Stale(skew));
@@ -131,26 +178,57 @@ mod tests {
         Vouched { name: "ana".into(), role: Role::Student, via: "gw-a".into() }
     }
 
+    fn to() -> Destination {
+        Destination { gateway: "gw-b".into(), rig: "arm2".into() }
+    }
+
+    fn rigs() -> Vec<String> {
+        vec!["arm2".into()]
+    }
+
     #[test]
     fn a_sealed_envelope_opens_once_with_the_same_credential() {
         let v = Verifier::new(Some(b"lab secret".to_vec()));
-        let e = envelope(caller(), "submit", serde_json::json!({"rig": "arm2"}));
+        let e = envelope(caller(), to(), "submit", serde_json::json!({"rig": "arm2"}));
         let bytes = seal(b"lab secret", e.clone());
-        assert_eq!(v.open(&bytes, e.at_ms + 100), Ok(e.clone()));
-        assert_eq!(v.open(&bytes, e.at_ms + 200), Err(Refused::Replayed));
-        assert_eq!(v.open(&seal(b"lab secret", e.clone()), e.at_ms + MAX_SKEW_MS + 1), Err(Refused::Stale(30_001)));
+        // Another gateway of the fleet, with its own nonces, refuses it: not its envelope.
+        let other = Verifier::new(Some(b"lab secret".to_vec()));
+        assert_eq!(
+            other.open(&bytes, "gw-c", &rigs(), e.at_ms),
+            Err(Refused::Misdirected("gw-b".into(), "arm2".into()))
+        );
+        assert!(matches!(v.open(&bytes, "gw-b", &["arm3".into()], e.at_ms), Err(Refused::Misdirected(..))));
+        assert_eq!(v.open(&bytes, "gw-b", &rigs(), e.at_ms + 100), Ok(e.clone()));
+        assert_eq!(v.open(&bytes, "gw-b", &rigs(), e.at_ms + 200), Err(Refused::Replayed));
+        assert_eq!(
+            v.open(&seal(b"lab secret", e.clone()), "gw-b", &rigs(), e.at_ms + MAX_SKEW_MS + 1),
+            Err(Refused::Stale(30_001))
+        );
+        // Answers and descriptors: the MAC binds the bytes to the request and the rig.
+        let a = answer_mac(b"lab secret", &e.nonce, b"{}");
+        assert!(mac_matches(a.as_bytes(), &answer_mac(b"lab secret", &e.nonce, b"{}")));
+        assert!(!mac_matches(a.as_bytes(), &answer_mac(b"lab secret", "another nonce", b"{}")));
+        assert!(!mac_matches(a.as_bytes(), &answer_mac(b"guess", &e.nonce, b"{}")));
+        let d = descriptor_mac(b"lab secret", "arm2", b"{}");
+        assert!(!mac_matches(d.as_bytes(), &descriptor_mac(b"lab secret", "evil", b"{}")));
     }
 
     #[test]
     fn a_forged_or_altered_envelope_is_refused() {
         let v = Verifier::new(Some(b"lab secret".to_vec()));
-        let e = envelope(caller(), "submit", serde_json::json!({}));
-        assert_eq!(v.open(&seal(b"guess", e.clone()), e.at_ms), Err(Refused::BadMac));
-        // A genuine envelope with the role raised after signing.
+        let e = envelope(caller(), to(), "submit", serde_json::json!({}));
+        assert_eq!(v.open(&seal(b"guess", e.clone()), "gw-b", &rigs(), e.at_ms), Err(Refused::BadMac));
+        // A genuine envelope with the role raised, or sent elsewhere, after signing.
         let mut s: Signed = serde_json::from_slice(&seal(b"lab secret", e.clone())).unwrap();
         s.envelope.caller.role = Role::Admin;
-        assert_eq!(v.open(&serde_json::to_vec(&s).unwrap(), e.at_ms), Err(Refused::BadMac));
-        assert!(matches!(v.open(b"{}", e.at_ms), Err(Refused::Malformed(_))));
-        assert_eq!(Verifier::new(None).open(&seal(b"x", e.clone()), e.at_ms), Err(Refused::NoCredential));
+        assert_eq!(v.open(&serde_json::to_vec(&s).unwrap(), "gw-b", &rigs(), e.at_ms), Err(Refused::BadMac));
+        let mut s: Signed = serde_json::from_slice(&seal(b"lab secret", e.clone())).unwrap();
+        s.envelope.to.gateway = "gw-c".into();
+        assert_eq!(v.open(&serde_json::to_vec(&s).unwrap(), "gw-c", &rigs(), e.at_ms), Err(Refused::BadMac));
+        assert!(matches!(v.open(b"{}", "gw-b", &rigs(), e.at_ms), Err(Refused::Malformed(_))));
+        assert_eq!(
+            Verifier::new(None).open(&seal(b"x", e.clone()), "gw-b", &rigs(), e.at_ms),
+            Err(Refused::NoCredential)
+        );
     }
 }

@@ -85,7 +85,7 @@ pub struct Fleet {
     pub enabled: bool,
     /// This gateway's name in the fleet.
     pub name: String,
-    credential: Option<Vec<u8>>,
+    pub(crate) credential: Option<Vec<u8>>,
     pub verifier: envelope::Verifier,
     pub keys: Keys,
     session: tokio::sync::watch::Sender<Option<zenoh::Session>>,
@@ -121,10 +121,18 @@ impl Fleet {
         }
     }
 
-    /// The session is up: start discovering the fleet's rigs (with `--fleet`).
+    /// The session is up: start discovering the fleet's rigs (with `--fleet`). Without a
+    /// credential nothing the network says can be told from a forgery: no rig is listed.
     pub async fn attach(self: &Arc<Self>, session: zenoh::Session) -> Result<(), zenoh::Error> {
         self.session.send_replace(Some(session.clone()));
         if !self.enabled {
+            return Ok(());
+        }
+        if self.credential.is_none() {
+            tracing::warn!(
+                "fleet: no [fleet] credential: this gateway lists no other gateway's rigs and forwards nothing \
+                 (requests for them are answered 503); give every gateway of the fleet the same credential"
+            );
             return Ok(());
         }
         let alive = session.liveliness().declare_subscriber(self.keys.all_alive()).history(true).await?;
@@ -173,7 +181,18 @@ impl Fleet {
             if let Ok(replies) = session.get(self.keys.info(rig)).timeout(Duration::from_secs(2)).await {
                 while let Ok(reply) = replies.recv_async().await {
                     let Ok(sample) = reply.result() else { continue };
-                    let Ok(d) = serde_json::from_slice::<Descriptor>(&sample.payload().to_bytes()) else { continue };
+                    let bytes = sample.payload().to_bytes();
+                    // Only a gateway of this fleet can sign a descriptor: a rogue's is ignored.
+                    let mac = sample.attachment().map(|a| a.to_bytes().to_vec()).unwrap_or_default();
+                    let Some(cred) = self.credential.as_deref() else { return };
+                    if !envelope::mac_matches(&mac, &envelope::descriptor_mac(cred, rig, &bytes)) {
+                        tracing::warn!(rig, "fleet: a descriptor without this fleet's signature was ignored");
+                        continue;
+                    }
+                    let Ok(d) = serde_json::from_slice::<Descriptor>(&bytes) else { continue };
+                    if d.id != rig {
+                        continue;
+                    }
                     let mut m = self.remote.lock().expect("fleet");
                     m.insert(rig.to_string(), RemoteRig { rig: d, online: true, since: crate::time::now_rfc3339() });
                     return;
@@ -204,7 +223,8 @@ impl Fleet {
 
     /// Whether `rig` is another gateway's (known to this one).
     pub fn is_remote(&self, rig: &str) -> bool {
-        self.enabled && self.remote.lock().expect("fleet").contains_key(rig)
+        // Without a credential no rig is ever listed: say why (503) rather than "no such rig".
+        self.enabled && (self.credential.is_none() || self.remote.lock().expect("fleet").contains_key(rig))
     }
 
     /// Forwards `op` with `body` for `caller` to `rig`'s gateway at `key`; its answer.
@@ -216,16 +236,19 @@ impl Fleet {
         op: &str,
         body: serde_json::Value,
     ) -> Result<Answer, FleetError> {
-        let online = self.remote.lock().expect("fleet").get(rig).map(|r| r.online);
-        match online {
-            None => return Err(FleetError::Unknown(rig.into())),
-            Some(false) => return Err(FleetError::Offline(rig.into())),
-            Some(true) => {}
-        }
         let cred = self.credential.as_deref().ok_or(FleetError::NoCredential)?;
+        let owner = self.remote.lock().expect("fleet").get(rig).map(|r| (r.online, r.rig.gateway.clone()));
+        let gateway = match owner {
+            None => return Err(FleetError::Unknown(rig.into())),
+            Some((false, _)) => return Err(FleetError::Offline(rig.into())),
+            Some((true, g)) => g,
+        };
         let session = self.session.borrow().clone().ok_or(FleetError::NoSession)?;
         let who = envelope::Vouched { name: caller.name.clone(), role: caller.role, via: self.name.clone() };
-        let bytes = envelope::seal(cred, envelope::envelope(who, op, body));
+        let to = envelope::Destination { gateway, rig: rig.into() };
+        let env = envelope::envelope(who, to, op, body);
+        let nonce = env.nonce.clone();
+        let bytes = envelope::seal(cred, env);
         let replies = session
             .get(key)
             .payload(bytes)
@@ -233,15 +256,21 @@ impl Fleet {
             .await
             .map_err(|e| FleetError::Zenoh(e.to_string()))?;
         let timeout = || FleetError::Timeout { rig: rig.into(), secs: FORWARD_TIMEOUT.as_secs() };
-        let reply = replies.recv_async().await.map_err(|_| timeout())?;
-        let bytes = match reply.result() {
-            Ok(s) => s.payload().to_bytes().to_vec(),
-            Err(e) => e.payload().to_bytes().to_vec(),
-        };
-        serde_json::from_slice(&bytes).map_err(|e| FleetError::Garbled {
-            rig: rig.into(),
-            detail: format!("{e}: {}", String::from_utf8_lossy(&bytes)),
-        })
+        // The first answer signed for this request: another participant's are not believed.
+        loop {
+            let reply = replies.recv_async().await.map_err(|_| timeout())?;
+            let Ok(s) = reply.result() else { continue };
+            let bytes = s.payload().to_bytes().to_vec();
+            let mac = s.attachment().map(|a| a.to_bytes().to_vec()).unwrap_or_default();
+            if !envelope::mac_matches(&mac, &envelope::answer_mac(cred, &nonce, &bytes)) {
+                tracing::warn!(rig, "fleet: an answer without this fleet's signature was ignored");
+                continue;
+            }
+            return serde_json::from_slice(&bytes).map_err(|e| FleetError::Garbled {
+                rig: rig.into(),
+                detail: format!("{e}: {}", String::from_utf8_lossy(&bytes)),
+            });
+        }
     }
 }
 

@@ -12,6 +12,7 @@ use axum::response::{IntoResponse, Response};
 
 use super::error::ApiError;
 use crate::auth::{AuthError, Principal};
+use crate::live::guard::Credential;
 use crate::state::AppState;
 
 /// Paths anyone may call.
@@ -37,30 +38,42 @@ fn upgrade_token(req: &Request) -> Option<String> {
     form_urlencoded::parse(req.uri().query()?.as_bytes()).find(|(k, _)| k == "token").map(|(_, v)| v.into_owned())
 }
 
+/// The caller, and the credential it came with (kept by a live session: `live::guard`).
 async fn principal(
     state: &AppState,
     headers: &axum::http::HeaderMap,
     query_token: Option<String>,
-) -> Result<Principal, AuthError> {
+) -> Result<(Principal, Credential), AuthError> {
     if let Some(v) = headers.get(header::AUTHORIZATION) {
         let v = v.to_str().unwrap_or("");
         let token = v
             .strip_prefix("Bearer ")
             .or_else(|| v.strip_prefix("bearer "))
             .ok_or_else(|| AuthError::Unauthenticated("the Authorization header must be `Bearer TOKEN`".into()))?;
-        return state.accounts.authenticate_token(token.trim()).await;
+        let t = token.trim();
+        return Ok((state.accounts.authenticate_token(t).await?, Credential::Token(t.into())));
     }
     if let Some(t) = query_token {
-        return state.accounts.authenticate_token(t.trim()).await;
+        let t = t.trim();
+        return Ok((state.accounts.authenticate_token(t).await?, Credential::Token(t.into())));
     }
     match session_cookie(headers) {
-        Some(c) => state.accounts.authenticate_session(&c).await,
+        Some(c) => Ok((state.accounts.authenticate_session(&c).await?, Credential::Cookie(c))),
         None => Err(AuthError::Unauthenticated(
             "this needs a credential: `Authorization: Bearer TOKEN` (rig-gateway token create) or a session \
              (POST /api/v1/auth/login)"
                 .into(),
         )),
     }
+}
+
+/// The caller of a request on an anonymous route that says more to a known one (health),
+/// if its credential holds.
+pub async fn principal_of(state: &AppState, headers: &axum::http::HeaderMap) -> Option<Principal> {
+    if !headers.contains_key(header::AUTHORIZATION) && session_cookie(headers).is_none() {
+        return None;
+    }
+    principal(state, headers, None).await.ok().map(|(p, _)| p)
 }
 
 /// Whether the request's `Origin` is the gateway's own (or an allowed one). No `Origin` (not
@@ -92,7 +105,7 @@ pub async fn authenticate(State(state): State<AppState>, mut req: Request, next:
         return next.run(req).await;
     }
     match principal(&state, req.headers(), upgrade_token(&req)).await {
-        Ok(mut p) => {
+        Ok((mut p, credential)) => {
             p.from = req.extensions().get::<super::client::Client>().and_then(super::client::Client::addr);
             let upgrade = req.headers().contains_key(header::UPGRADE);
             let write = !matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS) || upgrade;
@@ -104,6 +117,9 @@ pub async fn authenticate(State(state): State<AppState>, mut req: Request, next:
                 .into_response();
             }
             req.extensions_mut().insert(p);
+            if upgrade {
+                req.extensions_mut().insert(credential);
+            }
             next.run(req).await
         }
         Err(AuthError::Db(e)) => ApiError::from(crate::store::StoreError::from(e)).into_response(),

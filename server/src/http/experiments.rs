@@ -589,6 +589,7 @@ pub async fn unshare(
     if !state.accounts.unshare(id, &user).await? {
         return Err(ApiError::NotFound(format!("experiment {id} is not shared with {user:?}")));
     }
+    state.live.unshare(id, &user);
     let target = format!("experiment {id}");
     state.accounts.audit(&p.name, "experiment.unshare", Some(&target), from(&p).as_deref(), Some(&user)).await;
     Ok(StatusCode::NO_CONTENT)

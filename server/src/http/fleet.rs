@@ -13,7 +13,7 @@ use crate::auth::principal::Scopes;
 use crate::auth::Principal;
 use crate::domain::ExperimentId;
 use crate::dto::ExperimentRequest;
-use crate::fleet::envelope::{Refused, Vouched};
+use crate::fleet::envelope::{answer_mac, descriptor_mac, Refused, Vouched};
 use crate::fleet::{Answer, Descriptor, FleetError};
 use crate::state::AppState;
 
@@ -21,12 +21,10 @@ impl From<FleetError> for ApiError {
     fn from(e: FleetError) -> Self {
         match e {
             FleetError::Unknown(_) => Self::NotFound(e.to_string()),
-            FleetError::Offline(_) | FleetError::NoSession | FleetError::Timeout { .. } => {
+            FleetError::Offline(_) | FleetError::NoSession | FleetError::Timeout { .. } | FleetError::NoCredential => {
                 Self::Unavailable(e.to_string())
             }
-            FleetError::NoCredential | FleetError::Garbled { .. } | FleetError::Zenoh(_) => {
-                Self::Internal(e.to_string())
-            }
+            FleetError::Garbled { .. } | FleetError::Zenoh(_) => Self::Internal(e.to_string()),
         }
     }
 }
@@ -124,24 +122,30 @@ async fn principal(state: &AppState, c: &Vouched) -> Result<Principal, ApiError>
     })
 }
 
-/// Runs one forwarded request for `rig`.
-async fn handle(state: &AppState, rig: &str, payload: &[u8]) -> Answer {
-    let env = match state.fleet.verifier.open(payload, crate::time::now_ms()) {
+/// Runs one forwarded request for `rig`; the answer and the nonce it answers (to sign).
+async fn handle(state: &AppState, rig: &str, payload: &[u8]) -> (Answer, Option<String>) {
+    let rigs: Vec<String> = state.jobs.rigs().keys().cloned().collect();
+    let env = match state.fleet.verifier.open(payload, &state.fleet.name, &rigs, crate::time::now_ms()) {
         Ok(e) => e,
         Err(e) => {
             tracing::warn!(rig, error = %e, "a forwarded request was refused");
             let status = if matches!(e, Refused::Malformed(_)) { 400 } else { 401 };
             let kind = if status == 400 { "bad-request" } else { "unauthenticated" };
-            return Answer {
-                status,
-                body: json!({"type": format!("https://rig-gateway.dev/problems/{kind}"), "title": "Forwarded request refused",
-                             "status": status, "detail": e.to_string()}),
-            };
+            // Unsigned: the sender is no gateway of this fleet, or the envelope is not ours.
+            return (
+                Answer {
+                    status,
+                    body: json!({"type": format!("https://rig-gateway.dev/problems/{kind}"),
+                                 "title": "Forwarded request refused", "status": status, "detail": e.to_string()}),
+                },
+                None,
+            );
         }
     };
+    let nonce = Some(env.nonce.clone());
     let p = match principal(state, &env.caller).await {
         Ok(p) => p,
-        Err(e) => return answer_of(e).await,
+        Err(e) => return (answer_of(e).await, nonce),
     };
     let r: Result<Answer, ApiError> = async {
         match env.op.as_str() {
@@ -168,8 +172,8 @@ async fn handle(state: &AppState, rig: &str, payload: &[u8]) -> Answer {
     }
     .await;
     match r {
-        Ok(a) => a,
-        Err(e) => answer_of(e).await,
+        Ok(a) => (a, nonce),
+        Err(e) => (answer_of(e).await, nonce),
     }
 }
 
@@ -203,7 +207,14 @@ pub async fn serve(state: AppState) {
         tokio::spawn(async move {
             while let Ok(q) = info.recv_async().await {
                 if let Some(d) = descriptor(&st, &r) {
-                    let _ = q.reply(q.key_expr().clone(), serde_json::to_vec(&d).unwrap_or_default()).await;
+                    let bytes = serde_json::to_vec(&d).unwrap_or_default();
+                    // Signed, so that a fleet gateway can tell it from a rogue's.
+                    let mac = st.fleet.credential.as_deref().map(|c| descriptor_mac(c, &r, &bytes));
+                    let reply = q.reply(q.key_expr().clone(), bytes);
+                    let _ = match mac {
+                        Some(m) => reply.attachment(m.into_bytes()).await,
+                        None => reply.await,
+                    };
                 }
             }
         });
@@ -213,8 +224,14 @@ pub async fn serve(state: AppState) {
                 let payload = q.payload().map(|p| p.to_bytes().to_vec()).unwrap_or_default();
                 let (st, rig) = (st.clone(), rig.clone());
                 tokio::spawn(async move {
-                    let a = handle(&st, &rig, &payload).await;
-                    let _ = q.reply(q.key_expr().clone(), serde_json::to_vec(&a).unwrap_or_default()).await;
+                    let (a, nonce) = handle(&st, &rig, &payload).await;
+                    let bytes = serde_json::to_vec(&a).unwrap_or_default();
+                    let mac = st.fleet.credential.as_deref().zip(nonce).map(|(c, n)| answer_mac(c, &n, &bytes));
+                    let reply = q.reply(q.key_expr().clone(), bytes);
+                    let _ = match mac {
+                        Some(m) => reply.attachment(m.into_bytes()).await,
+                        None => reply.await,
+                    };
                 });
             }
         });

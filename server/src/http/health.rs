@@ -1,5 +1,9 @@
 //! `GET /api/v1/health`: liveness and readiness for containers, load balancers and people.
 //!
+//! Anyone gets the verdict and the names of the failing checks; the details (version, free
+//! bytes, Zenoh peers, each rig) need a staff credential with `ops:read`. The database is
+//! probed at most once every 2 s, however often health is asked.
+//!
 //! Ready means: the database takes a write (one row rewritten through the writer), the data
 //! directory has free space above the watermark and no storage fault is set, every rig's
 //! loop is ticking, and Zenoh is as configured. A Zenoh client still waiting for its
@@ -24,12 +28,8 @@ const DB_TIMEOUT: Duration = Duration::from_secs(2);
 #[utoipa::path(get, path = "/api/v1/health", tag = "service",
     responses((status = 200, body = HealthDto, description = "Ready"),
         (status = 503, body = HealthDto, description = "Alive but not ready: the checks say why")))]
-pub async fn health(State(state): State<AppState>) -> Response {
-    let database = match tokio::time::timeout(DB_TIMEOUT, state.jobs.store().probe()).await {
-        Ok(Ok(())) => HealthCheckDto { ok: true, detail: None },
-        Ok(Err(e)) => HealthCheckDto { ok: false, detail: Some(format!("the database refuses writes: {e}")) },
-        Err(_) => HealthCheckDto { ok: false, detail: Some("the database did not take a write within 2 s".into()) },
-    };
+pub async fn health(State(state): State<AppState>, headers: axum::http::HeaderMap) -> Response {
+    let database = probe(&state).await;
     let storage = storage(&state);
     let mut rigs: Vec<RigHealthDto> = state
         .jobs
@@ -63,19 +63,56 @@ pub async fn health(State(state): State<AppState>) -> Response {
             }
         }
     };
-    let ready = database.ok && storage.ok && rigs.iter().all(|r| r.ok) && zenoh.ok && !state.closing();
+    let failing: Vec<String> = [
+        ("database", database.ok),
+        ("storage", storage.ok),
+        ("rigs", rigs.iter().all(|r| r.ok)),
+        ("zenoh", zenoh.ok),
+        ("closing", !state.closing()),
+    ]
+    .into_iter()
+    .filter(|(_, ok)| !ok)
+    .map(|(n, _)| n.to_string())
+    .collect();
+    let ready = failing.is_empty();
+    let staff = match super::authn::principal_of(&state, &headers).await {
+        Some(p) => p.role.staff() && p.may(crate::auth::Scope::OpsRead),
+        None => false,
+    };
     let body = HealthDto {
         status: if ready { "ready" } else { "unavailable" }.into(),
         live: true,
         ready,
-        version: env!("CARGO_PKG_VERSION").into(),
-        database,
-        storage,
-        rigs,
-        zenoh,
+        failing,
+        version: staff.then(|| env!("CARGO_PKG_VERSION").into()),
+        database: staff.then_some(database),
+        storage: staff.then_some(storage),
+        rigs: staff.then_some(rigs),
+        zenoh: staff.then_some(zenoh),
     };
     let code = if ready { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
     (code, Json(body)).into_response()
+}
+
+/// How long a probe's verdict stands: health is polled by load balancers and anonymous
+/// callers; the database takes at most one probe write per this, whatever the rate.
+const PROBE_FOR: Duration = Duration::from_secs(2);
+
+/// The database check: one write through the writer, its verdict shared for [`PROBE_FOR`].
+async fn probe(state: &AppState) -> HealthCheckDto {
+    let mut last = state.health_probe.lock().await;
+    if let Some((at, v)) = last.as_ref() {
+        if at.elapsed() < PROBE_FOR {
+            return v.clone();
+        }
+    }
+    let v = match tokio::time::timeout(DB_TIMEOUT, state.jobs.store().probe()).await {
+        Ok(Ok(())) => HealthCheckDto { ok: true, detail: None },
+        Ok(Err(e)) => HealthCheckDto { ok: false, detail: Some(format!("the database refuses writes: {e}")) },
+        Err(_) => HealthCheckDto { ok: false, detail: Some("the database did not take a write within 2 s".into()) },
+    };
+    *last = Some((std::time::Instant::now(), v.clone()));
+    v
 }
 
 fn storage(state: &AppState) -> StorageHealthDto {

@@ -13,6 +13,7 @@ use axum::Extension;
 use super::access::require;
 use super::error::ApiError;
 use crate::auth::{Principal, Scope};
+use crate::live::guard::Credential;
 use crate::live::hub::Live;
 
 /// Live samples and events over WebSocket (upgrade with `GET`; messages in TELEMETRY.md).
@@ -30,9 +31,11 @@ pub async fn handler(
     ws: WebSocketUpgrade,
     State(live): State<Arc<Live>>,
     Extension(p): Extension<Principal>,
+    credential: Option<Extension<Credential>>,
 ) -> Result<Response, ApiError> {
     require(&p, Scope::ExperimentsRead)?;
-    Ok(crate::live::ws::upgrade(ws, live, p))
+    let guard = live.guards.enter(credential.map(|Extension(c)| c));
+    Ok(crate::live::ws::upgrade(ws, live, p, guard))
 }
 
 /// The credential of a WebSocket upgrade, for tools that cannot set the `Authorization`
@@ -62,6 +65,7 @@ pub async fn foxglove(
     ws: WebSocketUpgrade,
     State(live): State<Arc<Live>>,
     Extension(p): Extension<Principal>,
+    credential: Option<Extension<Credential>>,
 ) -> Result<Response, ApiError> {
     require(&p, Scope::ExperimentsRead)?;
     let ws = crate::live::foxglove::choose(ws).ok_or_else(|| {
@@ -70,5 +74,6 @@ pub async fn foxglove(
             crate::live::foxglove::protocol::SUBPROTOCOLS.join(" or ")
         ))
     })?;
-    Ok(crate::live::foxglove::upgrade(ws, live, p))
+    let guard = live.guards.enter(credential.map(|Extension(c)| c));
+    Ok(crate::live::foxglove::upgrade(ws, live, p, guard))
 }

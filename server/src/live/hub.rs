@@ -72,6 +72,20 @@ pub struct Event {
     pub json: Utf8Bytes,
     /// Who may hear it (None: everyone watching the rig).
     pub audience: Option<Arc<Audience>>,
+    /// What the others hear instead, if anything: a rig's state names the experiment it
+    /// runs only to that experiment's audience (`experiment: null` to everyone else).
+    pub redacted: Option<Utf8Bytes>,
+}
+
+impl Event {
+    /// The JSON `viewer` may hear of this event, if any.
+    pub fn json_for(&self, viewer: &Viewer) -> Option<&Utf8Bytes> {
+        if sees(viewer, self.audience.as_deref()) {
+            Some(&self.json)
+        } else {
+            self.redacted.as_ref()
+        }
+    }
 }
 
 /// Samples one message each (the Foxglove channel's), encoded once for every viewer.
@@ -100,6 +114,8 @@ pub struct Live {
     pub counters: Arc<Counters>,
     /// Turns true when the gateway shuts down.
     pub closing: tokio::sync::watch::Sender<bool>,
+    /// The live sessions' credentials, re-checked while they stream (`guard.rs`).
+    pub guards: Arc<super::guard::Guards>,
     /// Who may see each live experiment (registered by the jobs while it is queued or
     /// running). An experiment not in here is seen by staff only.
     audiences: std::sync::Mutex<HashMap<ExperimentId, Arc<Audience>>>,
@@ -145,6 +161,7 @@ impl Live {
             events: broadcast::channel(4096).0,
             counters: Arc::new(Counters::default()),
             closing: tokio::sync::watch::channel(false).0,
+            guards: Arc::default(),
             audiences: std::sync::Mutex::new(HashMap::new()),
             unix_minus_mono_ns: unix_now_ns() - i128::from(rt_core::rt::clock::monotonic_ns()),
         })
@@ -169,6 +186,16 @@ impl Live {
             if !n.shared.iter().any(|u| u == user) {
                 n.shared.push(user.into());
             }
+            *a = Arc::new(n);
+        }
+    }
+
+    /// Experiment `id` is no longer shared with `user`: the next frame is withheld from them.
+    pub fn unshare(&self, id: ExperimentId, user: &str) {
+        let mut m = self.audiences.lock().expect("audiences lock");
+        if let Some(a) = m.get_mut(&id) {
+            let mut n = (**a).clone();
+            n.shared.retain(|u| u != user);
             *a = Arc::new(n);
         }
     }
@@ -210,6 +237,8 @@ impl Live {
         let Some(streams) = self.rigs.get(&*rig) else { return };
         let mut windows: HashMap<u32, Option<Window>> = RATES.iter().map(|&hz| (hz, None)).collect();
         let mut last_tick: Option<u64> = None;
+        // The experiment the arm ran last, until the rig is idle again.
+        let mut last_experiment = 0u64;
         while let Some(mut batch) = rx.recv().await {
             // Every tick has a sample: a jump in `tick` means the live path lost samples
             // (the loop skipped live-only ones, or a batch was dropped here). Say so on the
@@ -219,6 +248,13 @@ impl Live {
                     l.sample.flags |= flags::GAP;
                 }
                 last_tick = Some(l.tick);
+                // The safe stop after an experiment is that experiment's arm: its samples
+                // go to its audience, not to every viewer as the idle arm's do.
+                match (l.experiment, l.phase) {
+                    (0, rt_core::rt::Phase::Stopping) if last_experiment != 0 => l.experiment = last_experiment,
+                    (0, _) => last_experiment = 0,
+                    (e, _) => last_experiment = e,
+                }
             }
             if let Some((lane, feed)) = &zenoh {
                 match lane.route(&batch) {
@@ -294,13 +330,16 @@ impl Live {
     }
 
     /// Publishes an event to WebSocket viewers (and, through its subscriber, Zenoh). An
-    /// experiment's event goes to that experiment's audience; a rig's state to everyone.
+    /// experiment's event goes to that experiment's audience; a rig's state to everyone, the
+    /// experiment it names to its audience only.
     pub fn event(&self, frame: EventFrame) {
-        let audience = match frame.experiment {
-            Some(id) if frame.event != "rig-state" => Some(self.audience(id)),
-            _ => None,
-        };
-        self.send_event(frame, audience);
+        let audience = frame.experiment.map(|id| self.audience(id));
+        let redacted = (frame.event == "rig-state" && frame.experiment.is_some()).then(|| {
+            let mut r = frame.clone();
+            r.experiment = None;
+            serde_json::to_string(&r).unwrap_or_default().into()
+        });
+        self.send_event_redacted(frame, audience, redacted);
     }
 
     /// Publishes an event for one user (and staff) only, e.g. their slot is ending.
@@ -310,9 +349,20 @@ impl Live {
     }
 
     fn send_event(&self, frame: EventFrame, audience: Option<Arc<Audience>>) {
+        self.send_event_redacted(frame, audience, None);
+    }
+
+    fn send_event_redacted(&self, frame: EventFrame, audience: Option<Arc<Audience>>, redacted: Option<Utf8Bytes>) {
         self.counters.events.fetch_add(1, Ordering::Relaxed);
         let json = serde_json::to_string(&frame).unwrap_or_default();
-        let e = Event { rig: frame.rig.clone(), experiment: frame.experiment, json: json.into(), frame, audience };
+        let e = Event {
+            rig: frame.rig.clone(),
+            experiment: frame.experiment,
+            json: json.into(),
+            frame,
+            audience,
+            redacted,
+        };
         let _ = self.events.send(Arc::new(e));
     }
 

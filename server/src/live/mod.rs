@@ -8,6 +8,7 @@
 
 pub(crate) mod counters;
 pub mod foxglove;
+pub(crate) mod guard;
 pub(crate) mod hub;
 pub(crate) mod keys;
 pub(crate) mod lane;

@@ -27,6 +27,7 @@ use serde::Deserialize;
 use serde_json::json;
 use tokio::sync::broadcast::{self, error::RecvError};
 
+use super::guard::Guard;
 use super::hub::{Event, Frame, Live, Viewer, RATES};
 
 #[derive(Debug, Deserialize)]
@@ -59,8 +60,8 @@ pub fn limited(ws: WebSocketUpgrade) -> WebSocketUpgrade {
 }
 
 /// Starts the session of `viewer` once the upgrade completes (the route is `http/ws.rs`).
-pub fn upgrade(ws: WebSocketUpgrade, live: Arc<Live>, viewer: Viewer) -> Response {
-    limited(ws).on_upgrade(move |socket| session(socket, live, viewer))
+pub fn upgrade(ws: WebSocketUpgrade, live: Arc<Live>, viewer: Viewer, guard: Guard) -> Response {
+    limited(ws).on_upgrade(move |socket| session(socket, live, viewer, guard))
 }
 
 struct Sub {
@@ -84,7 +85,7 @@ async fn recv_event(s: &mut Option<broadcast::Receiver<Arc<Event>>>) -> Result<A
     }
 }
 
-async fn session(mut socket: WebSocket, live: Arc<Live>, viewer: Viewer) {
+async fn session(mut socket: WebSocket, live: Arc<Live>, viewer: Viewer, guard: Guard) {
     let counters = live.counters.clone();
     counters.ws_clients.fetch_add(1, Ordering::Relaxed);
     let mut sub = Sub { frames: None, binary: false, rig: String::new(), events: None };
@@ -94,6 +95,7 @@ async fn session(mut socket: WebSocket, live: Arc<Live>, viewer: Viewer) {
     let mut closing = live.closing.subscribe();
     // Withholding an experiment's samples from this viewer (told once per experiment).
     let mut hidden = false;
+    let mut guard = guard;
     loop {
         tokio::select! {
             res = closing.changed() => {
@@ -102,6 +104,12 @@ async fn session(mut socket: WebSocket, live: Arc<Live>, viewer: Viewer) {
                     continue;
                 }
                 let frame = axum::extract::ws::CloseFrame { code: 1001, reason: "the gateway is shutting down".into() };
+                let _ = socket.send(Message::Close(Some(frame))).await;
+                break;
+            }
+            Ok(()) = guard.revoked.changed() => {
+                let Some(why) = guard.revoked.borrow_and_update().clone() else { continue };
+                let frame = axum::extract::ws::CloseFrame { code: 1008, reason: close_reason(&why).into() };
                 let _ = socket.send(Message::Close(Some(frame))).await;
                 break;
             }
@@ -154,9 +162,11 @@ async fn session(mut socket: WebSocket, live: Arc<Live>, viewer: Viewer) {
             }
             e = recv_event(&mut sub.events) => {
                 match e {
-                    Ok(e) if (sub.rig.is_empty() || e.rig == sub.rig) && super::hub::sees(&viewer, e.audience.as_deref()) => {
-                        if socket.send(Message::Text(e.json.clone())).await.is_err() {
-                            break;
+                    Ok(e) if sub.rig.is_empty() || e.rig == sub.rig => {
+                        if let Some(json) = e.json_for(&viewer) {
+                            if socket.send(Message::Text(json.clone())).await.is_err() {
+                                break;
+                            }
                         }
                     }
                     Ok(_) => {}
@@ -184,6 +194,15 @@ async fn session(mut socket: WebSocket, live: Arc<Live>, viewer: Viewer) {
     // until the next write), bounded for a client that takes nothing.
     let _ = tokio::time::timeout(Duration::from_secs(1), futures::SinkExt::close(&mut socket)).await;
     counters.ws_clients.fetch_sub(1, Ordering::Relaxed);
+}
+
+/// A close frame's reason from why a credential stopped holding (at most 123 bytes).
+pub fn close_reason(why: &str) -> String {
+    let mut r = format!("credential no longer valid: {why}");
+    while r.len() > 123 {
+        r.pop();
+    }
+    r
 }
 
 fn handle(hub: &Live, sub: &mut Sub, text: &str) -> serde_json::Value {

@@ -131,13 +131,23 @@ impl Store {
 
     /// Opens (creating and migrating) `dir/gateway.sqlite`.
     pub async fn open_with(dir: &Path, o: &StoreOptions) -> StoreResult<Self> {
-        std::fs::create_dir_all(dir).map_err(sqlx::Error::Io)?;
+        // The data directory holds password hashes and every record: only the gateway's user
+        // may enter it (made 0700 here; an existing one keeps the mode its admin gave it).
+        if !dir.exists() {
+            use std::os::unix::fs::DirBuilderExt;
+            std::fs::DirBuilder::new().recursive(true).mode(0o700).create(dir).map_err(sqlx::Error::Io)?;
+        }
         let path = dir.join("gateway.sqlite");
         // Another program's file, or a damaged one, is refused before anything writes to it.
         super::integrity::check(&path).await.map_err(|e| StoreError::Refused(Box::new(e)))?;
         let opts = options(&path, o.min_free_bytes)?;
         let mut conn = SqliteConnection::connect_with(&opts).await?;
+        Self::private(&path);
         super::schema::migrator().run(&mut conn).await.map_err(sqlx::Error::from)?;
+        // SQLite gives its -wal and -shm files the database's mode; older ones are mended here.
+        for ext in ["sqlite-wal", "sqlite-shm"] {
+            Self::private(&path.with_extension(ext));
+        }
         sqlx::query(&format!("PRAGMA application_id = {}", super::integrity::APPLICATION_ID))
             .execute(&mut conn)
             .await?;
@@ -166,6 +176,18 @@ impl Store {
             path,
             options: Arc::new(o.clone()),
         })
+    }
+
+    /// Makes `path` readable and writable by its owner only (0600), if it exists. The database
+    /// and its backups hold password hashes and every record; whatever the umask, other local
+    /// users read none of it.
+    pub fn private(path: &Path) {
+        use std::os::unix::fs::PermissionsExt;
+        if path.exists() {
+            if let Err(e) = std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)) {
+                tracing::warn!(path = %path.display(), error = %e, "cannot make the file private (0600)");
+            }
+        }
     }
 
     /// The experiments that lose writes to storage faults, as they do (taken once, by the

@@ -121,6 +121,11 @@ pub async fn backup(db: &Path, to: &Path) -> Result<Backup, BackupError> {
     let t0 = Instant::now();
     let partial = PathBuf::from(format!("{}.partial", to.display()));
     let _ = std::fs::remove_file(&partial);
+    // Created empty and private (0600) first: VACUUM INTO fills an empty file and keeps its mode.
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(&partial)?;
+    }
     let opts = SqliteConnectOptions::from_str(&format!("sqlite://{}", db.display()))?
         .read_only(true)
         .busy_timeout(std::time::Duration::from_secs(10))

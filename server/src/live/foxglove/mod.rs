@@ -100,12 +100,12 @@ pub fn choose(ws: WebSocketUpgrade) -> Option<WebSocketUpgrade> {
 
 /// Starts the session of `viewer` once the upgrade completes (the route is `http/ws.rs`);
 /// `ws` has its subprotocol chosen ([`choose`]).
-pub fn upgrade(ws: WebSocketUpgrade, live: Arc<Live>, viewer: Viewer) -> Response {
+pub fn upgrade(ws: WebSocketUpgrade, live: Arc<Live>, viewer: Viewer, guard: super::guard::Guard) -> Response {
     // Same limits as `/api/v1/ws`.
     super::ws::limited(ws).on_upgrade(move |socket| async move {
         live.counters.foxglove_clients.fetch_add(1, Ordering::Relaxed);
         let counters = live.counters.clone();
-        Session::new(live, viewer).run(socket).await;
+        Session::new(live, viewer, guard).run(socket).await;
         counters.foxglove_clients.fetch_sub(1, Ordering::Relaxed);
     })
 }
@@ -121,18 +121,22 @@ struct Session {
     samples: StreamMap<u32, BroadcastStream<Arc<SampleMessages>>>,
     /// Samples channels whose rig's experiment is being withheld from this viewer (told once).
     hidden: HashSet<u32>,
+    /// The session's credential, re-checked while it streams (`live::guard`).
+    guard: super::guard::Guard,
 }
 
 /// Why a session ends.
 enum End {
     Client,
     Shutdown,
+    /// The credential stopped holding (revoked, the user disabled, logged out).
+    Revoked(String),
 }
 
 impl Session {
-    fn new(live: Arc<Live>, viewer: Viewer) -> Self {
+    fn new(live: Arc<Live>, viewer: Viewer, guard: super::guard::Guard) -> Self {
         let channels = Channels::of(&live);
-        Self { live, viewer, channels, subs: HashMap::new(), samples: StreamMap::new(), hidden: HashSet::new() }
+        Self { live, viewer, channels, subs: HashMap::new(), samples: StreamMap::new(), hidden: HashSet::new(), guard }
     }
 
     fn sub_of(&self, channel: u32) -> Option<u32> {
@@ -141,10 +145,15 @@ impl Session {
 
     async fn run(mut self, mut socket: WebSocket) {
         let end = self.serve(&mut socket).await;
-        if let End::Shutdown = end {
+        let close = match end {
+            End::Client => None,
+            End::Shutdown => Some((1001, "the gateway is shutting down".to_string())),
+            End::Revoked(why) => Some((1008, super::ws::close_reason(&why))),
+        };
+        if let Some((code, reason)) = close {
             let ids = self.channels.advertised.iter().map(|c| c.id).collect();
             let _ = socket.send(text(&ServerMsg::Unadvertise { channel_ids: ids })).await;
-            let frame = axum::extract::ws::CloseFrame { code: 1001, reason: "the gateway is shutting down".into() };
+            let frame = axum::extract::ws::CloseFrame { code, reason: reason.into() };
             let _ = socket.send(Message::Close(Some(frame))).await;
         }
         let _ = tokio::time::timeout(Duration::from_secs(1), socket.close()).await;
@@ -179,6 +188,11 @@ impl Session {
                 res = closing.changed() => {
                     if res.is_err() || *closing.borrow_and_update() {
                         return End::Shutdown;
+                    }
+                }
+                Ok(()) = self.guard.revoked.changed() => {
+                    if let Some(why) = self.guard.revoked.borrow_and_update().clone() {
+                        return End::Revoked(why);
                     }
                 }
                 msg = socket.recv() => {
@@ -338,15 +352,13 @@ impl Session {
 
     /// Sends an event on its channel if subscribed, and the `status` it calls for.
     async fn event_out(&mut self, socket: &mut WebSocket, e: &Event) -> bool {
-        if !super::hub::sees(&self.viewer, e.audience.as_deref()) {
-            return true;
-        }
+        let Some(json) = e.json_for(&self.viewer) else { return true };
         let kind = if e.experiment.is_none() || e.frame.event == "rig-state" { Kind::Status } else { Kind::Events };
         let channel = self.channels.id(&e.rig, kind);
         let watching = self.subs.values().any(|c| self.channels.get(*c).is_some_and(|(r, _)| r == e.rig));
         if let Some(sub) = channel.and_then(|c| self.sub_of(c)) {
             let ts = u64::try_from(super::hub::unix_now_ns()).unwrap_or(0);
-            let frame = protocol::message_data(sub, ts, e.json.as_bytes());
+            let frame = protocol::message_data(sub, ts, json.as_bytes());
             if socket.send(Message::Binary(frame.into())).await.is_err() {
                 return false;
             }
