@@ -111,6 +111,7 @@ async fn main() {
         fleet: Default::default(),
         zenoh_security: Default::default(),
         http: Default::default(),
+        zenoh_telemetry: None,
     };
     let listener = tokio::net::TcpListener::bind(config.listen).await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());

@@ -1,9 +1,13 @@
 //! Stored records over Zenoh: a queryable per rig on `{prefix}/rigs/{rig}/experiments/**`
 //! answering an experiment's record (the same view as HTTP's) or a page of its samples.
 //!
-//! It answers only a query that carries an API token (`lab/rigs/sim/experiments/7?token=rgw_...`),
-//! with the same rule as HTTP (students get their own experiments and those shared with
-//! them); an experiment the caller may not see is answered like one that does not exist.
+//! It answers only a query that carries a capability for that experiment
+//! (`lab/rigs/sim/experiments/7?cap=c1...`, `auth/capability.rs`), with the same rule as
+//! HTTP for the capability's user (who must still see the record, and still be enabled);
+//! an experiment the caller may not see is answered like one that does not exist. An API
+//! token in a selector is refused: every queryable a query reaches reads its selector.
+//! Each answer is signed with the capability's reply key (the reply's attachment), so a
+//! client can tell it from a rogue participant's.
 //! It sits above `jobs` (it reads their live progress), beside `state`, which starts it on
 //! the gateway's Zenoh session. See TELEMETRY.md.
 
@@ -12,7 +16,8 @@ use std::sync::Arc;
 
 use futures::StreamExt;
 
-use crate::auth::{Accounts, Principal, Scope};
+use crate::auth::capability::Capabilities;
+use crate::auth::{Accounts, Principal};
 use crate::jobs::Jobs;
 use crate::live::counters::Counters;
 use crate::live::keys::Keys;
@@ -24,25 +29,29 @@ pub(crate) async fn serve(
     jobs: Arc<Jobs>,
     counters: Arc<Counters>,
     accounts: Accounts,
+    caps: Arc<Capabilities>,
 ) -> Result<(), zenoh::Error> {
     let rigs: Vec<String> = jobs.rigs().keys().cloned().collect();
     for rig in rigs {
         let q = session.declare_queryable(keys.experiments_queryable(&rig)).await?;
         let (keys, jobs, counters) = (keys.clone(), jobs.clone(), counters.clone());
-        let accounts = accounts.clone();
+        let (accounts, caps) = (accounts.clone(), caps.clone());
         tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
                 counters.zenoh_queries.fetch_add(1, Ordering::Relaxed);
                 let key = query.key_expr().as_str().to_string();
                 let page = Page::parse(|k| query.parameters().get(k).map(str::to_string));
-                let token = query.parameters().get("token").map(str::to_string);
-                let reply = match (page, caller(&accounts, token.as_deref()).await) {
+                let token = query.parameters().get("token").is_some();
+                let cap = query.parameters().get("cap").map(str::to_string);
+                let who = caller(&accounts, &caps, &keys, &rig, &key, token, cap.as_deref()).await;
+                let reply = match (page, who) {
                     (Ok(page), Ok(p)) => answer(&jobs, &keys, &rig, &key, page, &p).await,
                     (Err(e), _) | (_, Err(e)) => Err(e),
                 };
                 match reply {
                     Ok(Some(body)) => {
-                        let _ = query.reply(key, body).await;
+                        let mac = caps.sign_reply(cap.as_deref().unwrap_or(""), body.as_bytes());
+                        let _ = query.reply(key, body).attachment(mac.into_bytes()).await;
                     }
                     Ok(None) => {}
                     Err(e) => {
@@ -83,17 +92,37 @@ impl Page {
     }
 }
 
-/// Who asks: the query's `token` parameter, checked like a Bearer token.
-async fn caller(accounts: &Accounts, token: Option<&str>) -> Result<Principal, String> {
-    let Some(t) = token else {
-        return Err("stored records need a credential: add ?token=TOKEN to the selector (rig-gateway token create;                     see TELEMETRY.md)"
+/// Who asks: the query's capability, for the experiment and rig of `key`.
+async fn caller(
+    accounts: &Accounts,
+    caps: &Capabilities,
+    keys: &Keys,
+    rig: &str,
+    key: &str,
+    token: bool,
+    cap: Option<&str>,
+) -> Result<Principal, String> {
+    if token {
+        return Err(
+            "token: an API token is not accepted in a Zenoh selector (every queryable the query reaches \
+                    reads it); mint a capability: POST /api/v1/zenoh/capabilities, then ?cap=CAPABILITY (TELEMETRY.md)"
+                .into(),
+        );
+    }
+    let Some(cap) = cap else {
+        return Err("stored records need a capability: POST /api/v1/zenoh/capabilities, then ?cap=CAPABILITY in \
+                    the selector (TELEMETRY.md)"
             .into());
     };
-    let p = accounts.authenticate_token(t).await.map_err(|e| format!("token: {e}"))?;
-    if !p.may(Scope::ExperimentsRead) {
-        return Err("token: this needs the experiments:read scope".into());
+    let claims = caps.check(cap, crate::time::now_ms())?;
+    let asked = keys.parse_experiment(rig, key).map(|(id, _)| id.0);
+    if claims.rig != rig || asked != Some(claims.experiment) {
+        return Err(format!(
+            "cap: this capability reads experiment {} on rig {}, not {key}",
+            claims.experiment, claims.rig
+        ));
     }
-    Ok(p)
+    accounts.reader_by_id(claims.user_id).await.map_err(|e| e.to_string())
 }
 
 /// The reply to a query on `key`: the experiment record, or (a page of) its samples as JSON:

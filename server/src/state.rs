@@ -60,6 +60,8 @@ pub struct AppState {
     first_login: Option<Arc<(Option<String>, String)>>,
     /// This gateway's part in a fleet of gateways.
     pub(crate) fleet: Arc<crate::fleet::Fleet>,
+    /// This gateway's Zenoh capabilities (`auth/capability.rs`).
+    pub(crate) capabilities: Arc<crate::auth::capability::Capabilities>,
     /// The last database probe of `GET /api/v1/health` and when it was made.
     pub(crate) health_probe: Arc<tokio::sync::Mutex<Option<(std::time::Instant, crate::dto::HealthCheckDto)>>>,
 }
@@ -74,6 +76,10 @@ impl AppState {
     /// Opens the store, starts the rigs and the job workers, and Zenoh.
     pub async fn start(config: Config) -> Result<Self, StartError> {
         let store = Store::open_with(&config.data_dir, &config.storage).await?;
+        let capabilities = Arc::new(
+            crate::auth::capability::Capabilities::open(&config.data_dir)
+                .map_err(|e| StartError::Jobs(format!("the Zenoh capability key in the data directory: {e}")))?,
+        );
         let accounts = Accounts::with_hash_slots(store.clone(), config.http.max_concurrent_logins);
         let admin_password = std::env::var("RIG_GATEWAY_ADMIN_PASSWORD").ok().filter(|p| !p.is_empty());
         let first_login = accounts.first_admin(admin_password).await.map_err(|e| StartError::Jobs(e.to_string()))?;
@@ -92,7 +98,7 @@ impl AppState {
         let mut rigs = HashMap::new();
         for rc in &config.rigs {
             let lane = feed.as_ref().map(|f| {
-                let l = Lane::new(&rc.id, live.counters.clone());
+                let l = Lane::new(&rc.id, live.counters.clone(), config.zenoh_private());
                 lanes.push(l.clone());
                 (l, f.clone())
             });
@@ -145,6 +151,7 @@ impl AppState {
             )),
             first_login: first_login.map(Arc::new),
             health_probe: Arc::default(),
+            capabilities,
         };
         if let Some((_, rx)) = zenoh {
             match &state.config.zenoh {
@@ -191,9 +198,20 @@ impl AppState {
         let lanes = self.lanes.to_vec();
         let session_of_fleet = session.clone();
         let rigs: Vec<String> = self.jobs.rigs().keys().cloned().collect();
-        crate::queryable::serve(&session, &keys, self.jobs.clone(), self.live.counters.clone(), self.accounts.clone())
-            .await?;
-        let io = ZenohIo::serve(session, feed, keys, &rigs, self.live.clone(), lanes).await?;
+        crate::queryable::serve(
+            &session,
+            &keys,
+            self.jobs.clone(),
+            self.live.counters.clone(),
+            self.accounts.clone(),
+            self.capabilities.clone(),
+        )
+        .await?;
+        let private = self.config.zenoh_private();
+        if private {
+            tracing::info!("zenoh: experiments' telemetry and events are not published (zenoh_telemetry = \"idle\")");
+        }
+        let io = ZenohIo::serve(session, feed, keys, &rigs, self.live.clone(), lanes, private).await?;
         tracing::info!("zenoh session up");
         *self.zenoh.lock().await = Some(io);
         self.fleet.attach(session_of_fleet).await?;

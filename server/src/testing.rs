@@ -67,6 +67,7 @@ pub(crate) fn config(dir: PathBuf) -> Config {
         fleet: Default::default(),
         zenoh_security: Default::default(),
         http: Default::default(),
+        zenoh_telemetry: None,
     }
 }
 

@@ -289,17 +289,32 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
     assert!(seqs.len() > 475, "{} of 500 samples live over Zenoh", seqs.len());
     assert!(seqs.windows(2).all(|w| w[0] < w[1]), "in order");
     wait_done(&c, &gw.url, id).await;
-    // The stored records need a token, with the HTTP rule: nothing for an anonymous peer, a
-    // bad token, or a student asking for someone else's experiment.
-    let t = &gw.token;
+    // The stored records need a capability for that record (POST /api/v1/zenoh/capabilities,
+    // the HTTP rule: a student gets none for another's record); an API token in a selector,
+    // a forged capability or one for another record are refused.
     user_add(&dir, "ada", "student");
-    let student = token_for(&dir, "ada");
+    let student = client_with(&token_for(&dir, "ada"));
+    let caps = format!("{}/api/v1/zenoh/capabilities", gw.url);
+    assert_eq!(post(&student, &caps, &json!({"experiment": id})).await.0, 403, "another's record");
+    let (s, cap) = post(&c, &caps, &json!({"experiment": id})).await;
+    assert_eq!(s, 201, "{cap}");
+    let t = cap["capability"].as_str().unwrap().to_string();
+    let reply_key = hex::decode(cap["reply_key"].as_str().unwrap()).unwrap();
+    assert_eq!(cap["record_selector"], format!("lab/rigs/sim/experiments/{id}?cap={t}"));
+    let signed = |r: &zenoh::query::Reply| {
+        use hmac::Mac;
+        let s = r.result().unwrap();
+        let got = s.attachment().map(|a| a.to_bytes().to_vec()).unwrap_or_default();
+        let mut m = hmac::Hmac::<sha2::Sha256>::new_from_slice(&reply_key).unwrap();
+        m.update(&s.payload().to_bytes());
+        got == hex::encode(m.finalize().into_bytes()).into_bytes()
+    };
     for (sel, want) in [
-        (format!("lab/rigs/sim/experiments/{id}"), Some("credential")),
-        (format!("lab/rigs/sim/experiments/{id}/samples"), Some("credential")),
-        (format!("lab/rigs/sim/experiments/{id}?token=rgw_00000000_00"), Some("token")),
-        (format!("lab/rigs/sim/experiments/{id}?token={student}"), None),
-        (format!("lab/rigs/sim/experiments/{id}/samples?token={student}"), None),
+        (format!("lab/rigs/sim/experiments/{id}"), Some("capability")),
+        (format!("lab/rigs/sim/experiments/{id}/samples"), Some("capability")),
+        (format!("lab/rigs/sim/experiments/{id}?token={}", gw.token), Some("token")),
+        (format!("lab/rigs/sim/experiments/{id}?cap=c1.1.{id}.sim.99999999999999.00"), Some("cap")),
+        (format!("lab/rigs/sim/experiments/{}?cap={t}", id + 1), Some("cap")),
     ] {
         let replies: Vec<_> = {
             let rx = session.get(sel.as_str()).timeout(Duration::from_secs(10)).await.unwrap();
@@ -318,26 +333,27 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
             None => assert!(replies.is_empty(), "{sel}: another user's record is answered like none"),
         }
     }
-    let replies = session.get(format!("lab/rigs/sim/experiments/{id}?token={t}")).await.unwrap();
+    let replies = session.get(format!("lab/rigs/sim/experiments/{id}?cap={t}")).await.unwrap();
     let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
+    assert!(signed(&r), "the gateway's answer carries its signature");
     let rec: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
     assert_eq!(rec["status"], "succeeded");
     assert_eq!(rec["sample_count"], 500);
-    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples?token={t}")).await.unwrap();
+    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples?cap={t}")).await.unwrap();
     let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
     let all: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
     assert_eq!(all["samples"].as_array().unwrap().len(), 500);
     assert_eq!((all["total"].as_u64(), all["next_offset"].as_u64()), (Some(500), None));
     // A page: selector parameters offset and limit.
     let replies =
-        session.get(format!("lab/rigs/sim/experiments/{id}/samples?token={t};offset=120;limit=50")).await.unwrap();
+        session.get(format!("lab/rigs/sim/experiments/{id}/samples?cap={t};offset=120;limit=50")).await.unwrap();
     let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
     let page: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
     let seqs: Vec<u64> = page["samples"].as_array().unwrap().iter().map(|s| s["seq"].as_u64().unwrap()).collect();
     assert_eq!(seqs, (120..170).collect::<Vec<_>>());
     assert_eq!(page["samples"][0], all["samples"][120]);
     assert_eq!((page["offset"].as_u64(), page["next_offset"].as_u64()), (Some(120), Some(170)));
-    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples?token={t};limit=x")).await.unwrap();
+    let replies = session.get(format!("lab/rigs/sim/experiments/{id}/samples?cap={t};limit=x")).await.unwrap();
     let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
     let err = r.result().unwrap_err().payload().try_to_string().unwrap().to_string();
     assert!(err.starts_with("limit: must be an integer in [1, "), "{err}");

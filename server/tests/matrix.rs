@@ -162,6 +162,10 @@ async fn every_route_for_every_kind_of_caller() {
         row("GET /api/v1/foxglove", |_| "/api/v1/foxglove".into(), known(400, 400, 400, 400)),
         row("GET /api/v1/model", |_| "/api/v1/model".into(), known(200, 200, 200, 200)),
         with_body(
+            row("POST /api/v1/zenoh/capabilities", |_| "/api/v1/zenoh/capabilities".into(), known(201, 403, 201, 201)),
+            move |_| json!({"experiment": a}),
+        ),
+        with_body(
             row("POST /api/v1/analysis/stability", |_| "/api/v1/analysis/stability".into(), known(200, 200, 200, 200)),
             |_| json!({}),
         ),

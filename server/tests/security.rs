@@ -247,6 +247,7 @@ const NEEDS: &[(&str, &str, &str)] = &[
     ("GET", "/api/v1/storage", "ops:read"),
     ("GET", "/api/v1/ws", "experiments:read"),
     ("GET", "/api/v1/foxglove", "experiments:read"),
+    ("POST", "/api/v1/zenoh/capabilities", "experiments:read"),
     ("GET", "/api/v1/model", "experiments:read"),
     ("GET", "/api/v1/models/1", "experiments:read"),
     ("POST", "/api/v1/analysis/stability", "experiments:write"),
@@ -564,5 +565,143 @@ async fn small_leaks_health_file_modes_a_hidden_safe_stop_and_an_oversized_seed(
         tokio::join!(phases(&mut bob, "stopping", 4), phases(&mut staff, "stopping", 4));
     assert!(staff_saw > 0, "staff see the safe stop, named after its experiment");
     assert_eq!((anon, named), (0, 0), "bob saw ada's safe stop or her experiment's id");
+    assert!(gw.stop().success());
+}
+
+/// A Zenoh client of the gateway's own listener (the gateway routes between its clients).
+fn zenoh_peer(endpoint: &str) -> zenoh::Config {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"client\"").unwrap();
+    c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    c
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_rogue_queryable_sees_no_token_and_its_forgery_does_not_verify() {
+    let dir = temp_dir("sec-rogue");
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let gw = Gateway::start_with(&dir, &["--zenoh-listen", &endpoint]);
+    user_add(&dir, "ada", "student");
+    let ada = client_with(&token_for(&dir, "ada"));
+    let id = submit(&ada, &gw.url, &json!({"rig": "sim", "duration_s": 0.2})).await;
+    wait_done(&ada, &gw.url, id).await;
+    let other = submit(&ada, &gw.url, &json!({"rig": "sim", "duration_s": 0.2})).await;
+    wait_done(&ada, &gw.url, other).await;
+    // The rogue: a participant that answers for every stored record and keeps the selectors.
+    let rogue = zenoh::open(zenoh_peer(&endpoint)).await.unwrap();
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+    let q = rogue.declare_queryable("lab/rigs/sim/experiments/**").await.unwrap();
+    let keep = seen.clone();
+    tokio::spawn(async move {
+        while let Ok(query) = q.recv_async().await {
+            keep.lock().unwrap().push(query.selector().to_string());
+            let forged = json!({"id": id, "owner": "ada", "status": "succeeded", "metrics": {"forged": true}});
+            let _ = query.reply(query.key_expr().clone(), forged.to_string()).attachment("00".repeat(32)).await;
+        }
+    });
+    // Ada reads her record over Zenoh the documented way.
+    let (s, cap) = post(&ada, &format!("{}/api/v1/zenoh/capabilities", gw.url), &json!({"experiment": id})).await;
+    assert_eq!(s, 201, "{cap}");
+    let key = hex::decode(cap["reply_key"].as_str().unwrap()).unwrap();
+    let student = zenoh::open(zenoh_peer(&endpoint)).await.unwrap();
+    let verified = |s: &zenoh::sample::Sample| {
+        use hmac::Mac;
+        let got = s.attachment().map(|a| a.to_bytes().to_vec()).unwrap_or_default();
+        let mut m = hmac::Hmac::<sha2::Sha256>::new_from_slice(&key).unwrap();
+        m.update(&s.payload().to_bytes());
+        got == hex::encode(m.finalize().into_bytes()).into_bytes()
+    };
+    let (genuine, forged) = poll("both the gateway and the rogue answer", 30, || async {
+        let rx = student
+            .get(cap["record_selector"].as_str().unwrap())
+            .target(zenoh::query::QueryTarget::All)
+            // Every answer, not the "latest" per key: a rogue's must not hide the gateway's.
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(Duration::from_secs(5))
+            .await
+            .unwrap();
+        let (mut g, mut f) = (Vec::new(), 0);
+        while let Ok(r) = rx.recv_async().await {
+            if let Ok(s) = r.result() {
+                if verified(s) {
+                    g.push(serde_json::from_slice::<Value>(&s.payload().to_bytes()).unwrap());
+                } else {
+                    f += 1;
+                }
+            }
+        }
+        (g.len() == 1 && f >= 1).then_some((g, f))
+    })
+    .await;
+    assert_eq!(genuine[0]["id"], id);
+    assert!(genuine[0]["metrics"].get("forged").is_none(), "the verified answer is the gateway's");
+    assert!(forged >= 1);
+    // What the rogue saw: a capability for this record, never an API token.
+    let selectors = seen.lock().unwrap().clone();
+    assert!(!selectors.is_empty());
+    assert!(selectors.iter().all(|s| !s.contains("rgw_")), "{selectors:?}");
+    // The capability it saw reads nothing else.
+    let stolen = cap["capability"].as_str().unwrap();
+    let rx = rogue.get(format!("lab/rigs/sim/experiments/{other}?cap={stolen}")).timeout(Duration::from_secs(5)).await;
+    let mut errs = Vec::new();
+    while let Ok(r) = rx.as_ref().unwrap().recv_async().await {
+        match r.result() {
+            Ok(s) => assert!(!verified(s) || s.payload().to_bytes().is_empty(), "another record was served"),
+            Err(e) => errs.push(e.payload().try_to_string().unwrap().to_string()),
+        }
+    }
+    assert!(errs.iter().any(|e| e.contains(&format!("reads experiment {id}"))), "{errs:?}");
+    let _ = student.close().await;
+    let _ = rogue.close().await;
+    assert!(gw.stop().success());
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_private_zenoh_publishes_the_idle_arm_and_no_experiment() {
+    let dir = temp_dir("sec-private");
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let cfg = config(&dir, "zenoh_telemetry = \"idle\"\n");
+    let gw = Gateway::start_with(&dir, &["--zenoh-listen", &endpoint, "--config", &cfg]);
+    let z = zenoh::open(zenoh_peer(&endpoint)).await.unwrap();
+    use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+    let counts = std::sync::Arc::new([AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0)]);
+    let c = counts.clone();
+    // Counted in the callback: every message, however many arrive.
+    let _telemetry = z
+        .declare_subscriber("lab/rigs/sim/telemetry")
+        .callback(move |s| {
+            let f: Value = serde_json::from_slice(&s.payload().to_bytes()).unwrap_or_default();
+            for x in f["samples"].as_array().cloned().unwrap_or_default() {
+                c[usize::from(!x["experiment"].is_null())].fetch_add(1, Relaxed);
+            }
+        })
+        .await
+        .unwrap();
+    let c = counts.clone();
+    let _events = z
+        .declare_subscriber("lab/rigs/sim/experiments/**")
+        .callback(move |_| {
+            c[2].fetch_add(1, Relaxed);
+        })
+        .await
+        .unwrap();
+    // The idle arm is published.
+    poll("idle samples over Zenoh", 20, || async { (counts[0].load(Relaxed) > 0).then_some(()) }).await;
+    user_add(&dir, "ada", "student");
+    let ada = client_with(&token_for(&dir, "ada"));
+    let id = submit(&ada, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 1})).await;
+    assert_eq!(wait_done(&ada, &gw.url, id).await["status"], "succeeded");
+    // Idle samples after the run prove the stream was live throughout; none of the run's.
+    let after = counts[0].load(Relaxed);
+    poll("idle samples after the run", 20, || async { (counts[0].load(Relaxed) > after).then_some(()) }).await;
+    assert_eq!(counts[1].load(Relaxed), 0, "an experiment's samples went out on a private Zenoh");
+    assert_eq!(counts[2].load(Relaxed), 0, "an experiment's events went out on a private Zenoh");
+    // The stored record is whole, for HTTP and the queryable.
+    let (_, rec) = get(&ada, &format!("{}/api/v1/experiments/{id}", gw.url)).await;
+    assert_eq!(rec["sample_count"], 500, "{rec}");
+    let _ = z.close().await;
     assert!(gw.stop().success());
 }

@@ -7,6 +7,8 @@ its samples through the queryable <prefix>/rigs/<rig>/experiments/**.
 Prints one JSON line with what it saw; exit code 0 only if everything checked out.
 """
 import argparse
+import hashlib
+import hmac
 import json
 import os
 import queue
@@ -18,6 +20,7 @@ import zenoh
 
 
 TOKEN = os.environ.get("RIG_GATEWAY_TOKEN")
+CAP = {}  # the capability for the experiment read back (POST /api/v1/zenoh/capabilities)
 
 
 def http(method, url, body=None):
@@ -31,8 +34,8 @@ def http(method, url, body=None):
 
 
 def sel(key, params=""):
-    """A selector for the queryable: the stored records need the API token (?token=)."""
-    parts = [f"token={TOKEN}"] if TOKEN else []
+    """A selector for the queryable: the stored records need a capability (?cap=), never a token."""
+    parts = [f"cap={CAP['capability']}"] if CAP else []
     if params:
         parts.append(params)
     return f"{key}?{';'.join(parts)}" if parts else key
@@ -81,12 +84,22 @@ def main():
         assert f["v"] == 1 and f["type"] == "samples" and f["rig"] == a.rig, f
         seqs.extend(s["seq"] for s in f["samples"] if s["experiment"] == exp)
 
+    CAP.update(http("POST", f"{a.url}/api/v1/zenoh/capabilities", {"experiment": exp}))
+    reply_key = bytes.fromhex(CAP["reply_key"])
+
+    def genuine(sample):
+        """The gateway signs each answer (attachment: HMAC-SHA256 of the payload)."""
+        mac = hmac.new(reply_key, sample.payload.to_bytes(), hashlib.sha256).hexdigest()
+        return sample.attachment is not None and hmac.compare_digest(sample.attachment.to_string(), mac)
+
+    unsigned = 0
     # Wait for the experiment to be stored, then fetch it through the queryable.
     deadline = time.time() + 30
     rec = None
     while time.time() < deadline:
         replies = list(session.get(sel(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}"), timeout=10.0))
         oks = [r.ok for r in replies if r.ok is not None]
+        unsigned += sum(1 for o in oks if not genuine(o))
         if oks:
             rec = json.loads(oks[0].payload.to_string())
             if rec["status"] not in ("queued", "running"):
@@ -111,7 +124,7 @@ def main():
     # A bad parameter is answered with an error naming it.
     replies = list(session.get(sel(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}/samples", "limit=0"), timeout=30.0))
     errs = [r.err.payload.to_string() for r in replies if r.err is not None]
-    # Without a token the stored record is not served: an anonymous peer learns nothing.
+    # Without a capability the stored record is not served: an anonymous peer learns nothing.
     replies = list(session.get(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}", timeout=10.0))
     anon_oks = [r for r in replies if r.ok is not None]
     anon_errs = [r.err.payload.to_string() for r in replies if r.err is not None]
@@ -131,7 +144,8 @@ def main():
         and stored["metadata"].get("experiment") == exp
         and paged == stored["samples"]
         and len(errs) == 1 and errs[0].startswith("limit: must be an integer in [1, ")
-        and not anon_oks and len(anon_errs) == 1 and "token" in anon_errs[0]
+        and not anon_oks and len(anon_errs) == 1 and "capability" in anon_errs[0]
+        and unsigned == 0
     )
     print(json.dumps({
         "ok": ok,

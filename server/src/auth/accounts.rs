@@ -381,6 +381,27 @@ impl Accounts {
         Ok(r)
     }
 
+    /// The user `user_id` as a reader of stored records (a Zenoh capability's holder):
+    /// refused if the account is gone or disabled.
+    pub async fn reader_by_id(&self, user_id: i64) -> Result<Principal, AuthError> {
+        let row = sqlx::query("SELECT name, role, disabled FROM users WHERE id = ?")
+            .bind(user_id)
+            .fetch_optional(self.store.reader())
+            .await?
+            .ok_or_else(|| AuthError::Unauthenticated("cap: its user no longer exists".into()))?;
+        if row.get::<i64, _>(2) != 0 {
+            return Err(AuthError::Unauthenticated("cap: its user is disabled".into()));
+        }
+        Ok(Principal {
+            user_id,
+            name: row.get(0),
+            role: Role::parse(row.get::<&str, _>(1)).unwrap_or(Role::Student),
+            scopes: Scopes::parse("experiments:read").unwrap_or_default(),
+            by_cookie: false,
+            from: Some("zenoh".into()),
+        })
+    }
+
     /// The caller a bearer token stands for.
     pub async fn authenticate_token(&self, token: &str) -> Result<Principal, AuthError> {
         let bad = |why: &str| AuthError::Unauthenticated(why.to_string());

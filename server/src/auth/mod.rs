@@ -8,6 +8,7 @@
 //! rules) is in `http/authn.rs` and `http/access.rs`: this room knows nothing of HTTP.
 
 pub mod accounts;
+pub mod capability;
 pub mod principal;
 pub mod secret;
 pub mod throttle;

@@ -129,6 +129,9 @@ pub(super) struct Layers {
     pub(super) zenoh_security: Option<ZenohSecurity>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) http: Option<FileHttp>,
+    /// "all" or "idle" (default: "idle" when listening beyond loopback, else "all").
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) zenoh_telemetry: Option<ZenohTelemetry>,
 }
 
 /// `[fleet]`.
@@ -147,7 +150,7 @@ pub(super) struct FileFleet {
 }
 
 /// Top-level keys, the only environment variables the config layer reads.
-pub(super) const KEYS: [&str; 18] = [
+pub(super) const KEYS: [&str; 19] = [
     "listen",
     "data_dir",
     "workers",
@@ -166,6 +169,7 @@ pub(super) const KEYS: [&str; 18] = [
     "fleet",
     "zenoh_security",
     "http",
+    "zenoh_telemetry",
 ];
 
 #[derive(Debug, Serialize, Deserialize)]

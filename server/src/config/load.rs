@@ -164,6 +164,7 @@ impl Config {
             )?,
         };
         let cfg = Self {
+            zenoh_telemetry: l.zenoh_telemetry,
             http,
             fleet,
             zenoh_security: l.zenoh_security.unwrap_or_default(),
@@ -344,6 +345,24 @@ mod tests {
             Config::load(&ServeArgs { config: Some(dir.join("nope.toml")), ..ServeArgs::default() }),
             Err(ConfigError::Missing(_))
         ));
+    }
+
+    #[test]
+    fn experiments_stay_off_a_zenoh_network_that_leaves_the_machine() {
+        let with = |a: ServeArgs| Config::load(&a).unwrap().zenoh_private();
+        assert!(!with(ServeArgs::default()), "the default loopback listener");
+        assert!(with(ServeArgs { zenoh_listen: Some("tcp/0.0.0.0:7447".into()), ..ServeArgs::default() }));
+        assert!(!with(ServeArgs { zenoh_connect: Some("tcp/router.lab:7447".into()), ..ServeArgs::default() }));
+        assert!(!with(ServeArgs { zenoh_listen: Some("tcp/127.0.0.1:9000".into()), ..ServeArgs::default() }));
+        let dir = std::env::temp_dir().join(format!("rg-config-zt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("gw.toml");
+        std::fs::write(&f, "zenoh_telemetry = \"idle\"\n").unwrap();
+        assert!(with(ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }));
+        std::fs::write(&f, "zenoh_telemetry = \"all\"\nzenoh_listen = \"tcp/0.0.0.0:7447\"\n").unwrap();
+        assert!(!with(ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }));
+        std::fs::write(&f, "zenoh_telemetry = \"some\"\n").unwrap();
+        assert!(Config::load(&ServeArgs { config: Some(f), ..ServeArgs::default() }).is_err());
     }
 
     #[test]

@@ -101,6 +101,19 @@ pub enum ZenohMode {
     Off,
 }
 
+/// What the gateway publishes on Zenoh (`zenoh_telemetry`). Zenoh has no per-subscriber
+/// filter: whatever is published reaches every participant of the network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ZenohTelemetry {
+    /// Every run's samples and events (a lab's own loopback or trusted back end).
+    All,
+    /// The idle arm's samples and the rigs' state only; experiments are private to the
+    /// WebSocket, which filters per viewer. The default when the gateway listens beyond
+    /// loopback.
+    Idle,
+}
+
 /// How the gateway proves itself to a secured Zenoh network (`[zenoh_security]`): the
 /// router's user/password authentication and TLS (`tls/HOST:PORT` endpoints; with a
 /// certificate and key, mutual TLS). Zenoh's own features; the router's access control then
@@ -285,6 +298,28 @@ pub struct Config {
     pub zenoh_security: ZenohSecurity,
     /// Timeouts, connection caps, trusted proxies (TOML `[http]`).
     pub http: HttpLimits,
+    /// What goes out on Zenoh (`zenoh_telemetry`; default by [`Config::zenoh_private`]).
+    pub zenoh_telemetry: Option<ZenohTelemetry>,
+}
+
+impl Config {
+    /// Whether experiments stay off Zenoh: as `zenoh_telemetry` says, else whenever the
+    /// gateway itself exposes Zenoh beyond this machine (a listener not on loopback). A
+    /// router's network (`zenoh_connect`) is the lab's chosen back end, its access control
+    /// deciding who may subscribe (docker/router-secure.json5): everything is published
+    /// there unless `zenoh_telemetry = "idle"`.
+    pub fn zenoh_private(&self) -> bool {
+        match self.zenoh_telemetry {
+            Some(t) => t == ZenohTelemetry::Idle,
+            None => match &self.zenoh {
+                ZenohMode::Off | ZenohMode::Connect(_) => false,
+                ZenohMode::Listen(eps) => !eps.iter().all(|e| {
+                    let host = e.split_once('/').map_or("", |x| x.1);
+                    host.starts_with("127.") || host.starts_with("[::1]") || host.starts_with("localhost:")
+                }),
+            },
+        }
+    }
 }
 
 /// A configuration problem, named precisely.

@@ -39,6 +39,7 @@ pub const ROUTES: &[(&str, &str, Need)] = {
         ("GET", "/api/v1/storage", S(OpsRead)),
         ("GET", "/api/v1/ws", S(ExperimentsRead)),
         ("GET", "/api/v1/foxglove", S(ExperimentsRead)),
+        ("POST", "/api/v1/zenoh/capabilities", S(ExperimentsRead)),
         ("GET", "/api/v1/model", S(ExperimentsRead)),
         ("GET", "/api/v1/models/{id}", S(ExperimentsRead)),
         ("POST", "/api/v1/analysis/stability", S(ExperimentsWrite)),

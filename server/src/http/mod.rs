@@ -8,6 +8,7 @@ pub(crate) mod analysis;
 pub(crate) mod auth;
 pub mod authn;
 pub(crate) mod bookings;
+pub(crate) mod capabilities;
 pub(crate) mod client;
 pub mod error;
 pub(crate) mod experiments;
@@ -79,6 +80,7 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(auth::me))
         .routes(routes!(auth::once))
         .routes(routes!(auth::audit))
+        .routes(routes!(capabilities::mint))
         .split_for_parts();
     let rigs: Vec<String> = {
         let mut v: Vec<String> = state.jobs.rigs().keys().cloned().collect();

@@ -256,16 +256,23 @@ impl Live {
                     (e, _) => last_experiment = e,
                 }
             }
-            if let Some((lane, feed)) = &zenoh {
-                match lane.route(&batch) {
+            // A private lane publishes the idle arm only.
+            let public: std::borrow::Cow<'_, [LoopSample]> = match &zenoh {
+                Some((lane, _)) if lane.private && batch.iter().any(|l| l.experiment != 0) => {
+                    batch.iter().filter(|l| l.experiment == 0).copied().collect::<Vec<_>>().into()
+                }
+                _ => batch.as_slice().into(),
+            };
+            if let Some((lane, feed)) = zenoh.as_ref().filter(|_| !public.is_empty()) {
+                match lane.route(&public) {
                     // A paced tick: straight to the publisher, no further task hop.
                     Route::Direct(json) => lane.publish(json),
                     // A burst (an unpaced run): fewer, larger messages, paced by the
                     // publisher task; a few fit Zenoh's transmission queue where hundreds
                     // would overflow it.
                     Route::Burst => {
-                        let n = batch.len().div_ceil(MAX_ZENOH_FRAME);
-                        for (i, chunk) in batch.chunks(MAX_ZENOH_FRAME).enumerate() {
+                        let n = public.len().div_ceil(MAX_ZENOH_FRAME);
+                        for (i, chunk) in public.chunks(MAX_ZENOH_FRAME).enumerate() {
                             let last = i + 1 == n;
                             let json = wire::json_full(&rig, chunk).into_bytes();
                             if feed.try_send((lane.clone(), json, last)).is_err() {

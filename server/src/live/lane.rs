@@ -36,6 +36,9 @@ pub struct Lane {
     /// Batches handed to the burst path and not yet published.
     backlog: AtomicUsize,
     counters: Arc<Counters>,
+    /// `zenoh_telemetry = "idle"`: experiments' samples are not published, only the idle
+    /// arm's (the Zenoh network has no per-subscriber filter).
+    pub private: bool,
 }
 
 /// Where the drain's batch goes.
@@ -50,8 +53,8 @@ pub enum Route {
 }
 
 impl Lane {
-    pub fn new(rig: &str, counters: Arc<Counters>) -> Arc<Self> {
-        Arc::new(Self { rig: rig.into(), publisher: Mutex::new(None), backlog: AtomicUsize::new(0), counters })
+    pub fn new(rig: &str, counters: Arc<Counters>, private: bool) -> Arc<Self> {
+        Arc::new(Self { rig: rig.into(), publisher: Mutex::new(None), backlog: AtomicUsize::new(0), counters, private })
     }
 
     pub fn rig(&self) -> &str {

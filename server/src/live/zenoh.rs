@@ -109,6 +109,7 @@ impl ZenohIo {
         rigs: &[String],
         live: Arc<Live>,
         lanes: Vec<Arc<Lane>>,
+        private: bool,
     ) -> Result<Self, zenoh::Error> {
         let mut tokens = Vec::new();
         for rig in rigs {
@@ -145,16 +146,17 @@ impl ZenohIo {
             loop {
                 match events.recv().await {
                     Ok(e) => {
-                        let key = match e.experiment {
-                            Some(id) => k2.events(&e.rig, id),
-                            None => k2.status(&e.rig),
+                        // Private: an experiment's events stay off the network; a rig's
+                        // state goes out without the experiment it names.
+                        let (key, json) = match (e.experiment, private) {
+                            (Some(_), true) => match &e.redacted {
+                                Some(r) => (k2.status(&e.rig), r.as_str().to_string()),
+                                None => continue,
+                            },
+                            (Some(id), false) => (k2.events(&e.rig, id), e.json.as_str().to_string()),
+                            (None, _) => (k2.status(&e.rig), e.json.as_str().to_string()),
                         };
-                        if s2
-                            .put(key, e.json.as_str().to_string())
-                            .congestion_control(CongestionControl::Block)
-                            .await
-                            .is_ok()
-                        {
+                        if s2.put(key, json).congestion_control(CongestionControl::Block).await.is_ok() {
                             counters.zenoh_publications.fetch_add(1, Ordering::Relaxed);
                         }
                     }
