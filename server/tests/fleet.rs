@@ -20,14 +20,6 @@ fn router(port: u16) -> zenoh::Config {
     c
 }
 
-fn client_of(endpoint: &str) -> zenoh::Config {
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"client\"").unwrap();
-    c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
-    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    c
-}
-
 fn start(dir: &Path, name: &str, rig: &str, endpoint: &str) -> Gateway {
     let cfg = dir.join("gw.toml");
     std::fs::write(
@@ -146,7 +138,7 @@ async fn three_gateways_through_a_router() {
 
     // A forged identity: a Zenoh client that does not hold the credential asks gw-b to run
     // as an admin.
-    let z = zenoh::open(client_of(&endpoint)).await.unwrap();
+    let z = zenoh::open(zenoh_client(&endpoint)).await.unwrap();
     let forged = json!({"envelope": {"caller": {"name": "admin", "role": "admin", "via": "gw-a"},
         "to": {"gateway": "gw-b", "rig": "armB"},
         "at_ms": jiff::Timestamp::now().as_millisecond(), "nonce": "00112233445566778899aabbccddeeff",

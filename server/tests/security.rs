@@ -568,15 +568,6 @@ async fn small_leaks_health_file_modes_a_hidden_safe_stop_and_an_oversized_seed(
     assert!(gw.stop().success());
 }
 
-/// A Zenoh client of the gateway's own listener (the gateway routes between its clients).
-fn zenoh_peer(endpoint: &str) -> zenoh::Config {
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"client\"").unwrap();
-    c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
-    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    c
-}
-
 #[tokio::test(flavor = "multi_thread")]
 async fn a_rogue_queryable_sees_no_token_and_its_forgery_does_not_verify() {
     let dir = temp_dir("sec-rogue");
@@ -590,7 +581,7 @@ async fn a_rogue_queryable_sees_no_token_and_its_forgery_does_not_verify() {
     let other = submit(&ada, &gw.url, &json!({"rig": "sim", "duration_s": 0.2})).await;
     wait_done(&ada, &gw.url, other).await;
     // The rogue: a participant that answers for every stored record and keeps the selectors.
-    let rogue = zenoh::open(zenoh_peer(&endpoint)).await.unwrap();
+    let rogue = zenoh::open(zenoh_client(&endpoint)).await.unwrap();
     let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
     let q = rogue.declare_queryable("lab/rigs/sim/experiments/**").await.unwrap();
     let keep = seen.clone();
@@ -605,7 +596,7 @@ async fn a_rogue_queryable_sees_no_token_and_its_forgery_does_not_verify() {
     let (s, cap) = post(&ada, &format!("{}/api/v1/zenoh/capabilities", gw.url), &json!({"experiment": id})).await;
     assert_eq!(s, 201, "{cap}");
     let key = hex::decode(cap["reply_key"].as_str().unwrap()).unwrap();
-    let student = zenoh::open(zenoh_peer(&endpoint)).await.unwrap();
+    let student = zenoh::open(zenoh_client(&endpoint)).await.unwrap();
     let verified = |s: &zenoh::sample::Sample| {
         use hmac::Mac;
         let got = s.attachment().map(|a| a.to_bytes().to_vec()).unwrap_or_default();
@@ -665,7 +656,7 @@ async fn a_private_zenoh_publishes_the_idle_arm_and_no_experiment() {
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let cfg = config(&dir, "zenoh_telemetry = \"idle\"\n");
     let gw = Gateway::start_with(&dir, &["--zenoh-listen", &endpoint, "--config", &cfg]);
-    let z = zenoh::open(zenoh_peer(&endpoint)).await.unwrap();
+    let z = zenoh::open(zenoh_client(&endpoint)).await.unwrap();
     use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
     let counts = std::sync::Arc::new([AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0)]);
     let c = counts.clone();

@@ -590,10 +590,7 @@ impl Accounts {
         };
         let row = [Some(actor), Some(action), target, origin, detail].map(|v| v.map(cut));
         let prune = self.audits.fetch_add(1, std::sync::atomic::Ordering::Relaxed).is_multiple_of(PRUNE_EVERY);
-        let oldest = {
-            let t = jiff::Timestamp::now() - jiff::SignedDuration::from_hours(24 * AUDIT_DAYS);
-            format!("{:.3}", t.round(jiff::Unit::Millisecond).unwrap_or(t))
-        };
+        let oldest = later(-24 * AUDIT_DAYS);
         let r = self
             .store
             .write(move |c| {

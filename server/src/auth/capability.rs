@@ -94,20 +94,20 @@ impl Capabilities {
         let body = format!("{user_id}.{experiment}.{rig}.{expires_ms}");
         let m = hex::encode(mac(&self.secret, &[b"cap", body.as_bytes()]));
         let capability = format!("c1.{body}.{m}");
-        let reply_key = self.reply_key(&capability);
+        let reply_key = hex::encode(self.reply_key(&capability));
         Minted { capability, reply_key, expires_ms }
     }
 
     /// The key that signs the replies to a query with `capability`.
-    fn reply_key(&self, capability: &str) -> String {
-        hex::encode(mac(&self.secret, &[b"reply-key", capability.as_bytes()]))
+    fn reply_key(&self, capability: &str) -> Vec<u8> {
+        mac(&self.secret, &[b"reply-key", capability.as_bytes()])
     }
 
     /// The attachment of a reply `payload` to a query with `capability`: HMAC-SHA256 of the
     /// payload under the reply key (the key's hex digits decoded), hex.
     pub fn sign_reply(&self, capability: &str, payload: &[u8]) -> String {
-        let key = hex::decode(self.reply_key(capability)).unwrap_or_default();
-        let mut m = Hmac::<Sha256>::new_from_slice(&key).expect("HMAC takes a key of any length");
+        let mut m =
+            Hmac::<Sha256>::new_from_slice(&self.reply_key(capability)).expect("HMAC takes a key of any length");
         m.update(payload);
         hex::encode(m.finalize().into_bytes())
     }
@@ -122,12 +122,9 @@ impl Capabilities {
         if !crate::auth::secret::same(&got, &want) {
             return Err(bad());
         }
-        let f: Vec<&str> = body.splitn(4, '.').collect();
-        let [user, experiment, rig_expiry @ ..] = f.as_slice() else { return Err(bad()) };
-        let (rig, expires) = match rig_expiry {
-            [rig, expires] => (*rig, *expires),
-            _ => return Err(bad()),
-        };
+        // Rig ids have no '.' ([A-Za-z0-9_-], config/load.rs): four fields exactly.
+        let f: Vec<&str> = body.split('.').collect();
+        let [user, experiment, rig, expires] = f.as_slice() else { return Err(bad()) };
         let claims = Claims {
             user_id: user.parse().map_err(|_| bad())?,
             experiment: experiment.parse().map_err(|_| bad())?,

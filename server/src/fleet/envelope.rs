@@ -106,22 +106,25 @@ pub fn envelope(caller: Vouched, to: Destination, op: &str, body: serde_json::Va
     Envelope { caller, to, at_ms: crate::time::now_ms(), nonce: hex::encode(nonce), op: op.into(), body }
 }
 
-/// The MAC (hex) of an owner's answer `bytes` to the request with `nonce`.
-pub fn answer_mac(credential: &[u8], nonce: &str, bytes: &[u8]) -> String {
-    let mut m = mac_of(credential, b"answer\n");
-    m.update(nonce.as_bytes());
+/// The MAC (hex) of `bytes` of kind `tag` about `subject`: each kind keyed apart, so one
+/// kind's MAC is never another's.
+fn tagged_mac(credential: &[u8], tag: &[u8], subject: &str, bytes: &[u8]) -> String {
+    let mut m = mac_of(credential, tag);
+    m.update(b"\n");
+    m.update(subject.as_bytes());
     m.update(b"\n");
     m.update(bytes);
     hex::encode(m.finalize().into_bytes())
 }
 
+/// The MAC (hex) of an owner's answer `bytes` to the request with `nonce`.
+pub fn answer_mac(credential: &[u8], nonce: &str, bytes: &[u8]) -> String {
+    tagged_mac(credential, b"answer", nonce, bytes)
+}
+
 /// The MAC (hex) of rig `rig`'s descriptor `bytes`.
 pub fn descriptor_mac(credential: &[u8], rig: &str, bytes: &[u8]) -> String {
-    let mut m = mac_of(credential, b"descriptor\n");
-    m.update(rig.as_bytes());
-    m.update(b"\n");
-    m.update(bytes);
-    hex::encode(m.finalize().into_bytes())
+    tagged_mac(credential, b"descriptor", rig, bytes)
 }
 
 /// Whether `mac` (hex) is `expected` (hex), in constant time.

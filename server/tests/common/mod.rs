@@ -232,6 +232,16 @@ pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
+/// A Zenoh client of `endpoint` (a router, or a gateway's own listener), multicast
+/// scouting off.
+pub fn zenoh_client(endpoint: &str) -> zenoh::Config {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"client\"").unwrap();
+    c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    c
+}
+
 /// Resident memory of a process, kB.
 pub fn rss_kb(pid: u32) -> u64 {
     std::fs::read_to_string(format!("/proc/{pid}/status"))
