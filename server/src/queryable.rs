@@ -32,50 +32,81 @@ pub(crate) async fn serve(
     caps: Arc<Capabilities>,
 ) -> Result<(), zenoh::Error> {
     let rigs: Vec<String> = jobs.rigs().keys().cloned().collect();
+    // Queries run side by side (a samples page is read from SQLite and built in memory), at
+    // most QUERIES_AT_ONCE of them for the whole gateway; the rest wait their turn.
+    let slots = Arc::new(tokio::sync::Semaphore::new(QUERIES_AT_ONCE));
     for rig in rigs {
         let q = session.declare_queryable(keys.experiments_queryable(&rig)).await?;
         let (keys, jobs, counters) = (keys.clone(), jobs.clone(), counters.clone());
-        let (accounts, caps) = (accounts.clone(), caps.clone());
+        let (accounts, caps, slots) = (accounts.clone(), caps.clone(), slots.clone());
+        let rig: Arc<str> = rig.into();
         tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
                 counters.zenoh_queries.fetch_add(1, Ordering::Relaxed);
-                let key = query.key_expr().as_str().to_string();
-                let page = Page::parse(|k| query.parameters().get(k).map(str::to_string));
-                let token = query.parameters().get("token").is_some();
-                let cap = query.parameters().get("cap").map(str::to_string);
-                let who = caller(&accounts, &caps, &keys, &rig, &key, token, cap.as_deref()).await;
-                let reply = match (page, who) {
-                    (Ok(page), Ok(p)) => answer(&jobs, &keys, &rig, &key, page, &p).await,
-                    (Err(e), _) | (_, Err(e)) => Err(e),
-                };
-                match reply {
-                    Ok(Some(body)) => {
-                        let mac = caps.sign_reply(cap.as_deref().unwrap_or(""), body.as_bytes());
-                        let _ = query.reply(key, body).attachment(mac.into_bytes()).await;
-                    }
-                    Ok(None) => {}
-                    Err(e) => {
-                        let _ = query.reply_err(e).await;
-                    }
-                }
+                let Ok(slot) = slots.clone().acquire_owned().await else { return };
+                let (keys, jobs, accounts, caps, rig) =
+                    (keys.clone(), jobs.clone(), accounts.clone(), caps.clone(), rig.clone());
+                tokio::spawn(async move {
+                    let _slot = slot;
+                    respond(query, &keys, &jobs, &accounts, &caps, &rig).await;
+                });
             }
         });
     }
     Ok(())
 }
 
+/// How many queries are answered at once, over all rigs.
+const QUERIES_AT_ONCE: usize = 4;
+
+/// Answers one query: the record, a page of samples, an error reply, or nothing.
+async fn respond(
+    query: zenoh::query::Query,
+    keys: &Keys,
+    jobs: &Jobs,
+    accounts: &Accounts,
+    caps: &Capabilities,
+    rig: &str,
+) {
+    let key = query.key_expr().as_str().to_string();
+    let page = Page::parse(|k| query.parameters().get(k).map(str::to_string));
+    let token = query.parameters().get("token").is_some();
+    let cap = query.parameters().get("cap").map(str::to_string);
+    let who = caller(accounts, caps, keys, rig, &key, token, cap.as_deref()).await;
+    let reply = match (page, who) {
+        (Ok(page), Ok(p)) => answer(jobs, keys, rig, &key, page, &p).await,
+        (Err(e), _) | (_, Err(e)) => Err(e),
+    };
+    match reply {
+        Ok(Some(body)) => {
+            let mac = caps.sign_reply(cap.as_deref().unwrap_or(""), body.as_bytes());
+            let _ = query.reply(key, body).attachment(mac.into_bytes()).await;
+        }
+        Ok(None) => {}
+        Err(e) => {
+            let _ = query.reply_err(e).await;
+        }
+    }
+}
+
 /// Which samples a query on `.../experiments/{id}/samples` asks for: selector parameters
-/// `offset` (first `seq`, default 0) and `limit` (how many, default all), e.g.
-/// `lab/rigs/sim/experiments/7/samples?offset=100000;limit=50000`. A 600 s experiment is
-/// 300 000 samples (~65 MB of JSON in one reply); paging keeps each reply small.
+/// `offset` (first `seq`, default 0) and `limit` (how many, default and at most
+/// [`REPLY_SAMPLES`]), e.g. `lab/rigs/sim/experiments/7/samples?offset=100000;limit=5000`.
+/// A 600 s experiment is 300 000 samples (~65 MB of JSON): one reply of it all would be
+/// built in memory and held by every router on the way, so a reply is a page and the
+/// client follows `next_offset`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Page {
     pub offset: u64,
     pub limit: Option<u64>,
 }
 
-/// Largest `limit` (~100 MB of JSON).
+/// Largest `limit` accepted (a larger page is not an error, for clients written when a
+/// reply could hold a whole record: it is cut to [`REPLY_SAMPLES`]).
 pub const MAX_LIMIT: u64 = 500_000;
+
+/// Most samples in one reply (20 s at 500 Hz, ~2.2 MB of JSON).
+pub const REPLY_SAMPLES: u64 = 10_000;
 
 impl Page {
     pub fn parse(get: impl Fn(&str) -> Option<String>) -> Result<Self, String> {
@@ -152,7 +183,7 @@ async fn answer(
     }
     let meta = crate::export::metadata(&row).map_err(|e| e.to_string())?;
     let total = jobs.store().sample_count(id).await.map_err(|e| e.to_string())?;
-    let end = page.limit.map_or(total, |l| total.min(page.offset.saturating_add(l)));
+    let end = total.min(page.offset.saturating_add(page.limit.unwrap_or(REPLY_SAMPLES).min(REPLY_SAMPLES)));
     let next = if end < total { end.to_string() } else { "null".to_string() };
     let mut out = format!(
         "{{\"metadata\":{meta},\"offset\":{},\"total\":{total},\"next_offset\":{next},\"samples\":[",

@@ -357,6 +357,29 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
     let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
     let err = r.result().unwrap_err().payload().try_to_string().unwrap().to_string();
     assert!(err.starts_with("limit: must be an integer in [1, "), "{err}");
+    // A long record comes a page at a time: without `limit` (or with a larger one) a reply
+    // holds at most 10 000 samples, and `next_offset` leads through the rest.
+    let long = submit(&c, &gw.url, &json!({"rig": "sim", "duration_s": 30})).await;
+    wait_done(&c, &gw.url, long).await;
+    let (s, cap) = post(&c, &caps, &json!({"experiment": long})).await;
+    assert_eq!(s, 201, "{cap}");
+    let sel = cap["samples_selector"].as_str().unwrap().to_string();
+    let mut seqs = Vec::new();
+    let mut offset = Some(0);
+    let mut pages = 0;
+    while let Some(o) = offset {
+        let ask = if pages == 0 { sel.clone() } else { format!("{sel};offset={o};limit=500000") };
+        let replies = session.get(ask.as_str()).await.unwrap();
+        let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
+        let page: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
+        let n = page["samples"].as_array().unwrap().len();
+        assert!(n <= 10_000, "{n} samples in one reply");
+        seqs.extend(page["samples"].as_array().unwrap().iter().map(|s| s["seq"].as_u64().unwrap()));
+        assert_eq!(page["total"], 15_000);
+        offset = page["next_offset"].as_u64();
+        pages += 1;
+    }
+    assert_eq!((pages, seqs), (2, (0..15_000).collect::<Vec<_>>()), "two pages, every sample once");
 
     assert!(gw.stop().success());
     let gone =

@@ -127,7 +127,9 @@ def run(a, browser, out, student, instructor, console, seen, shot):
                 page.goto(a.base + "/")
                 expect(page).to_have_url(re.compile(r"/login\?next=%2F$"))
                 if keyboard:
-                    # The form is usable without a mouse: the name field has the focus.
+                    # The form is usable without a mouse: the name field has the focus
+                    # (wait for it: the page renders after the URL has changed).
+                    expect(page.get_by_label("User name")).to_be_focused()
                     page.keyboard.type(user)
                     page.keyboard.press("Tab")
                     page.keyboard.type(password)
