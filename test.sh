@@ -15,13 +15,23 @@ rustup component add rustfmt clippy >/dev/null 2>&1 || true
 # API contract test, Playwright (its driver only: it drives Debian's /usr/bin/chromium, never
 # a downloaded browser) for the dashboard test; and the repository's own Python client
 # (clients/python, editable, with pandas and matplotlib) with mypy to check its types.
-if [ ! -x /usr/bin/chromium ]; then
+# Debian's packages the tests drive: chromium (the dashboard), nginx and caddy (the reverse
+# proxies of deploy/), systemd's systemd-analyze (the unit as shipped).
+need=()
+[ -x /usr/bin/chromium ] || need+=(chromium)
+[ -x /usr/sbin/nginx ] || need+=(nginx-light)
+[ -x /usr/bin/caddy ] || need+=(caddy)
+command -v systemd-analyze >/dev/null || need+=(systemd)
+if [ ${#need[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-    echo "== installing Debian's chromium for the browser tests"
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null \
-      || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null; }
+    echo "== installing Debian's ${need[*]} for the tests"
+    # Installed, not started: no package's service may take a port here.
+    printf '#!/bin/sh\nexit 101\n' >/usr/sbin/policy-rc.d && chmod +x /usr/sbin/policy-rc.d
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${need[@]}" >/dev/null \
+      || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${need[@]}" >/dev/null; }
+    rm -f /usr/sbin/policy-rc.d
   else
-    echo "the browser tests need Debian's chromium: sudo apt-get install chromium" >&2
+    echo "the tests need Debian's ${need[*]}: sudo apt-get install ${need[*]}" >&2
     exit 1
   fi
 fi

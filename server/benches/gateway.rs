@@ -112,6 +112,7 @@ async fn main() {
         zenoh_security: Default::default(),
         http: Default::default(),
         zenoh_telemetry: None,
+        public_url: None,
     };
     let listener = tokio::net::TcpListener::bind(config.listen).await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());

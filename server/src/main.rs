@@ -1,6 +1,6 @@
 //! `rig-gateway`: serve (default), `run` one simulated experiment, `submit` one to a
 //! running gateway, `backup` the database, `prune` old samples, `verify` a record by replay,
-//! `user` and `token` for accounts, `check-rt` the host, `health` of a running gateway.
+//! `user` and `token` for accounts, `config example` and `config check`, `check-rt` the host, `health` of a running gateway.
 //! `rig-gateway --help` lists them all.
 
 #![allow(clippy::print_stdout)]
@@ -12,7 +12,12 @@ use server::config::Config;
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    server::cli::init_logging();
+    let format = match &cli.command {
+        Some(Command::Serve(a)) => a.log_format,
+        None => cli.serve.log_format,
+        Some(_) => None,
+    };
+    server::cli::init_logging(format.unwrap_or(server::config::LogFormat::Text));
     match cli.command {
         Some(Command::Run(args)) => std::process::exit(server::cli::commands::run(&args)?),
         Some(Command::Submit(args)) => exit_with(server::cli::commands::submit(&args)),
@@ -21,6 +26,13 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Verify(args)) => exit_with(server::cli::storage::verify(&args)),
         Some(Command::User(cmd)) => exit_with(server::cli::accounts::user(&cmd)),
         Some(Command::Token(cmd)) => exit_with(server::cli::accounts::token(&cmd)),
+        Some(Command::Config(cmd)) => match server::cli::config::config(&cmd) {
+            Ok(code) => std::process::exit(code),
+            Err(e) => {
+                eprintln!("{e}");
+                std::process::exit(2)
+            }
+        },
         Some(Command::CheckRt(args)) => std::process::exit(check_rt(&args)),
         Some(Command::Health(args)) => exit_with(server::cli::commands::health(&args)),
         Some(Command::Serve(args)) => serve(&args),
@@ -76,8 +88,10 @@ fn serve(args: &ServeArgs) -> anyhow::Result<()> {
         // One line on stdout for scripts and tests: the address really bound.
         println!("listening on http://{addr}");
         if let Some((password, code)) = state.first_login() {
-            // Shown once, like a notebook server's token: the first admin's way in.
-            println!("first start: user admin created; log in once at http://{addr}/api/v1/auth/once?code={code}");
+            // Shown once, like a notebook server's token: the first admin's way in (at the
+            // public address when a proxy serves the gateway).
+            let base = config.public_url.clone().unwrap_or_else(|| format!("http://{addr}"));
+            println!("first start: user admin created; log in once at {base}/api/v1/auth/once?code={code}");
             if let Some(p) = password {
                 println!("first start: admin password {p} (shown once; set RIG_GATEWAY_ADMIN_PASSWORD to choose it)");
             }

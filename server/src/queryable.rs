@@ -6,8 +6,10 @@
 //! HTTP for the capability's user (who must still see the record, and still be enabled);
 //! an experiment the caller may not see is answered like one that does not exist. An API
 //! token in a selector is refused: every queryable a query reaches reads its selector.
-//! Each answer is signed with the capability's reply key (the reply's attachment), so a
-//! client can tell it from a rogue participant's.
+//! Each answer is signed with the capability's reply key over the query's selector and the
+//! payload (the reply's attachment), so a client can tell it from a rogue participant's, and
+//! from the gateway's answer to another query. Error replies carry no signature: a client
+//! treats an unsigned error as no answer.
 //! It sits above `jobs` (it reads their live progress), beside `state`, which starts it on
 //! the gateway's Zenoh session. See TELEMETRY.md.
 
@@ -79,7 +81,8 @@ async fn respond(
     };
     match reply {
         Ok(Some(body)) => {
-            let mac = caps.sign_reply(cap.as_deref().unwrap_or(""), body.as_bytes());
+            let selector = format!("{key}?{}", query.parameters().as_str());
+            let mac = caps.sign_reply(cap.as_deref().unwrap_or(""), &selector, body.as_bytes());
             let _ = query.reply(key, body).attachment(mac.into_bytes()).await;
         }
         Ok(None) => {}

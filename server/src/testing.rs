@@ -68,6 +68,7 @@ pub(crate) fn config(dir: PathBuf) -> Config {
         zenoh_security: Default::default(),
         http: Default::default(),
         zenoh_telemetry: None,
+        public_url: None,
     }
 }
 

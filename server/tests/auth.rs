@@ -263,6 +263,7 @@ async fn the_first_start_creates_admin_with_a_one_time_login_link() {
     let c = reqwest::Client::builder().redirect(reqwest::redirect::Policy::none()).build().unwrap();
     let r = c.get(&link).send().await.unwrap();
     assert_eq!(r.status(), 303);
+    assert_eq!(r.headers()["location"], "/", "the link lands on the dashboard");
     assert!(r.headers()["set-cookie"].to_str().unwrap().starts_with("rgw_session="));
     assert_eq!(c.get(&link).send().await.unwrap().status(), 401, "the link works once");
     let r = c
@@ -345,8 +346,9 @@ async fn no_secret_reaches_the_log_and_answers_carry_the_security_headers() {
         r.headers()["set-cookie"].to_str().unwrap().split(';').next().unwrap().split('=').nth(1).unwrap().to_string();
     let (_, k) = post(&ada, &u("/api/v1/auth/calendar-key"), &json!(null)).await;
     let feed = k["url"].as_str().unwrap().to_string();
+    assert!(feed.starts_with(&format!("{}/api/v1/calendar.ics?key=", gw.url)), "an absolute address: {feed}");
     let key = feed.split("key=").nth(1).unwrap().to_string();
-    assert_eq!(anonymous().get(u(&feed)).send().await.unwrap().status(), 200);
+    assert_eq!(anonymous().get(&feed).send().await.unwrap().status(), 200);
     assert_eq!(
         client_with(&format!("{}x", &token[..token.len() - 1])).get(u("/api/v1/rigs")).send().await.unwrap().status(),
         401
@@ -384,11 +386,10 @@ async fn no_secret_reaches_the_log_and_answers_carry_the_security_headers() {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_share_lets_one_user_read_a_record_and_nothing_more() {
     let dir = temp_dir("shares");
-    user_add(&dir, "admin", "admin");
+    let gw = Gateway::start(&dir);
     for s in ["ada", "bob", "cy"] {
         user_add(&dir, s, "student");
     }
-    let gw = Gateway::start(&dir);
     let u = |p: &str| format!("{}{p}", gw.url);
     let (ada, bob, cy) = (
         client_with(&token_for(&dir, "ada")),

@@ -166,3 +166,96 @@ fn check_rt_reports_each_check_and_its_exit_code_agrees() {
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(bad.status.code() == Some(2) && err.contains("--priority") && err.contains("1..=99"), "{err}");
 }
+
+/// The systemd unit as shipped, checked by `systemd-analyze verify` in a scratch root that
+/// holds the system's units, the binary where the unit runs it and the example config where
+/// the unit reads it (the install steps of its header, README "For a lab's IT"); then the
+/// unit's own command and environment start a gateway with that config.
+#[test]
+fn the_systemd_unit_verifies_and_its_command_serves() {
+    let analyze =
+        ["/usr/bin/systemd-analyze", "/bin/systemd-analyze"].into_iter().find(|p| std::path::Path::new(p).exists());
+    let Some(analyze) = analyze else {
+        let _ = cannot_run("the_systemd_unit_verifies", "no systemd-analyze (Debian's systemd; ./test.sh installs it)");
+        return;
+    };
+    let unit = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/rig-gateway.service")).unwrap();
+    let root = temp_dir("systemd-root");
+    let copy = |from: &std::path::Path, to: &std::path::Path| {
+        std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+        std::fs::copy(from, to).unwrap();
+    };
+    // The system's own units (the targets the unit names).
+    std::fs::create_dir_all(root.join("usr/lib/systemd")).unwrap();
+    let status = std::process::Command::new("cp")
+        .args(["-a", "/usr/lib/systemd/system"])
+        .arg(root.join("usr/lib/systemd/"))
+        .status()
+        .unwrap();
+    assert!(status.success(), "copy the system's units");
+    copy(std::path::Path::new(env!("CARGO_BIN_EXE_rig-gateway")), &root.join("usr/local/bin/rig-gateway"));
+    copy(std::path::Path::new("/etc/passwd"), &root.join("etc/passwd"));
+    copy(std::path::Path::new("/etc/group"), &root.join("etc/group"));
+    std::fs::create_dir_all(root.join("etc/systemd/system")).unwrap();
+    std::fs::write(root.join("etc/systemd/system/rig-gateway.service"), &unit).unwrap();
+    let example =
+        std::process::Command::new(env!("CARGO_BIN_EXE_rig-gateway")).args(["config", "example"]).output().unwrap();
+    std::fs::create_dir_all(root.join("etc/rig-gateway")).unwrap();
+    std::fs::write(root.join("etc/rig-gateway/gateway.toml"), &example.stdout).unwrap();
+    let out = std::process::Command::new(analyze)
+        .arg("verify")
+        .arg(format!("--root={}", root.display()))
+        .arg("rig-gateway.service")
+        .output()
+        .unwrap();
+    let said = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success() && !said.contains("rig-gateway.service"), "systemd-analyze verify: {said}");
+
+    // The unit's command and environment, with the scratch root's paths and a free port.
+    let exec = unit.lines().find_map(|l| l.strip_prefix("ExecStart=")).expect("ExecStart");
+    let mut words = exec.split_whitespace();
+    assert_eq!(words.next(), Some("/usr/local/bin/rig-gateway"));
+    let data = root.join("var/lib/rig-gateway");
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_rig-gateway"));
+    for w in words {
+        c.arg(w.replace("/etc/rig-gateway", &root.join("etc/rig-gateway").display().to_string()));
+    }
+    for kv in unit.lines().filter_map(|l| l.strip_prefix("Environment=")) {
+        let (k, v) = kv.split_once('=').unwrap();
+        c.env(k, v);
+    }
+    c.env("RIG_GATEWAY_LISTEN", "127.0.0.1:0")
+        .env("RIG_GATEWAY_DATA_DIR", &data)
+        .env("RIG_GATEWAY_ZENOH_LISTEN", "off")
+        .env("RIG_GATEWAY_RT_PRIORITY", "0")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null());
+    let mut child = c.spawn().unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(child.stdout.take().unwrap()), &mut line).unwrap();
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(line.starts_with("listening on http://127.0.0.1:"), "the unit's command serves: {line:?}");
+    assert!(data.join("gateway.sqlite").is_file());
+}
+
+/// Logs as a lab keeps them: no colour codes when stderr is a file (the journal, a log
+/// file), and with `--log-format json` one JSON object a line.
+#[test]
+fn logs_carry_no_escape_codes_off_a_terminal_and_json_on_request() {
+    for (extra, json) in [(&[][..], false), (&["--log-format", "json"][..], true)] {
+        let dir = temp_dir("logs");
+        let log = dir.join("gateway.log");
+        let gw = Gateway::start_logging(&dir.join("data"), extra, "info", &log);
+        assert!(gw.stop().success());
+        let text = std::fs::read_to_string(&log).unwrap();
+        assert!(text.contains("rig-gateway ready"), "{text}");
+        assert!(!text.contains('\x1b'), "no escape codes in a log file: {text:?}");
+        if json {
+            for line in text.lines().filter(|l| !l.trim().is_empty()) {
+                let v: serde_json::Value = serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}"));
+                assert!(v["level"].is_string() && v["fields"].is_object(), "{v}");
+            }
+        }
+    }
+}

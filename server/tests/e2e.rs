@@ -7,6 +7,7 @@
 
 mod common;
 
+mod accounts;
 mod auth;
 mod browser;
 mod contract;
@@ -18,6 +19,7 @@ mod interop;
 mod lease;
 mod live;
 mod matrix;
+mod proxy;
 mod security;
 mod storage;
 mod tools;

@@ -46,6 +46,12 @@ async fn the_papers_experiment_over_http_matches_the_headless_runner() {
         for key in ["gains", "trajectory", "payload", "plant", "seed", "generator"] {
             assert!(meta.iter().any(|l| l.starts_with(&format!("{key}: "))), "metadata has {key}: {meta:?}");
         }
+        // Without the comment lines: the column names, then the same rows.
+        let bare = c.get(format!("{}/api/v1/experiments/{id}/samples?header=none", gw.url)).send().await.unwrap();
+        let bare = bare.text().await.unwrap();
+        assert_eq!(bare.lines().next().unwrap().split(',').collect::<Vec<_>>(), rt_core::sample::Sample::FIELDS);
+        assert_eq!(bare.lines().count(), 2501);
+        assert!(!bare.contains('#'));
         let headless = run_experiment(&spec).unwrap().samples;
         // Bit for bit, every field of every sample.
         for (row, s) in rows.iter().zip(&headless) {

@@ -301,11 +301,14 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
     let t = cap["capability"].as_str().unwrap().to_string();
     let reply_key = hex::decode(cap["reply_key"].as_str().unwrap()).unwrap();
     assert_eq!(cap["record_selector"], format!("lab/rigs/sim/experiments/{id}?cap={t}"));
-    let signed = |r: &zenoh::query::Reply| {
+    // The signature covers the selector asked and the payload.
+    let signed = |r: &zenoh::query::Reply, selector: &str| {
         use hmac::Mac;
         let s = r.result().unwrap();
         let got = s.attachment().map(|a| a.to_bytes().to_vec()).unwrap_or_default();
         let mut m = hmac::Hmac::<sha2::Sha256>::new_from_slice(&reply_key).unwrap();
+        m.update(selector.as_bytes());
+        m.update(b"\n");
         m.update(&s.payload().to_bytes());
         got == hex::encode(m.finalize().into_bytes()).into_bytes()
     };
@@ -333,9 +336,11 @@ async fn zenoh_liveliness_telemetry_and_queryable_through_a_router() {
             None => assert!(replies.is_empty(), "{sel}: another user's record is answered like none"),
         }
     }
-    let replies = session.get(format!("lab/rigs/sim/experiments/{id}?cap={t}")).await.unwrap();
+    let record = format!("lab/rigs/sim/experiments/{id}?cap={t}");
+    let replies = session.get(record.as_str()).await.unwrap();
     let r = tokio::time::timeout(Duration::from_secs(10), replies.recv_async()).await.unwrap().unwrap();
-    assert!(signed(&r), "the gateway's answer carries its signature");
+    assert!(signed(&r, &record), "the gateway's answer carries its signature");
+    assert!(!signed(&r, &format!("{record};offset=0")), "it does not pass for another query's");
     let rec: Value = serde_json::from_slice(&r.result().unwrap().payload().to_bytes()).unwrap();
     assert_eq!(rec["status"], "succeeded");
     assert_eq!(rec["sample_count"], 500);

@@ -85,6 +85,9 @@ async fn every_route_for_every_kind_of_caller() {
     user_add(&dir, "bob", "student");
     user_add(&dir, "iris", "instructor");
     user_add(&dir, "dave", "student");
+    // The users routes' targets: zed is changed and reset, doomed removed.
+    user_add(&dir, "zed", "student");
+    user_add(&dir, "doomed", "student");
     let expired = token_for(&dir, "ada");
     expire(&dir, &expired).await;
     let revoked = token_for(&dir, "ada");
@@ -155,6 +158,22 @@ async fn every_route_for_every_kind_of_caller() {
         row("GET /api/v1/auth/once", |_| "/api/v1/auth/once?code=0123".into(), all(401)),
         row("GET /api/v1/auth/me", |_| "/api/v1/auth/me".into(), known(200, 200, 200, 200)),
         row("GET /api/v1/audit", |_| "/api/v1/audit".into(), known(403, 403, 403, 200)),
+        // A password is changed in a browser session, never with a token.
+        with_body(
+            row("PUT /api/v1/auth/password", |_| "/api/v1/auth/password".into(), known(403, 403, 403, 403)),
+            |_| json!({"current": "whatever", "new": "whatever else"}),
+        ),
+        row("GET /api/v1/users", |_| "/api/v1/users".into(), known(403, 403, 200, 200)),
+        with_body(
+            row("POST /api/v1/users", |_| "/api/v1/users".into(), known(403, 403, 403, 201)),
+            |k| json!({"name": format!("new{k}"), "role": "student"}),
+        ),
+        with_body(
+            row("PATCH /api/v1/users/{name}", |_| "/api/v1/users/zed".into(), known(403, 403, 403, 204)),
+            |_| json!({"email": "zed@uni.example"}),
+        ),
+        row("POST /api/v1/users/{name}/reset", |_| "/api/v1/users/zed/reset".into(), known(403, 403, 403, 201)),
+        row("DELETE /api/v1/users/{name}", |_| "/api/v1/users/doomed?anonymise=true".into(), known(403, 403, 403, 200)),
         row("GET /metrics", |_| "/metrics".into(), known(403, 403, 200, 200)),
         row("GET /api/v1/storage", |_| "/api/v1/storage".into(), known(403, 403, 200, 200)),
         // Not an upgrade: past authentication, the handshake is refused (400).
@@ -325,6 +344,7 @@ async fn every_route_for_every_kind_of_caller() {
                 "POST" => c.post(&url),
                 "PUT" => c.put(&url),
                 "DELETE" => c.delete(&url),
+                "PATCH" => c.patch(&url),
                 m => panic!("{m}"),
             };
             if let Some(b) = &r.body {

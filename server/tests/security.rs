@@ -474,7 +474,8 @@ async fn phases(ws: &mut Ws, phase: &str, secs: u64) -> (usize, usize) {
     while let Ok(Some(Ok(m))) = tokio::time::timeout_at(deadline, ws.next()).await {
         let Message::Text(t) = m else { continue };
         let v: Value = serde_json::from_str(t.as_str()).unwrap_or_default();
-        if v["type"] == "event" && v["event"] == "rig-state" && v["experiment"].is_number() {
+        let names = v["experiment"].is_number() || v["detail"]["experiment"].is_number();
+        if v["type"] == "event" && v["event"] == "rig-state" && names {
             named += 1; // counted with the samples: another user's id named
         }
         for s in v["samples"].as_array().cloned().unwrap_or_default() {
@@ -524,11 +525,10 @@ async fn small_leaks_health_file_modes_a_hidden_safe_stop_and_an_oversized_seed(
     let backup = dir.join("copy.sqlite");
     cli(&["backup", backup.to_str().unwrap()], &dir);
     assert_eq!(mode(&backup), 0o600);
-    let fresh = std::env::temp_dir().join(format!("rig-gw-fresh-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&fresh);
-    cli(&["user", "list"], &fresh);
+    let fresh = dir.join("fresh");
+    let second = Gateway::start(&fresh);
     assert_eq!(mode(&fresh), 0o700, "a data directory the gateway makes");
-    let _ = std::fs::remove_dir_all(&fresh);
+    assert!(second.stop().success());
     // A seed of 2^64 does not fit: refused by name, not clamped.
     let (s, p) = post(
         &gw.client(),
@@ -597,13 +597,18 @@ async fn a_rogue_queryable_sees_no_token_and_its_forgery_does_not_verify() {
     assert_eq!(s, 201, "{cap}");
     let key = hex::decode(cap["reply_key"].as_str().unwrap()).unwrap();
     let student = zenoh::open(zenoh_client(&endpoint)).await.unwrap();
-    let verified = |s: &zenoh::sample::Sample| {
+    let selector = cap["record_selector"].as_str().unwrap().to_string();
+    // The documented check: HMAC of the selector asked, a newline and the payload.
+    let answers = |s: &zenoh::sample::Sample, selector: &str| {
         use hmac::Mac;
         let got = s.attachment().map(|a| a.to_bytes().to_vec()).unwrap_or_default();
         let mut m = hmac::Hmac::<sha2::Sha256>::new_from_slice(&key).unwrap();
+        m.update(selector.as_bytes());
+        m.update(b"\n");
         m.update(&s.payload().to_bytes());
         got == hex::encode(m.finalize().into_bytes()).into_bytes()
     };
+    let verified = |s: &zenoh::sample::Sample| answers(s, &selector);
     let (genuine, forged) = poll("both the gateway and the rogue answer", 30, || async {
         let rx = student
             .get(cap["record_selector"].as_str().unwrap())
@@ -644,6 +649,21 @@ async fn a_rogue_queryable_sees_no_token_and_its_forgery_does_not_verify() {
         }
     }
     assert!(errs.iter().any(|e| e.contains(&format!("reads experiment {id}"))), "{errs:?}");
+    // A genuine answer to another query (the samples, fetched with the stolen capability)
+    // does not pass as the answer to the record's: the signature covers the selector.
+    let samples = cap["samples_selector"].as_str().unwrap();
+    let rx =
+        rogue.get(samples).consolidation(zenoh::query::ConsolidationMode::None).timeout(Duration::from_secs(5)).await;
+    let mut genuine_samples = Vec::new();
+    while let Ok(r) = rx.as_ref().unwrap().recv_async().await {
+        if let Ok(s) = r.result() {
+            if answers(s, samples) {
+                genuine_samples.push(s.clone());
+            }
+        }
+    }
+    assert!(!genuine_samples.is_empty(), "the gateway answered the samples query");
+    assert!(genuine_samples.iter().all(|s| !verified(s)), "a replayed answer to another query does not verify");
     let _ = student.close().await;
     let _ = rogue.close().await;
     assert!(gw.stop().success());

@@ -87,9 +87,11 @@ def main():
     CAP.update(http("POST", f"{a.url}/api/v1/zenoh/capabilities", {"experiment": exp}))
     reply_key = bytes.fromhex(CAP["reply_key"])
 
-    def genuine(sample):
-        """The gateway signs each answer (attachment: HMAC-SHA256 of the payload)."""
-        mac = hmac.new(reply_key, sample.payload.to_bytes(), hashlib.sha256).hexdigest()
+    def genuine(sample, selector):
+        """The gateway signs each answer: its attachment is HMAC-SHA256 of the selector asked,
+        a newline and the payload (so another query's answer does not pass)."""
+        msg = selector.encode() + b"\n" + sample.payload.to_bytes()
+        mac = hmac.new(reply_key, msg, hashlib.sha256).hexdigest()
         return sample.attachment is not None and hmac.compare_digest(sample.attachment.to_string(), mac)
 
     unsigned = 0
@@ -97,9 +99,10 @@ def main():
     deadline = time.time() + 30
     rec = None
     while time.time() < deadline:
-        replies = list(session.get(sel(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}"), timeout=10.0))
+        record_selector = sel(f"{a.prefix}/rigs/{a.rig}/experiments/{exp}")
+        replies = list(session.get(record_selector, timeout=10.0))
         oks = [r.ok for r in replies if r.ok is not None]
-        unsigned += sum(1 for o in oks if not genuine(o))
+        unsigned += sum(1 for o in oks if not genuine(o, record_selector))
         if oks:
             rec = json.loads(oks[0].payload.to_string())
             if rec["status"] not in ("queued", "running"):

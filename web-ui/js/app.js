@@ -14,6 +14,8 @@ const routes = [
   [/^\/frf$/, 'frf'],
   [/^\/bookings$/, 'bookings'],
   [/^\/monitor$/, 'monitor'],
+  [/^\/users$/, 'users'],
+  [/^\/account$/, 'account'],
 ];
 
 export const ctx = { me: null, banner };
@@ -31,7 +33,7 @@ async function whoami() {
   const who = document.getElementById('who');
   nav.hidden = !ctx.me;
   for (const a of nav.querySelectorAll('[data-staff]')) a.hidden = !(ctx.me && ctx.me.role !== 'student');
-  who.innerHTML = ctx.me ? `<span>${esc(ctx.me.name)} (${esc(ctx.me.role)})</span> <button id="logout">Log out</button>` : '';
+  who.innerHTML = ctx.me ? `<a href="/account" title="Your account">${esc(ctx.me.name)} (${esc(ctx.me.role)})</a> <button id="logout">Log out</button>` : '';
   const lo = document.getElementById('logout');
   if (lo) lo.onclick = async () => { await post('/api/v1/auth/logout'); ctx.me = null; navigate('/login'); };
 }
@@ -47,6 +49,8 @@ async function render() {
   const path = location.pathname;
   if (!ctx.me && path !== '/login') await whoami();
   if (!ctx.me && path !== '/login') { history.replaceState(null, '', '/login?next=' + encodeURIComponent(path + location.search)); return render(); }
+  // A reset or roster link's session: a password first, then the dashboard.
+  if (ctx.me && ctx.me.must_set_password && path !== '/account') { history.replaceState(null, '', '/account'); return render(); }
   for (const a of document.querySelectorAll('#nav a')) {
     if (a.getAttribute('href') === path) a.setAttribute('aria-current', 'page'); else a.removeAttribute('aria-current');
   }

@@ -61,12 +61,15 @@ pub struct UserRow {
     pub disabled: bool,
     pub created_at: String,
     pub tokens: u64,
+    pub email: Option<String>,
+    /// Must choose a password (a reset or roster link not used yet).
+    pub pending: bool,
 }
 
 /// The accounts of one gateway database.
 #[derive(Debug, Clone)]
 pub struct Accounts {
-    store: Store,
+    pub(super) store: Store,
     /// Password checks running at once (each Argon2id hash takes 19 MiB): a flood of logins
     /// queues here instead of growing the process by 19 MiB a request.
     hashes: std::sync::Arc<tokio::sync::Semaphore>,
@@ -112,7 +115,7 @@ impl HashPool {
 
 const PRUNE_EVERY: u64 = 256;
 
-fn later(hours: i64) -> String {
+pub(super) fn later(hours: i64) -> String {
     let t = jiff::Timestamp::now() + jiff::SignedDuration::from_hours(hours);
     format!("{:.3}", t.round(jiff::Unit::Millisecond).unwrap_or(t))
 }
@@ -130,6 +133,21 @@ pub fn check_name(name: &str) -> Result<(), AuthError> {
             reason: format!("must be 1-64 characters of [A-Za-z0-9._-], got {name:?}"),
         })
     }
+}
+
+/// A password an account accepts: 8 to [`MAX_PASSWORD_CHARS`] characters.
+pub fn check_password(password: &str) -> Result<(), AuthError> {
+    let n = password.chars().count();
+    if n < 8 {
+        return Err(AuthError::Invalid { field: "password", reason: "must have at least 8 characters".into() });
+    }
+    if n > MAX_PASSWORD_CHARS {
+        return Err(AuthError::Invalid {
+            field: "password",
+            reason: format!("must have at most {MAX_PASSWORD_CHARS} characters, got {n}"),
+        });
+    }
+    Ok(())
 }
 
 impl Accounts {
@@ -153,7 +171,10 @@ impl Accounts {
     /// async runtime). Own threads, not tokio's blocking pool: each thread's allocator keeps
     /// the 19 MiB it hashed with, so a pool that grows under a flood would keep a hash's
     /// memory per thread it ever ran on; `slots` threads keep at most `slots` of them.
-    async fn hashing<T: Send + 'static>(&self, f: impl FnOnce() -> T + Send + 'static) -> Result<T, AuthError> {
+    pub(super) async fn hashing<T: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T, AuthError> {
         let permit = tokio::time::timeout(HASH_WAIT, self.hashes.clone().acquire_owned())
             .await
             .map_err(|_| AuthError::Busy)?
@@ -177,15 +198,7 @@ impl Accounts {
     /// Adds a user (the password hashed off the async runtime).
     pub async fn add_user(&self, name: &str, role: Role, password: &str) -> Result<(), AuthError> {
         check_name(name)?;
-        if password.chars().count() < 8 {
-            return Err(AuthError::Invalid { field: "password", reason: "must have at least 8 characters".into() });
-        }
-        if password.chars().count() > MAX_PASSWORD_CHARS {
-            return Err(AuthError::Invalid {
-                field: "password",
-                reason: format!("must have at most {MAX_PASSWORD_CHARS} characters, got {}", password.chars().count()),
-            });
-        }
+        check_password(password)?;
         let pw = password.to_string();
         let phc = self.hashing(move || hash_password(&pw)).await?;
         let name = name.to_string();
@@ -214,7 +227,7 @@ impl Accounts {
     pub async fn list_users(&self) -> Result<Vec<UserRow>, AuthError> {
         let rows = sqlx::query(
             "SELECT u.name, u.role, u.disabled, u.created_at, (SELECT COUNT(*) FROM tokens t WHERE t.user_id = u.id \
-             AND t.revoked_at IS NULL) FROM users u ORDER BY u.name",
+             AND t.revoked_at IS NULL), u.email, u.must_set_password FROM users u ORDER BY u.name",
         )
         .fetch_all(self.store.reader())
         .await?;
@@ -226,6 +239,8 @@ impl Accounts {
                 disabled: r.get::<i64, _>(2) != 0,
                 created_at: r.get(3),
                 tokens: r.get::<i64, _>(4) as u64,
+                email: r.get(5),
+                pending: r.get::<i64, _>(6) != 0,
             })
             .collect())
     }
@@ -469,7 +484,7 @@ impl Accounts {
         Ok((cookie, Principal { user_id, name: name.into(), role, scopes: Scopes::all(), by_cookie: true, from: None }))
     }
 
-    async fn new_session(&self, user_id: i64, kind: &'static str, hours: i64) -> Result<String, AuthError> {
+    pub(super) async fn new_session(&self, user_id: i64, kind: &'static str, hours: i64) -> Result<String, AuthError> {
         let secret = random_hex(32);
         let hash = sha256(&secret);
         self.store
@@ -646,7 +661,7 @@ impl Accounts {
 }
 
 /// Inserts a session (or a one-time code) row: `hash` of its secret, for `hours`.
-async fn insert_session(
+pub(super) async fn insert_session(
     c: &mut sqlx::SqliteConnection,
     hash: &[u8],
     user_id: i64,

@@ -103,11 +103,16 @@ impl Capabilities {
         mac(&self.secret, &[b"reply-key", capability.as_bytes()])
     }
 
-    /// The attachment of a reply `payload` to a query with `capability`: HMAC-SHA256 of the
-    /// payload under the reply key (the key's hex digits decoded), hex.
-    pub fn sign_reply(&self, capability: &str, payload: &[u8]) -> String {
+    /// The attachment of a reply `payload` to the query `selector` (`KEY?PARAMETERS`, as the
+    /// query carried it) with `capability`: HMAC-SHA256, under the reply key (its hex digits
+    /// decoded), of the selector, a newline and the payload; hex. The selector is in it so
+    /// that a genuine answer to one query (the first page, the record) cannot be passed off
+    /// as the answer to another by a participant that saw the capability.
+    pub fn sign_reply(&self, capability: &str, selector: &str, payload: &[u8]) -> String {
         let mut m =
             Hmac::<Sha256>::new_from_slice(&self.reply_key(capability)).expect("HMAC takes a key of any length");
+        m.update(selector.as_bytes());
+        m.update(b"\n");
         m.update(payload);
         hex::encode(m.finalize().into_bytes())
     }
@@ -158,11 +163,14 @@ mod tests {
         let raised = m.capability.replacen("c1.3.", "c1.1.", 1);
         assert!(c.check(&raised, 2_000).is_err());
         assert!(c.check("rgw_0000", 2_000).is_err());
-        // The reply key signs; a client checks with it (as Python's hmac module would).
-        let sig = c.sign_reply(&m.capability, b"{}");
+        // The reply key signs the selector and the payload; a client checks with it (as
+        // Python's hmac module would). Another query's answer does not pass.
+        let sel = format!("lab/rigs/sim/experiments/3?cap={}", m.capability);
+        let sig = c.sign_reply(&m.capability, &sel, b"{}");
         let mut h = Hmac::<Sha256>::new_from_slice(&hex::decode(&m.reply_key).unwrap()).unwrap();
-        h.update(b"{}");
+        h.update(format!("{sel}\n{{}}").as_bytes());
         assert_eq!(sig, hex::encode(h.finalize().into_bytes()));
-        assert_ne!(sig, other.sign_reply(&m.capability, b"{}"));
+        assert_ne!(sig, other.sign_reply(&m.capability, &sel, b"{}"));
+        assert_ne!(sig, c.sign_reply(&m.capability, &format!("{sel};offset=0"), b"{}"));
     }
 }

@@ -9,6 +9,7 @@
 
 pub mod accounts;
 pub mod capability;
+pub mod lifecycle;
 pub mod principal;
 pub mod secret;
 pub mod throttle;

@@ -1,5 +1,5 @@
 //! The command line: `rig-gateway [serve]`, `run`, `submit`, `backup`, `prune`, `verify`,
-//! `user`, `token`, `check-rt`, `health`. Parsed by clap; every choice is a `ValueEnum`, so
+//! `user`, `token`, `config`, `check-rt`, `health`. Parsed by clap; every choice is a `ValueEnum`, so
 //! `--help` lists the values and a typo is refused with them.
 
 use std::path::PathBuf;
@@ -34,9 +34,12 @@ pub enum Command {
     Backup(super::storage::BackupArgs),
     /// Remove the samples of old experiments (their records and metrics stay).
     Prune(super::storage::PruneArgs),
-    /// Accounts: add, list, disable users.
+    /// Accounts: add, list, disable, enable, passwd, reset, remove users; import a class roster.
     #[command(subcommand)]
     User(super::accounts::UserCommand),
+    /// The configuration: print a complete commented example, or check a file.
+    #[command(subcommand)]
+    Config(super::config::ConfigCommand),
     /// API tokens: create (printed once), revoke.
     #[command(subcommand)]
     Token(super::accounts::TokenCommand),

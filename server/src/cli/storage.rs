@@ -47,7 +47,7 @@ pub struct VerifyArgs {
 
 /// `verify ID`: 0 identical, 1 not, 2 cannot be replayed (printed on stderr).
 pub async fn verify(a: &VerifyArgs) -> Result<i32, StoreError> {
-    let store = Store::open(&a.data_dir).await?;
+    let store = Store::open_existing(&a.data_dir).await?;
     let Some(row) = store.get(ExperimentId(a.id)).await? else {
         eprintln!("no experiment {} in {}", a.id, a.data_dir.display());
         return Ok(2);
@@ -94,7 +94,7 @@ pub async fn backup(a: &BackupArgs) -> Result<i32, BackupError> {
 }
 
 pub async fn prune(a: &PruneArgs) -> Result<i32, StoreError> {
-    let store = Store::open(&a.data_dir).await?;
+    let store = Store::open_existing(&a.data_dir).await?;
     let cutoff = crate::time::days_ago(a.older_than_days);
     let p = if a.dry_run { store.prune_plan(&cutoff).await? } else { store.prune(&cutoff).await? };
     let verb = if a.dry_run { "would remove" } else { "removed" };

@@ -5,6 +5,13 @@ use std::path::PathBuf;
 
 use clap::Args;
 
+/// How log lines are written (`--log-format`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    Text,
+    Json,
+}
+
 /// Flags of `serve`. Each also reads `RIG_GATEWAY_<NAME>`; nested keys of the TOML file
 /// come from `RIG_GATEWAY_<SECTION>__<KEY>` (e.g. `RIG_GATEWAY_LIMITS__HOLD_S=0.3`).
 #[derive(Debug, Clone, Default, Args)]
@@ -15,15 +22,12 @@ pub struct ServeArgs {
     /// Directory of the SQLite database [default: ./data].
     #[arg(long, env = "RIG_GATEWAY_DATA_DIR")]
     pub data_dir: Option<PathBuf>,
-    /// Optional TOML file with the same keys (listen, data_dir, workers, max_body_bytes,
-    /// rt_priority, heartbeat_ms, zenoh_listen, zenoh_connect, zenoh_prefix; [[rigs]] with
-    /// id, kind = "sim" | "udp" | "serial", payload_kg, pacing = "paced" | "unpaced", and for
-    /// a real rig node = "HOST:PORT" (udp) or device = PATH (serial), encoder_counts_per_rev,
-    /// gauge_nm_per_code, gauge_offset_code, silence_ms, applied_tolerance_mv; [limits] with
-    /// joint_limit_rad, gamma_limit_nm, velocity_limit_rad_s, max_overrun_streak, hold_s,
-    /// ramp_s, hold_v_max; [storage] with min_free_mb, reserve_mb, retention_days,
-    /// quota_mb_per_owner). Precedence: flags, then
-    /// environment, then this file, then defaults.
+    /// Optional TOML file: the top-level keys listen, public_url, data_dir, workers,
+    /// max_body_bytes, rt_priority, heartbeat_ms, cors_origins, zenoh_listen, zenoh_connect,
+    /// zenoh_prefix, zenoh_telemetry, and the sections [[rigs]], [limits], [storage],
+    /// [bookings], [quotas], [fleet], [zenoh_security], [http]. `rig-gateway config example`
+    /// prints them all with their defaults and what each does; `rig-gateway config check`
+    /// checks a file. Precedence: flags, then environment, then this file, then defaults.
     #[arg(long, env = "RIG_GATEWAY_CONFIG")]
     pub config: Option<PathBuf>,
     /// Worker threads for batch simulations, 1-256 [default: the machine's cores].
@@ -50,6 +54,10 @@ pub struct ServeArgs {
     /// Prefix of every Zenoh key [default: lab].
     #[arg(long, env = "RIG_GATEWAY_ZENOH_PREFIX")]
     pub zenoh_prefix: Option<String>,
+    /// Log lines on stderr: "text" (colours only on a terminal) or "json" (one object a
+    /// line, for a log collector) [default: text].
+    #[arg(long, env = "RIG_GATEWAY_LOG_FORMAT", value_enum)]
+    pub log_format: Option<LogFormat>,
     /// List every rig of the Zenoh network in /api/v1/rigs and forward requests for other
     /// gateways' rigs to them (needs Zenoh and `[fleet] credential`).
     #[arg(long, env = "RIG_GATEWAY_FLEET")]

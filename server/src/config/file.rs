@@ -132,6 +132,9 @@ pub(super) struct Layers {
     /// "all" or "idle" (default: "idle" when listening beyond loopback, else "all").
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) zenoh_telemetry: Option<ZenohTelemetry>,
+    /// The address students use (a reverse proxy's), e.g. "https://rig.lab.example.edu".
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) public_url: Option<String>,
 }
 
 /// `[fleet]`.
@@ -150,7 +153,7 @@ pub(super) struct FileFleet {
 }
 
 /// Top-level keys, the only environment variables the config layer reads.
-pub(super) const KEYS: [&str; 19] = [
+pub(super) const KEYS: [&str; 20] = [
     "listen",
     "data_dir",
     "workers",
@@ -170,6 +173,7 @@ pub(super) const KEYS: [&str; 19] = [
     "zenoh_security",
     "http",
     "zenoh_telemetry",
+    "public_url",
 ];
 
 #[derive(Debug, Serialize, Deserialize)]

@@ -163,7 +163,9 @@ impl Config {
                 64,
             )?,
         };
+        let public_url = l.public_url.as_deref().map(parse_public_url).transpose().map_err(ConfigError::Invalid)?;
         let cfg = Self {
+            public_url,
             zenoh_telemetry: l.zenoh_telemetry,
             http,
             fleet,
@@ -345,6 +347,69 @@ mod tests {
             Config::load(&ServeArgs { config: Some(dir.join("nope.toml")), ..ServeArgs::default() }),
             Err(ConfigError::Missing(_))
         ));
+    }
+
+    /// The shipped example (`deploy/gateway.example.toml`, `rig-gateway config example`)
+    /// names every section and sets every key it sets to the default: loading it changes
+    /// nothing. Each commented-out key, uncommented, is a valid configuration too.
+    #[test]
+    fn the_example_config_is_the_defaults_and_names_every_section() {
+        let dir = std::env::temp_dir().join(format!("rg-config-ex-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("gw.toml");
+        let ex = crate::cli::config::EXAMPLE;
+        std::fs::write(&f, ex).unwrap();
+        let from_example = Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap();
+        assert_eq!(from_example, Config::load(&ServeArgs::default()).unwrap());
+        for section in
+            ["[[rigs]]", "[limits]", "[storage]", "[bookings]", "[quotas]", "[fleet]", "[zenoh_security]", "[http]"]
+        {
+            assert!(ex.contains(&format!("\n{section}\n")), "the example has {section}");
+        }
+        for key in KEYS {
+            assert!(
+                ex.contains(&format!("\n{key} = "))
+                    || ex.contains(&format!("\n# {key} = "))
+                    || ex.contains(&format!("[{key}]")),
+                "the example names {key}"
+            );
+        }
+        // Uncomment the optional keys of the top level and the sections (not the real
+        // rig's, nor zenoh_connect beside zenoh_listen): still valid, and each is used.
+        let mut text = String::new();
+        let mut in_real_rig = false;
+        for line in ex.lines() {
+            if line.starts_with("# [[rigs]]") {
+                in_real_rig = true;
+            }
+            if line.starts_with("# ---") {
+                in_real_rig = false;
+            }
+            // Not those that need this machine's files or cores.
+            let here = ["zenoh_connect", "cpu", "root_ca", "certificate", "private_key"];
+            let opt = line
+                .strip_prefix("# ")
+                .filter(|l| !in_real_rig && l.contains(" = ") && !here.iter().any(|k| l.starts_with(k)));
+            text.push_str(opt.unwrap_or(line));
+            text.push('\n');
+        }
+        std::fs::write(&f, &text).unwrap();
+        let c = Config::load(&ServeArgs { config: Some(f), ..ServeArgs::default() }).unwrap();
+        assert_eq!(c.public_url.as_deref(), Some("https://rig.lab.example.edu"));
+        assert_eq!(c.storage.retention_days, Some(365));
+        assert_eq!(c.fleet.credential.as_deref(), Some("a long random string"));
+        assert_eq!(c.zenoh_security.user.as_deref(), Some("gateway"));
+        assert_eq!(c.bookings.max_per_week, Some(3));
+    }
+
+    #[test]
+    fn a_public_url_is_an_origin_alone() {
+        assert_eq!(parse_public_url("https://rig.lab.example.edu/"), Ok("https://rig.lab.example.edu".into()));
+        assert_eq!(parse_public_url("http://127.0.0.1:8443"), Ok("http://127.0.0.1:8443".into()));
+        for bad in ["rig.lab.example.edu", "ftp://x", "https://", "https://x/rig", "https://x?a=1", "https://u@x"] {
+            let e = parse_public_url(bad).unwrap_err();
+            assert!(e.starts_with("public_url: "), "{bad}: {e}");
+        }
     }
 
     #[test]

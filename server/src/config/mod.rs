@@ -18,7 +18,7 @@ use std::path::PathBuf;
 use rt_core::params::Payload;
 use serde::{Deserialize, Serialize};
 
-pub use args::ServeArgs;
+pub use args::{LogFormat, ServeArgs};
 
 /// What drives a rig's arm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -300,6 +300,30 @@ pub struct Config {
     pub http: HttpLimits,
     /// What goes out on Zenoh (`zenoh_telemetry`; default by [`Config::zenoh_private`]).
     pub zenoh_telemetry: Option<ZenohTelemetry>,
+    /// The origin students reach the gateway at through a reverse proxy
+    /// (`https://rig.lab.example.edu`, no path, no trailing slash): the start of every link
+    /// the gateway prints or returns, and an origin whose browser writes are the gateway's
+    /// own. None: each request's own `Host`.
+    pub public_url: Option<String>,
+}
+
+/// Checks a `public_url`: `http://` or `https://`, a host and an optional port, nothing
+/// after (the dashboard's pages call `/api/...` at the root of their host). Returns it
+/// without a trailing slash.
+pub fn parse_public_url(u: &str) -> Result<String, String> {
+    let bad = |why: &str| Err(format!("public_url: {why}, e.g. \"https://rig.lab.example.edu\", got {u:?}"));
+    let Some((scheme, rest)) = u.split_once("://") else { return bad("must start with http:// or https://") };
+    if scheme != "http" && scheme != "https" {
+        return bad("must start with http:// or https://");
+    }
+    let host = rest.strip_suffix('/').unwrap_or(rest);
+    if host.is_empty() {
+        return bad("needs a host");
+    }
+    if host.contains(['/', '?', '#', '@', ' ']) {
+        return bad("must be the gateway's origin alone (the gateway is served at the root of its host: no path, query or user)");
+    }
+    Ok(format!("{scheme}://{host}"))
 }
 
 impl Config {

@@ -155,12 +155,14 @@ pub fn metadata(row: &ExperimentRow) -> Result<serde_json::Value, StoreError> {
     }))
 }
 
-/// The CSV body; `twin`: whether it has the twin's columns.
+/// The CSV body: the metadata's `# key: value` lines (without `meta`, none), the column
+/// names, the rows; `twin`: whether it has the twin's columns.
 pub fn csv_body(
-    meta: serde_json::Value,
+    meta: Option<serde_json::Value>,
     twin: bool,
     pages: impl Stream<Item = Result<Vec<Row>, StoreError>> + Send + 'static,
 ) -> Body {
+    let meta = meta.unwrap_or(serde_json::Value::Null);
     let head = futures::stream::once(async move { Ok::<Bytes, StoreError>(Bytes::from(csv_header(&meta, twin))) });
     let rows = pages.map(move |page| {
         page.map(|p| {

@@ -37,6 +37,10 @@ pub struct MeDto {
     pub scopes: Vec<String>,
     /// "token" or "session".
     pub via: String,
+    /// The user came in by a one-time link and must choose a password
+    /// (`PUT /api/v1/auth/password`); the dashboard asks for one first.
+    #[serde(default)]
+    pub must_set_password: bool,
 }
 
 impl From<&Principal> for MeDto {
@@ -44,13 +48,20 @@ impl From<&Principal> for MeDto {
         Self {
             name: p.name.clone(),
             role: p.role,
-            scopes: p.scopes.names().into_iter().map(str::to_string).collect(),
+            // What acts for this caller: a student's session holds the admin scope, which
+            // acts only for admins, so it is not listed.
+            scopes: crate::auth::principal::ALL_SCOPES
+                .iter()
+                .filter(|s| p.may(**s))
+                .map(|s| s.as_str().to_string())
+                .collect(),
             via: if p.by_cookie { "session" } else { "token" }.into(),
+            must_set_password: false,
         }
     }
 }
 
-fn set_cookie(client: &Client, value: &str, max_age: i64) -> String {
+pub(super) fn set_cookie(client: &Client, value: &str, max_age: i64) -> String {
     // Secure when the gateway is reached through TLS (a trusted proxy says so, in any case:
     // the same rule as HSTS).
     let tls = client.tls;
@@ -133,21 +144,23 @@ pub async fn logout(
 #[utoipa::path(get, path = "/api/v1/auth/me", tag = "auth",
     responses((status = 200, body = MeDto, description = "The caller"),
         (status = 401, body = Problem, content_type = "application/problem+json", description = "No or a bad credential")))]
-pub async fn me(Extension(p): Extension<Principal>) -> Json<MeDto> {
-    Json(MeDto::from(&p))
+pub async fn me(State(state): State<AppState>, Extension(p): Extension<Principal>) -> ApiResult<Json<MeDto>> {
+    let must_set_password = state.accounts.must_set_password(p.user_id).await?;
+    Ok(Json(MeDto { must_set_password, ..MeDto::from(&p) }))
 }
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
 pub struct OnceQuery {
-    /// The code printed at the first start.
+    /// The code of the link (printed at the first start, by `user reset` or an import).
     pub code: String,
 }
 
-/// The first start's one-time login link: sets a session cookie and goes to `/api/v1/auth/me`.
+/// A one-time login link (the first start's, a reset's, a roster's): sets a session cookie
+/// and goes to the dashboard, which asks for a new password when one is due.
 #[utoipa::path(get, path = "/api/v1/auth/once", tag = "auth", params(OnceQuery),
-    responses((status = 303, description = "Logged in; see /api/v1/auth/me"),
+    responses((status = 303, description = "Logged in; to the dashboard (/)"),
         (status = 401, body = Problem, content_type = "application/problem+json", description = "Used already or expired"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "No code")))]
 pub async fn once(
@@ -158,8 +171,7 @@ pub async fn once(
     let (cookie, p) = state.accounts.redeem_once(&q.code).await?;
     state.accounts.audit(&p.name, "login-once", None, client.addr().as_deref(), None).await;
     let c = set_cookie(&client, &cookie, SESSION_HOURS * 3600);
-    Ok((StatusCode::SEE_OTHER, [(header::SET_COOKIE, c), (header::LOCATION, "/api/v1/auth/me".to_string())])
-        .into_response())
+    Ok((StatusCode::SEE_OTHER, [(header::SET_COOKIE, c), (header::LOCATION, "/".to_string())]).into_response())
 }
 
 #[derive(Debug, Deserialize, IntoParams)]

@@ -76,13 +76,14 @@ pub async fn principal_of(state: &AppState, headers: &axum::http::HeaderMap) -> 
     principal(state, headers, None).await.ok().map(|(p, _)| p)
 }
 
-/// Whether the request's `Origin` is the gateway's own (or an allowed one). No `Origin` (not
-/// a browser) passes.
+/// Whether the request's `Origin` is the gateway's own (its `Host`, or `public_url` when a
+/// proxy rewrites `Host`) or an allowed one. No `Origin` (not a browser) passes.
 fn same_origin(state: &AppState, req: &Request) -> bool {
     let Some(origin) = req.headers().get(header::ORIGIN).and_then(|v| v.to_str().ok()) else { return true };
     let host = req.headers().get(header::HOST).and_then(|v| v.to_str().ok()).unwrap_or("");
     origin == format!("http://{host}")
         || origin == format!("https://{host}")
+        || state.config.public_url.as_deref() == Some(origin)
         || state.config.cors_origins.iter().any(|o| o == origin)
 }
 
@@ -101,7 +102,11 @@ fn calendar_by_key(req: &Request) -> bool {
 }
 
 pub async fn authenticate(State(state): State<AppState>, mut req: Request, next: Next) -> Response {
-    if ANONYMOUS.contains(&req.uri().path()) || calendar_by_key(&req) || dashboard(req.uri().path()) {
+    // A path no route has is the fallback's 404 for anyone: a caller learns nothing from it
+    // (every route is in the OpenAPI document), and a typo is not mistaken for a credential
+    // problem.
+    let unrouted = req.extensions().get::<axum::extract::MatchedPath>().is_none();
+    if unrouted || ANONYMOUS.contains(&req.uri().path()) || calendar_by_key(&req) || dashboard(req.uri().path()) {
         return next.run(req).await;
     }
     match principal(&state, req.headers(), upgrade_token(&req)).await {

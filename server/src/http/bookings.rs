@@ -337,12 +337,18 @@ pub async fn calendar(
 /// Make the caller's calendar feed address (shown once; the previous one stops working).
 #[utoipa::path(post, path = "/api/v1/auth/calendar-key", tag = "auth",
     responses((status = 201, body = CalendarKeyDto)))]
-pub async fn calendar_key(State(state): State<AppState>, Extension(p): Extension<Principal>) -> ApiResult<Response> {
+pub async fn calendar_key(
+    State(state): State<AppState>,
+    Extension(p): Extension<Principal>,
+    Extension(client): Extension<super::client::Client>,
+    headers: HeaderMap,
+) -> ApiResult<Response> {
     require(&p, Scope::RigsControl)?;
     let key = crate::auth::secret::random_hex(32);
     state.jobs.leases().bookings.set_calendar_key(&p.name, &crate::auth::secret::sha256(&key)).await?;
     state.accounts.audit(&p.name, "calendar.key", None, from(&p).as_deref(), None).await;
-    let url = format!("/api/v1/calendar.ics?key={key}");
+    // Absolute: a calendar app is given this address alone (`public_url` behind a proxy).
+    let url = format!("{}/api/v1/calendar.ics?key={key}", super::users::base_url(&state, &client, &headers));
     Ok((StatusCode::CREATED, Json(CalendarKeyDto { url })).into_response())
 }
 

@@ -374,6 +374,20 @@ pub struct SamplesQuery {
     /// csv (default), json or mcap.
     #[param(inline)]
     format: Option<SampleFormat>,
+    /// CSV only: `comments` (default: the `# key: value` lines of the metadata, then the
+    /// column names) or `none` (the column names alone, for tools that take no comments;
+    /// the metadata is in `GET /api/v1/experiments/{id}` and `?format=json`).
+    #[param(inline)]
+    header: Option<CsvHeader>,
+}
+
+/// What comes before a CSV's column names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum CsvHeader {
+    #[default]
+    Comments,
+    None,
 }
 
 /// Every 500 Hz sample, streamed, with a metadata header.
@@ -405,10 +419,11 @@ pub async fn samples(
     let twin = row.twin.is_some();
     let rows = crate::export::rows_from(state.jobs.store(), &row, 0);
     Ok(match q.format.unwrap_or_default() {
-        SampleFormat::Csv => {
-            ([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], crate::export::csv_body(meta, twin, rows))
-                .into_response()
-        }
+        SampleFormat::Csv => (
+            [(header::CONTENT_TYPE, "text/csv; charset=utf-8")],
+            crate::export::csv_body((q.header.unwrap_or_default() == CsvHeader::Comments).then_some(meta), twin, rows),
+        )
+            .into_response(),
         SampleFormat::Json => {
             ([(header::CONTENT_TYPE, "application/json")], crate::export::json_body(meta, rows)).into_response()
         }

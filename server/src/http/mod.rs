@@ -1,5 +1,5 @@
 //! The HTTP API under `/api/v1`: one file per resource ([`experiments`], [`analysis`],
-//! [`rigs`], [`health`], [`prometheus`]), the extractors and error type every route shares
+//! [`rigs`], [`health`], [`prometheus`], [`users`]), the extractors and error type every route shares
 //! ([`extract`], [`error`], [`problems`]), and the OpenAPI document generated from the
 //! routes ([`openapi`]). [`app`] is the whole router, testable with `oneshot`.
 
@@ -25,6 +25,7 @@ pub(crate) mod serve;
 pub(crate) mod storage;
 #[cfg(test)]
 mod tests;
+pub(crate) mod users;
 pub(crate) mod web;
 pub(crate) mod ws;
 
@@ -80,6 +81,10 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(auth::me))
         .routes(routes!(auth::once))
         .routes(routes!(auth::audit))
+        .routes(routes!(users::password))
+        .routes(routes!(users::list, users::add))
+        .routes(routes!(users::patch, users::remove))
+        .routes(routes!(users::reset))
         .routes(routes!(capabilities::mint))
         .split_for_parts();
     let rigs: Vec<String> = {

@@ -22,7 +22,8 @@ use super::error::Problem;
         (name = "bookings", description = "Booked slots on a rig, maintenance blocks, the calendar feed"),
         (name = "live", description = "Live telemetry"),
         (name = "service", description = "Health and metrics"),
-        (name = "auth", description = "Login, sessions, who am I, the audit log")
+        (name = "auth", description = "Login, sessions, who am I, your password, the audit log"),
+        (name = "users", description = "The class list for staff; accounts for admins: add, reset, disable, remove")
     ),
     components(schemas(Problem, crate::live::wire::Signals))
 )]

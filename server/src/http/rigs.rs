@@ -34,6 +34,8 @@ pub(crate) fn rig_view(state: &AppState, rig: &Rig, p: &Principal) -> RigView {
     let snap = rig.snapshot();
     let l = state.jobs.leases().get(rig.id());
     let staff = p.role.staff();
+    // Whether the caller may be told which run this is: staff, or the run's owner.
+    let sees = |id: crate::domain::ExperimentId| staff || state.jobs.handle(id).is_some_and(|h| h.owner == p.name);
     let lease = LeaseDto {
         epoch: l.epoch,
         state: match &l.holder {
@@ -70,8 +72,12 @@ pub(crate) fn rig_view(state: &AppState, rig: &Rig, p: &Principal) -> RigView {
         backend: if rig.kind().is_hardware() { "hardware" } else { "sim" }.into(),
         state: if offline { "offline" } else { snap.phase.as_str() }.into(),
         mounted_payload: rig.mounted_payload().into(),
-        current_job: rig.current(),
-        fault: snap.fault.map(FaultDto::from),
+        // Another student's run is named to its audience only (as on the live streams).
+        current_job: rig.current().filter(|id| sees(*id)),
+        fault: snap.fault.map(FaultDto::from).map(|mut f| {
+            f.experiment = f.experiment.filter(|id| sees(crate::domain::ExperimentId(*id as i64)));
+            f
+        }),
         queue_length: rig.queue_len() as u64,
         realtime_scheduling: snap.rt.fifo,
         memory_locked: snap.rt.mlock,

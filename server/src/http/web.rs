@@ -24,7 +24,7 @@ use crate::state::AppState;
 struct Assets;
 
 /// The dashboard's page addresses: each serves `index.html`, whose router draws the page.
-pub const PAGES: [&str; 10] = [
+pub const PAGES: [&str; 12] = [
     "/",
     "/login",
     "/live/{rig}",
@@ -35,6 +35,8 @@ pub const PAGES: [&str; 10] = [
     "/frf",
     "/bookings",
     "/monitor",
+    "/users",
+    "/account",
 ];
 
 /// The dashboard's routes, gzipped.
@@ -86,7 +88,10 @@ mod tests {
     fn every_page_module_the_router_names_is_embedded() {
         let app = Assets::get("js/app.js").expect("app.js embedded");
         let src = std::str::from_utf8(&app.data).expect("utf-8");
-        for name in ["rigs", "login", "live", "results", "new", "detail", "compare", "frf", "bookings", "monitor"] {
+        for name in [
+            "rigs", "login", "live", "results", "new", "detail", "compare", "frf", "bookings", "monitor", "users",
+            "account",
+        ] {
             assert!(src.contains(&format!("'{name}']")), "app.js routes {name}");
             assert!(Assets::get(&format!("js/pages/{name}.js")).is_some(), "js/pages/{name}.js is embedded");
         }

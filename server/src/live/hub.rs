@@ -344,6 +344,9 @@ impl Live {
         let redacted = (frame.event == "rig-state" && frame.experiment.is_some()).then(|| {
             let mut r = frame.clone();
             r.experiment = None;
+            if let Some(d) = r.detail.as_object_mut() {
+                d.remove("experiment");
+            }
             serde_json::to_string(&r).unwrap_or_default().into()
         });
         self.send_event_redacted(frame, audience, redacted);

@@ -153,6 +153,10 @@ impl ZenohIo {
                                 Some(r) => (k2.status(&e.rig), r.as_str().to_string()),
                                 None => continue,
                             },
+                            // A rig's state goes on its status key, whichever run it names.
+                            (Some(_), false) if e.frame.event == "rig-state" => {
+                                (k2.status(&e.rig), e.json.as_str().to_string())
+                            }
                             (Some(id), false) => (k2.events(&e.rig, id), e.json.as_str().to_string()),
                             (None, _) => (k2.status(&e.rig), e.json.as_str().to_string()),
                         };

@@ -137,7 +137,9 @@ pub(super) fn handle_events(d: &mut Drain) {
                 tracing::info!(rig = d.rig, what = what.as_str(), id, reason, "command refused by the loop")
             }
             RtEvent::Phase { phase, experiment, tick } => {
-                let mut e = EventFrame::new(&d.rig, "rig-state", None);
+                // The experiment it names is for that experiment's audience: the hub sends
+                // everyone else the state without it.
+                let mut e = EventFrame::new(&d.rig, "rig-state", ExperimentId::from_loop(experiment));
                 e.status = Some(phase.as_str().into());
                 e.detail =
                     serde_json::json!({"tick": tick, "experiment": ExperimentId::from_loop(experiment).map(|e| e.0)});

@@ -129,6 +129,16 @@ impl Store {
         Self::open_with(dir, &StoreOptions::default()).await
     }
 
+    /// Opens the database a gateway has already made in `dir` (migrating it): the commands
+    /// beside `serve` (`user`, `token`, `prune`, `verify`) never create one, so a wrong
+    /// `--data-dir` is an error naming it, not a new empty database.
+    pub async fn open_existing(dir: &Path) -> StoreResult<Self> {
+        if !dir.join("gateway.sqlite").is_file() {
+            return Err(StoreError::NoDatabase(dir.to_path_buf()));
+        }
+        Self::open(dir).await
+    }
+
     /// Opens (creating and migrating) `dir/gateway.sqlite`.
     pub async fn open_with(dir: &Path, o: &StoreOptions) -> StoreResult<Self> {
         // The data directory holds password hashes and every record: only the gateway's user

@@ -35,6 +35,15 @@ pub enum StoreError {
         *used as f64 / 1e6, *needed as f64 / 1e6, *quota as f64 / 1e6
     )]
     Quota { owner: String, used: u64, needed: u64, quota: u64 },
+    /// A command other than `serve` was pointed at a directory without a gateway database.
+    #[error(
+        "no gateway database in {}: this is not a gateway's data directory; pass --data-dir (or \
+         RIG_GATEWAY_DATA_DIR, or --config with its data_dir) with the one the gateway serves from (a \
+         systemd install: --data-dir /var/lib/rig-gateway, as the rig-gateway user); a new gateway makes its \
+         database at its first start",
+        .0.display()
+    )]
+    NoDatabase(std::path::PathBuf),
 }
 
 impl StoreError {

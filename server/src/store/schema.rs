@@ -21,6 +21,7 @@ pub(crate) const FILES: &[(&str, &str)] = &[
     ("0006_twin.sql", include_str!("../../../migrations/0006_twin.sql")),
     ("0007_models.sql", include_str!("../../../migrations/0007_models.sql")),
     ("0008_replay.sql", include_str!("../../../migrations/0008_replay.sql")),
+    ("0009_user_lifecycle.sql", include_str!("../../../migrations/0009_user_lifecycle.sql")),
 ];
 
 /// One migration as sqlx's own resolver would read it from `file` (`NNNN_words.sql`).
