@@ -16,12 +16,15 @@ rustup component add rustfmt clippy >/dev/null 2>&1 || true
 # a downloaded browser) for the dashboard test; and the repository's own Python client
 # (clients/python, editable, with pandas and matplotlib) with mypy to check its types.
 # Debian's packages the tests drive: chromium (the dashboard), nginx and caddy (the reverse
-# proxies of deploy/), systemd's systemd-analyze (the unit as shipped).
+# proxies of deploy/), systemd's systemd-analyze (the unit as shipped), jq (the README's
+# blocks use it) and curl.
 need=()
 [ -x /usr/bin/chromium ] || need+=(chromium)
 [ -x /usr/sbin/nginx ] || need+=(nginx-light)
 [ -x /usr/bin/caddy ] || need+=(caddy)
 command -v systemd-analyze >/dev/null || need+=(systemd)
+command -v jq >/dev/null || need+=(jq)
+command -v curl >/dev/null || need+=(curl)
 if [ ${#need[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "== installing Debian's ${need[*]} for the tests"

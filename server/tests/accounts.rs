@@ -227,6 +227,10 @@ fn commands_refuse_a_data_directory_without_a_database() {
         assert!(err.contains(&format!("no gateway database in {d}")) && err.contains("--data-dir"), "{args:?}: {err}");
     }
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "no database or reserve file made");
+    // Asked for, it is made (a class added before the first start).
+    let out = rig_gateway(&["user", "add", "ada", "--role", "student", "--init", "--data-dir", d], None);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(dir.join("gateway.sqlite").is_file());
 }
 
 /// The shipped example configuration: printed by `config example`, valid for `config

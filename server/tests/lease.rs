@@ -207,7 +207,7 @@ async fn a_hundred_racing_bookings_one_wins_and_the_policy_names_its_rule() {
     assert!(ics.starts_with("BEGIN:VCALENDAR\r\n") && ics.contains(&format!("UID:booking-{id}@")), "{ics}");
     let (s, k) = send(winner_client, "POST", &u("/api/v1/auth/calendar-key"), None, None).await;
     assert_eq!(s, 201);
-    let feed = anonymous().get(u(k["url"].as_str().unwrap())).send().await.unwrap();
+    let feed = anonymous().get(k["url"].as_str().unwrap()).send().await.unwrap();
     assert_eq!(feed.status(), 200);
     assert!(feed.text().await.unwrap().contains(&format!("UID:booking-{id}@")));
     let wrong = anonymous().get(u("/api/v1/calendar.ics?key=0123")).send().await.unwrap();

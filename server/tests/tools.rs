@@ -2,7 +2,7 @@
 //! (an independent Python client written from the spec, and Rust clients for the
 //! back-pressure and privacy rules), MCAP read back by the `mcap` package from PyPI, and the
 //! repository's Python client package (its unittest suite, mypy --strict, and the Fig. 7-8
-//! example).
+//! example), and the READMEs' command blocks as a reader runs them.
 
 use std::time::{Duration, Instant};
 
@@ -286,4 +286,41 @@ async fn the_slot_holder_is_warned_in_a_foxglove_status_before_the_slot_ends() {
     let seen = ben_reads.await.unwrap();
     assert!(!warned(&seen), "{:?}", seen.statuses);
     gw.stop();
+}
+
+/// Every command block of README.md and clients/python/README.md, in order, as written
+/// (`tests/readme/run_blocks.py`: the ports and `cargo run` become this run's binary and
+/// ports, nothing else): the gateway it starts, the token, the curl experiment and its CSV,
+/// a booking an hour ahead, MCAP, the Python client, the configuration fragments, backup
+/// and prune, the identify-design-verify workflow. A block without its `<!-- readme: KIND
+/// -->` comment fails, so a new one cannot go untested.
+#[test]
+fn the_readmes_command_blocks_run_as_written() {
+    let work = temp_dir("readme");
+    let bin_dir =
+        std::path::Path::new(env!("CARGO_BIN_EXE_rig-gateway")).parent().unwrap().to_str().unwrap().to_string();
+    let (ok, out) = python(
+        &[
+            &repo("tests/readme/run_blocks.py"),
+            "--bin-dir",
+            &bin_dir,
+            "--repo",
+            &repo(""),
+            "--work",
+            work.to_str().unwrap(),
+            "--python",
+            &venv_python(),
+        ],
+        &[],
+        None,
+    );
+    let v = last_json(&out);
+    assert!(ok && v["ok"] == true, "{out}");
+    let blocks = v["blocks"].as_array().unwrap();
+    let ran = blocks.iter().filter(|b| b["kind"] != "skip").count();
+    assert!(ran >= 15 && blocks.iter().all(|b| b["ok"] == true), "{v}");
+    // What the blocks made is there: the CSV, the MCAP of the run, the figures.
+    for f in ["run1.csv", "result.csv", "figs/fig7_joint_angle.png"] {
+        assert!(work.join(f).is_file(), "{f}");
+    }
 }

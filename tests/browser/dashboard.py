@@ -39,7 +39,7 @@ FLAGS = [
     "--no-default-browser-check",
 ]
 
-PAGES = ["/", "/experiments/new", "/experiments", "/compare", "/frf", "/bookings", "/live/sim"]
+PAGES = ["/", "/experiments/new", "/experiments", "/compare", "/frf", "/bookings", "/live/sim", "/account"]
 
 
 class Console:
@@ -320,6 +320,24 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         expect(card.locator(".state")).to_contain_text("payload 0.30 kg", timeout=10_000)
         assert not unlabelled(ipage), unlabelled(ipage)
         shot(ipage, "14-monitor")
+        # The class list: every account, read-only for an instructor (admins change it).
+        ipage.get_by_role("link", name="Users").click()
+        expect(ipage.locator("h1")).to_have_text("Users")
+        table = ipage.locator("#users")
+        expect(table.locator("tr", has_text=student[0])).to_contain_text("student")
+        expect(table.locator("tr", has_text=instructor[0])).to_contain_text("instructor")
+        expect(ipage.get_by_role("button", name="Add user")).to_have_count(0)
+        shot(ipage, "15-users")
+        # Their own account, from their name at the top right.
+        ipage.locator("#who a").click()
+        expect(ipage.locator("h1")).to_have_text("Your account")
+        assert not unlabelled(ipage), unlabelled(ipage)
+        shot(ipage, "16-account")
+        # The API for people, from the OpenAPI document.
+        ipage.get_by_role("link", name="API").click()
+        expect(ipage.locator("h1")).to_have_text("HTTP API")
+        expect(ipage.locator("section.op", has_text="/api/v1/experiments/{id}/samples").first).to_contain_text("header")
+        shot(ipage, "17-api")
         ictx.close()
 
         # --- A phone, and the dark scheme ----------------------------------------------------

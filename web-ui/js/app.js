@@ -16,6 +16,7 @@ const routes = [
   [/^\/monitor$/, 'monitor'],
   [/^\/users$/, 'users'],
   [/^\/account$/, 'account'],
+  [/^\/api-docs$/, 'apidocs'],
 ];
 
 export const ctx = { me: null, banner };

@@ -58,28 +58,51 @@ pub fn check_email(email: &str) -> Result<(), AuthError> {
     }
 }
 
-/// Parses a roster: a header naming the columns `name` and `role` (and optionally `email`,
-/// in any order), then one user a line; every row is checked before anything is added, an
-/// error names its line and field.
+/// The fields of one CSV line: separated by `sep`, each optionally in double quotes (a
+/// quote inside a quoted field doubled), trimmed.
+fn fields(line: &str, sep: char) -> Vec<String> {
+    let (mut out, mut cur, mut quoted, mut chars) = (Vec::new(), String::new(), false, line.chars().peekable());
+    while let Some(c) = chars.next() {
+        match c {
+            '"' if quoted && chars.peek() == Some(&'"') => {
+                cur.push('"');
+                chars.next();
+            }
+            '"' => quoted = !quoted,
+            c if c == sep && !quoted => out.push(std::mem::take(&mut cur).trim().to_string()),
+            c => cur.push(c),
+        }
+    }
+    out.push(cur.trim().to_string());
+    out
+}
+
+/// Parses a roster as spreadsheets export it: a header naming the columns `name` and
+/// `role` (and optionally `email`, in any order, any case), then one user a line; fields
+/// separated by commas (or semicolons, when the header has them), optionally quoted; a
+/// byte-order mark is ignored and roles may be capitalised. Every row is checked before
+/// anything is added; an error names its line and field.
 pub fn parse_roster(text: &str) -> Result<Vec<RosterRow>, AuthError> {
     let bad = |line: usize, why: String| AuthError::Invalid { field: "roster", reason: format!("line {line}: {why}") };
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
     let Some((_, header)) = lines.next() else {
         return Err(bad(1, "empty; the first line names the columns: name,role,email".into()));
     };
-    let cols: Vec<String> = header.split(',').map(|c| c.trim().to_ascii_lowercase()).collect();
+    let sep = if header.contains(';') && !header.contains(',') { ';' } else { ',' };
+    let cols: Vec<String> = fields(header, sep).iter().map(|c| c.to_ascii_lowercase()).collect();
     let at = |c: &str| cols.iter().position(|x| x == c);
     let (Some(n), Some(r)) = (at("name"), at("role")) else {
         return Err(bad(1, format!("the header must name the columns name and role (and email), got {header:?}")));
     };
-    let e = at("email");
+    let e = at("email").or_else(|| at("e-mail"));
     let mut out: Vec<RosterRow> = Vec::new();
     for (i, line) in lines {
-        let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        let get = |k: usize| f.get(k).copied().unwrap_or("");
+        let f = fields(line, sep);
+        let get = |k: usize| f.get(k).map_or("", String::as_str);
         let name = get(n).to_string();
         check_name(&name).map_err(|err| bad(i + 1, err.to_string()))?;
-        let role = Role::parse(get(r))
+        let role = Role::parse(&get(r).to_ascii_lowercase())
             .ok_or_else(|| bad(i + 1, format!("role: must be student, instructor or admin, got {:?}", get(r))))?;
         let email = e.map(get).filter(|s| !s.is_empty()).map(str::to_string);
         if let Some(m) = &email {
@@ -360,6 +383,12 @@ mod tests {
         assert_eq!(r.len(), 2);
         assert_eq!((r[0].name.as_str(), r[0].role, r[0].email.as_deref()), ("ada", Role::Student, Some("ada@uni.edu")));
         assert_eq!((r[1].role, r[1].email.as_deref()), (Role::Instructor, None));
+        // As a spreadsheet saves it: a byte-order mark, quotes, semicolons, capitals.
+        let r =
+            parse_roster("\u{feff}\"Name\";\"Role\";\"E-mail\"\r\n\"ada\";\"Student\";\"ada@uni.edu\"\r\n").unwrap();
+        assert_eq!((r[0].name.as_str(), r[0].role, r[0].email.as_deref()), ("ada", Role::Student, Some("ada@uni.edu")));
+        let r = parse_roster("name,role,email\n\"bob\",INSTRUCTOR,\"bob@uni.edu\"\n").unwrap();
+        assert_eq!((r[0].role, r[0].email.as_deref()), (Role::Instructor, Some("bob@uni.edu")));
         for (text, says) in [
             ("", "line 1: empty"),
             ("who,what\nada,student\n", "line 1: the header must name"),

@@ -23,6 +23,11 @@ pub struct Place {
     /// The gateway's TOML configuration (its data_dir is used).
     #[arg(long, env = "RIG_GATEWAY_CONFIG")]
     pub config: Option<PathBuf>,
+    /// Make the database if the directory has none yet, as the gateway's first start would
+    /// (to add a class before the first start). Without it, a directory that holds no
+    /// gateway database is refused, naming it.
+    #[arg(long)]
+    pub init: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -164,7 +169,8 @@ async fn open(place: &Place) -> Result<Accounts, AccountCliError> {
 async fn open_with_config(place: &Place) -> Result<(Accounts, Config), AccountCliError> {
     let args = ServeArgs { data_dir: place.data_dir.clone(), config: place.config.clone(), ..ServeArgs::default() };
     let config = Config::load(&args)?;
-    let store = Store::open_existing(&config.data_dir).await?;
+    let store =
+        if place.init { Store::open(&config.data_dir).await? } else { Store::open_existing(&config.data_dir).await? };
     Ok((Accounts::new(store), config))
 }
 

@@ -9,8 +9,7 @@ use clap::Subcommand;
 
 use crate::config::{Config, ConfigError, ServeArgs};
 
-/// The example configuration, as shipped in `deploy/gateway.example.toml`.
-pub const EXAMPLE: &str = include_str!("../../../deploy/gateway.example.toml");
+pub use crate::config::EXAMPLE;
 
 #[derive(Debug, Clone, Subcommand)]
 pub enum ConfigCommand {

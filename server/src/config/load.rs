@@ -357,7 +357,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("rg-config-ex-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let f = dir.join("gw.toml");
-        let ex = crate::cli::config::EXAMPLE;
+        let ex = super::EXAMPLE;
         std::fs::write(&f, ex).unwrap();
         let from_example = Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap();
         assert_eq!(from_example, Config::load(&ServeArgs::default()).unwrap());

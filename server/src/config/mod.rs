@@ -20,6 +20,10 @@ use serde::{Deserialize, Serialize};
 
 pub use args::{LogFormat, ServeArgs};
 
+/// The example configuration, as shipped in `deploy/gateway.example.toml`: every section and
+/// key at its default (`rig-gateway config example`; `load.rs` tests that it is the defaults).
+pub const EXAMPLE: &str = include_str!("../../../deploy/gateway.example.toml");
+
 /// What drives a rig's arm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

@@ -42,6 +42,17 @@ fn time(field: &str, v: &str) -> ApiResult<i64> {
     })
 }
 
+/// A list filter (`from`, `to`): an RFC 3339 time, or a date (its midnight UTC), as every
+/// list of the API takes them.
+fn filter_time(field: &str, v: &str) -> ApiResult<i64> {
+    crate::time::parse_filter(v).and_then(|s| parse_rfc3339(&s)).ok_or_else(|| {
+        ApiError::invalid(
+            field,
+            format!("must be an RFC 3339 time (2026-12-14T09:00:00Z) or a date (2026-12-14), got {v:?}"),
+        )
+    })
+}
+
 /// A booking as `p` may see it.
 pub(crate) fn view(b: &Booking, p: &Principal, now: i64) -> BookingView {
     let yours = b.holder == p.name;
@@ -184,8 +195,8 @@ pub async fn list(
 ) -> ApiResult<Json<BookingPage>> {
     require(&p, Scope::ExperimentsRead)?;
     let now = state.jobs.leases().now_ms();
-    let from_ms = q.from.as_deref().map(|v| time("from", v)).transpose()?.unwrap_or(now);
-    let to_ms = q.to.as_deref().map(|v| time("to", v)).transpose()?.unwrap_or(from_ms + 14 * 86_400_000);
+    let from_ms = q.from.as_deref().map(|v| filter_time("from", v)).transpose()?.unwrap_or(now);
+    let to_ms = q.to.as_deref().map(|v| filter_time("to", v)).transpose()?.unwrap_or(from_ms + 14 * 86_400_000);
     if to_ms <= from_ms || to_ms - from_ms > 366 * 86_400_000 {
         return Err(ApiError::invalid("to", "must be after from, by at most 366 days"));
     }

@@ -95,6 +95,11 @@ where
                 ApiError::BadRequest(format!("cannot read the body: {e}"))
             }
         })?;
+        // Every body of the API is an object: serde would also read a struct from an array
+        // of its fields in order (`[null, null]`), which no client means.
+        if bytes.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'[') {
+            return Err(ApiError::invalid("body", "must be a JSON object, got an array"));
+        }
         Ok(Self(parse(&bytes)?))
     }
 }

@@ -36,8 +36,10 @@ pub struct UserDto {
 #[serde(deny_unknown_fields)]
 pub struct NewUserDto {
     /// 1-64 of [A-Za-z0-9._-].
+    #[schema(pattern = "^[A-Za-z0-9._-]{1,64}$")]
     pub name: String,
     pub role: Role,
+    #[schema(format = Email, max_length = 254)]
     pub email: Option<String>,
 }
 
@@ -55,6 +57,7 @@ pub struct LoginLinkDto {
 pub struct UserPatchDto {
     pub disabled: Option<bool>,
     /// An address, or "" to clear it.
+    #[schema(max_length = 254)]
     pub email: Option<String>,
 }
 
@@ -127,6 +130,8 @@ pub async fn list(State(state): State<AppState>, Extension(p): Extension<Princip
 /// Add a user (admin); the answer is their one-time login link, shown once.
 #[utoipa::path(post, path = "/api/v1/users", tag = "users", request_body = NewUserDto,
     responses((status = 201, body = LoginLinkDto),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "Not an admin"),
         (status = 409, body = Problem, content_type = "application/problem+json", description = "The name is taken"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad name or e-mail")))]
@@ -138,7 +143,7 @@ pub async fn add(
     ApiJson(u): ApiJson<NewUserDto>,
 ) -> ApiResult<Response> {
     require_admin(&p)?;
-    let code = state.accounts.add_with_link(&u.name, u.role, u.email.as_deref().filter(|e| !e.is_empty())).await?;
+    let code = state.accounts.add_with_link(&u.name, u.role, u.email.as_deref()).await?;
     state.accounts.audit(&p.name, "user.add", Some(&u.name), from(&p).as_deref(), Some(u.role.as_str())).await;
     Ok((StatusCode::CREATED, Json(link(&state, &client, &headers, &u.name, &code))).into_response())
 }
@@ -147,7 +152,8 @@ pub async fn add(
 #[utoipa::path(post, path = "/api/v1/users/{name}/reset", tag = "users", params(("name" = String, Path)),
     responses((status = 201, body = LoginLinkDto),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "Not an admin"),
-        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such user")))]
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such user"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "The user is disabled")))]
 pub async fn reset(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
@@ -165,8 +171,12 @@ pub async fn reset(
 #[utoipa::path(patch, path = "/api/v1/users/{name}", tag = "users", params(("name" = String, Path)),
     request_body = UserPatchDto,
     responses((status = 204, description = "Changed"),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "Not an admin"),
-        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such user")))]
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such user"),
+        (status = 422, body = Problem, content_type = "application/problem+json",
+            description = "A bad e-mail, or disabling your own account")))]
 pub async fn patch(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
@@ -222,6 +232,8 @@ pub async fn remove(
 /// a fresh one.
 #[utoipa::path(put, path = "/api/v1/auth/password", tag = "auth", request_body = PasswordDto,
     responses((status = 204, description = "Changed; a new session cookie is set"),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "Not a browser session"),
         (status = 422, body = Problem, content_type = "application/problem+json",
             description = "The present password is wrong or missing, or the new one too short")))]

@@ -24,7 +24,7 @@ use crate::state::AppState;
 struct Assets;
 
 /// The dashboard's page addresses: each serves `index.html`, whose router draws the page.
-pub const PAGES: [&str; 12] = [
+pub const PAGES: [&str; 13] = [
     "/",
     "/login",
     "/live/{rig}",
@@ -37,6 +37,7 @@ pub const PAGES: [&str; 12] = [
     "/monitor",
     "/users",
     "/account",
+    "/api-docs",
 ];
 
 /// The dashboard's routes, gzipped.
@@ -90,7 +91,7 @@ mod tests {
         let src = std::str::from_utf8(&app.data).expect("utf-8");
         for name in [
             "rigs", "login", "live", "results", "new", "detail", "compare", "frf", "bookings", "monitor", "users",
-            "account",
+            "account", "apidocs",
         ] {
             assert!(src.contains(&format!("'{name}']")), "app.js routes {name}");
             assert!(Assets::get(&format!("js/pages/{name}.js")).is_some(), "js/pages/{name}.js is embedded");

@@ -40,7 +40,7 @@ pub enum StoreError {
         "no gateway database in {}: this is not a gateway's data directory; pass --data-dir (or \
          RIG_GATEWAY_DATA_DIR, or --config with its data_dir) with the one the gateway serves from (a \
          systemd install: --data-dir /var/lib/rig-gateway, as the rig-gateway user); a new gateway makes its \
-         database at its first start",
+         database at its first start (or `user add --init` / `user import --init` before it)",
         .0.display()
     )]
     NoDatabase(std::path::PathBuf),

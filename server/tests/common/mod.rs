@@ -35,7 +35,8 @@ pub fn cli(args: &[&str], dir: &Path) -> String {
 
 /// Adds a user with `rig-gateway user add`; returns the password it printed.
 pub fn user_add(dir: &Path, name: &str, role: &str) -> String {
-    let out = cli(&["user", "add", name, "--role", role], dir);
+    // --init: some tests add their users before the gateway's first start.
+    let out = cli(&["user", "add", name, "--role", role, "--init"], dir);
     // "user NAME (ROLE) added; password (shown once): PASSWORD"
     out.trim().rsplit(' ').next().unwrap().to_string()
 }

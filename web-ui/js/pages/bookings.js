@@ -33,6 +33,7 @@ export async function render(root, _, ctx) {
       <label>Note<input name="note" autocomplete="off"></label>` : ''}
     </div><p class="err" id="err" role="alert"></p><button class="primary">Book</button> <span id="ok" class="ok" role="status"></span></form>
     <section class="card"><h2>Your bookings</h2><ul id="mine"></ul>
+      <h3 class="small">Past sessions</h3><ul id="past" class="small"></ul>
       <p class="small"><button id="ics">Calendar feed address</button> <a href="/api/v1/calendar.ics" download="bookings.ics">Download .ics</a></p><p id="feed" class="small muted"></p></section>
     </div>`;
   const $ = (s) => root.querySelector(s);
@@ -65,6 +66,9 @@ export async function render(root, _, ctx) {
         days[d].append(el);
       }
     }
+    const past = mine.items.filter((b) => b.status === 'ended' && b.kind !== 'maintenance').slice(0, 5);
+    $('#past').innerHTML = past.length === 0 ? '<li class="muted">None yet.</li>' : past.map((b) => `<li>${esc(b.rig)} ${new Date(b.start).toLocaleString()} <span class="badge">${esc(b.status)}</span>
+      <a href="/api/v1/bookings/${b.id}/samples?format=mcap" download="session-${b.id}.mcap">Download the session (MCAP)</a></li>`).join('');
     const up = mine.items.filter((b) => b.status === 'upcoming' || b.status === 'active');
     $('#mine').innerHTML = up.length === 0 ? '<li class="muted">None.</li>' : up.map((b) => `<li data-id="${b.id}">${esc(b.rig)} ${new Date(b.start).toLocaleString()} – ${new Date(b.end).toLocaleTimeString()} <span class="badge">${esc(b.status)}</span>
       <button data-act="extend" aria-label="Extend booking ${b.id} by 15 minutes">+15 min</button> <button data-act="cancel" aria-label="Cancel booking ${b.id}">Cancel</button></li>`).join('');

@@ -1,6 +1,6 @@
 // One experiment: status (followed live until it ends), metrics, parameters, every channel
 // plotted (drag to zoom, the buttons to pan, double-click to reset; the plots share one
-// cursor), CSV and JSON downloads, "run again", sharing, cancel. A run on a real rig shows its
+// cursor), CSV, JSON and MCAP downloads, "run again", sharing, cancel. A run on a real rig shows its
 // digital twin (the prediction dashed beside the measurement, the twin's error) and offers to
 // carry on with the twin when the rig faults.
 import { get, post, api, esc, fmt } from '../api.js';
@@ -25,7 +25,7 @@ export async function render(root, [id], ctx) {
   root.innerHTML = `
     <h1>Experiment ${esc(id)}</h1>
     <p class="row"><span id="status"></span>
-      <a class="button" id="csv" download>Download CSV</a> <a class="button" id="json" download>Download JSON</a>
+      <a class="button" id="csv" download>Download CSV</a> <a class="button" id="json" download>Download JSON</a> <a class="button" id="mcap" download title="For Foxglove Studio and PlotJuggler">Download MCAP</a>
       <button id="again" class="primary">Run again</button> <button id="twin" hidden title="Run this experiment on the rig's simulated twin (it never touches the arm)">Carry on with the twin</button>
       <button id="cancel" hidden>Cancel</button>
       <a class="button" href="/compare?ids=${esc(id)}">Compare with…</a></p>
@@ -45,6 +45,7 @@ export async function render(root, [id], ctx) {
   const show = () => {
     $('#status').innerHTML = `<span class="badge st-${esc(e.status)}">${esc(e.status)}</span> ${esc(e.rig)}, by ${esc(e.owner)}${e.status === 'running' ? `, ${Math.round(e.progress * 100)} %` : ''}${e.queue_position != null ? `, queue position ${e.queue_position + 1}` : ''}${e.error ? ` <span class="bad">${esc(e.error)}</span>` : ''}`;
     $('#csv').href = e.links.samples_csv; $('#json').href = e.links.samples_json;
+    $('#mcap').href = e.links.samples_json.replace('format=json', 'format=mcap');
     $('#cancel').hidden = DONE.includes(e.status);
     const m = e.metrics;
     const none = DONE.includes(e.status) ? `None: the run did not finish (${esc(e.status)}).` : 'When it ends.';
