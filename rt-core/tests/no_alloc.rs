@@ -83,20 +83,25 @@ fn the_tick_does_not_allocate() {
             lp.step(d + 50_000);
         }
     };
-    // A consumer parked on the doorbell, so the tick's ring really wakes a thread.
+    // A consumer on the doorbell, so that the tick's ring really unparks a thread. It counts
+    // the wakes it sees before `stop`; its park times out only after a minute, so a wake
+    // within the test's deadline is a ring's (or the token a ring left while it was not yet
+    // parked: a consumer the scheduler starts late still sees the ticks' rings).
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let woken = std::sync::Arc::new(AtomicU64::new(0));
     let (registered_tx, registered) = std::sync::mpsc::channel();
     let consumer = {
-        let (bell, stop) = (ports.doorbell.clone(), stop.clone());
+        let (bell, stop, woken) = (ports.doorbell.clone(), stop.clone(), woken.clone());
         std::thread::spawn(move || {
             assert!(bell.register_current());
             registered_tx.send(()).unwrap();
-            let mut wakes = 0u64;
-            while !stop.load(Ordering::Acquire) {
-                bell.wait(std::time::Duration::from_secs(5));
-                wakes += 1;
+            loop {
+                bell.wait(std::time::Duration::from_secs(60));
+                if stop.load(Ordering::Acquire) {
+                    break;
+                }
+                woken.fetch_add(1, Ordering::Release);
             }
-            wakes
         })
     };
     // Parked before the first tick: otherwise a slow thread start leaves the ticks' rings
@@ -113,9 +118,15 @@ fn the_tick_does_not_allocate() {
     let (allocs, frees) = counted(|| step(&mut lp, &ports, 600));
     assert_eq!((allocs, frees), (0, 0), "a noise experiment");
     assert_eq!(lp.phase(), Phase::Idle);
+    // The ticks rang: the consumer wakes (however late the scheduler runs it).
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while woken.load(Ordering::Acquire) == 0 {
+        assert!(std::time::Instant::now() < deadline, "the doorbell woke its consumer within 30 s");
+        std::thread::yield_now();
+    }
     stop.store(true, Ordering::Release);
     ports.doorbell.ring();
-    assert!(consumer.join().unwrap() > 0, "the doorbell woke its consumer");
+    consumer.join().unwrap();
 }
 
 #[test]

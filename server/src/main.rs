@@ -80,6 +80,8 @@ fn serve(args: &ServeArgs) -> anyhow::Result<()> {
     raise_fd_limit();
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     rt.block_on(async move {
+        // SIGTERM and Ctrl-C are a safe stop from here on (before "listening on" is said).
+        let shutdown = server::shutdown_signal();
         let listener =
             tokio::net::TcpListener::bind(config.listen).await.with_context(|| format!("cannot listen on {}", config.listen))?;
         let addr = listener.local_addr()?;
@@ -96,7 +98,7 @@ fn serve(args: &ServeArgs) -> anyhow::Result<()> {
                 println!("first start: admin password {p} (shown once; set RIG_GATEWAY_ADMIN_PASSWORD to choose it)");
             }
         }
-        server::run(listener, state, server::shutdown_signal()).await?;
+        server::run(listener, state, shutdown).await?;
         Ok(())
     })
 }

@@ -189,6 +189,11 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         expect(page.locator("#status")).to_contain_text("succeeded", timeout=60_000)
         expect(page.locator("#plots .uplot")).to_have_count(4)
         expect(page.locator("#metrics")).to_contain_text("Settling time")
+        # Every plot's value axis reads as magnitudes: two or more distinct tick labels, not
+        # a lone "0" (uPlot draws them on a canvas; its axes keep the labels it drew).
+        ticks = page.evaluate("() => window.__charts.map((c) => [...new Set(c.axes[1]._values || [])])")
+        assert all(len(t) >= 2 for t in ticks), f"detail plots' value ticks: {ticks}"
+        seen["detail_ticks"] = ticks
         shot(page, "05-detail")
         with page.expect_download() as dl:
             page.get_by_role("link", name="Download CSV").click()
@@ -255,6 +260,13 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         # Every plot has a finite range: something was drawn, not an empty frame.
         page.wait_for_function("() => window.__live.yFinite === true")
         expect(page.locator("#p-angles .uplot")).to_have_count(1)
+        # Time runs from the experiment's start, and every value axis has magnitudes.
+        page.wait_for_function(f"() => window.__live.xlabel === 't since #{rt_id} started (s)'")
+        page.wait_for_function(
+            "() => window.__live.charts.every((c) => new Set(c.axes[1]._values || []).size >= 2)")
+        x0 = page.evaluate("() => window.__live.charts[0].data[0][0]")
+        assert 0 <= x0 < 0.5, f"the live plot starts at t = {x0} s, not at the run's start"
+        seen["live_ticks"] = page.evaluate("() => window.__live.charts.map((c) => c.axes[1]._values)")
         shot(page, "09-live")
         # The connection drops: the page says so and greys the plots, then reconnects.
         page.evaluate("() => window.__live.sock.ws.close()")

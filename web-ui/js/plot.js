@@ -48,9 +48,11 @@ export function chart(el, title, series, opts = {}) {
     title, width, height: opts.height || 200,
     scales: { x: { time: false, ...(opts.xlog ? { distr: 3, log: 10 } : {}) }, y: { range },
               ...Object.fromEntries(extra.map((k) => [k, { range }])) },
-    axes: [{ label: opts.xlabel || 't (s)', stroke: fg, grid },
-           { label: opts.ylabel || '', stroke: fg, grid, values: ticks, size: 56 },
-           ...extra.map((k) => ({ scale: k, side: 1, label: k, stroke: fg, grid: { show: false }, values: ticks, size: 56 }))],
+    // A compact time axis and ticks every 18 px at least, so that a short plot (150 px)
+    // still shows three or more labelled magnitudes, never a lone "0".
+    axes: [{ label: opts.xlabel || 't (s)', stroke: fg, grid, size: 32, labelSize: 18, labelGap: 0 },
+           { label: opts.ylabel || '', stroke: fg, grid, values: ticks, size: 60, space: 18 },
+           ...extra.map((k) => ({ scale: k, side: 1, label: k, stroke: fg, grid: { show: false }, values: ticks, size: 60, space: 18 }))],
     series: [{ label: opts.xlabel || 't' }, ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.5,
       ...(s.dash ? { dash: s.dash } : {}), ...(s.scale ? { scale: s.scale } : {}) }))],
     cursor: { drag: { x: true, y: false }, ...(opts.sync ? { sync: opts.sync } : {}) },

@@ -101,6 +101,7 @@ export async function render(root, [id], ctx) {
     charts[1].setData(with_twin([t, col('gamma_c')], 'gamma_c'));
     charts[2].setData(with_twin([t, col('voltage')], 'voltage'));
     charts[3].setData([t, gaps(tipErr)]);
+    window.__charts = charts; // the browser test reads the axes' tick labels
     const span = () => { const x = charts[0].scales.x; return [x.min, x.max]; };
     const setX = (a, b) => { for (const c of charts) c.setScale('x', { min: a, max: b }); };
     $('#left').onclick = () => { const [a, b] = span(); const w = b - a; const na = Math.max(t[0], a - w / 2); setX(na, na + w); };

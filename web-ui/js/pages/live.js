@@ -41,42 +41,56 @@ export async function render(root, [rig], ctx) {
   const stats = { received: 0, frames: 0, newestArrival: 0, newestTick: -1, drawnTick: -1, firstDraw: null, lagHist: new Uint32Array(1001), draws: 0 };
   window.__live = stats;
   let dirty = false, last = null;
+  // Time on the plots: seconds since the experiment on the rig started (0 at its first
+  // sample), or, before any, since this page began receiving; a new experiment starts the
+  // plots afresh at 0.
+  let t0 = null;
+  const clock = (tick, experiment) => {
+    if (experiment != null && experiment !== stats.experiment) {
+      stats.experiment = experiment; t0 = tick; build(`t since #${experiment} started (s)`);
+    }
+    if (t0 === null) t0 = tick;
+    return (tick - t0) * 0.002;
+  };
 
-  const build = () => {
+  const build = (xlabel = stats.experiment ? `t since #${stats.experiment} started (s)` : 't since this page opened (s)') => {
     charts.forEach(dispose);
     const w = WINDOWS[mode];
     const cap = w.secs * w.rate;
+    const o = (ylabel, height) => ({ xlabel, ylabel, ...(height ? { height } : {}) });
     if (mode === 'full') {
       ring = new Ring(['x', ...ANGLES, 'gamma_c', 'voltage'], cap);
       charts = [
-        chart($('#p-angles'), 'Angles (rad)', ANGLES.map((s) => ({ label: LABELS[s], color: COLORS[s] }))),
-        chart($('#p-gamma'), 'Coupling torque', [{ label: LABELS.gamma_c, color: COLORS.gamma_c }], { height: 150 }),
-        chart($('#p-volt'), 'Motor voltage', [{ label: LABELS.voltage, color: COLORS.voltage }], { height: 150 }),
+        chart($('#p-angles'), 'Angles (rad)', ANGLES.map((s) => ({ label: LABELS[s], color: COLORS[s] })), o('rad')),
+        chart($('#p-gamma'), 'Coupling torque', [{ label: LABELS.gamma_c, color: COLORS.gamma_c }], o('Γc (N m)', 150)),
+        chart($('#p-volt'), 'Motor voltage', [{ label: LABELS.voltage, color: COLORS.voltage }], o('V (V)', 150)),
       ];
     } else {
       const mm = (s) => [`${s}_min`, `${s}_max`];
       ring = new Ring(['x', ...ANGLES.flatMap(mm), ...mm('gamma_c'), ...mm('voltage')], cap);
       const env = (s) => [{ label: LABELS[s] + ' min', color: COLORS[s], dash: [4, 3] }, { label: LABELS[s] + ' max', color: COLORS[s] }];
       charts = [
-        chart($('#p-angles'), 'Angles (rad), min/max per 20 ms', ANGLES.flatMap(env)),
-        chart($('#p-gamma'), 'Coupling torque, min/max', env('gamma_c'), { height: 150 }),
-        chart($('#p-volt'), 'Motor voltage, min/max', env('voltage'), { height: 150 }),
+        chart($('#p-angles'), 'Angles (rad), min/max per 20 ms', ANGLES.flatMap(env), o('rad')),
+        chart($('#p-gamma'), 'Coupling torque, min/max', env('gamma_c'), o('Γc (N m)', 150)),
+        chart($('#p-volt'), 'Motor voltage, min/max', env('voltage'), o('V (V)', 150)),
       ];
     }
+    stats.xlabel = xlabel;
+    stats.charts = charts;
   };
   build();
 
   const onMessage = (v) => {
     if (v.type === 'samples' && v.stream === 'full' && mode === 'full') {
       for (const s of v.samples) {
-        ring.push([s.tick * 0.002, ...ANGLES.map((k) => s[k] ?? NaN), s.gamma_c, s.voltage]);
+        ring.push([clock(s.tick, s.experiment), ...ANGLES.map((k) => s[k] ?? NaN), s.gamma_c, s.voltage]);
         last = s; stats.newestTick = s.tick;
       }
       stats.received += v.samples.length; stats.frames++; stats.newestArrival = performance.now(); dirty = true;
       $('#private').textContent = '';
     } else if (v.type === 'samples' && v.stream === 'decimated' && mode === 'wide') {
       for (const w of v.windows) {
-        ring.push([w.tick * 0.002, ...ANGLES.flatMap((k) => [w.min[k] ?? NaN, w.max[k] ?? NaN]),
+        ring.push([clock(w.tick, w.experiment), ...ANGLES.flatMap((k) => [w.min[k] ?? NaN, w.max[k] ?? NaN]),
           w.min.gamma_c, w.max.gamma_c, w.min.voltage, w.max.voltage]);
         last = { theta_m: w.max.theta_m, theta_t: w.max.theta_t, theta_t_ref: w.max.theta_t_ref };
         stats.newestTick = w.tick;

@@ -14,7 +14,7 @@ export async function render(root, _, ctx) {
       <button class="primary">Add user</button></form>` : ''}
     <p id="link" class="card" hidden role="status"></p>
     <p class="err" id="err" role="alert"></p>
-    <p class="small muted">For a whole class: <code>rig-gateway user import roster.csv</code> (README, "Accounts").</p>
+    <p class="small muted">For a whole class: <code>rig-gateway user import roster.csv</code> (README, "The admin's day").</p>
     <table class="list" id="users"><caption class="small muted">Accounts</caption>
       <thead><tr><th scope="col">Name</th><th scope="col">Role</th><th scope="col">State</th><th scope="col">E-mail</th><th scope="col">Tokens</th><th scope="col">Created</th>${admin ? '<th scope="col">Actions</th>' : ''}</tr></thead>
       <tbody></tbody></table>`;
