@@ -46,6 +46,20 @@ fn gateway_behind(dir: &Path, public: &str) -> Gateway {
     Gateway::start_with(dir, &["--config", cfg.to_str().unwrap()])
 }
 
+/// Logs `user` in through the proxy at `public`, as a browser on that origin would; returns
+/// the session cookie (`rgw_session=...`).
+async fn login_through(public: &str, user: &str, password: &str) -> String {
+    let r = reqwest::Client::new()
+        .post(format!("{public}/api/v1/auth/login"))
+        .header("origin", public)
+        .json(&json!({"username": user, "password": password}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    r.headers()["set-cookie"].to_str().unwrap().split(';').next().unwrap().to_string()
+}
+
 async fn wait_up(url: &str) {
     let deadline = Instant::now() + Duration::from_secs(30);
     let c = reqwest::Client::new();
@@ -109,15 +123,7 @@ async fn the_dashboard_works_through_nginx_that_rewrites_the_host() {
     // A browser's write through the proxy, with the cookie: its Origin is the public one.
     let ada = user_add(&dir, "ada", "student");
     let browser = reqwest::Client::new();
-    let r = browser
-        .post(format!("{public}/api/v1/auth/login"))
-        .header("origin", &public)
-        .json(&json!({"username": "ada", "password": ada}))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 200);
-    let cookie = r.headers()["set-cookie"].to_str().unwrap().split(';').next().unwrap().to_string();
+    let cookie = login_through(&public, "ada", &ada).await;
     let r = browser
         .post(format!("{public}/api/v1/auth/calendar-key"))
         .header("origin", &public)
@@ -208,15 +214,7 @@ async fn a_session_writes_and_streams_through_caddy() {
     );
     wait_up(&public).await;
     let ada = user_add(&dir, "ada", "student");
-    let r = reqwest::Client::new()
-        .post(format!("{public}/api/v1/auth/login"))
-        .header("origin", &public)
-        .json(&json!({"username": "ada", "password": ada}))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 200);
-    let cookie = r.headers()["set-cookie"].to_str().unwrap().split(';').next().unwrap().to_string();
+    let cookie = login_through(&public, "ada", &ada).await;
     let r = reqwest::Client::new()
         .post(format!("{public}/api/v1/experiments"))
         .header("origin", &public)

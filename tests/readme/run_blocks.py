@@ -36,7 +36,7 @@ MARK = re.compile(r"<!--\s*readme:\s*(\w+)\s*(.*?)\s*-->")
 
 
 def blocks(path: Path):
-    """(line, kind, note, text) of each code block (indented or fenced) of a Markdown file."""
+    """(line, (kind, note) or None, text) of each code block (indented or fenced) of a Markdown file."""
     lines = path.read_text().split("\n")
     out, i, mark = [], 0, None
     while i < len(lines):

@@ -66,6 +66,22 @@ pub struct UserRow {
     pub pending: bool,
 }
 
+impl UserRow {
+    /// "disabled", "invited" (a one-time link not used yet) or "active".
+    pub fn state(&self) -> &'static str {
+        match (self.disabled, self.pending) {
+            (true, _) => "disabled",
+            (false, true) => "invited",
+            (false, false) => "active",
+        }
+    }
+}
+
+/// The one-time login link of `code` at the gateway's address `base`.
+pub fn once_url(base: &str, code: &str) -> String {
+    format!("{base}/api/v1/auth/once?code={code}")
+}
+
 /// The accounts of one gateway database.
 #[derive(Debug, Clone)]
 pub struct Accounts {
@@ -304,22 +320,30 @@ impl Accounts {
 
     /// Disables a user: their tokens and sessions stop working at once.
     pub async fn disable_user(&self, name: &str) -> Result<(), AuthError> {
+        self.set_disabled(name, true).await
+    }
+
+    /// Disables (ending every session) or enables a user.
+    pub(super) async fn set_disabled(&self, name: &str, disabled: bool) -> Result<(), AuthError> {
         let name = name.to_string();
         self.store
             .write(move |c| {
                 let name = name.clone();
                 Box::pin(async move {
-                    let r = sqlx::query("UPDATE users SET disabled = 1 WHERE name = ?")
+                    let r = sqlx::query("UPDATE users SET disabled = ? WHERE name = ?")
+                        .bind(i64::from(disabled))
                         .bind(&name)
                         .execute(&mut *c)
                         .await?;
                     if r.rows_affected() == 0 {
                         return Ok(Err(AuthError::NoUser(name)));
                     }
-                    sqlx::query("DELETE FROM sessions WHERE user_id = (SELECT id FROM users WHERE name = ?)")
-                        .bind(&name)
-                        .execute(&mut *c)
-                        .await?;
+                    if disabled {
+                        sqlx::query("DELETE FROM sessions WHERE user_id = (SELECT id FROM users WHERE name = ?)")
+                            .bind(&name)
+                            .execute(&mut *c)
+                            .await?;
+                    }
                     Ok(Ok(()))
                 })
             })

@@ -185,22 +185,7 @@ impl Accounts {
     /// Enables a disabled user again (their old sessions stay ended; tokens work again
     /// unless revoked).
     pub async fn enable_user(&self, name: &str) -> Result<(), AuthError> {
-        let name = name.to_string();
-        self.store
-            .write(move |c| {
-                let name = name.clone();
-                Box::pin(async move {
-                    let r = sqlx::query("UPDATE users SET disabled = 0 WHERE name = ?")
-                        .bind(&name)
-                        .execute(&mut *c)
-                        .await?;
-                    if r.rows_affected() == 0 {
-                        return Ok(Err(AuthError::NoUser(name)));
-                    }
-                    Ok(Ok(()))
-                })
-            })
-            .await?
+        self.set_disabled(name, false).await
     }
 
     /// A one-time login code for `name` (valid [`ONCE_HOURS`], once): the link opens a

@@ -177,7 +177,7 @@ async fn open_with_config(place: &Place) -> Result<(Accounts, Config), AccountCl
 /// A one-time login link: `public_url` when the config has one, else the listen address.
 fn login_link(config: &Config, code: &str) -> String {
     let base = config.public_url.clone().unwrap_or_else(|| format!("http://{}", config.listen));
-    format!("{base}/api/v1/auth/once?code={code}")
+    crate::auth::accounts::once_url(&base, code)
 }
 
 fn read_stdin_password() -> Result<String, AccountCliError> {
@@ -213,11 +213,7 @@ pub async fn user(cmd: &UserCommand) -> Result<i32, AccountCliError> {
             let a = open(place).await?;
             println!("{:<24} {:<10} {:<8} {:>6}  {:<24} {:<32}", "name", "role", "state", "tokens", "created", "email");
             for u in a.list_users().await? {
-                let state = match (u.disabled, u.pending) {
-                    (true, _) => "disabled",
-                    (false, true) => "invited",
-                    (false, false) => "active",
-                };
+                let state = u.state();
                 let email = u.email.as_deref().unwrap_or("-");
                 println!(
                     "{:<24} {:<10} {:<8} {:>6}  {:<24} {email}",

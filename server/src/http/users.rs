@@ -95,7 +95,7 @@ pub fn base_url(state: &AppState, client: &Client, headers: &HeaderMap) -> Strin
 fn link(state: &AppState, client: &Client, headers: &HeaderMap, name: &str, code: &str) -> LoginLinkDto {
     LoginLinkDto {
         name: name.to_string(),
-        login_url: format!("{}/api/v1/auth/once?code={code}", base_url(state, client, headers)),
+        login_url: crate::auth::accounts::once_url(&base_url(state, client, headers), code),
         expires_in_s: (crate::auth::accounts::ONCE_HOURS * 3600) as u64,
     }
 }
@@ -111,12 +111,7 @@ pub async fn list(State(state): State<AppState>, Extension(p): Extension<Princip
         users
             .into_iter()
             .map(|u| UserDto {
-                state: match (u.disabled, u.pending) {
-                    (true, _) => "disabled",
-                    (false, true) => "invited",
-                    (false, false) => "active",
-                }
-                .into(),
+                state: u.state().into(),
                 name: u.name,
                 role: u.role,
                 email: u.email,
