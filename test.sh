@@ -46,6 +46,18 @@ if [ ! -x .venv/bin/python ] \
     'eclipse-zenoh~=1.10.0' 'websockets>=13,<18' 'schemathesis==4.32.5' 'playwright==1.58.0' \
     'mcap==1.3.0' 'mypy==2.4.1' 'pandas-stubs' 'json5' 'pyyaml' -e './clients/python[pandas,plot]'
 fi
+# axe-core, the accessibility checker the dashboard test runs on every page, from the npm
+# registry (its tarball, pinned by hash; no npm needed), into the venv.
+axe_version=4.14.1
+axe_sha256=e6b0ce02b84d892e2e33e403485e7f3d6c29e2be6df65daf44d89ba564139745
+if ! grep -qs "axe v$axe_version" .venv/share/axe-core/axe.min.js; then
+  echo "== fetching axe-core $axe_version from the npm registry"
+  curl -sSfL --retry 3 -o .venv/axe-core.tgz "https://registry.npmjs.org/axe-core/-/axe-core-$axe_version.tgz"
+  echo "$axe_sha256  .venv/axe-core.tgz" | sha256sum -c --quiet
+  mkdir -p .venv/share/axe-core
+  tar xzf .venv/axe-core.tgz -C .venv/share/axe-core --strip-components=1 package/axe.min.js package/LICENSE
+  rm .venv/axe-core.tgz
+fi
 export RIG_GATEWAY_TEST_PYTHON="$PWD/.venv/bin/python"
 
 # Tests that cannot run on this machine fail, unless RIG_GATEWAY_ALLOW_SKIP=1 lets them skip

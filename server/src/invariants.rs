@@ -207,3 +207,32 @@ fn one_signal_order_everywhere() {
     let py = std::fs::read_to_string(root.join("clients/python/src/rig_gateway/samples.py")).expect("samples.py");
     assert_eq!(quoted_list(&py, "SIGNALS = (", ')'), want, "the Python client's SIGNALS");
 }
+
+/// README.md shows the dashboard's screenshots: each one it shows is in docs/screenshots/ as
+/// a real PNG, each there is shown, and they are the ones the browser test writes there
+/// (`DOCS` in tests/browser/dashboard.py; docs/screenshots/refresh.sh runs it).
+#[test]
+fn the_readmes_screenshots_are_the_ones_the_browser_test_writes() {
+    use std::collections::BTreeSet;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let readme = std::fs::read_to_string(root.join("README.md")).expect("README.md");
+    let shown: BTreeSet<String> = readme
+        .split("](docs/screenshots/")
+        .skip(1)
+        .map(|s| s[..s.find(')').expect("closing parenthesis")].to_string())
+        .collect();
+    let dir = root.join("docs/screenshots");
+    let files: BTreeSet<String> = std::fs::read_dir(&dir)
+        .expect("docs/screenshots")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".png"))
+        .collect();
+    assert_eq!(shown, files, "README.md's screenshots against docs/screenshots/");
+    let py = std::fs::read_to_string(root.join("tests/browser/dashboard.py")).expect("dashboard.py");
+    let written: BTreeSet<String> = quoted_list(&py, "DOCS = [", ']').into_iter().map(|n| n + ".png").collect();
+    assert_eq!(written, files, "dashboard.py's DOCS against docs/screenshots/");
+    for f in &files {
+        let bytes = std::fs::read(dir.join(f)).expect("screenshot");
+        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() > 5_000, "{f} is not a screenshot");
+    }
+}

@@ -2,8 +2,10 @@
 //! with no browser download: `tests/browser/dashboard.py`), against the real binary on a
 //! loopback port. The script logs in, submits the paper's experiment, watches live samples
 //! move the plot, downloads the CSV, compares two runs, books a slot, uses the e-stop; this
-//! test then checks from the API that what the browser did happened. Screenshots of every
-//! page land in `target/tmp/browser/`; any console error fails the script. A second script
+//! test then checks from the API that what the browser did happened. axe-core audits every
+//! screen photographed. Screenshots of every page land in `target/tmp/browser/` (and, with
+//! `RIG_GATEWAY_DOCS_SHOTS=DIR`, README's in DIR: docs/screenshots/refresh.sh); any console
+//! error fails the script. A second script
 //! (`tests/browser/hardware.py`) shows a real rig (the emulator) and its digital twin.
 
 use crate::common::*;
@@ -24,15 +26,16 @@ async fn a_student_and_an_instructor_use_the_dashboard_in_chromium() {
     let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("browser");
     let _ = std::fs::remove_dir_all(&out);
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/browser/dashboard.py");
-    let run = tokio::process::Command::new(venv_python())
-        .arg(script)
+    let mut cmd = tokio::process::Command::new(venv_python());
+    cmd.arg(script)
         .args(["--base", &gw.url, "--student", &format!("ada:{ada}"), "--instructor", &format!("ian:{ian}")])
         .arg("--out")
         .arg(&out)
-        .args(["--chromium", &chromium()])
-        .output()
-        .await
-        .expect("run the browser script");
+        .args(["--chromium", &chromium()]);
+    if let Ok(docs) = std::env::var("RIG_GATEWAY_DOCS_SHOTS") {
+        cmd.args(["--docs", &docs]);
+    }
+    let run = cmd.output().await.expect("run the browser script");
     let stdout = String::from_utf8_lossy(&run.stdout);
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(run.status.success(), "browser script failed:\n{stdout}\n{stderr}");
@@ -82,13 +85,22 @@ async fn a_student_and_an_instructor_use_the_dashboard_in_chromium() {
         "11-estop",
         "12-bookings",
         "14-monitor",
+        "15-class",
+        "18-help",
         "phone-rigs",
+        "phone-live-sim",
+        "phone-monitor",
         "dark-rigs",
     ] {
         let f = out.join(format!("{name}.png"));
         assert!(std::fs::metadata(&f).map(|m| m.len() > 1000).unwrap_or(false), "screenshot {}", f.display());
     }
     assert!(seen["tuned_kc"].as_f64().is_some_and(|k| k != 0.7), "the tune's proposal went into the form: {seen}");
+    assert_eq!(seen["class_csv_rows"], 2, "the class CSV holds the student's two succeeded runs");
+    // axe-core ran on every screen photographed (the script fails on a serious finding).
+    let shots = seen["screenshots"].as_array().unwrap().len();
+    assert!(shots >= 40, "{shots} screens");
+    assert_eq!(seen["axe"].as_object().unwrap().len(), shots, "axe-core on every screen: {}", seen["axe"]);
     assert_eq!(seen["console_errors"].as_array().unwrap().len(), 0);
 }
 

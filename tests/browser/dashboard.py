@@ -7,11 +7,18 @@ real rig-gateway binary on a loopback port; it can also be run by hand:
 
 A student logs in (by keyboard), sees the rigs, gets a field's error from the server,
 submits the paper's experiment, opens the result and downloads its CSV, runs it again with
-PD, compares the two, opens the frequency response, watches a realtime run move the live
-plot, sees the connection drop and come back, uses the e-stop (Escape), and books a slot.
-An instructor clears the fault from the monitor. Every page is also loaded at 390 px (no
-sideways scrolling) and in the dark scheme. A screenshot of each is saved under --out; any
-console error fails the run. Prints one JSON line of what it saw; exits non-zero on failure.
+PD, compares the two, opens the frequency response and tunes, watches a realtime run move
+the live plot with its progress, sees the connection drop and come back, uses the e-stop
+(Escape) and gets the link to the result, and books a slot. An instructor clears the fault
+from the monitor and reads the class's runs (and their CSV). Every page is also loaded at
+390 px (no sideways scrolling, the e-stop on screen) and in the dark scheme, and every page
+reached has a help link to its own section of /help.
+
+Accessibility: axe-core (from the npm registry; test.sh puts it in the venv) runs on every
+screen the script photographs; a serious or critical violation fails the run. A screenshot
+of each is saved under --out (with --docs, the ones README.md shows are also written there,
+small); any console error fails the run. Prints one JSON line of what it saw; exits non-zero
+on failure.
 """
 
 import argparse
@@ -39,7 +46,24 @@ FLAGS = [
     "--no-default-browser-check",
 ]
 
-PAGES = ["/", "/experiments/new", "/experiments", "/compare", "/frf", "/bookings", "/live/sim", "/account"]
+PAGES = ["/", "/experiments/new", "/experiments", "/compare", "/frf", "/bookings", "/live/sim", "/account", "/help"]
+STAFF_PAGES = ["/monitor", "/class", "/users", "/api-docs"]
+# The help section each page's header link opens (web-ui/js/pages/help.js).
+HELP = {"/": "rigs", "/experiments/new": "new", "/experiments": "results", "/compare": "compare", "/frf": "frf",
+        "/bookings": "bookings", "/live/sim": "live", "/account": "account", "/monitor": "monitor", "/class": "class",
+        "/users": "users", "/api-docs": "apidocs"}
+# The screenshots README.md shows (docs/screenshots/), desktop and phone.
+DOCS = ["01-login", "02-rigs", "04-new", "05-detail", "07-compare", "08b-tune", "09-live", "12-bookings", "14-monitor",
+        "15-class", "15b-users", "17-api", "18-help", "phone-rigs", "phone-experiments-new", "phone-live-sim",
+        "phone-detail", "phone-monitor", "phone-class", "dark-live-sim"]
+
+
+def axe_path():
+    """axe-core's axe.min.js, where test.sh puts it (the venv's share/)."""
+    p = Path(sys.prefix) / "share" / "axe-core" / "axe.min.js"
+    if not p.exists():
+        sys.exit(f"no {p}: run ./test.sh, which fetches axe-core from the npm registry")
+    return p
 
 
 class Console:
@@ -78,23 +102,39 @@ def main():
     ap.add_argument("--instructor", required=True, help="NAME:PASSWORD")
     ap.add_argument("--out", required=True)
     ap.add_argument("--chromium", default="/usr/bin/chromium")
+    ap.add_argument("--docs", help="also write the screenshots README.md shows here, as small PNGs")
     a = ap.parse_args()
+    axe = axe_path().read_text()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     student = a.student.split(":", 1)
     instructor = a.instructor.split(":", 1)
     console = Console()
-    seen = {"screenshots": []}
+    seen = {"screenshots": [], "axe": {}}
+
+    def audit(page, name):
+        """axe-core on the page as shown: every WCAG 2.x A/AA rule and best practice; the
+        serious and critical violations fail the run, each named with its elements."""
+        assert page.evaluate("() => typeof window.axe === 'object'"), "axe-core is not in the page"
+        found = page.evaluate("""async () => {
+            const r = await axe.run(document, { resultTypes: ['violations'] });
+            return r.violations.map((v) => ({ id: v.id, impact: v.impact, help: v.help,
+                nodes: v.nodes.slice(0, 5).map((n) => n.target.join(' ') + ': ' + n.failureSummary.replace(/\\s+/g, ' ').slice(0, 300)) }));
+        }""")
+        bad = [v for v in found if v["impact"] in ("serious", "critical")]
+        seen["axe"][name] = [f"{v['impact']} {v['id']}" for v in found]
+        assert not bad, f"axe-core on {name} ({page.url}): " + json.dumps(bad, indent=1, ensure_ascii=False)
 
     def shot(page, name):
         path = out / f"{name}.png"
         page.screenshot(path=str(path), full_page=True)
         seen["screenshots"].append(path.name)
+        audit(page, name)
 
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=a.chromium, headless=True, args=FLAGS)
         try:
-            run(a, browser, out, student, instructor, console, seen, shot)
+            run(a, browser, out, student, instructor, console, seen, shot, axe)
         except Exception:
             # What the failing page showed, for the log and the test output.
             for c in browser.contexts:
@@ -106,19 +146,39 @@ def main():
             raise
         browser.close()
 
+    if a.docs:
+        docs(out, Path(a.docs))
     seen["console_errors"] = console.errors
-    print(json.dumps(seen))
+    print(json.dumps(seen, ensure_ascii=False))
     if console.errors:
         print("console errors:\n" + "\n".join(console.errors), file=sys.stderr)
         sys.exit(1)
 
 
-def run(a, browser, out, student, instructor, console, seen, shot):
+def docs(out, dest):
+    """The screenshots README.md shows, cut to 1 600 px tall and reduced to 128 colours (a
+    tenth of the size; uPlot's and the text's colours survive it)."""
+    from PIL import Image
+
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in DOCS:
+        im = Image.open(out / f"{name}.png").convert("RGB")
+        if im.height > 1600:
+            im = im.crop((0, 0, im.width, 1600))
+        if im.width > 1280:
+            im = im.resize((1280, round(im.height * 1280 / im.width)))
+        im.quantize(colors=128, method=Image.Quantize.MEDIANCUT).save(dest / f"{name}.png", optimize=True)
+
+
+def run(a, browser, out, student, instructor, console, seen, shot, axe):
     if True:
 
         def context(**kw):
             kw.setdefault("timezone_id", "UTC")
             ctx = browser.new_context(accept_downloads=True, **kw)
+            # axe-core in every page before its own scripts (an init script is not subject to
+            # the gateway's Content-Security-Policy, which refuses inline scripts).
+            ctx.add_init_script(script=axe)
             ctx.set_default_timeout(30_000)
             return ctx
 
@@ -194,6 +254,9 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         ticks = page.evaluate("() => window.__charts.map((c) => [...new Set(c.axes[1]._values || [])])")
         assert all(len(t) >= 2 for t in ticks), f"detail plots' value ticks: {ticks}"
         seen["detail_ticks"] = ticks
+        # Every download is offered: CSV, JSON and MCAP (for Foxglove Studio, PlotJuggler).
+        expect(page.get_by_role("link", name="Download JSON")).to_have_attribute("href", re.compile(r"format=json$"))
+        expect(page.get_by_role("link", name="Download MCAP")).to_have_attribute("href", re.compile(r"format=mcap$"))
         shot(page, "05-detail")
         with page.expect_download() as dl:
             page.get_by_role("link", name="Download CSV").click()
@@ -231,11 +294,18 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         page.get_by_role("link", name="Frequency response").click()
         expect(page.locator("#att")).to_contain_text("mode 1")
         expect(page.locator("#modes tr")).to_have_count(5)  # a header and the model's 4 modes
+        # Each curve says its input and output.
+        expect(page.locator("#bode .u-legend")).to_contain_text("input θm ref")
+        expect(page.locator("#bode .u-legend")).to_contain_text("input θt ref")
         shot(page, "08-frf")
         # Tune: the map is drawn, the proposal named, and "use" puts it in the form.
         page.get_by_role("button", name="Tune").click()
         expect(page.locator("#tune-out")).to_contain_text("Proposal", timeout=60_000)
         expect(page.locator("#map")).to_be_visible()
+        # What it optimised, the proposal beside your gains, and the map's legend.
+        expect(page.locator("#tune-card")).to_contain_text("shortest worst-case settling time")
+        expect(page.locator("#tune-out")).to_contain_text("Smallest damping ratio")
+        expect(page.locator("#map-legend")).to_contain_text("the proposal")
         page.get_by_role("button", name="Use these gains").click()
         expect(page.get_by_label("Kc", exact=True)).not_to_have_value("0.7")
         seen["tuned_kc"] = float(page.get_by_label("Kc", exact=True).input_value())
@@ -266,6 +336,18 @@ def run(a, browser, out, student, instructor, console, seen, shot):
             "() => window.__live.charts.every((c) => new Set(c.axes[1]._values || []).size >= 2)")
         x0 = page.evaluate("() => window.__live.charts[0].data[0][0]")
         assert 0 <= x0 < 0.5, f"the live plot starts at t = {x0} s, not at the run's start"
+        # "10 s" spans 10 s from the first sample on.
+        span = page.evaluate("() => { const x = window.__live.charts[0].scales.x; return x.max - x.min; }")
+        assert abs(span - 10) < 0.05, f"the live window spans {span} s"
+        # The run's progress and time left, here and on its own page.
+        expect(page.locator("#run-bar")).to_be_visible()
+        page.wait_for_function("() => window.__live.progress > 0")
+        expect(page.locator("#run-left")).to_contain_text("s left")
+        expect(page.locator("#run-text")).to_contain_text(f"#{rt_id}")
+        expect(other.locator("#status progress")).to_be_visible()
+        expect(other.locator("#status")).to_contain_text("s left")
+        # A student is not shown the loop's overrun counter (instructors are, explained).
+        expect(page.locator("#timing")).not_to_contain_text("overrun")
         seen["live_ticks"] = page.evaluate("() => window.__live.charts.map((c) => c.axes[1]._values)")
         shot(page, "09-live")
         # The connection drops: the page says so and greys the plots, then reconnects.
@@ -285,6 +367,12 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         page.keyboard.press("Escape")
         expect(page.locator("#banner")).to_contain_text("E-stop sent")
         expect(page.locator("#state")).to_contain_text("fault", timeout=10_000)
+        # The run's end: its outcome, a link to its result, and the word that the simulated
+        # arm goes back to rest (why the drawing jumps).
+        expect(page.locator("#run-text")).to_contain_text("See its result")
+        expect(page.locator(f'#run-text a[href="/experiments/{rt_id}"]')).to_be_visible()
+        expect(page.locator("#run-note")).to_contain_text("Reset to rest")
+        expect(page.locator("#run-bar")).to_be_hidden()
         shot(page, "11-estop")
         seen["live_received"] = page.evaluate("() => window.__live.received")
         other.goto(a.base + f"/experiments/{rt_id}")
@@ -324,6 +412,11 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         card = ipage.locator("section[data-rig=sim]")
         expect(card.locator(".conn")).to_have_text("● live")
         expect(card.locator(".state")).to_contain_text("fault")
+        # The mini-plot's "last 10 s" spans 10 s, ending now.
+        ipage.wait_for_function("() => window.__monitor && window.__monitor.sim.chart.data[0].length > 5")
+        mx = ipage.evaluate("() => { const x = window.__monitor.sim.chart.scales.x; return [x.min, x.max]; }")
+        assert abs(mx[1]) < 1e-9 and abs(mx[0] + 10) < 1e-9, f"the monitor's mini-plot spans {mx}"
+        expect(card.locator(".state abbr")).to_have_attribute("title", re.compile("overruns"))
         shot(ipage, "13-monitor-fault")
         card.get_by_role("button", name="Clear fault").click()
         expect(card.locator(".state")).not_to_contain_text("fault", timeout=10_000)
@@ -339,7 +432,27 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         expect(table.locator("tr", has_text=student[0])).to_contain_text("student")
         expect(table.locator("tr", has_text=instructor[0])).to_contain_text("instructor")
         expect(ipage.get_by_role("button", name="Add user")).to_have_count(0)
-        shot(ipage, "15-users")
+        shot(ipage, "15b-users")
+        # The class's runs: the student's two succeeded runs this week, then by day, and
+        # the CSV for grading holds exactly them.
+        ipage.get_by_role("link", name="Class runs").click()
+        expect(ipage.locator("h1")).to_have_text("Class runs")
+        expect(ipage.locator("#runs tr.group")).to_have_count(1)
+        expect(ipage.locator("#runs tr.group")).to_contain_text(f"{student[0]}: 2 runs")
+        with ipage.expect_download() as dl:
+            ipage.get_by_role("link", name="Download CSV").click()
+        rows = Path(dl.value.path()).read_text().splitlines()
+        assert rows[0].startswith("group,id,owner,created_at,rig,status,controller"), rows[0]
+        assert sorted(int(r.split(",")[1]) for r in rows[1:]) == sorted([irc_id, pd_id]), rows
+        seen["class_csv_rows"] = len(rows) - 1
+        ipage.get_by_label("Group by").select_option("day")
+        ipage.get_by_label("Status").select_option("")
+        ipage.get_by_role("button", name="Show").click()
+        expect(ipage.locator("#runs tr.group")).to_have_count(1)
+        expect(ipage.locator("#runs tr.group")).to_contain_text("3 runs")
+        expect(ipage).to_have_url(re.compile(r"/class\?.*group=day"))
+        assert not unlabelled(ipage), unlabelled(ipage)
+        shot(ipage, "15-class")
         # Their own account, from their name at the top right.
         ipage.locator("#who a").click()
         expect(ipage.locator("h1")).to_have_text("Your account")
@@ -350,36 +463,67 @@ def run(a, browser, out, student, instructor, console, seen, shot):
         expect(ipage.locator("h1")).to_have_text("HTTP API")
         expect(ipage.locator("section.op", has_text="/api/v1/experiments/{id}/samples").first).to_contain_text("header")
         shot(ipage, "17-api")
+        # Help for this page, from the header.
+        ipage.locator("#help-link").click()
+        expect(ipage).to_have_url(re.compile(r"/help#apidocs$"))
+        expect(ipage.locator("section#apidocs")).to_be_focused()
+        ipage.goto(a.base + "/help")
+        shot(ipage, "18-help")
         ictx.close()
 
         # --- A phone, and the dark scheme ----------------------------------------------------
-        for name, kw in [("phone", {"viewport": {"width": 390, "height": 844}, "is_mobile": True, "has_touch": True}),
-                         ("dark", {"viewport": {"width": 1280, "height": 900}, "color_scheme": "dark"})]:
-            c = context(**kw)
-            pg = c.new_page()
-            console.watch(pg)
-            login(pg, *student)
+        # Every page a student has, then an instructor's, at 390 px and in the dark scheme:
+        # no sideways scrolling, every field labelled, the header's help link opening that
+        # page's section, and on the live view the e-stop on screen wherever it is scrolled.
+        detail = f"/experiments/{irc_id}"
+        name_of = lambda path: "detail" if path == detail else (path.strip("/").replace("/", "-") or "rigs")  # noqa: E731
+        views = [("phone", {"viewport": {"width": 390, "height": 844}, "is_mobile": True, "has_touch": True}),
+                 ("dark", {"viewport": {"width": 1280, "height": 900}, "color_scheme": "dark"})]
+        for name, kw in views:
             widths = {}
-            for path in PAGES:
-                pg.goto(a.base + path + (f"?ids={irc_id},{pd_id}" if path == "/compare" else ""))
-                expect(pg.locator("main h1")).not_to_have_text("Loading…")
-                if path == "/live/sim":
-                    expect(pg.locator("#conn")).to_have_text("● live")
-                else:
-                    pg.wait_for_load_state("networkidle")
-                widths[path] = pg.evaluate("() => document.documentElement.scrollWidth")
-                assert not unlabelled(pg), f"{path}: unlabelled fields {unlabelled(pg)}"
-                shot(pg, f"{name}-{path.strip('/').replace('/', '-') or 'rigs'}")
+            for who, paths in [(student, PAGES + [detail]), (instructor, STAFF_PAGES)]:
+                c = context(**kw)
+                pg = c.new_page()
+                console.watch(pg)
+                login(pg, *who)
+                for path in paths:
+                    pg.goto(a.base + path + (f"?ids={irc_id},{pd_id}" if path == "/compare" else ""))
+                    expect(pg.locator("main h1")).not_to_have_text("Loading…")
+                    if path == "/live/sim":
+                        expect(pg.locator("#conn")).to_have_text("● live")
+                    else:
+                        pg.wait_for_load_state("networkidle")
+                    if path == detail:
+                        expect(pg.locator("#plots .uplot")).to_have_count(4)
+                    widths[path] = pg.evaluate("() => document.documentElement.scrollWidth")
+                    assert not unlabelled(pg), f"{path}: unlabelled fields {unlabelled(pg)}"
+                    want = "/help" if path == "/help" else "/help#" + HELP.get(path, "detail")
+                    assert pg.locator("#help-link").get_attribute("href") == want, (path, pg.locator("#help-link").get_attribute("href"))
+                    if path == "/help":
+                        for sid in set(HELP.values()) | {"detail"}:
+                            expect(pg.locator(f"section#{sid}")).to_have_count(1)
+                    if path == "/live/sim" and name == "phone":
+                        # Scrolled to the bottom, the e-stop is still on screen, and the plots
+                        # keep the phone's width.
+                        pg.mouse.wheel(0, 5000)
+                        pg.wait_for_function("() => window.scrollY > 0")
+                        box = pg.locator("#estop").bounding_box()
+                        assert box and 0 <= box["y"] and box["y"] + box["height"] <= 844, f"e-stop off screen: {box}"
+                        plot = pg.locator("#p-angles").bounding_box()
+                        assert plot and plot["width"] >= 330, f"live plot {plot}"
+                        seen["phone_estop"] = box
+                        pg.mouse.wheel(0, -5000)
+                    shot(pg, f"{name}-{name_of(path)}")
+                if name == "dark":
+                    bg = pg.evaluate("() => getComputedStyle(document.body).backgroundColor")
+                    r, g, b = [int(x) for x in re.findall(r"\d+", bg)[:3]]
+                    assert r + g + b < 150, f"dark scheme background is {bg}"
+                    seen["dark_background"] = bg
+                c.close()
             if name == "phone":
                 wide = {k: v for k, v in widths.items() if v > 390}
                 assert not wide, f"sideways scrolling at 390 px: {wide}"
                 seen["phone_widths"] = widths
-            else:
-                bg = pg.evaluate("() => getComputedStyle(document.body).backgroundColor")
-                r, g, b = [int(x) for x in re.findall(r"\d+", bg)[:3]]
-                assert r + g + b < 150, f"dark scheme background is {bg}"
-                seen["dark_background"] = bg
-            c.close()
         seen["experiments"] = {"irc": irc_id, "pd": pd_id, "realtime": rt_id}
 
 

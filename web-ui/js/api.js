@@ -3,7 +3,7 @@
 
 export class ApiError extends Error {
   constructor(status, problem) {
-    super(problem.detail || `HTTP ${status}`);
+    super(humane(problem.detail || `HTTP ${status}`));
     this.status = status;
     this.field = problem.field || null;
     this.problem = problem;
@@ -42,12 +42,26 @@ export const fmt = (v, d = 3) => (v === null || v === undefined || Number.isNaN(
 export function esc(s) {
   return String(s ?? '').replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' }[c]));
 }
+// Times as people read them: the browser's local time with its zone ("23 Dec 2026, 14:05
+// CET"), never a raw UTC stamp. `humane` rewrites the stamps inside a server's message.
+// (Intl refuses dateStyle/timeStyle together with timeZoneName: the parts are named.)
+const ZONED = { year: 'numeric', month: 'short', day: 'numeric', hour: '2-digit', minute: '2-digit', timeZoneName: 'short' };
+export function when(iso, opts = ZONED) {
+  const t = Date.parse(iso);
+  return Number.isNaN(t) ? String(iso ?? '') : new Date(t).toLocaleString(undefined, opts);
+}
+/// A clock time with the zone, for times of today ("14:05 CET").
+export const clock = (iso) => when(iso, { hour: '2-digit', minute: '2-digit', timeZoneName: 'short' });
+const STAMP = /\b\d{4}-\d{2}-\d{2}T\d{2}:\d{2}(?::\d{2}(?:\.\d+)?)?(?:Z|[+-]\d{2}:\d{2})/g;
+export function humane(text) {
+  return String(text ?? '').replace(STAMP, (m) => when(m));
+}
 export function ago(iso) {
   if (!iso) return '';
   const s = (Date.now() - Date.parse(iso)) / 1000;
   if (s < 60) return `${Math.round(s)} s ago`;
   if (s < 3600) return `${Math.round(s / 60)} min ago`;
-  return new Date(iso).toLocaleString();
+  return when(iso);
 }
 export function countdown(iso) {
   const s = Math.max(0, Math.round((Date.parse(iso) - Date.now()) / 1000));

@@ -17,7 +17,15 @@ const routes = [
   [/^\/users$/, 'users'],
   [/^\/account$/, 'account'],
   [/^\/api-docs$/, 'apidocs'],
+  [/^\/help$/, 'help'],
+  [/^\/class$/, 'class'],
 ];
+
+// Each page's section of /help (web-ui/js/pages/help.js; the browser test follows every link).
+const HELP = [[/^\/$/, 'rigs'], [/^\/experiments\/new$/, 'new'], [/^\/experiments$/, 'results'], [/^\/experiments\/\d+$/, 'detail'],
+  [/^\/live\//, 'live'], [/^\/compare$/, 'compare'], [/^\/frf$/, 'frf'], [/^\/bookings$/, 'bookings'], [/^\/monitor$/, 'monitor'],
+  [/^\/class$/, 'class'], [/^\/users$/, 'users'], [/^\/account$/, 'account'], [/^\/api-docs$/, 'apidocs'], [/^\/login$/, 'login']];
+const sectionFor = (path) => (HELP.find(([re]) => re.test(path)) || [null, 'start'])[1];
 
 export const ctx = { me: null, banner };
 let cleanup = null;
@@ -48,13 +56,18 @@ async function render() {
   if (cleanup) { try { cleanup(); } catch (e) { console.warn(e); } cleanup = null; }
   banner('');
   const path = location.pathname;
+  const open = path === '/login' || path === '/help'; // readable before signing in
   if (!ctx.me && path !== '/login') await whoami();
-  if (!ctx.me && path !== '/login') { history.replaceState(null, '', '/login?next=' + encodeURIComponent(path + location.search)); return render(); }
+  if (!ctx.me && !open) { history.replaceState(null, '', '/login?next=' + encodeURIComponent(path + location.search)); return render(); }
   // A reset or roster link's session: a password first, then the dashboard.
   if (ctx.me && ctx.me.must_set_password && path !== '/account') { history.replaceState(null, '', '/account'); return render(); }
   for (const a of document.querySelectorAll('#nav a')) {
     if (a.getAttribute('href') === path) a.setAttribute('aria-current', 'page'); else a.removeAttribute('aria-current');
   }
+  // Every page's help: the header's link opens this page's section of /help.
+  const help = document.getElementById('help-link');
+  help.setAttribute('href', path === '/help' ? '/help' : '/help#' + sectionFor(path));
+  if (path === '/help') help.setAttribute('aria-current', 'page'); else help.removeAttribute('aria-current');
   const main = document.getElementById('main');
   const hit = routes.map(([re, name]) => [path.match(re), name]).find(([m]) => m);
   if (!hit) { main.innerHTML = '<h1>Not found</h1><p><a href="/">Back to the rigs</a></p>'; return; }

@@ -42,16 +42,18 @@ export function chart(el, title, series, opts = {}) {
   // A flat signal (an idle arm) gets a unit-wide range, not uPlot's default 0..100.
   const range = (u, min, max) => (min === max ? [min - 1, max + 1] : uPlot.rangeNum(min, max, 0.1, true));
   const extra = [...new Set(series.map((s) => s.scale).filter(Boolean))];
+  // Every value axis names its unit: given, or the title's "(unit)".
+  const ylabel = opts.ylabel ?? ((title.match(/\(([^)]+)\)/) || [])[1] || '');
   // Tick labels with the digits a narrow range needs (0.495, 0.5, 0.505, not 0.5 three times).
   const ticks = (u, splits) => splits.map((v) => (v == null ? '' : String(+v.toPrecision(4))));
   const o = {
     title, width, height: opts.height || 200,
-    scales: { x: { time: false, ...(opts.xlog ? { distr: 3, log: 10 } : {}) }, y: { range },
+    scales: { x: { time: false, ...(opts.xlog ? { distr: 3, log: 10 } : {}), ...(opts.span ? { range: spanRange(opts.span, opts.spanEnd) } : {}) }, y: { range },
               ...Object.fromEntries(extra.map((k) => [k, { range }])) },
     // A compact time axis and ticks every 18 px at least, so that a short plot (150 px)
     // still shows three or more labelled magnitudes, never a lone "0".
     axes: [{ label: opts.xlabel || 't (s)', stroke: fg, grid, size: 32, labelSize: 18, labelGap: 0 },
-           { label: opts.ylabel || '', stroke: fg, grid, values: ticks, size: 60, space: 18 },
+           { label: ylabel, stroke: fg, grid, values: ticks, size: 60, space: 18 },
            ...extra.map((k) => ({ scale: k, side: 1, label: k, stroke: fg, grid: { show: false }, values: ticks, size: 60, space: 18 }))],
     series: [{ label: opts.xlabel || 't' }, ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.5,
       ...(s.dash ? { dash: s.dash } : {}), ...(s.scale ? { scale: s.scale } : {}) }))],
@@ -63,6 +65,16 @@ export function chart(el, title, series, opts = {}) {
   ro.observe(el);
   u._ro = ro;
   return u;
+}
+
+/// A live plot's time axis always spans `span` seconds, so "the last 10 s" looks like 10 s
+/// from the first sample on: [first, first + span] until it is full, then it scrolls. With
+/// `end`, the newest sample sits at the right edge ([newest - span, newest]).
+function spanRange(span, end) {
+  return (u, min, max) => {
+    if (min == null || max == null) return end ? [-span, 0] : [0, span];
+    return end ? [max - span, max] : [Math.max(min, max - span), Math.max(max, min + span)];
+  };
 }
 
 export function dispose(u) { if (u) { if (u._ro) u._ro.disconnect(); u.destroy(); } }

@@ -24,7 +24,7 @@ use crate::state::AppState;
 struct Assets;
 
 /// The dashboard's page addresses: each serves `index.html`, whose router draws the page.
-pub const PAGES: [&str; 13] = [
+pub const PAGES: [&str; 15] = [
     "/",
     "/login",
     "/live/{rig}",
@@ -38,6 +38,8 @@ pub const PAGES: [&str; 13] = [
     "/users",
     "/account",
     "/api-docs",
+    "/help",
+    "/class",
 ];
 
 /// The dashboard's routes, gzipped.

@@ -1,7 +1,7 @@
 // Bookings: a week calendar of one rig (everyone sees when it is taken; only the holder and
 // staff see by whom), and the form to book, with your own bookings to extend or cancel.
 // Times are shown and entered in the browser's time zone and sent as RFC 3339 (UTC).
-import { get, post, api, esc } from '../api.js';
+import { get, post, api, esc, when, clock } from '../api.js';
 
 const DAY = 86400000, HOUR_PX = 20;
 const pad = (n) => String(n).padStart(2, '0');
@@ -61,17 +61,17 @@ export async function render(root, _, ctx) {
         el.className = 'slot' + (b.yours ? ' mine' : '') + (b.kind === 'maintenance' ? ' maintenance' : '');
         el.style.top = ((s - ds.getTime()) / 3600000 * HOUR_PX) + 'px';
         el.style.height = Math.max(3, (e - s) / 3600000 * HOUR_PX) + 'px';
-        el.title = `${new Date(b.start).toLocaleString()} – ${new Date(b.end).toLocaleTimeString()} ${b.kind}${b.user ? ' · ' + b.user : ''}`;
+        el.title = `${when(b.start)} – ${clock(b.end)} ${b.kind}${b.user ? ' · ' + b.user : ''}`;
         el.textContent = b.yours ? 'you' : (b.kind === 'maintenance' ? 'maint.' : (b.user || 'booked'));
         days[d].append(el);
       }
     }
     const past = mine.items.filter((b) => b.status === 'ended' && b.kind !== 'maintenance').slice(0, 5);
-    $('#past').innerHTML = past.length === 0 ? '<li class="muted">None yet.</li>' : past.map((b) => `<li>${esc(b.rig)} ${new Date(b.start).toLocaleString()} <span class="badge">${esc(b.status)}</span>
+    $('#past').innerHTML = past.length === 0 ? '<li class="muted">None yet.</li>' : past.map((b) => `<li>${esc(b.rig)} ${when(b.start)} <span class="badge">${esc(b.status)}</span>
       <a href="/api/v1/bookings/${b.id}/samples?format=mcap" download="session-${b.id}.mcap">Download the session (MCAP)</a></li>`).join('');
     const up = mine.items.filter((b) => b.status === 'upcoming' || b.status === 'active');
-    $('#mine').innerHTML = up.length === 0 ? '<li class="muted">None.</li>' : up.map((b) => `<li data-id="${b.id}">${esc(b.rig)} ${new Date(b.start).toLocaleString()} – ${new Date(b.end).toLocaleTimeString()} <span class="badge">${esc(b.status)}</span>
-      <button data-act="extend" aria-label="Extend booking ${b.id} by 15 minutes">+15 min</button> <button data-act="cancel" aria-label="Cancel booking ${b.id}">Cancel</button></li>`).join('');
+    $('#mine').innerHTML = up.length === 0 ? '<li class="muted">None.</li>' : up.map((b) => `<li data-id="${b.id}">${esc(b.rig)} ${when(b.start)} – ${clock(b.end)} <span class="badge">${esc(b.status)}</span>
+      <button data-act="extend" aria-label="+15 min: extend booking ${b.id}">+15 min</button> <button data-act="cancel" aria-label="Cancel booking ${b.id}">Cancel</button></li>`).join('');
   };
   const safeDraw = () => draw().catch((e) => ctx.banner(e.message, true));
   await draw();

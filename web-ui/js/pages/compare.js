@@ -37,7 +37,7 @@ export async function render(root) {
   const t = new Float64Array(n);
   for (let i = 0; i < n; i++) t[i] = i * 0.002;
   const column = (d, k) => { const a = new Array(n).fill(null); d.samples.forEach((s, i) => { a[i] = s[k]; }); return a; };
-  out.innerHTML = `<div class="scroll"><table id="cmp-metrics"><thead><tr><th scope="col">Metric</th>${runs.map((e, i) => `<th scope="col"><span class="swatch" data-color="${i}"></span><a href="/experiments/${e.id}">${esc(label(e))}</a></th>`).join('')}</tr></thead><tbody>
+  out.innerHTML = `<div class="scroll" tabindex="0"><table id="cmp-metrics"><thead><tr><th scope="col">Metric</th>${runs.map((e, i) => `<th scope="col"><span class="swatch" data-color="${i}"></span><a href="/experiments/${e.id}">${esc(label(e))}</a></th>`).join('')}</tr></thead><tbody>
     ${[['settling_time_s', 'Settling time (s)', 3], ['overshoot_pct', 'Overshoot (%)', 2], ['residual_vibration_rms_rad', 'Residual vibration RMS (rad)', 6],
        ['peak_gamma_c_nm', 'Peak Γc (N m)', 4], ['peak_voltage_v', 'Peak V (V)', 3]].map(([k, l, d]) => `<tr><th scope="row">${l}</th>${runs.map((e) => `<td>${e.metrics ? fmt(e.metrics[k], d) : '–'}</td>`).join('')}</tr>`).join('')}
     </tbody></table></div><div class="plots">${PLOTS.map(([k]) => `<div class="plot" id="c-${k}"></div>`).join('')}</div>`;

@@ -3,7 +3,7 @@
 // cursor), CSV, JSON and MCAP downloads, "run again", sharing, cancel. A run on a real rig shows its
 // digital twin (the prediction dashed beside the measurement, the twin's error) and offers to
 // carry on with the twin when the rig faults.
-import { get, post, api, esc, fmt } from '../api.js';
+import { get, post, api, esc, fmt, clock } from '../api.js';
 import { navigate } from '../app.js';
 import { chart, dispose, gaps, COLORS, LABELS } from '../plot.js';
 
@@ -16,6 +16,14 @@ const METRICS = [
 const DONE = ['succeeded', 'failed', 'cancelled', 'aborted'];
 // The digital twin's prediction: one colour of its own, dashed, over the measured signal.
 const TWIN_COLOR = '#9c755f';
+
+/// A running experiment's progress bar and time left (its duration is known in advance).
+function running(e) {
+  const p = Math.max(0, Math.min(1, e.progress || 0));
+  const left = Math.max(0, Math.round(e.request.duration_s * (1 - p)));
+  return ` <progress max="1" value="${p}" aria-label="Progress"></progress> ${Math.round(p * 100)} %${e.request.pacing === 'realtime' ? `, about ${left} s left` : ''}
+    · <a href="/live/${encodeURIComponent(e.rig)}">watch it live</a>`;
+}
 
 export async function render(root, [id], ctx) {
   let e = await get(`/api/v1/experiments/${id}`);
@@ -43,7 +51,7 @@ export async function render(root, [id], ctx) {
     <div class="plots" id="plots"><p class="muted">The samples appear when the run ends.</p></div>`;
   const $ = (s) => root.querySelector(s);
   const show = () => {
-    $('#status').innerHTML = `<span class="badge st-${esc(e.status)}">${esc(e.status)}</span> ${esc(e.rig)}, by ${esc(e.owner)}${e.status === 'running' ? `, ${Math.round(e.progress * 100)} %` : ''}${e.queue_position != null ? `, queue position ${e.queue_position + 1}` : ''}${e.error ? ` <span class="bad">${esc(e.error)}</span>` : ''}`;
+    $('#status').innerHTML = `<span class="badge st-${esc(e.status)}">${esc(e.status)}</span> ${esc(e.rig)}, by ${esc(e.owner)}${e.status === 'running' ? running(e) : ''}${e.queue_position != null ? `, queue position ${e.queue_position + 1}` : ''}${e.error ? ` <span class="bad">${esc(e.error)}</span>` : ''}`;
     $('#csv').href = e.links.samples_csv; $('#json').href = e.links.samples_json;
     $('#mcap').href = e.links.samples_json.replace('format=json', 'format=mcap');
     $('#cancel').hidden = DONE.includes(e.status);
@@ -70,7 +78,7 @@ export async function render(root, [id], ctx) {
       ['Eq. (23)', e.stability.eq23.holds ? 'holds' : 'violated']];
     if (e.timing) rows.push(['Timing', `${e.timing.mode}, ${e.timing.ticks} ticks in ${fmt(e.timing.wall_s, 2)} s${e.timing.overruns != null ? `, ${e.timing.overruns} overruns` : ''}`]);
     $('#params').innerHTML = rows.map(([k, v]) => `<tr><th scope="row">${k}</th><td>${esc(v)}</td></tr>`).join('');
-    $('#history').innerHTML = (e.status_history || []).map((h) => `<li>${new Date(h.at).toLocaleTimeString()} ${esc(h.status)}${h.detail ? ': ' + esc(h.detail) : ''}</li>`).join('');
+    $('#history').innerHTML = (e.status_history || []).map((h) => `<li>${clock(h.at)} ${esc(h.status)}${h.detail ? ': ' + esc(h.detail) : ''}</li>`).join('');
     $('#shared').textContent = (e.shared_with || []).length ? 'Shared with ' + e.shared_with.join(', ') : '';
     $('#share').hidden = !(ctx.me && (ctx.me.name === e.owner || ctx.me.role !== 'student'));
   };

@@ -1,8 +1,10 @@
 // Frequency response: the Bode magnitude of the model's open loop G_m G_2 (theta_m_ref to
 // Gamma_c, the model of Fig. 5) and of the closed loop theta_t_ref to Gamma_c with the chosen
 // gains (Fig. 6), beside the model's modes for the payload. Recomputed as you type. "Tune"
-// asks the gateway for the Kc, Df that damp the modes most over the payload range (the map
-// it searched drawn as a heat map, the proposal marked) and can put them in the form.
+// asks the gateway for Kc, Df: it ranks the map by damping and decay rate, simulates the best,
+// and proposes the one that settles soonest with the least residual vibration; the page says
+// so, compares the proposal's damping and decay with the base gains' (why less damping can
+// settle sooner), and draws the map it searched as a heat map with its legend.
 import { get, post, esc, fmt } from '../api.js';
 import { chart, dispose } from '../plot.js';
 
@@ -24,11 +26,18 @@ export async function render(root) {
       <section class="card"><h2>Attenuation at the modes</h2><p id="att" class="muted"></p></section></div>
     <section class="card" id="tune-card"><h2>Tune Kc, Df over 0–0.3 kg</h2>
       <p class="row"><button id="tune" class="primary">Tune</button> <button id="use" hidden>Use these gains</button>
-        <span id="tune-out" class="small muted" role="status">The damping of the first two modes over Kc × Df, under Eq. (23), checked on the simulated arm.</span></p>
-      <canvas id="map" class="map" width="480" height="360" aria-label="Damping over Kc and Df" hidden></canvas></section>`;
+      </p>
+      <p class="small">What it optimises: the gains are scored by the damping ratio ζ of the first two modes over
+        0–0.3 kg (Eq. (23) must hold); the best by damping and the best by decay rate are simulated on the arm at the
+        lightest and heaviest payload, and the one with the <strong>shortest worst-case settling time and least
+        residual vibration</strong> is proposed. <a href="/help#frf">Why its ζ can be lower than yours</a>.</p>
+      <div id="tune-out" class="small" role="status" aria-live="polite"></div>
+      <canvas id="map" class="map" width="480" height="360" role="img" aria-label="Heat map of the damping ratio over Kc and Df, with the proposal and your gains ringed" hidden></canvas>
+      <p id="map-legend" class="small legend" hidden></p></section>`;
   const f = root.querySelector('#f');
   const bode = chart(root.querySelector('#bode'), 'Magnitude (dB): open loop Gm·G2 (θm ref → Γc) and closed loop (θt ref → Γc), Fig. 6', [
-    { label: 'open loop Gm G2', color: '#888888', dash: [5, 3] }, { label: 'closed loop', color: '#e15759' }], { height: 300, xlog: true, xlabel: 'f (Hz)', ylabel: 'dB' });
+    { label: 'open loop Gm·G2 (input θm ref, output Γc)', color: '#888888', dash: [5, 3] },
+    { label: 'closed loop (input θt ref, output Γc)', color: '#e15759' }], { height: 300, xlog: true, xlabel: 'f (Hz)', ylabel: '|Γc / input| (dB)' });
   let t, seq = 0;
   const update = () => {
     clearTimeout(t);
@@ -78,7 +87,11 @@ export async function render(root) {
     g.fillText(kc[0].toPrecision(2), L, 10 + H + 14); g.fillText(kc[kc.length - 1].toPrecision(2), L + W - 20, 10 + H + 14);
     g.save(); g.translate(14, 10 + H / 2 + 20); g.rotate(-Math.PI / 2); g.fillText('Df (log)', 0, 0); g.restore();
     g.fillText(df[0].toPrecision(2), 22, 10 + H); g.fillText(df[df.length - 1].toPrecision(2), 22, 20);
-    g.fillText(`ζ ${lo.toFixed(3)}–${hi.toFixed(3)}; big ring: proposal, small: yours`, L + 4, 24);
+    const leg = root.querySelector('#map-legend');
+    leg.hidden = false;
+    leg.innerHTML = `Colour: ζ, the smallest damping ratio over the payloads, <span class="ramp" aria-hidden="true"></span>
+      from ${lo.toFixed(3)} (light) to ${hi.toFixed(3)} (dark); blank: Eq. (23) fails or a pole is too slow.
+      <span class="ring big" aria-hidden="true"></span> the proposal, <span class="ring" aria-hidden="true"></span> your gains.`;
   };
   let tuned = null;
   root.querySelector('#tune').onclick = async () => {
@@ -90,7 +103,17 @@ export async function render(root) {
       tuned = t;
       const b = t.best.gains, mine = t.verification[0], base = t.base_verification;
       const at = (r, k) => r.runs[r.runs.length - 1][k];
-      out.innerHTML = `Proposal <strong>Kc ${fmt(b.kc, 3)}, Df ${fmt(b.df, 3)}</strong> (Eq. 23 ${t.best.eq23_holds ? 'holds' : 'violated'}): at ${fmt(t.verify_payloads_kg[t.verify_payloads_kg.length - 1], 1)} kg settles in ${fmt(at(mine, 'settling_time_s'), 2)} s (yours ${fmt(at(base, 'settling_time_s'), 2)} s), residual vibration ${fmt(at(mine, 'residual_vibration_rms_rad'), 4)} rad (yours ${fmt(at(base, 'residual_vibration_rms_rad'), 4)}); searched in ${fmt(t.elapsed_s, 2)} s.`;
+      const heavy = fmt(t.verify_payloads_kg[t.verify_payloads_kg.length - 1], 2);
+      const lessDamped = t.best.min_damping < t.base.min_damping;
+      out.innerHTML = `<p>Proposal <strong>Kc ${fmt(b.kc, 3)}, Df ${fmt(b.df, 3)}</strong> (Eq. (23) ${t.best.eq23_holds ? 'holds' : 'violated'}; searched in ${fmt(t.elapsed_s, 2)} s).</p>
+        <table class="compact"><thead><tr><th scope="col"><span class="sr-only">Figure</span></th><th scope="col">Proposal</th><th scope="col">Yours</th></tr></thead><tbody>
+        <tr><th scope="row">Settling time at ${heavy} kg</th><td>${fmt(at(mine, 'settling_time_s'), 2)} s</td><td>${fmt(at(base, 'settling_time_s'), 2)} s</td></tr>
+        <tr><th scope="row">Residual vibration at ${heavy} kg</th><td>${fmt(at(mine, 'residual_vibration_rms_rad'), 4)} rad</td><td>${fmt(at(base, 'residual_vibration_rms_rad'), 4)} rad</td></tr>
+        <tr><th scope="row">Smallest damping ratio ζ</th><td>${fmt(t.best.min_damping, 3)}</td><td>${fmt(t.base.min_damping, 3)}</td></tr>
+        <tr><th scope="row">Slowest decay rate</th><td>${fmt(t.best.decay_per_s, 2)} 1/s</td><td>${fmt(t.base.decay_per_s, 2)} 1/s</td></tr></tbody></table>
+        ${!lessDamped ? '' : t.best.decay_per_s >= t.base.decay_per_s
+    ? '<p>Its damping ratio is lower than yours, yet it settles sooner: settling depends on how fast the slowest vibration dies out (its decay rate, ζ times the frequency), and the proposal’s is higher.</p>'
+    : '<p>Its damping ratio is lower than yours: it was chosen for settling time and residual vibration in the simulated runs, not for ζ.</p>'}`;
       root.querySelector('#use').hidden = false;
       draw(t);
     } catch (e) { out.textContent = (e.field ? e.field + ': ' : '') + e.message; }

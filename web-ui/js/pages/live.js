@@ -1,8 +1,10 @@
 // The live view of one rig: every signal scrolling at display rate from the WebSocket, the
-// min/max stream when zoomed out, the loop's timing, an animated drawing of the arm, and
-// the e-stop (also on the Escape key). When the connection drops it says so and greys the
-// plots: stale data never passes for live.
-import { get, post, esc, countdown } from '../api.js';
+// min/max stream when zoomed out, the running experiment's progress and time left (and a
+// link to its result when it ends, with the word that a simulated arm is put back at rest),
+// an animated drawing of the arm, and the e-stop (also on the Escape key). When the
+// connection drops it says so and greys the plots: stale data never passes for live. The
+// loop's timing counters are for instructors (their meaning is on the help page).
+import { get, post, esc, countdown, when, humane } from '../api.js';
 import { LiveSocket } from '../ws.js';
 import { Ring, chart, dispose, COLORS, LABELS } from '../plot.js';
 import { warn } from './rigs.js';
@@ -19,8 +21,12 @@ export async function render(root, [rig], ctx) {
         <span id="state" class="muted"></span>
         <span id="lease" class="muted"></span>
       </div>
-      <button id="estop" class="estop" aria-keyshortcuts="Escape" title="Emergency stop (Esc)">E-STOP (Esc)</button>
+      <div class="estop-bar"><button id="estop" class="estop" aria-keyshortcuts="Escape" title="Emergency stop (Esc)">E-STOP (Esc)</button></div>
     </div>
+    <section class="card run" id="run" aria-labelledby="run-h"><h2 id="run-h" class="sr-only">Experiment on this rig</h2>
+      <p id="run-text" role="status" aria-live="polite">No experiment is running on ${esc(rig)}. Start one from <a href="/experiments/new">New experiment</a> with pacing “realtime” to watch it here.</p>
+      <div id="run-bar" class="row" hidden><progress id="run-progress" max="1" value="0" aria-label="Progress of the running experiment"></progress><span id="run-left" class="muted"></span></div>
+      <p id="run-note" class="muted small" hidden></p></section>
     <div class="row gap-y">
       <label class="inline">Window
         <select id="win">${Object.entries(WINDOWS).map(([k, w]) => `<option value="${k}">${w.label}</option>`).join('')}</select></label>
@@ -29,7 +35,7 @@ export async function render(root, [rig], ctx) {
     </div>
     <div class="live-layout" id="layout">
       <div class="plots"><div id="p-angles" class="plot"></div><div id="p-gamma" class="plot"></div><div id="p-volt" class="plot"></div></div>
-      <div class="card"><h2>The arm</h2><canvas id="arm" class="arm" width="320" height="320" aria-label="Drawing of the arm: hub angle and link bending"></canvas>
+      <div class="card"><h2>The arm</h2><canvas id="arm" class="arm" width="320" height="320" role="img" aria-label="Drawing of the arm: hub angle and link bending"></canvas>
         <p class="muted small">Hub at θm; the link bends along its first mode shape, scaled by θt − θm (drawn ×10); dashed: θt ref.</p>
         <h2>Events</h2><ul id="events" class="small events"></ul></div>
     </div>`;
@@ -45,7 +51,7 @@ export async function render(root, [rig], ctx) {
   // sample), or, before any, since this page began receiving; a new experiment starts the
   // plots afresh at 0.
   let t0 = null;
-  const clock = (tick, experiment) => {
+  const since = (tick, experiment) => {
     if (experiment != null && experiment !== stats.experiment) {
       stats.experiment = experiment; t0 = tick; build(`t since #${experiment} started (s)`);
     }
@@ -57,7 +63,7 @@ export async function render(root, [rig], ctx) {
     charts.forEach(dispose);
     const w = WINDOWS[mode];
     const cap = w.secs * w.rate;
-    const o = (ylabel, height) => ({ xlabel, ylabel, ...(height ? { height } : {}) });
+    const o = (ylabel, height) => ({ xlabel, ylabel, span: w.secs, ...(height ? { height } : {}) });
     if (mode === 'full') {
       ring = new Ring(['x', ...ANGLES, 'gamma_c', 'voltage'], cap);
       charts = [
@@ -83,14 +89,14 @@ export async function render(root, [rig], ctx) {
   const onMessage = (v) => {
     if (v.type === 'samples' && v.stream === 'full' && mode === 'full') {
       for (const s of v.samples) {
-        ring.push([clock(s.tick, s.experiment), ...ANGLES.map((k) => s[k] ?? NaN), s.gamma_c, s.voltage]);
+        ring.push([since(s.tick, s.experiment), ...ANGLES.map((k) => s[k] ?? NaN), s.gamma_c, s.voltage]);
         last = s; stats.newestTick = s.tick;
       }
       stats.received += v.samples.length; stats.frames++; stats.newestArrival = performance.now(); dirty = true;
       $('#private').textContent = '';
     } else if (v.type === 'samples' && v.stream === 'decimated' && mode === 'wide') {
       for (const w of v.windows) {
-        ring.push([clock(w.tick, w.experiment), ...ANGLES.flatMap((k) => [w.min[k] ?? NaN, w.max[k] ?? NaN]),
+        ring.push([since(w.tick, w.experiment), ...ANGLES.flatMap((k) => [w.min[k] ?? NaN, w.max[k] ?? NaN]),
           w.min.gamma_c, w.max.gamma_c, w.min.voltage, w.max.voltage]);
         last = { theta_m: w.max.theta_m, theta_t: w.max.theta_t, theta_t_ref: w.max.theta_t_ref };
         stats.newestTick = w.tick;
@@ -99,14 +105,46 @@ export async function render(root, [rig], ctx) {
       $('#private').textContent = '';
     } else if (v.type === 'hidden') {
       $('#private').textContent = 'Another user\'s experiment is running: its samples are private.';
-    } else if (v.type === 'event' && v.event !== 'progress') {
+    } else if (v.type === 'event' && v.experiment != null && ['started', 'progress', 'finished'].includes(v.event)) {
+      progress(v);
+    }
+    if (v.type === 'event' && v.event !== 'progress') {
       const li = document.createElement('li');
-      li.textContent = `${new Date(v.at).toLocaleTimeString()} ${v.event}${v.experiment ? ' #' + v.experiment : ''}${v.status ? ': ' + v.status : ''}`;
+      li.textContent = `${when(v.at, { timeStyle: 'medium' })} ${v.event}${v.experiment ? ' #' + v.experiment : ''}${v.status ? ': ' + v.status : ''}`;
       const ul = $('#events'); ul.prepend(li); while (ul.children.length > 12) ul.lastChild.remove();
       if (v.event === 'booking-ending') ctx.banner(`Your slot ends in ${Math.round(v.detail.seconds_left)} s.`, v.detail.warning_s <= 60);
     } else if (v.type === 'lag') {
       stats.lagNotices = (stats.lagNotices || 0) + 1;
     }
+  };
+  // The experiment on the rig: progress and time left while it runs (from its events, once
+  // a second), then its outcome with a link to the result.
+  let backend = null;
+  const progress = (v) => {
+    const id = v.experiment;
+    const text = $('#run-text'), bar = $('#run-bar'), note = $('#run-note');
+    if (v.event === 'finished') {
+      bar.hidden = true;
+      const ok = v.status === 'succeeded';
+      text.innerHTML = `Experiment #${id} <strong class="${ok ? 'ok' : 'bad'}">${esc(v.status)}</strong>${v.detail && v.detail.error ? ` (${esc(humane(v.detail.error))})` : ''}. <a href="/experiments/${id}">See its result</a> (metrics, every signal, downloads).`;
+      note.hidden = false;
+      note.textContent = backend === 'hardware'
+        ? 'The arm stays where the run left it; the next run starts from there.'
+        : 'Reset to rest: after each run the simulated arm is put back at rest (0 rad), so the drawing jumps back to 0 and the next run starts from there.';
+      stats.ended = id;
+      return;
+    }
+    const p = Math.max(0, Math.min(1, v.progress ?? 0));
+    const left = v.detail && v.detail.eta_s != null ? Math.max(0, Math.round(v.detail.eta_s)) : null;
+    if (stats.running !== id) {
+      stats.running = id;
+      text.innerHTML = `Experiment <a href="/experiments/${id}">#${id}</a> is running.`;
+      note.hidden = true;
+    }
+    bar.hidden = false;
+    $('#run-progress').value = p;
+    $('#run-left').textContent = `${Math.round(p * 100)} %${left != null ? `, ${left} s left` : ''}`;
+    stats.progress = p;
   };
   const onState = (s) => {
     const c = $('#conn');
@@ -152,7 +190,12 @@ export async function render(root, [rig], ctx) {
       $('#state').innerHTML = `state <strong>${esc(r.state)}</strong>${r.fault ? ' (' + esc(r.fault.cause) + ')' : ''} · payload ${r.mounted_payload.mass_kg} kg`;
       const l = r.lease;
       $('#lease').textContent = l.state === 'walk-up' ? 'walk-up' : `${l.yours ? 'your slot' : l.state}, ${countdown(l.ends_at)} left`;
-      $('#timing').textContent = `loop: ${r.ticks} ticks, ${r.overruns} overruns${r.realtime_scheduling ? ', SCHED_FIFO' : ''}; ${stats.frames} frames received`;
+      backend = r.backend;
+      // The loop's counters mean something to whoever runs the machine: instructors see them
+      // (explained on the help page), students see that the loop runs.
+      $('#timing').innerHTML = ctx.me && ctx.me.role !== 'student'
+        ? `loop: ${r.ticks} ticks, <abbr title="ticks that started later than their 2 ms slot (a busy machine); the safety checks run on every tick all the same">${r.overruns} late (overruns)</abbr>${r.realtime_scheduling ? ', SCHED_FIFO' : ''} · <a href="/help#live">what is this?</a>`
+        : `control loop running at 500 Hz`;
       warn(rigs, ctx);
     } catch (e) { /* the connection badge says it */ }
   };

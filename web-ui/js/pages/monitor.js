@@ -1,7 +1,7 @@
 // The instructor's monitor: every rig with its state, holder, fault, queue and a live
 // mini-plot (the 50 Hz min/max stream), and the controls: e-stop, clear the fault, set
 // the payload, block the rig for maintenance, cancel today's bookings.
-import { get, post, api, esc, fmt, countdown } from '../api.js';
+import { get, post, api, esc, fmt, countdown, clock } from '../api.js';
 import { LiveSocket } from '../ws.js';
 import { Ring, chart, dispose } from '../plot.js';
 
@@ -25,7 +25,8 @@ export async function render(root, _, ctx) {
     const ring = new Ring(['x', 'tmin', 'tmax', 'mmin', 'mmax'], 500);
     const c = chart(el.querySelector('.mini'), 'θt and θm, last 10 s (min/max)', [
       { label: 'θt min', color: '#e15759', dash: [3, 2] }, { label: 'θt max', color: '#e15759' },
-      { label: 'θm min', color: '#4e79a7', dash: [3, 2] }, { label: 'θm max', color: '#4e79a7' }], { height: 120 });
+      { label: 'θm min', color: '#4e79a7', dash: [3, 2] }, { label: 'θm max', color: '#4e79a7' }],
+      { height: 140, span: 10, spanEnd: true, xlabel: 's before now', ylabel: 'rad' });
     const card = { el, ring, chart: c, dirty: false };
     card.sock = new LiveSocket({ rig: r.id, rate_hz: 50, format: 'json', events: true }, (v) => {
       if (v.type === 'samples' && v.windows) {
@@ -40,10 +41,18 @@ export async function render(root, _, ctx) {
     });
     cards[r.id] = card;
   }
+  window.__monitor = cards; // the browser test reads the mini-plots' scales
   let raf = 0;
   const frame = () => {
     raf = requestAnimationFrame(frame);
-    for (const c of Object.values(cards)) if (c.dirty) { c.dirty = false; c.chart.setData(c.ring.ordered()); }
+    // Time on the mini-plot: seconds before the newest sample, so it always spans 10 s.
+    for (const c of Object.values(cards)) {
+      if (!c.dirty) continue;
+      c.dirty = false;
+      const [x, ...ys] = c.ring.ordered();
+      const newest = x.length ? x[x.length - 1] : 0;
+      c.chart.setData([x.map((v) => v - newest), ...ys]);
+    }
   };
   raf = requestAnimationFrame(frame);
 
@@ -55,12 +64,12 @@ export async function render(root, _, ctx) {
       const c = cards[r.id]; if (!c) continue;
       const el = c.el; c.epoch = r.lease.epoch;
       el.querySelector('.state').innerHTML = `State <strong class="${r.state === 'faulted' ? 'bad' : ''}">${esc(r.state)}</strong>${r.fault ? ` — fault: <span class="bad">${esc(r.fault.cause)}</span>${r.fault.detail ? ' (' + esc(r.fault.detail) + ')' : ''}` : ''}
-        · payload ${fmt(r.mounted_payload.mass_kg, 2)} kg${r.current_job ? ` · running <a href="/experiments/${r.current_job}">#${r.current_job}</a>` : ''} · ${r.overruns} overruns`;
+        · payload ${fmt(r.mounted_payload.mass_kg, 2)} kg${r.current_job ? ` · running <a href="/experiments/${r.current_job}">#${r.current_job}</a>` : ''} · <abbr title="overruns: ticks that started later than their 2 ms slot; the safety checks run on every tick all the same (see Help)">${r.overruns} late tick${r.overruns === 1 ? '' : 's'}</abbr>`;
       const l = r.lease;
-      el.querySelector('.lease').textContent = l.state === 'walk-up' ? 'Walk-up (no slot now)' : `${l.state}: ${l.holder || '?'} until ${new Date(l.ends_at).toLocaleTimeString()} (${countdown(l.ends_at)} left)`;
+      el.querySelector('.lease').textContent = l.state === 'walk-up' ? 'Walk-up (no slot now)' : `${l.state}: ${l.holder || '?'} until ${clock(l.ends_at)} (${countdown(l.ends_at)} left)`;
       el.querySelector('.queue').textContent = r.queue.length === 0 ? 'Queue empty' : 'Queue: ' + r.queue.map((q) => `#${q.position + 1} ${q.experiment ? 'exp ' + q.experiment : ''}${q.eta_s != null ? ' (~' + Math.round(q.eta_s) + ' s)' : ''}`).join(', ');
       const mine = books.items.filter((b) => b.rig === r.id && b.status !== 'cancelled' && b.status !== 'ended');
-      el.querySelector('.bookings').innerHTML = mine.length === 0 ? '<li class="muted">none</li>' : mine.map((b) => `<li>${new Date(b.start).toLocaleTimeString()}–${new Date(b.end).toLocaleTimeString()} ${esc(b.kind)} ${esc(b.user || '')} <button data-cancel="${b.id}" aria-label="Cancel booking ${b.id}">Cancel</button></li>`).join('');
+      el.querySelector('.bookings').innerHTML = mine.length === 0 ? '<li class="muted">none</li>' : mine.map((b) => `<li>${clock(b.start)}–${clock(b.end)} ${esc(b.kind)} ${esc(b.user || '')} <button data-cancel="${b.id}" aria-label="Cancel booking ${b.id}">Cancel</button></li>`).join('');
     }
   };
   const safe = () => draw().catch((e) => ctx.banner(e.message, true));

@@ -16,7 +16,7 @@ export async function render(root, _, ctx) {
       <a class="button primary" href="/experiments/new">New experiment</a>
       <button type="button" id="cmp" disabled>Compare selected</button>
     </form>
-    <div class="scroll"><table id="t"><caption class="sr-only">Experiments</caption><thead><tr>
+    <div class="scroll" tabindex="0"><table id="t"><caption class="sr-only">Experiments</caption><thead><tr>
       <th scope="col"><span class="sr-only">Select</span></th><th scope="col">#</th><th scope="col">Status</th><th scope="col">Controller</th>
       <th scope="col">Payload</th><th scope="col">Pacing</th><th scope="col" class="wide">Owner</th><th scope="col">Settling (s)</th>
       <th scope="col">Overshoot (%)</th><th scope="col" class="wide">Residual vib. (rad)</th><th scope="col" class="wide">Created</th></tr></thead><tbody></tbody></table></div>

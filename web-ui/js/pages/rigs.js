@@ -1,11 +1,11 @@
 // The rigs: state, mounted payload, the lease (holder, countdown with the 5- and 1-minute
 // warnings in your slot), the realtime queue with positions and ETAs, your next booking.
-import { get, post, esc, fmt, countdown } from '../api.js';
+import { get, post, esc, fmt, countdown, when, clock } from '../api.js';
 
 function leaseText(l, me) {
   if (l.state === 'walk-up') return `<span class="ok">walk-up</span>: realtime runs queue first come, first served`;
   const who = l.yours ? 'your slot' : (l.state === 'maintenance' ? 'maintenance' : `booked${l.holder ? ' by ' + esc(l.holder) : ''}`);
-  return `<strong>${who}</strong> until ${new Date(l.ends_at).toLocaleTimeString()} (<span data-countdown="${esc(l.ends_at)}">${countdown(l.ends_at)}</span> left)`;
+  return `<strong>${who}</strong> until ${clock(l.ends_at)} (<span data-countdown="${esc(l.ends_at)}">${countdown(l.ends_at)}</span> left)`;
 }
 
 export async function render(root, _, ctx) {
@@ -18,7 +18,7 @@ export async function render(root, _, ctx) {
     } catch (e) {
       // Never pass the last answer off as current: grey it and say since when.
       root.querySelector('#rigs').classList.add('stale');
-      ctx.banner(`Not live: ${e.message}. Shown: the state at ${lastOk ? lastOk.toLocaleTimeString() : '–'}; retrying.`, true);
+      ctx.banner(`Not live: ${e.message}. Shown: the state at ${lastOk ? clock(lastOk.toISOString()) : '–'}; retrying.`, true);
       return;
     }
     lastOk = new Date();
@@ -38,7 +38,7 @@ export async function render(root, _, ctx) {
     for (const b of el.querySelectorAll('button.estop')) b.onclick = () => post(`/api/v1/rigs/${b.dataset.rig}/estop`).then(draw);
     const up = mine.items.filter((b) => b.status !== 'ended');
     root.querySelector('#mine').innerHTML = up.length === 0 ? 'None. <a href="/bookings">Book a slot</a>.' :
-      '<ul>' + up.map((b) => `<li>${esc(b.rig)}: ${new Date(b.start).toLocaleString()} – ${new Date(b.end).toLocaleTimeString()} (${esc(b.status)})</li>`).join('') + '</ul>';
+      '<ul>' + up.map((b) => `<li>${esc(b.rig)}: ${when(b.start)} – ${clock(b.end)} (${esc(b.status)})</li>`).join('') + '</ul>';
     warn(rigs, ctx);
   };
   await draw();

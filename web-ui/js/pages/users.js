@@ -15,9 +15,9 @@ export async function render(root, _, ctx) {
     <p id="link" class="card" hidden role="status"></p>
     <p class="err" id="err" role="alert"></p>
     <p class="small muted">For a whole class: <code>rig-gateway user import roster.csv</code> (README, "The admin's day").</p>
-    <table class="list" id="users"><caption class="small muted">Accounts</caption>
+    <div class="scroll" tabindex="0"><table class="list" id="users"><caption class="small muted">Accounts</caption>
       <thead><tr><th scope="col">Name</th><th scope="col">Role</th><th scope="col">State</th><th scope="col">E-mail</th><th scope="col">Tokens</th><th scope="col">Created</th>${admin ? '<th scope="col">Actions</th>' : ''}</tr></thead>
-      <tbody></tbody></table>`;
+      <tbody></tbody></table></div>`;
   const err = root.querySelector('#err');
   const showLink = (l, what) => {
     const p = root.querySelector('#link');
