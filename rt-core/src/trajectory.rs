@@ -14,6 +14,13 @@
 //! * `Noise`: band-limited random noise for identification (Fig. 5 used 0.3-25 Hz), as a
 //!   seeded multisine of 96 components at random frequencies in the band with random phases,
 //!   scaled to the requested RMS; not periodic over any practical record length.
+//! * `Multisine`: the identification experiment the gateway designs
+//!   ([`crate::analysis::multisine`]): harmonics of 1/period_s in the band, every one near the
+//!   modes the model predicts (`focus_hz`) and a sparse logarithmic set between them
+//!   ([`multisine_lines`]), equal amplitudes, Schroeder phases (a low crest factor), scaled to
+//!   the requested RMS. It fades in over `settle_s` (a C2-smooth ramp, so the arm starts from
+//!   rest without a jump) and is exactly periodic after it: the analysis drops the fade and
+//!   averages whole periods.
 
 use crate::error::{ParamError, Range};
 use crate::params::MAX_DURATION_S;
@@ -34,6 +41,43 @@ pub enum TrajectorySpec {
     Step { target_rad: f64 },
     Chirp { amplitude_rad: f64, f0_hz: f64, f1_hz: f64, duration_s: f64 },
     Noise { rms_rad: f64, f_lo_hz: f64, f_hi_hz: f64 },
+    Multisine { rms_rad: f64, f_lo_hz: f64, f_hi_hz: f64, period_s: f64, settle_s: f64, focus_hz: [f64; MAX_FOCUS] },
+}
+
+/// How many mode frequencies a multisine may concentrate its lines around.
+pub const MAX_FOCUS: usize = 4;
+/// Most lines a multisine may have.
+pub const MAX_MULTISINE_LINES: usize = 600;
+/// Lines of the sparse logarithmic set between the focus bands.
+const SPARSE_LINES: usize = 48;
+/// A focus band: +-12 % of the mode's frequency, and at least three lines on each side.
+const FOCUS_SPAN: f64 = 0.12;
+const FOCUS_MIN_LINES: f64 = 3.0;
+
+/// The harmonic numbers k (frequency k / period_s) a multisine excites, ascending: every one
+/// within a focus band of each `focus_hz` (0: unused), and a logarithmic set over the band.
+pub fn multisine_lines(f_lo_hz: f64, f_hi_hz: f64, period_s: f64, focus_hz: &[f64]) -> Vec<u32> {
+    let k_lo = (f_lo_hz * period_s).ceil().max(1.0) as u32;
+    let k_hi = (f_hi_hz * period_s).floor() as u32;
+    if k_hi < k_lo {
+        return Vec::new();
+    }
+    let mut ks: Vec<u32> = Vec::new();
+    for &f in focus_hz.iter().filter(|f| **f > 0.0) {
+        let half = (FOCUS_SPAN * f).max(FOCUS_MIN_LINES / period_s);
+        let a = ((f - half) * period_s).ceil().max(k_lo as f64) as u32;
+        let b = ((f + half) * period_s).floor().min(k_hi as f64) as u32;
+        ks.extend(a..=b.max(a.saturating_sub(1)));
+    }
+    let ratio = k_hi as f64 / k_lo as f64;
+    for i in 0..SPARSE_LINES {
+        let k = (k_lo as f64 * ratio.powf(i as f64 / (SPARSE_LINES - 1) as f64)).round() as u32;
+        ks.push(k.clamp(k_lo, k_hi));
+    }
+    ks.sort_unstable();
+    ks.dedup();
+    ks.retain(|k| (k_lo..=k_hi).contains(k));
+    ks
 }
 
 impl Default for TrajectorySpec {
@@ -51,6 +95,7 @@ impl TrajectorySpec {
             Self::Step { .. } => "step",
             Self::Chirp { .. } => "chirp",
             Self::Noise { .. } => "noise",
+            Self::Multisine { .. } => "multisine",
         }
     }
 
@@ -88,6 +133,39 @@ impl TrajectorySpec {
                 freq.check("trajectory.f_lo_hz", f_lo_hz)?;
                 Range::open_closed(f_lo_hz, 100.0, "Hz").check("trajectory.f_hi_hz", f_hi_hz)?;
             }
+            Self::Multisine { rms_rad, f_lo_hz, f_hi_hz, period_s, settle_s, focus_hz } => {
+                amp.check("trajectory.rms_rad", rms_rad)?;
+                freq.check("trajectory.f_lo_hz", f_lo_hz)?;
+                Range::open_closed(f_lo_hz, 100.0, "Hz").check("trajectory.f_hi_hz", f_hi_hz)?;
+                Range::closed(1.0, 300.0, "s").check("trajectory.period_s", period_s)?;
+                // A period is a whole number of ticks, so that periods line up sample for sample.
+                let ticks = period_s / crate::params::TS;
+                if (ticks - ticks.round()).abs() > 1e-6 {
+                    return Err(ParamError::new(
+                        "trajectory.period_s",
+                        format!("must be a whole number of 2 ms ticks, got {period_s} s"),
+                    ));
+                }
+                Range::closed(0.0, 300.0, "s").check("trajectory.settle_s", settle_s)?;
+                for (i, f) in focus_hz.iter().enumerate() {
+                    if !(f.is_finite() && (*f == 0.0 || (f_lo_hz..=f_hi_hz).contains(f))) {
+                        return Err(ParamError::new(
+                            format!("trajectory.focus_hz[{i}]"),
+                            format!("must be 0 (unused) or in the band [{f_lo_hz}, {f_hi_hz}] Hz, got {f}"),
+                        ));
+                    }
+                }
+                let n = multisine_lines(f_lo_hz, f_hi_hz, period_s, &focus_hz).len();
+                if !(2..=MAX_MULTISINE_LINES).contains(&n) {
+                    return Err(ParamError::new(
+                        "trajectory.period_s",
+                        format!(
+                            "gives {n} lines in {f_lo_hz}-{f_hi_hz} Hz; a multisine needs 2 to \
+                             {MAX_MULTISINE_LINES} (a longer period resolves more, a shorter one fewer)"
+                        ),
+                    ));
+                }
+            }
         }
         Ok(())
     }
@@ -98,7 +176,7 @@ impl TrajectorySpec {
             Self::Bezier { target_rad, .. } | Self::MinJerk { target_rad, .. } | Self::Step { target_rad } => {
                 target_rad
             }
-            Self::Chirp { .. } | Self::Noise { .. } => 0.0,
+            Self::Chirp { .. } | Self::Noise { .. } | Self::Multisine { .. } => 0.0,
         }
     }
 
@@ -109,7 +187,7 @@ impl TrajectorySpec {
                 Some(duration_s)
             }
             Self::Step { .. } => Some(0.0),
-            Self::Noise { .. } => None,
+            Self::Noise { .. } | Self::Multisine { .. } => None,
         }
     }
 
@@ -141,6 +219,13 @@ enum Gen {
         w: Vec<f64>,
         phase: Vec<f64>,
         amp: f64,
+    },
+    /// A noise-like sum that fades in over `fade` s.
+    Multisine {
+        w: Vec<f64>,
+        phase: Vec<f64>,
+        amp: f64,
+        fade: f64,
     },
 }
 
@@ -184,6 +269,14 @@ impl Trajectory {
                     .collect();
                 let phase = (0..NOISE_COMPONENTS).map(|_| std::f64::consts::TAU * rng.uniform()).collect();
                 Gen::Noise { w, phase, amp: rms_rad * (2.0 / NOISE_COMPONENTS as f64).sqrt() }
+            }
+            TrajectorySpec::Multisine { rms_rad, f_lo_hz, f_hi_hz, period_s, settle_s, focus_hz } => {
+                let ks = multisine_lines(f_lo_hz, f_hi_hz, period_s, &focus_hz);
+                let n = ks.len() as f64;
+                let w = ks.iter().map(|&k| std::f64::consts::TAU * k as f64 / period_s).collect();
+                // Schroeder's phases for a flat spectrum: -pi k (k - 1) / n over the lines.
+                let phase = (0..ks.len()).map(|i| -std::f64::consts::PI * (i * (i + 1)) as f64 / n).collect();
+                Gen::Multisine { w, phase, amp: rms_rad * (2.0 / n).sqrt(), fade: settle_s }
             }
         };
         Ok(Self { spec, gen })
@@ -232,21 +325,43 @@ impl Trajectory {
                 let (s, c) = ph.sin_cos();
                 Reference { theta: a * s, dtheta: a * c * w, ddtheta: a * (c * dw - s * w * w) }
             }
-            Gen::Noise { w, phase, amp } => {
-                let mut r = Reference::default();
-                for (wi, ph) in w.iter().zip(phase) {
-                    let (s, c) = (wi * t + ph).sin_cos();
-                    r.theta += s;
-                    r.dtheta += c * wi;
-                    r.ddtheta -= s * wi * wi;
+            Gen::Noise { w, phase, amp } => sines(w, phase, *amp, t),
+            Gen::Multisine { w, phase, amp, fade } => {
+                if t <= 0.0 {
+                    return Reference::default();
                 }
-                r.theta *= amp;
-                r.dtheta *= amp;
-                r.ddtheta *= amp;
-                r
+                let m = sines(w, phase, *amp, t);
+                if t >= *fade {
+                    return m;
+                }
+                // The fade-in g(t) = 10 s^3 - 15 s^4 + 6 s^5 (s = t / fade), product rule.
+                let s = t / fade;
+                let g = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);
+                let dg = 30.0 * s * s * (1.0 - s) * (1.0 - s) / fade;
+                let ddg = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (fade * fade);
+                Reference {
+                    theta: g * m.theta,
+                    dtheta: dg * m.theta + g * m.dtheta,
+                    ddtheta: ddg * m.theta + 2.0 * dg * m.dtheta + g * m.ddtheta,
+                }
             }
         }
     }
+}
+
+/// amp * sum_i sin(w_i t + phase_i) and its exact derivatives.
+fn sines(w: &[f64], phase: &[f64], amp: f64, t: f64) -> Reference {
+    let mut r = Reference::default();
+    for (wi, ph) in w.iter().zip(phase) {
+        let (s, c) = (wi * t + ph).sin_cos();
+        r.theta += s;
+        r.dtheta += c * wi;
+        r.ddtheta -= s * wi * wi;
+    }
+    r.theta *= amp;
+    r.dtheta *= amp;
+    r.ddtheta *= amp;
+    r
 }
 
 /// Evaluates the Bezier curve of degree `n` with control points `p[..=n]` at `s`.

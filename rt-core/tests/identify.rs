@@ -132,3 +132,52 @@ fn identification_recovers_the_arm_for_every_payload_and_several_seeds() {
     let bad: Vec<String> = PAYLOADS_KG.iter().flat_map(|&m| seeds.iter().flat_map(move |&s| check(m, s))).collect();
     assert!(bad.is_empty(), "{}", bad.join("\n"));
 }
+
+/// The paper's noise input, 16 seeds at 0 and 0.3 kg (issue 26): a model fitted to its
+/// Welch FRF is either right (the first three modes within 3 %) or marked unreliable with a
+/// reason; never a wrong model called reliable. (With 16 s segments the peaks are narrower
+/// than two bins, so every one of these is marked: its damping is the window's.)
+#[test]
+fn a_noise_records_model_is_right_or_marked_unreliable_never_wrong_and_trusted() {
+    use rt_core::analysis::multisine::assess_welch;
+    let mut rng = Rng::new(MASTER_SEED ^ 26);
+    let mut wrong = 0;
+    let mut marked = 0;
+    let mut bad = Vec::new();
+    for mass in [0.0, 0.3] {
+        for _ in 0..16 {
+            let seed = rng.next_u64();
+            let (fit, model) = identify(mass, seed);
+            let predicted: Vec<f64> = model.modes.iter().take(3).map(|m| m.frequency_hz()).collect();
+            let est_bin = 500.0 / 8192.0;
+            // The coherence of the fit's own estimate is not kept by `identify`: recompute.
+            let spec = ExperimentSpec {
+                controller: ControllerKind::Pd,
+                trajectory: TrajectorySpec::Noise { rms_rad: 0.02, f_lo_hz: 0.3, f_hi_hz: 25.0 },
+                payload: Payload::new(mass),
+                duration_s: 120.0,
+                seed,
+                ..ExperimentSpec::default()
+            };
+            let run = run_experiment(&spec).unwrap();
+            let u: Vec<f64> = run.samples.iter().map(|s| s.theta_m).collect();
+            let y: Vec<f64> = run.samples.iter().map(|s| s.gamma_c).collect();
+            let est = h1(&u, &y, 1.0 / TS, 8192).unwrap();
+            let reasons = assess_welch(&fit, &est.frequency_hz, &est.coherence, est_bin, [0.3, 25.0], &predicted);
+            let right = fit.modes.len() >= 3
+                && model.modes.iter().take(3).zip(&fit.modes).all(|(m, f)| (f.omega - m.omega).abs() / m.omega <= 0.03);
+            wrong += usize::from(!right);
+            marked += usize::from(!reasons.is_empty());
+            if !right && reasons.is_empty() {
+                bad.push(format!("M_P {mass} kg, seed {seed}: wrong ({:?}) and called reliable", fit.modes));
+            }
+            for r in &reasons {
+                if r.message.is_empty() || r.advice.is_empty() {
+                    bad.push(format!("M_P {mass} kg, seed {seed}: a reason without words: {r:?}"));
+                }
+            }
+        }
+    }
+    eprintln!("noise records: {wrong} of 32 wrong, {marked} of 32 marked unreliable");
+    assert!(bad.is_empty(), "{}", bad.join("\n"));
+}

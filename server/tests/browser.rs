@@ -96,7 +96,12 @@ async fn a_student_and_an_instructor_use_the_dashboard_in_chromium() {
         assert!(std::fs::metadata(&f).map(|m| m.len() > 1000).unwrap_or(false), "screenshot {}", f.display());
     }
     assert!(seen["tuned_kc"].as_f64().is_some_and(|k| k != 0.7), "the tune's proposal went into the form: {seen}");
-    assert_eq!(seen["class_csv_rows"], 2, "the class CSV holds the student's two succeeded runs");
+    assert_eq!(seen["class_csv_rows"], 3, "the class CSV holds the student's three succeeded runs");
+    let (_, ident) = get(&c, &format!("{}/api/v1/experiments/{}", gw.url, ids["identification"])).await;
+    assert_eq!(
+        ident["request"]["trajectory"]["kind"], "multisine",
+        "the identification experiment was the designed one"
+    );
     // axe-core ran on every screen photographed (the script fails on a serious finding).
     let shots = seen["screenshots"].as_array().unwrap().len();
     assert!(shots >= 40, "{shots} screens");
@@ -198,6 +203,23 @@ async fn the_dashboard_is_served_from_the_binary_cached_and_gzipped() {
         assert_eq!(r.headers()["cache-control"], "no-cache");
         assert!(r.headers()["content-security-policy"].to_str().unwrap().contains("default-src 'self'"));
         assert!(r.text().await.unwrap().contains("/assets/js/app.js"));
+    }
+    // A mistyped page address: a browser gets the dashboard (which says "Not found") with a
+    // 404; the API's unknown routes, and a client not asking for HTML, get problem+json.
+    for (path, accept, html) in [
+        ("/experiment/1", "text/html,application/xhtml+xml", true),
+        ("/help/", "text/html", true),
+        ("/experiment/1", "application/json", false),
+        ("/api/v1/nothing", "text/html", false),
+        ("/assets/nothing.js", "text/html", false),
+    ] {
+        let r = c.get(format!("{}{path}", gw.url)).header("accept", accept).send().await.unwrap();
+        assert_eq!(r.status(), 404, "{path}");
+        let ct = r.headers()["content-type"].to_str().unwrap().to_string();
+        assert_eq!(ct.starts_with("text/html"), html, "{path} {accept}: {ct}");
+        if !html {
+            assert!(ct.starts_with("application/problem+json"), "{path}: {ct}");
+        }
     }
     let js = c.get(format!("{}/assets/js/app.js", gw.url)).send().await.unwrap();
     assert_eq!(js.status(), 200);

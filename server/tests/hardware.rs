@@ -306,3 +306,75 @@ async fn when_the_rig_faults_in_a_booked_slot_its_holder_carries_on_with_the_twi
     drop(emu);
     gw.stop();
 }
+
+/// The identification experiment on the hardware path (issue 26): the design for the rig
+/// behind UDP (the emulator: its noise and quantisation, no tip sensor used), shortened to
+/// five periods of 10 s for the test's time, run in real time, and identified: the first three
+/// modes within 2 % of the arm the emulator runs, each with its intervals and the verdict.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_identification_experiment_identifies_the_arm_over_udp() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let dir = temp_dir("hw-identify");
+    let mut udp = Emu::spawn(&["--udp", "127.0.0.1:0", "--lockstep", "--seed", "7"]);
+    let addr = udp.wait_for("listening", 20)["udp"].as_str().unwrap().to_string();
+    let cfg = dir.join("gateway.toml");
+    std::fs::write(&cfg, format!("[[rigs]]\nid = \"arm1\"\nkind = \"udp\"\nnode = \"{addr}\"\nsilence_ms = 50\n"))
+        .unwrap();
+    user_add(&dir, "admin", "admin");
+    let gw = Gateway::start_with(&dir, &["--config", cfg.to_str().unwrap()]);
+    let c = gw.client();
+    let u = |p: &str| format!("{}{p}", gw.url);
+    poll("the node online", 30, || {
+        let (c, base) = (c.clone(), gw.url.clone());
+        async move { (rig(&c, &base, "arm1").await["state"] == "idle").then_some(()) }
+    })
+    .await;
+    let (s, d) = post(
+        &c,
+        &u("/api/v1/analysis/identification-design"),
+        &json!({"rig": "arm1", "pacing": "realtime", "quality": "quick", "seed": 7}),
+    )
+    .await;
+    assert_eq!(s, 200, "{d}");
+    let mut req = d["request"].clone();
+    req["trajectory"]["period_s"] = json!(10.0);
+    req["trajectory"]["settle_s"] = json!(10.0);
+    req["duration_s"] = json!(60.0);
+    let job = submit(&c, &gw.url, &req).await;
+    let done = wait_done(&c, &gw.url, job).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let (s, m) = post(&c, &u("/api/v1/analysis/identify"), &json!({"experiment": job})).await;
+    assert_eq!(s, 201, "{m}");
+    assert_eq!(m["estimator"], "periodic", "{m}");
+    assert_eq!(m["periods"], 5, "{m}");
+    let (_, truth) = get(&c, &u("/api/v1/model?payload_kg=0")).await;
+    let fitted = m["modes"].as_array().unwrap();
+    assert!(fitted.len() >= 3, "{m}");
+    for (i, t) in truth["modes"].as_array().unwrap().iter().take(3).enumerate() {
+        let tf = t["frequency_hz"].as_f64().unwrap();
+        let f = fitted
+            .iter()
+            .min_by(|a, b| {
+                let d = |x: &Value| (x["frequency_hz"].as_f64().unwrap() - tf).abs();
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap();
+        let ff = f["frequency_hz"].as_f64().unwrap();
+        eprintln!(
+            "mode {}: {ff} Hz vs {tf} Hz, ci {}, zeta {} vs {}",
+            i + 1,
+            f["frequency_ci_hz"],
+            f["damping_ratio"],
+            t["damping_ratio"]
+        );
+        assert!((ff - tf).abs() / tf < 0.02, "mode {}: {f} vs {t}", i + 1);
+        assert!(f["frequency_ci_hz"].is_array() && f["damping_ci"].is_array(), "{f}");
+    }
+    // The verdict is stated either way, with words for every reason.
+    assert!(m["reliable"].is_boolean(), "{m}");
+    for r in m["reasons"].as_array().unwrap() {
+        assert!(!r["message"].as_str().unwrap().is_empty() && !r["advice"].as_str().unwrap().is_empty(), "{r}");
+    }
+    eprintln!("over UDP: reliable {}, reasons {}", m["reliable"], m["reasons"]);
+    gw.stop();
+}

@@ -243,6 +243,14 @@ async fn every_route_for_every_kind_of_caller() {
             row("POST /api/v1/analysis/identify", |_| "/api/v1/analysis/identify".into(), known(201, 403, 201, 201)),
             move |_| json!({"experiment": nz}),
         ),
+        with_body(
+            row(
+                "POST /api/v1/analysis/identification-design",
+                |_| "/api/v1/analysis/identification-design".into(),
+                known(200, 200, 200, 200),
+            ),
+            |_| json!({"quality": "quick"}),
+        ),
         row(
             "POST /api/v1/experiments/{id}/replay",
             move |_| format!("/api/v1/experiments/{a}/replay"),

@@ -348,7 +348,14 @@ async fn an_identified_model_is_a_plant_for_runs_and_analyses() {
     assert_eq!((s, v["closed_loop"]["stable"].as_bool()), (200, Some(true)), "{v}");
     let (s, v) = post(&ada, &u("/api/v1/analysis/frf"), &json!({"plant": plant})).await;
     assert_eq!(s, 200, "{v}");
+    // A noise record's model is marked unreliable (its damping is the window's): the tune
+    // refuses it, naming the field and why, unless asked.
     let (s, t) = post(&ada, &u("/api/v1/analysis/tune"), &json!({"plant": plant, "points": 12})).await;
+    assert_eq!(s, 422, "{t}");
+    assert_eq!(t["field"], "plant.identified", "{t}");
+    assert!(t["detail"].as_str().unwrap().contains("unreliable"), "{t}");
+    let (s, t) =
+        post(&ada, &u("/api/v1/analysis/tune"), &json!({"plant": plant, "points": 12, "allow_unreliable": true})).await;
     assert_eq!(s, 200, "{t}");
     assert_eq!(t["plant"]["identified"], mid, "the answer names the model it designed on");
     assert!(t["plant"]["model"]["modes"].is_array());
@@ -445,5 +452,81 @@ async fn the_trajectory_preview_is_the_reference_the_run_follows() {
         let (s, v) = post(&c, &u("/api/v1/analysis/trajectory"), &body).await;
         assert_eq!((s, v["field"].as_str()), (422, Some(field)), "{body}: {v}");
     }
+    gw.stop();
+}
+
+/// The identification experiment the gateway designs (issue 26), end to end over HTTP: the
+/// design for the heaviest payload (quick), its record as a batch job, the record identified
+/// with intervals and a verdict, the model within 1 % of the arm the gateway simulates and
+/// trusted by the tune without being asked; a bad design request is refused by its field, and
+/// a record too short for its periods is refused saying so.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_designed_experiment_identifies_the_arm_with_intervals_and_a_verdict() {
+    let dir = temp_dir("identification-design");
+    user_add(&dir, "admin", "admin");
+    user_add(&dir, "ada", "student");
+    let gw = Gateway::start(&dir);
+    let ada = client_with(&token_for(&dir, "ada"));
+    let u = |p: &str| format!("{}{p}", gw.url);
+    let (s, d) = post(
+        &ada,
+        &u("/api/v1/analysis/identification-design"),
+        &json!({"payload": {"mass_kg": 0.3}, "quality": "quick", "seed": 4}),
+    )
+    .await;
+    assert_eq!(s, 200, "{d}");
+    assert_eq!(d["request"]["trajectory"]["kind"], "multisine", "{d}");
+    assert_eq!(d["request"]["controller"], "irc");
+    assert_eq!(d["options"].as_array().unwrap().len(), 3);
+    assert!(d["promise"].as_str().unwrap().contains("min"), "the length and what it gives, stated: {d}");
+    let duration = d["duration_s"].as_f64().unwrap();
+    assert_eq!(d["request"]["duration_s"].as_f64().unwrap(), duration);
+    assert!(d["rms_rad"].as_f64().unwrap() > 0.0 && d["rms_rad"].as_f64().unwrap() <= 0.01, "{d}");
+    let rec = submit(&ada, &gw.url, &d["request"]).await;
+    let e = wait_done(&ada, &gw.url, rec).await;
+    assert_eq!(e["status"], "succeeded", "{e}");
+    assert!(e["metrics"]["peak_voltage_v"].as_f64().unwrap() < 5.0, "the amplitude stays within the range: {e}");
+    let (s, m) = post(&ada, &u("/api/v1/analysis/identify"), &json!({"experiment": rec})).await;
+    assert_eq!(s, 201, "{m}");
+    assert_eq!(m["estimator"], "periodic", "{m}");
+    assert_eq!(m["reliable"], true, "{m}");
+    assert_eq!(m["reasons"].as_array().unwrap().len(), 0, "{m}");
+    assert_eq!(m["level"], 0.95);
+    let (_, truth) = get(&ada, &u("/api/v1/model?payload_kg=0.3")).await;
+    let fitted = m["modes"].as_array().unwrap();
+    assert_eq!(fitted.len(), 3, "{m}");
+    for (f, t) in fitted.iter().zip(truth["modes"].as_array().unwrap()) {
+        let (ff, tf) = (f["frequency_hz"].as_f64().unwrap(), t["frequency_hz"].as_f64().unwrap());
+        assert!((ff - tf).abs() / tf < 0.01, "{f} vs {t}");
+        let ci = f["frequency_ci_hz"].as_array().unwrap();
+        assert!(ci[0].as_f64().unwrap() <= ff && ff <= ci[1].as_f64().unwrap(), "{f}");
+        let (fz, tz) = (f["damping_ratio"].as_f64().unwrap(), t["damping_ratio"].as_f64().unwrap());
+        assert!((fz - tz).abs() / tz < 0.25, "{f} vs {t}");
+        assert!(f["snr_db"].as_f64().unwrap() > 20.0, "{f}");
+    }
+    // A reliable model is a plant the tune designs on without being asked.
+    let (s, t) =
+        post(&ada, &u("/api/v1/analysis/tune"), &json!({"plant": {"identified": m["id"]}, "points": 12})).await;
+    assert_eq!(s, 200, "{t}");
+    // The model as stored says the same.
+    let (s, again) = get(&ada, &format!("{}/api/v1/models/{}", gw.url, m["id"])).await;
+    assert_eq!((s, &again["reliable"]), (200, &json!(true)), "{again}");
+
+    // Refusals name their field; a record with fewer than two periods says so.
+    for (body, field) in [
+        (json!({"quality": "ultra"}), "quality"),
+        (json!({"payload": {"mass_kg": 0.5}}), "payload.mass_kg"),
+        (json!({"rig": "nosuch"}), "rig"),
+    ] {
+        let (s, v) = post(&ada, &u("/api/v1/analysis/identification-design"), &body).await;
+        assert_eq!((s, v["field"].as_str()), (422, Some(field)), "{body}: {v}");
+    }
+    let mut short = d["request"].clone();
+    short["duration_s"] = json!(d["settle_s"].as_f64().unwrap() + 1.5 * d["period_s"].as_f64().unwrap());
+    let rec = submit(&ada, &gw.url, &short).await;
+    wait_done(&ada, &gw.url, rec).await;
+    let (s, v) = post(&ada, &u("/api/v1/analysis/identify"), &json!({"experiment": rec})).await;
+    assert_eq!(s, 409, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("period"), "{v}");
     gw.stop();
 }

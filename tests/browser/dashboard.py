@@ -53,7 +53,7 @@ HELP = {"/": "rigs", "/experiments/new": "new", "/experiments": "results", "/com
         "/bookings": "bookings", "/live/sim": "live", "/account": "account", "/monitor": "monitor", "/class": "class",
         "/users": "users", "/api-docs": "apidocs"}
 # The screenshots README.md shows (docs/screenshots/), desktop and phone.
-DOCS = ["01-login", "02-rigs", "04-new", "05-detail", "07-compare", "08b-tune", "09-live", "12-bookings", "14-monitor",
+DOCS = ["01-login", "02-rigs", "04-new", "05-detail", "07-compare", "08b-tune", "08c-identify", "09-live", "12-bookings", "14-monitor",
         "15-class", "15b-users", "17-api", "18-help", "phone-rigs", "phone-experiments-new", "phone-live-sim",
         "phone-detail", "phone-monitor", "phone-class", "dark-live-sim"]
 
@@ -125,9 +125,12 @@ def main():
         seen["axe"][name] = [f"{v['impact']} {v['id']}" for v in found]
         assert not bad, f"axe-core on {name} ({page.url}): " + json.dumps(bad, indent=1, ensure_ascii=False)
 
-    def shot(page, name):
+    def shot(page, name, element=None):
         path = out / f"{name}.png"
-        page.screenshot(path=str(path), full_page=True)
+        if element is not None:
+            element.screenshot(path=str(path))
+        else:
+            page.screenshot(path=str(path), full_page=True)
         seen["screenshots"].append(path.name)
         audit(page, name)
 
@@ -311,6 +314,19 @@ def run(a, browser, out, student, instructor, console, seen, shot, axe):
         seen["tuned_kc"] = float(page.get_by_label("Kc", exact=True).input_value())
         page.locator("#tune-card").scroll_into_view_if_needed()
         shot(page, "08b-tune")
+        # Identify this arm: the experiment the gateway designs (quick, batch), its modes
+        # with 95 % intervals beside the model's, the verdict, and a tune on the model.
+        card = page.locator("#identify-card")
+        card.get_by_label("Length").select_option("quick")
+        expect(page.locator("#id-promise")).to_contain_text("quick: about 2 min")
+        card.get_by_role("button", name="Design and run").click()
+        expect(page.locator("#id-verdict")).to_contain_text("Reliable", timeout=90_000)
+        expect(page.locator("#id-modes tbody tr")).to_have_count(3)
+        ident_id = int(page.locator("#id-out a").first.get_attribute("href").rsplit("/", 1)[1])
+        shot(page, "08c-identify", element=card)
+        page.get_by_role("button", name="Tune on this model").click()
+        expect(page.locator("#tune-out")).to_contain_text("identified model")
+        expect(page.locator("#tune-out")).to_contain_text("Proposal", timeout=60_000)
 
         # Live: a realtime run, submitted from a second tab, moves the live plot.
         page.goto(a.base + "/live/sim")
@@ -363,7 +379,9 @@ def run(a, browser, out, student, instructor, console, seen, shot, axe):
         page.wait_for_function(f"() => window.__live.drawnTick > {before} + 250 && window.__live.yFinite === true")
         expect(page.locator("#p-angles .u-legend")).to_contain_text("max")
         shot(page, "10b-live-minmax")
-        # E-stop from the keyboard.
+        # E-stop from the keyboard (from the page, not inside the list just used: there
+        # Escape closes the list).
+        page.locator("h1").click()
         page.keyboard.press("Escape")
         expect(page.locator("#banner")).to_contain_text("E-stop sent")
         expect(page.locator("#state")).to_contain_text("fault", timeout=10_000)
@@ -433,23 +451,23 @@ def run(a, browser, out, student, instructor, console, seen, shot, axe):
         expect(table.locator("tr", has_text=instructor[0])).to_contain_text("instructor")
         expect(ipage.get_by_role("button", name="Add user")).to_have_count(0)
         shot(ipage, "15b-users")
-        # The class's runs: the student's two succeeded runs this week, then by day, and
+        # The class's runs: the student's three succeeded runs this week, then by day, and
         # the CSV for grading holds exactly them.
         ipage.get_by_role("link", name="Class runs").click()
         expect(ipage.locator("h1")).to_have_text("Class runs")
         expect(ipage.locator("#runs tr.group")).to_have_count(1)
-        expect(ipage.locator("#runs tr.group")).to_contain_text(f"{student[0]}: 2 runs")
+        expect(ipage.locator("#runs tr.group")).to_contain_text(f"{student[0]}: 3 runs")
         with ipage.expect_download() as dl:
             ipage.get_by_role("link", name="Download CSV").click()
         rows = Path(dl.value.path()).read_text().splitlines()
-        assert rows[0].startswith("group,id,owner,created_at,rig,status,controller"), rows[0]
-        assert sorted(int(r.split(",")[1]) for r in rows[1:]) == sorted([irc_id, pd_id]), rows
+        assert rows[0].startswith("group,id,owner,created_at,rig,status,error,controller"), rows[0]
+        assert sorted(int(r.split(",")[1]) for r in rows[1:]) == sorted([irc_id, pd_id, ident_id]), rows
         seen["class_csv_rows"] = len(rows) - 1
         ipage.get_by_label("Group by").select_option("day")
         ipage.get_by_label("Status").select_option("")
         ipage.get_by_role("button", name="Show").click()
         expect(ipage.locator("#runs tr.group")).to_have_count(1)
-        expect(ipage.locator("#runs tr.group")).to_contain_text("3 runs")
+        expect(ipage.locator("#runs tr.group")).to_contain_text("4 runs")
         expect(ipage).to_have_url(re.compile(r"/class\?.*group=day"))
         assert not unlabelled(ipage), unlabelled(ipage)
         shot(ipage, "15-class")
@@ -524,7 +542,7 @@ def run(a, browser, out, student, instructor, console, seen, shot, axe):
                 wide = {k: v for k, v in widths.items() if v > 390}
                 assert not wide, f"sideways scrolling at 390 px: {wide}"
                 seen["phone_widths"] = widths
-        seen["experiments"] = {"irc": irc_id, "pd": pd_id, "realtime": rt_id}
+        seen["experiments"] = {"irc": irc_id, "pd": pd_id, "realtime": rt_id, "identification": ident_id}
 
 
 if __name__ == "__main__":

@@ -53,8 +53,15 @@ export function when(iso, opts = ZONED) {
 /// A clock time with the zone, for times of today ("14:05 CET").
 export const clock = (iso) => when(iso, { hour: '2-digit', minute: '2-digit', timeZoneName: 'short' });
 const STAMP = /\b\d{4}-\d{2}-\d{2}T\d{2}:\d{2}(?::\d{2}(?:\.\d+)?)?(?:Z|[+-]\d{2}:\d{2})/g;
+// "(GET /api/v1/bookings?rig=sim)" and the like are for scripts; people read the rest.
+const API_REF = /\s*\((?:see )?(?:GET|POST|PUT|PATCH|DELETE) \/api\/[^)]*\)/g;
 export function humane(text) {
-  return String(text ?? '').replace(STAMP, (m) => when(m));
+  return String(text ?? '').replace(API_REF, '').replace(STAMP, (m) => when(m));
+}
+/// An error as a page shows it: the field it names first, once.
+export function say(e) {
+  const m = e && e.message ? e.message : String(e);
+  return e && e.field && !m.startsWith(e.field) ? `${e.field}: ${m}` : m;
 }
 export function ago(iso) {
   if (!iso) return '';

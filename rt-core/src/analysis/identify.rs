@@ -62,6 +62,9 @@ pub struct ModalFit {
     pub modes: Vec<FittedMode>,
     /// J_res, kg m^2.
     pub feedthrough: f64,
+    /// The s^2 term of G2/s^2 (kg m^2 s^2) that stands, with the feed-through, for the modes
+    /// above the band (their static part and its first correction); 0 where not fitted.
+    pub curvature: f64,
     /// Relative RMS misfit over the fitted band, weighted like the fit.
     pub error: f64,
     /// The band fitted, Hz, and how many FRF points it had.
@@ -73,7 +76,7 @@ impl ModalFit {
     /// G2 of the fitted arm at `omega` (rad/s), before the sensor.
     pub fn g2(&self, omega: f64) -> Complex64 {
         let s = Complex64::new(0.0, omega);
-        let mut f = Complex64::new(self.feedthrough, 0.0);
+        let mut f = Complex64::new(self.feedthrough, 0.0) + self.curvature * s * s;
         for m in &self.modes {
             f += (m.b1 * s + m.residue) / (s * s + 2.0 * m.zeta * m.omega * s + m.omega * m.omega);
         }
@@ -145,9 +148,9 @@ pub fn fit_g2(
         })
         .collect();
     for _ in 0..PASSES {
-        poles = relocate(&pts, &weight, &poles);
+        poles = relocate(&pts, &weight, &poles, false);
     }
-    let (residues, d) = residues(&pts, &weight, &poles);
+    let (residues, d, _) = residues(&pts, &weight, &poles, false);
     let mut fitted: Vec<FittedMode> = poles
         .iter()
         .zip(&residues)
@@ -197,7 +200,122 @@ pub fn fit_g2(
         m.local_error = e;
         m.coherence = c;
     }
-    Ok(ModalFit { modes: fitted, feedthrough: d, error, band_hz, points: pts.len() })
+    Ok(ModalFit { modes: fitted, feedthrough: d, curvature: 0.0, error, band_hz, points: pts.len() })
+}
+
+/// A fit with known uncertainty: `h` at `frequency_hz` with the standard deviation `std_h`
+/// of each point (from the spread between periods), weighted by 1 / std (the maximum
+/// likelihood weighting for Gaussian errors), the sensor divided out, the modes above the
+/// band standing in the feed-through and an s^2 term. `start` gives the starting poles
+/// (rad/s, upper half-plane; a bootstrap refit starts from the first fit's), else they are
+/// spread over the band. The misfit reported is the weighted cost over its degrees of
+/// freedom: about 1 when the model explains the data to its noise.
+pub fn fit_weighted(
+    frequency_hz: &[f64],
+    h: &[Complex64],
+    std_h: &[f64],
+    band_hz: [f64; 2],
+    modes: usize,
+    sensor: &Sensor,
+    start: Option<&[Complex64]>,
+) -> Result<WeightedFit, ParamError> {
+    if !(1..=MAX_FIT_MODES).contains(&modes) {
+        return Err(ParamError::new("modes", format!("must be an integer in [1, {MAX_FIT_MODES}], got {modes}")));
+    }
+    let mut pts = Vec::new();
+    let mut weight = Vec::new();
+    for ((&f, &hk), &sd) in frequency_hz.iter().zip(h).zip(std_h) {
+        if f < band_hz[0]
+            || f > band_hz[1]
+            || f <= 0.0
+            || !(hk.re.is_finite() && hk.im.is_finite())
+            || sd.is_nan()
+            || sd <= 0.0
+        {
+            continue;
+        }
+        let w = std::f64::consts::TAU * f;
+        let s = Complex64::new(0.0, w);
+        let scale = s * s * sensor.response(w);
+        pts.push((w, hk / scale, 1.0));
+        weight.push(scale.norm() / sd);
+    }
+    let params = 4 * modes + 2;
+    if pts.len() * 2 <= params + 2 {
+        return Err(ParamError::new(
+            "modes",
+            format!("{} lines in the band are too few for {modes} modes (need {})", pts.len(), params / 2 + 2),
+        ));
+    }
+    let (w_lo, w_hi) = (pts[0].0, pts[pts.len() - 1].0);
+    let mut poles: Vec<Complex64> = match start {
+        Some(p) if p.len() == modes => p.to_vec(),
+        _ => (0..modes)
+            .map(|i| {
+                let x = (i as f64 + 0.5) / modes as f64;
+                let b = w_lo * (w_hi / w_lo).powf(x);
+                Complex64::new(-b / 100.0, b)
+            })
+            .collect(),
+    };
+    let passes = if start.is_some() { 6 } else { PASSES };
+    for _ in 0..passes {
+        poles = relocate(&pts, &weight, &poles, true);
+    }
+    let (res, d, e) = residues(&pts, &weight, &poles, true);
+    let mut order: Vec<usize> = (0..modes).collect();
+    order.sort_by(|&a, &b| poles[a].norm().total_cmp(&poles[b].norm()));
+    let poles: Vec<Complex64> = order.iter().map(|&i| poles[i]).collect();
+    let res: Vec<Complex64> = order.iter().map(|&i| res[i]).collect();
+    let fitted: Vec<FittedMode> = poles
+        .iter()
+        .zip(&res)
+        .map(|(a, c)| {
+            let omega = a.norm();
+            FittedMode {
+                omega,
+                zeta: -a.re / omega,
+                residue: -2.0 * (c * a.conj()).re,
+                b1: 2.0 * c.re,
+                local_error: 0.0,
+                coherence: 1.0,
+            }
+        })
+        .collect();
+    let fit = ModalFit { modes: fitted, feedthrough: d, curvature: e, error: 0.0, band_hz, points: pts.len() };
+    let model = |w: f64| fit.g2(w) / (Complex64::new(0.0, w) * Complex64::new(0.0, w));
+    let mut cost = 0.0;
+    let (mut num, mut den) = (0.0, 0.0);
+    let mut local = vec![(0.0, 0.0); modes];
+    for (k, (w, f, _)) in pts.iter().enumerate() {
+        let r = (model(*w) - f).norm_sqr();
+        cost += weight[k] * weight[k] * r;
+        num += r / f.norm_sqr().max(1e-300);
+        den += 1.0;
+        for (i, m) in fit.modes.iter().enumerate() {
+            if *w >= 0.8 * m.omega && *w <= 1.25 * m.omega {
+                local[i].0 += r;
+                local[i].1 += f.norm_sqr();
+            }
+        }
+    }
+    let mut fit = fit;
+    fit.error = (num / den).sqrt();
+    for (m, (a, b)) in fit.modes.iter_mut().zip(local) {
+        m.local_error = if b > 0.0 { (a / b).sqrt() } else { 1.0 };
+    }
+    let dof = (2 * pts.len() - params) as f64;
+    Ok(WeightedFit { fit, poles, misfit: cost / dof, dof })
+}
+
+/// A weighted fit, its poles (to start a refit from) and its normalised misfit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WeightedFit {
+    pub fit: ModalFit,
+    pub poles: Vec<Complex64>,
+    /// Weighted cost over the degrees of freedom (about 1: explained to the noise).
+    pub misfit: f64,
+    pub dof: f64,
 }
 
 /// The two real basis functions of a pole pair `a`, `conj(a)` at `s`.
@@ -230,8 +348,9 @@ fn solve(rows: &[(Vec<Complex64>, Complex64)], weight: &[f64]) -> DVector<f64> {
 }
 
 /// One pass of vector fitting: the zeros of sigma become the new poles.
-fn relocate(pts: &[(f64, Complex64, f64)], weight: &[f64], poles: &[Complex64]) -> Vec<Complex64> {
+fn relocate(pts: &[(f64, Complex64, f64)], weight: &[f64], poles: &[Complex64], quad: bool) -> Vec<Complex64> {
     let n = poles.len();
+    let q = usize::from(quad);
     let rows: Vec<(Vec<Complex64>, Complex64)> = pts
         .iter()
         .map(|(w, f, _)| {
@@ -243,6 +362,9 @@ fn relocate(pts: &[(f64, Complex64, f64)], weight: &[f64], poles: &[Complex64]) 
                 coef.push(p2);
             }
             coef.push(Complex64::new(1.0, 0.0));
+            if quad {
+                coef.push(s * s);
+            }
             for a in poles {
                 let (p1, p2) = basis(s, *a);
                 coef.push(-f * p1);
@@ -252,7 +374,7 @@ fn relocate(pts: &[(f64, Complex64, f64)], weight: &[f64], poles: &[Complex64]) 
         })
         .collect();
     let x = solve(&rows, weight);
-    let ct = &x.as_slice()[2 * n + 1..];
+    let ct = &x.as_slice()[2 * n + 1 + q..];
     // Zeros of sigma = eigenvalues of A - b c~^T in the real block form.
     let mut m = DMatrix::<f64>::zeros(2 * n, 2 * n);
     for (i, a) in poles.iter().enumerate() {
@@ -289,7 +411,12 @@ fn relocate(pts: &[(f64, Complex64, f64)], weight: &[f64], poles: &[Complex64]) 
 }
 
 /// Residues (one per pair, at the upper pole) and the feed-through for fixed poles.
-fn residues(pts: &[(f64, Complex64, f64)], weight: &[f64], poles: &[Complex64]) -> (Vec<Complex64>, f64) {
+fn residues(
+    pts: &[(f64, Complex64, f64)],
+    weight: &[f64],
+    poles: &[Complex64],
+    quad: bool,
+) -> (Vec<Complex64>, f64, f64) {
     let rows: Vec<(Vec<Complex64>, Complex64)> = pts
         .iter()
         .map(|(w, f, _)| {
@@ -301,12 +428,16 @@ fn residues(pts: &[(f64, Complex64, f64)], weight: &[f64], poles: &[Complex64]) 
                 coef.push(p2);
             }
             coef.push(Complex64::new(1.0, 0.0));
+            if quad {
+                coef.push(s * s);
+            }
             (coef, *f)
         })
         .collect();
     let x = solve(&rows, weight);
     let c = (0..poles.len()).map(|i| Complex64::new(x[2 * i], x[2 * i + 1])).collect();
-    (c, x[2 * poles.len()])
+    let e = if quad { x[2 * poles.len() + 1] } else { 0.0 };
+    (c, x[2 * poles.len()], e)
 }
 
 #[cfg(test)]
@@ -332,6 +463,7 @@ mod tests {
                 })
                 .collect(),
             feedthrough: 0.01,
+            curvature: 0.0,
             error: 0.0,
             band_hz: [0.2, 40.0],
             points: 0,

@@ -11,6 +11,8 @@ pub mod closed_loop;
 pub mod eq23;
 pub mod frf;
 pub mod identify;
+pub mod multisine;
+pub mod periodic;
 pub mod tune;
 pub mod welch;
 

@@ -289,6 +289,69 @@ pub enum TrajectoryDto {
         #[schema(exclusive_minimum = 0.01, maximum = 100.0)]
         f_hi_hz: f64,
     },
+    /// The periodic multisine of the identification experiment the gateway designs
+    /// (`POST /api/v1/analysis/identification-design` fills every field): harmonics of
+    /// 1/period_s in the band, all of them near `focus_hz`, a sparse logarithmic set between,
+    /// Schroeder phases, a fade-in of settle_s, then whole periods.
+    Multisine {
+        /// rad, in (0, 0.5].
+        #[schema(exclusive_minimum = 0.0, maximum = 0.5)]
+        rms_rad: f64,
+        /// Hz, in [0.01, 100].
+        #[schema(minimum = 0.01, maximum = 100.0)]
+        f_lo_hz: f64,
+        /// Hz, in (f_lo_hz, 100].
+        #[schema(exclusive_minimum = 0.01, maximum = 100.0)]
+        f_hi_hz: f64,
+        /// s, in [1, 300], a whole number of 2 ms ticks.
+        #[schema(minimum = 1.0, maximum = 300.0)]
+        period_s: f64,
+        /// The fade-in before the first whole period, s, in [0, 300].
+        #[schema(minimum = 0.0, maximum = 300.0)]
+        settle_s: f64,
+        /// Up to 4 mode frequencies (Hz, in the band) whose neighbourhoods get every line.
+        #[serde(default)]
+        #[schema(value_type = Vec<f64>, max_items = 4)]
+        focus_hz: Focus,
+    },
+}
+
+/// Up to [`MAX_FOCUS`](rt_core::trajectory::MAX_FOCUS) frequencies, a list on the wire (the
+/// unused places, 0, left out).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Focus(pub [f64; rt_core::trajectory::MAX_FOCUS]);
+
+impl Focus {
+    pub fn from_slice(v: &[f64]) -> Self {
+        let mut f = [0.0; rt_core::trajectory::MAX_FOCUS];
+        for (a, b) in f.iter_mut().zip(v.iter().filter(|x| **x != 0.0)) {
+            *a = *b;
+        }
+        Self(f)
+    }
+}
+
+impl Serialize for Focus {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let v: Vec<f64> = self.0.iter().copied().filter(|f| *f != 0.0).collect();
+        v.serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for Focus {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let v = Vec::<f64>::deserialize(d)?;
+        if v.len() > rt_core::trajectory::MAX_FOCUS {
+            return Err(serde::de::Error::custom(format!(
+                "at most {} focus frequencies, got {}",
+                rt_core::trajectory::MAX_FOCUS,
+                v.len()
+            )));
+        }
+        let mut f = [0.0; rt_core::trajectory::MAX_FOCUS];
+        f[..v.len()].copy_from_slice(&v);
+        Ok(Self(f))
+    }
 }
 
 impl Default for TrajectoryDto {
@@ -307,6 +370,9 @@ impl From<TrajectoryDto> for TrajectorySpec {
                 Self::Chirp { amplitude_rad, f0_hz, f1_hz, duration_s }
             }
             TrajectoryDto::Noise { rms_rad, f_lo_hz, f_hi_hz } => Self::Noise { rms_rad, f_lo_hz, f_hi_hz },
+            TrajectoryDto::Multisine { rms_rad, f_lo_hz, f_hi_hz, period_s, settle_s, focus_hz } => {
+                Self::Multisine { rms_rad, f_lo_hz, f_hi_hz, period_s, settle_s, focus_hz: focus_hz.0 }
+            }
         }
     }
 }

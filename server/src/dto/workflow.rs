@@ -44,7 +44,9 @@ pub struct IdentifyRequest {
     #[serde(deserialize_with = "integer::de")]
     #[schema(minimum = 1)]
     pub experiment: i64,
-    /// Modes to fit, 1..=8 (Eq. 24 has three).
+    /// Modes to fit, 1..=8 (Eq. 24 has three): a noise record's fit has exactly this many; a
+    /// periodic record's (the gateway's identification experiment) at most this many, its
+    /// order chosen by the data.
     #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
     #[schema(minimum = 1, maximum = 8, default = defaults::identify_modes)]
     pub modes: Option<u32>,
@@ -73,10 +75,33 @@ pub struct FittedModeDto {
     pub b1: f64,
     /// 0..1: the coherence around the mode less the misfit there.
     pub confidence: f64,
-    /// Mean coherence over [0.8, 1.25] of the mode's frequency.
+    /// Mean coherence over [0.8, 1.25] of the mode's frequency (1 for a periodic record,
+    /// which has intervals instead).
     pub coherence: f64,
     /// Relative RMS misfit over that band.
     pub local_error: f64,
+    /// The confidence interval of the frequency (Hz) and of the damping ratio, at `level`
+    /// (a periodic record's; absent for a noise record, which gives none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frequency_ci_hz: Option<[f64; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub damping_ci: Option<[f64; 2]>,
+    /// The median signal-to-noise ratio of the lines around the mode, dB.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub snr_db: Option<f64>,
+}
+
+/// Why a model is not to be trusted, and what to do about it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ReasonDto {
+    /// `too-few-periods`, `low-snr`, `uncertain`, `not-settled`, `saturated`, `outside-band`,
+    /// `mode-missing`, `misfit`, `unresolved-damping`, `low-coherence`, `unjudged`.
+    pub code: String,
+    /// The mode it concerns (1-based), if one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<u32>,
+    pub message: String,
+    pub advice: String,
 }
 
 /// An identified model of the arm (stored; usable by its id).
@@ -100,8 +125,124 @@ pub struct IdentifiedModelDto {
     pub band_hz: [f64; 2],
     /// FRF points fitted.
     pub points: u32,
+    /// Welch only: samples per segment and segments averaged (0 for a periodic record).
     pub nperseg: u32,
     pub segments: u32,
+    /// "periodic" (the multisine of the identification experiment: periods averaged, their
+    /// spread the uncertainty) or "welch" (a noise record).
+    #[serde(default = "welch")]
+    pub estimator: String,
+    /// Periods averaged (periodic only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub periods: Option<u32>,
+    /// The level of the modes' intervals (0.95).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<f64>,
+    /// Periodic only: the weighted misfit over its degrees of freedom (about 1: the model
+    /// explains the data to its noise), for the order chosen and for each order tried (1..).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub misfit: Option<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub misfit_by_order: Vec<f64>,
+    /// Whether the model can be trusted; if not, every reason. A tune refuses an unreliable
+    /// model unless asked (`allow_unreliable`).
+    #[serde(default)]
+    pub reliable: bool,
+    #[serde(default)]
+    pub reasons: Vec<ReasonDto>,
+}
+
+fn welch() -> String {
+    "welch".into()
+}
+
+/// `POST /api/v1/analysis/identification-design` body: the arm to identify.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct IdentificationDesignRequest {
+    /// The rig the request will name (default "sim").
+    #[serde(default = "d_rig")]
+    #[schema(min_length = 1, max_length = 32, pattern = "^[A-Za-z0-9_-]+$", default = d_rig)]
+    pub rig: String,
+    /// The payload the arm carries: the model's modes for it place the lines.
+    #[serde(default)]
+    pub payload: PayloadDto,
+    /// The model that predicts the modes (default table1).
+    #[serde(default)]
+    pub plant: PlantSpecDto,
+    /// The IRC gains the experiment runs with (default the paper's).
+    #[serde(default)]
+    pub gains: GainsDto,
+    /// quick (about 2 min), standard (about 4.5 min) or thorough (about 9 min).
+    #[serde(default = "d_quality")]
+    #[schema(default = d_quality)]
+    pub quality: IdentificationQuality,
+    #[serde(default)]
+    pub pacing: RunMode,
+    #[serde(default = "d_design_seed", deserialize_with = "integer::de")]
+    #[schema(default = d_design_seed)]
+    pub seed: u64,
+}
+
+fn d_rig() -> String {
+    "sim".into()
+}
+fn d_quality() -> IdentificationQuality {
+    IdentificationQuality::Standard
+}
+fn d_design_seed() -> u64 {
+    1
+}
+
+/// The designed experiment's length and certainty.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum IdentificationQuality {
+    Quick,
+    Standard,
+    Thorough,
+}
+
+impl From<IdentificationQuality> for rt_core::analysis::multisine::Quality {
+    fn from(q: IdentificationQuality) -> Self {
+        match q {
+            IdentificationQuality::Quick => Self::Quick,
+            IdentificationQuality::Standard => Self::Standard,
+            IdentificationQuality::Thorough => Self::Thorough,
+        }
+    }
+}
+
+/// One design length, as offered.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct DesignOptionDto {
+    pub quality: IdentificationQuality,
+    pub duration_s: f64,
+    /// What it gives, stated before it runs.
+    pub promise: String,
+}
+
+/// The designed identification experiment: a request ready for `POST /api/v1/experiments`,
+/// then `POST /api/v1/analysis/identify` with the record's id.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct IdentificationDesignDto {
+    pub request: ExperimentRequest,
+    pub quality: IdentificationQuality,
+    pub promise: String,
+    pub duration_s: f64,
+    pub period_s: f64,
+    pub periods: u32,
+    pub settle_s: f64,
+    /// Lines excited, and their spacing (1 / period), Hz.
+    pub lines: u32,
+    pub resolution_hz: f64,
+    /// The amplitude chosen (RMS of the tip reference), rad, and why: the simulated record's
+    /// peaks against the limits (40 % of the amplifier, 30 % of the link and velocity limits).
+    pub rms_rad: f64,
+    /// The modes the model predicts (Hz), where the lines are dense.
+    pub predicted_modes_hz: Vec<f64>,
+    /// Every length on offer.
+    pub options: Vec<DesignOptionDto>,
 }
 
 /// `POST /api/v1/experiments/{id}/replay` (and `rig-gateway verify ID`): the record run
@@ -202,6 +343,9 @@ pub struct TuneRequest {
     #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
     #[schema(minimum = 1, maximum = 20, default = defaults::tune_verify)]
     pub verify: Option<u32>,
+    /// Design on an identified model that is marked unreliable (default false: refused).
+    #[serde(default)]
+    pub allow_unreliable: bool,
 }
 
 /// A gain pair as the search judged it.

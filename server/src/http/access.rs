@@ -53,6 +53,7 @@ pub const ROUTES: &[(&str, &str, Need)] = {
         ("POST", "/api/v1/analysis/trajectory", S(ExperimentsWrite)),
         ("POST", "/api/v1/analysis/tune", S(ExperimentsWrite)),
         ("POST", "/api/v1/analysis/identify", S(ExperimentsWrite)),
+        ("POST", "/api/v1/analysis/identification-design", S(ExperimentsWrite)),
         ("GET", "/api/v1/experiments", S(ExperimentsRead)),
         ("POST", "/api/v1/experiments", S(ExperimentsWrite)),
         ("GET", "/api/v1/experiments/{id}", S(ExperimentsRead)),

@@ -235,6 +235,40 @@ pub async fn identify(
     Ok((axum::http::StatusCode::CREATED, [(axum::http::header::LOCATION, loc)], Json(m)).into_response())
 }
 
+/// Design the identification experiment for an arm: a periodic multisine on the tip
+/// reference under the IRC loop, its lines dense around the modes the model predicts for the
+/// payload, its amplitude the largest the simulated record keeps within 40 % of the
+/// amplifier's range and 30 % of the link and velocity limits. The answer is a request ready
+/// for `POST /api/v1/experiments`, what the chosen length gives (stated before it runs) and
+/// every length on offer; identify its record with `POST /api/v1/analysis/identify`.
+#[utoipa::path(post, path = "/api/v1/analysis/identification-design", tag = "analysis",
+    request_body = crate::dto::IdentificationDesignRequest,
+    responses((status = 200, body = crate::dto::IdentificationDesignDto),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
+        (status = 403, body = Problem, content_type = "application/problem+json", description = "The plant is another user's identified model"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "The plant names no identified model"),
+        (status = 413, body = Problem, content_type = "application/problem+json", description = "Body too large"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid")))]
+pub async fn identification_design(
+    axum::extract::State(state): axum::extract::State<crate::state::AppState>,
+    axum::Extension(p): axum::Extension<crate::auth::Principal>,
+    ApiJson(mut r): ApiJson<crate::dto::IdentificationDesignRequest>,
+) -> ApiResult<Json<crate::dto::IdentificationDesignDto>> {
+    super::access::require(&p, crate::auth::Scope::ExperimentsWrite)?;
+    if !state.jobs.rigs().contains_key(&r.rig) {
+        let mut ids: Vec<&String> = state.jobs.rigs().keys().collect();
+        ids.sort();
+        return Err(ApiError::invalid("rig", format!("must be one of {ids:?}, got {:?}", r.rig)));
+    }
+    if r.seed > i64::MAX as u64 {
+        return Err(ApiError::invalid("seed", format!("must be an integer in [0, {}], got {}", i64::MAX, r.seed)));
+    }
+    crate::workflow::identify::resolve(state.jobs.store(), &mut r.plant, &p).await?;
+    let limits = state.config.limits;
+    Ok(Json(blocking(move || crate::workflow::design::design(&r, &limits)).await??))
+}
+
 /// Path parameter: a model id. For the OpenAPI document only.
 #[derive(Debug, IntoParams)]
 #[into_params(parameter_in = Path)]
@@ -291,6 +325,21 @@ pub async fn tune(
 ) -> ApiResult<Json<crate::dto::TuneDto>> {
     super::access::require(&p, crate::auth::Scope::ExperimentsWrite)?;
     crate::workflow::identify::resolve(state.jobs.store(), &mut r.plant, &p).await?;
+    if let PlantSpecDto::Identified(i) = &r.plant {
+        let m = crate::workflow::identify::load(state.jobs.store(), i.identified).await?;
+        if !m.reliable && !r.allow_unreliable {
+            let why: Vec<&str> = m.reasons.iter().map(|x| x.message.as_str()).collect();
+            return Err(ApiError::invalid(
+                "plant.identified",
+                format!(
+                    "model {} is marked unreliable ({}): identify the arm again as its reasons advise, or pass \
+                     allow_unreliable: true to tune on it anyway",
+                    i.identified,
+                    why.join("; ")
+                ),
+            ));
+        }
+    }
     let _place = state.jobs.heavy().enter(&p, "a tune").await?;
     Ok(Json(crate::workflow::tune::tune(&r).await?))
 }

@@ -65,6 +65,7 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(analysis::frf_route))
         .routes(routes!(analysis::trajectory))
         .routes(routes!(analysis::identify))
+        .routes(routes!(analysis::identification_design))
         .routes(routes!(analysis::tune))
         .routes(routes!(analysis::get_model))
         .routes(routes!(rigs::rigs))
@@ -96,7 +97,7 @@ pub fn app(state: AppState) -> Router {
     router
         .merge(web::router())
         .route("/api/v1/openapi.json", get(move || async move { Json(doc.as_ref().clone()) }))
-        .fallback(|| async { error::ApiError::NotFound("no such route (see /api/v1/openapi.json)".into()) })
+        .fallback(|uri: axum::http::Uri, headers: axum::http::HeaderMap| async move { web::fallback(&uri, &headers) })
         // Inside authentication: each route's scope (`access::ROUTES`).
         .layer(axum::middleware::from_fn(access::scoped))
         .layer(axum::middleware::from_fn_with_state(state.clone(), crate::http::authn::authenticate))

@@ -33,7 +33,7 @@ pub struct ApiDoc;
 pub fn document(api: utoipa::openapi::OpenApi, rigs: &[String]) -> serde_json::Value {
     let mut doc = serde_json::to_value(&api).unwrap_or_default();
     let ids: Vec<serde_json::Value> = rigs.iter().map(|r| serde_json::Value::String(r.clone())).collect();
-    for schema in ["ExperimentRequest", "BookingRequest"] {
+    for schema in ["ExperimentRequest", "BookingRequest", "IdentificationDesignRequest"] {
         if let Some(rig) = doc.pointer_mut(&format!("/components/schemas/{schema}/properties/rig")) {
             rig["enum"] = serde_json::Value::Array(ids.clone());
         }

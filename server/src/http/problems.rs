@@ -2,7 +2,8 @@
 //! unknown path, 405 with its `Allow` header, 413 from the body limit, 400 from a failed
 //! WebSocket upgrade): this middleware rewrites any error response that is not problem+json
 //! yet, keeping its status and headers. A JSON body a handler chose on purpose (the health
-//! report with its 503) is left as it is.
+//! report with its 503) is left as it is, and so is the dashboard's page for an address that
+//! is no page (HTML with its 404, for a browser: `web::fallback`).
 
 use axum::body::Body;
 use axum::http::header::{ALLOW, CONTENT_LENGTH, CONTENT_TYPE};
@@ -16,11 +17,9 @@ const MAX_DETAIL: usize = 4096;
 
 pub(super) async fn problem_json(res: Response) -> Response {
     let status = res.status();
-    let is_json = res
-        .headers()
-        .get(CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .is_some_and(|v| v.starts_with(PROBLEM_JSON) || v.starts_with("application/json"));
+    let is_json = res.headers().get(CONTENT_TYPE).and_then(|v| v.to_str().ok()).is_some_and(|v| {
+        v.starts_with(PROBLEM_JSON) || v.starts_with("application/json") || v.starts_with("text/html")
+    });
     if !(status.is_client_error() || status.is_server_error()) || is_json {
         return res;
     }

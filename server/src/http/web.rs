@@ -59,6 +59,21 @@ async fn asset(Path(path): Path<String>, headers: HeaderMap) -> Response {
     serve(&path, &headers)
 }
 
+/// An address that is no route. A browser asking for a page outside `/api/` and `/assets/`
+/// (a mistyped or old bookmark) gets the dashboard with status 404, whose router says "Not
+/// found" with a link back; anything else gets the problem+json 404.
+pub fn fallback(uri: &axum::http::Uri, headers: &HeaderMap) -> Response {
+    let path = uri.path();
+    let html = headers.get(header::ACCEPT).and_then(|v| v.to_str().ok()).is_some_and(|a| a.contains("text/html"));
+    if html && !path.starts_with("/api/") && !path.starts_with("/assets/") && path != "/metrics" {
+        let mut r = serve("index.html", &HeaderMap::new());
+        *r.status_mut() = StatusCode::NOT_FOUND;
+        r.headers_mut().insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+        return r;
+    }
+    ApiError::NotFound("no such route (see /api/v1/openapi.json)".into()).into_response()
+}
+
 fn serve(path: &str, headers: &HeaderMap) -> Response {
     let Some(file) = Assets::get(path) else {
         return ApiError::NotFound(format!("no such file in the dashboard: /assets/{path}")).into_response();
@@ -93,7 +108,7 @@ mod tests {
         let src = std::str::from_utf8(&app.data).expect("utf-8");
         for name in [
             "rigs", "login", "live", "results", "new", "detail", "compare", "frf", "bookings", "monitor", "users",
-            "account", "apidocs",
+            "account", "apidocs", "help", "class",
         ] {
             assert!(src.contains(&format!("'{name}']")), "app.js routes {name}");
             assert!(Assets::get(&format!("js/pages/{name}.js")).is_some(), "js/pages/{name}.js is embedded");

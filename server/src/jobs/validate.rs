@@ -46,10 +46,12 @@ pub fn refusal(spec: &ExperimentSpec, s: &StabilityDto) -> Option<String> {
         }
     }
     if !s.closed_loop.stable {
-        let worst = s.closed_loop.sweep.iter().filter(|p| !p.stable).map(|p| p.payload_kg).collect::<Vec<_>>();
+        let worst: Vec<String> =
+            s.closed_loop.sweep.iter().filter(|p| !p.stable).map(|p| format!("{:.2}", p.payload_kg)).collect();
         why.push(format!(
-            "the closed loop is unstable (largest |z| = {:.4} at the requested payload; unstable at payloads {worst:?} kg)",
-            s.closed_loop.max_z_abs
+            "the closed loop is unstable (largest |z| = {:.4} at the requested payload; unstable at payloads [{}] kg)",
+            s.closed_loop.max_z_abs,
+            worst.join(", ")
         ));
     }
     (!why.is_empty()).then(|| why.join("; "))

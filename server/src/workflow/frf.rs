@@ -39,7 +39,7 @@ pub fn band_of(row: &ExperimentRow) -> [f64; 2] {
     let t = &req["trajectory"];
     let f = |k: &str| t[k].as_f64();
     match t["kind"].as_str() {
-        Some("noise") => [f("f_lo_hz").unwrap_or(0.3), f("f_hi_hz").unwrap_or(25.0)],
+        Some("noise") | Some("multisine") => [f("f_lo_hz").unwrap_or(0.3), f("f_hi_hz").unwrap_or(25.0)],
         Some("chirp") => {
             let (a, b) = (f("f0_hz").unwrap_or(0.3), f("f1_hz").unwrap_or(25.0));
             [a.min(b), a.max(b)]
@@ -48,14 +48,14 @@ pub fn band_of(row: &ExperimentRow) -> [f64; 2] {
     }
 }
 
-/// Welch's H1 of `output` over `input` for record `row`.
-pub async fn record_frf(
+/// Two signals of record `row`, read whole: refused when the samples were pruned or a
+/// signal was not measured.
+pub async fn load_signals(
     store: &Store,
     row: &ExperimentRow,
     input: SignalDto,
     output: SignalDto,
-    nperseg: Option<u32>,
-) -> Result<RecordFrf, WorkflowError> {
+) -> Result<(Vec<f64>, Vec<f64>), WorkflowError> {
     let id = row.id;
     if let Some(at) = &row.samples_pruned_at {
         return Err(WorkflowError::Gone(format!(
@@ -70,6 +70,28 @@ pub async fn record_frf(
             y.push(output.of(&s));
         }
     }
+    for (field, sig, v) in [("input", input, &u), ("output", output, &y)] {
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(WorkflowError::Unfit(format!(
+                "{field}: {} is not measured in experiment {id} (a real rig has no ground truth of the tip; use \
+                 theta_t_est)",
+                sig.as_str()
+            )));
+        }
+    }
+    Ok((u, y))
+}
+
+/// Welch's H1 of `output` over `input` for record `row`.
+pub async fn record_frf(
+    store: &Store,
+    row: &ExperimentRow,
+    input: SignalDto,
+    output: SignalDto,
+    nperseg: Option<u32>,
+) -> Result<RecordFrf, WorkflowError> {
+    let id = row.id;
+    let (u, y) = load_signals(store, row, input, output).await?;
     let n = u.len();
     if n < 2 * MIN_NPERSEG {
         return Err(WorkflowError::Unfit(format!(
@@ -79,15 +101,6 @@ pub async fn record_frf(
             2 * MIN_NPERSEG,
             2.0 * MIN_NPERSEG as f64 * TS
         )));
-    }
-    for (field, sig, v) in [("input", input, &u), ("output", output, &y)] {
-        if v.iter().any(|x| !x.is_finite()) {
-            return Err(WorkflowError::Unfit(format!(
-                "{field}: {} is not measured in experiment {id} (a real rig has no ground truth of the tip; use \
-                 theta_t_est)",
-                sig.as_str()
-            )));
-        }
     }
     let nperseg = match nperseg {
         Some(k) => {

@@ -1,12 +1,13 @@
 //! The paper's workflow on stored records (issue 15): estimate a record's FRF ([`frf`]),
 //! identify the arm from it ([`identify`]), run a record again and check it bit for bit
 //! ([`replay`]), and choose the IRC gains for the best damping over the payload range
-//! ([`tune`]).
+//! ([`tune`]), and design the experiment that identifies an arm best ([`design`], issue 26).
 //!
 //! Pure computation lives in rt-core (`analysis::welch`, `analysis::identify`); this layer
 //! reads the record from the store, checks that it can give what is asked (long enough,
 //! excited, measured) and says why not in terms of the record, and stores what it makes.
 
+pub mod design;
 pub mod frf;
 pub mod identify;
 pub mod replay;

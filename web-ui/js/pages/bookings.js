@@ -1,7 +1,7 @@
 // Bookings: a week calendar of one rig (everyone sees when it is taken; only the holder and
 // staff see by whom), and the form to book, with your own bookings to extend or cancel.
 // Times are shown and entered in the browser's time zone and sent as RFC 3339 (UTC).
-import { get, post, api, esc, when, clock } from '../api.js';
+import { get, post, api, esc, when, clock, say } from '../api.js';
 
 const DAY = 86400000, HOUR_PX = 20;
 const pad = (n) => String(n).padStart(2, '0');
@@ -23,6 +23,7 @@ export async function render(root, _, ctx) {
       <button id="prev" aria-label="Previous week">◀</button><strong id="wk"></strong><button id="next" aria-label="Next week">▶</button><button id="today">This week</button>
       <span class="muted small">Times in ${esc(Intl.DateTimeFormat().resolvedOptions().timeZone)}</span></div>
     <div class="cal-wrap"><div class="cal" id="cal" role="region" aria-label="Week calendar"></div></div>
+    <p class="small legend" aria-hidden="true"><span class="key mine"></span> your slots <span class="key"></span> others' slots <span class="key maintenance"></span> maintenance (the rig is blocked)</p>
     <div class="grid">
     <form id="book" class="card" novalidate><h2>Book a slot</h2><div class="fields">
       <label>Day<input type="date" name="day" value="${dateStr(now)}" required></label>
@@ -88,13 +89,14 @@ export async function render(root, _, ctx) {
     ev.preventDefault();
     const f = ev.target; $('#err').textContent = ''; $('#ok').textContent = '';
     const start = new Date(`${f.day.value}T${f.from.value}`);
-    let end = new Date(`${f.day.value}T${f.to.value}`);
-    if (end <= start) end = new Date(end.getTime() + DAY);
-    if (Number.isNaN(start.getTime())) { $('#err').textContent = 'day and start: pick a day and a time'; return; }
+    const end = new Date(`${f.day.value}T${f.to.value}`);
+    if (Number.isNaN(start.getTime()) || Number.isNaN(end.getTime())) { $('#err').textContent = 'Day, From and To: pick a day and two times'; return; }
+    // A slot lies within one day: To after From (a slot over midnight is two bookings).
+    if (end <= start) { $('#err').textContent = `To (${f.to.value}) must be after From (${f.from.value}) on the same day`; return; }
     const body = { rig, start: start.toISOString(), end: end.toISOString() };
     if (staff) { if (f.user.value.trim()) body.user = f.user.value.trim(); body.kind = f.kind.value; if (f.note.value.trim()) body.note = f.note.value.trim(); }
     try { const b = await post('/api/v1/bookings', body); $('#ok').textContent = `Booked (#${b.id}).`; await draw(); }
-    catch (e) { $('#err').textContent = (e.field ? e.field + ': ' : '') + e.message; }
+    catch (e) { $('#err').textContent = say(e); }
   };
   $('#mine').addEventListener('click', async (e) => {
     const btn = e.target.closest('button[data-act]'); if (!btn) return;

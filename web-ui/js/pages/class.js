@@ -2,7 +2,7 @@
 // reads), grouped by student, by day or by booked slot, with the metrics side by side,
 // filters, and the table as CSV for grading (made in the browser from what is shown, so it
 // is exactly the table on the screen).
-import { get, esc, fmt, when } from '../api.js';
+import { get, esc, fmt, when, say } from '../api.js';
 
 const STATUSES = ['', 'succeeded', 'failed', 'aborted', 'cancelled', 'running', 'queued'];
 const GROUPS = { student: 'student', day: 'day', booking: 'booked slot' };
@@ -43,6 +43,7 @@ export async function render(root, _, ctx) {
     err.textContent = '';
     const from = new Date(f.from.value + 'T00:00:00'), to = new Date(f.to.value + 'T00:00:00');
     if (Number.isNaN(from.getTime()) || Number.isNaN(to.getTime())) { err.textContent = 'From and To must be days.'; return; }
+    if (to < from) { err.textContent = `To (${f.to.value}) is before From (${f.from.value}).`; return; }
     const end = new Date(to.getTime() + 86400000); // the To day is included
     const p = new URLSearchParams({ from: from.toISOString(), to: end.toISOString(), limit: '500' });
     for (const k of ['owner', 'rig', 'status']) if (f[k].value.trim()) p.set(k, f[k].value.trim());
@@ -55,7 +56,7 @@ export async function render(root, _, ctx) {
         runs.push(...page.items);
         cursor = page.next_cursor;
       } while (cursor && runs.length < MAX);
-    } catch (e) { err.textContent = (e.field ? e.field + ': ' : '') + e.message; return; }
+    } catch (e) { err.textContent = say(e); return; }
     const bookings = f.group.value === 'booking'
       ? (await get(`/api/v1/bookings?from=${from.toISOString()}&to=${end.toISOString()}`).catch(() => ({ items: [] }))).items
       : [];
@@ -94,11 +95,13 @@ export async function render(root, _, ctx) {
     }).join('');
     root.querySelector('#runs').innerHTML = `<caption class="sr-only">Experiments of the class</caption>${head}${body}`;
     root.querySelector('#count').textContent = runs.length === 0 ? 'No runs in this range.'
-      : `${runs.length} runs in ${groups.size} group${groups.size === 1 ? '' : 's'}${more ? ` (the first ${MAX}: narrow the range for the rest)` : ''}`;
+      : `${runs.length} ${f.status.value ? f.status.value + ' ' : ''}run${runs.length === 1 ? '' : 's'} in ${groups.size} group${groups.size === 1 ? '' : 's'}${more ? ` (the first ${MAX}: narrow the range for the rest)` : ''}`;
     const a = root.querySelector('#csv');
     if (a.href) URL.revokeObjectURL(a.href);
     a.href = URL.createObjectURL(new Blob([csv(sorted)], { type: 'text/csv' }));
-    a.setAttribute('download', `class-runs-${f.from.value}-to-${f.to.value}.csv`);
+    // The file says what it holds: the range and every filter.
+    const tag = ['owner', 'rig', 'status'].map((k) => f[k].value.trim()).filter(Boolean).map((v) => v.replace(/[^A-Za-z0-9_-]/g, '')).join('-');
+    a.setAttribute('download', `class-runs-${f.from.value}-to-${f.to.value}${tag ? '-' + tag : ''}-by-${by}.csv`);
   };
 
   f.onsubmit = (e) => {
@@ -115,7 +118,7 @@ export async function render(root, _, ctx) {
 /// The table as CSV: one row per run, its group first, times in UTC (RFC 3339) so a
 /// spreadsheet sorts them, every metric and gain; no comment line, so it opens as is.
 function csv(groups) {
-  const cols = ['group', 'id', 'owner', 'created_at', 'rig', 'status', 'controller', 'plant', 'pacing', 'payload_kg', 'duration_s', 'seed',
+  const cols = ['group', 'id', 'owner', 'created_at', 'rig', 'status', 'error', 'controller', 'plant', 'pacing', 'payload_kg', 'duration_s', 'seed',
     'alpha', 'alpha_hat', 'beta', 'kc', 'df', 'settling_time_s', 'overshoot_pct', 'steady_state_error_m_rad', 'steady_state_error_t_rad',
     'residual_vibration_rms_rad', 'peak_gamma_c_nm', 'peak_voltage_v', 'saturated_s'];
   const cell = (v) => {
@@ -129,8 +132,9 @@ function csv(groups) {
   for (const [k, list] of groups) {
     for (const e of list) {
       const r = e.request, g = r.gains, m = e.metrics || {};
-      lines.push([k, e.id, e.owner, e.created_at, e.rig, e.status, r.controller, r.plant, r.pacing, r.payload.mass_kg, r.duration_s, r.seed,
-        g.alpha, g.alpha_hat, g.beta, g.kc, g.df, ...cols.slice(17).map((c) => m[c])].map(cell).join(','));
+      const plant = typeof r.plant === 'string' ? r.plant : `model ${r.plant.identified}`;
+      lines.push([k, e.id, e.owner, e.created_at, e.rig, e.status, e.error, r.controller, plant, r.pacing, r.payload.mass_kg, r.duration_s, r.seed,
+        g.alpha, g.alpha_hat, g.beta, g.kc, g.df, ...cols.slice(18).map((c) => m[c])].map(cell).join(','));
     }
   }
   return lines.join('\n') + '\n';

@@ -52,7 +52,9 @@ export async function render(root, [id], ctx) {
   const $ = (s) => root.querySelector(s);
   const show = () => {
     $('#status').innerHTML = `<span class="badge st-${esc(e.status)}">${esc(e.status)}</span> ${esc(e.rig)}, by ${esc(e.owner)}${e.status === 'running' ? running(e) : ''}${e.queue_position != null ? `, queue position ${e.queue_position + 1}` : ''}${e.error ? ` <span class="bad">${esc(e.error)}</span>` : ''}`;
-    $('#csv').href = e.links.samples_csv; $('#json').href = e.links.samples_json;
+    // The CSV without its metadata lines, so that a spreadsheet opens it as is (the JSON and
+    // MCAP carry the metadata).
+    $('#csv').href = e.links.samples_csv + '&header=none'; $('#json').href = e.links.samples_json;
     $('#mcap').href = e.links.samples_json.replace('format=json', 'format=mcap');
     $('#cancel').hidden = DONE.includes(e.status);
     const m = e.metrics;
@@ -93,7 +95,8 @@ export async function render(root, [id], ctx) {
     $('#plots').innerHTML = '<div class="plot" id="d-angles"></div><div class="plot" id="d-gamma"></div><div class="plot" id="d-volt"></div><div class="plot" id="d-err"></div>';
     const sync = { key: 'exp' + id };
     const opts = (h) => ({ height: h, sync });
-    const tipErr = new Float64Array(n); for (let i = 0; i < n; i++) tipErr[i] = (s[i].theta_t_ref ?? NaN) - (s[i].theta_t ?? s[i].theta_t_est ?? NaN);
+    // The tip's error as the steady-state metric has it: theta_t - theta_t_ref.
+    const tipErr = new Float64Array(n); for (let i = 0; i < n; i++) tipErr[i] = (s[i].theta_t ?? s[i].theta_t_est ?? NaN) - (s[i].theta_t_ref ?? NaN);
     // The twin's prediction, dashed, where the record has one.
     const twin = s.some((x) => x.twin);
     const tcol = (k) => gaps(Float64Array.from(s, (x) => (x.twin ? x.twin[k] ?? NaN : NaN)));
@@ -102,7 +105,7 @@ export async function render(root, [id], ctx) {
       chart($('#d-angles'), 'Angles (rad)', [...ANGLES.map((k) => ({ label: LABELS[k], color: COLORS[k] })), ...tw('theta_m')], opts(240)),
       chart($('#d-gamma'), 'Coupling torque Γc (N m)', [{ label: LABELS.gamma_c, color: COLORS.gamma_c }, ...tw('gamma_c')], opts(160)),
       chart($('#d-volt'), 'Motor voltage (V)', [{ label: LABELS.voltage, color: COLORS.voltage }, ...tw('voltage')], opts(160)),
-      chart($('#d-err'), (s[0] && s[0].theta_t == null ? 'Tip error θt ref − θt est (rad)' : 'Tip error θt ref − θt (rad)'), [{ label: 'tip error', color: '#e15759' }], opts(160)),
+      chart($('#d-err'), (s[0] && s[0].theta_t == null ? 'Tip error θt est − θt ref (rad)' : 'Tip error θt − θt ref (rad)'), [{ label: 'tip error', color: '#e15759' }], opts(160)),
     ];
     const with_twin = (cols, k) => (twin ? [...cols, tcol(k)] : cols);
     charts[0].setData(with_twin([t, ...ANGLES.map(col)], 'theta_m'));
@@ -118,9 +121,14 @@ export async function render(root, [id], ctx) {
   };
 
   // Follow a run until it ends (long-poll), then plot.
+  // A queued run long-polls for its start; a running one is read every second, so that its
+  // progress and time left move.
   const follow = async () => {
     while (alive && !DONE.includes(e.status)) {
-      try { e = await get(`/api/v1/experiments/${id}?wait=10`); } catch (err) { ctx.banner(err.message, true); return; }
+      try {
+        if (e.status === 'running') { await new Promise((r) => setTimeout(r, 1000)); e = await get(`/api/v1/experiments/${id}`); }
+        else e = await get(`/api/v1/experiments/${id}?wait=10`);
+      } catch (err) { ctx.banner(err.message, true); return; }
       if (alive) show();
     }
     if (alive) await plot();

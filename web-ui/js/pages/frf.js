@@ -5,8 +5,10 @@
 // and proposes the one that settles soonest with the least residual vibration; the page says
 // so, compares the proposal's damping and decay with the base gains' (why less damping can
 // settle sooner), and draws the map it searched as a heat map with its legend.
-import { get, post, esc, fmt } from '../api.js';
+import { get, post, esc, fmt, say } from '../api.js';
 import { chart, dispose } from '../plot.js';
+import { navigate } from '../app.js';
+import { identifyCard } from './identify.js';
 
 export async function render(root) {
   root.innerHTML = `
@@ -25,7 +27,7 @@ export async function render(root) {
     <div class="grid"><section class="card"><h2>The model's modes</h2><table id="modes"></table></section>
       <section class="card"><h2>Attenuation at the modes</h2><p id="att" class="muted"></p></section></div>
     <section class="card" id="tune-card"><h2>Tune Kc, Df over 0–0.3 kg</h2>
-      <p class="row"><button id="tune" class="primary">Tune</button> <button id="use" hidden>Use these gains</button>
+      <p class="row"><button id="tune" class="primary">Tune</button> <button id="use" hidden>Use these gains</button> <button id="run-them" hidden>New experiment with them</button>
       </p>
       <p class="small">What it optimises: the gains are scored by the damping ratio ζ of the first two modes over
         0–0.3 kg (Eq. (23) must hold); the best by damping and the best by decay rate are simulated on the arm at the
@@ -54,7 +56,7 @@ export async function render(root) {
         root.querySelector('#modes').innerHTML = '<tr><th scope="col">Mode</th><th scope="col">f (Hz)</th><th scope="col">ζ</th></tr>' +
           m.modes.map((x, i) => `<tr><td>${i + 1}</td><td>${fmt(x.frequency_hz, 2)}</td><td>${fmt(x.damping_ratio, 4)}</td></tr>`).join('');
         root.querySelector('#att').innerHTML = r.attenuation_db.map((a, i) => `mode ${i + 1}: <strong>${fmt(a, 1)} dB</strong>`).join(', ') + `; tip DC gain ${fmt(r.tip_dc_gain, 3)}`;
-      } catch (e) { if (my === seq) root.querySelector('#err').textContent = (e.field ? e.field + ': ' : '') + e.message; }
+      } catch (e) { if (my === seq) root.querySelector('#err').textContent = say(e); }
     }, 200);
   };
   f.addEventListener('input', update);
@@ -85,7 +87,7 @@ export async function render(root) {
     g.fillStyle = fg; g.font = '12px sans-serif';
     g.fillText('Kc (log)', L + W / 2 - 20, c.height - 8);
     g.fillText(kc[0].toPrecision(2), L, 10 + H + 14); g.fillText(kc[kc.length - 1].toPrecision(2), L + W - 20, 10 + H + 14);
-    g.save(); g.translate(14, 10 + H / 2 + 20); g.rotate(-Math.PI / 2); g.fillText('Df (log)', 0, 0); g.restore();
+    g.save(); g.translate(14, 10 + H / 2 + 40); g.rotate(-Math.PI / 2); g.fillText('Df (N m/rad, log)', 0, 0); g.restore();
     g.fillText(df[0].toPrecision(2), 22, 10 + H); g.fillText(df[df.length - 1].toPrecision(2), 22, 20);
     const leg = root.querySelector('#map-legend');
     leg.hidden = false;
@@ -94,12 +96,13 @@ export async function render(root) {
       <span class="ring big" aria-hidden="true"></span> the proposal, <span class="ring" aria-hidden="true"></span> your gains.`;
   };
   let tuned = null;
-  root.querySelector('#tune').onclick = async () => {
+  const runTune = async (plant = f.plant.value) => {
     const out = root.querySelector('#tune-out');
-    out.textContent = 'Searching…';
+    out.textContent = typeof plant === 'string' ? 'Searching…' : `Searching on identified model ${plant.identified}…`;
+    root.querySelector('#tune-card').scrollIntoView({ block: 'nearest' });
     const n = (k) => Number(f.elements[k].value);
     try {
-      const t = await post('/api/v1/analysis/tune', { plant: f.plant.value, gains: { alpha: n('alpha'), alpha_hat: n('alpha_hat'), beta: n('beta'), kc: n('kc'), df: n('df') } });
+      const t = await post('/api/v1/analysis/tune', { plant, gains: { alpha: n('alpha'), alpha_hat: n('alpha_hat'), beta: n('beta'), kc: n('kc'), df: n('df') } });
       tuned = t;
       const b = t.best.gains, mine = t.verification[0], base = t.base_verification;
       const at = (r, k) => r.runs[r.runs.length - 1][k];
@@ -115,9 +118,19 @@ export async function render(root) {
     ? '<p>Its damping ratio is lower than yours, yet it settles sooner: settling depends on how fast the slowest vibration dies out (its decay rate, ζ times the frequency), and the proposal’s is higher.</p>'
     : '<p>Its damping ratio is lower than yours: it was chosen for settling time and residual vibration in the simulated runs, not for ζ.</p>'}`;
       root.querySelector('#use').hidden = false;
+      root.querySelector('#run-them').hidden = false;
       draw(t);
-    } catch (e) { out.textContent = (e.field ? e.field + ': ' : '') + e.message; }
+    } catch (e) { out.textContent = say(e); }
   };
+  // The proposal into the New experiment form (the rest of the form as it defaults).
+  root.querySelector('#run-them').onclick = () => {
+    if (!tuned) return;
+    const n = (k) => Number(f.elements[k].value);
+    navigate('/experiments/new', false, { request: { controller: f.controller.value, plant: f.plant.value, payload: { mass_kg: n('mass_kg') },
+      gains: { alpha: n('alpha'), alpha_hat: n('alpha_hat'), beta: n('beta'), kc: tuned.best.gains.kc, df: tuned.best.gains.df } } });
+  };
+  root.querySelector('#tune').onclick = () => runTune();
+  identifyCard(root, f, (plant) => runTune(plant));
   root.querySelector('#use').onclick = () => {
     if (!tuned) return;
     f.elements.kc.value = tuned.best.gains.kc.toFixed(4);

@@ -61,7 +61,16 @@ const SECTIONS = [
     lower than your gains' while it settles sooner: what makes a vibration die out fast is its decay rate
     (ζ times its frequency), and a mode with a little less damping but a higher frequency, or gains that move the
     slow first mode, can decay sooner. The map shows ζ over Kc × Df (darker: more damping; blank: Eq. (23) does
-    not hold); the big ring is the proposal, the small one your gains.</p>`],
+    not hold); the big ring is the proposal, the small one your gains.</p>
+    <p><strong>Identify this arm</strong> measures the arm instead of trusting the model: the gateway designs an
+    experiment for the payload (a sum of sines repeated period after period, dense around the modes it expects),
+    runs it, and fits the modes to what was measured. Each mode comes with a 95 % interval, from how much the
+    periods differ from one another; the model is called reliable only when every interval is narrow (1 % in
+    frequency, 25 % in damping) and nothing else is wrong (too few periods, saturation, a mode missing). Quick,
+    standard and thorough trade minutes for narrower intervals. A model fitted to the paper's noise input is
+    marked unreliable when its windowed segments cannot resolve peaks this sharp (with the paper's record,
+    always). A tune refuses an unreliable
+    model unless asked.</p>`],
   ['bookings', 'Bookings', `
     <p>A week's calendar of each rig: your slots in green, others' in blue, maintenance in grey. In your slot only
     you can run realtime experiments on the rig; you are warned 5 minutes and 1 minute before it ends, and may

@@ -26,7 +26,8 @@ export async function render(root, [rig], ctx) {
     <section class="card run" id="run" aria-labelledby="run-h"><h2 id="run-h" class="sr-only">Experiment on this rig</h2>
       <p id="run-text" role="status" aria-live="polite">No experiment is running on ${esc(rig)}. Start one from <a href="/experiments/new">New experiment</a> with pacing “realtime” to watch it here.</p>
       <div id="run-bar" class="row" hidden><progress id="run-progress" max="1" value="0" aria-label="Progress of the running experiment"></progress><span id="run-left" class="muted"></span></div>
-      <p id="run-note" class="muted small" hidden></p></section>
+      <p id="run-note" class="muted small" hidden></p>
+      <p id="faulted" class="bad small" hidden>The rig is stopped and its fault latched: nothing runs on it until an instructor clears the fault (on the Monitor).</p></section>
     <div class="row gap-y">
       <label class="inline">Window
         <select id="win">${Object.entries(WINDOWS).map(([k, w]) => `<option value="${k}">${w.label}</option>`).join('')}</select></label>
@@ -51,9 +52,10 @@ export async function render(root, [rig], ctx) {
   // sample), or, before any, since this page began receiving; a new experiment starts the
   // plots afresh at 0.
   let t0 = null;
-  const since = (tick, experiment) => {
+  const since = (tick, experiment, seq) => {
     if (experiment != null && experiment !== stats.experiment) {
-      stats.experiment = experiment; t0 = tick; build(`t since #${experiment} started (s)`);
+      // The sample's index in its record places the start, also when the page opened late.
+      stats.experiment = experiment; t0 = tick - (seq ?? 0); build(`t since #${experiment} started (s)`);
     }
     if (t0 === null) t0 = tick;
     return (tick - t0) * 0.002;
@@ -89,14 +91,14 @@ export async function render(root, [rig], ctx) {
   const onMessage = (v) => {
     if (v.type === 'samples' && v.stream === 'full' && mode === 'full') {
       for (const s of v.samples) {
-        ring.push([since(s.tick, s.experiment), ...ANGLES.map((k) => s[k] ?? NaN), s.gamma_c, s.voltage]);
+        ring.push([since(s.tick, s.experiment, s.seq), ...ANGLES.map((k) => s[k] ?? NaN), s.gamma_c, s.voltage]);
         last = s; stats.newestTick = s.tick;
       }
       stats.received += v.samples.length; stats.frames++; stats.newestArrival = performance.now(); dirty = true;
       $('#private').textContent = '';
     } else if (v.type === 'samples' && v.stream === 'decimated' && mode === 'wide') {
       for (const w of v.windows) {
-        ring.push([since(w.tick, w.experiment), ...ANGLES.flatMap((k) => [w.min[k] ?? NaN, w.max[k] ?? NaN]),
+        ring.push([since(w.tick, w.experiment, w.seq), ...ANGLES.flatMap((k) => [w.min[k] ?? NaN, w.max[k] ?? NaN]),
           w.min.gamma_c, w.max.gamma_c, w.min.voltage, w.max.voltage]);
         last = { theta_m: w.max.theta_m, theta_t: w.max.theta_t, theta_t_ref: w.max.theta_t_ref };
         stats.newestTick = w.tick;
@@ -110,7 +112,7 @@ export async function render(root, [rig], ctx) {
     }
     if (v.type === 'event' && v.event !== 'progress') {
       const li = document.createElement('li');
-      li.textContent = `${when(v.at, { timeStyle: 'medium' })} ${v.event}${v.experiment ? ' #' + v.experiment : ''}${v.status ? ': ' + v.status : ''}`;
+      li.textContent = `${when(v.at, { hour: '2-digit', minute: '2-digit', second: '2-digit', timeZoneName: 'short' })} ${v.event}${v.experiment ? ' #' + v.experiment : ''}${v.status ? ': ' + v.status : ''}`;
       const ul = $('#events'); ul.prepend(li); while (ul.children.length > 12) ul.lastChild.remove();
       if (v.event === 'booking-ending') ctx.banner(`Your slot ends in ${Math.round(v.detail.seconds_left)} s.`, v.detail.warning_s <= 60);
     } else if (v.type === 'lag') {
@@ -186,8 +188,15 @@ export async function render(root, [rig], ctx) {
     try {
       const rigs = await get('/api/v1/rigs');
       const r = rigs.find((x) => x.id === rig);
-      if (!r) return;
-      $('#state').innerHTML = `state <strong>${esc(r.state)}</strong>${r.fault ? ' (' + esc(r.fault.cause) + ')' : ''} · payload ${r.mounted_payload.mass_kg} kg`;
+      if (!r) {
+        $('#conn').textContent = `no rig named “${rig}”`;
+        $('#run-text').innerHTML = `There is no rig “${esc(rig)}”. <a href="/">The rigs</a>.`;
+        sock.close(); clearInterval(timer);
+        return;
+      }
+      const phase = { settling: 'settling (the move is done; recording to the end)', arming: 'arming (about to start)' }[r.state] || r.state;
+      $('#state').innerHTML = `state <strong>${esc(phase)}</strong>${r.fault ? ' (' + esc(r.fault.cause) + ')' : ''} · payload ${r.mounted_payload.mass_kg} kg`;
+      $('#faulted').hidden = !r.fault;
       const l = r.lease;
       $('#lease').textContent = l.state === 'walk-up' ? 'walk-up' : `${l.yours ? 'your slot' : l.state}, ${countdown(l.ends_at)} left`;
       backend = r.backend;
@@ -203,7 +212,12 @@ export async function render(root, [rig], ctx) {
   const timer = setInterval(poll, 2000);
   const estop = () => post(`/api/v1/rigs/${rig}/estop`).then(() => ctx.banner(`E-stop sent to ${rig}.`, true)).catch((e) => ctx.banner(e.message, true));
   $('#estop').onclick = estop;
-  const key = (e) => { if (e.key === 'Escape') { e.preventDefault(); estop(); } };
+  // Escape stops the arm from anywhere on the page but inside a field or list, where it
+  // closes the list (the button is always one Tab away).
+  const key = (e) => {
+    if (e.key !== 'Escape' || e.target.closest('select, input, textarea')) return;
+    e.preventDefault(); estop();
+  };
   document.addEventListener('keydown', key);
   return () => { sock.close(); cancelAnimationFrame(raf); clearInterval(timer); document.removeEventListener('keydown', key); charts.forEach(dispose); };
 }

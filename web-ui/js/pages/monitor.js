@@ -1,7 +1,7 @@
 // The instructor's monitor: every rig with its state, holder, fault, queue and a live
 // mini-plot (the 50 Hz min/max stream), and the controls: e-stop, clear the fault, set
 // the payload, block the rig for maintenance, cancel today's bookings.
-import { get, post, api, esc, fmt, countdown, clock } from '../api.js';
+import { get, post, api, esc, fmt, countdown, clock, say } from '../api.js';
 import { LiveSocket } from '../ws.js';
 import { Ring, chart, dispose } from '../plot.js';
 
@@ -17,7 +17,7 @@ export async function render(root, _, ctx) {
       <form class="row payload"><label class="inline">Payload (kg)<input name="kg" type="number" step="0.05" min="0" max="0.3" value="${r.mounted_payload.mass_kg}" size="5"></label><button>Set</button></form>
       <form class="row block"><label class="inline">Block for (min)<input name="min" type="number" min="1" value="30" size="4"></label><button>Block rig</button></form>
       <h3 class="small">Today's bookings</h3><ul class="bookings small"></ul>
-      <p class="err" role="alert"></p>
+      <p class="err" role="alert"></p><p class="done ok small" role="status"></p>
     </section>`).join('')}</div>`;
   const cards = {};
   for (const r of rigs) {
@@ -80,11 +80,16 @@ export async function render(root, _, ctx) {
     const el = b.closest('section[data-rig]'); const rig = el.dataset.rig; const err = el.querySelector('.err');
     const act = b.dataset.act;
     try {
-      err.textContent = '';
-      if (act === 'estop') await post(`/api/v1/rigs/${rig}/estop`);
-      else if (act === 'clear') await post(`/api/v1/rigs/${rig}/clear-fault`, undefined, { 'lease-epoch': String(cards[rig].epoch) });
-      else if (b.dataset.cancel) await api('DELETE', `/api/v1/bookings/${b.dataset.cancel}`);
-      else return;
+      err.textContent = ''; el.querySelector('.done').textContent = '';
+      let done;
+      if (act === 'estop') { await post(`/api/v1/rigs/${rig}/estop`); done = 'E-stop sent.'; }
+      else if (act === 'clear') { await post(`/api/v1/rigs/${rig}/clear-fault`, undefined, { 'lease-epoch': String(cards[rig].epoch) }); done = 'Fault cleared.'; }
+      else if (b.dataset.cancel) {
+        // A booking is someone's slot: asked once.
+        if (!window.confirm(`Cancel booking ${b.dataset.cancel}? Its holder loses the slot.`)) return;
+        await api('DELETE', `/api/v1/bookings/${b.dataset.cancel}`); done = `Booking ${b.dataset.cancel} cancelled.`;
+      } else return;
+      el.querySelector('.done').textContent = done;
       await safe();
     } catch (x) { err.textContent = x.message; }
   });
@@ -99,7 +104,7 @@ export async function render(root, _, ctx) {
         await post('/api/v1/bookings', { rig, start: start.toISOString(), end: end.toISOString(), kind: 'maintenance', note: 'blocked from the monitor' });
       }
       await safe();
-    } catch (x) { err.textContent = (x.field ? x.field + ': ' : '') + x.message; }
+    } catch (x) { err.textContent = say(x); }
   });
   return () => { cancelAnimationFrame(raf); clearInterval(timer); for (const c of Object.values(cards)) { c.sock.close(); dispose(c.chart); } };
 }

@@ -83,8 +83,8 @@ export async function render(root, _, ctx) {
         preview.setData([tr.t, tr.theta, tr.dtheta, tr.ddtheta]);
         const iv = st.eq23.alpha_interval;
         root.querySelector('#verdict').innerHTML = `
-          <p>Eq. (23): <strong class="${st.eq23.holds ? 'ok' : 'bad'}">${st.eq23.holds ? 'holds' : 'violated'}</strong>
-            ${iv ? `; α may lie in (${fmt(iv[0], 4)}, ${iv[1] === null ? '∞' : fmt(iv[1], 4)}) s with these gains` : '; no α satisfies it with these gains'}</p>
+          ${realtimeNote(r)}
+          <p>Eq. (23): <strong class="${st.eq23.holds ? 'ok' : 'bad'}">${st.eq23.holds ? 'holds' : 'violated'}</strong>${iv ? `; α may lie in (${fmt(iv[0], 4)}, ${iv[1] === null ? '∞' : fmt(iv[1], 4)}) s with these gains` : '; no α satisfies it with these gains'}</p>
           <p>Closed loop over 0–0.3 kg: <strong class="${st.closed_loop.stable ? 'ok' : 'bad'}">${st.closed_loop.stable ? 'stable' : 'unstable'}</strong>
             (largest |z| ${fmt(st.closed_loop.max_z_abs, 4)})</p>
           <p>Predicted attenuation of the link's modes: ${frf.attenuation_db.map((a, i) => `mode ${i + 1}: <strong>${fmt(a, 1)} dB</strong>`).join(', ')}</p>
@@ -105,6 +105,28 @@ export async function render(root, _, ctx) {
   };
   f.elements.pacing.addEventListener('change', mounted);
   f.elements.rig.addEventListener('change', mounted);
+  // A realtime run on the rig as it is now: a latched fault refuses it, and a slot that ends
+  // before the run would stop it (and its metrics with it).
+  const realtimeNote = (r) => {
+    if (r.pacing !== 'realtime') return '';
+    const rig = rigs.find((x) => x.id === r.rig);
+    if (!rig) return '';
+    if (rig.fault) return `<p class="bad">${esc(rig.id)} is stopped (${esc(rig.fault.cause)}): a realtime run is refused until an instructor clears the fault.</p>`;
+    const l = rig.lease;
+    if (l && l.state === 'booked' && l.ends_at) {
+      const left = (Date.parse(l.ends_at) - Date.now()) / 1000;
+      if (r.duration_s > left) return `<p class="bad">This run needs ${Math.round(r.duration_s)} s but the slot on ${esc(rig.id)} ends in ${Math.max(0, Math.round(left))} s: it would be stopped at the slot's end, without metrics. Shorten it, or extend the slot.</p>`;
+    }
+    return '';
+  };
+  // Only the fields the chosen path uses.
+  const kindFields = () => {
+    const k = f.elements['trajectory.kind'].value;
+    const show = { order: k === 'bezier', duration_s: k !== 'step' };
+    for (const [name, on] of Object.entries(show)) f.elements[`trajectory.${name}`].closest('label').hidden = !on;
+  };
+  f.elements['trajectory.kind'].addEventListener('change', kindFields);
+  kindFields();
   f.addEventListener('input', update);
   update();
   f.onsubmit = async (e) => {

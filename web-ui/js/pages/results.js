@@ -26,7 +26,8 @@ export async function render(root, _, ctx) {
   let cursor = null, shown = 0;
   const load = async () => {
     const p = new URLSearchParams({ limit: '50' });
-    if (q.get('status')) p.set('status', q.get('status'));
+    // Only a status the list knows (a hand-edited address must not end in an API error).
+    if (STATUSES.includes(q.get('status')) && q.get('status')) p.set('status', q.get('status'));
     if (q.get('rig')) p.set('rig', q.get('rig'));
     if (cursor) p.set('cursor', cursor);
     const page = await get('/api/v1/experiments?' + p);

@@ -57,11 +57,17 @@ function linkText(l) {
 
 /// The 5- and 1-minute warnings of the caller's own slot.
 export function warn(rigs, ctx) {
+  // The warning goes once the slot has ended (the banner is cleared only if it is ours).
+  const mine = rigs.some((r) => r.lease.state === 'booked' && r.lease.yours);
+  const b = document.getElementById('banner');
+  if (!mine && b.dataset.slotWarning) { ctx.banner(''); delete b.dataset.slotWarning; }
   for (const r of rigs) {
     const l = r.lease;
     if (l.state !== 'booked' || !l.yours) continue;
     const left = (Date.parse(l.ends_at) - Date.now()) / 1000;
     if (left <= 60) ctx.banner(`Your slot on ${r.id} ends in under a minute: a running experiment will be stopped.`, true);
     else if (left <= 300) ctx.banner(`Your slot on ${r.id} ends in under 5 minutes.`);
+    else continue;
+    b.dataset.slotWarning = '1';
   }
 }
