@@ -53,6 +53,20 @@ impl ExperimentSpec {
         self.trajectory.validate()?;
         self.payload.validate()?;
         Range::closed(TS, MAX_DURATION_S, "s").check("duration_s", self.duration_s)?;
+        if let crate::trajectory::TrajectorySpec::Multisine { period_s, settle_s, .. } = self.trajectory {
+            // An estimate with an uncertainty needs two whole periods after the fade-in.
+            let least = settle_s + 2.0 * period_s;
+            if self.duration_s + 1e-9 < least {
+                return Err(ParamError::new(
+                    "duration_s",
+                    format!(
+                        "must hold the multisine's fade-in and two whole periods: at least {least} s \
+                         (settle_s {settle_s} + 2 x period_s {period_s}), got {}",
+                        self.duration_s
+                    ),
+                ));
+            }
+        }
         self.arm.validate()?;
         self.sensors.validate()?;
         if let PlantPreset::Identified(id) = &self.plant {

@@ -155,7 +155,24 @@ impl TrajectorySpec {
                         ));
                     }
                 }
-                let n = multisine_lines(f_lo_hz, f_hi_hz, period_s, &focus_hz).len();
+                let ks = multisine_lines(f_lo_hz, f_hi_hz, period_s, &focus_hz);
+                for (i, f) in focus_hz.iter().enumerate().filter(|(_, f)| **f > 0.0) {
+                    if !ks
+                        .iter()
+                        .any(|&k| (k as f64 / period_s - f).abs() <= (FOCUS_SPAN * f).max(FOCUS_MIN_LINES / period_s))
+                    {
+                        return Err(ParamError::new(
+                            format!("trajectory.focus_hz[{i}]"),
+                            format!(
+                                "{f} Hz has no line near it with period_s {period_s} (lines are {} Hz apart from \
+                                 {} Hz): a longer period",
+                                1.0 / period_s,
+                                1.0 / period_s
+                            ),
+                        ));
+                    }
+                }
+                let n = ks.len();
                 if !(2..=MAX_MULTISINE_LINES).contains(&n) {
                     return Err(ParamError::new(
                         "trajectory.period_s",

@@ -492,6 +492,7 @@ async fn the_designed_experiment_identifies_the_arm_with_intervals_and_a_verdict
     assert_eq!(m["reliable"], true, "{m}");
     assert_eq!(m["reasons"].as_array().unwrap().len(), 0, "{m}");
     assert_eq!(m["level"], 0.95);
+    assert!(m["noise_floor_db"].as_f64().unwrap() < -40.0, "the excitation stands far above the noise: {m}");
     let (_, truth) = get(&ada, &u("/api/v1/model?payload_kg=0.3")).await;
     let fitted = m["modes"].as_array().unwrap();
     assert_eq!(fitted.len(), 3, "{m}");
@@ -521,12 +522,36 @@ async fn the_designed_experiment_identifies_the_arm_with_intervals_and_a_verdict
         let (s, v) = post(&ada, &u("/api/v1/analysis/identification-design"), &body).await;
         assert_eq!((s, v["field"].as_str()), (422, Some(field)), "{body}: {v}");
     }
+    // A multisine record too short for two periods is refused before it runs.
     let mut short = d["request"].clone();
     short["duration_s"] = json!(d["settle_s"].as_f64().unwrap() + 1.5 * d["period_s"].as_f64().unwrap());
-    let rec = submit(&ada, &gw.url, &short).await;
-    wait_done(&ada, &gw.url, rec).await;
+    let (s, v) = post(&ada, &u("/api/v1/experiments"), &short).await;
+    assert_eq!((s, v["field"].as_str()), (422, Some("duration_s")), "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("two whole periods"), "{v}");
+    // A record that stopped short (here cancelled in real time) is not identified: its
+    // status says why.
+    let mut rt = d["request"].clone();
+    rt["pacing"] = json!("realtime");
+    rt["payload"]["mass_kg"] = json!(0.0); // the payload mounted on the rig
+    let rec = submit(&ada, &gw.url, &rt).await;
+    poll("the realtime run started", 30, || {
+        let (c, url) = (ada.clone(), format!("{}/api/v1/experiments/{rec}", gw.url));
+        async move { (get(&c, &url).await.1["status"] == "running").then_some(()) }
+    })
+    .await;
+    let (s, v) = post(&ada, &format!("{}/api/v1/experiments/{rec}/cancel", gw.url), &json!({})).await;
+    assert!(s < 300, "{v}");
+    let e = wait_done(&ada, &gw.url, rec).await;
     let (s, v) = post(&ada, &u("/api/v1/analysis/identify"), &json!({"experiment": rec})).await;
     assert_eq!(s, 409, "{v}");
-    assert!(v["detail"].as_str().unwrap().contains("period"), "{v}");
+    assert!(v["detail"].as_str().unwrap().contains(e["status"].as_str().unwrap()), "{v}");
+    // Gains that make the loop unstable give no design.
+    let (s, v) = post(
+        &ada,
+        &u("/api/v1/analysis/identification-design"),
+        &json!({"gains": {"alpha": 0.01, "alpha_hat": 0.01, "beta": 0.001, "kc": 100, "df": 100}}),
+    )
+    .await;
+    assert_eq!((s, v["field"].as_str()), (422, Some("gains")), "{v}");
     gw.stop();
 }

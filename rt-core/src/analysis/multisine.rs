@@ -9,7 +9,7 @@
 //! payload and a sparse logarithmic set between, in [f1 / 2, min(1.3 f3, 0.8 f4)]. Its
 //! amplitude is the largest that keeps the simulated record within 40 % of the amplifier's
 //! range and 30 % of the link-overload and velocity limits (found by simulating the fade-in
-//! and one period on the model), at most 0.01 rad RMS. Three lengths trade time for
+//! and two periods on the model), at most 0.01 rad RMS. Three lengths trade time for
 //! certainty: `quick` (6 periods of 20 s), `standard` (6 of 40 s), `thorough` (10 of 50 s).
 //!
 //! **Identification.** The periodic FRF ([`super::periodic`]) with its variance; the weighted
@@ -65,9 +65,18 @@ impl Quality {
     /// at 0, 0.15 and 0.3 kg: rt-core/tests/identify_multisine.rs and BENCHMARKS.md).
     pub fn promise(self) -> &'static str {
         match self {
-            Quality::Quick => "about 2 min; frequencies to about 0.1 %, damping to about 15 %",
-            Quality::Standard => "about 4.5 min; frequencies to about 0.05 %, damping to about 10 %",
-            Quality::Thorough => "about 9 min; frequencies to about 0.03 %, damping to about 5 %",
+            Quality::Quick => {
+                "about 2 min on the rig (a batch simulation takes about a second); with the paper's gains, frequencies \
+                 to about 0.1 %, damping to about 15 %"
+            }
+            Quality::Standard => {
+                "about 4.5 min on the rig (a batch simulation takes a second or two); with the paper's gains, \
+                 frequencies to about 0.05 %, damping to about 10 %"
+            }
+            Quality::Thorough => {
+                "about 9 min on the rig (a batch simulation takes a few seconds); with the paper's gains, frequencies \
+                 to about 0.03 %, damping to about 5 %"
+            }
         }
     }
 }
@@ -118,7 +127,7 @@ pub fn plan(model: &ModalModel, quality: Quality, rms_rad: f64) -> Result<Design
 
 /// Designs the identification experiment for `base` (its payload, plant, gains and seed):
 /// the lines for the model's modes, the IRC loop, and the amplitude found by simulating the
-/// fade-in and one period at a trial amplitude (peaks scale with it: the loop is linear well
+/// fade-in and two periods at a trial amplitude (peaks scale with it: the loop is linear well
 /// inside the limits).
 pub fn design(
     base: &ExperimentSpec,
@@ -132,7 +141,8 @@ pub fn design(
     let spec = ExperimentSpec {
         controller: ControllerKind::Irc,
         trajectory: trial.trajectory,
-        duration_s: settle_s + period_s,
+        // The fade-in and two periods: the shortest record a multisine may have.
+        duration_s: settle_s + 2.0 * period_s,
         ..base.clone()
     };
     let (mut v, mut g, mut w, mut last) = (0.0f64, 0.0f64, 0.0f64, None::<f64>);
@@ -199,6 +209,9 @@ pub struct Identification {
     pub misfit: f64,
     pub misfit_by_order: Vec<f64>,
     pub periods: usize,
+    /// The output's power at the lines not excited over the excited lines' (the noise and
+    /// the non-linearities the excitation stands above).
+    pub noise_floor: f64,
     pub reliable: bool,
     pub reasons: Vec<Reason>,
 }
@@ -298,7 +311,7 @@ pub fn identify(
         why(
             "too-few-periods",
             None,
-            format!("{p} periods averaged; an interval needs at least {MIN_PERIODS}"),
+            format!("{p} periods averaged: the intervals are trusted from {MIN_PERIODS} periods on"),
             "record longer (the standard or thorough design)",
         );
     }
@@ -350,7 +363,14 @@ pub fn identify(
             );
             continue;
         }
-        if m.snr < MIN_SNR {
+        if m.snr == 0.0 {
+            why(
+                "low-snr",
+                k,
+                format!("mode {}: no excited line lies within 12 % of {f:.3} Hz", i + 1),
+                "excite lines near it (a longer period, or the gateway's design)",
+            );
+        } else if m.snr < MIN_SNR {
             why(
                 "low-snr",
                 k,
@@ -369,12 +389,13 @@ pub fn identify(
                 "uncertain",
                 k,
                 format!(
-                    "mode {}: frequency +-{:.2} %, damping +-{:.0} % at 95 % (needs 1 % and 25 %)",
+                    "mode {}: frequency +-{:.3} %, damping +-{:.1} % at 95 % (needs at most 1 % and 25 %)",
                     i + 1,
                     100.0 * fh,
                     100.0 * zh
                 ),
-                "more periods (a longer record), or more amplitude",
+                "more periods (a longer record: the standard or thorough design); if the gains are far from the \
+                 paper's, their loop may hide the mode: identify with the paper's gains",
             );
         }
     }
@@ -386,7 +407,7 @@ pub fn identify(
             why(
                 "mode-missing",
                 Some(j + 1),
-                format!("the model predicts mode {} near {fp:.3} Hz; no fitted mode is within 15 % of it", j + 1),
+                format!("no mode was found within 15 % of {fp:.3} Hz, where the model predicts its mode {}", j + 1),
                 "check the payload the rig carries, or allow more modes",
             );
         }
@@ -399,6 +420,7 @@ pub fn identify(
         misfit: chosen.misfit,
         misfit_by_order,
         periods: p,
+        noise_floor: frf.noise_floor,
         reliable,
         reasons,
     })
@@ -427,7 +449,7 @@ pub fn assess_welch(
             "misfit",
             None,
             format!("the model misses the FRF by {:.0} % (relative RMS over the band)", 100.0 * fit.error),
-            "record the gateway's identification experiment (POST /api/v1/analysis/identification-design)",
+            IDENTIFY_ADVICE,
         );
     }
     for (i, m) in fit.modes.iter().enumerate() {
@@ -454,8 +476,8 @@ pub fn assess_welch(
             why(
                 "low-coherence",
                 k,
-                format!("mode {}: mean coherence {coh:.2} around {f:.3} Hz (needs 0.9)", i + 1),
-                "a longer record or more amplitude; better, the gateway's identification experiment",
+                format!("mode {}: mean coherence {coh:.2} around {f:.3} Hz (needs 0.9): noise dominates there", i + 1),
+                IDENTIFY_ADVICE,
             );
         }
         let width = 2.0 * m.zeta * f;
@@ -464,11 +486,11 @@ pub fn assess_welch(
                 "unresolved-damping",
                 k,
                 format!(
-                    "mode {}: its peak is {width:.4} Hz wide, under two bins of {bin_hz:.4} Hz: the damping measured is \
-                     the window's",
+                    "mode {}: its resonance peak ({width:.4} Hz wide) is narrower than two of the record's frequency \
+                     steps ({bin_hz:.4} Hz each), so the damping found is that of the analysis window, not the arm's",
                     i + 1
                 ),
-                "the gateway's identification experiment (periodic, no window) resolves it",
+                IDENTIFY_ADVICE,
             );
         }
     }
@@ -485,6 +507,10 @@ pub fn assess_welch(
     }
     reasons
 }
+
+/// Where to go from a noise record.
+const IDENTIFY_ADVICE: &str = "record the experiment the gateway designs instead (dashboard: Frequency response, \
+                               Identify this arm; API: POST /api/v1/analysis/identification-design)";
 
 /// Jackknife half-widths (frequency, damping) at Student's `t`.
 fn jackknife_half(s: &[(f64, f64)], p: usize, t: f64) -> (f64, f64) {

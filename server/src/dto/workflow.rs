@@ -39,8 +39,9 @@ pub struct RecordFrfDto {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct IdentifyRequest {
-    /// The stored experiment whose theta_m -> Gamma_c FRF (G2) is fitted: a noise
-    /// trajectory's record (Fig. 5).
+    /// The stored experiment whose theta_m -> Gamma_c FRF (G2) is fitted, once it has
+    /// succeeded: the multisine record of the identification experiment the gateway designs
+    /// (periodic: intervals and a verdict), or a noise trajectory's (Fig. 5; Welch).
     #[serde(deserialize_with = "integer::de")]
     #[schema(minimum = 1)]
     pub experiment: i64,
@@ -57,7 +58,8 @@ pub struct IdentifyRequest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(exclusive_minimum = 0.0, maximum = 250.0)]
     pub f_max_hz: Option<f64>,
-    /// Samples per Welch segment (default: the power of two nearest a sixth of the record).
+    /// Samples per Welch segment (default: the power of two nearest a sixth of the record); a
+    /// noise record's only (a periodic record is averaged period by period).
     #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "integer::de_opt")]
     #[schema(minimum = 64, maximum = 65536)]
     pub nperseg: Option<u32>,
@@ -144,6 +146,10 @@ pub struct IdentifiedModelDto {
     pub misfit: Option<f64>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub misfit_by_order: Vec<f64>,
+    /// Periodic only: the output's power at the lines not excited against the excited ones,
+    /// dB (how far the excitation stands above the noise and the non-linearities).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_floor_db: Option<f64>,
     /// Whether the model can be trusted; if not, every reason. A tune refuses an unreliable
     /// model unless asked (`allow_unreliable`).
     #[serde(default)]

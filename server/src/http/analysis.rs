@@ -229,6 +229,14 @@ pub async fn identify(
             row.status.as_str()
         )));
     }
+    if row.status.as_str() != "succeeded" {
+        // A tripped, cancelled or aborted record stops short: its model would not be the arm's.
+        return Err(ApiError::Conflict(format!(
+            "experiment {id} {}{}: identify a record that ran to its end",
+            row.status.as_str(),
+            row.error.as_deref().map(|e| format!(" ({e})")).unwrap_or_default()
+        )));
+    }
     let _place = state.jobs.heavy().enter(&p, "an identification").await?;
     let m = crate::workflow::identify::identify(state.jobs.store(), &row, &r, &p.name).await?;
     let loc = format!("/api/v1/models/{}", m.id);

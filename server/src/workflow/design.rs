@@ -2,7 +2,9 @@
 //! (rt-core `analysis::multisine::design`), as a request ready to submit, with what each
 //! length gives stated before it runs.
 
+use rt_core::analysis::closed_loop;
 use rt_core::analysis::multisine::{self, Quality};
+use rt_core::controller::ControllerKind;
 use rt_core::experiment::ExperimentSpec;
 use rt_core::rt::SafetyLimits;
 use rt_core::trajectory::TrajectorySpec;
@@ -27,6 +29,20 @@ pub fn design(
     };
     base.gains.validate()?;
     base.payload.validate()?;
+    // The experiment runs under the IRC loop with these gains: they must hold it stable.
+    let cl =
+        closed_loop::ClosedLoop::new(&base.model(), ControllerKind::Irc, &base.gains, &base.design, base.arm.nk())?;
+    let at = closed_loop::stability(&cl, base.payload.mass_kg);
+    if !at.stable {
+        return Err(WorkflowError::invalid(
+            "gains",
+            format!(
+                "the IRC loop the experiment runs under is unstable with these gains at {} kg (largest |z| {:.4}): \
+                 identify with the paper's gains or tuned ones",
+                base.payload.mass_kg, at.max_z_abs
+            ),
+        ));
+    }
     let quality: Quality = r.quality.into();
     let (spec, d) = multisine::design(&base, quality, limits)?;
     let TrajectorySpec::Multisine { rms_rad, f_lo_hz, f_hi_hz, period_s, settle_s, focus_hz } = spec.trajectory else {

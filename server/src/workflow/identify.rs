@@ -23,8 +23,9 @@ pub const METHOD: &str = "vector fitting (Gustavsen and Semlyen) of G2 = Gamma_c
 /// The same for a periodic record.
 pub const METHOD_PERIODIC: &str =
     "vector fitting of G2 = Gamma_c/theta_m weighted by 1/std of the period-averaged FRF, \
-                                   the order chosen by the data, 95 % intervals from the jackknife over periods, the \
-                                   strain bridge divided out";
+                                   the order chosen by the data, 95 % intervals from the jackknife over periods \
+                                   widened by the method's floor (0.01 % in frequency, 2 % in damping), the strain \
+                                   bridge divided out";
 
 fn reason(r: &Reason) -> ReasonDto {
     ReasonDto {
@@ -125,6 +126,7 @@ pub async fn identify(
         level: None,
         misfit: None,
         misfit_by_order: Vec::new(),
+        noise_floor_db: None,
         reliable: reasons.is_empty(),
         reasons: reasons.iter().map(reason).collect(),
     };
@@ -213,6 +215,7 @@ async fn identify_periodic(
         level: Some(out.level),
         misfit: Some(out.misfit),
         misfit_by_order: out.misfit_by_order.clone(),
+        noise_floor_db: Some(10.0 * out.noise_floor.max(1e-300).log10()),
         reliable: out.reliable,
         reasons: out.reasons.iter().map(reason).collect(),
     })

@@ -17,7 +17,9 @@ pub const OBJECTIVE: &str = "the smallest damping ratio of the first `modes` mod
                              (default: the base gains' slowest pole); the best `verify` points by damping and the \
                              best `verify` by decay rate are then simulated (the paper's trajectory at the lightest \
                              and heaviest payload) and the one with the best worst-case settling time and residual \
-                             vibration, relative to the base gains, is proposed";
+                             vibration, relative to the base gains, is proposed. Its damping ratio can be lower than \
+                             the base gains' while it settles sooner: settling follows the slowest pole's decay rate \
+                             (zeta omega, `decay_per_s`), not zeta alone";
 
 fn spec_of(r: &TuneRequest) -> Result<TuneSpec, WorkflowError> {
     let ends = |field: &str, a: Option<f64>, b: Option<f64>, def: [f64; 2], lo_ok: &dyn Fn(f64) -> bool, what: &str| {

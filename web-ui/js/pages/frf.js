@@ -96,7 +96,9 @@ export async function render(root) {
       <span class="ring big" aria-hidden="true"></span> the proposal, <span class="ring" aria-hidden="true"></span> your gains.`;
   };
   let tuned = null;
+  let tunedOn = f.plant.value;
   const runTune = async (plant = f.plant.value) => {
+    tunedOn = plant;
     const out = root.querySelector('#tune-out');
     out.textContent = typeof plant === 'string' ? 'Searching…' : `Searching on identified model ${plant.identified}…`;
     root.querySelector('#tune-card').scrollIntoView({ block: 'nearest' });
@@ -109,6 +111,7 @@ export async function render(root) {
       const heavy = fmt(t.verify_payloads_kg[t.verify_payloads_kg.length - 1], 2);
       const lessDamped = t.best.min_damping < t.base.min_damping;
       out.innerHTML = `<p>Proposal <strong>Kc ${fmt(b.kc, 3)}, Df ${fmt(b.df, 3)}</strong> (Eq. (23) ${t.best.eq23_holds ? 'holds' : 'violated'}; searched in ${fmt(t.elapsed_s, 2)} s).</p>
+        ${typeof plant === 'string' ? '' : `<p>Designed on <strong>identified model ${plant.identified}</strong>, not on the ${esc(f.plant.value)} model.</p>`}
         <table class="compact"><thead><tr><th scope="col"><span class="sr-only">Figure</span></th><th scope="col">Proposal</th><th scope="col">Yours</th></tr></thead><tbody>
         <tr><th scope="row">Settling time at ${heavy} kg</th><td>${fmt(at(mine, 'settling_time_s'), 2)} s</td><td>${fmt(at(base, 'settling_time_s'), 2)} s</td></tr>
         <tr><th scope="row">Residual vibration at ${heavy} kg</th><td>${fmt(at(mine, 'residual_vibration_rms_rad'), 4)} rad</td><td>${fmt(at(base, 'residual_vibration_rms_rad'), 4)} rad</td></tr>
@@ -126,7 +129,7 @@ export async function render(root) {
   root.querySelector('#run-them').onclick = () => {
     if (!tuned) return;
     const n = (k) => Number(f.elements[k].value);
-    navigate('/experiments/new', false, { request: { controller: f.controller.value, plant: f.plant.value, payload: { mass_kg: n('mass_kg') },
+    navigate('/experiments/new', false, { request: { controller: f.controller.value, plant: typeof tunedOn === 'string' ? tunedOn : f.plant.value, payload: { mass_kg: n('mass_kg') },
       gains: { alpha: n('alpha'), alpha_hat: n('alpha_hat'), beta: n('beta'), kc: tuned.best.gains.kc, df: tuned.best.gains.df } } });
   };
   root.querySelector('#tune').onclick = () => runTune();

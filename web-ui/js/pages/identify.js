@@ -44,10 +44,15 @@ export function identifyCard(root, f, onTuned) {
     } catch (e) { $('#id-promise').textContent = say(e); return null; }
   };
   form.quality.onchange = promise;
+  form.pacing.onchange = promise;
+  // The plan follows the form above (payload, gains, plant).
+  let pt;
+  f.addEventListener('input', () => { clearTimeout(pt); pt = setTimeout(promise, 400); });
   form.onsubmit = async (ev) => {
     ev.preventDefault();
     const out = $('#id-out');
     $('#id-modes').hidden = true; $('#id-verdict').innerHTML = '';
+    const key = card.querySelector('#id-key'); if (key) key.remove();
     const d = await promise();
     if (!d) return;
     let e;
@@ -73,6 +78,10 @@ export function identifyCard(root, f, onTuned) {
       <thead><tr><th scope="col">Mode</th><th scope="col">f (Hz)</th><th scope="col">95 % interval (Hz)</th><th scope="col">ζ</th><th scope="col">95 % interval</th>${truth ? '<th scope="col">Model f, ζ</th>' : ''}<th scope="col">SNR (dB)</th></tr></thead>
       <tbody>${m.modes.map((x, i) => `<tr><td>${i + 1}</td><td>${fmt(x.frequency_hz, 4)}</td><td>${ci(x.frequency_ci_hz, 4)}</td><td>${fmt(x.damping_ratio, 5)}</td><td>${ci(x.damping_ci, 5)}</td>${truth ? `<td>${truth.modes[i] ? `${fmt(truth.modes[i].frequency_hz, 4)}, ${fmt(truth.modes[i].damping_ratio, 5)}` : '–'}</td>` : ''}<td>${fmt(x.snr_db, 0)}</td></tr>`).join('')}</tbody>`;
     $('#id-modes').hidden = false;
+    $('#id-modes').insertAdjacentHTML('afterend', `<p class="small muted" id="id-key">f: each mode's frequency; ζ: its damping ratio (how fast
+      its vibration dies out: the smaller, the longer it rings); the interval is where the true value lies with 95 % confidence,
+      from how much the periods differ; SNR: how far the measured lines stand above the noise; misfit: how well the model explains
+      the data, 1 meaning to within the noise.</p>`);
     $('#id-verdict').innerHTML = m.reliable
       ? `<p><strong class="ok">Reliable</strong>: every mode within 1 % (frequency) and 25 % (damping) at 95 %. <button id="id-tune" class="primary">Tune on this model</button></p>`
       : `<p><strong class="bad">Not reliable</strong>; a tune refuses it unless asked:</p><ul>${m.reasons.map((r) => `<li>${esc(r.message)}. <em>${esc(r.advice)}</em></li>`).join('')}</ul>`;
