@@ -23,6 +23,12 @@ const SEEDS: usize = 3;
 const PAYLOADS_KG: [f64; 4] = [0.0, 0.1, 0.2, 0.3];
 
 fn identify(mass: f64, seed: u64) -> (ModalFit, ModalModel) {
+    let (fit, model, _) = identify_with_frf(mass, seed);
+    (fit, model)
+}
+
+/// The paper's noise record at `mass` and `seed`, its Welch FRF and the fit.
+fn identify_with_frf(mass: f64, seed: u64) -> (ModalFit, ModalModel, rt_core::analysis::welch::EstimatedFrf) {
     let spec = ExperimentSpec {
         controller: ControllerKind::Pd,
         trajectory: TrajectorySpec::Noise { rms_rad: 0.02, f_lo_hz: 0.3, f_hi_hz: 25.0 },
@@ -38,7 +44,7 @@ fn identify(mass: f64, seed: u64) -> (ModalFit, ModalModel) {
     let model = spec.model();
     let sensor = Sensor { gauge_gain: model.gauge_gain, filter_wc: model.filter_wc };
     let fit = fit_g2(&est.frequency_hz, &est.h, &est.coherence, [0.3, 25.0], 3, &sensor).unwrap();
-    (fit, model)
+    (fit, model, est)
 }
 
 /// Checks one fit against the model; returns what is wrong with it (nothing if all holds).
@@ -147,22 +153,9 @@ fn a_noise_records_model_is_right_or_marked_unreliable_never_wrong_and_trusted()
     for mass in [0.0, 0.3] {
         for _ in 0..16 {
             let seed = rng.next_u64();
-            let (fit, model) = identify(mass, seed);
+            let (fit, model, est) = identify_with_frf(mass, seed);
             let predicted: Vec<f64> = model.modes.iter().take(3).map(|m| m.frequency_hz()).collect();
             let est_bin = 500.0 / 8192.0;
-            // The coherence of the fit's own estimate is not kept by `identify`: recompute.
-            let spec = ExperimentSpec {
-                controller: ControllerKind::Pd,
-                trajectory: TrajectorySpec::Noise { rms_rad: 0.02, f_lo_hz: 0.3, f_hi_hz: 25.0 },
-                payload: Payload::new(mass),
-                duration_s: 120.0,
-                seed,
-                ..ExperimentSpec::default()
-            };
-            let run = run_experiment(&spec).unwrap();
-            let u: Vec<f64> = run.samples.iter().map(|s| s.theta_m).collect();
-            let y: Vec<f64> = run.samples.iter().map(|s| s.gamma_c).collect();
-            let est = h1(&u, &y, 1.0 / TS, 8192).unwrap();
             let reasons = assess_welch(&fit, &est.frequency_hz, &est.coherence, est_bin, [0.3, 25.0], &predicted);
             let right = fit.modes.len() >= 3
                 && model.modes.iter().take(3).zip(&fit.modes).all(|(m, f)| (f.omega - m.omega).abs() / m.omega <= 0.03);

@@ -151,21 +151,7 @@ pub fn fit_g2(
         poles = relocate(&pts, &weight, &poles, false);
     }
     let (residues, d, _) = residues(&pts, &weight, &poles, false);
-    let mut fitted: Vec<FittedMode> = poles
-        .iter()
-        .zip(&residues)
-        .map(|(a, c)| {
-            let omega = a.norm();
-            FittedMode {
-                omega,
-                zeta: -a.re / omega,
-                residue: -2.0 * (c * a.conj()).re,
-                b1: 2.0 * c.re,
-                local_error: 0.0,
-                coherence: 0.0,
-            }
-        })
-        .collect();
+    let mut fitted: Vec<FittedMode> = poles.iter().zip(&residues).map(|(a, c)| mode_of(*a, *c, 0.0)).collect();
     fitted.sort_by(|a, b| a.omega.total_cmp(&b.omega));
     let model = |w: f64| {
         let s = Complex64::new(0.0, w);
@@ -267,21 +253,7 @@ pub fn fit_weighted(
     order.sort_by(|&a, &b| poles[a].norm().total_cmp(&poles[b].norm()));
     let poles: Vec<Complex64> = order.iter().map(|&i| poles[i]).collect();
     let res: Vec<Complex64> = order.iter().map(|&i| res[i]).collect();
-    let fitted: Vec<FittedMode> = poles
-        .iter()
-        .zip(&res)
-        .map(|(a, c)| {
-            let omega = a.norm();
-            FittedMode {
-                omega,
-                zeta: -a.re / omega,
-                residue: -2.0 * (c * a.conj()).re,
-                b1: 2.0 * c.re,
-                local_error: 0.0,
-                coherence: 1.0,
-            }
-        })
-        .collect();
+    let fitted: Vec<FittedMode> = poles.iter().zip(&res).map(|(a, c)| mode_of(*a, *c, 1.0)).collect();
     let fit = ModalFit { modes: fitted, feedthrough: d, curvature: e, error: 0.0, band_hz, points: pts.len() };
     let model = |w: f64| fit.g2(w) / (Complex64::new(0.0, w) * Complex64::new(0.0, w));
     let mut cost = 0.0;
@@ -316,6 +288,19 @@ pub struct WeightedFit {
     /// Weighted cost over the degrees of freedom (about 1: explained to the noise).
     pub misfit: f64,
     pub dof: f64,
+}
+
+/// The mode of pole `a` (upper half-plane) with residue `c` at it, in the model's form.
+fn mode_of(a: Complex64, c: Complex64, coherence: f64) -> FittedMode {
+    let omega = a.norm();
+    FittedMode {
+        omega,
+        zeta: -a.re / omega,
+        residue: -2.0 * (c * a.conj()).re,
+        b1: 2.0 * c.re,
+        local_error: 0.0,
+        coherence,
+    }
 }
 
 /// The two real basis functions of a pole pair `a`, `conj(a)` at `s`.

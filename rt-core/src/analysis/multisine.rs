@@ -349,18 +349,8 @@ pub fn identify(
     for (i, m) in modes.iter().enumerate() {
         let f = m.mode.frequency_hz();
         let k = Some(i + 1);
-        if f < band_hz[0] || f > band_hz[1] {
-            why(
-                "outside-band",
-                k,
-                format!(
-                    "mode {} at {f:.3} Hz lies outside the excited band {:.2}-{:.2} Hz",
-                    i + 1,
-                    band_hz[0],
-                    band_hz[1]
-                ),
-                "excite a band that covers it, or fit fewer modes",
-            );
+        if let Some(r) = outside_band(i, f, band_hz) {
+            why(r.code, r.mode, r.message, &r.advice);
             continue;
         }
         if m.snr == 0.0 {
@@ -399,18 +389,14 @@ pub fn identify(
             );
         }
     }
-    for (j, &fp) in predicted_hz.iter().enumerate() {
-        if fp >= band_hz[0]
-            && fp <= band_hz[1]
-            && !modes.iter().any(|m| (m.mode.frequency_hz() - fp).abs() <= 0.15 * fp)
-        {
-            why(
-                "mode-missing",
-                Some(j + 1),
-                format!("no mode was found within 15 % of {fp:.3} Hz, where the model predicts its mode {}", j + 1),
-                "check the payload the rig carries, or allow more modes",
-            );
-        }
+    let found: Vec<f64> = modes.iter().map(|m| m.mode.frequency_hz()).collect();
+    for (j, fp) in missing(predicted_hz, &found, band_hz) {
+        why(
+            "mode-missing",
+            Some(j + 1),
+            format!("no mode was found within 15 % of {fp:.3} Hz, where the model predicts its mode {}", j + 1),
+            "check the payload the rig carries, or allow more modes",
+        );
     }
     let reliable = reasons.is_empty();
     Ok(Identification {
@@ -455,18 +441,8 @@ pub fn assess_welch(
     for (i, m) in fit.modes.iter().enumerate() {
         let f = m.frequency_hz();
         let k = Some(i + 1);
-        if f < band_hz[0] || f > band_hz[1] {
-            why(
-                "outside-band",
-                k,
-                format!(
-                    "mode {} at {f:.3} Hz lies outside the excited band {:.2}-{:.2} Hz",
-                    i + 1,
-                    band_hz[0],
-                    band_hz[1]
-                ),
-                "excite a band that covers it, or fit fewer modes",
-            );
+        if let Some(r) = outside_band(i, f, band_hz) {
+            why(r.code, r.mode, r.message, &r.advice);
             continue;
         }
         let near: Vec<f64> =
@@ -494,18 +470,42 @@ pub fn assess_welch(
             );
         }
     }
-    for (j, &fp) in predicted_hz.iter().enumerate() {
-        if fp >= band_hz[0] && fp <= band_hz[1] && !fit.modes.iter().any(|m| (m.frequency_hz() - fp).abs() <= 0.15 * fp)
-        {
-            why(
-                "mode-missing",
-                Some(j + 1),
-                format!("the model predicts mode {} near {fp:.3} Hz; no fitted mode is within 15 % of it", j + 1),
-                "check the payload the rig carries, or fit more modes",
-            );
-        }
+    let found: Vec<f64> = fit.modes.iter().map(|m| m.frequency_hz()).collect();
+    for (j, fp) in missing(predicted_hz, &found, band_hz) {
+        why(
+            "mode-missing",
+            Some(j + 1),
+            format!("the model predicts mode {} near {fp:.3} Hz; no fitted mode is within 15 % of it", j + 1),
+            "check the payload the rig carries, or fit more modes",
+        );
     }
     reasons
+}
+
+/// A fitted mode (index `i`, at `f` Hz) outside the band the record excites.
+fn outside_band(i: usize, f: f64, band_hz: [f64; 2]) -> Option<Reason> {
+    (f < band_hz[0] || f > band_hz[1]).then(|| Reason {
+        code: "outside-band",
+        mode: Some(i + 1),
+        message: format!(
+            "mode {} at {f:.3} Hz lies outside the excited band {:.2}-{:.2} Hz",
+            i + 1,
+            band_hz[0],
+            band_hz[1]
+        ),
+        advice: "excite a band that covers it, or fit fewer modes".into(),
+    })
+}
+
+/// The predicted modes (index, Hz) in the band that no `found` frequency is within 15 % of.
+fn missing<'a>(
+    predicted_hz: &'a [f64],
+    found: &'a [f64],
+    band_hz: [f64; 2],
+) -> impl Iterator<Item = (usize, f64)> + 'a {
+    predicted_hz.iter().copied().enumerate().filter(move |&(_, fp)| {
+        fp >= band_hz[0] && fp <= band_hz[1] && !found.iter().any(|f| (f - fp).abs() <= 0.15 * fp)
+    })
 }
 
 /// Where to go from a noise record.

@@ -6,8 +6,8 @@
 //! `analysis::multisine`); a noise record (the paper's input) goes through Welch's H1 and is
 //! judged by what its segments cannot resolve. An unreliable model says why and what to do.
 
-use rt_core::analysis::identify::{fit_g2, Sensor, MAX_FIT_MODES};
-use rt_core::analysis::multisine::{self, Reason, RecordFacts};
+use rt_core::analysis::identify::{fit_g2, FittedMode, Sensor, MAX_FIT_MODES};
+use rt_core::analysis::multisine::{self, ModeEstimate, Reason, RecordFacts};
 use rt_core::analysis::periodic;
 use rt_core::params::TS;
 use rt_core::trajectory::{multisine_lines, TrajectorySpec};
@@ -26,6 +26,23 @@ pub const METHOD_PERIODIC: &str =
                                    the order chosen by the data, 95 % intervals from the jackknife over periods \
                                    widened by the method's floor (0.01 % in frequency, 2 % in damping), the strain \
                                    bridge divided out";
+
+/// A fitted mode as the answer gives it, with its intervals where the record gave them.
+fn mode_dto(m: &FittedMode, e: Option<&ModeEstimate>) -> FittedModeDto {
+    FittedModeDto {
+        frequency_hz: m.frequency_hz(),
+        omega_rad_s: m.omega,
+        damping_ratio: m.zeta,
+        residue: m.residue,
+        b1: m.b1,
+        confidence: m.confidence(),
+        coherence: m.coherence,
+        local_error: m.local_error,
+        frequency_ci_hz: e.map(|e| e.frequency_ci_hz),
+        damping_ci: e.map(|e| e.damping_ci),
+        snr_db: e.map(|e| 10.0 * e.snr.max(1e-300).log10()),
+    }
+}
 
 fn reason(r: &Reason) -> ReasonDto {
     ReasonDto {
@@ -98,23 +115,7 @@ pub async fn identify(
         owner: owner.to_string(),
         created_at: String::new(),
         method: METHOD.into(),
-        modes: fit
-            .modes
-            .iter()
-            .map(|m| FittedModeDto {
-                frequency_hz: m.frequency_hz(),
-                omega_rad_s: m.omega,
-                damping_ratio: m.zeta,
-                residue: m.residue,
-                b1: m.b1,
-                confidence: m.confidence(),
-                coherence: m.coherence,
-                local_error: m.local_error,
-                frequency_ci_hz: None,
-                damping_ci: None,
-                snr_db: None,
-            })
-            .collect(),
+        modes: fit.modes.iter().map(|m| mode_dto(m, None)).collect(),
         feedthrough_kgm2: fit.feedthrough,
         fit_error: fit.error,
         band_hz: [lo, hi],
@@ -184,26 +185,7 @@ async fn identify_periodic(
         owner: owner.to_string(),
         created_at: String::new(),
         method: METHOD_PERIODIC.into(),
-        modes: out
-            .modes
-            .iter()
-            .map(|e| {
-                let m = &e.mode;
-                FittedModeDto {
-                    frequency_hz: m.frequency_hz(),
-                    omega_rad_s: m.omega,
-                    damping_ratio: m.zeta,
-                    residue: m.residue,
-                    b1: m.b1,
-                    confidence: m.confidence(),
-                    coherence: m.coherence,
-                    local_error: m.local_error,
-                    frequency_ci_hz: Some(e.frequency_ci_hz),
-                    damping_ci: Some(e.damping_ci),
-                    snr_db: Some(10.0 * e.snr.max(1e-300).log10()),
-                }
-            })
-            .collect(),
+        modes: out.modes.iter().map(|e| mode_dto(&e.mode, Some(e))).collect(),
         feedthrough_kgm2: fit.feedthrough,
         fit_error: fit.error,
         band_hz: band,
