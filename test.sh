@@ -17,7 +17,9 @@ rustup component add rustfmt clippy >/dev/null 2>&1 || true
 # (clients/python, editable, with pandas and matplotlib) with mypy to check its types.
 # Debian's packages the tests drive: chromium (the dashboard), nginx and caddy (the reverse
 # proxies of deploy/), systemd's systemd-analyze (the unit as shipped), jq (the README's
-# blocks use it) and curl.
+# blocks use it), curl, and the cameras' real sources: ffmpeg (an MJPEG-over-HTTP camera with
+# its test pattern) and GStreamer's RTSP server with x264 (an RTSP camera with H.264), which
+# tests/camera/rtsp_server.py runs with Debian's python3-gi.
 need=()
 [ -x /usr/bin/chromium ] || need+=(chromium)
 [ -x /usr/sbin/nginx ] || need+=(nginx-light)
@@ -25,6 +27,10 @@ need=()
 command -v systemd-analyze >/dev/null || need+=(systemd)
 command -v jq >/dev/null || need+=(jq)
 command -v curl >/dev/null || need+=(curl)
+command -v ffmpeg >/dev/null || need+=(ffmpeg)
+/usr/bin/python3 -c 'import gi; gi.require_version("GstRtspServer", "1.0"); from gi.repository import GstRtspServer' 2>/dev/null \
+  && gst-inspect-1.0 x264enc >/dev/null 2>&1 && gst-inspect-1.0 rtph264pay >/dev/null 2>&1 \
+  || need+=(python3-gi gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-base gstreamer1.0-plugins-good gstreamer1.0-plugins-ugly gstreamer1.0-tools)
 if [ ${#need[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "== installing Debian's ${need[*]} for the tests"

@@ -9,6 +9,10 @@
 #     --cap-add SYS_NICE --ulimit rtprio=99 --ulimit memlock=-1
 # (compose.yaml sets these); without them the loop runs at normal priority and says so
 # (`rig-gateway check-rt` tells what is missing).
+#
+# A V4L2 camera (`camera = "/dev/video0"`) is read through ffmpeg, which this image leaves
+# out (~100 MB): add `RUN apt-get update && apt-get install -y --no-install-recommends ffmpeg`
+# below and run with `--device /dev/video0`. MJPEG, RTSP and the synthetic camera need nothing.
 
 FROM rust:1.88-bookworm AS build
 WORKDIR /src

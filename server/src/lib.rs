@@ -61,6 +61,9 @@ pub use state::AppState;
 // The surface the tests and the benches use besides the binary's.
 pub use auth::{Accounts, Role, Scopes};
 pub use dto::MetricsDto;
+pub use live::camera::jpeg::dimensions as jpeg_dimensions;
+pub use live::camera::mjpeg::Parser as MjpegParser;
+pub use live::camera::synthetic::read_stamp as read_camera_stamp;
 pub use live::foxglove::protocol::parse_message_data;
 pub use live::wire::{decode_binary, BinaryFrame};
 pub use store::{NewExperiment, Store};

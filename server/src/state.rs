@@ -103,8 +103,9 @@ impl AppState {
                 (l, f.clone())
             });
             let tx = live.start_hub(&rc.id, lane);
-            let rig =
-                Rig::start(rc, deps.clone(), tx).map_err(|source| StartError::Rig { rig: rc.id.clone(), source })?;
+            let camera = rc.camera.clone().map(|c| crate::live::camera::Camera::start(&rc.id, c, live.clone()));
+            let rig = Rig::start(rc, deps.clone(), tx, camera)
+                .map_err(|source| StartError::Rig { rig: rc.id.clone(), source })?;
             let rt = rig.snapshot().rt;
             if config.rt_priority.is_some() && !(rt.fifo && rt.mlock) {
                 tracing::warn!(
@@ -125,6 +126,7 @@ impl AppState {
             .await
             .map_err(|e| StartError::Jobs(e.to_string()))?;
         let jobs = Jobs::new(store, rigs, config.workers, live.clone(), Arc::new(leases), config.quotas);
+        jobs.set_camera_record(config.camera_record);
         jobs.start().await.map_err(|e| StartError::Jobs(e.to_string()))?;
         let f = &config.fleet;
         let fleet = crate::fleet::Fleet::new(

@@ -10,6 +10,7 @@ mod common;
 mod accounts;
 mod auth;
 mod browser;
+mod camera;
 mod contract;
 mod deploy;
 mod fleet;

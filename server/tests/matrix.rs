@@ -211,6 +211,23 @@ async fn every_route_for_every_kind_of_caller() {
             move |_| format!("/api/v1/experiments/{a}/samples"),
             known(200, 403, 200, 200),
         ),
+        row(
+            "GET /api/v1/experiments/{id}/video",
+            move |_| format!("/api/v1/experiments/{a}/video"),
+            known(200, 403, 200, 200),
+        ),
+        // A batch run has no video: past the checks, no such frame.
+        row(
+            "GET /api/v1/experiments/{id}/video/{n}",
+            move |_| format!("/api/v1/experiments/{a}/video/0"),
+            known(404, 403, 404, 404),
+        ),
+        row("GET /api/v1/rigs/{id}/camera", |_| "/api/v1/rigs/sim/camera?fps=1".into(), known(200, 200, 200, 200)),
+        row(
+            "GET /api/v1/rigs/{id}/camera/frame",
+            |_| "/api/v1/rigs/sim/camera/frame".into(),
+            known(200, 200, 200, 200),
+        ),
         with_body(
             row(
                 "POST /api/v1/experiments/{id}/shares",

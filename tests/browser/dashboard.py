@@ -53,7 +53,7 @@ HELP = {"/": "rigs", "/experiments/new": "new", "/experiments": "results", "/com
         "/bookings": "bookings", "/live/sim": "live", "/account": "account", "/monitor": "monitor", "/class": "class",
         "/users": "users", "/api-docs": "apidocs"}
 # The screenshots README.md shows (docs/screenshots/), desktop and phone.
-DOCS = ["01-login", "02-rigs", "04-new", "05-detail", "07-compare", "08b-tune", "08c-identify", "09-live", "12-bookings", "14-monitor",
+DOCS = ["01-login", "02-rigs", "04-new", "05-detail", "05b-video", "07-compare", "08b-tune", "08c-identify", "09-live", "12-bookings", "14-monitor",
         "15-class", "15b-users", "17-api", "18-help", "phone-rigs", "phone-experiments-new", "phone-live-sim",
         "phone-detail", "phone-monitor", "phone-class", "dark-live-sim"]
 
@@ -365,6 +365,15 @@ def run(a, browser, out, student, instructor, console, seen, shot, axe):
         # A student is not shown the loop's overrun counter (instructors are, explained).
         expect(page.locator("#timing")).not_to_contain_text("overrun")
         seen["live_ticks"] = page.evaluate("() => window.__live.charts.map((c) => c.axes[1]._values)")
+        # The camera beside the plots: its MJPEG stream shows the arm (640x480 frames), its
+        # state in words; the viewer lowers the resolution and the stream follows.
+        expect(page.locator("#cam-card")).to_be_visible()
+        page.wait_for_function("() => { const i = document.querySelector('#cam'); return i && i.naturalWidth === 640; }")
+        expect(page.locator("#cam-state")).to_contain_text("live")
+        page.get_by_label("Video").select_option(index=1)
+        page.wait_for_function("() => document.querySelector('#cam').naturalWidth === 320")
+        page.get_by_label("Video").select_option(index=0)
+        page.wait_for_function("() => document.querySelector('#cam').naturalWidth === 640")
         shot(page, "09-live")
         # The connection drops: the page says so and greys the plots, then reconnects.
         page.evaluate("() => window.__live.sock.ws.close()")
@@ -396,6 +405,15 @@ def run(a, browser, out, student, instructor, console, seen, shot, axe):
         other.goto(a.base + f"/experiments/{rt_id}")
         expect(other.locator("#status")).to_contain_text(re.compile("aborted|failed"), timeout=30_000)
         seen["realtime_status"] = other.locator("#status .badge").inner_text()
+        # Its video, kept with the record: played on the samples' time base, the plots'
+        # cursor following the slider.
+        expect(other.locator("#video-card")).to_be_visible(timeout=30_000)
+        other.wait_for_function("() => window.__video && window.__video.frames > 5")
+        other.locator("#scrub").fill("1.5")
+        other.wait_for_function("() => window.__video.t >= 1.4 && window.__video.frame > 0")
+        other.wait_for_function("() => document.querySelector('#video').naturalWidth === 640")
+        expect(other.locator("#video-note")).to_contain_text("frames over")
+        shot(other, "05b-video")
         other.close()
 
         # Bookings: a slot tomorrow at 10:00, seen in the week calendar, then extended.

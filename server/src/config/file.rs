@@ -69,6 +69,10 @@ pub(super) struct FileStorage {
     pub(super) retention_days: Option<u32>,
     /// Largest storage one owner's records may take, MB; unset is unlimited.
     pub(super) quota_mb_per_owner: Option<u64>,
+    /// Video a realtime run keeps at most, MB (default 64; 0 keeps none).
+    pub(super) camera_mb_per_run: Option<u64>,
+    /// Frames a second of a run's video kept, 1-30 (default 10).
+    pub(super) camera_record_fps: Option<u32>,
 }
 
 /// `[http]`; every key optional.
@@ -202,9 +206,41 @@ pub(super) struct FileRig {
     pub(super) applied_tolerance_mv: Option<u16>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) cpu: Option<usize>,
+    /// "none", "synthetic", "http://..." (MJPEG), "rtsp://..." (H.264) or "/dev/videoN".
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) camera: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) camera_fps: Option<u32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) camera_width: Option<u32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) camera_height: Option<u32>,
 }
 
 impl FileRig {
+    /// The rig's camera: by default the synthetic one for a simulated rig, none for a real
+    /// one; an error names the key (`rigs[i].` is added by the caller).
+    pub(super) fn camera(&self) -> Result<Option<super::camera::CameraConfig>, String> {
+        use super::camera::{CameraConfig, CameraSource};
+        let source = match self.camera.as_deref() {
+            Some(s) => CameraSource::parse(s)?,
+            None if self.kind == RigKind::Sim => Some(CameraSource::Synthetic),
+            None => None,
+        };
+        let fps = self.camera_fps.unwrap_or(15);
+        if !(1..=30).contains(&fps) {
+            return Err(format!("camera_fps: must be in [1, 30], got {fps}"));
+        }
+        let (width, height) = (self.camera_width.unwrap_or(640), self.camera_height.unwrap_or(480));
+        if !(160..=1920).contains(&width) || width % 32 != 0 {
+            return Err(format!("camera_width: must be a multiple of 32 in [160, 1920], got {width}"));
+        }
+        if !(120..=1080).contains(&height) || height % 4 != 0 {
+            return Err(format!("camera_height: must be a multiple of 4 in [120, 1080], got {height}"));
+        }
+        Ok(source.map(|source| CameraConfig { source, fps, width, height }))
+    }
+
     /// The link and calibration of a real rig; an error names the key (`rigs[i].` is added
     /// by the caller).
     pub(super) fn hw(&self) -> Result<Option<HwRigConfig>, String> {

@@ -44,7 +44,9 @@ impl Config {
                             cpus - 1
                         )));
                     }
+                    let camera = r.camera().map_err(|e| ConfigError::Invalid(format!("rigs[{i}].{e}")))?;
                     out.push(RigConfig {
+                        camera,
                         id: r.id,
                         kind: r.kind,
                         payload: Payload::new(r.payload_kg),
@@ -62,6 +64,12 @@ impl Config {
                 pacing: RigPacing::Paced,
                 hw: None,
                 cpu: None,
+                camera: Some(super::camera::CameraConfig {
+                    source: super::camera::CameraSource::Synthetic,
+                    fps: 15,
+                    width: 640,
+                    height: 480,
+                }),
             }],
         };
         let prio = l.rt_priority.unwrap_or(50);
@@ -94,6 +102,20 @@ impl Config {
                 }
             }
         }
+        let rd = super::camera::RecordPolicy::default();
+        let record_fps = st.camera_record_fps.unwrap_or(rd.fps);
+        if !(1..=30).contains(&record_fps) {
+            return Err(ConfigError::Invalid(format!(
+                "storage.camera_record_fps: must be in [1, 30], got {record_fps}"
+            )));
+        }
+        let camera_mb = st.camera_mb_per_run.unwrap_or(rd.budget_bytes / MB);
+        if camera_mb > 16_384 {
+            return Err(ConfigError::Invalid(format!(
+                "storage.camera_mb_per_run: must be in [0, 16384], got {camera_mb}"
+            )));
+        }
+        let camera_record = super::camera::RecordPolicy { fps: record_fps, budget_bytes: camera_mb * MB };
         let storage = crate::store::StoreOptions {
             min_free_bytes: st.min_free_mb.map_or(sd.min_free_bytes, |m| m * MB),
             reserve_bytes: st.reserve_mb.map_or(sd.reserve_bytes, |m| m * MB),
@@ -191,6 +213,7 @@ impl Config {
                 ..d
             },
             storage,
+            camera_record,
             bookings,
             quotas,
         };

@@ -9,6 +9,7 @@
 //! validation.
 
 mod args;
+pub mod camera;
 mod file;
 mod load;
 
@@ -92,6 +93,8 @@ pub struct RigConfig {
     /// Pin the rig's loop thread to this CPU (`cpu = N`; an isolated core, see `check-rt`);
     /// None: the OS chooses.
     pub cpu: Option<usize>,
+    /// The rig's camera (`camera = ...`; a simulated rig's is synthetic unless "none").
+    pub camera: Option<camera::CameraConfig>,
 }
 
 /// How to join the Zenoh network.
@@ -292,6 +295,8 @@ pub struct Config {
     pub limits: rt_core::rt::SafetyLimits,
     /// How the store guards its disk (TOML `[storage]`).
     pub storage: crate::store::StoreOptions,
+    /// How realtime runs' video is kept (`[storage] camera_*`).
+    pub camera_record: camera::RecordPolicy,
     /// The booking policy (TOML `[bookings]`).
     pub bookings: crate::booking::Policy,
     /// Per-student submission quotas (TOML `[quotas]`).

@@ -62,6 +62,49 @@ pub struct RigView {
     pub gateway: String,
     /// False once a remote rig's gateway has left the fleet (the rig stays listed).
     pub online: bool,
+    /// The rig's camera (absent: it has none). Its stream: `GET /api/v1/rigs/{id}/camera`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<CameraDto>,
+}
+
+/// A rig's camera and whether it is giving frames.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct CameraDto {
+    /// "synthetic", "mjpeg", "rtsp" or "v4l2".
+    pub source: String,
+    /// "connecting", "live" or "lost".
+    pub state: String,
+    /// Since when (RFC 3339).
+    pub since: String,
+    /// Why it is lost (absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+    /// The frames' size (0 before the first) and the rate the gateway takes, frames a second.
+    pub width: u32,
+    pub height: u32,
+    pub fps: u32,
+}
+
+/// A run's video: its frames' index (`GET /api/v1/experiments/{id}/video`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct VideoDto {
+    pub experiment: i64,
+    pub rig: String,
+    /// Bytes of video kept.
+    pub bytes: u64,
+    /// In time order; none for a batch run, or a rig without a camera.
+    pub frames: Vec<VideoFrameDto>,
+}
+
+/// One stored frame: `GET /api/v1/experiments/{id}/video/{n}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct VideoFrameDto {
+    pub n: u32,
+    /// Seconds from the run's first sample (the samples' `t`).
+    pub t: f64,
+    pub width: u32,
+    pub height: u32,
+    pub bytes: u64,
 }
 
 /// A real rig's link to its I/O node: where it is, whether it answers, and what the

@@ -3,8 +3,12 @@
 //! `rig_gateway.Sample`, a JSON Schema), one message per sample, its log and publish time
 //! the experiment's start (UNIX ns) plus the sample's `t`, its sequence the sample's `seq`;
 //! and a metadata record `experiment` (the request, gains, derived gains, metrics and the
-//! rest of the CSV header, each value a string: JSON where it is not one). A booked
-//! session's file has every run of the slot, one channel each, and a `session` record.
+//! rest of the CSV header, each value a string: JSON where it is not one). A run with video
+//! (a realtime run on a rig with a camera) also has a `/experiments/{id}/camera` channel,
+//! schema `foxglove.CompressedImage` (JSON, the JPEG in base64), one message per frame on
+//! the same time base (the start plus the frame's `t`), so Foxglove plays the video and the
+//! plots in step. A booked session's file has every run of the slot, its channels each, and
+//! a `session` record.
 //!
 //! Chunked and indexed (so readers seek), uncompressed: no C compression library in the
 //! build. Streamed: the writer writes into a buffer that is handed to the HTTP body after
@@ -34,6 +38,43 @@ pub struct Run {
     pub row: ExperimentRow,
     pub meta: serde_json::Value,
     pub pages: Pages,
+    /// Its video's frames, page by page (`Store::frames`), if it may have any.
+    pub video: Option<FramePages>,
+}
+
+/// Pages of a run's stored frames.
+pub type FramePages =
+    futures::stream::BoxStream<'static, Result<Vec<crate::store::StoredFrame>, crate::store::StoreError>>;
+
+/// Foxglove's `foxglove.CompressedImage` as a JSON Schema (its published schema's fields).
+pub const COMPRESSED_IMAGE: &str = r#"{"title":"foxglove.CompressedImage","description":"A compressed image","type":"object","properties":{"timestamp":{"type":"object","title":"time","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}},"description":"Timestamp of image"},"frame_id":{"type":"string","description":"Frame of reference for the image"},"data":{"type":"string","contentEncoding":"base64","description":"Compressed image data"},"format":{"type":"string","description":"Image format: jpeg"}}}"#;
+
+/// Standard base64 with padding (RFC 4648), for the image's `data` in JSON.
+pub fn base64(data: &[u8]) -> String {
+    const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(data.len().div_ceil(3) * 4);
+    for c in data.chunks(3) {
+        let n =
+            (u32::from(c[0]) << 16) | (u32::from(*c.get(1).unwrap_or(&0)) << 8) | u32::from(*c.get(2).unwrap_or(&0));
+        out.push(A[(n >> 18) as usize & 63] as char);
+        out.push(A[(n >> 12) as usize & 63] as char);
+        out.push(if c.len() > 1 { A[(n >> 6) as usize & 63] as char } else { '=' });
+        out.push(if c.len() > 2 { A[n as usize & 63] as char } else { '=' });
+    }
+    out
+}
+
+/// A frame as a `foxglove.CompressedImage` message at UNIX ns `time`.
+pub fn compressed_image(time: u64, data: &[u8]) -> Vec<u8> {
+    let b64 = base64(data);
+    let mut v = Vec::with_capacity(b64.len() + 120);
+    let _ = write!(
+        v,
+        r#"{{"timestamp":{{"sec":{},"nsec":{}}},"frame_id":"camera","format":"jpeg","data":"{b64}"}}"#,
+        time / 1_000_000_000,
+        time % 1_000_000_000
+    );
+    v
 }
 
 impl std::fmt::Debug for Run {
@@ -99,6 +140,10 @@ struct State {
     runs: std::vec::IntoIter<Run>,
     /// The run being written: (channel, start ns, its record and metadata, its pages).
     current: Option<(u16, u64, ExperimentRow, serde_json::Value, Pages)>,
+    /// Its video, written after its samples: (its frames, its channel once it has one).
+    video: Option<(FramePages, Option<u16>)>,
+    /// The `foxglove.CompressedImage` schema, once a run has video.
+    image_schema: Option<u16>,
     /// The `session` record, written after the runs.
     session: Option<Metadata>,
     done: bool,
@@ -131,6 +176,55 @@ impl State {
                     }
                 }
                 None => {
+                    if let Some((frames, channel)) = &mut self.video {
+                        match frames.next().await {
+                            Some(page) => {
+                                let page = page.map_err(io)?;
+                                let ch = match channel {
+                                    Some(c) => *c,
+                                    None => {
+                                        let schema = match self.image_schema {
+                                            Some(s) => s,
+                                            None => {
+                                                let s = self
+                                                    .writer
+                                                    .add_schema(
+                                                        "foxglove.CompressedImage",
+                                                        "jsonschema",
+                                                        COMPRESSED_IMAGE.as_bytes(),
+                                                    )
+                                                    .map_err(io)?;
+                                                self.image_schema = Some(s);
+                                                s
+                                            }
+                                        };
+                                        let topic = format!("/experiments/{}/camera", row.id);
+                                        let m = BTreeMap::from([
+                                            ("experiment".to_string(), row.id.to_string()),
+                                            ("rig".to_string(), row.rig.clone()),
+                                        ]);
+                                        let c = self.writer.add_channel(schema, &topic, "json", &m).map_err(io)?;
+                                        *channel = Some(c);
+                                        c
+                                    }
+                                };
+                                for f in &page {
+                                    let time = *base + (f.t.max(0.0) * 1e9).round() as u64;
+                                    let h = MessageHeader {
+                                        channel_id: ch,
+                                        sequence: f.seq,
+                                        log_time: time,
+                                        publish_time: time,
+                                    };
+                                    self.writer
+                                        .write_to_known_channel(&h, &compressed_image(time, &f.data))
+                                        .map_err(io)?;
+                                }
+                                return Ok(Some(self.sink.take()));
+                            }
+                            None => self.video = None,
+                        }
+                    }
                     self.writer.write_metadata(&metadata(row, meta)).map_err(io)?;
                     self.current = None;
                 }
@@ -145,6 +239,7 @@ impl State {
                     ("rig".to_string(), run.row.rig.clone()),
                 ]);
                 let channel = self.writer.add_channel(self.schema, &topic, "json", &m).map_err(io)?;
+                self.video = run.video.map(|v| (v, None));
                 self.current = Some((channel, start_ns(&run.row), run.row, run.meta, run.pages));
             }
             None => {
@@ -179,6 +274,8 @@ pub fn body(runs: Vec<Run>, session: Option<BTreeMap<String, String>>) -> Result
         schema,
         runs: runs.into_iter(),
         current: None,
+        video: None,
+        image_schema: None,
         session: session.map(|m| Metadata { name: "session".into(), metadata: m }),
         done: false,
     };
@@ -239,8 +336,8 @@ mod tests {
     #[tokio::test]
     async fn two_runs_read_back_with_their_metadata() {
         let runs = vec![
-            Run { row: row(1), meta: serde_json::json!({"experiment": 1}), pages: pages(3) },
-            Run { row: row(2), meta: serde_json::json!({"experiment": 2}), pages: pages(5) },
+            Run { row: row(1), meta: serde_json::json!({"experiment": 1}), pages: pages(3), video: None },
+            Run { row: row(2), meta: serde_json::json!({"experiment": 2}), pages: pages(5), video: None },
         ];
         let session = BTreeMap::from([("booking".to_string(), "4".to_string())]);
         let body = body(runs, Some(session)).unwrap();

@@ -77,6 +77,10 @@ pub const ROUTES: &[(&str, &str, Need)] = {
         ("POST", "/api/v1/rigs/{id}/estop", S(ExperimentsRead)),
         ("POST", "/api/v1/rigs/{id}/clear-fault", S(RigsControl)),
         ("PUT", "/api/v1/rigs/{id}/payload", S(RigsControl)),
+        ("GET", "/api/v1/rigs/{id}/camera", S(ExperimentsRead)),
+        ("GET", "/api/v1/rigs/{id}/camera/frame", S(ExperimentsRead)),
+        ("GET", "/api/v1/experiments/{id}/video", S(ExperimentsRead)),
+        ("GET", "/api/v1/experiments/{id}/video/{n}", S(ExperimentsRead)),
     ]
 };
 

@@ -122,7 +122,10 @@ pub async fn authenticate(State(state): State<AppState>, mut req: Request, next:
                 .into_response();
             }
             req.extensions_mut().insert(p);
-            if upgrade {
+            // Live sessions keep their credential, to end when it stops holding: WebSockets,
+            // and a camera's MJPEG stream (`http::camera`).
+            let path = req.uri().path();
+            if upgrade || (path.starts_with("/api/v1/rigs/") && path.ends_with("/camera")) {
                 req.extensions_mut().insert(credential);
             }
             next.run(req).await

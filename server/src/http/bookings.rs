@@ -437,7 +437,8 @@ pub async fn session_samples(
         let meta = crate::export::metadata(&row)?;
         let pages = crate::export::rows_from(store, &row, 0);
         included.push(row.id.to_string());
-        runs.push(crate::export::mcap::Run { row, meta, pages });
+        let video = Some(store.frames(row.id));
+        runs.push(crate::export::mcap::Run { row, meta, pages, video });
     }
     let session = std::collections::BTreeMap::from([
         ("booking".to_string(), b.id.to_string()),

@@ -24,7 +24,7 @@ use crate::store::{ExperimentRow, ListFilter};
 #[derive(Debug, IntoParams)]
 #[into_params(parameter_in = Path)]
 #[allow(dead_code)]
-pub struct IdPath {
+pub(crate) struct IdPath {
     /// Experiment id (positive integer).
     #[param(minimum = 1)]
     id: i64,
@@ -35,7 +35,7 @@ fn parse_id(s: &str) -> ApiResult<ExperimentId> {
 }
 
 /// Record `id` (a path segment) as `p` may read it: their own, shared with them, or staff.
-async fn visible(state: &AppState, p: &Principal, id: &str) -> ApiResult<(ExperimentId, ExperimentRow)> {
+pub(super) async fn visible(state: &AppState, p: &Principal, id: &str) -> ApiResult<(ExperimentId, ExperimentRow)> {
     let id = parse_id(id)?;
     let row = load(state, id).await?;
     require_visible(state, p, &row.owner, id).await?;
@@ -429,7 +429,8 @@ pub async fn samples(
         }
         SampleFormat::Mcap => {
             let name = format!("attachment; filename=\"experiment-{id}.mcap\"");
-            let run = crate::export::mcap::Run { row, meta, pages: rows };
+            let video = Some(state.jobs.store().frames(id));
+            let run = crate::export::mcap::Run { row, meta, pages: rows, video };
             let body = crate::export::mcap::body(vec![run], None).map_err(|e| ApiError::Internal(e.to_string()))?;
             (
                 [

@@ -8,6 +8,7 @@ pub(crate) mod analysis;
 pub(crate) mod auth;
 pub mod authn;
 pub(crate) mod bookings;
+pub(crate) mod camera;
 pub(crate) mod capabilities;
 pub(crate) mod client;
 pub mod error;
@@ -72,6 +73,10 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(rigs::estop))
         .routes(routes!(rigs::clear_fault))
         .routes(routes!(rigs::set_payload))
+        .routes(routes!(camera::stream))
+        .routes(routes!(camera::frame))
+        .routes(routes!(camera::video))
+        .routes(routes!(camera::video_frame))
         .routes(routes!(health::health))
         .routes(routes!(storage::storage))
         .routes(routes!(prometheus::exposition))

@@ -128,6 +128,59 @@ pub async fn exposition(
             }
         }
     }
+    // Cameras (live::camera).
+    let mut cams: Vec<_> =
+        state.jobs.rigs().values().filter_map(|r| Some((r.id().to_string(), r.camera()?.clone()))).collect();
+    cams.sort_by(|a, b| a.0.cmp(&b.0));
+    if !cams.is_empty() {
+        use std::sync::atomic::Ordering::Relaxed;
+        type CamPick = fn(&crate::live::camera::Camera) -> u64;
+        let per_cam: [(&str, &str, &str, CamPick); 10] = [
+            ("rig_gateway_camera_live", "gauge", "1 while the rig's camera gives frames.", |c| {
+                u64::from(c.status().health == crate::live::camera::Health::Live)
+            }),
+            ("rig_gateway_camera_frames_total", "counter", "Frames taken from the camera.", |c| {
+                c.counters.frames.load(Relaxed)
+            }),
+            ("rig_gateway_camera_bytes_total", "counter", "Bytes of the frames taken.", |c| {
+                c.counters.bytes.load(Relaxed)
+            }),
+            (
+                "rig_gateway_camera_bad_frames_total",
+                "counter",
+                "Frames that were not JPEG images (or H.264 that did not decode).",
+                |c| c.counters.bad_frames.load(Relaxed),
+            ),
+            (
+                "rig_gateway_camera_lost_total",
+                "counter",
+                "Times the camera was lost (failed, stalled, garbage).",
+                |c| c.counters.losses.load(Relaxed),
+            ),
+            ("rig_gateway_camera_viewers", "gauge", "Camera streams open now.", |c| c.counters.viewers.load(Relaxed)),
+            ("rig_gateway_camera_frames_sent_total", "counter", "Frames (and cards) sent to viewers.", |c| {
+                c.counters.frames_sent.load(Relaxed)
+            }),
+            ("rig_gateway_camera_bytes_sent_total", "counter", "Bytes sent to viewers.", |c| {
+                c.counters.bytes_sent.load(Relaxed)
+            }),
+            ("rig_gateway_camera_recorded_frames_total", "counter", "Frames stored with realtime runs.", |c| {
+                c.counters.recorded.load(Relaxed)
+            }),
+            (
+                "rig_gateway_camera_unrecorded_frames_total",
+                "counter",
+                "Frames of a run not stored (over its budget, or the store behind).",
+                |c| c.counters.not_recorded.load(Relaxed),
+            ),
+        ];
+        for (name, kind, help, pick) in per_cam {
+            head(&mut body, name, kind, help);
+            for (r, c) in &cams {
+                let _ = writeln!(body, "{name}{{rig=\"{r}\"}} {}", pick(c));
+            }
+        }
+    }
     let c = &state.live.counters;
     for (name, kind, help, v) in [
         ("rig_gateway_ws_clients", "gauge", "Open WebSocket connections.", &c.ws_clients),

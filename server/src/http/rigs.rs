@@ -15,7 +15,7 @@ use super::error::{ApiError, ApiResult, Problem};
 use super::extract::ApiJson;
 use crate::auth::{Principal, Scope};
 use crate::booking::Kind;
-use crate::dto::{FaultDto, LeaseDto, LinkDto, PayloadDto, QueueEntryDto, RigActionDto, RigView};
+use crate::dto::{CameraDto, FaultDto, LeaseDto, LinkDto, PayloadDto, QueueEntryDto, RigActionDto, RigView};
 use crate::jobs::lease::Stamp;
 use crate::rig::Rig;
 use crate::state::AppState;
@@ -89,6 +89,18 @@ pub(crate) fn rig_view(state: &AppState, rig: &Rig, p: &Principal) -> RigView {
         link: rig.link().map(|(s, node)| LinkDto::new(rig.kind().as_str(), node, &s)),
         gateway: state.fleet.name.clone(),
         online: true,
+        camera: rig.camera().map(|c| {
+            let st = c.status();
+            CameraDto {
+                source: c.config.source.kind().into(),
+                state: st.health.as_str().into(),
+                since: rfc3339(st.since_ms),
+                detail: (!st.detail.is_empty()).then_some(st.detail),
+                width: st.width,
+                height: st.height,
+                fps: c.config.fps,
+            }
+        }),
     }
 }
 
@@ -120,6 +132,7 @@ fn remote_view(r: crate::fleet::RemoteRig) -> RigView {
         link: None,
         gateway: r.rig.gateway,
         online: r.online,
+        camera: None,
     }
 }
 

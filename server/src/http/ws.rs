@@ -64,6 +64,7 @@ pub struct TokenQuery {
 pub async fn foxglove(
     ws: WebSocketUpgrade,
     State(live): State<Arc<Live>>,
+    State(state): State<crate::state::AppState>,
     Extension(p): Extension<Principal>,
     credential: Option<Extension<Credential>>,
 ) -> Result<Response, ApiError> {
@@ -75,5 +76,9 @@ pub async fn foxglove(
         ))
     })?;
     let guard = live.guards.enter(credential.map(|Extension(c)| c));
-    Ok(crate::live::foxglove::upgrade(ws, live, p, guard))
+    let video = crate::live::foxglove::Video {
+        cameras: state.jobs.rigs().iter().filter_map(|(id, r)| Some((id.clone(), r.camera()?.clone()))).collect(),
+        gate: super::camera::foxglove_gate(&state, &p),
+    };
+    Ok(crate::live::foxglove::upgrade(ws, live, p, guard, video))
 }

@@ -132,12 +132,31 @@ impl Jobs {
             ticks: spec.ticks(),
             note,
         };
-        // Room on disk for the whole record, promised before the row exists.
-        self.check_quota(&new.owner, ticks).await?;
-        let ticket = self.store.admit(ticks)?;
+        // Room on disk for the whole record, its video too, promised before the row exists.
+        let video = match (req.pacing, rig.camera()) {
+            (RunMode::Realtime, Some(_)) => video_bytes(self.camera_record(), spec.duration_s),
+            _ => 0,
+        };
+        // A run is never refused for its video: without room for it, it is kept without.
+        let video = match self.check_quota(&new.owner, ticks, video).await {
+            Ok(()) => video,
+            Err(_) if video > 0 => {
+                self.check_quota(&new.owner, ticks, 0).await?;
+                0
+            }
+            Err(e) => return Err(e),
+        };
+        let (ticket, video) = match self.store.admit_with(ticks, video) {
+            Ok(t) => (t, video),
+            Err(_) if video > 0 => (self.store.admit(ticks)?, 0),
+            Err(e) => return Err(e.into()),
+        };
         let id = self.store.insert(new).await?;
         self.register_audience(id, &req);
         let queue_position = self.enqueue(id, &req, spec, ticket, lease.map(|l| l.0));
+        if let Some(h) = self.handle(id) {
+            h.video_bytes.store(video, Ordering::Release);
+        }
         let lease_epoch = lease.map(|l| l.1);
         let mut e = EventFrame::new(&req.rig, "queued", Some(id));
         e.status = Some("queued".into());
@@ -160,14 +179,14 @@ impl Jobs {
     }
 
     /// Refuses a record that would take its owner past `storage.quota_mb_per_owner`.
-    async fn check_quota(&self, owner: &str, ticks: u64) -> JobResult<()> {
+    async fn check_quota(&self, owner: &str, ticks: u64, video: u64) -> JobResult<()> {
         let Some(quota) = self.store.options().quota_bytes_per_owner else { return Ok(()) };
         let stored = self.store.owner_bytes(owner).await?;
         let pending: u64 = {
             let live = self.live.lock().expect("live lock");
             live.values().filter(|h| h.owner == owner).map(|h| h.ticket.bytes()).sum()
         };
-        let needed = record_bytes(ticks);
+        let needed = record_bytes(ticks) + video;
         if stored + pending + needed > quota {
             return Err(
                 crate::store::StoreError::Quota { owner: owner.into(), used: stored + pending, needed, quota }.into()
@@ -258,6 +277,13 @@ fn stale(rig: &str, sent: u64, now: u64) -> String {
 
 fn to_json<T: serde::Serialize>(v: &T) -> JobResult<String> {
     serde_json::to_string(v).map_err(|e| JobError::Internal(format!("encoding a record: {e}")))
+}
+
+/// What a realtime run's video may take: its budget, or less for a short run (a frame of
+/// 640x480 JPEG is ~25 KB; 64 KB are counted).
+fn video_bytes(p: crate::config::camera::RecordPolicy, duration_s: f64) -> u64 {
+    let frames = (duration_s.max(0.0) * f64::from(p.fps)).ceil() as u64 + 1;
+    p.budget_bytes.min(frames.saturating_mul(64 * 1024))
 }
 
 #[cfg(test)]

@@ -92,6 +92,10 @@ impl Jobs {
         self.started_event(h);
         let t0 = Instant::now();
         let target = h.spec.trajectory.target();
+        // The run's video, from its first sample to its last (none kept with a budget of 0).
+        let mut policy = self.camera_record();
+        policy.budget_bytes = policy.budget_bytes.min(h.video_bytes.load(Ordering::Acquire));
+        let video = rig.camera().filter(|_| policy.budget_bytes > 0).map(|c| c.begin(id, self.store.clone(), policy));
         // The lease is checked, and the run started, under the lease's lock: a change of
         // hands comes wholly before (refused here) or after (it stops the run it finds).
         let started = {
@@ -121,6 +125,10 @@ impl Jobs {
         };
         let res = rx.await.map_err(|_| JobError::Internal("the rig's drain stopped".into()))?;
         let wall = t0.elapsed().as_secs_f64();
+        if let Some(v) = video {
+            let kept = v.finish(&self.store, res.recorded).await;
+            tracing::debug!(id = id.0, frames = kept.frames, bytes = kept.bytes, dropped = kept.dropped, "video kept");
+        }
         let twin = match hardware && res.recorded > 0 && h.storage_fault().is_none() {
             true => self.twin(h, res.offset, res.recorded).await,
             false => None,

@@ -50,6 +50,9 @@ pub(crate) struct JobHandle {
     pub stamp: Option<Stamp>,
     /// Why the gateway stopped it (the lease ended), recorded as its error.
     pub stop_cause: Mutex<Option<&'static str>>,
+    /// Bytes of video the ticket promises (a realtime run on a rig with a camera; 0: none
+    /// is kept).
+    pub video_bytes: AtomicU64,
 }
 
 /// The cause recorded when a slot's end stops its experiment.
@@ -90,6 +93,8 @@ pub struct Jobs {
     pub(super) admitting: Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>,
     /// Analyses and replays: bounded like submissions (`heavy.rs`).
     heavy: super::heavy::Heavy,
+    /// How realtime runs' video is kept (the default unless the config set it).
+    camera_record: std::sync::OnceLock<crate::config::camera::RecordPolicy>,
 }
 
 /// A long-poll waiting for its experiment to end, counted while it lives.
@@ -127,7 +132,17 @@ impl Jobs {
             leases,
             quotas,
             long_polls: AtomicU64::new(0),
+            camera_record: std::sync::OnceLock::new(),
         })
+    }
+
+    /// How realtime runs' video is kept (`[storage] camera_*`); set once, at start.
+    pub fn set_camera_record(&self, p: crate::config::camera::RecordPolicy) {
+        let _ = self.camera_record.set(p);
+    }
+
+    pub(super) fn camera_record(&self) -> crate::config::camera::RecordPolicy {
+        self.camera_record.get().copied().unwrap_or_default()
     }
 
     /// Counts a long-poll as waiting until the returned guard drops.
@@ -263,6 +278,7 @@ impl Jobs {
             ticket,
             stamp,
             stop_cause: Mutex::new(None),
+            video_bytes: AtomicU64::new(0),
         });
         self.live.lock().expect("live lock").insert(id, h);
         match req.pacing {

@@ -206,7 +206,7 @@ impl Live {
     }
 
     /// The audience of experiment `id` (staff only if it is not live).
-    fn audience(&self, id: ExperimentId) -> Arc<Audience> {
+    pub(crate) fn audience(&self, id: ExperimentId) -> Arc<Audience> {
         static NOBODY: std::sync::OnceLock<Arc<Audience>> = std::sync::OnceLock::new();
         match self.audiences.lock().expect("audiences lock").get(&id) {
             Some(a) => a.clone(),

@@ -4,8 +4,10 @@
 //! ([`zenoh`]: publishers and liveliness; the queryable of stored records is
 //! `crate::queryable`, above the jobs it reads) with its key expressions ([`keys`]) and
 //! each rig's telemetry lane to it ([`lane`]).
+//! Video of each rig is [`camera`]: its sources, viewers and recording.
 //! Live is lossy by design: a slow viewer loses the oldest frames, never the stored record.
 
+pub(crate) mod camera;
 pub(crate) mod counters;
 pub mod foxglove;
 pub(crate) mod guard;

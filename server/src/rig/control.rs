@@ -23,6 +23,7 @@ use tokio::sync::{oneshot, Notify};
 use super::drain::{drain_loop, Active, Drain, RtResult, BATCH};
 use crate::config::{NodeLink, RigConfig, RigKind, RigPacing};
 use crate::domain::ExperimentId;
+use crate::live::camera::Camera;
 use crate::live::hub::{Live, LiveTx};
 use crate::store::{Recorder, SampleSink};
 
@@ -76,6 +77,8 @@ pub struct Rig {
     stop_drain: Arc<AtomicBool>,
     /// (tick, when it last changed), for the health check.
     last_tick: Mutex<(u64, Instant)>,
+    /// The rig's camera, if it has one.
+    camera: Option<Arc<Camera>>,
 }
 
 impl std::fmt::Debug for Rig {
@@ -102,7 +105,12 @@ pub struct RigDeps {
 
 impl Rig {
     /// Starts the rig's loop and drain threads.
-    pub fn start(cfg: &RigConfig, deps: RigDeps, live_tx: LiveTx) -> std::io::Result<Arc<Self>> {
+    pub fn start(
+        cfg: &RigConfig,
+        deps: RigDeps,
+        live_tx: LiveTx,
+        camera: Option<Arc<Camera>>,
+    ) -> std::io::Result<Arc<Self>> {
         let limits = SafetyLimits { heartbeat_timeout_ns: deps.heartbeat_ms * 1_000_000, ..deps.limits };
         let lcfg = LoopConfig { limits, ..LoopConfig::default() };
         let (backend, hw_stats): (Box<dyn rt_core::rt::Backend>, _) = match &cfg.hw {
@@ -132,6 +140,7 @@ impl Rig {
                 stop: stop.clone(),
                 live_tx,
                 live: deps.live,
+                camera: camera.clone(),
             };
             std::thread::Builder::new().name(format!("drain-{}", cfg.id)).spawn(move || drain_loop(d))?
         };
@@ -158,6 +167,7 @@ impl Rig {
             drain: Mutex::new(Some(drain)),
             stop_drain: stop,
             last_tick: Mutex::new((0, Instant::now())),
+            camera,
         });
         // Wait (bounded) until the loop thread says what scheduling it got.
         let deadline = Instant::now() + Duration::from_secs(2);
@@ -170,6 +180,11 @@ impl Rig {
     pub fn id(&self) -> &str {
         &self.id
     }
+    /// The rig's camera, if it has one.
+    pub fn camera(&self) -> Option<&Arc<Camera>> {
+        self.camera.as_ref()
+    }
+
     pub fn kind(&self) -> RigKind {
         self.kind
     }

@@ -66,6 +66,8 @@ pub(super) struct Drain {
     pub stop: Arc<AtomicBool>,
     pub live_tx: LiveTx,
     pub live: Arc<Live>,
+    /// The rig's camera: told the arm's pose and a run's start, once a pass.
+    pub camera: Option<Arc<crate::live::camera::Camera>>,
 }
 
 /// Moves every sample the loop has pushed so far to the store (a running experiment's) and
@@ -90,6 +92,9 @@ fn pump_samples(d: &mut Drain) {
         }
     }
     drop(guard);
+    if let Some(c) = &d.camera {
+        c.observe(&batch);
+    }
     // Live viewers get everything, through a channel that never blocks the drain.
     d.live_tx.offer(batch);
 }

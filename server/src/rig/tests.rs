@@ -71,6 +71,7 @@ async fn an_experiment_that_ends_between_two_pumps_keeps_every_sample() {
         stop: Arc::new(AtomicBool::new(false)),
         live_tx: live.start_hub("sim", None),
         live: live.clone(),
+        camera: None,
     };
     // The events first, as if the pump before them had found the ring empty.
     tokio::task::spawn_blocking(move || handle_events(&mut d)).await.unwrap();

@@ -238,10 +238,15 @@ impl Store {
     /// Promises room for a new record of `samples` samples, or says why not: a storage
     /// fault now, or too little space above the watermark.
     pub fn admit(&self, samples: u64) -> StoreResult<Ticket> {
+        self.admit_with(samples, 0)
+    }
+
+    /// [`Self::admit`] with `extra` bytes besides the samples (a realtime run's video).
+    pub fn admit_with(&self, samples: u64, extra: u64) -> StoreResult<Ticket> {
         if let Some((fault, detail)) = self.fault() {
             return Err(StoreError::Fault { fault, detail });
         }
-        self.space.admit(super::space::record_bytes(samples)).map_err(StoreError::NoSpace)
+        self.space.admit(super::space::record_bytes(samples).saturating_add(extra)).map_err(StoreError::NoSpace)
     }
 
     /// Durations of the group commits so far, ns.
@@ -482,7 +487,14 @@ impl Store {
         .fetch_one(&self.pool)
         .await?;
         let (n, samples) = (r.get::<i64, _>(0) as u64, r.get::<i64, _>(1) as u64);
-        Ok(samples * super::space::BYTES_PER_SAMPLE + n * super::space::BYTES_PER_RECORD)
+        let video: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(SUM(length(f.data)), 0) FROM camera_frames f JOIN experiments e ON e.id = f.experiment_id \
+             WHERE e.owner = ? AND e.status NOT IN ('queued', 'running')",
+        )
+        .bind(owner)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(samples * super::space::BYTES_PER_SAMPLE + n * super::space::BYTES_PER_RECORD + video as u64)
     }
 
     /// Experiments `owner` submitted at or after `since` (stored form), and the oldest

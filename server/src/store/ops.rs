@@ -256,6 +256,7 @@ async fn apply_record(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Optio
             sqlx::query("DELETE FROM status_history WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
             sqlx::query("DELETE FROM sample_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
             sqlx::query("DELETE FROM twin_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
+            sqlx::query("DELETE FROM camera_frames WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
             sqlx::query("DELETE FROM experiments WHERE id = ?").bind(id).execute(&mut *conn).await?;
             Ok(Some(1))
         }
@@ -273,6 +274,7 @@ async fn apply_record(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Optio
             for id in &ids {
                 sqlx::query("DELETE FROM sample_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
                 sqlx::query("DELETE FROM twin_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
+                sqlx::query("DELETE FROM camera_frames WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
             }
             Ok(Some(ids.len() as i64))
         }

@@ -48,6 +48,10 @@ export async function render(root, [id], ctx) {
     <h2>Signals</h2>
     <p class="row small muted"><button id="left" aria-label="Pan left">◀</button><button id="right" aria-label="Pan right">▶</button>
       <button id="reset">Whole run</button> Drag across a plot to zoom in; double-click to zoom out.</p>
+    <section class="card" id="video-card" hidden aria-labelledby="video-h"><h2 id="video-h">Video</h2>
+      <div class="video-row"><img id="video" class="camera" alt="The rig's camera during this run" width="640" height="480">
+      <div><p class="small muted" id="video-note"></p>
+      <p class="row"><button id="play">▶ Play</button><input id="scrub" type="range" min="0" max="0" step="0.01" value="0" aria-label="Time in the run (s)"> <output id="vt" class="small">t = 0.00 s</output></p></div></div></section>
     <div class="plots" id="plots"><p class="muted">The samples appear when the run ends.</p></div>`;
   const $ = (s) => root.querySelector(s);
   const show = () => {
@@ -118,6 +122,49 @@ export async function render(root, [id], ctx) {
     $('#left').onclick = () => { const [a, b] = span(); const w = b - a; const na = Math.max(t[0], a - w / 2); setX(na, na + w); };
     $('#right').onclick = () => { const [a, b] = span(); const w = b - a; const nb = Math.min(t[n - 1], b + w / 2); setX(nb - w, nb); };
     $('#reset').onclick = () => setX(t[0], t[n - 1]);
+    await video();
+  };
+
+  // The run's video, if its rig has a camera: the frame nearest a time, and the plots'
+  // cursor at that time, so that what the arm did and what was measured line up.
+  let playing = 0;
+  const video = async () => {
+    let v;
+    try { v = await get(`/api/v1/experiments/${id}/video`); } catch { return; }
+    if (!v.frames.length) return;
+    const card = $('#video-card'), img = $('#video'), scrub = $('#scrub');
+    card.hidden = false;
+    const end = v.frames[v.frames.length - 1].t;
+    scrub.max = String(end);
+    $('#video-note').textContent = `${v.frames.length} frames over ${end.toFixed(1)} s (${(v.bytes / 1e6).toFixed(1)} MB), on the samples' time base. Play it, or drag the slider: the plots' cursor follows.`;
+    const at = (t) => {
+      let lo = 0, hi = v.frames.length - 1;
+      while (lo < hi) { const m = (lo + hi + 1) >> 1; if (v.frames[m].t <= t) lo = m; else hi = m - 1; }
+      return v.frames[lo];
+    };
+    let shown = -1;
+    const show = (t) => {
+      const f = at(t);
+      if (f.n !== shown) { shown = f.n; img.src = `/api/v1/experiments/${id}/video/${f.n}`; }
+      $('#vt').textContent = `t = ${t.toFixed(2)} s`;
+      scrub.value = String(t);
+      for (const c of charts) { const left = c.valToPos(t, 'x'); if (Number.isFinite(left)) c.setCursor({ left, top: 20 }); }
+      window.__video = { t, frame: f.n, frames: v.frames.length };
+    };
+    scrub.oninput = () => { stop(); show(Number(scrub.value)); };
+    const stop = () => { cancelAnimationFrame(playing); playing = 0; $('#play').textContent = '▶ Play'; };
+    $('#play').onclick = () => {
+      if (playing) return stop();
+      $('#play').textContent = '❚❚ Pause';
+      let t = Number(scrub.value) >= end ? 0 : Number(scrub.value), last = performance.now();
+      const step = (now) => {
+        t += (now - last) / 1000; last = now;
+        if (t >= end) { show(end); return stop(); }
+        show(t); playing = requestAnimationFrame(step);
+      };
+      playing = requestAnimationFrame(step);
+    };
+    show(0);
   };
 
   // Follow a run until it ends (long-poll), then plot.
@@ -146,5 +193,5 @@ export async function render(root, [id], ctx) {
     try { await post(`/api/v1/experiments/${id}/shares`, { user: ev.target.user.value.trim() }); e = await get(`/api/v1/experiments/${id}`); show(); ev.target.reset(); $('#err').textContent = ''; }
     catch (err) { $('#err').textContent = err.message; }
   };
-  return () => { alive = false; charts.forEach(dispose); };
+  return () => { alive = false; cancelAnimationFrame(playing); charts.forEach(dispose); };
 }

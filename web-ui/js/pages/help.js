@@ -82,6 +82,12 @@ const SECTIONS = [
     seen. After a run, a simulated arm is reset to rest (0 rad) for the next one, so the drawing jumps back.</p>
     <p>If the connection drops, the page says “not live” and greys the plots until it is back. <strong>E-STOP</strong>
     (or the Esc key) stops the arm.</p>
+    <p><strong>Camera</strong>: the rig's video beside the plots (a simulated rig's is drawn from its own samples).
+    Lower its size and rate under “Video” on a slow connection, or turn it off. During someone else's slot, or while
+    another user's experiment runs, it shows a card saying so instead. If the camera is lost the page says since
+    when; the gateway keeps trying, and the plots and the arm are not affected. Each realtime run keeps its video:
+    its result page plays it with the plots' cursor in step. The strip of black and white cells along the bottom of
+    a frame is the frame's number and time, for tools that measure the video's delay.</p>
     <p>For instructors, the loop's counters: <strong>ticks</strong> are the control loop's 2 ms steps;
     <strong>late ticks (overruns)</strong> are steps that started after their slot because the computer was busy. A
     few on a shared machine are harmless; the safety checks run on every tick all the same.</p>`],

@@ -1,7 +1,8 @@
 // The live view of one rig: every signal scrolling at display rate from the WebSocket, the
 // min/max stream when zoomed out, the running experiment's progress and time left (and a
 // link to its result when it ends, with the word that a simulated arm is put back at rest),
-// an animated drawing of the arm, and the e-stop (also on the Escape key). When the
+// an animated drawing of the arm, the rig's camera beside the plots (its resolution and rate
+// the viewer's to lower, its state said in words: lost since when, booked, private), and the e-stop (also on the Escape key). When the
 // connection drops it says so and greys the plots: stale data never passes for live. The
 // loop's timing counters are for instructors (their meaning is on the help page).
 import { get, post, esc, countdown, when, humane } from '../api.js';
@@ -36,7 +37,11 @@ export async function render(root, [rig], ctx) {
     </div>
     <div class="live-layout" id="layout">
       <div class="plots"><div id="p-angles" class="plot"></div><div id="p-gamma" class="plot"></div><div id="p-volt" class="plot"></div></div>
-      <div class="card"><h2>The arm</h2><canvas id="arm" class="arm" width="320" height="320" role="img" aria-label="Drawing of the arm: hub angle and link bending"></canvas>
+      <div class="card"><section id="cam-card" aria-labelledby="cam-h" hidden><h2 id="cam-h">Camera</h2>
+        <img id="cam" class="camera" alt="Live video of the arm on ${esc(rig)}" width="640" height="480">
+        <p id="cam-state" class="muted small" role="status" aria-live="polite"></p>
+        <label class="inline small">Video <select id="cam-q"></select></label></section>
+        <h2>The arm</h2><canvas id="arm" class="arm" width="320" height="320" role="img" aria-label="Drawing of the arm: hub angle and link bending"></canvas>
         <p class="muted small">Hub at θm; the link bends along its first mode shape, scaled by θt − θm (drawn ×10); dashed: θt ref.</p>
         <h2>Events</h2><ul id="events" class="small events"></ul></div>
     </div>`;
@@ -183,6 +188,57 @@ export async function render(root, [rig], ctx) {
   };
   raf = requestAnimationFrame(frame);
 
+  // The camera: an MJPEG stream in an <img> (the browser shows each frame as it comes); the
+  // stream is opened only when this viewer may see it and closed when the page goes.
+  const cam = $('#cam'), camQ = $('#cam-q');
+  let camWant = null, camRetry = 0;
+  const camSrc = () => {
+    const v = camQ.value;
+    const want = v === 'off' ? '' : `/api/v1/rigs/${encodeURIComponent(rig)}/camera?scale=${v.split(':')[0]}&fps=${v.split(':')[1]}`;
+    if (want === camWant) return;
+    camWant = want;
+    cam.hidden = !want;
+    cam.src = want || '';
+    if (!want) cam.removeAttribute('src');
+  };
+  cam.onerror = () => {
+    // The stream ended (a restart, the slot changed hands): open it again shortly.
+    if (!camWant) return;
+    clearTimeout(camRetry);
+    const w = camWant; camWant = null;
+    camRetry = setTimeout(() => { if (camQ.value !== 'off') { camWant = null; cam.src = w + '&r=' + Date.now(); camWant = w; } }, 2000);
+  };
+  camQ.onchange = camSrc;
+  const camera = (r) => {
+    const c = r.camera;
+    $('#cam-card').hidden = !c;
+    if (!c) return;
+    if (!camQ.options.length) {
+      const w = c.width || 640, h = c.height || 480, f = c.fps;
+      camQ.innerHTML = [[1, f], [2, Math.min(f, 10)], [4, Math.min(f, 5)]]
+        .map(([s, fps]) => `<option value="${s}:${fps}">${Math.round(w / s)}×${Math.round(h / s)}, ${fps} frames/s</option>`).join('') + '<option value="off">off</option>';
+      // A phone gets the half size (a quarter of the bytes) unless its user asks for more.
+      if (window.matchMedia('(max-width: 800px)').matches) camQ.selectedIndex = 1;
+    }
+    const l = r.lease;
+    const staff = ctx.me && ctx.me.role !== 'student';
+    const mine = l.yours || staff;
+    const st = $('#cam-state');
+    if (!mine) {
+      st.textContent = `The rig is ${l.state === 'maintenance' ? 'blocked for maintenance' : 'booked by another user'} until ${when(l.ends_at)}: during a slot only its holder and instructors see the camera.`;
+      if (camWant) { camWant = null; cam.removeAttribute('src'); }
+      cam.hidden = true;
+      return;
+    }
+    camSrc();
+    const source = { synthetic: 'drawn from the simulated arm\'s samples', mjpeg: 'MJPEG camera', rtsp: 'RTSP camera', v4l2: 'USB camera' }[c.source] || c.source;
+    st.textContent = c.state === 'live' ? `● live, ${c.width}×${c.height} at up to ${c.fps} frames/s (${source})`
+      : c.state === 'lost' ? `Camera lost since ${when(c.since)}: ${humane(c.detail || '')}. The gateway keeps trying; the plots are unaffected.`
+      : `Connecting to the camera (${source})…`;
+    st.className = c.state === 'lost' ? 'bad small' : 'muted small';
+    stats.camera = c.state;
+  };
+
   // The rig's state, lease and timing, every 2 s.
   const poll = async () => {
     try {
@@ -205,6 +261,7 @@ export async function render(root, [rig], ctx) {
       $('#timing').innerHTML = ctx.me && ctx.me.role !== 'student'
         ? `loop: ${r.ticks} ticks, <abbr title="ticks that started later than their 2 ms slot (a busy machine); the safety checks run on every tick all the same">${r.overruns} late (overruns)</abbr>${r.realtime_scheduling ? ', SCHED_FIFO' : ''} · <a href="/help#live">what is this?</a>`
         : `control loop running at 500 Hz`;
+      camera(r);
       warn(rigs, ctx);
     } catch (e) { /* the connection badge says it */ }
   };
@@ -219,7 +276,7 @@ export async function render(root, [rig], ctx) {
     e.preventDefault(); estop();
   };
   document.addEventListener('keydown', key);
-  return () => { sock.close(); cancelAnimationFrame(raf); clearInterval(timer); document.removeEventListener('keydown', key); charts.forEach(dispose); };
+  return () => { sock.close(); cancelAnimationFrame(raf); clearInterval(timer); clearTimeout(camRetry); camWant = null; cam.removeAttribute('src'); document.removeEventListener('keydown', key); charts.forEach(dispose); };
 }
 
 /// The first bending mode of a clamped-free link, normalised to 1 at the tip:

@@ -13,7 +13,12 @@
 //!     3i+1  /rigs/{rig}/samples  rig_gateway.LiveSample  one message per 500 Hz sample
 //!     3i+2  /rigs/{rig}/events   rig_gateway.Event       an experiment's events
 //!     3i+3  /rigs/{rig}/status   rig_gateway.Event       the rig's state, lease and slot events
+//!     3n+1+k /rigs/{rig}/camera  foxglove.CompressedImage the k-th camera's frames (n rigs)
 //! ```
+//!
+//! A camera's frames (JPEG, base64 in JSON) are stamped with the time they arrived, on the
+//! samples' clock; they follow the camera's rules (`live::camera`): during a slot only its
+//! holder and staff get them, and a frame of another user's run is withheld.
 //!
 //! A sample's timestamp is its tick's time (CLOCK_MONOTONIC mapped to UNIX ns); an event's
 //! is when it was sent. The connection also gets `status` messages: a warning to a slot's
@@ -45,6 +50,23 @@ enum Kind {
     Samples,
     Events,
     Status,
+    Camera,
+}
+
+/// Why a viewer may not see a rig's camera now (None: it may): the lease, asked per frame.
+pub type CameraGate = Arc<dyn Fn(&str) -> Option<String> + Send + Sync>;
+
+/// The rigs' cameras, for a session.
+#[derive(Clone)]
+pub struct Video {
+    pub cameras: HashMap<String, Arc<super::camera::Camera>>,
+    pub gate: CameraGate,
+}
+
+impl std::fmt::Debug for Video {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Video").field("cameras", &self.cameras.len()).finish_non_exhaustive()
+    }
 }
 
 /// The channels of the gateway's rigs: (id, rig, kind), and the advertisement.
@@ -55,12 +77,15 @@ struct Channels {
 }
 
 impl Channels {
-    fn of(live: &Live) -> Self {
+    fn of(live: &Live, video: &Video) -> Self {
         let mut rigs: Vec<&String> = live.rigs.keys().collect();
         rigs.sort();
         let (sample, event) = (crate::sample_schema::live_sample(), crate::sample_schema::event());
         let mut list = Vec::new();
         let mut advertised = Vec::new();
+        let n = rigs.len() as u32;
+        let with_camera: Vec<String> =
+            rigs.iter().filter(|r| video.cameras.contains_key(r.as_str())).map(|r| r.to_string()).collect();
         for (i, rig) in rigs.into_iter().enumerate() {
             let base = 3 * i as u32;
             for (id, kind, topic, name, schema) in [
@@ -78,6 +103,18 @@ impl Channels {
                     schema_encoding: "jsonschema".into(),
                 });
             }
+        }
+        for (k, rig) in with_camera.iter().enumerate() {
+            let id = 3 * n + 1 + k as u32;
+            list.push((id, rig.clone(), Kind::Camera));
+            advertised.push(Channel {
+                id,
+                topic: format!("/rigs/{rig}/camera"),
+                encoding: "json".into(),
+                schema_name: "foxglove.CompressedImage".into(),
+                schema: crate::export::mcap::COMPRESSED_IMAGE.into(),
+                schema_encoding: "jsonschema".into(),
+            });
         }
         Self { list, advertised }
     }
@@ -100,12 +137,18 @@ pub fn choose(ws: WebSocketUpgrade) -> Option<WebSocketUpgrade> {
 
 /// Starts the session of `viewer` once the upgrade completes (the route is `http/ws.rs`);
 /// `ws` has its subprotocol chosen ([`choose`]).
-pub fn upgrade(ws: WebSocketUpgrade, live: Arc<Live>, viewer: Viewer, guard: super::guard::Guard) -> Response {
+pub fn upgrade(
+    ws: WebSocketUpgrade,
+    live: Arc<Live>,
+    viewer: Viewer,
+    guard: super::guard::Guard,
+    video: Video,
+) -> Response {
     // Same limits as `/api/v1/ws`.
     super::ws::limited(ws).on_upgrade(move |socket| async move {
         live.counters.foxglove_clients.fetch_add(1, Ordering::Relaxed);
         let counters = live.counters.clone();
-        Session::new(live, viewer, guard).run(socket).await;
+        Session::new(live, viewer, guard, video).run(socket).await;
         counters.foxglove_clients.fetch_sub(1, Ordering::Relaxed);
     })
 }
@@ -123,6 +166,9 @@ struct Session {
     hidden: HashSet<u32>,
     /// The session's credential, re-checked while it streams (`live::guard`).
     guard: super::guard::Guard,
+    video: Video,
+    /// The frames of each subscribed camera channel, by channel id.
+    frames: StreamMap<u32, tokio_stream::wrappers::WatchStream<Option<Arc<super::camera::CamFrame>>>>,
 }
 
 /// Why a session ends.
@@ -134,9 +180,19 @@ enum End {
 }
 
 impl Session {
-    fn new(live: Arc<Live>, viewer: Viewer, guard: super::guard::Guard) -> Self {
-        let channels = Channels::of(&live);
-        Self { live, viewer, channels, subs: HashMap::new(), samples: StreamMap::new(), hidden: HashSet::new(), guard }
+    fn new(live: Arc<Live>, viewer: Viewer, guard: super::guard::Guard, video: Video) -> Self {
+        let channels = Channels::of(&live, &video);
+        Self {
+            live,
+            viewer,
+            channels,
+            subs: HashMap::new(),
+            samples: StreamMap::new(),
+            hidden: HashSet::new(),
+            guard,
+            video,
+            frames: StreamMap::new(),
+        }
     }
 
     fn sub_of(&self, channel: u32) -> Option<u32> {
@@ -216,6 +272,11 @@ impl Session {
                         return End::Client;
                     }
                 }
+                Some((channel, f)) = self.frames.next(), if !self.frames.is_empty() => {
+                    if !self.frame_out(socket, channel, f).await {
+                        return End::Client;
+                    }
+                }
                 e = events.recv() => {
                     match e {
                         Ok(e) => {
@@ -283,6 +344,12 @@ impl Session {
                         let rx = self.live.rigs[rig].per_sample.subscribe();
                         self.samples.insert(s.channel_id, BroadcastStream::new(rx));
                     }
+                    if kind == Kind::Camera {
+                        if let Some(cam) = self.video.cameras.get(rig) {
+                            let rx = cam.subscribe(1);
+                            self.frames.insert(s.channel_id, tokio_stream::wrappers::WatchStream::new(rx));
+                        }
+                    }
                     self.subs.insert(s.id, s.channel_id);
                 }
             }
@@ -290,6 +357,7 @@ impl Session {
                 for id in subscription_ids {
                     if let Some(ch) = self.subs.remove(&id) {
                         self.samples.remove(&ch);
+                        self.frames.remove(&ch);
                     }
                 }
             }
@@ -344,6 +412,41 @@ impl Session {
         match tokio::time::timeout(Duration::from_secs(30), send).await {
             Ok(Ok(())) => {
                 self.live.counters.foxglove_messages_sent.fetch_add(n, Ordering::Relaxed);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Sends a camera frame, if this viewer may see it now (else says why, once). False: the
+    /// client is gone.
+    async fn frame_out(
+        &mut self,
+        socket: &mut WebSocket,
+        channel: u32,
+        f: Option<Arc<super::camera::CamFrame>>,
+    ) -> bool {
+        let Some(sub) = self.sub_of(channel) else { return true };
+        let Some(f) = f else { return true };
+        let rig = self.channels.get(channel).map_or_else(String::new, |c| c.0.to_string());
+        let why = (self.video.gate)(&rig).or_else(|| {
+            (!super::hub::sees(&self.viewer, f.audience.as_deref()))
+                .then(|| format!("{rig} is running another user's experiment: its video is private until it ends"))
+        });
+        if let Some(why) = why {
+            if self.hidden.insert(channel) {
+                let s = ServerMsg::status(INFO, why, Some(format!("camera-{rig}")));
+                return socket.send(text(&s)).await.is_ok();
+            }
+            return true;
+        }
+        self.hidden.remove(&channel);
+        let ts = self.live.unix_ns(f.mono_ns);
+        let payload = crate::export::mcap::compressed_image(ts, &f.jpeg);
+        let frame = protocol::message_data(sub, ts, &payload);
+        match tokio::time::timeout(Duration::from_secs(30), socket.send(Message::Binary(frame.into()))).await {
+            Ok(Ok(())) => {
+                self.live.counters.foxglove_messages_sent.fetch_add(1, Ordering::Relaxed);
                 true
             }
             _ => false,
@@ -409,7 +512,7 @@ mod tests {
     #[test]
     fn three_channels_per_rig_with_stable_ids() {
         let live = Live::new(&["sim".to_string(), "bench".to_string()]);
-        let c = Channels::of(&live);
+        let c = Channels::of(&live, &Video { cameras: HashMap::new(), gate: Arc::new(|_: &str| None) });
         let topics: Vec<(u32, &str)> = c.advertised.iter().map(|c| (c.id, c.topic.as_str())).collect();
         assert_eq!(
             topics,
