@@ -27,18 +27,19 @@ impl CameraSource {
                     .into())
             }
             _ if lower.starts_with("http://") => {
-                reqwest::Url::parse(s).map_err(|e| format!("camera: not a URL ({e}): {s:?}"))?;
+                url_with_host(s)?;
                 Self::Mjpeg(s.into())
             }
             _ if lower.starts_with("rtsp://") => {
-                reqwest::Url::parse(s).map_err(|e| format!("camera: not a URL ({e}): {s:?}"))?;
+                url_with_host(s)?;
                 Self::Rtsp(s.into())
             }
             _ if s.starts_with("/dev/") => Self::V4l2(s.into()),
             _ => {
                 return Err(format!(
                     "camera: must be \"none\", \"synthetic\", an MJPEG camera's http:// URL, an RTSP camera's \
-                     rtsp:// URL, or a V4L2 device /dev/videoN, got {s:?}"
+                     rtsp:// URL, or a V4L2 device /dev/videoN, got {:?}",
+                    redacted(s)
                 ))
             }
         }))
@@ -55,15 +56,30 @@ impl CameraSource {
 }
 
 /// `url` without the password it may hold (for logs, messages and the rig's view).
+/// `url` without the secrets it may hold (its password, its query, where many IP cameras
+/// take theirs), for logs and messages.
 pub fn redacted(url: &str) -> String {
     match reqwest::Url::parse(url) {
-        Ok(mut u) if u.password().is_some() => {
-            let _ = u.set_password(Some("***"));
+        Ok(mut u) => {
+            if u.password().is_some() {
+                let _ = u.set_password(Some("***"));
+            }
+            if u.query().is_some() {
+                u.set_query(Some("***"));
+            }
             u.to_string()
         }
-        Ok(u) => u.to_string(),
-        Err(_) => url.to_string(),
+        Err(_) => "(not a URL)".to_string(),
     }
+}
+
+/// Checks that a camera's URL parses and names a host (its secrets never in the message).
+fn url_with_host(s: &str) -> Result<(), String> {
+    let u = reqwest::Url::parse(s).map_err(|e| format!("camera: not a URL ({e}): {:?}", redacted(s)))?;
+    if u.host_str().is_none_or(str::is_empty) {
+        return Err(format!("camera: the URL names no host: {:?}", redacted(s)));
+    }
+    Ok(())
 }
 
 /// A rig's camera, from the config.

@@ -90,6 +90,9 @@ pub struct CameraDto {
 pub struct VideoDto {
     pub experiment: i64,
     pub rig: String,
+    /// Why there is no video, or why it ends before the run (its budget).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
     /// Bytes of video kept.
     pub bytes: u64,
     /// In time order; none for a batch run, or a rig without a camera.

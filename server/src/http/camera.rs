@@ -164,6 +164,7 @@ pub async fn frame(
                     (header::CACHE_CONTROL, "no-store".to_string()),
                     (header::HeaderName::from_static("x-frame-seq"), f.seq.to_string()),
                     (header::HeaderName::from_static("x-frame-timestamp"), state.live.unix_ns(f.mono_ns).to_string()),
+                    (header::HeaderName::from_static("x-camera-state"), "live".to_string()),
                 ],
                 f.jpeg.clone(),
             )
@@ -193,10 +194,25 @@ pub async fn video(
     require(&p, Scope::ExperimentsRead)?;
     let (id, row) = visible(&state, &p, &id).await?;
     let index = state.jobs.store().frame_index(id).await?;
+    let bytes: u64 = index.iter().map(|f| f.bytes).sum();
+    let budget = state.config.camera_record.budget_bytes;
+    let largest = index.iter().map(|f| f.bytes).max().unwrap_or(0);
+    let note = match index.last() {
+        None if row.pacing == "batch" => Some("a batch run has no video: it never touches the rig".to_string()),
+        None => Some("no video was kept: the rig has no camera, or it was lost during the run".to_string()),
+        Some(last) if bytes + largest > budget => Some(format!(
+            "the video reached the run's budget ([storage] camera_mb_per_run, {:.0} MB) at t = {:.2} s; \
+             the rest of the run was not kept",
+            budget as f64 / 1e6,
+            last.t
+        )),
+        Some(_) => None,
+    };
     Ok(Json(VideoDto {
         experiment: id.0,
         rig: row.rig,
-        bytes: index.iter().map(|f| f.bytes).sum(),
+        note,
+        bytes,
         frames: index
             .into_iter()
             .map(|f| VideoFrameDto { n: f.seq, t: f.t, width: f.width, height: f.height, bytes: f.bytes })
@@ -239,8 +255,8 @@ pub async fn video_frame(
     Ok((
         [
             (header::CONTENT_TYPE, "image/jpeg".to_string()),
-            (header::CACHE_CONTROL, "private, max-age=86400".to_string()),
-            (header::HeaderName::from_static("x-frame-t"), format!("{}", f.t)),
+            (header::CACHE_CONTROL, "no-store".to_string()),
+            (header::HeaderName::from_static("x-frame-t"), format!("{:.6}", f.t)),
         ],
         f.data,
     )

@@ -120,7 +120,13 @@ impl Parser {
 
 /// Reads the camera at `url` until it fails; why it ended.
 pub async fn run(cam: &Camera, url: &str) -> String {
-    let client = match reqwest::Client::builder().connect_timeout(Duration::from_secs(5)).build() {
+    // Redirects are not followed: a camera has one address, and a redirect could make the
+    // gateway fetch another host for whoever controls the camera.
+    let client = match reqwest::Client::builder()
+        .connect_timeout(Duration::from_secs(5))
+        .redirect(reqwest::redirect::Policy::none())
+        .build()
+    {
         Ok(c) => c,
         Err(e) => return format!("no HTTP client: {e}"),
     };
@@ -129,6 +135,12 @@ pub async fn run(cam: &Camera, url: &str) -> String {
         Ok(Err(e)) => return format!("cannot reach the camera: {}", without_url(&e)),
         Ok(Ok(r)) => r,
     };
+    if resp.status().is_redirection() {
+        return format!(
+            "the camera answered HTTP {} (a redirect, not followed: give its stream's own address)",
+            resp.status()
+        );
+    }
     if !resp.status().is_success() {
         return format!("the camera answered HTTP {}", resp.status());
     }
@@ -169,11 +181,12 @@ pub async fn run(cam: &Camera, url: &str) -> String {
     }
 }
 
-/// A reqwest error without the password its URL may hold, with its causes.
+/// A reqwest error without the camera's address (which may hold a secret and is no
+/// student's business), with its causes.
 fn without_url(e: &reqwest::Error) -> String {
     let mut s = e.to_string();
     if let Some(u) = e.url() {
-        s = s.replace(u.as_str(), &super::redacted(u.as_str()));
+        s = s.replace(&format!(" for url ({u})"), "").replace(u.as_str(), "the camera");
     }
     let mut src = std::error::Error::source(e);
     while let Some(x) = src {

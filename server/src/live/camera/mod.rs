@@ -41,7 +41,8 @@ use crate::domain::ExperimentId;
 /// Lower resolutions a viewer may ask for: 1/2, 1/3, 1/4 of the camera's width and height.
 pub const SCALES: std::ops::RangeInclusive<u32> = 1..=4;
 
-pub use crate::config::camera::{redacted, CameraConfig, CameraSource};
+pub use crate::config::camera::{CameraConfig, CameraSource};
+pub use source::Pacer;
 
 /// The arm as the last drained sample left it.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -204,12 +205,22 @@ impl Camera {
     /// A frame from the source: stamped, tagged, published, recorded if a run is.
     pub(crate) fn publish(&self, jpeg: Bytes, width: u32, height: u32, mono_ns: u64) {
         let seq = self.next_seq();
-        self.publish_numbered(seq, jpeg, width, height, mono_ns);
+        self.publish_numbered(seq, jpeg, width, height, mono_ns, None);
     }
 
-    /// [`Self::publish`] of a frame already numbered (the synthetic camera draws its number).
-    pub(crate) fn publish_numbered(&self, seq: u64, jpeg: Bytes, width: u32, height: u32, mono_ns: u64) {
-        let experiment = self.pose.lock().expect("pose lock").experiment;
+    /// [`Self::publish`] of a frame already numbered (the synthetic camera draws its number),
+    /// of the run `experiment` if it is known (the synthetic camera's: the pose it drew),
+    /// else of the run on the arm now.
+    pub(crate) fn publish_numbered(
+        &self,
+        seq: u64,
+        jpeg: Bytes,
+        width: u32,
+        height: u32,
+        mono_ns: u64,
+        experiment: Option<u64>,
+    ) {
+        let experiment = experiment.unwrap_or_else(|| self.pose.lock().expect("pose lock").experiment);
         let audience = ExperimentId::from_loop(experiment).map(|e| self.live.audience(e));
         self.counters.frames.fetch_add(1, Ordering::Relaxed);
         self.counters.bytes.fetch_add(jpeg.len() as u64, Ordering::Relaxed);
@@ -226,7 +237,8 @@ impl Camera {
 
     /// The source failed: shown as lost (the last frame is no longer shown), counted, told.
     pub(crate) fn lost(&self, why: &str) {
-        if self.set_health(Health::Lost, why, None) {
+        let was_lost = self.status().health == Health::Lost;
+        if self.set_health(Health::Lost, why, None) && !was_lost {
             self.counters.losses.fetch_add(1, Ordering::Relaxed);
             tracing::warn!(rig = self.rig, camera = self.config.source.kind(), why, "camera lost");
         }
@@ -247,6 +259,12 @@ impl Camera {
                 st.height = hh;
             }
             if st.health == h && st.detail == why {
+                return false;
+            }
+            // Still lost, for another reason (a retry that fails otherwise): the reason is
+            // the newest, the outage the same, since when it began.
+            if st.health == h {
+                st.detail = why.into();
                 return false;
             }
             st.health = h;

@@ -31,8 +31,7 @@ pub(crate) struct Capture {
     experiment: u64,
     /// CLOCK_MONOTONIC of the run's t = 0, once the drain saw it.
     t0_ns: Option<u64>,
-    min_gap_ns: u64,
-    last_ns: Option<u64>,
+    pacer: super::Pacer,
     bytes: u64,
     budget: u64,
     next_seq: u32,
@@ -75,8 +74,7 @@ impl Camera {
         *self.recording.lock().expect("recording lock") = Some(Capture {
             experiment,
             t0_ns: None,
-            min_gap_ns: 1_000_000_000 / u64::from(policy.fps.max(1)),
-            last_ns: None,
+            pacer: super::Pacer::new(policy.fps),
             bytes: 0,
             budget: policy.budget_bytes,
             next_seq: 0,
@@ -101,7 +99,7 @@ impl Camera {
         let mut g = self.recording.lock().expect("recording lock");
         let Some(c) = g.as_mut() else { return };
         let Some(t0) = c.t0_ns else { return };
-        if f.mono_ns < t0 || c.last_ns.is_some_and(|l| f.mono_ns < l + c.min_gap_ns) {
+        if f.mono_ns < t0 || !c.pacer.take(f.mono_ns) {
             return;
         }
         let len = f.jpeg.len() as u64;
@@ -124,7 +122,6 @@ impl Camera {
         }
         c.next_seq += 1;
         c.bytes += len;
-        c.last_ns = Some(f.mono_ns);
     }
 }
 

@@ -100,7 +100,7 @@ pub fn card(cam: &Camera, show: &Show, scale: u32) -> Option<Bytes> {
         Show::Frame(_) => return None,
         Show::Withheld(why) => ("BOOKED", why.as_str(), [70, 70, 110]),
         Show::Private => {
-            ("PRIVATE RUN", "another user's experiment is running: its video is private until it ends", [60, 60, 80])
+            ("PRIVATE RUN", "another user's experiment is running; its video is private until it ends", [60, 60, 80])
         }
         Show::Lost(why) => ("CAMERA LOST", why.as_str(), [120, 40, 40]),
         Show::Waiting => ("CONNECTING", "waiting for the camera's first frame", [70, 70, 70]),
@@ -157,9 +157,10 @@ async fn stream(
     let mut withheld = gate();
     let mut gate_at = Instant::now();
     'session: loop {
-        // The connection took the last part: there is room for the next.
+        // The connection took the last part: there is room for the next. A viewer that takes
+        // nothing for 30 s is gone (as on the WebSockets).
         let permit = tokio::select! {
-            p = tx.reserve() => match p { Ok(p) => p, Err(_) => break },
+            p = tokio::time::timeout(Duration::from_secs(30), tx.reserve()) => match p { Ok(Ok(p)) => p, _ => break },
             Ok(()) = guard.revoked.changed() => break,
             _ = closing.changed() => break,
         };
