@@ -61,6 +61,7 @@ pub use state::AppState;
 // The surface the tests and the benches use besides the binary's.
 pub use auth::{Accounts, Role, Scopes};
 pub use dto::MetricsDto;
+pub use live::camera::jpeg::decode_rgb as jpeg_rgb;
 pub use live::camera::jpeg::dimensions as jpeg_dimensions;
 pub use live::camera::mjpeg::Parser as MjpegParser;
 pub use live::camera::synthetic::read_stamp as read_camera_stamp;

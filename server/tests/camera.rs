@@ -448,3 +448,73 @@ async fn during_a_slot_only_its_holder_and_staff_see_the_camera_and_a_private_ru
 fn at(offset_ms: i64) -> String {
     (jiff::Timestamp::now() + jiff::SignedDuration::from_millis(offset_ms)).to_string()
 }
+
+/// Whether a synthetic 640x480 frame shows the arm at rest: the link's tip (a blue disc) is
+/// straight up from the hub (see `live::camera::synthetic::render`), where a moved arm leaves
+/// the background.
+fn at_rest(jpeg: &[u8]) -> bool {
+    let (rgb, w, _) = server::jpeg_rgb(jpeg).unwrap();
+    let i = ((104 * w + 320) * 3) as usize;
+    let (r, b) = (rgb[i], rgb[i + 2]);
+    b > 110 && r < 110
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn no_frame_of_another_users_run_reaches_a_viewer_not_even_its_last() {
+    let dir = temp_dir("camera-run-end");
+    let gw = Gateway::start(&dir);
+    let u = |p: &str| format!("{}{p}", gw.url);
+    user_add(&dir, "ada", "student");
+    user_add(&dir, "bob", "student");
+    let (ada, bob) = (client_with(&token_for(&dir, "ada")), client_with(&token_for(&dir, "bob")));
+    wait_state(&bob, &gw.url, "sim", "live").await;
+    let first = bob.get(u("/api/v1/rigs/sim/camera/frame")).send().await.unwrap().bytes().await.unwrap();
+    assert!(at_rest(&first), "the idle arm is drawn at rest");
+    // Bob watches every frame while ada moves the arm to 0.5 rad three times; each run ends
+    // with the simulated arm put back at rest. A frame bob is shown live is never one of hers.
+    let stream = bob.get(u("/api/v1/rigs/sim/camera")).send().await.unwrap();
+    let seen = std::sync::Arc::new(std::sync::Mutex::new((0u32, 0u32, 0u32)));
+    let counts = seen.clone();
+    let watcher = tokio::spawn(async move {
+        let mut body = stream.bytes_stream();
+        let mut p = MjpegParser::default();
+        while let Ok(Some(Ok(chunk))) = tokio::time::timeout(Duration::from_secs(5), body.next()).await {
+            p.push(&chunk);
+            while let Some((h, jpeg)) = p.next_with_headers().unwrap() {
+                let mut c = counts.lock().unwrap();
+                match header(&h, "x-camera-state") {
+                    Some("live") => {
+                        c.0 += 1;
+                        if !at_rest(&jpeg) {
+                            c.2 += 1;
+                        }
+                    }
+                    Some("private") => c.1 += 1,
+                    _ => {}
+                }
+            }
+        }
+    });
+    let staff = gw.client();
+    for k in 0..3 {
+        let id = submit(&ada, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 2.0})).await;
+        if k == 0 {
+            // The check can tell: staff, who may see the run, are shown the arm moved.
+            poll("staff see the arm move", 20, || async {
+                let r = staff.get(u("/api/v1/rigs/sim/camera/frame")).send().await.unwrap();
+                let ok = r.status() == 200;
+                let jpeg = r.bytes().await.unwrap();
+                (ok && !at_rest(&jpeg)).then_some(())
+            })
+            .await;
+        }
+        assert_eq!(wait_done(&ada, &gw.url, id).await["status"], "succeeded");
+        // Bob is shown the idle arm again before the next run.
+        let before = seen.lock().unwrap().0;
+        poll("bob sees the idle arm again", 20, || async { (seen.lock().unwrap().0 > before + 3).then_some(()) }).await;
+    }
+    watcher.abort();
+    let (live, private, moved) = *seen.lock().unwrap();
+    assert!(private >= 3 && live >= 9, "{live} live frames, {private} private cards");
+    assert_eq!(moved, 0, "{moved} of {live} live frames showed ada's arm away from rest");
+}
