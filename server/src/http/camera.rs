@@ -67,17 +67,15 @@ fn options(cam: &Camera, q: &CameraQuery) -> ApiResult<ViewOptions> {
 /// Why `p` may not see rig `rig`'s camera now: a slot of another user (None: it may).
 fn lease_gate(state: &AppState, rig: &str, p: &Principal) -> Gate {
     let leases = state.jobs.leases().clone();
-    let (rig, name, staff) = (rig.to_string(), p.name.clone(), p.role.staff());
+    let (rig, p) = (rig.to_string(), p.clone());
     Arc::new(move || {
         let l = leases.get(&rig);
-        match &l.holder {
-            Some(b) if !(staff || (b.kind == Kind::Slot && b.holder == name)) => Some(format!(
-                "rig {rig:?} is {} until {}: during a slot only its holder and instructors see its camera",
-                if b.kind == Kind::Maintenance { "blocked for maintenance" } else { "booked by another user" },
-                crate::time::rfc3339(b.end_ms)
-            )),
-            _ => None,
-        }
+        let b = l.holder.as_ref().filter(|b| !crate::jobs::lease::holds(b, &p))?;
+        Some(format!(
+            "rig {rig:?} is {} until {}: during a slot only its holder and instructors see its camera",
+            if b.kind == Kind::Maintenance { "blocked for maintenance" } else { "booked by another user" },
+            crate::time::rfc3339(b.end_ms)
+        ))
     })
 }
 

@@ -12,7 +12,6 @@ use super::quota;
 use super::scheduler::{Jobs, ANONYMOUS};
 use super::validate::{refusal, stability};
 use crate::auth::Principal;
-use crate::booking::Kind;
 use crate::config::RigKind;
 use crate::domain::ExperimentId;
 use crate::dto::{DerivedGainsDto, ExperimentRequest, RunMode, StabilityDto};
@@ -45,9 +44,7 @@ impl Jobs {
             }
         }
         Ok(match &l.holder {
-            Some(b) if who.role.staff() || (b.kind == Kind::Slot && b.holder == who.name) => {
-                (Stamp::Slot(l.epoch), l.epoch)
-            }
+            Some(b) if lease::holds(b, who) => (Stamp::Slot(l.epoch), l.epoch),
             Some(b) => return Err(JobError::Forbidden(lease::refusal(rig, b, false))),
             None => (Stamp::WalkUp, l.epoch),
         })

@@ -191,6 +191,12 @@ impl Leases {
     }
 }
 
+/// Whether `who` may use a rig that booking `b` covers: its holder (a slot, not a
+/// maintenance block) and staff. The one rule of driving a booked rig and of seeing its camera.
+pub fn holds(b: &Booking, who: &crate::auth::Principal) -> bool {
+    who.role.staff() || (b.kind == Kind::Slot && b.holder == who.name)
+}
+
 /// What a caller is told when the rig is booked by someone else.
 pub fn refusal(rig: &str, b: &Booking, viewer_sees_holder: bool) -> String {
     let whose = match (b.kind, viewer_sees_holder) {

@@ -9,8 +9,8 @@ use std::process::Stdio;
 
 use tokio::io::AsyncReadExt;
 
+use super::intake::{Intake, STALL};
 use super::mjpeg::Parser;
-use super::source::{Intake, STALL};
 use super::{Camera, CameraConfig};
 
 /// The ffmpeg command line that reads `dev` as `cfg` says.

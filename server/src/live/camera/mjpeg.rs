@@ -11,7 +11,7 @@ use std::time::Duration;
 use axum::body::Bytes;
 use futures::StreamExt;
 
-use super::source::{Intake, STALL};
+use super::intake::{Intake, STALL};
 use super::Camera;
 
 /// Largest frame or part header accepted.

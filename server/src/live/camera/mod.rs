@@ -19,6 +19,7 @@
 
 pub mod device;
 pub mod draw;
+pub mod intake;
 pub mod jpeg;
 pub mod mjpeg;
 pub mod record;
@@ -42,7 +43,7 @@ use crate::domain::ExperimentId;
 pub const SCALES: std::ops::RangeInclusive<u32> = 1..=4;
 
 pub use crate::config::camera::{CameraConfig, CameraSource};
-pub use source::Pacer;
+pub use intake::Pacer;
 
 /// The arm as the last drained sample left it.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -237,8 +238,8 @@ impl Camera {
 
     /// The source failed: shown as lost (the last frame is no longer shown), counted, told.
     pub(crate) fn lost(&self, why: &str) {
-        let was_lost = self.status().health == Health::Lost;
-        if self.set_health(Health::Lost, why, None) && !was_lost {
+        // One outage is one loss: a retry that fails for another reason only renews the why.
+        if self.set_health(Health::Lost, why, None) {
             self.counters.losses.fetch_add(1, Ordering::Relaxed);
             tracing::warn!(rig = self.rig, camera = self.config.source.kind(), why, "camera lost");
         }
@@ -250,7 +251,8 @@ impl Camera {
         self.counters.bad_frames.fetch_add(1, Ordering::Relaxed);
     }
 
-    /// Sets the health; true if it changed (then a `camera` event is sent).
+    /// Sets the health (and the why); true if the health changed (then a `camera` event is
+    /// sent).
     fn set_health(&self, h: Health, why: &str, size: Option<(u32, u32)>) -> bool {
         let changed = {
             let mut st = self.status.lock().expect("camera status lock");

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use retina::client::{Credentials, PlayOptions, Session, SessionOptions, SetupOptions};
 use retina::codec::{CodecItem, FrameFormat};
 
-use super::source::{Intake, STALL};
+use super::intake::{Intake, STALL};
 use super::Camera;
 use rt_core::rt::clock::monotonic_ns;
 
