@@ -13,7 +13,8 @@ rustup component add rustfmt clippy >/dev/null 2>&1 || true
 # Python clients nobody here wrote (from PyPI) in a local venv: eclipse-zenoh and websockets
 # for the interop tests, mcap (Foxglove's reader) for the MCAP export, schemathesis for the
 # API contract test, Playwright (its driver only: it drives Debian's /usr/bin/chromium, never
-# a downloaded browser) for the dashboard test; and the repository's own Python client
+# a downloaded browser) for the dashboard test; an LTI 1.3 platform (lti1p3platform) and an
+# OpenID provider (oidc-provider-mock) for the classes' tests; and the repository's own Python client
 # (clients/python, editable, with pandas and matplotlib) with mypy to check its types.
 # Debian's packages the tests drive: chromium (the dashboard), nginx and caddy (the reverse
 # proxies of deploy/), systemd's systemd-analyze (the unit as shipped), jq (the README's
@@ -45,12 +46,13 @@ if [ ${#need[@]} -gt 0 ]; then
   fi
 fi
 if [ ! -x .venv/bin/python ] \
-  || ! .venv/bin/python -c 'import zenoh, websockets, schemathesis, playwright, mcap, mypy, rig_gateway, pandas, matplotlib, json5, yaml' 2>/dev/null; then
+  || ! .venv/bin/python -c 'import zenoh, websockets, schemathesis, playwright, mcap, mypy, rig_gateway, pandas, matplotlib, json5, yaml, lti1p3platform, oidc_provider_mock' 2>/dev/null; then
   echo "== creating .venv for the Python interop, contract and client tests"
   python3 -m venv .venv
   .venv/bin/pip install -q --disable-pip-version-check \
     'eclipse-zenoh~=1.10.0' 'websockets>=13,<18' 'schemathesis==4.32.5' 'playwright==1.58.0' \
-    'mcap==1.3.0' 'mypy==2.4.1' 'pandas-stubs' 'json5' 'pyyaml' -e './clients/python[pandas,plot]'
+    'mcap==1.3.0' 'mypy==2.4.1' 'pandas-stubs' 'json5' 'pyyaml' -e './clients/python[pandas,plot]' \
+    'lti1p3platform==0.1.8' 'oidc-provider-mock==0.3.4'
 fi
 # axe-core, the accessibility checker the dashboard test runs on every page, from the npm
 # registry (its tarball, pinned by hash; no npm needed), into the venv.

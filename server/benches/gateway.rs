@@ -115,6 +115,8 @@ async fn main() {
         http: Default::default(),
         zenoh_telemetry: None,
         public_url: None,
+        sso: None,
+        password_login: true,
     };
     let listener = tokio::net::TcpListener::bind(config.listen).await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());

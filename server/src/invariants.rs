@@ -15,6 +15,8 @@ const FLOORS: &[(&str, u8)] = &[
     ("booking", 2),
     ("dto", 3),
     ("config", 3),
+    ("lti", 3),
+    ("classes", 4),
     ("sample_schema", 4),
     ("workflow", 4),
     ("export", 5),

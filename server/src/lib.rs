@@ -30,6 +30,7 @@
 
 pub(crate) mod auth;
 pub(crate) mod booking;
+pub(crate) mod classes;
 pub mod cli;
 pub mod config;
 pub(crate) mod domain;
@@ -41,6 +42,7 @@ pub(crate) mod http;
 mod invariants;
 pub(crate) mod jobs;
 pub(crate) mod live;
+pub(crate) mod lti;
 pub(crate) mod queryable;
 pub(crate) mod rig;
 pub(crate) mod sample_schema;

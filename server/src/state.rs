@@ -62,6 +62,12 @@ pub struct AppState {
     pub(crate) fleet: Arc<crate::fleet::Fleet>,
     /// This gateway's Zenoh capabilities (`auth/capability.rs`).
     pub(crate) capabilities: Arc<crate::auth::capability::Capabilities>,
+    /// Courses, assignments and their grading (`classes/`).
+    pub(crate) classes: crate::classes::Classes,
+    /// The gateway as an LTI 1.3 tool (`lti/`).
+    pub(crate) lti: Arc<crate::lti::Lti>,
+    /// Single sign-on with the university's OpenID provider (`[sso]`).
+    pub(crate) sso: Option<Arc<crate::auth::sso::Sso>>,
     /// The last database probe of `GET /api/v1/health` and when it was made.
     pub(crate) health_probe: Arc<tokio::sync::Mutex<Option<(std::time::Instant, crate::dto::HealthCheckDto)>>>,
 }
@@ -125,8 +131,20 @@ impl AppState {
         let leases = Leases::open(bookings.clone(), config.bookings.clone(), &ids)
             .await
             .map_err(|e| StartError::Jobs(e.to_string()))?;
+        let remote_keys = Arc::new(crate::auth::jwt::RemoteKeys::default());
+        let lti = Arc::new(crate::lti::Lti::new(store.clone(), remote_keys.clone()));
+        let classes =
+            crate::classes::Classes::new(store.clone(), accounts.clone(), lti.clone(), config.public_url.clone());
+        let sso = config
+            .sso
+            .clone()
+            .map(|c| Arc::new(crate::auth::sso::Sso::new(c.clone(), c.client_secret.clone(), remote_keys.clone())));
         let jobs = Jobs::new(store, rigs, config.workers, live.clone(), Arc::new(leases), config.quotas);
         jobs.set_camera_record(config.camera_record);
+        // Runs made for an assignment are scored as they end.
+        let (ended_tx, ended_rx) = tokio::sync::mpsc::unbounded_channel();
+        jobs.on_end(ended_tx);
+        tokio::spawn(classes.clone().grader(ended_rx));
         jobs.start().await.map_err(|e| StartError::Jobs(e.to_string()))?;
         let f = &config.fleet;
         let fleet = crate::fleet::Fleet::new(
@@ -137,6 +155,9 @@ impl AppState {
             ids,
         );
         let state = Self {
+            classes,
+            lti,
+            sso,
             fleet,
             jobs,
             config: Arc::new(config),

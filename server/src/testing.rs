@@ -71,6 +71,8 @@ pub(crate) fn config(dir: PathBuf) -> Config {
         http: Default::default(),
         zenoh_telemetry: None,
         public_url: None,
+        sso: None,
+        password_login: true,
     }
 }
 

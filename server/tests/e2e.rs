@@ -11,6 +11,7 @@ mod accounts;
 mod auth;
 mod browser;
 mod camera;
+mod classes;
 mod contract;
 mod deploy;
 mod fleet;

@@ -19,12 +19,15 @@ const routes = [
   [/^\/api-docs$/, 'apidocs'],
   [/^\/help$/, 'help'],
   [/^\/class$/, 'class'],
+  [/^\/courses$/, 'courses'],
+  [/^\/courses\/(\d+)$/, 'courses'],
+  [/^\/assignments\/(\d+)$/, 'assignment'],
 ];
 
 // Each page's section of /help (web-ui/js/pages/help.js; the browser test follows every link).
 const HELP = [[/^\/$/, 'rigs'], [/^\/experiments\/new$/, 'new'], [/^\/experiments$/, 'results'], [/^\/experiments\/\d+$/, 'detail'],
   [/^\/live\//, 'live'], [/^\/compare$/, 'compare'], [/^\/frf$/, 'frf'], [/^\/bookings$/, 'bookings'], [/^\/monitor$/, 'monitor'],
-  [/^\/class$/, 'class'], [/^\/users$/, 'users'], [/^\/account$/, 'account'], [/^\/api-docs$/, 'apidocs'], [/^\/login$/, 'login']];
+  [/^\/class$/, 'class'], [/^\/courses/, 'courses'], [/^\/assignments\//, 'courses'], [/^\/users$/, 'users'], [/^\/account$/, 'account'], [/^\/api-docs$/, 'apidocs'], [/^\/login$/, 'login']];
 const sectionFor = (path) => (HELP.find(([re]) => re.test(path)) || [null, 'start'])[1];
 
 export const ctx = { me: null, banner };

@@ -55,19 +55,25 @@ async fn insert(
 ) -> Result<Result<Booking, BookingError>, sqlx::Error> {
     if policy.applies_to(req) {
         let upcoming: i64 = sqlx::query_scalar(
-            "SELECT COUNT(*) FROM bookings WHERE holder = ? AND cancelled_at IS NULL AND end_ms > ?",
+            "SELECT COUNT(*) FROM bookings WHERE holder = ? AND cancelled_at IS NULL AND end_ms > ? \
+             AND (? IS NULL OR course_id = ?)",
         )
         .bind(&req.holder)
         .bind(now_ms)
+        .bind(req.course)
+        .bind(req.course)
         .fetch_one(&mut *c)
         .await?;
         let week_start = req.start_ms - req.start_ms.rem_euclid(WEEK_MS);
         let this_week: i64 = sqlx::query_scalar(
-            "SELECT COUNT(*) FROM bookings WHERE holder = ? AND cancelled_at IS NULL AND start_ms >= ? AND start_ms < ?",
+            "SELECT COUNT(*) FROM bookings WHERE holder = ? AND cancelled_at IS NULL AND start_ms >= ? AND start_ms < ? \
+             AND (? IS NULL OR course_id = ?)",
         )
         .bind(&req.holder)
         .bind(week_start)
         .bind(week_start + WEEK_MS)
+        .bind(req.course)
+        .bind(req.course)
         .fetch_one(&mut *c)
         .await?;
         if let Err(e) = policy.check_counts(upcoming as u64, this_week as u64) {
@@ -75,8 +81,8 @@ async fn insert(
         }
     }
     let r = sqlx::query(&format!(
-        "INSERT INTO bookings (rig, holder, kind, start_ms, end_ms, note, created_by, created_at) VALUES (?, ?, ?, ?, \
-         ?, ?, ?, ?) RETURNING {COLUMNS}"
+        "INSERT INTO bookings (rig, holder, kind, start_ms, end_ms, note, created_by, created_at, course_id) VALUES (?, \
+         ?, ?, ?, ?, ?, ?, ?, ?) RETURNING {COLUMNS}"
     ))
     .bind(&req.rig)
     .bind(&req.holder)
@@ -86,6 +92,7 @@ async fn insert(
     .bind(&req.note)
     .bind(&req.created_by)
     .bind(now_rfc3339())
+    .bind(req.course)
     .fetch_one(&mut *c)
     .await;
     match r {

@@ -50,6 +50,9 @@ pub struct Request {
     pub created_by: String,
     /// Made by an instructor or admin: the length, horizon and count rules do not apply.
     pub by_staff: bool,
+    /// The course it is booked under (its policy applies, and its count rules count the
+    /// holder's bookings of that course alone).
+    pub course: Option<i64>,
 }
 
 fn policy(field: &'static str, reason: String) -> BookingError {
@@ -173,6 +176,7 @@ mod tests {
             note: None,
             created_by: "ada".into(),
             by_staff,
+            course: None,
         }
     }
 

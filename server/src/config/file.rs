@@ -139,6 +139,9 @@ pub(super) struct Layers {
     /// The address students use (a reverse proxy's), e.g. "https://rig.lab.example.edu".
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) public_url: Option<String>,
+    /// `[sso]`: the university's OpenID provider.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) sso: Option<super::sso::FileSso>,
 }
 
 /// `[fleet]`.
@@ -157,7 +160,7 @@ pub(super) struct FileFleet {
 }
 
 /// Top-level keys, the only environment variables the config layer reads.
-pub(super) const KEYS: [&str; 20] = [
+pub(super) const KEYS: [&str; 21] = [
     "listen",
     "data_dir",
     "workers",
@@ -178,6 +181,7 @@ pub(super) const KEYS: [&str; 20] = [
     "http",
     "zenoh_telemetry",
     "public_url",
+    "sso",
 ];
 
 #[derive(Debug, Serialize, Deserialize)]

@@ -186,7 +186,10 @@ impl Config {
             )?,
         };
         let public_url = l.public_url.as_deref().map(parse_public_url).transpose().map_err(ConfigError::Invalid)?;
+        let (sso, password_login) = super::sso::resolve(l.sso).map_err(ConfigError::Invalid)?;
         let cfg = Self {
+            sso,
+            password_login,
             public_url,
             zenoh_telemetry: l.zenoh_telemetry,
             http,
@@ -409,7 +412,7 @@ mod tests {
                 in_real_rig = false;
             }
             // Not those that need this machine's files or cores.
-            let here = ["zenoh_connect", "cpu", "root_ca", "certificate", "private_key"];
+            let here = ["zenoh_connect", "cpu", "root_ca", "certificate", "private_key", "client_secret_file"];
             let opt = line
                 .strip_prefix("# ")
                 .filter(|l| !in_real_rig && l.contains(" = ") && !here.iter().any(|k| l.starts_with(k)));
@@ -423,6 +426,8 @@ mod tests {
         assert_eq!(c.fleet.credential.as_deref(), Some("a long random string"));
         assert_eq!(c.zenoh_security.user.as_deref(), Some("gateway"));
         assert_eq!(c.bookings.max_per_week, Some(3));
+        assert_eq!(c.sso.as_ref().map(|s| s.issuer.as_str()), Some("https://login.uni.example.edu"));
+        assert!(c.password_login, "the example keeps password login on");
     }
 
     #[test]

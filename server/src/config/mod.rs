@@ -12,6 +12,7 @@ mod args;
 pub mod camera;
 mod file;
 mod load;
+pub mod sso;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -314,6 +315,10 @@ pub struct Config {
     /// the gateway prints or returns, and an origin whose browser writes are the gateway's
     /// own. None: each request's own `Host`.
     pub public_url: Option<String>,
+    /// The university's OpenID provider (TOML `[sso]`); None: local accounts only.
+    pub sso: Option<sso::SsoConfig>,
+    /// Whether users may log in with a local password (`[sso] password_login`).
+    pub password_login: bool,
 }
 
 /// Checks a `public_url`: `http://` or `https://`, a host and an optional port, nothing

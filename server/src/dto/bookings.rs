@@ -24,6 +24,10 @@ pub struct BookingRequest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(max_length = 200)]
     pub note: Option<String>,
+    /// The course this slot is for (its rigs and booking policy apply). A student in one
+    /// course may leave it out; one in several must name it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub course: Option<i64>,
 }
 
 /// `POST /api/v1/bookings/{id}/extend`.

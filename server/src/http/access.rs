@@ -81,6 +81,23 @@ pub const ROUTES: &[(&str, &str, Need)] = {
         ("GET", "/api/v1/rigs/{id}/camera/frame", S(ExperimentsRead)),
         ("GET", "/api/v1/experiments/{id}/video", S(ExperimentsRead)),
         ("GET", "/api/v1/experiments/{id}/video/{n}", S(ExperimentsRead)),
+        ("GET", "/api/v1/courses", S(ExperimentsRead)),
+        ("POST", "/api/v1/courses", S(ExperimentsWrite)),
+        ("GET", "/api/v1/courses/{id}", S(ExperimentsRead)),
+        ("GET", "/api/v1/courses/{id}/members", S(ExperimentsRead)),
+        ("PUT", "/api/v1/courses/{id}/members/{name}", S(ExperimentsWrite)),
+        ("DELETE", "/api/v1/courses/{id}/members/{name}", S(ExperimentsWrite)),
+        ("POST", "/api/v1/courses/{id}/roster/sync", S(ExperimentsWrite)),
+        ("POST", "/api/v1/courses/{id}/assignments", S(ExperimentsWrite)),
+        ("GET", "/api/v1/assignments/{id}", S(ExperimentsRead)),
+        ("POST", "/api/v1/assignments/{id}/runs", S(ExperimentsWrite)),
+        ("GET", "/api/v1/assignments/{id}/scores", S(ExperimentsRead)),
+        ("GET", "/api/v1/lti/tool", C),
+        ("GET", "/api/v1/lti/deep-links/{id}", S(ExperimentsWrite)),
+        ("POST", "/api/v1/lti/deep-links/{id}", S(ExperimentsWrite)),
+        ("GET", "/api/v1/lti/platforms", S(Admin)),
+        ("POST", "/api/v1/lti/platforms", S(Admin)),
+        ("DELETE", "/api/v1/lti/platforms/{id}", S(Admin)),
     ]
 };
 

@@ -86,6 +86,12 @@ pub async fn login(
     ApiJson(l): ApiJson<LoginDto>,
 ) -> ApiResult<Response> {
     let from = client.addr();
+    if !state.config.password_login {
+        let how = state.sso.as_ref().map(|s| s.config.name.clone()).unwrap_or_default();
+        return Err(ApiError::Forbidden(format!(
+            "password login is turned off here; sign in with {how} (GET /api/v1/auth/sso/login)"
+        )));
+    }
     // Bounded before anything is counted, hashed or written (the audit log keeps the name).
     let n = l.username.chars().count();
     if !(1..=64).contains(&n) {

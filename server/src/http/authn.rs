@@ -16,7 +16,20 @@ use crate::live::guard::Credential;
 use crate::state::AppState;
 
 /// Paths anyone may call.
-pub const ANONYMOUS: [&str; 4] = ["/api/v1/health", "/api/v1/openapi.json", "/api/v1/auth/login", "/api/v1/auth/once"];
+/// The LTI and SSO entry points are here: the LMS and the provider send the browser to them
+/// before it has a session, and each checks its own signed token or bound state.
+pub const ANONYMOUS: [&str; 10] = [
+    "/api/v1/health",
+    "/api/v1/openapi.json",
+    "/api/v1/auth/login",
+    "/api/v1/auth/once",
+    "/api/v1/auth/methods",
+    "/api/v1/auth/sso/login",
+    "/api/v1/auth/sso/callback",
+    "/api/v1/lti/jwks",
+    "/api/v1/lti/login",
+    "/api/v1/lti/launch",
+];
 /// The session cookie's name.
 pub const COOKIE: &str = "rgw_session";
 

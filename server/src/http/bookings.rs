@@ -141,7 +141,33 @@ pub async fn create(
             return Err(ApiError::invalid("note", "must be at most 200 printable characters"));
         }
     }
+    // A student's slot follows their course: its rigs, its policy over the gateway's.
+    let mut policy = state.jobs.leases().policy.clone();
+    let mut course = None;
+    if !staff || req.course.is_some() {
+        let holder_id =
+            if holder == p.name { Some(p.user_id) } else { state.accounts.user_id(&holder).await?.map(|x| x.0) };
+        if let Some(uid) = holder_id {
+            if let Some(c) = state.classes.booking_course(uid, req.course).await? {
+                if c.rigs.as_ref().is_some_and(|r| !r.contains(&req.rig)) {
+                    return Err(ApiError::invalid(
+                        "rig",
+                        format!(
+                            "course {} {:?} uses the rigs {:?}, not {:?}",
+                            c.id,
+                            c.title,
+                            c.rigs.unwrap_or_default(),
+                            req.rig
+                        ),
+                    ));
+                }
+                policy = c.policy.over(&policy);
+                course = Some(c.id);
+            }
+        }
+    }
     let r = Request {
+        course,
         rig: req.rig,
         holder,
         kind,
@@ -154,7 +180,7 @@ pub async fn create(
     let leases = state.jobs.leases().clone();
     let now = state.jobs.leases().now_ms();
     // Not cancelled with the request: a client that hangs up leaves a whole booking or none.
-    let b = tokio::spawn(async move { leases.bookings.create(&r, &leases.policy, now).await })
+    let b = tokio::spawn(async move { leases.bookings.create(&r, &policy, now).await })
         .await
         .map_err(|e| ApiError::Internal(e.to_string()))??;
     state.jobs.leases().poke();
@@ -291,7 +317,12 @@ pub async fn extend(
     }
     let end_ms = time("end", &req.end)?;
     let leases = state.jobs.leases();
-    let b = leases.bookings.extend(&b, end_ms, &leases.policy, p.role.staff(), leases.now_ms()).await?;
+    // A slot booked under a course is extended by the course's policy.
+    let policy = match state.classes.course_of_booking(b.id).await? {
+        Some(c) => c.policy.over(&leases.policy),
+        None => leases.policy.clone(),
+    };
+    let b = leases.bookings.extend(&b, end_ms, &policy, p.role.staff(), leases.now_ms()).await?;
     leases.poke();
     let target = format!("booking {} on {}", b.id, b.rig);
     let what = format!("to {}", rfc3339(b.end_ms));

@@ -102,6 +102,43 @@ impl From<crate::auth::AuthError> for ApiError {
     }
 }
 
+impl From<crate::classes::ClassError> for ApiError {
+    fn from(e: crate::classes::ClassError) -> Self {
+        use crate::classes::ClassError as C;
+        match e {
+            C::Invalid { field, reason } => Self::Invalid { field, reason },
+            C::NotFound(m) => Self::NotFound(m),
+            C::Forbidden(m) => Self::Forbidden(m),
+            C::Conflict(m) => Self::Conflict(m),
+            C::Db(d) => crate::store::StoreError::from(d).into(),
+            C::Store(s) => s.into(),
+        }
+    }
+}
+
+impl From<crate::lti::LtiError> for ApiError {
+    fn from(e: crate::lti::LtiError) -> Self {
+        use crate::lti::LtiError as L;
+        match e {
+            L::Refused(m) => Self::Unauthenticated(m),
+            L::Unknown(m) => Self::Forbidden(m),
+            L::Invalid { field, reason } => Self::Invalid { field: field.into(), reason },
+            L::Platform(m) => Self::Unavailable(format!("the LMS: {m}")),
+            L::Internal(m) => Self::Internal(m),
+        }
+    }
+}
+
+impl From<crate::auth::sso::SsoError> for ApiError {
+    fn from(e: crate::auth::sso::SsoError) -> Self {
+        use crate::auth::sso::SsoError as S;
+        match e {
+            S::Refused(m) => Self::Unauthenticated(m),
+            S::Provider(m) => Self::Unavailable(format!("the sign-in provider: {m}")),
+        }
+    }
+}
+
 impl From<crate::booking::BookingError> for ApiError {
     fn from(e: crate::booking::BookingError) -> Self {
         use crate::booking::BookingError;

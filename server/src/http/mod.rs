@@ -11,18 +11,21 @@ pub(crate) mod bookings;
 pub(crate) mod camera;
 pub(crate) mod capabilities;
 pub(crate) mod client;
+pub(crate) mod courses;
 pub mod error;
 pub(crate) mod experiments;
 pub(crate) mod extract;
 pub(crate) mod fleet;
 pub(crate) mod headers;
 pub(crate) mod health;
+pub(crate) mod lti;
 pub(crate) mod openapi;
 mod problems;
 pub(crate) mod prometheus;
 pub(crate) mod records;
 pub(crate) mod rigs;
 pub(crate) mod serve;
+pub(crate) mod sso;
 pub(crate) mod storage;
 #[cfg(test)]
 mod tests;
@@ -92,6 +95,25 @@ pub fn app(state: AppState) -> Router {
         .routes(routes!(users::patch, users::remove))
         .routes(routes!(users::reset))
         .routes(routes!(capabilities::mint))
+        .routes(routes!(courses::list, courses::create))
+        .routes(routes!(courses::get_one))
+        .routes(routes!(courses::members))
+        .routes(routes!(courses::enrol, courses::unenrol))
+        .routes(routes!(courses::sync_roster))
+        .routes(routes!(courses::create_assignment))
+        .routes(routes!(courses::assignment))
+        .routes(routes!(courses::submit_run))
+        .routes(routes!(courses::scores))
+        .routes(routes!(lti::jwks))
+        .routes(routes!(lti::tool_config))
+        .routes(routes!(lti::login_get, lti::login_post))
+        .routes(routes!(lti::launch))
+        .routes(routes!(lti::deep_link_page, lti::deep_link_answer))
+        .routes(routes!(lti::platforms, lti::add_platform))
+        .routes(routes!(lti::remove_platform))
+        .routes(routes!(sso::methods))
+        .routes(routes!(sso::login))
+        .routes(routes!(sso::callback))
         .split_for_parts();
     let rigs: Vec<String> = {
         let mut v: Vec<String> = state.jobs.rigs().keys().cloned().collect();

@@ -121,7 +121,18 @@ async fn every_documented_route_names_its_scope() {
         }
     }
     // Anyone may call these (authentication lets them through; `authn::ANONYMOUS`).
-    for open in ["GET /api/v1/health", "GET /api/v1/auth/once", "POST /api/v1/auth/login"] {
+    for open in [
+        "GET /api/v1/health",
+        "GET /api/v1/auth/once",
+        "POST /api/v1/auth/login",
+        "GET /api/v1/auth/methods",
+        "GET /api/v1/auth/sso/login",
+        "GET /api/v1/auth/sso/callback",
+        "GET /api/v1/lti/jwks",
+        "GET /api/v1/lti/login",
+        "POST /api/v1/lti/login",
+        "POST /api/v1/lti/launch",
+    ] {
         assert!(documented.remove(open), "{open}");
     }
     let named: std::collections::BTreeSet<String> =

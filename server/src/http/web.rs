@@ -24,7 +24,7 @@ use crate::state::AppState;
 struct Assets;
 
 /// The dashboard's page addresses: each serves `index.html`, whose router draws the page.
-pub const PAGES: [&str; 15] = [
+pub const PAGES: [&str; 18] = [
     "/",
     "/login",
     "/live/{rig}",
@@ -40,6 +40,9 @@ pub const PAGES: [&str; 15] = [
     "/api-docs",
     "/help",
     "/class",
+    "/courses",
+    "/courses/{id}",
+    "/assignments/{id}",
 ];
 
 /// The dashboard's routes, gzipped.

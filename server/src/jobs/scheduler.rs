@@ -95,6 +95,8 @@ pub struct Jobs {
     heavy: super::heavy::Heavy,
     /// How realtime runs' video is kept (the default unless the config set it).
     camera_record: std::sync::OnceLock<crate::config::camera::RecordPolicy>,
+    /// Told the id of every experiment whose end was stored (the grader of `classes`).
+    ended: std::sync::OnceLock<tokio::sync::mpsc::UnboundedSender<ExperimentId>>,
 }
 
 /// A long-poll waiting for its experiment to end, counted while it lives.
@@ -133,7 +135,13 @@ impl Jobs {
             quotas,
             long_polls: AtomicU64::new(0),
             camera_record: std::sync::OnceLock::new(),
+            ended: std::sync::OnceLock::new(),
         })
+    }
+
+    /// Where the ids of ended experiments go (set once, at start: the grader).
+    pub fn on_end(&self, tx: tokio::sync::mpsc::UnboundedSender<ExperimentId>) {
+        let _ = self.ended.set(tx);
     }
 
     /// How realtime runs' video is kept (`[storage] camera_*`); set once, at start.
@@ -422,6 +430,9 @@ impl Jobs {
         let stored = self.store.finish(h.id, f).await;
         if stored.is_ok() {
             self.bus.event(e);
+            if let Some(tx) = self.ended.get() {
+                let _ = tx.send(h.id);
+            }
         }
         self.bus.unregister(h.id);
         self.live.lock().expect("live lock").remove(&h.id);

@@ -271,6 +271,24 @@ impl Store {
         rx.await.map_err(|_| StoreError::Closed)?
     }
 
+    /// [`Store::write`] for a write that refuses nothing (`f` returns its value alone).
+    pub(crate) async fn write_ok<T, F>(&self, f: F) -> StoreResult<T>
+    where
+        T: Send + 'static,
+        F: for<'c> Fn(&'c mut SqliteConnection) -> BoxFuture<'c, Result<T, sqlx::Error>> + Send + Sync + 'static,
+    {
+        let r = self
+            .write(move |c| {
+                let run = f(c);
+                Box::pin(async move { run.await.map(Ok::<T, std::convert::Infallible>) })
+            })
+            .await?;
+        match r {
+            Ok(t) => Ok(t),
+            Err(never) => match never {},
+        }
+    }
+
     /// Runs `f` in the one writer, in a savepoint of its transaction: how accounts,
     /// sessions, shares, bookings, lease epochs and the audit log write, so that the storage
     /// fault rules cover them too (their callers hear a fault as the store's error).

@@ -23,6 +23,7 @@ pub(crate) const FILES: &[(&str, &str)] = &[
     ("0008_replay.sql", include_str!("../../../migrations/0008_replay.sql")),
     ("0009_user_lifecycle.sql", include_str!("../../../migrations/0009_user_lifecycle.sql")),
     ("0010_camera.sql", include_str!("../../../migrations/0010_camera.sql")),
+    ("0011_classes.sql", include_str!("../../../migrations/0011_classes.sql")),
 ];
 
 /// One migration as sqlx's own resolver would read it from `file` (`NNNN_words.sql`).

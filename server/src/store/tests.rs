@@ -61,6 +61,7 @@ async fn a_storage_fault_reaches_accounts_and_bookings_and_the_next_commit_heals
         end_ms: now + 5_400_000,
         note: None,
         created_by: "ada".into(),
+        course: None,
         by_staff: false,
     };
     let e = bookings.create(&req, &Policy::default(), now).await.expect_err("the booking fails");

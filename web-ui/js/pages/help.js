@@ -98,6 +98,12 @@ const SECTIONS = [
   ['class', 'Class runs (instructors)', `
     <p>Every student's experiments in a date range, grouped by student, by day or by booked slot, with the metrics
     side by side; filter by student, rig and status, and download the table as CSV for grading.</p>`],
+  ['courses', 'Courses and assignments', `
+    <p>Your courses: those your LMS opened the lab from, and those an instructor put you in. A course may limit
+    which rigs you book and how long and how often. An assignment names the experiment to run (some fields fixed)
+    and the criteria on the run's metrics that earn points; choose your gains and run it. Each run is scored when it
+    ends, and your best score goes to the LMS gradebook when the course came from one. Instructors see the class's
+    best scores, the members, bring the roster from the LMS, and place new assignments.</p>`],
   ['users', 'Users', `
     <p>The class list. Admins add accounts (one at a time or a roster), reset a password (a one-time link), disable,
     enable and remove them; instructors see the list.</p>`],
@@ -105,7 +111,7 @@ const SECTIONS = [
   ['apidocs', 'HTTP API', `
     <p>Everything the dashboard does is an HTTP call that a script can make too (CI pipelines do). This page lists
     every operation with its parameters and answers, from the gateway's OpenAPI document.</p>`],
-  ['login', 'Signing in', `<p>With the name and password your instructor gave you, or the one-time link they sent.</p>`],
+  ['login', 'Signing in', `<p>With your university's single sign-on when the lab has one, from your LMS course, or with the name and password your instructor gave you, or the one-time link they sent.</p>`],
 ];
 
 export async function render(root) {

@@ -1,17 +1,24 @@
-import { post, esc } from '../api.js';
+import { get, post, esc } from '../api.js';
 import { navigate, refreshWho } from '../app.js';
 
+// The login: the university's single sign-on when the gateway has one ([sso]), and the
+// local name and password unless the config turned them off.
 export async function render(root) {
+  let m = { password: true, sso: null };
+  try { m = await get('/api/v1/auth/methods'); } catch { /* an older gateway: password only */ }
   root.innerHTML = `
     <h1>Log in</h1>
-    <form id="f" class="card narrow">
+    ${m.sso ? `<p class="card narrow"><a class="button primary" id="sso" href="${esc(m.sso.login_url)}">Sign in with ${esc(m.sso.name)}</a></p>` : ''}
+    ${m.password ? `<form id="f" class="card narrow">
+      ${m.sso ? '<p class="muted">Or with a local account:</p>' : ''}
       <label>User name <input name="username" autocomplete="username" required></label>
       <label>Password <input name="password" type="password" autocomplete="current-password" required></label>
       <p class="err" id="err" role="alert"></p>
-      <button class="primary" type="submit">Log in</button>
-    </form>`;
+      <button class="${m.sso ? '' : 'primary'}" type="submit">Log in</button>
+    </form>` : ''}`;
   const f = root.querySelector('#f');
-  f.username.focus();
+  if (!f) return;
+  if (!m.sso) f.username.focus();
   f.onsubmit = async (e) => {
     e.preventDefault();
     try {
