@@ -148,7 +148,110 @@ async fn every_route_for_every_kind_of_caller() {
         doomed_bookings.push(v["id"].as_i64().unwrap());
     }
 
+    // A course iris teaches and ada is in (bob is not), with an assignment; a registered LMS.
+    let (st, course) = post(iris, &u("/api/v1/courses"), &json!({"title": "Matrix course"})).await;
+    assert_eq!(st, 201, "{course}");
+    let course = course["id"].as_i64().unwrap();
+    let r = iris
+        .put(u(&format!("/api/v1/courses/{course}/members/ada")))
+        .json(&json!({"role": "student"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    let task = json!({"title": "Matrix task", "task": {"rig": "sim", "duration_s": 0.5},
+        "criteria": [{"metric": "overshoot_pct", "max": 100, "points": 10}]});
+    let (st, asg) = post(iris, &u(&format!("/api/v1/courses/{course}/assignments")), &task).await;
+    assert_eq!(st, 201, "{asg}");
+    let asg = asg["id"].as_i64().unwrap();
+    let lms = |k: usize| {
+        json!({"name": "LMS", "issuer": "https://lms.example.edu", "client_id": format!("c{k}"), "deployments": ["1"],
+            "auth_login_url": "https://lms.example.edu/auth", "auth_token_url": "https://lms.example.edu/token",
+            "jwks_url": "https://lms.example.edu/jwks"})
+    };
+    let (st, pl) = post(&clients[8], &u("/api/v1/lti/platforms"), &lms(99)).await;
+    assert_eq!(st, 201, "{pl}");
+    let platform = pl["id"].as_i64().unwrap();
+
     let rows = vec![
+        row("GET /api/v1/courses", |_| "/api/v1/courses".into(), known(200, 200, 200, 200)),
+        with_body(
+            row("POST /api/v1/courses", |_| "/api/v1/courses".into(), known(403, 403, 201, 201)),
+            |k| json!({"title": format!("Course {k}")}),
+        ),
+        row("GET /api/v1/courses/{id}", move |_| format!("/api/v1/courses/{course}"), known(200, 403, 200, 200)),
+        row(
+            "GET /api/v1/courses/{id}/members",
+            move |_| format!("/api/v1/courses/{course}/members"),
+            known(403, 403, 200, 200),
+        ),
+        with_body(
+            row(
+                "PUT /api/v1/courses/{id}/members/{name}",
+                move |_| format!("/api/v1/courses/{course}/members/zed"),
+                known(403, 403, 204, 204),
+            ),
+            |_| json!({"role": "student"}),
+        ),
+        row(
+            "DELETE /api/v1/courses/{id}/members/{name}",
+            move |_| format!("/api/v1/courses/{course}/members/zed"),
+            known(403, 403, 204, 204),
+        ),
+        // Not from an LMS: past the checks, there is no roster to bring (409).
+        row(
+            "POST /api/v1/courses/{id}/roster/sync",
+            move |_| format!("/api/v1/courses/{course}/roster/sync"),
+            known(403, 403, 409, 409),
+        ),
+        with_body(
+            row(
+                "POST /api/v1/courses/{id}/assignments",
+                move |_| format!("/api/v1/courses/{course}/assignments"),
+                known(403, 403, 201, 201),
+            ),
+            move |_| task.clone(),
+        ),
+        row("GET /api/v1/assignments/{id}", move |_| format!("/api/v1/assignments/{asg}"), known(200, 403, 200, 200)),
+        with_body(
+            row(
+                "POST /api/v1/assignments/{id}/runs",
+                move |_| format!("/api/v1/assignments/{asg}/runs"),
+                known(202, 403, 202, 202),
+            ),
+            |_| json!({}),
+        ),
+        row(
+            "GET /api/v1/assignments/{id}/scores",
+            move |_| format!("/api/v1/assignments/{asg}/scores"),
+            known(403, 403, 200, 200),
+        ),
+        row("GET /api/v1/lti/tool", |_| "/api/v1/lti/tool".into(), known(200, 200, 200, 200)),
+        row("GET /api/v1/lti/jwks", |_| "/api/v1/lti/jwks".into(), all(200)),
+        // The LMS's entry points are anyone's; an unknown issuer, a form that is not one.
+        row(
+            "GET /api/v1/lti/login",
+            |_| "/api/v1/lti/login?iss=https://nope.example&login_hint=x&target_link_uri=x".into(),
+            all(403),
+        ),
+        row("POST /api/v1/lti/login", |_| "/api/v1/lti/login".into(), all(415)),
+        row("POST /api/v1/lti/launch", |_| "/api/v1/lti/launch".into(), all(415)),
+        row("GET /api/v1/lti/deep-links/{id}", |_| "/api/v1/lti/deep-links/unknown".into(), known(404, 404, 404, 404)),
+        row("POST /api/v1/lti/deep-links/{id}", |_| "/api/v1/lti/deep-links/unknown".into(), known(415, 415, 415, 415)),
+        row("GET /api/v1/lti/platforms", |_| "/api/v1/lti/platforms".into(), known(403, 403, 403, 200)),
+        with_body(
+            row("POST /api/v1/lti/platforms", |_| "/api/v1/lti/platforms".into(), known(403, 403, 403, 201)),
+            lms,
+        ),
+        row(
+            "DELETE /api/v1/lti/platforms/{id}",
+            move |_| format!("/api/v1/lti/platforms/{platform}"),
+            known(403, 403, 403, 204),
+        ),
+        row("GET /api/v1/auth/methods", |_| "/api/v1/auth/methods".into(), all(200)),
+        // No [sso] here.
+        row("GET /api/v1/auth/sso/login", |_| "/api/v1/auth/sso/login".into(), all(404)),
+        row("GET /api/v1/auth/sso/callback", |_| "/api/v1/auth/sso/callback".into(), all(404)),
         row("GET /api/v1/openapi.json", |_| "/api/v1/openapi.json".into(), all(200)),
         row("GET /api/v1/health", |_| "/api/v1/health".into(), all(200)),
         with_body(

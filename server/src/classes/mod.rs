@@ -733,6 +733,11 @@ impl Classes {
     pub async fn post_best(&self, a: &Assignment, user_id: i64) {
         let result = self.try_post_best(a, user_id).await;
         let Ok(Some((run, outcome))) = result.map_err(|e| tracing::warn!(error = %e, "grade passback")) else { return };
+        let what = match &outcome {
+            Ok(()) => format!("run {run} posted"),
+            Err(e) => format!("run {run} not posted: {e}"),
+        };
+        self.accounts.audit("grader", "grade.post", Some(&format!("assignment {}", a.id)), None, Some(&what)).await;
         let (posted, err) = match outcome {
             Ok(()) => (Some(crate::time::now_rfc3339()), None),
             Err(e) => (None, Some(e)),
