@@ -296,6 +296,13 @@ async fn students_sign_in_with_the_universitys_provider_in_chromium_and_password
     assert_eq!(seen["ada"], "ada (student)");
     assert_eq!(seen["prof"], "prof (instructor)", "the groups claim names the role");
     assert_eq!(seen["console_errors"], json!([]));
+    // The dashboard's course: the score the student saw is the one stored.
+    let asg = seen["assignment"].as_i64().unwrap();
+    let (_, sc) = get(&gw.client(), &u(&format!("/api/v1/assignments/{asg}/scores"))).await;
+    let best = sc["standings"][0]["best"].as_f64().expect("ada has a score");
+    assert_eq!(sc["standings"][0]["user"], "ada");
+    assert_eq!(seen["student_score"].as_str().unwrap(), format!("{best:.1}"));
+    assert!(seen["class_row"].as_str().unwrap().contains(&format!("{best:.1} / 100.0")), "{}", seen["class_row"]);
 
     // The accounts were made at the first sign-in, with no password, from the provider's claims.
     let admin = gw.client();

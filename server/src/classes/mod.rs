@@ -28,9 +28,6 @@ pub enum ClassError {
     Invalid { field: String, reason: String },
     #[error("{0}")]
     NotFound(String),
-    /// A known user who may not do this in this course (403).
-    #[error("{0}")]
-    Forbidden(String),
     #[error("{0}")]
     Conflict(String),
     #[error("{0}")]
@@ -849,7 +846,7 @@ impl Classes {
         if let Some(id) = named {
             let c = self.course(id).await.map_err(|_| invalid("course", format!("no course {id}")))?;
             if self.role_in(id, user_id).await?.is_none() {
-                return Err(ClassError::Forbidden(format!("course: you are not in course {id}")));
+                return Err(invalid("course", format!("the holder is not in course {id}")));
             }
             return Ok(Some(c));
         }

@@ -73,13 +73,19 @@ pub struct RosterSync {
 /// The caller's role in course `id`: admins may act in any; anyone else must be a member.
 pub(super) async fn role_in(state: &AppState, p: &Principal, id: i64) -> ApiResult<Role> {
     let _ = state.classes.course(id).await?;
-    if let Some(r) = state.classes.role_in(id, p.user_id).await? {
-        return Ok(r);
-    }
+    // An admin acts as one in every course, a member or not.
     if p.role == Role::Admin {
         return Ok(Role::Admin);
     }
+    if let Some(r) = state.classes.role_in(id, p.user_id).await? {
+        return Ok(r);
+    }
     Err(ApiError::Forbidden(format!("you are not in course {id}")))
+}
+
+/// A path's id: a positive integer, else no such thing (404).
+fn id_of(what: &str, s: &str) -> ApiResult<i64> {
+    s.parse::<i64>().ok().filter(|v| *v > 0).ok_or_else(|| ApiError::NotFound(format!("no {what} {s:?}")))
 }
 
 fn teaches(r: Role) -> bool {
@@ -112,7 +118,9 @@ pub async fn list(State(state): State<AppState>, Extension(p): Extension<Princip
 /// Makes a course (instructors and admins); an instructor who makes one teaches it.
 #[utoipa::path(post, path = "/api/v1/courses", tag = "classes", request_body = NewCourse,
     responses((status = 201, body = Course, description = "Made"),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "A student"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid")))]
 pub async fn create(
     State(state): State<AppState>,
@@ -147,9 +155,10 @@ pub async fn create(
 pub async fn get_one(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    Path(id): Path<i64>,
+    Path(id): Path<String>,
 ) -> ApiResult<Json<CourseView>> {
     require(&p, Scope::ExperimentsRead)?;
+    let id = id_of("course", &id)?;
     let my_role = role_in(&state, &p, id).await?;
     Ok(Json(CourseView {
         course: state.classes.course(id).await?,
@@ -166,9 +175,10 @@ pub async fn get_one(
 pub async fn members(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    Path(id): Path<i64>,
+    Path(id): Path<String>,
 ) -> ApiResult<Json<Vec<Member>>> {
     require(&p, Scope::ExperimentsRead)?;
+    let id = id_of("course", &id)?;
     must_teach(role_in(&state, &p, id).await?, id)?;
     Ok(Json(state.classes.members(id).await?))
 }
@@ -178,15 +188,18 @@ pub async fn members(
     params(("id" = i64, Path), ("name" = String, Path)),
     responses((status = 204, description = "Enrolled"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "Not its instructor"),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No such course or user"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A bad role")))]
 pub async fn enrol(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    Path((id, name)): Path<(i64, String)>,
+    Path((id, name)): Path<(String, String)>,
     ApiJson(m): ApiJson<MemberRole>,
 ) -> ApiResult<StatusCode> {
     require(&p, Scope::ExperimentsWrite)?;
+    let id = id_of("course", &id)?;
     must_teach(role_in(&state, &p, id).await?, id)?;
     if m.role == Role::Admin {
         return Err(ApiError::invalid("role", "must be student or instructor"));
@@ -211,9 +224,10 @@ pub async fn enrol(
 pub async fn unenrol(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    Path((id, name)): Path<(i64, String)>,
+    Path((id, name)): Path<(String, String)>,
 ) -> ApiResult<StatusCode> {
     require(&p, Scope::ExperimentsWrite)?;
+    let id = id_of("course", &id)?;
     must_teach(role_in(&state, &p, id).await?, id)?;
     let (uid, _) =
         state.accounts.user_id(&name).await?.ok_or_else(|| ApiError::NotFound(format!("no user {name:?}")))?;
@@ -232,14 +246,16 @@ pub async fn unenrol(
 #[utoipa::path(post, path = "/api/v1/courses/{id}/roster/sync", tag = "classes", params(("id" = i64, Path)),
     responses((status = 200, body = RosterSync),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "Not its instructor"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such course"),
         (status = 409, body = Problem, content_type = "application/problem+json",
             description = "The course has no LMS roster, or the LMS refused")))]
 pub async fn sync_roster(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    Path(id): Path<i64>,
+    Path(id): Path<String>,
 ) -> ApiResult<Json<RosterSync>> {
     require(&p, Scope::ExperimentsWrite)?;
+    let id = id_of("course", &id)?;
     must_teach(role_in(&state, &p, id).await?, id)?;
     let (enrolled, removed) = state.classes.sync_roster(id).await?;
     let what = format!("{enrolled} enrolled, {removed} removed");
@@ -255,15 +271,19 @@ pub async fn sync_roster(
 #[utoipa::path(post, path = "/api/v1/courses/{id}/assignments", tag = "classes", request_body = NewAssignment,
     params(("id" = i64, Path)),
     responses((status = 201, body = Assignment, description = "Placed"),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "Not its instructor"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such course"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid")))]
 pub async fn create_assignment(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    Path(id): Path<i64>,
+    Path(id): Path<String>,
     ApiJson(a): ApiJson<NewAssignment>,
 ) -> ApiResult<Response> {
     require(&p, Scope::ExperimentsWrite)?;
+    let id = id_of("course", &id)?;
     must_teach(role_in(&state, &p, id).await?, id)?;
     let course = state.classes.course(id).await?;
     let rigs = course.rigs.clone().unwrap_or_else(|| rig_ids(&state));
@@ -283,9 +303,10 @@ pub async fn create_assignment(
 pub async fn assignment(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    Path(id): Path<i64>,
+    Path(id): Path<String>,
 ) -> ApiResult<Json<AssignmentView>> {
     require(&p, Scope::ExperimentsRead)?;
+    let id = id_of("assignment", &id)?;
     let a = state.classes.assignment(id).await?;
     let my_role = role_in(&state, &p, a.course_id).await?;
     let my_runs = state.classes.runs(id, Some(p.user_id)).await?;
@@ -300,18 +321,26 @@ pub async fn assignment(
 #[utoipa::path(post, path = "/api/v1/assignments/{id}/runs", tag = "classes", request_body = serde_json::Value,
     params(("id" = i64, Path)),
     responses((status = 202, body = AcceptedDto, description = "Queued; scored when it ends"),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "Not in its course"),
-        (status = 409, body = Problem, content_type = "application/problem+json", description = "Past its due time"),
+        (status = 404, body = Problem, content_type = "application/problem+json", description = "No such assignment"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "Past its due time, or the rig cannot take it now (a booked slot)"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
+        (status = 429, body = Problem, content_type = "application/problem+json", description = "A student's quota is used up"),
+        (status = 503, body = Problem, content_type = "application/problem+json", description = "Shutting down, or a storage fault"),
+        (status = 507, body = Problem, content_type = "application/problem+json", description = "Insufficient storage"),
         (status = 422, body = Problem, content_type = "application/problem+json",
             description = "A field the assignment fixes has another value, or the request is invalid")))]
 pub async fn submit_run(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
     headers: HeaderMap,
-    Path(id): Path<i64>,
+    Path(id): Path<String>,
     ApiJson(body): ApiJson<Value>,
 ) -> ApiResult<Response> {
     require(&p, Scope::ExperimentsWrite)?;
+    let id = id_of("assignment", &id)?;
     let a = state.classes.assignment(id).await?;
     let role = role_in(&state, &p, a.course_id).await?;
     if let Some(due) = a.due_at.as_deref().and_then(|d| d.parse::<jiff::Timestamp>().ok()) {
@@ -350,9 +379,10 @@ pub async fn submit_run(
 pub async fn scores(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    Path(id): Path<i64>,
+    Path(id): Path<String>,
 ) -> ApiResult<Json<ScoresView>> {
     require(&p, Scope::ExperimentsRead)?;
+    let id = id_of("assignment", &id)?;
     let a = state.classes.assignment(id).await?;
     must_teach(role_in(&state, &p, a.course_id).await?, a.course_id)?;
     let max_score = a.criteria.iter().map(|c| c.points).sum();

@@ -108,7 +108,6 @@ impl From<crate::classes::ClassError> for ApiError {
         match e {
             C::Invalid { field, reason } => Self::Invalid { field, reason },
             C::NotFound(m) => Self::NotFound(m),
-            C::Forbidden(m) => Self::Forbidden(m),
             C::Conflict(m) => Self::Conflict(m),
             C::Db(d) => crate::store::StoreError::from(d).into(),
             C::Store(s) => s.into(),

@@ -96,6 +96,8 @@ async fn login(state: AppState, client: Client, headers: HeaderMap, q: LoginRequ
 /// platform with a new state and nonce.
 #[utoipa::path(get, path = "/api/v1/lti/login", tag = "lti", params(LoginRequest),
     responses((status = 302, description = "To the platform's authorization URL"),
+        (status = 401, body = Problem, content_type = "application/problem+json", description = "A bad login_hint or target_link_uri"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A parameter is missing"),
         (status = 403, body = Problem, content_type = "application/problem+json",
             description = "No such platform, client or deployment is registered")))]
 pub async fn login_get(
@@ -111,6 +113,10 @@ pub async fn login_get(
 #[utoipa::path(post, path = "/api/v1/lti/login", tag = "lti",
     request_body(content = LoginRequest, content_type = "application/x-www-form-urlencoded"),
     responses((status = 302, description = "To the platform's authorization URL"),
+        (status = 401, body = Problem, content_type = "application/problem+json", description = "A bad login_hint or target_link_uri"),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "A malformed form"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not a form (application/x-www-form-urlencoded)"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is missing or of the wrong type"),
         (status = 403, body = Problem, content_type = "application/problem+json",
             description = "No such platform, client or deployment is registered")))]
 pub async fn login_post(
@@ -134,6 +140,10 @@ pub struct LaunchForm {
 #[utoipa::path(post, path = "/api/v1/lti/launch", tag = "lti",
     request_body(content = LaunchForm, content_type = "application/x-www-form-urlencoded"),
     responses((status = 303, description = "Signed in; to the course, the assignment or the deep-linking choice"),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "A malformed form"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not a form (application/x-www-form-urlencoded)"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is missing or of the wrong type"),
+        (status = 503, body = Problem, content_type = "application/problem+json", description = "The LMS's keys cannot be read"),
         (status = 401, body = Problem, content_type = "application/problem+json",
             description = "The launch does not check out (signature, audience, expiry, nonce, state)"),
         (status = 403, body = Problem, content_type = "application/problem+json",
@@ -243,6 +253,8 @@ fn page(title: &str, body: &str, csp: &str) -> Response {
 /// The Deep Linking choice: the course's assignments, one to place in the LMS.
 #[utoipa::path(get, path = "/api/v1/lti/deep-links/{id}", tag = "lti", params(("id" = String, Path)),
     responses((status = 200, content_type = "text/html", description = "A page listing the assignments"),
+        (status = 409, body = Problem, content_type = "application/problem+json",
+            description = "The LMS takes no LTI links here (its accept_types)"),
         (status = 404, body = Problem, content_type = "application/problem+json",
             description = "Unknown, someone else's, or older than an hour")))]
 pub async fn deep_link_page(
@@ -297,6 +309,9 @@ pub struct DeepLinkChoice {
 #[utoipa::path(post, path = "/api/v1/lti/deep-links/{id}", tag = "lti", params(("id" = String, Path)),
     request_body(content = DeepLinkChoice, content_type = "application/x-www-form-urlencoded"),
     responses((status = 200, content_type = "text/html", description = "The form that returns to the LMS"),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "A malformed form"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not a form (application/x-www-form-urlencoded)"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is missing or of the wrong type"),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "Unknown request or assignment")))]
 pub async fn deep_link_answer(
     State(state): State<AppState>,
@@ -371,7 +386,9 @@ pub async fn platforms(
 /// Registers a platform (admins): the values its LTI 1.3 tool registration shows.
 #[utoipa::path(post, path = "/api/v1/lti/platforms", tag = "lti", request_body = NewPlatform,
     responses((status = 201, body = Platform, description = "Registered"),
+        (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 403, body = Problem, content_type = "application/problem+json", description = "Not an admin"),
+        (status = 415, body = Problem, content_type = "application/problem+json", description = "Not JSON"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is invalid")))]
 pub async fn add_platform(
     State(state): State<AppState>,
@@ -396,9 +413,11 @@ pub async fn add_platform(
 pub async fn remove_platform(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
-    Path(id): Path<i64>,
+    Path(id): Path<String>,
 ) -> ApiResult<StatusCode> {
     require_admin(&p)?;
+    let id =
+        id.parse::<i64>().ok().filter(|v| *v > 0).ok_or_else(|| ApiError::NotFound(format!("no platform {id:?}")))?;
     if !state.lti.remove_platform(id).await? {
         return Err(ApiError::NotFound(format!("no platform {id}")));
     }

@@ -23,7 +23,9 @@ use super::error::Problem;
         (name = "live", description = "Live telemetry"),
         (name = "service", description = "Health and metrics"),
         (name = "auth", description = "Login, sessions, who am I, your password, the audit log"),
-        (name = "users", description = "The class list for staff; accounts for admins: add, reset, disable, remove")
+        (name = "users", description = "The class list for staff; accounts for admins: add, reset, disable, remove"),
+        (name = "classes", description = "Courses, their members and booking policy; assignments graded from a run's metrics"),
+        (name = "lti", description = "The gateway as an LTI 1.3 tool: login, launch, keys, Deep Linking, the registered LMSs")
     ),
     components(schemas(Problem, crate::live::wire::Signals))
 )]

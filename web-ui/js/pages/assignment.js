@@ -22,11 +22,11 @@ export async function render(root, [id]) {
     <section class="card"><h2>Your runs</h2><div id="mine"></div></section>
     ${teaches ? '<section class="card"><h2>The class</h2><div id="class">Loading…</div></section>' : ''}`;
   const mine = (runs) => {
-    root.querySelector('#mine').innerHTML = runs.length ? `<table><thead><tr><th scope="col">Run</th><th scope="col">Status</th><th scope="col">Score</th><th scope="col">Criteria</th><th scope="col">Gradebook</th></tr></thead><tbody>
+    root.querySelector('#mine').innerHTML = runs.length ? `<table><thead><tr><th scope="col">Run</th><th scope="col">Status</th><th scope="col">Score</th><th scope="col">Criteria</th>${a.in_gradebook ? '<th scope="col">LMS gradebook</th>' : ''}</tr></thead><tbody>
       ${runs.map((r) => `<tr><td><a href="/experiments/${r.experiment_id}">#${r.experiment_id}</a></td><td>${esc(r.status)}</td>
         <td>${r.score === null ? 'when it ends' : `${fmt(r.score, 1)} / ${fmt(r.max_score, 1)}`}</td>
         <td>${r.detail ? r.detail.criteria.map((c) => `${c.met ? '✔' : '✘'} ${esc(metricName(c.metric))}: ${c.value === null ? 'none' : fmt(c.value, 4)}`).join('<br>') : '–'}</td>
-        <td>${r.posted_at ? 'posted' : r.post_error ? `<span class="bad">${esc(r.post_error)}</span>` : '–'}</td></tr>`).join('')}</tbody></table>` : '<p>No run yet.</p>';
+        ${a.in_gradebook ? `<td>${r.posted_at ? 'posted' : r.post_error ? `<span class="bad">${esc(r.post_error)}</span>` : '–'}</td>` : ''}</tr>`).join('')}</tbody></table>` : '<p>No run yet.</p>';
   };
   mine(a.my_runs);
   const f = root.querySelector('#run');
