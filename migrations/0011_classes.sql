@@ -78,6 +78,9 @@ CREATE TABLE assignments (
     instructions TEXT   NOT NULL DEFAULT '',
     -- JSON object: the fields of an experiment request the assignment fixes.
     task        TEXT    NOT NULL,
+    -- JSON array: the only request fields a student sets (the rest are the task's or the
+    -- defaults), e.g. ["gains", "seed"].
+    student_fields TEXT NOT NULL DEFAULT '["gains","seed"]',
     -- JSON array of criteria on the stored metrics, each with its points.
     criteria    TEXT    NOT NULL,
     due_at      TEXT,

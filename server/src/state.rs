@@ -24,6 +24,12 @@ use crate::store::{Store, StoreError};
 
 /// E-stops one user may send a minute (the first latches the fault; the rest change nothing).
 pub const ESTOPS_PER_MINUTE: usize = 10;
+/// Calls of the anonymous sign-in entry points (LTI login and launch, SSO login and
+/// callback) one address may make a minute: a class behind one NAT launching at once fits.
+pub const SIGN_INS_PER_MINUTE: usize = 300;
+/// Refused sign-ins from one address written to the audit log a minute (the rest are
+/// counted in the log's place by a warning): noise cannot push the log's real entries out.
+pub const REFUSALS_AUDITED_PER_MINUTE: usize = 10;
 
 /// Why the gateway could not start.
 #[derive(Debug, thiserror::Error)]
@@ -62,6 +68,10 @@ pub struct AppState {
     pub(crate) fleet: Arc<crate::fleet::Fleet>,
     /// This gateway's Zenoh capabilities (`auth/capability.rs`).
     pub(crate) capabilities: Arc<crate::auth::capability::Capabilities>,
+    /// The anonymous sign-in entry points, per address ([`SIGN_INS_PER_MINUTE`]).
+    pub(crate) sign_ins: Arc<crate::auth::throttle::RateLimit>,
+    /// Refused sign-ins audited, per address ([`REFUSALS_AUDITED_PER_MINUTE`]).
+    pub(crate) refusals: Arc<crate::auth::throttle::RateLimit>,
     /// Courses, assignments and their grading (`classes/`).
     pub(crate) classes: crate::classes::Classes,
     /// The gateway as an LTI 1.3 tool (`lti/`).
@@ -154,7 +164,10 @@ impl AppState {
             Keys::new(&config.zenoh_prefix),
             ids,
         );
+        let minute = std::time::Duration::from_secs(60);
         let state = Self {
+            sign_ins: Arc::new(crate::auth::throttle::RateLimit::new(SIGN_INS_PER_MINUTE, minute)),
+            refusals: Arc::new(crate::auth::throttle::RateLimit::new(REFUSALS_AUDITED_PER_MINUTE, minute)),
             classes,
             lti,
             sso,

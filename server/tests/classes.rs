@@ -27,7 +27,8 @@ async fn an_lms_launches_places_an_assignment_lends_its_roster_and_receives_the_
     // The instructor's launch signs them in as an instructor of the LMS course, made here.
     let course = r["course"].as_i64().unwrap();
     assert_eq!(r["instructor_launch"], json!([303, format!("/courses/{course}")]));
-    assert_eq!(r["instructor_me"], json!(["iris", "instructor"]));
+    // A student of the lab: the LMS's role is the course's (below), not the whole gateway's.
+    assert_eq!(r["instructor_me"], json!(["iris", "student"]));
     assert_eq!(r["assignment_create"], 201);
     let aid = r["assignment"].as_i64().unwrap();
 
@@ -59,9 +60,18 @@ async fn an_lms_launches_places_an_assignment_lends_its_roster_and_receives_the_
     assert_eq!(r["student_me"], "ada");
     assert_eq!(r["fixed_field"][0], 422);
     assert!(
-        r["fixed_field"][1].as_str().unwrap().starts_with("payload: is fixed by the assignment"),
+        r["fixed_field"][1]
+            .as_str()
+            .unwrap()
+            .starts_with("payload: is the assignment's to set, not yours (you set: gains, seed)"),
         "{}",
         r["fixed_field"]
+    );
+    assert_eq!(r["easier_trajectory"][0], 422, "the task cannot be changed by what it leaves out");
+    assert!(
+        r["easier_trajectory"][1].as_str().unwrap().starts_with("trajectory: is the assignment's"),
+        "{}",
+        r["easier_trajectory"]
     );
     assert_eq!(r["run"], 202);
 
@@ -102,6 +112,9 @@ async fn an_lms_launches_places_an_assignment_lends_its_roster_and_receives_the_
     assert_eq!((standings[0]["user"].as_str(), standings[0]["best"].as_f64()), (Some("ada"), Some(want)));
     assert_eq!((standings[1]["user"].as_str(), standings[1]["runs"].as_u64()), (Some("bob"), Some(0)));
     assert_eq!(r["student_reads_scores"], 403);
+    // The course's instructor reads the run made for it (read-only), not the student's others.
+    assert_eq!((r["instructor_reads_run"].as_u64(), r["instructor_reads_private"].as_u64()), (Some(200), Some(403)));
+    assert_eq!(r["instructor_deletes_run"], 403);
 
     // Refusals: each names its check.
     let f = &r["refusals"];
@@ -123,6 +136,21 @@ async fn an_lms_launches_places_an_assignment_lends_its_roster_and_receives_the_
         assert_eq!(f[case], 403, "{case}");
     }
 
+    // A flood of made-up launches from one address: 429 past 300 a minute, and at most 10
+    // refusals a minute audited, so noise cannot push the audit log's entries out.
+    let anon = anonymous();
+    let mut statuses = std::collections::BTreeMap::new();
+    for _ in 0..320 {
+        let s = anon
+            .post(format!("{}/api/v1/lti/launch", gw.url))
+            .form(&[("id_token", "x"), ("state", "y")])
+            .send()
+            .await
+            .unwrap();
+        *statuses.entry(s.status().as_u16()).or_insert(0) += 1;
+    }
+    assert!(statuses.get(&429).is_some_and(|n| *n >= 20) && statuses.contains_key(&401), "{statuses:?}");
+
     // Audited: the launches and the refusals.
     let (_, audit) = get(&c, &format!("{}/api/v1/audit?limit=1000", gw.url)).await;
     let actions: Vec<&str> = audit.as_array().unwrap().iter().filter_map(|a| a["action"].as_str()).collect();
@@ -133,9 +161,12 @@ async fn an_lms_launches_places_an_assignment_lends_its_roster_and_receives_the_
         "lti.deep-link",
         "course.roster-sync",
         "assignment.create",
+        "grade.post",
     ] {
         assert!(actions.contains(&a), "{a} in the audit log");
     }
+    let refused = actions.iter().filter(|a| **a == "lti.launch-refused").count();
+    assert!(refused <= 20, "{refused} refusals audited after a flood of 320");
     gw.stop();
 }
 

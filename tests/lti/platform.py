@@ -322,6 +322,8 @@ def main():
     out["student_me"] = api(ada, "GET", "/api/v1/auth/me").json()["name"]
     r = api(ada, "POST", f"/api/v1/assignments/{aid}/runs", json={"payload": {"mass_kg": 0.0}})
     out["fixed_field"] = [r.status_code, r.json().get("detail")]
+    r = api(ada, "POST", f"/api/v1/assignments/{aid}/runs", json={"trajectory": {"kind": "bezier", "target_rad": 0.1}})
+    out["easier_trajectory"] = [r.status_code, r.json().get("detail")]
     r = api(ada, "POST", f"/api/v1/assignments/{aid}/runs", json={"seed": 3})
     out["run"] = r.status_code
     run = r.json()["id"]
@@ -332,6 +334,11 @@ def main():
     out["scores"] = LMS.scores
     out["student_view"] = api(ada, "GET", f"/api/v1/assignments/{aid}").json()
     out["class_scores"] = api(inst, "GET", f"/api/v1/assignments/{aid}/scores").json()
+    # The course's instructor reads the run made for it, not the student's other runs.
+    out["instructor_reads_run"] = api(inst, "GET", f"/api/v1/experiments/{run}").status_code
+    r = api(ada, "POST", "/api/v1/experiments", json={"rig": "sim", "duration_s": 0.5})
+    out["instructor_reads_private"] = api(inst, "GET", f"/api/v1/experiments/{r.json()['id']}").status_code
+    out["instructor_deletes_run"] = api(inst, "DELETE", f"/api/v1/experiments/{run}").status_code
     out["student_reads_scores"] = api(ada, "GET", f"/api/v1/assignments/{aid}/scores").status_code
 
     # Refusals.

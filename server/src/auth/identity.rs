@@ -21,15 +21,16 @@ pub struct External {
     pub names: Vec<String>,
     pub email: Option<String>,
     pub role: Role,
-    /// How the role is kept: `Promote` raises a student to instructor when the issuer says
-    /// so and never lowers (an LMS's role is per course); `Follow` sets it at every
-    /// sign-in (the university's provider is the source of truth). Admins stay admins.
+    /// What the role means here: `Course` (an LMS's role is per course: the account is a
+    /// student of the gateway, made so and left so; the course membership carries the
+    /// role), `Follow` (the university's provider is the source of truth for the gateway
+    /// role: set at every sign-in, raised or lowered, admin included).
     pub rule: RoleRule,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RoleRule {
-    Promote,
+    Course,
     Follow,
 }
 
@@ -37,7 +38,13 @@ pub enum RoleRule {
 fn safe_name(s: &str) -> String {
     let s: String =
         s.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') { c } else { '-' }).collect();
-    let s = s.trim_matches(|c| c == '-' || c == '.').chars().take(48).collect::<String>();
+    let mut collapsed = String::with_capacity(s.len());
+    for c in s.chars() {
+        if !(c == '-' && collapsed.ends_with('-')) {
+            collapsed.push(c);
+        }
+    }
+    let s = collapsed.trim_matches(|c| c == '-' || c == '.').chars().take(48).collect::<String>();
     s.trim_end_matches(['-', '.']).to_string()
 }
 
@@ -69,8 +76,7 @@ impl Accounts {
                         let (id, name): (i64, String) = (r.get(0), r.get(1));
                         let now = Role::parse(r.get::<&str, _>(2)).unwrap_or(Role::Student);
                         let want = match x.rule {
-                            _ if now == Role::Admin => now,
-                            RoleRule::Promote => now.max(x.role.min(Role::Instructor)),
+                            RoleRule::Course => now,
                             RoleRule::Follow => x.role,
                         };
                         if want != now {
@@ -89,10 +95,11 @@ impl Accounts {
                     'names: for base in candidates(&x) {
                         for k in 1..=20 {
                             let name = if k == 1 { base.clone() } else { format!("{base}-{k}") };
-                            let taken: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM users WHERE name = ?")
-                                .bind(&name)
-                                .fetch_one(&mut *c)
-                                .await?;
+                            let taken: i64 =
+                                sqlx::query_scalar("SELECT COUNT(*) FROM users WHERE name = ? COLLATE NOCASE")
+                                    .bind(&name)
+                                    .fetch_one(&mut *c)
+                                    .await?;
                             if taken == 0 {
                                 chosen = Some(name);
                                 break 'names;
@@ -100,7 +107,7 @@ impl Accounts {
                         }
                     }
                     let name = chosen.unwrap_or_else(|| format!("user-{}", random_hex(6)));
-                    let role = if x.rule == RoleRule::Promote { x.role.min(Role::Instructor) } else { x.role };
+                    let role = if x.rule == RoleRule::Course { Role::Student } else { x.role };
                     let id: i64 = sqlx::query_scalar(
                         "INSERT INTO users (name, role, password_hash, email, created_at) VALUES (?, ?, NULL, ?, ?) \
                          RETURNING id",
@@ -180,12 +187,13 @@ mod tests {
             names: vec!["Ada Lovelace".into(), "ada@uni.edu".into(), "../../etc".into(), "".into()],
             email: None,
             role: Role::Student,
-            rule: RoleRule::Promote,
+            rule: RoleRule::Course,
         };
         let c = candidates(&x);
         assert_eq!(&c[..3], ["Ada-Lovelace", "ada-uni.edu", "etc"]);
         assert!(c[3].starts_with("user-") && c[3].len() == 15, "{c:?}");
         assert_eq!(candidates(&x)[3], c[3], "the fallback is the same for the same identity");
         assert_eq!(safe_name(&"x".repeat(100)).len(), 48);
+        assert_eq!(safe_name("Ädä 🚀 Lovelace"), "d-Lovelace", "one dash for a run of others");
     }
 }

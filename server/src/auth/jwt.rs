@@ -48,6 +48,8 @@ struct JwkSet {
 struct Fetched {
     keys: Vec<Jwk>,
     at: Instant,
+    /// Why the last fetch failed (the keys are the last good ones).
+    failed: Option<String>,
 }
 
 /// What a token must say: who signed it, for whom.
@@ -117,23 +119,47 @@ impl RemoteKeys {
                 }
             }
         };
-        let mut cache = self.cache.lock().await;
-        if let Some(f) = cache.get(url) {
-            if let Some(k) = pick(&f.keys) {
-                return Ok(k);
-            }
-            if f.at.elapsed() < REFETCH {
-                return Err(JwtError::Invalid(format!(
-                    "the token is signed with a key the signer does not publish ({kid:?})"
-                )));
+        let unknown =
+            || JwtError::Invalid(format!("the token is signed with a key the signer does not publish ({kid:?})"));
+        // The lock is held to look and to store, never across a fetch: one party's slow key
+        // set holds up nobody else's launch or sign-in.
+        {
+            let cache = self.cache.lock().await;
+            if let Some(f) = cache.get(url) {
+                if let Some(k) = pick(&f.keys) {
+                    return Ok(k);
+                }
+                if f.at.elapsed() < REFETCH {
+                    return Err(match &f.failed {
+                        Some(why) => JwtError::Keys {
+                            url: url.to_string(),
+                            why: format!("{why} (tried less than a minute ago)"),
+                        },
+                        None => unknown(),
+                    });
+                }
             }
         }
-        let keys = self.fetch(url).await?;
-        let found = pick(&keys);
-        cache.insert(url.to_string(), Fetched { keys, at: Instant::now() });
-        found.ok_or_else(|| {
-            JwtError::Invalid(format!("the token is signed with a key the signer does not publish ({kid:?})"))
-        })
+        let fetched = self.fetch(url).await;
+        let mut cache = self.cache.lock().await;
+        match fetched {
+            Ok(keys) => {
+                let found = pick(&keys);
+                cache.insert(url.to_string(), Fetched { keys, at: Instant::now(), failed: None });
+                found.ok_or_else(unknown)
+            }
+            Err(e) => {
+                // A failure is remembered too (the last good keys kept), so a flood of tokens
+                // naming a signer that is down costs one fetch a minute, not one each.
+                let why = match &e {
+                    JwtError::Keys { why, .. } => why.clone(),
+                    JwtError::Invalid(m) => m.clone(),
+                };
+                let keys = cache.remove(url).map(|f| f.keys).unwrap_or_default();
+                cache.insert(url.to_string(), Fetched { keys, at: Instant::now(), failed: Some(why) });
+                Err(e)
+            }
+        }
     }
 
     /// Checks `token`'s signature against the keys at `jwks_url`, and its issuer, audience
@@ -153,12 +179,21 @@ impl RemoteKeys {
         v.leeway = LEEWAY_S;
         v.set_issuer(&[expect.issuer]);
         v.set_audience(&[expect.audience]);
+        v.validate_nbf = true;
         v.set_required_spec_claims(&["exp", "iss", "aud"]);
         let data = jsonwebtoken::decode::<Value>(token, &key, &v).map_err(|e| JwtError::Invalid(describe(&e)))?;
         let claims = data.claims;
-        // Several audiences: the party must say which one it meant (OpenID Connect Core 3.1.3.7).
-        if claims["aud"].as_array().is_some_and(|a| a.len() > 1) && claims["azp"].as_str() != Some(expect.audience) {
-            return Err(JwtError::Invalid("the token has several audiences and its azp is not this gateway".into()));
+        // Several audiences: the party must say which one it meant; an azp, when there is
+        // one, must be us (OpenID Connect Core 3.1.3.7).
+        let several = claims["aud"].as_array().is_some_and(|a| a.len() > 1);
+        match claims.get("azp").map(|v| v.as_str()) {
+            Some(Some(azp)) if azp == expect.audience => {}
+            None if !several => {}
+            _ => return Err(JwtError::Invalid("the token's authorized party (azp) is not this gateway".into())),
+        }
+        // Issued in the future: a clock far off, or a token made to outlive its window.
+        if claims["iat"].as_u64().is_some_and(|iat| iat > now_s() + LEEWAY_S) {
+            return Err(JwtError::Invalid("the token is issued in the future (iat)".into()));
         }
         Ok(claims)
     }

@@ -119,20 +119,51 @@ pub fn score(criteria: &[Criterion], metrics: Option<&Value>, succeeded: bool) -
     }
 }
 
-/// The request of a run for an assignment: the student's fields, with the assignment's
-/// `task` fixing its own. A field the task fixes may be left out or given the same value;
-/// anything else names the field and the value the assignment wants.
-pub fn fill(task: &Map<String, Value>, student: &Map<String, Value>) -> Result<Map<String, Value>, (String, String)> {
-    let mut out = student.clone();
-    for (k, want) in task {
-        match student.get(k) {
-            Some(got) if got != want => {
-                return Err((k.clone(), format!("is fixed by the assignment to {want}; leave it out")));
-            }
-            _ => {
-                out.insert(k.clone(), want.clone());
-            }
+/// The request fields an assignment may leave to the student.
+pub const STUDENT_FIELDS: [&str; 8] =
+    ["gains", "seed", "controller", "trajectory", "payload", "duration_s", "plant", "pacing"];
+
+/// The fields a student sets by default: their design, and the noise's seed.
+pub fn default_student_fields() -> Vec<String> {
+    vec!["gains".into(), "seed".into()]
+}
+
+/// Checks the fields an instructor leaves to the students against the task.
+pub fn check_student_fields(fields: &[String], task: &Map<String, Value>) -> Result<(), (String, String)> {
+    for f in fields {
+        if !STUDENT_FIELDS.contains(&f.as_str()) {
+            return Err((
+                "student_fields".into(),
+                format!("must name fields among {}, got {f:?}", STUDENT_FIELDS.join(", ")),
+            ));
         }
+        if task.contains_key(f) {
+            return Err((
+                "student_fields".into(),
+                format!("{f:?} is fixed by the task; a field is the task's or the student's"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The request of a run for an assignment: the task's fields, the student's (only those the
+/// assignment leaves them), every other field its default. A field the student may not set
+/// is refused naming the ones they may: the task cannot be changed by what it leaves out.
+pub fn fill(
+    task: &Map<String, Value>,
+    student_fields: &[String],
+    student: &Map<String, Value>,
+) -> Result<Map<String, Value>, (String, String)> {
+    for k in student.keys() {
+        if !student_fields.iter().any(|f| f == k) {
+            let yours = if student_fields.is_empty() { "none".to_string() } else { student_fields.join(", ") };
+            return Err((k.clone(), format!("is the assignment's to set, not yours (you set: {yours})")));
+        }
+    }
+    let mut out = task.clone();
+    for (k, v) in student {
+        out.insert(k.clone(), v.clone());
     }
     Ok(out)
 }
@@ -185,14 +216,29 @@ mod tests {
     }
 
     #[test]
-    fn the_task_fixes_its_fields_and_leaves_the_rest_to_the_student() {
+    fn the_student_sets_only_the_fields_the_assignment_leaves_them() {
         let task = json!({"rig": "sim", "payload": {"mass_kg": 0.1}}).as_object().unwrap().clone();
-        let st = json!({"gains": {"kp": 3.0}, "rig": "sim"}).as_object().unwrap().clone();
-        let r = fill(&task, &st).unwrap();
-        assert_eq!(Value::Object(r), json!({"rig": "sim", "gains": {"kp": 3.0}, "payload": {"mass_kg": 0.1}}));
-        let st = json!({"payload": {"mass_kg": 0.0}}).as_object().unwrap().clone();
-        let (field, why) = fill(&task, &st).unwrap_err();
-        assert_eq!(field, "payload");
-        assert!(why.contains("mass_kg"), "{why}");
+        let mine = default_student_fields();
+        let st = json!({"gains": {"kc": 1.0}, "seed": 3}).as_object().unwrap().clone();
+        let r = fill(&task, &mine, &st).unwrap();
+        assert_eq!(
+            Value::Object(r),
+            json!({"rig": "sim", "gains": {"kc": 1.0}, "seed": 3, "payload": {"mass_kg": 0.1}})
+        );
+        // Neither a fixed field nor one the task leaves at its default (an easier trajectory).
+        for body in [
+            json!({"payload": {"mass_kg": 0.0}}),
+            json!({"trajectory": {"kind": "bezier", "target_rad": 0.1}}),
+            json!({"rig": "sim"}),
+        ] {
+            let (field, why) = fill(&task, &mine, body.as_object().unwrap()).unwrap_err();
+            assert!(body.get(&field).is_some() && why.contains("you set: gains, seed"), "{field}: {why}");
+        }
+        assert!(check_student_fields(&["gains".into(), "payload".into()], &task)
+            .unwrap_err()
+            .1
+            .contains("fixed by the task"));
+        assert!(check_student_fields(&["owner".into()], &task).unwrap_err().1.contains("must name fields"));
+        assert!(check_student_fields(&["trajectory".into()], &task).is_ok());
     }
 }

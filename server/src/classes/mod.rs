@@ -128,6 +128,8 @@ pub struct Assignment {
     #[schema(value_type = Object)]
     pub task: serde_json::Map<String, Value>,
     pub criteria: Vec<Criterion>,
+    /// The only request fields a student sets (the rest are the task's or the defaults).
+    pub student_fields: Vec<String>,
     /// RFC 3339; runs are refused after it. Null: open.
     pub due_at: Option<String>,
     /// Whether the LMS has a gradebook column for it (scores are posted there).
@@ -195,6 +197,7 @@ fn assignment_row(r: &sqlx::sqlite::SqliteRow) -> Assignment {
         instructions: r.get("instructions"),
         task: serde_json::from_str(r.get::<&str, _>("task")).unwrap_or_default(),
         criteria: serde_json::from_str(r.get::<&str, _>("criteria")).unwrap_or_default(),
+        student_fields: serde_json::from_str(r.get::<&str, _>("student_fields")).unwrap_or_default(),
         due_at: r.get("due_at"),
         in_gradebook: r.get::<Option<String>, _>("lineitem").is_some(),
         created_at: r.get("created_at"),
@@ -202,7 +205,8 @@ fn assignment_row(r: &sqlx::sqlite::SqliteRow) -> Assignment {
 }
 
 const COURSE: &str = "id, title, rigs, policy, lti_platform, nrps_url, created_at";
-const ASSIGNMENT: &str = "id, course_id, title, instructions, task, criteria, due_at, lineitem, created_at";
+const ASSIGNMENT: &str =
+    "id, course_id, title, instructions, task, criteria, student_fields, due_at, lineitem, created_at";
 
 /// A new course's fields.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
@@ -230,7 +234,11 @@ pub struct NewAssignment {
     #[schema(value_type = Object)]
     pub task: serde_json::Map<String, Value>,
     pub criteria: Vec<Criterion>,
-    /// RFC 3339.
+    /// The request fields a student sets, among gains, seed, controller, trajectory,
+    /// payload, duration_s, plant, pacing, and none the task fixes [default: gains, seed].
+    #[serde(default = "grade::default_student_fields")]
+    pub student_fields: Vec<String>,
+    /// RFC 3339, in the future.
     #[serde(default)]
     pub due_at: Option<String>,
 }
@@ -479,7 +487,7 @@ impl Classes {
                 names: m.names.clone(),
                 email: m.email.clone(),
                 role: m.role,
-                rule: crate::auth::identity::RoleRule::Promote,
+                rule: crate::auth::identity::RoleRule::Course,
             };
             let (uid, _) = self.accounts.external_user(&x).await.map_err(|e| ClassError::Conflict(e.to_string()))?;
             self.enrol(id, uid, m.role, "lti").await?;
@@ -523,15 +531,24 @@ impl Classes {
                 return Err(invalid(&format!("task.{k}"), "an assignment cannot fix this field"));
             }
         }
-        if let Err(e) = serde_json::from_value::<crate::dto::ExperimentRequest>(Value::Object(a.task.clone())) {
-            return Err(invalid("task", format!("is not a valid experiment request: {e}")));
+        grade::check_student_fields(&a.student_fields, &a.task).map_err(|(f, r)| invalid(&f, r))?;
+        // The task alone (the student's fields at their defaults) must be a request the
+        // gateway takes: a value out of range is the instructor's to fix, not the students'.
+        let req = serde_path_to_error::deserialize::<_, crate::dto::ExperimentRequest>(Value::Object(a.task.clone()))
+            .map_err(|e| invalid(&format!("task.{}", e.path()), e.inner().to_string()))?;
+        if let Err(e) = req.spec().validate() {
+            return Err(invalid(&format!("task.{}", e.field), e.reason));
         }
         let due = match &a.due_at {
-            Some(d) => Some(
-                d.parse::<jiff::Timestamp>()
-                    .map_err(|e| invalid("due_at", format!("must be RFC 3339 (2027-01-31T23:59:00Z): {e}")))?
-                    .to_string(),
-            ),
+            Some(d) => {
+                let t = d
+                    .parse::<jiff::Timestamp>()
+                    .map_err(|e| invalid("due_at", format!("must be RFC 3339 (2027-01-31T23:59:00Z): {e}")))?;
+                if t <= jiff::Timestamp::now() {
+                    return Err(invalid("due_at", format!("must be in the future, got {t}")));
+                }
+                Some(t.to_string())
+            }
             None => None,
         };
         let row = self
@@ -540,14 +557,15 @@ impl Classes {
                 let (a, due) = (a.clone(), due.clone());
                 Box::pin(async move {
                     let r = sqlx::query(&format!(
-                        "INSERT INTO assignments (course_id, title, instructions, task, criteria, due_at, created_at) \
-                         VALUES (?, ?, ?, ?, ?, ?, ?) RETURNING {ASSIGNMENT}"
+                        "INSERT INTO assignments (course_id, title, instructions, task, criteria, student_fields, due_at, \
+                         created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?) RETURNING {ASSIGNMENT}"
                     ))
                     .bind(course_id)
                     .bind(&a.title)
                     .bind(&a.instructions)
                     .bind(Value::Object(a.task.clone()).to_string())
                     .bind(serde_json::to_string(&a.criteria).unwrap_or_default())
+                    .bind(serde_json::to_string(&a.student_fields).unwrap_or_default())
                     .bind(due)
                     .bind(crate::time::now_rfc3339())
                     .fetch_one(&mut *cx)

@@ -354,7 +354,8 @@ pub async fn submit_run(
     if mine.contains_key("owner") {
         return Err(ApiError::invalid("owner", "a run for an assignment is the caller's own; leave owner out"));
     }
-    let merged = crate::classes::grade::fill(&a.task, &mine).map_err(|(f, r)| ApiError::invalid(f, r))?;
+    let merged =
+        crate::classes::grade::fill(&a.task, &a.student_fields, &mine).map_err(|(f, r)| ApiError::invalid(f, r))?;
     let req: ExperimentRequest = serde_path_to_error::deserialize(Value::Object(merged))
         .map_err(|e| ApiError::invalid(e.path().to_string(), e.inner().to_string()))?;
     let course = state.classes.course(a.course_id).await?;

@@ -25,6 +25,36 @@ use crate::lti::platforms::NewPlatform;
 use crate::lti::{LoginRequest, Platform};
 use crate::state::AppState;
 
+/// The anonymous sign-in entry points take [`crate::state::SIGN_INS_PER_MINUTE`] calls a
+/// minute from one address (429 after).
+pub(super) fn entry_gate(state: &AppState, client: &Client) -> ApiResult<()> {
+    state.sign_ins.hit(&client.addr().unwrap_or_default()).map_err(|wait| ApiError::TooMany {
+        detail: format!("too many sign-in attempts from this address; try again in {wait} s"),
+        retry_after_s: wait,
+    })
+}
+
+/// A refused sign-in, audited (at most [`crate::state::REFUSALS_AUDITED_PER_MINUTE`] a
+/// minute per address; the rest only logged).
+pub(super) async fn audit_refusal(state: &AppState, client: &Client, actor: &str, action: &str, why: &str) {
+    let addr = client.addr();
+    if state.refusals.hit(addr.as_deref().unwrap_or_default()).is_ok() {
+        state.accounts.audit(actor, action, None, addr.as_deref(), Some(why)).await;
+    } else {
+        // Said once per hundred, not once each: the flood is not to fill the log either.
+        static UNAUDITED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = UNAUDITED.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        if n.is_multiple_of(100) {
+            tracing::warn!(
+                action,
+                from = addr.as_deref().unwrap_or(""),
+                so_far = n + 1,
+                "refused sign-ins not audited (too many from one address)"
+            );
+        }
+    }
+}
+
 /// The cookie binding a login to the browser that began it.
 const LOGIN_COOKIE: &str = "rgw_lti";
 
@@ -86,6 +116,7 @@ pub async fn tool_config(
 }
 
 async fn login(state: AppState, client: Client, headers: HeaderMap, q: LoginRequest) -> ApiResult<Response> {
+    entry_gate(&state, &client)?;
     let launch = tool(&base_url(&state, &client, &headers)).tool_url;
     let (to, binding) = state.lti.begin_login(&q, &launch).await?;
     Ok((StatusCode::FOUND, [(header::LOCATION, to), (header::SET_COOKIE, login_cookie(&client, &binding, 600))])
@@ -96,6 +127,9 @@ async fn login(state: AppState, client: Client, headers: HeaderMap, q: LoginRequ
 /// platform with a new state and nonce.
 #[utoipa::path(get, path = "/api/v1/lti/login", tag = "lti", params(LoginRequest),
     responses((status = 302, description = "To the platform's authorization URL"),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "Too many sign-in attempts from this address (300 a minute)",
+            headers(("retry-after" = u64, description = "Seconds to wait"))),
         (status = 401, body = Problem, content_type = "application/problem+json", description = "A bad login_hint or target_link_uri"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A parameter is missing"),
         (status = 403, body = Problem, content_type = "application/problem+json",
@@ -113,6 +147,9 @@ pub async fn login_get(
 #[utoipa::path(post, path = "/api/v1/lti/login", tag = "lti",
     request_body(content = LoginRequest, content_type = "application/x-www-form-urlencoded"),
     responses((status = 302, description = "To the platform's authorization URL"),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "Too many sign-in attempts from this address (300 a minute)",
+            headers(("retry-after" = u64, description = "Seconds to wait"))),
         (status = 401, body = Problem, content_type = "application/problem+json", description = "A bad login_hint or target_link_uri"),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "A malformed form"),
         (status = 415, body = Problem, content_type = "application/problem+json", description = "Not a form (application/x-www-form-urlencoded)"),
@@ -140,6 +177,9 @@ pub struct LaunchForm {
 #[utoipa::path(post, path = "/api/v1/lti/launch", tag = "lti",
     request_body(content = LaunchForm, content_type = "application/x-www-form-urlencoded"),
     responses((status = 303, description = "Signed in; to the course, the assignment or the deep-linking choice"),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "Too many sign-in attempts from this address (300 a minute)",
+            headers(("retry-after" = u64, description = "Seconds to wait"))),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "A malformed form"),
         (status = 415, body = Problem, content_type = "application/problem+json", description = "Not a form (application/x-www-form-urlencoded)"),
         (status = 422, body = Problem, content_type = "application/problem+json", description = "A field is missing or of the wrong type"),
@@ -154,28 +194,37 @@ pub async fn launch(
     headers: HeaderMap,
     Form(f): Form<LaunchForm>,
 ) -> ApiResult<Response> {
+    entry_gate(&state, &client)?;
     let binding = cookie(&headers, LOGIN_COOKIE);
-    let refused = |e: crate::lti::LtiError, state: &AppState| {
-        let why = e.to_string();
-        let st = state.clone();
-        let addr = client.addr();
-        async move {
-            st.accounts.audit("lti", "lti.launch-refused", None, addr.as_deref(), Some(&why)).await;
-            ApiError::from(e)
-        }
-    };
     let (platform, claims) = match state.lti.launch(&f.id_token, &f.state, binding.as_deref(), client.tls).await {
         Ok(x) => x,
-        Err(e) => return Err(refused(e, &state).await),
+        Err(e) => {
+            audit_refusal(&state, &client, "lti", "lti.launch-refused", &e.to_string()).await;
+            return Err(e.into());
+        }
     };
     let role = claims.course_role();
+    // Refused before anything is made: placing content is an instructor's, in a course.
+    if claims.deep_link.is_some() {
+        let why = if role != Role::Instructor {
+            Some(ApiError::Forbidden("only the course's instructors place assignments".into()))
+        } else if claims.context_id.is_none() {
+            Some(ApiError::invalid("id_token", "a deep-linking request must come from a course (context)"))
+        } else {
+            None
+        };
+        if let Some(e) = why {
+            audit_refusal(&state, &client, "lti", "lti.launch-refused", &e.to_string()).await;
+            return Err(e);
+        }
+    }
     let x = External {
         issuer: platform.issuer.clone(),
         subject: claims.subject.clone(),
         names: claims.names.clone(),
         email: claims.email.clone(),
         role,
-        rule: RoleRule::Promote,
+        rule: RoleRule::Course,
     };
     let (session, p) = state.accounts.sign_in_external(&x).await?;
     let mut to = "/".to_string();
@@ -190,13 +239,7 @@ pub async fn launch(
         course_id = Some(id);
         to = format!("/courses/{id}");
     }
-    if claims.deep_link.is_some() {
-        let Some(cid) = course_id else {
-            return Err(ApiError::invalid("id_token", "a deep-linking request must come from a course (context)"));
-        };
-        if role != Role::Instructor {
-            return Err(ApiError::Forbidden("only the course's instructors place assignments".into()));
-        }
+    if let (Some(cid), true) = (course_id, claims.deep_link.is_some()) {
         let id = state.lti.hold_deep_link(platform.clone(), &claims, cid, p.user_id).unwrap_or_default();
         to = format!("/api/v1/lti/deep-links/{id}");
     } else if let (Some(cid), Some(a)) = (course_id, claims.custom.get("assignment")) {

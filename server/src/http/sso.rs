@@ -58,6 +58,9 @@ fn sso_cookie(client: &Client, value: &str, max_age: i64) -> String {
 /// Begins the single sign-on: to the provider's authorization endpoint.
 #[utoipa::path(get, path = "/api/v1/auth/sso/login", tag = "auth",
     responses((status = 302, description = "To the provider"),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "Too many sign-in attempts from this address (300 a minute)",
+            headers(("retry-after" = u64, description = "Seconds to wait"))),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No [sso] is configured"),
         (status = 503, body = Problem, content_type = "application/problem+json", description = "The provider cannot be reached")))]
 pub async fn login(
@@ -67,6 +70,7 @@ pub async fn login(
 ) -> ApiResult<Response> {
     let sso =
         state.sso.clone().ok_or_else(|| ApiError::NotFound("single sign-on is not configured here ([sso])".into()))?;
+    super::lti::entry_gate(&state, &client)?;
     let redirect = format!("{}/api/v1/auth/sso/callback", base_url(&state, &client, &headers));
     let (to, binding) = sso.begin(&redirect).await?;
     Ok((StatusCode::FOUND, [(header::LOCATION, to), (header::SET_COOKIE, sso_cookie(&client, &binding, 600))])
@@ -93,6 +97,9 @@ fn cookie(headers: &HeaderMap, name: &str) -> Option<String> {
 /// The provider's answer: the code exchanged, the id_token checked, a session made.
 #[utoipa::path(get, path = "/api/v1/auth/sso/callback", tag = "auth", params(CallbackQuery),
     responses((status = 303, description = "Signed in; to the dashboard"),
+        (status = 429, body = Problem, content_type = "application/problem+json",
+            description = "Too many sign-in attempts from this address (300 a minute)",
+            headers(("retry-after" = u64, description = "Seconds to wait"))),
         (status = 401, body = Problem, content_type = "application/problem+json",
             description = "Refused: the provider said no, or the state, code or id_token does not check out"),
         (status = 404, body = Problem, content_type = "application/problem+json", description = "No [sso] is configured")))]
@@ -104,6 +111,7 @@ pub async fn callback(
 ) -> ApiResult<Response> {
     let sso =
         state.sso.clone().ok_or_else(|| ApiError::NotFound("single sign-on is not configured here ([sso])".into()))?;
+    super::lti::entry_gate(&state, &client)?;
     if let Some(e) = q.error {
         let why = q.error_description.unwrap_or_default();
         return Err(ApiError::Unauthenticated(format!("the provider refused the sign-in: {e} {why}")));
@@ -114,10 +122,7 @@ pub async fn callback(
     let x = match sso.finish(&code, &st, cookie(&headers, SSO_COOKIE).as_deref()).await {
         Ok(x) => x,
         Err(e) => {
-            state
-                .accounts
-                .audit("sso", "sso.login-refused", None, client.addr().as_deref(), Some(&e.to_string()))
-                .await;
+            super::lti::audit_refusal(&state, &client, "sso", "sso.login-refused", &e.to_string()).await;
             return Err(e.into());
         }
     };

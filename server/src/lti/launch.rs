@@ -107,12 +107,23 @@ impl Claims {
     }
 }
 
-/// The course role of a list of LIS role URIs (membership, institution or system roles).
+/// The LIS context (membership) roles: only these say what someone is in this course (an
+/// institution or system role says what they are elsewhere).
+const MEMBERSHIP: &str = "http://purl.imsglobal.org/vocab/lis/v2/membership#";
+const INSTRUCTOR_SUB: &str = "http://purl.imsglobal.org/vocab/lis/v2/membership/Instructor#";
+
+/// The course role of a list of LIS role URIs: a context role of Instructor (or one of its
+/// sub-roles), Administrator or ContentDeveloper teaches; anything else (Learner, Mentor,
+/// an institution's or the system's roles) does not. The short names of LTI 1.1
+/// ("Instructor") count as context roles.
 pub fn role_of(roles: &[String]) -> Role {
+    let teaching = |name: &str| matches!(name, "Instructor" | "Administrator" | "ContentDeveloper");
     let teaches = roles.iter().any(|r| {
-        let tail = r.rsplit(['#', '/']).next().unwrap_or(r);
-        matches!(tail, "Instructor" | "Administrator" | "ContentDeveloper" | "TeachingAssistant" | "Mentor")
-            || r.contains("membership/Instructor#")
+        if let Some(name) = r.strip_prefix(MEMBERSHIP) {
+            teaching(name)
+        } else {
+            r.starts_with(INSTRUCTOR_SUB) || (!r.contains([':', '/', '#']) && teaching(r))
+        }
     });
     if teaches {
         Role::Instructor
@@ -152,13 +163,17 @@ fn parse(c: &Value) -> Result<Claims, LtiError> {
     } else {
         None
     };
+    let context_id = s(&c[claim::CONTEXT]["id"]);
+    if c[claim::CONTEXT]["id"].as_str().is_some_and(|x| x.len() > 255) {
+        return Err(bad("the context id is longer than 255 characters"));
+    }
     Ok(Claims {
         subject,
         names,
         email: s(&c["email"]).filter(|e| e.len() <= 254),
         roles,
         deployment_id: s(&c[claim::DEPLOYMENT_ID]).ok_or_else(|| bad("no deployment_id claim"))?,
-        context_id: s(&c[claim::CONTEXT]["id"]),
+        context_id,
         context_title: s(&c[claim::CONTEXT]["title"]).or_else(|| s(&c[claim::CONTEXT]["label"])),
         custom: c[claim::CUSTOM].as_object().cloned().unwrap_or_default(),
         nrps_url: s(&c[claim::NRPS]["context_memberships_url"]),
@@ -339,6 +354,15 @@ mod tests {
         assert_eq!(r(&["http://purl.imsglobal.org/vocab/lis/v2/institution/person#Student"]), Role::Student);
         assert_eq!(r(&[]), Role::Student);
         assert_eq!(r(&["Instructor"]), Role::Instructor, "the short form of LTI 1.1");
+        // What someone is elsewhere, or a look-alike, does not make a teacher here.
+        for v in [
+            "http://purl.imsglobal.org/vocab/lis/v2/institution/person#Instructor",
+            "http://purl.imsglobal.org/vocab/lis/v2/membership#Mentor",
+            "urn:evil#Instructor",
+            "http://purl.imsglobal.org/vocab/lis/v2/system/person#Administrator",
+        ] {
+            assert_eq!(r(&["http://purl.imsglobal.org/vocab/lis/v2/membership#Learner", v]), Role::Student, "{v}");
+        }
     }
 
     #[test]

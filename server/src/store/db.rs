@@ -123,6 +123,11 @@ fn options(path: &Path, min_free_bytes: u64) -> Result<SqliteConnectOptions, sql
         .pragma("journal_size_limit", wal.to_string()))
 }
 
+/// The runs made for assignments of the courses a user (bound after it, by name) teaches.
+const TAUGHT_RUNS: &str = "SELECT r.experiment_id FROM assignment_runs r JOIN assignments a ON a.id = r.assignment_id \
+     JOIN course_members m ON m.course_id = a.course_id AND m.role = 'instructor' \
+     JOIN users u ON u.id = m.user_id WHERE u.name = ";
+
 impl Store {
     /// Opens (creating and migrating) `dir/gateway.sqlite` with the default options.
     pub async fn open(dir: &Path) -> StoreResult<Self> {
@@ -416,6 +421,7 @@ impl Store {
         if let Some(v) = &f.visible_to {
             q.push(" AND (owner = ").push_bind(v.clone());
             q.push(" OR id IN (SELECT experiment_id FROM experiment_shares WHERE user = ").push_bind(v.clone());
+            q.push(") OR id IN (").push(TAUGHT_RUNS).push_bind(v.clone());
             q.push("))");
         }
         q.push(" ORDER BY id DESC LIMIT ").push_bind(i64::from(f.limit));
@@ -526,13 +532,19 @@ impl Store {
         Ok((r.get::<i64, _>(0) as u64, r.get(1)))
     }
 
-    /// Whether experiment `id` is shared with `user`.
+    /// Whether experiment `id` is shared with `user`: by a share, or as a run made for an
+    /// assignment of a course `user` teaches (read-only, like a share: `classes/`).
     pub async fn shared_with(&self, id: ExperimentId, user: &str) -> StoreResult<bool> {
-        let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM experiment_shares WHERE experiment_id = ? AND user = ?")
-            .bind(id)
-            .bind(user)
-            .fetch_one(&self.pool)
-            .await?;
+        let n: i64 = sqlx::query_scalar(&format!(
+            "SELECT (SELECT COUNT(*) FROM experiment_shares WHERE experiment_id = ? AND user = ?) + \
+             (SELECT COUNT(*) FROM ({TAUGHT_RUNS}?) WHERE experiment_id = ?)"
+        ))
+        .bind(id)
+        .bind(user)
+        .bind(user)
+        .bind(id)
+        .fetch_one(&self.pool)
+        .await?;
         Ok(n > 0)
     }
 

@@ -13,11 +13,11 @@ export async function render(root, [id]) {
     <div class="grid2"><section class="card"><h2>Graded on</h2><ul>${a.criteria.map((c) => `<li>${esc(criterionText(c))}: ${c.points} points</li>`).join('')}</ul>
       <p>Out of ${a.max_score}. Your best: <b id="best">${a.my_best === null ? 'no score yet' : fmt(a.my_best, 1)}</b>.</p></section>
     <section class="card"><h2>The experiment</h2><p>Fixed by the assignment:</p><ul>${fixed}</ul>
-      <form id="run"><p class="muted">Your design (empty: the paper's value).</p><div class="fields">
+      <form id="run"><p class="muted">You set: ${a.student_fields.map(esc).join(', ') || 'nothing'} (empty: the paper's value); everything else is the assignment's or the default.</p><div class="fields" ${a.student_fields.includes('gains') ? '' : 'hidden'}>
       <label>IRC gain Kc<input name="kc" type="number" step="any" min="0" max="100" placeholder="paper"></label>
       <label>Feed-through Df (N m/rad)<input name="df" type="number" step="any" min="0" max="100" placeholder="paper"></label>
       <label>Inner-loop α (s)<input name="alpha" type="number" step="any" min="0.002" max="0.1" placeholder="paper"></label>
-      <label>Seed<input name="seed" type="number" min="0" step="1" value="1"></label></div>
+      </div><div class="fields" ${a.student_fields.includes('seed') ? '' : 'hidden'}><label>Seed<input name="seed" type="number" min="0" step="1" value="1"></label></div>
       <p class="err" id="err" role="alert"></p><button class="primary" type="submit">Run it</button> <span id="said" role="status" aria-live="polite"></span></form></section></div>
     <section class="card"><h2>Your runs</h2><div id="mine"></div></section>
     ${teaches ? '<section class="card"><h2>The class</h2><div id="class">Loading…</div></section>' : ''}`;
@@ -34,7 +34,9 @@ export async function render(root, [id]) {
     e.preventDefault();
     const gains = {};
     for (const k of ['kc', 'df', 'alpha']) if (f[k].value !== '') gains[k] = Number(f[k].value);
-    const body = { seed: Number(f.seed.value || 1), ...(Object.keys(gains).length ? { gains } : {}) };
+    const body = {};
+    if (a.student_fields.includes('seed')) body.seed = Number(f.seed.value || 1);
+    if (a.student_fields.includes('gains') && Object.keys(gains).length) body.gains = gains;
     try {
       const r = await post(`/api/v1/assignments/${id}/runs`, body);
       root.querySelector('#said').innerHTML = `Run <a href="/experiments/${r.id}">#${r.id}</a> queued; it is scored when it ends.`;
