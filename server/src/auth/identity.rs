@@ -6,7 +6,7 @@
 
 use sqlx::Row;
 
-use super::accounts::{insert_session, SESSION_HOURS};
+use super::accounts::SESSION_HOURS;
 use super::secret::{random_hex, sha256};
 use super::{Accounts, AuthError, Principal, Role, Scopes};
 use crate::time::now_rfc3339;
@@ -137,17 +137,7 @@ impl Accounts {
     /// Signs `x` in: its account (made at the first sign-in) and a new session cookie.
     pub async fn sign_in_external(&self, x: &External) -> Result<(String, Principal), AuthError> {
         let (user_id, name) = self.external_user(x).await?;
-        let secret = random_hex(32);
-        let hash = sha256(&secret);
-        self.store
-            .write(move |c| {
-                let hash = hash.clone();
-                Box::pin(async move {
-                    insert_session(c, &hash, user_id, "session", SESSION_HOURS).await?;
-                    Ok(Ok::<_, AuthError>(()))
-                })
-            })
-            .await??;
+        let secret = self.new_session(user_id, "session", SESSION_HOURS).await?;
         let role: String = sqlx::query_scalar("SELECT role FROM users WHERE id = ?")
             .bind(user_id)
             .fetch_one(self.store.reader())

@@ -122,6 +122,17 @@ fn trim(u: &str) -> &str {
     u.trim_end_matches('/')
 }
 
+/// Makes room in a map of logins in flight: those older than `life` go, and the oldest when
+/// `max` are left (the LTI logins and deep links keep theirs the same way).
+pub fn make_room<T>(m: &mut HashMap<String, T>, at: impl Fn(&T) -> Instant, life: Duration, max: usize) {
+    m.retain(|_, v| at(v).elapsed() < life);
+    if m.len() >= max {
+        if let Some(k) = m.iter().min_by_key(|(_, v)| at(v)).map(|(k, _)| k.clone()) {
+            m.remove(&k);
+        }
+    }
+}
+
 /// The role `claims` give, by the configured claim and values.
 pub fn role_of(cfg: &SsoConfig, claims: &serde_json::Value) -> Role {
     let Some(name) = &cfg.role_claim else { return Role::Student };
@@ -192,12 +203,7 @@ impl Sso {
         let challenge = b64url(&sha2::Sha256::digest(verifier.as_bytes()));
         {
             let mut p = self.pending.lock().expect("sso lock");
-            p.retain(|_, v| v.at.elapsed() < PENDING_FOR);
-            if p.len() >= MAX_PENDING {
-                if let Some(oldest) = p.iter().min_by_key(|(_, v)| v.at).map(|(k, _)| k.clone()) {
-                    p.remove(&oldest);
-                }
-            }
+            make_room(&mut p, |v| v.at, PENDING_FOR, MAX_PENDING);
             p.insert(
                 state.clone(),
                 Pending {

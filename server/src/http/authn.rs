@@ -33,12 +33,17 @@ pub const ANONYMOUS: [&str; 10] = [
 /// The session cookie's name.
 pub const COOKIE: &str = "rgw_session";
 
-/// The session cookie's value in a `Cookie` header.
-pub fn session_cookie(headers: &axum::http::HeaderMap) -> Option<String> {
+/// The value of cookie `name` in the `Cookie` headers.
+pub fn cookie(headers: &axum::http::HeaderMap, name: &str) -> Option<String> {
     headers.get_all(header::COOKIE).iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(';')).find_map(|kv| {
         let (k, v) = kv.trim().split_once('=')?;
-        (k == COOKIE && !v.is_empty()).then(|| v.to_string())
+        (k == name && !v.is_empty()).then(|| v.to_string())
     })
+}
+
+/// The session cookie's value in a `Cookie` header.
+pub fn session_cookie(headers: &axum::http::HeaderMap) -> Option<String> {
+    cookie(headers, COOKIE)
 }
 
 /// The `?token=` of a WebSocket upgrade to a live route (`http::ws`): tools that open a

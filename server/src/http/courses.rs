@@ -84,7 +84,7 @@ pub(super) async fn role_in(state: &AppState, p: &Principal, id: i64) -> ApiResu
 }
 
 /// A path's id: a positive integer, else no such thing (404).
-fn id_of(what: &str, s: &str) -> ApiResult<i64> {
+pub(super) fn id_of(what: &str, s: &str) -> ApiResult<i64> {
     s.parse::<i64>().ok().filter(|v| *v > 0).ok_or_else(|| ApiError::NotFound(format!("no {what} {s:?}")))
 }
 

@@ -83,13 +83,6 @@ fn tool(base: &str) -> ToolConfig {
     }
 }
 
-fn cookie(headers: &HeaderMap, name: &str) -> Option<String> {
-    headers.get_all(header::COOKIE).iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(';')).find_map(|kv| {
-        let (k, v) = kv.trim().split_once('=')?;
-        (k == name && !v.is_empty()).then(|| v.to_string())
-    })
-}
-
 /// The login cookie: SameSite=None (the launch is a cross-site POST from the LMS) needs
 /// Secure, so behind TLS only; without TLS (a loopback trial) it is Lax and not required.
 fn login_cookie(client: &Client, value: &str, max_age: i64) -> String {
@@ -195,7 +188,7 @@ pub async fn launch(
     Form(f): Form<LaunchForm>,
 ) -> ApiResult<Response> {
     entry_gate(&state, &client)?;
-    let binding = cookie(&headers, LOGIN_COOKIE);
+    let binding = super::authn::cookie(&headers, LOGIN_COOKIE);
     let (platform, claims) = match state.lti.launch(&f.id_token, &f.state, binding.as_deref(), client.tls).await {
         Ok(x) => x,
         Err(e) => {
@@ -398,7 +391,7 @@ pub async fn deep_link_answer(
             Some(&d.platform.name),
         )
         .await;
-    let origin = d.settings.return_url.splitn(4, '/').take(3).collect::<Vec<_>>().join("/");
+    let origin = crate::lti::launch::origin(&d.settings.return_url);
     let nonce = crate::auth::secret::random_hex(16);
     let body = format!(
         "<p>Placing <b>{}</b> in {}...</p><form id=\"back\" method=\"post\" action=\"{}\"><input type=\"hidden\" name=\"JWT\" value=\"{}\">\
@@ -459,8 +452,7 @@ pub async fn remove_platform(
     Path(id): Path<String>,
 ) -> ApiResult<StatusCode> {
     require_admin(&p)?;
-    let id =
-        id.parse::<i64>().ok().filter(|v| *v > 0).ok_or_else(|| ApiError::NotFound(format!("no platform {id:?}")))?;
+    let id = super::courses::id_of("platform", &id)?;
     if !state.lti.remove_platform(id).await? {
         return Err(ApiError::NotFound(format!("no platform {id}")));
     }

@@ -87,13 +87,6 @@ pub struct CallbackQuery {
     pub error_description: Option<String>,
 }
 
-fn cookie(headers: &HeaderMap, name: &str) -> Option<String> {
-    headers.get_all(header::COOKIE).iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(';')).find_map(|kv| {
-        let (k, v) = kv.trim().split_once('=')?;
-        (k == name && !v.is_empty()).then(|| v.to_string())
-    })
-}
-
 /// The provider's answer: the code exchanged, the id_token checked, a session made.
 #[utoipa::path(get, path = "/api/v1/auth/sso/callback", tag = "auth", params(CallbackQuery),
     responses((status = 303, description = "Signed in; to the dashboard"),
@@ -119,7 +112,7 @@ pub async fn callback(
     let (Some(code), Some(st)) = (q.code, q.state) else {
         return Err(ApiError::invalid("code", "the provider's answer has no code and state"));
     };
-    let x = match sso.finish(&code, &st, cookie(&headers, SSO_COOKIE).as_deref()).await {
+    let x = match sso.finish(&code, &st, super::authn::cookie(&headers, SSO_COOKIE).as_deref()).await {
         Ok(x) => x,
         Err(e) => {
             super::lti::audit_refusal(&state, &client, "sso", "sso.login-refused", &e.to_string()).await;

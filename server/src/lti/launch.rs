@@ -16,6 +16,7 @@ use serde_json::Value;
 use super::{claim, Lti, LtiError, Platform};
 use crate::auth::jwt::{now_s, Expect, JwtError, LEEWAY_S};
 use crate::auth::secret::{random_hex, same, sha256};
+use crate::auth::sso::make_room;
 use crate::auth::Role;
 
 /// A login must come back as a launch within this time.
@@ -72,13 +73,9 @@ pub struct PendingDeepLink {
 #[derive(Debug, Default)]
 pub(crate) struct PendingDeepLinks(std::sync::Mutex<HashMap<String, PendingDeepLink>>);
 
-fn bounded<T>(m: &mut HashMap<String, T>, at: impl Fn(&T) -> Instant, life: Duration) {
-    m.retain(|_, v| at(v).elapsed() < life);
-    if m.len() >= MAX_PENDING {
-        if let Some(k) = m.iter().min_by_key(|(_, v)| at(v)).map(|(k, _)| k.clone()) {
-            m.remove(&k);
-        }
-    }
+/// The origin (scheme and host) of a URL.
+pub fn origin(u: &str) -> String {
+    u.splitn(4, '/').take(3).collect::<Vec<_>>().join("/")
 }
 
 /// What a checked launch says.
@@ -195,7 +192,6 @@ impl Lti {
             }
         }
         // The link must point at this tool (a login for another tool's address is not ours).
-        let origin = |u: &str| u.splitn(4, '/').take(3).collect::<Vec<_>>().join("/");
         if origin(&q.target_link_uri) != origin(launch_url) {
             return Err(LtiError::Refused(format!(
                 "target_link_uri: {:?} is not this tool ({})",
@@ -209,7 +205,7 @@ impl Lti {
         let (state, nonce, binding) = (random_hex(24), random_hex(24), random_hex(24));
         {
             let mut m = self.pending.0.lock().expect("lti lock");
-            bounded(&mut m, |l| l.at, LOGIN_FOR);
+            make_room(&mut m, |l| l.at, LOGIN_FOR, MAX_PENDING);
             m.insert(
                 state.clone(),
                 Login { platform: p.id, nonce: nonce.clone(), binding: sha256(&binding), at: Instant::now() },
@@ -311,7 +307,7 @@ impl Lti {
         let settings = claims.deep_link.clone()?;
         let id = random_hex(16);
         let mut m = self.deep_links.0.lock().expect("lti lock");
-        bounded(&mut m, |d| d.at, DEEP_LINK_FOR);
+        make_room(&mut m, |d| d.at, DEEP_LINK_FOR, MAX_PENDING);
         m.insert(
             id.clone(),
             PendingDeepLink {
