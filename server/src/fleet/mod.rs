@@ -89,8 +89,18 @@ pub struct Fleet {
     pub verifier: envelope::Verifier,
     pub keys: Keys,
     session: tokio::sync::watch::Sender<Option<zenoh::Session>>,
-    remote: Mutex<BTreeMap<String, RemoteRig>>,
+    remote: Mutex<Seen>,
     local: Vec<String>,
+}
+
+/// What this gateway has seen of the others, under one lock: the rigs described so far and
+/// the rigs whose liveliness token is up now. A descriptor may arrive after its gateway's
+/// token went away (the query was answered just before a kill): it is then recorded
+/// offline, so the token alone says online.
+#[derive(Debug, Default)]
+struct Seen {
+    rigs: BTreeMap<String, RemoteRig>,
+    alive: std::collections::BTreeSet<String>,
 }
 
 impl Fleet {
@@ -103,7 +113,7 @@ impl Fleet {
             credential,
             keys,
             session: tokio::sync::watch::channel(None).0,
-            remote: Mutex::new(BTreeMap::new()),
+            remote: Mutex::new(Seen::default()),
             local,
         })
     }
@@ -162,9 +172,13 @@ impl Fleet {
                 let Some(rig) = me.keys.rig_of(sample.key_expr().as_str()) else { continue };
                 let Ok(v) = serde_json::from_slice::<serde_json::Value>(&sample.payload().to_bytes()) else { continue };
                 if v["event"] == "rig-state" {
-                    if let (Some(st), Some(r)) = (v["status"].as_str(), me.remote.lock().expect("fleet").get_mut(&rig))
+                    if let (Some(st), Some(r)) =
+                        (v["status"].as_str(), me.remote.lock().expect("fleet").rigs.get_mut(&rig))
                     {
-                        r.rig.state = st.to_string();
+                        // A status sent just before the gateway went away does not revive it.
+                        if r.online {
+                            r.rig.state = st.to_string();
+                        }
                     }
                 }
             }
@@ -193,8 +207,7 @@ impl Fleet {
                     if d.id != rig {
                         continue;
                     }
-                    let mut m = self.remote.lock().expect("fleet");
-                    m.insert(rig.to_string(), RemoteRig { rig: d, online: true, since: crate::time::now_rfc3339() });
+                    self.record(d);
                     return;
                 }
             }
@@ -204,8 +217,25 @@ impl Fleet {
         tracing::warn!(rig, "fleet: the rig's gateway never answered for its descriptor");
     }
 
+    /// Records a rig's descriptor: online if its token is up now, else offline.
+    fn record(&self, d: Descriptor) {
+        let mut seen = self.remote.lock().expect("fleet");
+        let online = seen.alive.contains(&d.id);
+        let mut r = RemoteRig { rig: d, online, since: crate::time::now_rfc3339() };
+        if !online {
+            r.rig.state = "offline".into();
+        }
+        seen.rigs.insert(r.rig.id.clone(), r);
+    }
+
     fn set_online(&self, rig: &str, online: bool) {
-        if let Some(r) = self.remote.lock().expect("fleet").get_mut(rig) {
+        let mut seen = self.remote.lock().expect("fleet");
+        if online {
+            seen.alive.insert(rig.to_string());
+        } else {
+            seen.alive.remove(rig);
+        }
+        if let Some(r) = seen.rigs.get_mut(rig) {
             if r.online != online {
                 r.online = online;
                 r.since = crate::time::now_rfc3339();
@@ -218,13 +248,13 @@ impl Fleet {
 
     /// The other gateways' rigs seen so far, by id.
     pub fn remote_rigs(&self) -> Vec<RemoteRig> {
-        self.remote.lock().expect("fleet").values().cloned().collect()
+        self.remote.lock().expect("fleet").rigs.values().cloned().collect()
     }
 
     /// Whether `rig` is another gateway's (known to this one).
     pub fn is_remote(&self, rig: &str) -> bool {
         // Without a credential no rig is ever listed: say why (503) rather than "no such rig".
-        self.enabled && (self.credential.is_none() || self.remote.lock().expect("fleet").contains_key(rig))
+        self.enabled && (self.credential.is_none() || self.remote.lock().expect("fleet").rigs.contains_key(rig))
     }
 
     /// Forwards `op` with `body` for `caller` to `rig`'s gateway at `key`; its answer.
@@ -237,7 +267,7 @@ impl Fleet {
         body: serde_json::Value,
     ) -> Result<Answer, FleetError> {
         let cred = self.credential.as_deref().ok_or(FleetError::NoCredential)?;
-        let owner = self.remote.lock().expect("fleet").get(rig).map(|r| (r.online, r.rig.gateway.clone()));
+        let owner = self.remote.lock().expect("fleet").rigs.get(rig).map(|r| (r.online, r.rig.gateway.clone()));
         let gateway = match owner {
             None => return Err(FleetError::Unknown(rig.into())),
             Some((false, _)) => return Err(FleetError::Offline(rig.into())),
@@ -290,5 +320,36 @@ mod tests {
         assert_eq!(super::parse_id(":17"), None);
         assert_eq!(super::parse_id("arm2:x"), None);
         assert_eq!(super::parse_id("arm2:0"), None);
+    }
+
+    fn descriptor(id: &str) -> super::Descriptor {
+        super::Descriptor {
+            id: id.into(),
+            gateway: "gw-c".into(),
+            backend: "sim".into(),
+            pacing: "realtime".into(),
+            mounted_payload_kg: 0.0,
+            state: "idle".into(),
+        }
+    }
+
+    /// The race the fleet test met in CI (2026-12-23): the descriptor query was answered just
+    /// before the gateway was killed, and recorded after its token's Delete. The token alone
+    /// says online, so the rig stays offline.
+    #[test]
+    fn a_descriptor_that_lands_after_the_token_went_away_is_offline() {
+        let f = super::Fleet::new(true, "gw-a".into(), Some("k".into()), crate::live::keys::Keys::new("lab"), vec![]);
+        f.set_online("armC", true);
+        f.set_online("armC", false);
+        f.record(descriptor("armC"));
+        let r = &f.remote_rigs()[0];
+        assert!(!r.online);
+        assert_eq!(r.rig.state, "offline");
+        // Token up again: the descriptor that follows records it online with its state.
+        f.set_online("armC", true);
+        f.record(descriptor("armC"));
+        let r = &f.remote_rigs()[0];
+        assert!(r.online);
+        assert_eq!(r.rig.state, "idle");
     }
 }
