@@ -209,8 +209,9 @@ async fn concurrent_submissions_cannot_beat_a_quota() {
     user_add(&dir, "ada", "student");
     let ada = client_with(&token_for(&dir, "ada"));
     let url = format!("{}/api/v1/experiments", gw.url);
-    // Realtime runs stay queued behind each other: all 40 are live while the burst lasts.
-    let rt = json!({"rig": "sim", "pacing": "realtime", "duration_s": 5});
+    // Realtime runs stay queued behind each other: all 40 are live while the burst lasts
+    // (60 s each, so that not even the first ends during a burst slowed by a loaded machine).
+    let rt = json!({"rig": "sim", "pacing": "realtime", "duration_s": 60});
     let codes = futures::future::join_all((0..40).map(|_| post(&ada, &url, &rt))).await;
     let admitted = codes.iter().filter(|(s, _)| *s == 202).count();
     let refused = codes.iter().filter(|(s, _)| *s == 429).count();

@@ -272,8 +272,34 @@ pub async fn exposition(
     }
     head(&mut body, "rig_gateway_db_commit_seconds", "histogram", "Duration of the store's group commits.");
     histogram(&mut body, "rig_gateway_db_commit_seconds", "", &state.jobs.store().commit_times());
+    phases(&mut body, &state);
     storage(&mut body, &state);
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body).into_response()
+}
+
+/// Where batch experiments' time goes, and the writer's share of it (ARCHITECTURE.md, "A
+/// batch run"): sums, so that a bench or a dashboard divides two readings.
+fn phases(body: &mut String, state: &AppState) {
+    let p = state.jobs.batch_phases();
+    let s = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed) as f64 * 1e-9;
+    head(body, "rig_gateway_batch_jobs_timed_total", "counter", "Batch experiments that succeeded and were timed.");
+    let _ = writeln!(body, "rig_gateway_batch_jobs_timed_total {}", p.jobs.load(Ordering::Relaxed));
+    head(
+        body,
+        "rig_gateway_batch_phase_seconds_total",
+        "counter",
+        "Wall time of the timed batch experiments, by phase: admission, queue, run (simulation, metrics, samples handed over), end (every write committed).",
+    );
+    for (phase, v) in [("admission", &p.admission_ns), ("queue", &p.queue_ns), ("run", &p.run_ns), ("end", &p.end_ns)] {
+        let _ = writeln!(body, "rig_gateway_batch_phase_seconds_total{{phase=\"{phase}\"}} {:e}", s(v));
+    }
+    let t = state.jobs.store().op_times();
+    head(body, "rig_gateway_db_op_seconds_total", "counter", "Time the writer spent applying record writes, by kind.");
+    let _ = writeln!(body, "rig_gateway_db_op_seconds_total{{op=\"samples\"}} {:e}", s(&t.samples_ns));
+    let _ = writeln!(body, "rig_gateway_db_op_seconds_total{{op=\"finish\"}} {:e}", s(&t.finish_ns));
+    head(body, "rig_gateway_db_ops_total", "counter", "Record writes applied, by kind.");
+    let _ = writeln!(body, "rig_gateway_db_ops_total{{op=\"samples\"}} {}", t.samples_ops.load(Ordering::Relaxed));
+    let _ = writeln!(body, "rig_gateway_db_ops_total{{op=\"finish\"}} {}", t.finish_ops.load(Ordering::Relaxed));
 }
 
 fn storage(body: &mut String, state: &AppState) {

@@ -79,6 +79,7 @@ impl Jobs {
         lease_epoch: Option<u64>,
         note: Option<String>,
     ) -> JobResult<Admitted> {
+        let t0 = std::time::Instant::now();
         if self.shutting_down.load(Ordering::Acquire) {
             return Err(JobError::ShuttingDown);
         }
@@ -153,6 +154,7 @@ impl Jobs {
         let queue_position = self.enqueue(id, &req, spec, ticket, lease.map(|l| l.0));
         if let Some(h) = self.handle(id) {
             h.video_bytes.store(video, Ordering::Release);
+            h.admission_ns.store(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         }
         let lease_epoch = lease.map(|l| l.1);
         let mut e = EventFrame::new(&req.rig, "queued", Some(id));
@@ -178,11 +180,16 @@ impl Jobs {
     /// Refuses a record that would take its owner past `storage.quota_mb_per_owner`.
     async fn check_quota(&self, owner: &str, ticks: u64, video: u64) -> JobResult<()> {
         let Some(quota) = self.store.options().quota_bytes_per_owner else { return Ok(()) };
-        let stored = self.store.owner_bytes(owner).await?;
+        // The live jobs first, then the stored records: a job ends by committing its record,
+        // then leaving the live set, so one that ends between the two reads is counted at
+        // least once. The other order missed it (read neither stored yet nor live any more):
+        // a fifth record fitted a quota of four (2026-12-23, once a record's end no longer
+        // read its samples back and jobs ended sooner).
         let pending: u64 = {
             let live = self.live.lock().expect("live lock");
             live.values().filter(|h| h.owner == owner).map(|h| h.ticket.bytes()).sum()
         };
+        let stored = self.store.owner_bytes(owner).await?;
         let needed = record_bytes(ticks) + video;
         if stored + pending + needed > quota {
             return Err(

@@ -40,6 +40,7 @@ impl Jobs {
         if let Some(why) = self.storage_refusal(h) {
             return self.end(h, fail(&why)).await;
         }
+        let picked = Instant::now();
         self.store.set_running(h.id).await?;
         h.status.send_replace(Status::Running);
         *h.started.lock().expect("started lock") = Some(Instant::now());
@@ -64,7 +65,8 @@ impl Jobs {
             (r, (done.count, done.metrics), store_error.or(done.error))
         })
         .await;
-        let wall = t0.elapsed().as_secs_f64();
+        let ran = t0.elapsed();
+        let wall = ran.as_secs_f64();
         let f = match result {
             _ if h.storage_fault().is_some() => fail(h.storage_fault().map_or("storage", Fault::cause)),
             Err(e) => fail(&format!("the simulation panicked: {e}")),
@@ -92,6 +94,17 @@ impl Jobs {
                 }
             }
         };
-        self.end(h, f).await
+        let succeeded = f.status == Status::Succeeded;
+        let t_end = Instant::now();
+        let r = self.end(h, f).await;
+        if succeeded && r.is_ok() {
+            let admission = std::time::Duration::from_nanos(h.admission_ns.load(Ordering::Relaxed));
+            // The queue ends when a worker picks the job; setting it running is the end's
+            // counterpart (a write awaited), counted with the end.
+            let queue = picked.saturating_duration_since(h.queued);
+            let end = t_end.elapsed() + (t0 - picked);
+            self.phases.add(admission, queue, ran, end);
+        }
+        r
     }
 }

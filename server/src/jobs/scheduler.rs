@@ -8,7 +8,7 @@
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use rt_core::experiment::ExperimentSpec;
 use rt_core::sample::Sample;
@@ -53,6 +53,35 @@ pub(crate) struct JobHandle {
     /// Bytes of video the ticket promises (a realtime run on a rig with a camera; 0: none
     /// is kept).
     pub video_bytes: AtomicU64,
+    /// When it was queued, and how long its admission took (ns), for [`BatchPhases`].
+    pub queued: Instant,
+    pub admission_ns: AtomicU64,
+}
+
+/// Where batch experiments' wall time goes, summed over the batch jobs that succeeded (ns),
+/// for /metrics (`rig_gateway_batch_phase_seconds_total`): admission (from the request's
+/// arrival at the jobs layer to its record stored and queued), the queue, the run (the
+/// simulation, its metrics and the hand-over of its samples, on a blocking thread), and the
+/// end (until the writer committed every sample and the record's end). The writer's own
+/// share is in `rig_gateway_db_op_seconds_total`.
+#[derive(Debug, Default)]
+pub struct BatchPhases {
+    pub jobs: AtomicU64,
+    pub admission_ns: AtomicU64,
+    pub queue_ns: AtomicU64,
+    pub run_ns: AtomicU64,
+    pub end_ns: AtomicU64,
+}
+
+impl BatchPhases {
+    pub(super) fn add(&self, admission: Duration, queue: Duration, run: Duration, end: Duration) {
+        let ns = |d: Duration| d.as_nanos() as u64;
+        self.jobs.fetch_add(1, Ordering::Relaxed);
+        self.admission_ns.fetch_add(ns(admission), Ordering::Relaxed);
+        self.queue_ns.fetch_add(ns(queue), Ordering::Relaxed);
+        self.run_ns.fetch_add(ns(run), Ordering::Relaxed);
+        self.end_ns.fetch_add(ns(end), Ordering::Relaxed);
+    }
 }
 
 /// The cause recorded when a slot's end stops its experiment.
@@ -97,6 +126,8 @@ pub struct Jobs {
     camera_record: std::sync::OnceLock<crate::config::camera::RecordPolicy>,
     /// Told the id of every experiment whose end was stored (the grader of `classes`).
     ended: std::sync::OnceLock<tokio::sync::mpsc::UnboundedSender<ExperimentId>>,
+    /// Where batch jobs' time goes.
+    pub(super) phases: BatchPhases,
 }
 
 /// A long-poll waiting for its experiment to end, counted while it lives.
@@ -136,7 +167,13 @@ impl Jobs {
             long_polls: AtomicU64::new(0),
             camera_record: std::sync::OnceLock::new(),
             ended: std::sync::OnceLock::new(),
+            phases: BatchPhases::default(),
         })
+    }
+
+    /// Where batch experiments' wall time went so far.
+    pub fn batch_phases(&self) -> &BatchPhases {
+        &self.phases
     }
 
     /// Where the ids of ended experiments go (set once, at start: the grader).
@@ -287,6 +324,8 @@ impl Jobs {
             stamp,
             stop_cause: Mutex::new(None),
             video_bytes: AtomicU64::new(0),
+            queued: Instant::now(),
+            admission_ns: AtomicU64::new(0),
         });
         self.live.lock().expect("live lock").insert(id, h);
         match req.pacing {

@@ -21,14 +21,20 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
-use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
+use futures::stream::SplitStream;
+use futures::{SinkExt, StreamExt};
 use serde::Deserialize;
 use serde_json::json;
-use tokio::sync::broadcast::{self, error::RecvError};
+use tokio::sync::broadcast::{
+    self,
+    error::{RecvError, TryRecvError},
+};
+use tokio::sync::mpsc;
 
 use super::guard::Guard;
-use super::hub::{Event, Frame, Live, Viewer, RATES};
+use super::hub::{Counters, Event, Frame, Live, Viewer, RATES};
 
 #[derive(Debug, Deserialize)]
 #[serde(tag = "op", rename_all = "lowercase", deny_unknown_fields)]
@@ -69,6 +75,42 @@ struct Sub {
     binary: bool,
     rig: String,
     events: Option<broadcast::Receiver<Arc<Event>>>,
+    /// Withholding an experiment's samples from this viewer (told once per experiment).
+    hidden: bool,
+}
+
+/// What a frame (or a lag) becomes for this viewer.
+enum Out {
+    Send(Message),
+    /// Withheld (the viewer was told once).
+    Skip,
+    /// The stream ended.
+    End,
+}
+
+impl Sub {
+    fn message(&mut self, viewer: &Viewer, f: Result<Arc<Frame>, RecvError>, counters: &Counters) -> Out {
+        match f {
+            Ok(f) => {
+                if !super::hub::sees(viewer, f.audience.as_deref()) {
+                    if self.hidden {
+                        return Out::Skip;
+                    }
+                    self.hidden = true;
+                    let m = json!({"type": "hidden", "v": 1, "rig": self.rig,
+                        "detail": "the rig is running another user's experiment: its samples are private until it ends"});
+                    return Out::Send(Message::Text(m.to_string().into()));
+                }
+                self.hidden = false;
+                Out::Send(if self.binary { Message::Binary(f.binary.clone()) } else { Message::Text(f.json.clone()) })
+            }
+            Err(RecvError::Lagged(n)) => {
+                counters.ws_frames_dropped.fetch_add(n, Ordering::Relaxed);
+                Out::Send(Message::Text(json!({"type": "lag", "v": 1, "dropped_frames": n}).to_string().into()))
+            }
+            Err(RecvError::Closed) => Out::End,
+        }
+    }
 }
 
 async fn recv_frame(s: &mut Option<broadcast::Receiver<Arc<Frame>>>) -> Result<Arc<Frame>, RecvError> {
@@ -85,114 +127,201 @@ async fn recv_event(s: &mut Option<broadcast::Receiver<Arc<Event>>>) -> Result<A
     }
 }
 
-async fn session(mut socket: WebSocket, live: Arc<Live>, viewer: Viewer, guard: Guard) {
-    let counters = live.counters.clone();
-    counters.ws_clients.fetch_add(1, Ordering::Relaxed);
-    let mut sub = Sub { frames: None, binary: false, rig: String::new(), events: None };
-    let mut ping = tokio::time::interval(Duration::from_secs(15));
-    ping.tick().await;
-    let mut last_heard = tokio::time::Instant::now();
-    let mut closing = live.closing.subscribe();
-    // Withholding an experiment's samples from this viewer (told once per experiment).
-    let mut hidden = false;
-    let mut guard = guard;
+/// What the reading half tells the writing half.
+enum Control {
+    /// A request from the client.
+    Text(Utf8Bytes),
+    /// Anything else heard from the client (a pong, a ping): it is alive.
+    Heard,
+    /// Close with this frame: the gateway shuts down, or the credential stopped holding.
+    Close(CloseFrame),
+}
+
+/// A frame older than this when it is taken means this viewer is behind: take what else is
+/// queued for it too, and send it all with one write.
+const BEHIND_NS: u64 = 2_000_000;
+/// Frames at most per write.
+const MAX_BATCH: usize = 32;
+/// Frames counted in the shared counter at a time (one atomic add per this many).
+const COUNT_EVERY: u64 = 64;
+/// A client that takes nothing for this long is gone.
+const SEND_LIMIT: Duration = Duration::from_secs(30);
+
+/// `fut` bounded by `limit`, without arming a timer when it completes at once (the common
+/// case: a frame fits the socket's buffer): a timer per frame per viewer was a lock taken
+/// and released on the runtime's timer wheel for every frame.
+pub(super) async fn within<F: std::future::Future>(fut: F, limit: Duration) -> Option<F::Output> {
+    let mut fut = std::pin::pin!(fut);
+    if let Some(v) = futures::future::poll_immediate(&mut fut).await {
+        return Some(v);
+    }
+    tokio::time::timeout(limit, fut).await.ok()
+}
+
+/// Why a live session must close from outside it, once it must: the gateway shuts down
+/// (1001), or the session's credential stopped holding (1008, and why). Awaited where a
+/// wake-up is rare (the reading half here, a task of its own in `live::foxglove`), never
+/// beside every frame: polling a watch takes its notifier's lock, and the gateway's
+/// `closing` watch is shared by every session.
+pub(super) async fn outside_close(
+    mut closing: tokio::sync::watch::Receiver<bool>,
+    mut revoked: tokio::sync::watch::Receiver<Option<String>>,
+) -> (u16, String) {
+    let mut revoked_open = true;
     loop {
         tokio::select! {
             res = closing.changed() => {
-                let shutting = res.is_err() || *closing.borrow_and_update();
-                if !shutting {
+                if res.is_err() || *closing.borrow_and_update() {
+                    return (1001, "the gateway is shutting down".into());
+                }
+            }
+            res = revoked.changed(), if revoked_open => {
+                if res.is_err() {
+                    revoked_open = false;
                     continue;
                 }
-                let frame = axum::extract::ws::CloseFrame { code: 1001, reason: "the gateway is shutting down".into() };
-                let _ = socket.send(Message::Close(Some(frame))).await;
-                break;
-            }
-            Ok(()) = guard.revoked.changed() => {
-                let Some(why) = guard.revoked.borrow_and_update().clone() else { continue };
-                let frame = axum::extract::ws::CloseFrame { code: 1008, reason: close_reason(&why).into() };
-                let _ = socket.send(Message::Close(Some(frame))).await;
-                break;
-            }
-            msg = socket.recv() => {
-                let Some(Ok(msg)) = msg else { break };
-                last_heard = tokio::time::Instant::now();
-                match msg {
-                    Message::Text(t) => {
-                        let reply = handle(&live, &mut sub, t.as_str());
-                        if socket.send(Message::Text(reply.to_string().into())).await.is_err() {
-                            break;
-                        }
-                    }
-                    Message::Close(_) => break,
-                    _ => {}
+                if let Some(why) = revoked.borrow_and_update().clone() {
+                    return (1008, close_reason(&why));
                 }
             }
+        }
+    }
+}
+
+/// The reading half: the client's requests, and the reasons to close from outside.
+async fn read_half(
+    mut rx: SplitStream<WebSocket>,
+    ctl: mpsc::Sender<Control>,
+    closing: tokio::sync::watch::Receiver<bool>,
+    guard: Guard,
+) {
+    let mut outside = std::pin::pin!(outside_close(closing, guard.revoked.clone()));
+    loop {
+        let c = tokio::select! {
+            (code, reason) = &mut outside => Control::Close(CloseFrame { code, reason: reason.into() }),
+            msg = rx.next() => match msg {
+                Some(Ok(Message::Text(t))) => Control::Text(t),
+                Some(Ok(Message::Close(_)) | Err(_)) | None => return,
+                Some(Ok(_)) => Control::Heard,
+            }
+        };
+        let close = matches!(c, Control::Close(_));
+        if ctl.send(c).await.is_err() || close {
+            return;
+        }
+    }
+}
+
+/// The writing half: frames and events as they come, requests answered, pings. Only
+/// per-session channels and this viewer's broadcast receivers are polled per frame.
+async fn session(socket: WebSocket, live: Arc<Live>, viewer: Viewer, guard: Guard) {
+    let counters = live.counters.clone();
+    counters.ws_clients.fetch_add(1, Ordering::Relaxed);
+    let (mut tx, rx) = socket.split();
+    let (ctl_tx, mut ctl) = mpsc::channel(8);
+    let reader = tokio::spawn(read_half(rx, ctl_tx, live.closing.subscribe(), guard));
+    let mut sub = Sub { frames: None, binary: false, rig: String::new(), events: None, hidden: false };
+    let mut ping = tokio::time::interval(Duration::from_secs(15));
+    ping.tick().await;
+    let mut last_heard = tokio::time::Instant::now();
+    let mut batch: Vec<Message> = Vec::with_capacity(MAX_BATCH);
+    let mut uncounted = 0u64;
+    let close = loop {
+        tokio::select! {
+            c = ctl.recv() => match c {
+                None => break None,
+                Some(Control::Close(frame)) => break Some(frame),
+                Some(Control::Heard) => last_heard = tokio::time::Instant::now(),
+                Some(Control::Text(t)) => {
+                    last_heard = tokio::time::Instant::now();
+                    let reply = handle(&live, &mut sub, t.as_str());
+                    if tx.send(Message::Text(reply.to_string().into())).await.is_err() {
+                        break None;
+                    }
+                }
+            },
             f = recv_frame(&mut sub.frames) => {
-                if let Ok(f) = &f {
-                    let sees = super::hub::sees(&viewer, f.audience.as_deref());
-                    if !sees && hidden {
-                        continue;
-                    }
-                    if !sees {
-                        hidden = true;
-                        let m = json!({"type": "hidden", "v": 1, "rig": sub.rig,
-                            "detail": "the rig is running another user's experiment: its samples are private until it ends"});
-                        if socket.send(Message::Text(m.to_string().into())).await.is_err() {
+                let behind = f.as_ref().is_ok_and(|f| rt_core::rt::clock::monotonic_ns().saturating_sub(f.mono_ns) > BEHIND_NS);
+                let mut next = Some(f);
+                let mut ended = false;
+                while let Some(f) = next.take() {
+                    match sub.message(&viewer, f, &counters) {
+                        Out::Send(m) => batch.push(m),
+                        Out::Skip => {}
+                        Out::End => {
+                            ended = true;
                             break;
                         }
-                        continue;
                     }
-                    hidden = false;
-                }
-                let msg = match f {
-                    Ok(f) if sub.binary => Message::Binary(f.binary.clone()),
-                    Ok(f) => Message::Text(f.json.clone()),
-                    Err(RecvError::Lagged(n)) => {
-                        counters.ws_frames_dropped.fetch_add(n, Ordering::Relaxed);
-                        Message::Text(json!({"type": "lag", "v": 1, "dropped_frames": n}).to_string().into())
+                    if behind && batch.len() < MAX_BATCH {
+                        next = match sub.frames.as_mut().map(broadcast::Receiver::try_recv) {
+                            Some(Ok(f)) => Some(Ok(f)),
+                            Some(Err(TryRecvError::Lagged(n))) => Some(Err(RecvError::Lagged(n))),
+                            _ => None,
+                        };
                     }
-                    Err(RecvError::Closed) => break,
-                };
-                // A client that takes nothing for 30 s is gone: close it.
-                match tokio::time::timeout(Duration::from_secs(30), socket.send(msg)).await {
-                    Ok(Ok(())) => {}
-                    _ => break,
                 }
-                counters.ws_frames_sent.fetch_add(1, Ordering::Relaxed);
+                let sent = batch.len() as u64;
+                if sent > 0 {
+                    let write = async {
+                        for m in batch.drain(..) {
+                            tx.feed(m).await?;
+                        }
+                        tx.flush().await
+                    };
+                    if !matches!(within(write, SEND_LIMIT).await, Some(Ok(()))) {
+                        break None;
+                    }
+                    uncounted += sent;
+                    if uncounted >= COUNT_EVERY {
+                        counters.ws_frames_sent.fetch_add(std::mem::take(&mut uncounted), Ordering::Relaxed);
+                    }
+                }
+                if ended {
+                    break None;
+                }
             }
             e = recv_event(&mut sub.events) => {
                 match e {
                     Ok(e) if sub.rig.is_empty() || e.rig == sub.rig => {
                         if let Some(json) = e.json_for(&viewer) {
-                            if socket.send(Message::Text(json.clone())).await.is_err() {
-                                break;
+                            if tx.send(Message::Text(json.clone())).await.is_err() {
+                                break None;
                             }
                         }
                     }
                     Ok(_) => {}
                     Err(RecvError::Lagged(n)) => {
                         let m = json!({"type": "lag", "v": 1, "dropped_events": n}).to_string();
-                        if socket.send(Message::Text(m.into())).await.is_err() {
-                            break;
+                        if tx.send(Message::Text(m.into())).await.is_err() {
+                            break None;
                         }
                     }
-                    Err(RecvError::Closed) => break,
+                    Err(RecvError::Closed) => break None,
                 }
             }
             _ = ping.tick() => {
                 if last_heard.elapsed() > Duration::from_secs(60) {
-                    let _ = socket.send(Message::Close(None)).await;
-                    break;
+                    let _ = tx.send(Message::Close(None)).await;
+                    break None;
                 }
-                if socket.send(Message::Ping(axum::body::Bytes::from_static(b"rg"))).await.is_err() {
-                    break;
+                if tx.send(Message::Ping(axum::body::Bytes::from_static(b"rg"))).await.is_err() {
+                    break None;
                 }
             }
         }
-    }
+    };
+    counters.ws_frames_sent.fetch_add(uncounted, Ordering::Relaxed);
+    reader.abort();
     // Finish the closing handshake (tungstenite queues the reply to a client's close frame
     // until the next write), bounded for a client that takes nothing.
-    let _ = tokio::time::timeout(Duration::from_secs(1), futures::SinkExt::close(&mut socket)).await;
+    let _ = tokio::time::timeout(Duration::from_secs(1), async {
+        if let Some(frame) = close {
+            let _ = tx.send(Message::Close(Some(frame))).await;
+        }
+        let _ = tx.close().await;
+    })
+    .await;
     counters.ws_clients.fetch_sub(1, Ordering::Relaxed);
 }
 
@@ -238,6 +367,7 @@ fn handle(hub: &Live, sub: &mut Sub, text: &str) -> serde_json::Value {
                 }
             };
             sub.frames = Some(rx);
+            sub.hidden = false;
             sub.binary = binary;
             sub.rig = rig.clone();
             sub.events = events.unwrap_or(true).then(|| hub.events.subscribe());

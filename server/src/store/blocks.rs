@@ -28,16 +28,23 @@ pub fn decode(data: &[u8], out: &mut Vec<Sample>) {
     }
 }
 
+/// One sample's record, with `flags` as given.
+fn record(s: &Sample, flags: u32) -> [u8; RECORD] {
+    let mut r = [0u8; RECORD];
+    r[0..8].copy_from_slice(&s.t.to_le_bytes());
+    r[8..16].copy_from_slice(&s.seq.to_le_bytes());
+    for (i, x) in s.signals().into_iter().enumerate() {
+        r[16 + 8 * i..24 + 8 * i].copy_from_slice(&x.to_le_bytes());
+    }
+    r[72..76].copy_from_slice(&flags.to_le_bytes());
+    r
+}
+
 /// Encodes samples as one block.
 pub fn encode(samples: &[Sample]) -> Vec<u8> {
     let mut v = Vec::with_capacity(samples.len() * RECORD);
     for s in samples {
-        v.extend_from_slice(&s.t.to_le_bytes());
-        v.extend_from_slice(&s.seq.to_le_bytes());
-        for x in s.signals() {
-            v.extend_from_slice(&x.to_le_bytes());
-        }
-        v.extend_from_slice(&s.flags.to_le_bytes());
+        v.extend_from_slice(&record(s, s.flags));
     }
     v
 }
@@ -54,8 +61,9 @@ pub struct Digest(sha2::Sha256);
 impl Digest {
     pub fn update(&mut self, samples: &[Sample]) {
         use sha2::Digest as _;
-        let masked: Vec<Sample> = samples.iter().map(|s| Sample { flags: s.flags & DIGEST_MASK, ..*s }).collect();
-        self.0.update(encode(&masked));
+        for s in samples {
+            self.0.update(record(s, s.flags & DIGEST_MASK));
+        }
     }
     pub fn finish(self) -> String {
         use sha2::Digest as _;

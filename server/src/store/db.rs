@@ -30,7 +30,7 @@ use super::fault::{Fault, Health};
 use super::ops::{Ack, ExecFn, WriteOp};
 use super::rows::{ExperimentRow, Finish, ListFilter, NewExperiment};
 use super::space::{Space, Ticket};
-use super::writer::{writer, CommitTimes, WriterDeps};
+use super::writer::{writer, CommitTimes, OpTimes, WriterDeps};
 use crate::domain::{ExperimentId, Status};
 
 /// How the store guards its disk (TOML `[storage]`).
@@ -78,6 +78,7 @@ pub struct Store {
     pool: SqlitePool,
     writer: mpsc::Sender<WriteOp>,
     commits: CommitTimes,
+    op_times: Arc<OpTimes>,
     health: Arc<Health>,
     space: Arc<Space>,
     lost: Arc<Mutex<Option<LostWrites>>>,
@@ -169,6 +170,7 @@ impl Store {
         let pool = SqlitePoolOptions::new().max_connections(8).connect_with(opts.clone().read_only(true)).await?;
         let (tx, rx) = mpsc::channel(1024);
         let commits: CommitTimes = Arc::new(Mutex::new(Histogram::default()));
+        let op_times = Arc::new(OpTimes::default());
         let health = Arc::new(Health::default());
         let space = Space::new(dir, o.min_free_bytes, o.reserve_bytes);
         let (lost_tx, lost_rx) = mpsc::unbounded_channel();
@@ -179,12 +181,14 @@ impl Store {
             lost: lost_tx,
             inject: o.fault_injection_file.clone(),
             times: commits.clone(),
+            op_times: op_times.clone(),
         };
         tokio::spawn(writer(conn, rx, deps));
         Ok(Self {
             pool,
             writer: tx,
             commits,
+            op_times,
             health,
             space,
             lost: Arc::new(Mutex::new(Some(lost_rx))),
@@ -252,6 +256,11 @@ impl Store {
             return Err(StoreError::Fault { fault, detail });
         }
         self.space.admit(super::space::record_bytes(samples).saturating_add(extra)).map_err(StoreError::NoSpace)
+    }
+
+    /// Time spent applying sample batches and record ends so far.
+    pub fn op_times(&self) -> &OpTimes {
+        &self.op_times
     }
 
     /// Durations of the group commits so far, ns.

@@ -3,6 +3,7 @@
 //! tables). The writer ([`super::writer`]) decides when they run and what a failure becomes.
 
 use std::any::Any;
+use std::collections::HashMap;
 
 use futures::future::BoxFuture;
 use rt_core::sample::Sample;
@@ -111,6 +112,54 @@ async fn insert_samples(conn: &mut SqliteConnection, id: ExperimentId, samples: 
     Ok(())
 }
 
+/// A record's digest as its samples are applied, so that closing it need not read every
+/// block back (issue 30: that read was the larger part of a batch job's end). It is used
+/// only if it saw every stored sample, in order; otherwise the record is read back.
+#[derive(Debug, Clone, Default)]
+pub(super) struct Running {
+    digest: Digest,
+    count: u64,
+    next_seq: Option<u64>,
+    /// A batch arrived out of order: read back at the end.
+    broken: bool,
+}
+
+impl Running {
+    fn update(&mut self, samples: &[Sample]) {
+        let Some(first) = samples.first() else { return };
+        if self.next_seq.is_some_and(|n| n != first.seq) {
+            self.broken = true;
+        }
+        self.next_seq = Some(samples[samples.len() - 1].seq + 1);
+        self.count += samples.len() as u64;
+        self.digest.update(samples);
+    }
+}
+
+/// The running digests of the records being written: those of committed writes (kept by
+/// the writer), and the changes of the transaction being applied, which join them only if
+/// it commits (`None`: the record was closed or removed).
+#[derive(Debug)]
+pub(super) struct Digests<'a> {
+    pub committed: &'a HashMap<ExperimentId, Running>,
+    pub pending: HashMap<ExperimentId, Option<Running>>,
+}
+
+impl Digests<'_> {
+    fn update(&mut self, id: ExperimentId, samples: &[Sample]) {
+        let committed = self.committed;
+        let r = self.pending.entry(id).or_insert_with(|| Some(committed.get(&id).cloned().unwrap_or_default()));
+        r.get_or_insert_with(Running::default).update(samples);
+    }
+
+    fn take(&mut self, id: ExperimentId) -> Option<Running> {
+        match self.pending.insert(id, None) {
+            Some(r) => r,
+            None => self.committed.get(&id).cloned(),
+        }
+    }
+}
+
 /// The digest of what is stored of experiment `id` (see [`Digest`]), read back inside the
 /// transaction that closes the record.
 async fn digest_of(conn: &mut SqliteConnection, id: ExperimentId) -> Result<String, sqlx::Error> {
@@ -145,7 +194,7 @@ async fn history(
 }
 
 /// Applies one op inside the current transaction; returns what to acknowledge with.
-pub(super) async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Done, sqlx::Error> {
+pub(super) async fn apply(conn: &mut SqliteConnection, op: &WriteOp, d: &mut Digests<'_>) -> Result<Done, sqlx::Error> {
     if let WriteOp::Exec(f, _) = op {
         // A savepoint (sqlx nests `begin` inside the open transaction): a refusal undoes
         // this op's writes only.
@@ -158,11 +207,15 @@ pub(super) async fn apply(conn: &mut SqliteConnection, op: &WriteOp) -> Result<D
         }
         return Ok(Done::Exec(out));
     }
-    apply_record(conn, op).await.map(Done::Value)
+    apply_record(conn, op, d).await.map(Done::Value)
 }
 
 /// Applies one op of the experiment records.
-async fn apply_record(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Option<i64>, sqlx::Error> {
+async fn apply_record(
+    conn: &mut SqliteConnection,
+    op: &WriteOp,
+    d: &mut Digests<'_>,
+) -> Result<Option<i64>, sqlx::Error> {
     match op {
         WriteOp::Insert(e, _) => {
             let now = now_rfc3339();
@@ -208,6 +261,7 @@ async fn apply_record(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Optio
         }
         WriteOp::Samples(id, s) => {
             insert_samples(conn, *id, s).await?;
+            d.update(*id, s);
             Ok(None)
         }
         WriteOp::Finish(id, f, _) => {
@@ -224,7 +278,15 @@ async fn apply_record(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Optio
             .bind(id)
             .execute(&mut *conn)
             .await?;
-            let digest = digest_of(conn, *id).await?;
+            let stored: i64 = sqlx::query_scalar("SELECT sample_count FROM experiments WHERE id = ?")
+                .bind(id)
+                .fetch_optional(&mut *conn)
+                .await?
+                .unwrap_or(-1);
+            let digest = match d.take(*id) {
+                Some(r) if !r.broken && r.count as i64 == stored => r.digest.finish(),
+                _ => digest_of(conn, *id).await?,
+            };
             sqlx::query("UPDATE experiments SET digest = ? WHERE id = ?")
                 .bind(digest)
                 .bind(id)
@@ -245,6 +307,7 @@ async fn apply_record(conn: &mut SqliteConnection, op: &WriteOp) -> Result<Optio
             Ok(None)
         }
         WriteOp::Delete(id, _) => {
+            d.take(*id);
             let finished: Option<i64> =
                 sqlx::query_scalar("SELECT id FROM experiments WHERE id = ? AND status NOT IN ('queued', 'running')")
                     .bind(id)

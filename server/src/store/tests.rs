@@ -96,3 +96,74 @@ async fn schema_matches_the_migration_files() {
     assert!(!a.is_empty(), "no migration files found");
     assert_eq!(b, a, "store/schema.rs must list every file of migrations/ in order");
 }
+
+/// `n` samples from `seq`, one with the overrun flag (which the digest leaves out).
+fn samples(seq: u64, n: u64) -> Vec<rt_core::sample::Sample> {
+    (seq..seq + n)
+        .map(|k| rt_core::sample::Sample {
+            t: k as f64 * 0.002,
+            seq: k,
+            theta_m: (k as f64).sin(),
+            flags: if k == 5 { rt_core::sample::flags::OVERRUN } else { 0 },
+            ..Default::default()
+        })
+        .collect()
+}
+
+/// The digest of `id`'s stored samples, read back and hashed here.
+async fn read_back(store: &Store, id: crate::domain::ExperimentId) -> String {
+    use futures::StreamExt;
+    let mut d = super::blocks::Digest::default();
+    let mut s = std::pin::pin!(store.samples(id));
+    while let Some(b) = s.next().await {
+        d.update(&b.expect("read"));
+    }
+    d.finish()
+}
+
+async fn record_in(store: &Store, batches: &[(u64, u64)]) -> String {
+    let id = store
+        .insert(super::NewExperiment {
+            rig: "sim".into(),
+            owner: "ada".into(),
+            pacing: "batch".into(),
+            request: "{}".into(),
+            derived: "{}".into(),
+            stability: "{}".into(),
+            ticks: 3000,
+            note: None,
+        })
+        .await
+        .expect("insert");
+    for &(seq, n) in batches {
+        store.sink().send(id, samples(seq, n)).await.expect("queued");
+    }
+    let f = super::Finish {
+        status: crate::domain::Status::Succeeded,
+        detail: None,
+        metrics: None,
+        timing: None,
+        error: None,
+        twin: None,
+    };
+    store.finish(id, f).await.expect("finish");
+    let stored = store.get(id).await.expect("get").expect("row").digest.expect("a digest");
+    assert_eq!(stored, read_back(store, id).await, "batches {batches:?}");
+    stored
+}
+
+/// The digest kept as samples are written (issue 30) is the digest of what is stored: in
+/// order, out of order (read back then), and the same samples give the same digest however
+/// they were batched.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_running_digest_is_the_digest_of_what_is_stored() {
+    let dir = TempDir::new("store-digest");
+    let store = Store::open(&dir.0).await.expect("store");
+    let one = record_in(&store, &[(0, 2500)]).await;
+    let three = record_in(&store, &[(0, 1000), (1000, 1000), (2000, 500)]).await;
+    let shuffled = record_in(&store, &[(1000, 1000), (0, 1000), (2000, 500)]).await;
+    assert_eq!(one, three);
+    assert_eq!(one, shuffled);
+    // And a record with other samples has another digest.
+    assert_ne!(one, record_in(&store, &[(0, 2499)]).await);
+}

@@ -25,6 +25,7 @@
 
 use std::collections::HashMap;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -35,7 +36,7 @@ use tokio::sync::mpsc;
 
 use super::error::StoreError;
 use super::fault::{Fault, Health};
-use super::ops::{apply, Done, WriteOp};
+use super::ops::{apply, Digests, Done, Running, WriteOp};
 use super::space::Space;
 use crate::domain::{ExperimentId, Status};
 
@@ -51,6 +52,17 @@ const BUSY_TRIES: usize = 3;
 
 /// Durations of the group commits, ns (the loop's log-linear histogram), for /metrics.
 pub(crate) type CommitTimes = Arc<Mutex<Histogram>>;
+
+/// Time spent applying each kind of record write inside the writer's transactions (ns, and
+/// how many), for /metrics: where a batch experiment's storage time goes (issue 30).
+#[derive(Debug, Default)]
+pub struct OpTimes {
+    pub samples_ns: AtomicU64,
+    pub samples_ops: AtomicU64,
+    /// A record's end: its status, metrics and digest.
+    pub finish_ns: AtomicU64,
+    pub finish_ops: AtomicU64,
+}
 
 /// A failed write attempt, sorted.
 #[derive(Debug, Clone)]
@@ -83,6 +95,7 @@ pub(crate) struct WriterDeps {
     /// (`full`, `io`, `read_only`, `busy`), every write attempt fails with it.
     pub inject: Option<PathBuf>,
     pub times: CommitTimes,
+    pub op_times: Arc<OpTimes>,
 }
 
 fn injected(deps: &WriterDeps) -> Result<(), Failure> {
@@ -141,6 +154,8 @@ struct Writer {
     /// Experiments that lost a write: their later samples are dropped, their end is `failed`.
     lost: HashMap<ExperimentId, Fault>,
     deferred: Vec<Deferred>,
+    /// The running digests of the records being written (`ops::Running`).
+    digests: HashMap<ExperimentId, Running>,
 }
 
 impl Writer {
@@ -148,17 +163,50 @@ impl Writer {
     /// a fresh one).
     async fn commit(&mut self, ops: &[WriteOp]) -> Result<Vec<Done>, Failure> {
         injected(&self.deps)?;
-        let conn = self.connection().await?;
+        let times = self.deps.op_times.clone();
+        let committed = std::mem::take(&mut self.digests);
+        let mut digests = Digests { committed: &committed, pending: HashMap::new() };
+        let conn = match self.connection().await {
+            Ok(c) => c,
+            Err(e) => {
+                self.digests = committed;
+                return Err(e.into());
+            }
+        };
         let r: Result<Vec<Done>, sqlx::Error> = async {
             let mut tx = conn.begin().await?;
             let mut out = Vec::with_capacity(ops.len());
             for op in ops {
-                out.push(apply(&mut tx, op).await?);
+                let t0 = Instant::now();
+                out.push(apply(&mut tx, op, &mut digests).await?);
+                let ns = t0.elapsed().as_nanos() as u64;
+                match op {
+                    WriteOp::Samples(..) => {
+                        times.samples_ns.fetch_add(ns, Ordering::Relaxed);
+                        times.samples_ops.fetch_add(1, Ordering::Relaxed);
+                    }
+                    WriteOp::Finish(..) => {
+                        times.finish_ns.fetch_add(ns, Ordering::Relaxed);
+                        times.finish_ops.fetch_add(1, Ordering::Relaxed);
+                    }
+                    _ => {}
+                }
             }
             tx.commit().await?;
             Ok(out)
         }
         .await;
+        let pending = digests.pending;
+        let mut committed = committed;
+        if r.is_ok() {
+            for (id, d) in pending {
+                match d {
+                    Some(d) => committed.insert(id, d),
+                    None => committed.remove(&id),
+                };
+            }
+        }
+        self.digests = committed;
         match r {
             Ok(out) => Ok(out),
             Err(e) => {
@@ -300,7 +348,7 @@ impl Writer {
 }
 
 pub(crate) async fn writer(conn: SqliteConnection, mut rx: mpsc::Receiver<WriteOp>, deps: WriterDeps) {
-    let mut w = Writer { conn: Some(conn), deps, lost: HashMap::new(), deferred: Vec::new() };
+    let mut w = Writer { conn: Some(conn), deps, lost: HashMap::new(), deferred: Vec::new(), digests: HashMap::new() };
     w.deps.space.ensure_reserve();
     let mut ops = Vec::with_capacity(GROUP);
     loop {

@@ -153,6 +153,22 @@ pub fn upgrade(
     })
 }
 
+/// A task aborted when its handle is dropped (the session's outside-close watcher).
+struct AbortOnDrop<T>(tokio::task::JoinHandle<T>);
+
+impl<T> Drop for AbortOnDrop<T> {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
+impl<T> std::future::Future for AbortOnDrop<T> {
+    type Output = Result<T, tokio::task::JoinError>;
+    fn poll(mut self: std::pin::Pin<&mut Self>, cx: &mut std::task::Context<'_>) -> std::task::Poll<Self::Output> {
+        std::pin::Pin::new(&mut self.0).poll(cx)
+    }
+}
+
 /// One client's subscriptions.
 struct Session {
     live: Arc<Live>,
@@ -174,9 +190,9 @@ struct Session {
 /// Why a session ends.
 enum End {
     Client,
-    Shutdown,
-    /// The credential stopped holding (revoked, the user disabled, logged out).
-    Revoked(String),
+    /// From outside (`ws::outside_close`): the gateway shuts down (1001), or the credential
+    /// stopped holding (1008: revoked, the user disabled, logged out).
+    Outside(u16, String),
 }
 
 impl Session {
@@ -203,8 +219,7 @@ impl Session {
         let end = self.serve(&mut socket).await;
         let close = match end {
             End::Client => None,
-            End::Shutdown => Some((1001, "the gateway is shutting down".to_string())),
-            End::Revoked(why) => Some((1008, super::ws::close_reason(&why))),
+            End::Outside(code, reason) => Some((code, reason)),
         };
         if let Some((code, reason)) = close {
             let ids = self.channels.advertised.iter().map(|c| c.id).collect();
@@ -235,21 +250,21 @@ impl Session {
             return End::Client;
         }
         let mut events = self.live.events.subscribe();
-        let mut closing = self.live.closing.subscribe();
+        // Shutdown and revocation on a task of their own: polled per frame here, their
+        // watches would take a lock every time (see `ws::outside_close`).
+        let outside = tokio::spawn(super::ws::outside_close(self.live.closing.subscribe(), self.guard.revoked.clone()));
+        let outside = AbortOnDrop(outside);
         let mut ping = tokio::time::interval(Duration::from_secs(15));
         ping.tick().await;
         let mut last_heard = tokio::time::Instant::now();
+        let mut outside = std::pin::pin!(outside);
         loop {
             tokio::select! {
-                res = closing.changed() => {
-                    if res.is_err() || *closing.borrow_and_update() {
-                        return End::Shutdown;
-                    }
-                }
-                Ok(()) = self.guard.revoked.changed() => {
-                    if let Some(why) = self.guard.revoked.borrow_and_update().clone() {
-                        return End::Revoked(why);
-                    }
+                r = &mut outside => {
+                    return match r {
+                        Ok((code, reason)) => End::Outside(code, reason),
+                        Err(_) => End::Client,
+                    };
                 }
                 msg = socket.recv() => {
                     let Some(Ok(msg)) = msg else { return End::Client };
@@ -290,7 +305,7 @@ impl Session {
                                 return End::Client;
                             }
                         }
-                        Err(RecvError::Closed) => return End::Shutdown,
+                        Err(RecvError::Closed) => return End::Outside(1001, "the gateway is shutting down".into()),
                     }
                 }
                 _ = ping.tick() => {
@@ -409,8 +424,8 @@ impl Session {
             }
             socket.flush().await
         };
-        match tokio::time::timeout(Duration::from_secs(30), send).await {
-            Ok(Ok(())) => {
+        match super::ws::within(send, Duration::from_secs(30)).await {
+            Some(Ok(())) => {
                 self.live.counters.foxglove_messages_sent.fetch_add(n, Ordering::Relaxed);
                 true
             }

@@ -1,0 +1,534 @@
+//! Full-rate fan-out against the Foxglove SDK's server, side by side in one run (issue 30).
+//! Prints tables; no assertions.
+//!
+//!     cargo bench -p server --bench fanout -- [--seconds 5] [--start 100] [--max 1600] [--step 25]
+//!         [--only gw-json,sdk-json,gw-binary,sdk-binary,gw-foxglove]
+//!
+//! The servers under test, each in its own process:
+//! * the real `rig-gateway` (release), its paced `sim` rig idle (the loop runs at 500 Hz and
+//!   every viewer of the rig gets the idle arm's samples), the viewers a student: its own
+//!   WebSocket `/api/v1/ws` in JSON (`gw-json`) and binary (`gw-binary`), and its Foxglove
+//!   endpoint `/api/v1/foxglove` (`gw-foxglove`, one JSON message per sample);
+//! * the Foxglove SDK 0.30.3 `WebSocketServer` (`bench/foxglove-sdk-server`, built on first
+//!   use into `target/peers`), fed by a thread on the same 2 ms absolute deadline with the
+//!   gateway's own frames: JSON (`sdk-json`) and binary (`sdk-binary`), one per tick.
+//!
+//! The clients are a third process (this bench binary again, `--client`): one tokio runtime
+//! with 2 worker threads, tokio-tungstenite with a 4 KiB read buffer, N connections each
+//! subscribed at full rate. Once all N are subscribed it waits 1 s, then records for
+//! `--seconds`: latency = CLOCK_MONOTONIC at receipt - the frame's `mono_ns` (the tick's wake
+//! time; the Foxglove endpoint's message time against the wall clock), and loss = the gaps in
+//! `tick` plus any lag notice. A step passes with p99 <= 50 ms and nothing lost.
+//!
+//! The search is interleaved: every contender still searching takes its next step in turn
+//! (N doubles from `--start` until a step fails, then the gap is bisected to `--step`), so
+//! that the contenders share the same minutes of this noisy VM. The server's CPU over each
+//! step is read from `/proc/PID/stat`.
+#![allow(clippy::print_stdout)]
+
+mod support;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering::Relaxed};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use futures::{SinkExt, StreamExt};
+use serde_json::{json, Value};
+use support::*;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
+use tokio_tungstenite::tungstenite::Message;
+
+/// A p99 at most this (ms) and nothing lost passes a step.
+const P99_MS: f64 = 50.0;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Proto {
+    /// The gateway's `/api/v1/ws`, JSON or binary frames.
+    GwJson,
+    GwBinary,
+    /// The gateway's `/api/v1/foxglove`: one JSON message per sample.
+    GwFoxglove,
+    /// The Foxglove SDK's server: the gateway's JSON or binary frame as each message.
+    SdkJson,
+    SdkBinary,
+}
+
+impl Proto {
+    const ALL: [Proto; 5] = [Proto::GwJson, Proto::SdkJson, Proto::GwBinary, Proto::SdkBinary, Proto::GwFoxglove];
+    fn name(self) -> &'static str {
+        match self {
+            Proto::GwJson => "gw-json",
+            Proto::GwBinary => "gw-binary",
+            Proto::GwFoxglove => "gw-foxglove",
+            Proto::SdkJson => "sdk-json",
+            Proto::SdkBinary => "sdk-binary",
+        }
+    }
+    fn title(self) -> &'static str {
+        match self {
+            Proto::GwJson => "gateway `/api/v1/ws`, JSON",
+            Proto::GwBinary => "gateway `/api/v1/ws`, binary",
+            Proto::GwFoxglove => "gateway `/api/v1/foxglove` (JSON per sample)",
+            Proto::SdkJson => "Foxglove SDK 0.30.3, JSON",
+            Proto::SdkBinary => "Foxglove SDK 0.30.3, binary",
+        }
+    }
+    fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|p| p.name() == s)
+    }
+    fn sdk(self) -> bool {
+        matches!(self, Proto::SdkJson | Proto::SdkBinary)
+    }
+    fn foxglove(self) -> bool {
+        matches!(self, Proto::SdkJson | Proto::SdkBinary | Proto::GwFoxglove)
+    }
+    fn binary(self) -> bool {
+        matches!(self, Proto::GwBinary | Proto::SdkBinary)
+    }
+}
+
+fn sarg(name: &str) -> Option<String> {
+    let a: Vec<String> = std::env::args().collect();
+    a.iter().position(|x| x == name).and_then(|i| a.get(i + 1)).cloned()
+}
+
+fn mono_ns() -> u64 {
+    rt_core::rt::clock::monotonic_ns()
+}
+
+fn unix_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+}
+
+/// The unsigned integer after `"key":` in `b` from `from`, and where it ends.
+fn number_after(b: &[u8], key: &[u8], from: usize) -> Option<(u64, usize)> {
+    let at = b.get(from..)?.windows(key.len()).position(|w| w == key)? + from + key.len();
+    let digits = b[at..].iter().take_while(|c| c.is_ascii_digit()).count();
+    let v = std::str::from_utf8(&b[at..at + digits]).ok()?.parse().ok()?;
+    Some((v, at + digits))
+}
+
+/// (mono_ns or message time, first tick, samples) of one telemetry message.
+fn parse(proto: Proto, b: &[u8]) -> Option<(u64, u64, u64)> {
+    // Foxglove Message Data: opcode 1, subscription id u32, log time u64, then the payload.
+    let (stamp, payload) = if proto.foxglove() {
+        if b.len() < 13 || b[0] != 1 {
+            return None;
+        }
+        (u64::from_le_bytes(b[5..13].try_into().ok()?), &b[13..])
+    } else {
+        (0, b)
+    };
+    if proto == Proto::GwFoxglove {
+        let (tick, _) = number_after(payload, b"\"tick\":", 0)?;
+        return Some((stamp, tick, 1));
+    }
+    if proto.binary() {
+        if payload.len() < 28 || &payload[..4] != b"RGT1" || payload[4] != 1 {
+            return None;
+        }
+        let count = u64::from(u32::from_le_bytes(payload[8..12].try_into().ok()?));
+        let mono = u64::from_le_bytes(payload[12..20].try_into().ok()?);
+        let tick = u64::from_le_bytes(payload[20..28].try_into().ok()?);
+        return Some((mono, tick, count));
+    }
+    let (mono, _) = number_after(payload, b"\"mono_ns\":", 0)?;
+    let (first, mut at) = number_after(payload, b"\"tick\":", 0)?;
+    let mut n = 1;
+    while let Some((_, next)) = number_after(payload, b"\"tick\":", at) {
+        n += 1;
+        at = next;
+    }
+    Some((mono, first, n))
+}
+
+// ---------------------------------------------------------------------------------------
+// The client process.
+
+/// What one step's clients share.
+#[derive(Debug, Default)]
+struct Shared {
+    ready: AtomicUsize,
+    failed: AtomicUsize,
+    /// 0 connecting, 1 warming up, 2 recording, 3 stop.
+    phase: AtomicU8,
+    lat: Mutex<Vec<u64>>,
+    samples: AtomicUsize,
+    lost: AtomicUsize,
+}
+
+/// One client's figures: latencies (ns), samples, losses, and the tick it expects next.
+#[derive(Debug, Default)]
+struct Tally {
+    lat: Vec<u64>,
+    samples: u64,
+    lost: u64,
+    next_tick: Option<u64>,
+}
+
+impl Tally {
+    fn add(&mut self, proto: Proto, msg: &[u8]) {
+        let Some((stamp, tick, n)) = parse(proto, msg) else { return };
+        let now = if proto == Proto::GwFoxglove { unix_ns() } else { mono_ns() };
+        self.lat.push(now.saturating_sub(stamp));
+        if let Some(want) = self.next_tick {
+            self.lost += tick.saturating_sub(want);
+        }
+        self.next_tick = Some(tick + n);
+        self.samples += n;
+    }
+}
+
+async fn viewer(url: String, token: String, proto: Proto, s: Arc<Shared>) {
+    let mut req = url.into_client_request().unwrap();
+    if !proto.sdk() {
+        req.headers_mut().insert("authorization", format!("Bearer {token}").parse().unwrap());
+    }
+    if proto.foxglove() {
+        let sub = if proto.sdk() { "foxglove.sdk.v1" } else { "foxglove.websocket.v1" };
+        req.headers_mut().insert("sec-websocket-protocol", sub.parse().unwrap());
+    }
+    let cfg = WebSocketConfig::default().read_buffer_size(4096);
+    let mut ws = None;
+    for _ in 0..5 {
+        match tokio_tungstenite::connect_async_with_config(req.clone(), Some(cfg), false).await {
+            Ok((w, _)) => {
+                ws = Some(w);
+                break;
+            }
+            Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+        }
+    }
+    let Some(mut ws) = ws else {
+        s.failed.fetch_add(1, Relaxed);
+        return;
+    };
+    if !proto.foxglove() {
+        let format = if proto.binary() { "binary" } else { "json" };
+        let sub = json!({"op": "subscribe", "rig": "sim", "rate_hz": 500, "format": format, "events": false});
+        if ws.send(Message::Text(sub.to_string().into())).await.is_err() {
+            s.failed.fetch_add(1, Relaxed);
+            return;
+        }
+    }
+    let topic = match proto {
+        Proto::SdkJson => "/sim/json",
+        Proto::SdkBinary => "/sim/binary",
+        _ => "/rigs/sim/samples",
+    };
+    let mut tally = Tally { lat: Vec::with_capacity(1 << 14), ..Tally::default() };
+    let mut subscribed = false;
+    loop {
+        let phase = s.phase.load(Relaxed);
+        if phase >= 3 {
+            break;
+        }
+        let msg = match tokio::time::timeout(Duration::from_millis(250), ws.next()).await {
+            Ok(Some(Ok(m))) => m,
+            Ok(_) => {
+                if phase >= 2 {
+                    tally.lost += 1; // a connection lost while recording
+                }
+                break;
+            }
+            Err(_) => continue,
+        };
+        match msg {
+            Message::Text(t) => {
+                if !subscribed {
+                    let t = t.as_str();
+                    if proto.foxglove() && t.contains("\"op\":\"advertise\"") {
+                        let v: Value = serde_json::from_str(t).unwrap_or_default();
+                        let id = v["channels"].as_array().and_then(|c| c.iter().find(|c| c["topic"] == topic));
+                        if let Some(id) = id.and_then(|c| c["id"].as_u64()) {
+                            let sub = json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": id}]});
+                            if ws.send(Message::Text(sub.to_string().into())).await.is_err() {
+                                break;
+                            }
+                            subscribed = true;
+                            s.ready.fetch_add(1, Relaxed);
+                        }
+                    } else if !proto.foxglove() && t.contains("\"type\":\"subscribed\"") {
+                        subscribed = true;
+                        s.ready.fetch_add(1, Relaxed);
+                    }
+                } else if phase == 2 && proto == Proto::GwJson && t.as_str().starts_with("{\"type\":\"samples\"") {
+                    tally.add(proto, t.as_bytes());
+                } else if phase == 2 && t.as_str().contains("\"type\":\"lag\"") {
+                    let (n, _) = number_after(t.as_bytes(), b"\"dropped_frames\":", 0).unwrap_or((1, 0));
+                    tally.lost += n;
+                }
+            }
+            Message::Binary(b) if phase == 2 => tally.add(proto, &b),
+            _ => {}
+        }
+    }
+    s.lat.lock().unwrap().extend(tally.lat);
+    s.samples.fetch_add(tally.samples as usize, Relaxed);
+    s.lost.fetch_add(tally.lost as usize, Relaxed);
+    let _ = tokio::time::timeout(Duration::from_secs(1), ws.close(None)).await;
+}
+
+/// `--client`: N viewers of `--url`; prints one JSON line of figures.
+fn client_main() {
+    let proto = Proto::from_name(&sarg("--proto").expect("--proto")).expect("a known --proto");
+    let url = sarg("--url").expect("--url");
+    let token = sarg("--token").unwrap_or_default();
+    let (n, secs) = (arg("--n", 10) as usize, arg("--seconds", 5));
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let out = rt.block_on(async move {
+        let s = Arc::new(Shared::default());
+        let mut tasks = Vec::with_capacity(n);
+        for i in 0..n {
+            tasks.push(tokio::spawn(viewer(url.clone(), token.clone(), proto, s.clone())));
+            // Connect in waves, not all N handshakes at once.
+            if i % 50 == 49 {
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while s.ready.load(Relaxed) + s.failed.load(Relaxed) < n && Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let ready = s.ready.load(Relaxed);
+        s.phase.store(1, Relaxed);
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let t0 = Instant::now();
+        s.phase.store(2, Relaxed);
+        println!("recording");
+        tokio::time::sleep(Duration::from_secs(secs)).await;
+        s.phase.store(3, Relaxed);
+        let dt = t0.elapsed().as_secs_f64();
+        for t in tasks {
+            let _ = t.await;
+        }
+        let mut v = std::mem::take(&mut *s.lat.lock().unwrap());
+        json!({
+            "clients": n, "ready": ready, "seconds": dt,
+            "samples": s.samples.load(Relaxed), "lost": s.lost.load(Relaxed) + (n - ready),
+            "p50": pct(&mut v, 0.5), "p99": pct(&mut v, 0.99), "p999": pct(&mut v, 0.999), "max": pct(&mut v, 1.0),
+        })
+    });
+    println!("{out}");
+}
+
+// ---------------------------------------------------------------------------------------
+// The driver.
+
+/// CPU seconds (user + system) `pid` has used so far.
+fn cpu_s(pid: u32) -> f64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let after = s.rsplit(')').next().unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    // Fields 14 and 15 (utime, stime), counted from 1 with pid and comm before ')'.
+    let ticks: f64 = f.get(11..13).map_or(0.0, |v| v.iter().filter_map(|x| x.parse::<f64>().ok()).sum());
+    // SAFETY: sysconf has no preconditions.
+    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+/// The SDK server's binary, built on first use (outside the workspace: see its Cargo.toml).
+fn sdk_server_binary(root: &std::path::Path) -> std::path::PathBuf {
+    let bin = root.join("target/peers/release/foxglove-sdk-server");
+    let manifest = root.join("bench/foxglove-sdk-server/Cargo.toml");
+    eprintln!("building the Foxglove SDK server (bench/foxglove-sdk-server) into target/peers ...");
+    let ok = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+        .args(["build", "--release", "--quiet", "--manifest-path"])
+        .arg(&manifest)
+        .arg("--target-dir")
+        .arg(root.join("target/peers"))
+        .env_remove("RUSTC_WORKSPACE_WRAPPER")
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    assert!(ok && bin.exists(), "could not build {}", manifest.display());
+    bin
+}
+
+struct SdkServer {
+    child: Child,
+    port: u16,
+}
+
+impl SdkServer {
+    fn start(bin: &std::path::Path) -> Self {
+        let mut child = Command::new(bin)
+            .args(["--port", "0"])
+            .env("RUST_LOG", "error")
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start the SDK server");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        let port = line.trim().strip_prefix("listening ").and_then(|p| p.parse().ok()).expect("the SDK server's port");
+        Self { child, port }
+    }
+}
+
+impl Drop for SdkServer {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Row {
+    n: u64,
+    fig: Value,
+    cores: f64,
+}
+
+impl Row {
+    fn passes(&self) -> bool {
+        self.fig["p99"].as_f64().is_some_and(|p| p <= P99_MS) && self.fig["lost"].as_u64() == Some(0)
+    }
+}
+
+/// One step: `n` clients of `proto` in their own process; the figures and the server's cores.
+fn step(proto: Proto, n: u64, secs: u64, url: &str, token: &str, server_pid: u32) -> Row {
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--client", "--proto", proto.name(), "--url", url, "--token", token])
+        .args(["--n", &n.to_string(), "--seconds", &secs.to_string()])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("start the client process");
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let (mut c0, mut t0) = (0.0, Instant::now());
+    let mut fig = Value::Null;
+    for line in lines.by_ref().map_while(Result::ok) {
+        if line == "recording" {
+            (c0, t0) = (cpu_s(server_pid), Instant::now());
+        } else if line.starts_with('{') {
+            fig = serde_json::from_str(&line).unwrap_or_default();
+            break;
+        }
+    }
+    let cores = (cpu_s(server_pid) - c0) / t0.elapsed().as_secs_f64();
+    let _ = child.wait();
+    Row { n, fig, cores }
+}
+
+/// A contender's search: N doubles until a step fails, then the gap is bisected.
+struct Search {
+    proto: Proto,
+    pass: u64,
+    fail: Option<u64>,
+    next: Option<u64>,
+    rows: Vec<Row>,
+}
+
+impl Search {
+    fn after(&mut self, row: Row, max: u64, step: u64) {
+        let n = row.n;
+        if row.passes() {
+            self.pass = self.pass.max(n);
+        } else {
+            self.fail = Some(self.fail.map_or(n, |f| f.min(n)));
+        }
+        self.rows.push(row);
+        self.next = match self.fail {
+            None if n * 2 <= max => Some(n * 2),
+            None => None,
+            Some(f) if f - self.pass > step => Some((self.pass + f) / 2 / step * step).filter(|&m| m > self.pass),
+            Some(_) => None,
+        };
+    }
+}
+
+fn driver_main() {
+    let secs = arg("--seconds", 5);
+    let (start, max, stepn) = (arg("--start", 100), arg("--max", 1600), arg("--step", 25));
+    let only: Vec<Proto> = match sarg("--only") {
+        Some(s) => {
+            s.split(',').map(|p| Proto::from_name(p).unwrap_or_else(|| panic!("unknown contender {p}"))).collect()
+        }
+        None => Proto::ALL.to_vec(),
+    };
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();
+    let sdk_bin = only.iter().any(|p| p.sdk()).then(|| sdk_server_binary(&root));
+
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    // Every client comes from 127.0.0.1: lift the per-address cap (256 by default).
+    let toml = "[[rigs]]\nid = \"sim\"\n[quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n\
+                [http]\nmax_connections_per_address = 8192\nmax_connections = 8192\n";
+    let gw = support::start("fanout", toml, &["--zenoh-listen", "off"]);
+    gw.cli(&["user", "add", "ada", "--role", "student"]);
+    let token = gw.cli(&["token", "create", "--user", "ada"]);
+    let sdk = sdk_bin.as_deref().map(SdkServer::start);
+    let sdk_pid = sdk.as_ref().map_or(0, |s| s.child.id());
+    let sdk_url = sdk.as_ref().map(|s| format!("ws://127.0.0.1:{}/", s.port)).unwrap_or_default();
+    // The gateway is up and answering: a first request so nothing is lazily set up mid-step.
+    rt.block_on(async {
+        let c = client_with(&token);
+        let r = c.get(format!("{}/api/v1/rigs", gw.url)).send().await.unwrap();
+        assert!(r.status().is_success());
+    });
+
+    println!("# Full-rate fan-out: the gateway against the Foxglove SDK 0.30.3 server");
+    println!();
+    println!(
+        "gateway pid {} (release, paced `sim` rig idle at 500 Hz, viewers a student), SDK server pid {sdk_pid}; \
+         clients in their own process (2 worker threads, 4 KiB read buffer); {secs} s recorded per step; \
+         {} cores on this machine",
+        gw.pid(),
+        std::thread::available_parallelism().map_or(0, |n| n.get())
+    );
+    println!();
+    println!("| contender | clients | samples | samples/s | lost | p50 ms | p99 ms | p99.9 ms | max ms | server cores | pass |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    let mut searches: Vec<Search> =
+        only.iter().map(|&proto| Search { proto, pass: 0, fail: None, next: Some(start), rows: Vec::new() }).collect();
+    while searches.iter().any(|s| s.next.is_some()) {
+        for s in searches.iter_mut() {
+            let Some(n) = s.next else { continue };
+            let (url, pid) = match s.proto {
+                Proto::GwJson | Proto::GwBinary => (gw.ws_url(), gw.pid()),
+                Proto::GwFoxglove => (format!("{}/api/v1/foxglove", gw.ws_base()), gw.pid()),
+                Proto::SdkJson | Proto::SdkBinary => (sdk_url.clone(), sdk_pid),
+            };
+            let row = step(s.proto, n, secs, &url, &token, pid);
+            let f = &row.fig;
+            let samples = f["samples"].as_u64().unwrap_or(0);
+            println!(
+                "| {} | {n} | {samples} | {:.0} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {} |",
+                s.proto.name(),
+                samples as f64 / f["seconds"].as_f64().unwrap_or(1.0),
+                f["lost"],
+                f["p50"].as_f64().unwrap_or(f64::NAN),
+                f["p99"].as_f64().unwrap_or(f64::NAN),
+                f["p999"].as_f64().unwrap_or(f64::NAN),
+                f["max"].as_f64().unwrap_or(f64::NAN),
+                row.cores,
+                if row.passes() { "yes" } else { "no" }
+            );
+            s.after(row, max, stepn);
+        }
+    }
+    println!();
+    println!("| contender | largest N with p99 <= {P99_MS} ms and nothing lost | smallest failing N |");
+    println!("|---|---|---|");
+    for s in &searches {
+        let fail = s.fail.map_or_else(|| format!("none up to --max {max}"), |f| f.to_string());
+        println!("| {} | **{}** | {fail} |", s.proto.title(), s.pass);
+    }
+    let best = |p: Proto| searches.iter().find(|s| s.proto == p).map(|s| s.pass);
+    for (gw_p, sdk_p) in [(Proto::GwJson, Proto::SdkJson), (Proto::GwBinary, Proto::SdkBinary)] {
+        if let (Some(g), Some(k)) = (best(gw_p), best(sdk_p)) {
+            println!();
+            println!("{} / {}: **{:.2}x** (goal >= 1.5x)", gw_p.name(), sdk_p.name(), g as f64 / k.max(1) as f64);
+        }
+    }
+    drop(sdk);
+    support::stop(gw);
+}
+
+fn main() {
+    if std::env::args().any(|a| a == "--client") {
+        client_main();
+    } else {
+        driver_main();
+    }
+}
