@@ -33,11 +33,21 @@ pub fn run_experiment(spec: &ExperimentSpec) -> Result<ExperimentRun, ParamError
 
 /// Runs one simulated experiment, handing each sample to `sink` as it is made; the run
 /// stops early when `sink` returns false (cancellation).
-pub fn run_with(spec: &ExperimentSpec, mut sink: impl FnMut(&Sample) -> bool) -> Result<DerivedGains, ParamError> {
+pub fn run_with(spec: &ExperimentSpec, sink: impl FnMut(&Sample) -> bool) -> Result<DerivedGains, ParamError> {
     spec.validate()?;
-    let model = spec.model();
-    let mut arm = SimArm::from_model(&model, &spec.arm, &spec.sensors, spec.seed, DEFAULT_SUBSTEPS);
-    let mut pipe = Pipeline::new(spec, &model)?;
+    run_with_model(spec, &spec.model(), sink)
+}
+
+/// [`run_with`] on `model`, which must be `spec.model()` (a caller running many experiments
+/// on one arm builds it once). The spec is validated here too.
+pub fn run_with_model(
+    spec: &ExperimentSpec,
+    model: &crate::model::ModalModel,
+    mut sink: impl FnMut(&Sample) -> bool,
+) -> Result<DerivedGains, ParamError> {
+    spec.validate()?;
+    let mut arm = SimArm::from_model(model, &spec.arm, &spec.sensors, spec.seed, DEFAULT_SUBSTEPS);
+    let mut pipe = Pipeline::new(spec, model)?;
     for seq in 0..spec.ticks() {
         let m = arm.measure();
         let theta_t = arm.truth().theta_t;

@@ -52,17 +52,23 @@ fn thread_cpu_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
-/// Median CPU ms of `f` over runs for about `budget`.
-fn median_ms(budget: Duration, mut f: impl FnMut()) -> (f64, usize) {
-    let mut v = Vec::new();
+/// Median CPU ms of `a` and of `b`, run alternately for about `budget` (so that both see
+/// the same minutes of this shared machine), and how many runs each.
+fn medians_ms(budget: Duration, mut a: impl FnMut(), mut b: impl FnMut()) -> (f64, f64, usize) {
+    let (mut va, mut vb) = (Vec::new(), Vec::new());
     let t0 = Instant::now();
-    while t0.elapsed() < budget || v.len() < 20 {
-        let c0 = thread_cpu_ns();
-        f();
-        v.push((thread_cpu_ns() - c0) as f64 / 1e6);
+    while t0.elapsed() < budget || va.len() < 20 {
+        for (f, v) in [(&mut a as &mut dyn FnMut(), &mut va), (&mut b as &mut dyn FnMut(), &mut vb)] {
+            let c0 = thread_cpu_ns();
+            f();
+            v.push((thread_cpu_ns() - c0) as f64 / 1e6);
+        }
     }
-    v.sort_by(f64::total_cmp);
-    (v[v.len() / 2], v.len())
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    (med(&mut va), med(&mut vb), va.len())
 }
 
 /// `--client`: keeps `--clients` jobs in flight for `--seconds`; prints one JSON line.
@@ -147,23 +153,25 @@ fn driver_main() {
     let target = spec.trajectory.target();
 
     // rt-core alone.
-    let budget = Duration::from_secs(3);
-    let (alone, runs) = median_ms(budget, || {
-        black_box(rt_core::runner::run_with(&spec, |s| {
-            black_box(s);
-            true
-        }))
-        .expect("the default experiment runs");
-    });
-    let (with_metrics, _) = median_ms(budget, || {
-        let mut acc = Accumulator::new(target);
-        black_box(rt_core::runner::run_with(&spec, |s| {
-            acc.push(s);
-            true
-        }))
-        .expect("the default experiment runs");
-        black_box(acc.finish());
-    });
+    let (alone, with_metrics, runs) = medians_ms(
+        Duration::from_secs(6),
+        || {
+            black_box(rt_core::runner::run_with(&spec, |s| {
+                black_box(s);
+                true
+            }))
+            .expect("the default experiment runs");
+        },
+        || {
+            let mut acc = Accumulator::new(target);
+            black_box(rt_core::runner::run_with(&spec, |s| {
+                acc.push(s);
+                true
+            }))
+            .expect("the default experiment runs");
+            black_box(acc.finish());
+        },
+    );
     let per_s = |ms: f64| ms / duration as f64;
 
     // The gateway, from outside.
@@ -194,7 +202,8 @@ fn driver_main() {
     }
     let cpu = cpu_s(&pid) - c0;
     let _ = child.wait();
-    let after = rt.block_on(sums(&admin, &gw.url));
+    // A fresh client: the first one's idle connection was closed by the gateway meanwhile.
+    let after = rt.block_on(sums(&client_with(&gw.token), &gw.url));
     let d = |k: &str| after.get(k).copied().unwrap_or(0.0) - before.get(k).copied().unwrap_or(0.0);
     let done = fig["done"].as_u64().unwrap_or(0);
     let jobs = d("rig_gateway_batch_jobs_timed_total").max(1.0);

@@ -70,8 +70,9 @@ impl Jobs {
     /// [`Jobs::submit`], with the detail of the record's first status (`note`).
     ///
     /// The request is checked in this order, each refusal naming its field: the rig, the
-    /// request itself ([`Jobs::checked_spec`]), the lease, the quotas, the mounted payload,
-    /// the stability gate, then the disk (room promised before the row exists).
+    /// request itself ([`Jobs::checked_spec`]), the lease, the mounted payload, the stability
+    /// gate (outside the owner's admission lock: it depends on the design alone), the quotas,
+    /// then the disk (room promised before the row exists).
     pub async fn submit_noted(
         &self,
         req: ExperimentRequest,
@@ -99,11 +100,21 @@ impl Jobs {
             }
             RunMode::Batch => None,
         };
+        if req.pacing == RunMode::Realtime {
+            mounted_payload_matches(rig, &spec)?;
+        }
+        // The design's verdict depends on nothing the admission lock guards: outside it.
+        let stab = stability_gate(&req, rig, &spec, &self.stability).await?;
         // Check and reserve in one step: the owner's quotas are checked, and the record made
-        // and queued (which is what they count), under the owner's admission lock.
+        // and queued (which is what they count), under the owner's admission lock. Where no
+        // quota binds this caller, there is nothing to count and no lock: one owner's
+        // submissions are then stored together (one group commit), not one commit each
+        // (issue 30: 200 jobs/s from one owner was one commit at a time).
+        let binds = (!who.role.staff() && (self.quotas.max_live_jobs.is_some() || self.quotas.jobs_per_hour.is_some()))
+            || self.store.options().quota_bytes_per_owner.is_some();
         let owner = req.owner.clone().unwrap_or_else(|| ANONYMOUS.into());
         let lock = self.admitting.lock().expect("admitting lock").entry(owner).or_default().clone();
-        let _admitting = lock.lock().await;
+        let _admitting = if binds { Some(lock.lock().await) } else { None };
         if !who.role.staff() {
             quota::check(
                 &self.quotas,
@@ -113,10 +124,6 @@ impl Jobs {
             )
             .await?;
         }
-        if req.pacing == RunMode::Realtime {
-            mounted_payload_matches(rig, &spec)?;
-        }
-        let stab = stability_gate(&req, rig, &spec).await?;
         let derived: DerivedGainsDto = spec.gains.derive(&spec.design).into();
         // A run on a real arm stores its twin's prediction too.
         let ticks = if rig.kind().is_hardware() && !req.twin { 2 * spec.ticks() } else { spec.ticks() };
@@ -253,13 +260,25 @@ fn mounted_payload_matches(rig: &Rig, spec: &ExperimentSpec) -> JobResult<()> {
 
 /// The stability gate (Eq. 23 and the closed-loop sweep over the payload range), off the
 /// runtime; an unstable design runs only on a simulated arm and only when asked for.
-async fn stability_gate(req: &ExperimentRequest, rig: &Rig, spec: &ExperimentSpec) -> JobResult<StabilityDto> {
-    let stab = {
-        let spec = spec.clone();
-        let points = crate::dto::defaults::stability_points();
-        tokio::task::spawn_blocking(move || stability(&spec, [0.0, rt_core::params::MAX_PAYLOAD_KG], points))
-            .await
-            .map_err(|e| JobError::Internal(e.to_string()))??
+async fn stability_gate(
+    req: &ExperimentRequest,
+    rig: &Rig,
+    spec: &ExperimentSpec,
+    cache: &StabilityCache,
+) -> JobResult<StabilityDto> {
+    let range = [0.0, rt_core::params::MAX_PAYLOAD_KG];
+    let points = crate::dto::defaults::stability_points();
+    let key = StabilityCache::key(spec, range, points);
+    let stab = match cache.get(&key) {
+        Some(s) => s,
+        None => {
+            let spec = spec.clone();
+            let s = tokio::task::spawn_blocking(move || stability(&spec, range, points))
+                .await
+                .map_err(|e| JobError::Internal(e.to_string()))??;
+            cache.put(key, s.clone());
+            s
+        }
     };
     if let Some(why) = refusal(spec, &stab) {
         if !(req.allow_unstable && (rig.kind() == RigKind::Sim || req.twin)) {
@@ -270,6 +289,41 @@ async fn stability_gate(req: &ExperimentRequest, rig: &Rig, spec: &ExperimentSpe
         }
     }
     Ok(stab)
+}
+
+/// The stability verdicts of the designs submitted lately. The verdict (Eq. 23, the closed
+/// loop's poles and the payload sweep: eight models built, eight eigenvalue problems) depends
+/// only on the plant, the arm, its sensors, the payload, the controller, its gains and the
+/// design model, not on the trajectory, the seed or the duration, so a class or a CI job
+/// submitting one design many times computes it once (issue 30: it was the larger part of a
+/// batch job's admission).
+#[derive(Debug, Default)]
+pub(crate) struct StabilityCache(std::sync::Mutex<std::collections::HashMap<String, StabilityDto>>);
+
+/// Designs remembered at most; the cache starts afresh when it is full.
+const STABILITY_CACHE: usize = 256;
+
+impl StabilityCache {
+    /// Everything the verdict depends on, exactly (`{:?}` prints each f64 so that it reads
+    /// back bit for bit).
+    fn key(spec: &ExperimentSpec, range: [f64; 2], points: u32) -> String {
+        format!(
+            "{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{range:?}|{points}",
+            spec.plant, spec.arm, spec.sensors, spec.payload, spec.controller, spec.gains, spec.design
+        )
+    }
+
+    fn get(&self, key: &str) -> Option<StabilityDto> {
+        self.0.lock().expect("stability cache").get(key).cloned()
+    }
+
+    fn put(&self, key: String, s: StabilityDto) {
+        let mut m = self.0.lock().expect("stability cache");
+        if m.len() >= STABILITY_CACHE {
+            m.clear();
+        }
+        m.insert(key, s);
+    }
 }
 
 fn stale(rig: &str, sent: u64, now: u64) -> String {

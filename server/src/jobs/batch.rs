@@ -5,7 +5,8 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Instant;
 
-use rt_core::runner::run_with;
+use rt_core::model::ModalModel;
+use rt_core::runner::run_with_model;
 
 use super::error::JobResult;
 use super::scheduler::{fail, finish, JobHandle, Jobs};
@@ -15,7 +16,31 @@ use crate::store::{Fault, Recorder};
 /// Samples per store batch from a batch worker.
 const BATCH: usize = 1000;
 
+/// The arms of the batch runs lately: their modal model (the beam's modes, a few hundred
+/// microseconds to build) depends only on the plant, the arm, its sensors and the payload,
+/// so runs of one arm share it (issue 30).
+#[derive(Debug, Default)]
+pub(crate) struct Models(std::sync::Mutex<std::collections::HashMap<String, Arc<ModalModel>>>);
+
+/// Arms remembered at most; the cache starts afresh when it is full.
+const MODELS: usize = 64;
+
 impl Jobs {
+    /// `spec.model()`, built once per arm.
+    fn model_of(&self, spec: &rt_core::experiment::ExperimentSpec) -> Arc<ModalModel> {
+        let key = format!("{:?}|{:?}|{:?}|{:?}", spec.plant, spec.arm, spec.sensors, spec.payload);
+        if let Some(m) = self.models.0.lock().expect("models lock").get(&key) {
+            return m.clone();
+        }
+        let m = Arc::new(spec.model());
+        let mut all = self.models.0.lock().expect("models lock");
+        if all.len() >= MODELS {
+            all.clear();
+        }
+        all.insert(key, m.clone());
+        m
+    }
+
     pub(super) async fn batch_worker(self: Arc<Self>) {
         loop {
             let next = self.batch.lock().expect("batch lock").pop_front();
@@ -33,7 +58,7 @@ impl Jobs {
         }
     }
 
-    async fn run_batch(&self, h: &Arc<JobHandle>) -> JobResult<()> {
+    async fn run_batch(self: &Arc<Self>, h: &Arc<JobHandle>) -> JobResult<()> {
         if self.shutting_down.load(Ordering::Acquire) {
             return Ok(()); // stays queued; resumes after a restart
         }
@@ -48,9 +73,11 @@ impl Jobs {
         let mut rec = Recorder::new(h.id, self.store.sink(), h.spec.trajectory.target(), BATCH);
         let job = h.clone();
         let t0 = Instant::now();
+        let models = self.clone();
         let result = tokio::task::spawn_blocking(move || {
             let mut store_error = None;
-            let r = run_with(&job.spec, |s| {
+            let model = models.model_of(&job.spec);
+            let r = run_with_model(&job.spec, &model, |s| {
                 if let Err(e) = rec.push(s) {
                     store_error = Some(e);
                     return false;
@@ -94,17 +121,28 @@ impl Jobs {
                 }
             }
         };
+        // The end waits for the writer (every sample, then the record's end committed): on a
+        // task of its own, so that this worker simulates the next job meanwhile (issue 30: a
+        // worker spent half its time waiting there). The job stays live, and running, until
+        // its end is stored: shutdown waits for it like for any running job.
         let succeeded = f.status == Status::Succeeded;
-        let t_end = Instant::now();
-        let r = self.end(h, f).await;
-        if succeeded && r.is_ok() {
-            let admission = std::time::Duration::from_nanos(h.admission_ns.load(Ordering::Relaxed));
-            // The queue ends when a worker picks the job; setting it running is the end's
-            // counterpart (a write awaited), counted with the end.
-            let queue = picked.saturating_duration_since(h.queued);
-            let end = t_end.elapsed() + (t0 - picked);
-            self.phases.add(admission, queue, ran, end);
-        }
-        r
+        let (me, h) = (self.clone(), h.clone());
+        tokio::spawn(async move {
+            let t_end = Instant::now();
+            let r = me.end(&h, f).await;
+            match r {
+                Ok(()) if succeeded => {
+                    let admission = std::time::Duration::from_nanos(h.admission_ns.load(Ordering::Relaxed));
+                    // The queue ends when a worker picks the job; setting it running is the
+                    // end's counterpart (a write awaited), counted with the end.
+                    let queue = picked.saturating_duration_since(h.queued);
+                    let end = t_end.elapsed() + (t0 - picked);
+                    me.phases.add(admission, queue, ran, end);
+                }
+                Ok(()) => {}
+                Err(e) => tracing::error!(id = h.id.0, error = %e, "batch job failed to record its end"),
+            }
+        });
+        Ok(())
     }
 }

@@ -128,6 +128,10 @@ pub struct Jobs {
     ended: std::sync::OnceLock<tokio::sync::mpsc::UnboundedSender<ExperimentId>>,
     /// Where batch jobs' time goes.
     pub(super) phases: BatchPhases,
+    /// Recent designs' stability verdicts (`admission.rs`).
+    pub(super) stability: super::admission::StabilityCache,
+    /// Recent arms' modal models (`batch.rs`).
+    pub(super) models: super::batch::Models,
 }
 
 /// A long-poll waiting for its experiment to end, counted while it lives.
@@ -168,6 +172,8 @@ impl Jobs {
             camera_record: std::sync::OnceLock::new(),
             ended: std::sync::OnceLock::new(),
             phases: BatchPhases::default(),
+            stability: super::admission::StabilityCache::default(),
+            models: super::batch::Models::default(),
         })
     }
 

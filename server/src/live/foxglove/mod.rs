@@ -153,6 +153,32 @@ pub fn upgrade(
     })
 }
 
+/// The writing half of a session's socket.
+type Tx = futures::stream::SplitSink<WebSocket, Message>;
+
+/// What the reading half hands the session.
+enum Incoming {
+    Text(axum::extract::ws::Utf8Bytes),
+    Binary,
+    /// A ping, a pong: the client is alive.
+    Heard,
+}
+
+/// The reading half: every client message, until the client closes or goes.
+async fn read_client(mut rx: futures::stream::SplitStream<WebSocket>, ctl: tokio::sync::mpsc::Sender<Incoming>) {
+    while let Some(Ok(msg)) = rx.next().await {
+        let m = match msg {
+            Message::Text(t) => Incoming::Text(t),
+            Message::Binary(_) => Incoming::Binary,
+            Message::Close(_) => return,
+            _ => Incoming::Heard,
+        };
+        if ctl.send(m).await.is_err() {
+            return;
+        }
+    }
+}
+
 /// A task aborted when its handle is dropped (the session's outside-close watcher).
 struct AbortOnDrop<T>(tokio::task::JoinHandle<T>);
 
@@ -215,8 +241,14 @@ impl Session {
         self.subs.iter().find(|(_, c)| **c == channel).map(|(s, _)| *s)
     }
 
-    async fn run(mut self, mut socket: WebSocket) {
-        let end = self.serve(&mut socket).await;
+    async fn run(mut self, socket: WebSocket) {
+        // Two halves, as `/api/v1/ws`: the client's messages are read on a task of their own,
+        // so that sending a frame never polls the socket for reading (a 4 KiB buffer zeroed
+        // and a waker registered per frame per viewer).
+        let (mut socket, rx) = socket.split();
+        let (ctl_tx, ctl) = tokio::sync::mpsc::channel(8);
+        let _reader = AbortOnDrop(tokio::spawn(read_client(rx, ctl_tx)));
+        let end = self.serve(&mut socket, ctl).await;
         let close = match end {
             End::Client => None,
             End::Outside(code, reason) => Some((code, reason)),
@@ -230,7 +262,7 @@ impl Session {
         let _ = tokio::time::timeout(Duration::from_secs(1), socket.close()).await;
     }
 
-    async fn serve(&mut self, socket: &mut WebSocket) -> End {
+    async fn serve(&mut self, socket: &mut Tx, mut ctl: tokio::sync::mpsc::Receiver<Incoming>) -> End {
         let mut rigs: Vec<&String> = self.live.rigs.keys().collect();
         rigs.sort();
         let info = ServerMsg::ServerInfo {
@@ -266,15 +298,14 @@ impl Session {
                         Err(_) => End::Client,
                     };
                 }
-                msg = socket.recv() => {
-                    let Some(Ok(msg)) = msg else { return End::Client };
+                msg = ctl.recv() => {
+                    let Some(msg) = msg else { return End::Client };
                     last_heard = tokio::time::Instant::now();
                     let replies = match msg {
-                        Message::Text(t) => self.handle(t.as_str()),
-                        Message::Binary(_) => vec![ServerMsg::status(ERROR,
+                        Incoming::Text(t) => self.handle(t.as_str()),
+                        Incoming::Binary => vec![ServerMsg::status(ERROR,
                             "binary client messages are not supported: this server has no clientPublish or services", None)],
-                        Message::Close(_) => return End::Client,
-                        _ => Vec::new(),
+                        Incoming::Heard => Vec::new(),
                     };
                     for r in replies {
                         if socket.send(text(&r)).await.is_err() {
@@ -384,7 +415,7 @@ impl Session {
     /// client is gone (or took nothing for 30 s).
     async fn samples_out(
         &mut self,
-        socket: &mut WebSocket,
+        socket: &mut Tx,
         channel: u32,
         m: Result<Arc<SampleMessages>, BroadcastStreamRecvError>,
     ) -> bool {
@@ -435,12 +466,7 @@ impl Session {
 
     /// Sends a camera frame, if this viewer may see it now (else says why, once). False: the
     /// client is gone.
-    async fn frame_out(
-        &mut self,
-        socket: &mut WebSocket,
-        channel: u32,
-        f: Option<Arc<super::camera::CamFrame>>,
-    ) -> bool {
+    async fn frame_out(&mut self, socket: &mut Tx, channel: u32, f: Option<Arc<super::camera::CamFrame>>) -> bool {
         let Some(sub) = self.sub_of(channel) else { return true };
         let Some(f) = f else { return true };
         let rig = self.channels.get(channel).map_or_else(String::new, |c| c.0.to_string());
@@ -469,7 +495,7 @@ impl Session {
     }
 
     /// Sends an event on its channel if subscribed, and the `status` it calls for.
-    async fn event_out(&mut self, socket: &mut WebSocket, e: &Event) -> bool {
+    async fn event_out(&mut self, socket: &mut Tx, e: &Event) -> bool {
         let Some(json) = e.json_for(&self.viewer) else { return true };
         let kind = if e.experiment.is_none() || e.frame.event == "rig-state" { Kind::Status } else { Kind::Events };
         let channel = self.channels.id(&e.rig, kind);
