@@ -484,9 +484,14 @@ def run(a, browser, out, student, instructor, console, seen, shot, axe):
         ipage.get_by_label("Group by").select_option("day")
         ipage.get_by_label("Status").select_option("")
         ipage.get_by_role("button", name="Show").click()
-        expect(ipage.locator("#runs tr.group")).to_have_count(1)
-        expect(ipage.locator("#runs tr.group")).to_contain_text("4 runs")
         expect(ipage).to_have_url(re.compile(r"/class\?.*group=day"))
+        # One group a day: the four runs are one day's, or two if the test ran across
+        # midnight (UTC; seen in CI on 2026-12-23 at 23:59).
+        groups = ipage.locator("#runs tr.group")
+        expect(groups.first).to_contain_text(re.compile(r"^\d{4}-\d{2}-\d{2}: \d+ runs?"))
+        texts = groups.all_inner_texts()
+        counts = [int(re.search(r": (\d+) runs?", t).group(1)) for t in texts]
+        assert sum(counts) == 4 and 1 <= len(counts) <= 2, texts
         assert not unlabelled(ipage), unlabelled(ipage)
         shot(ipage, "15-class")
         # Their own account, from their name at the top right.

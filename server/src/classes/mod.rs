@@ -720,11 +720,12 @@ impl Classes {
         let s = grade::score(&a.criteria, metrics.as_ref(), status == Status::Succeeded);
         let detail = serde_json::to_string(&s).unwrap_or_default();
         let (score, max) = (s.score, s.max_score);
-        self.store
+        let took = self
+            .store
             .write_ok(move |cx| {
                 let detail = detail.clone();
                 Box::pin(async move {
-                    sqlx::query(
+                    let r = sqlx::query(
                         "UPDATE assignment_runs SET score = ?, max_score = ?, detail = ?, scored_at = ? \
                          WHERE experiment_id = ? AND score IS NULL",
                     )
@@ -735,11 +736,15 @@ impl Classes {
                     .bind(id)
                     .execute(&mut *cx)
                     .await?;
-                    Ok(())
+                    Ok(r.rows_affected())
                 })
             })
             .await?;
-        self.post_best(&a, user_id).await;
+        // Two graders may race for one run (the run's submission scores a run that ended at
+        // once, the scheduler's "ended" channel too): the one whose write scored it posts.
+        if took == 1 {
+            self.post_best(&a, user_id).await;
+        }
         Ok(())
     }
 
