@@ -29,21 +29,6 @@ use rt_core::metrics::Accumulator;
 use serde_json::{json, Value};
 use support::*;
 
-fn sarg(name: &str) -> Option<String> {
-    let a: Vec<String> = std::env::args().collect();
-    a.iter().position(|x| x == name).and_then(|i| a.get(i + 1)).cloned()
-}
-
-/// CPU seconds (user + system) of `pid` so far (`self` for this process).
-fn cpu_s(pid: &str) -> f64 {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    let after = s.rsplit(')').next().unwrap_or("");
-    let f: Vec<&str> = after.split_whitespace().collect();
-    let ticks: f64 = f.get(11..13).map_or(0.0, |v| v.iter().filter_map(|x| x.parse::<f64>().ok()).sum());
-    // SAFETY: sysconf has no preconditions.
-    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
-}
-
 /// The thread's own CPU time, ns (CLOCK_THREAD_CPUTIME_ID): rt-core's runs are timed by it.
 fn thread_cpu_ns() -> u64 {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
@@ -259,9 +244,5 @@ fn driver_main() {
 }
 
 fn main() {
-    if std::env::args().any(|a| a == "--client") {
-        client_main();
-    } else {
-        driver_main();
-    }
+    support::driver_or_client(driver_main, client_main);
 }

@@ -90,11 +90,6 @@ impl Proto {
     }
 }
 
-fn sarg(name: &str) -> Option<String> {
-    let a: Vec<String> = std::env::args().collect();
-    a.iter().position(|x| x == name).and_then(|i| a.get(i + 1)).cloned()
-}
-
 fn mono_ns() -> u64 {
     rt_core::rt::clock::monotonic_ns()
 }
@@ -318,17 +313,6 @@ fn client_main() {
 // ---------------------------------------------------------------------------------------
 // The driver.
 
-/// CPU seconds (user + system) `pid` has used so far.
-fn cpu_s(pid: u32) -> f64 {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    let after = s.rsplit(')').next().unwrap_or("");
-    let f: Vec<&str> = after.split_whitespace().collect();
-    // Fields 14 and 15 (utime, stime), counted from 1 with pid and comm before ')'.
-    let ticks: f64 = f.get(11..13).map_or(0.0, |v| v.iter().filter_map(|x| x.parse::<f64>().ok()).sum());
-    // SAFETY: sysconf has no preconditions.
-    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
-}
-
 /// The SDK server's binary, built on first use (outside the workspace: see its Cargo.toml).
 fn sdk_server_binary(root: &std::path::Path) -> std::path::PathBuf {
     let bin = root.join("target/peers/release/foxglove-sdk-server");
@@ -400,13 +384,13 @@ fn step(proto: Proto, n: u64, secs: u64, url: &str, token: &str, server_pid: u32
     let mut fig = Value::Null;
     for line in lines.by_ref().map_while(Result::ok) {
         if line == "recording" {
-            (c0, t0) = (cpu_s(server_pid), Instant::now());
+            (c0, t0) = (cpu_s(&server_pid.to_string()), Instant::now());
         } else if line.starts_with('{') {
             fig = serde_json::from_str(&line).unwrap_or_default();
             break;
         }
     }
-    let cores = (cpu_s(server_pid) - c0) / t0.elapsed().as_secs_f64();
+    let cores = (cpu_s(&server_pid.to_string()) - c0) / t0.elapsed().as_secs_f64();
     let _ = child.wait();
     Row { n, fig, cores }
 }
@@ -526,9 +510,5 @@ fn driver_main() {
 }
 
 fn main() {
-    if std::env::args().any(|a| a == "--client") {
-        client_main();
-    } else {
-        driver_main();
-    }
+    support::driver_or_client(driver_main, client_main);
 }

@@ -16,6 +16,32 @@ pub fn arg(name: &str, default: u64) -> u64 {
     a.iter().position(|x| x == name).and_then(|i| a.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
 }
 
+/// `--name VALUE` from the command line, as text.
+pub fn sarg(name: &str) -> Option<String> {
+    let a: Vec<String> = std::env::args().collect();
+    a.iter().position(|x| x == name).and_then(|i| a.get(i + 1)).cloned()
+}
+
+/// CPU seconds (user + system) process `pid` has used so far (`/proc/PID/stat`).
+pub fn cpu_s(pid: &str) -> f64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let after = s.rsplit(')').next().unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    // Fields 14 and 15 (utime, stime), counted from 1 with pid and comm before ')'.
+    let ticks: f64 = f.get(11..13).map_or(0.0, |v| v.iter().filter_map(|x| x.parse::<f64>().ok()).sum());
+    // SAFETY: sysconf has no preconditions.
+    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+/// The bench binary's two roles: the driver, and (`--client`) its load in a process of its own.
+pub fn driver_or_client(driver: fn(), client: fn()) {
+    if std::env::args().any(|a| a == "--client") {
+        client();
+    } else {
+        driver();
+    }
+}
+
 /// The `q` quantile of `v` (ns), in ms; NaN if empty.
 pub fn pct(v: &mut [u64], q: f64) -> f64 {
     if v.is_empty() {

@@ -264,11 +264,11 @@ async fn stability_gate(
     req: &ExperimentRequest,
     rig: &Rig,
     spec: &ExperimentSpec,
-    cache: &StabilityCache,
+    cache: &super::caches::StabilityCache,
 ) -> JobResult<StabilityDto> {
     let range = [0.0, rt_core::params::MAX_PAYLOAD_KG];
     let points = crate::dto::defaults::stability_points();
-    let key = StabilityCache::key(spec, range, points);
+    let key = super::caches::StabilityCache::key(spec, range, points);
     let stab = match cache.get(&key) {
         Some(s) => s,
         None => {
@@ -289,41 +289,6 @@ async fn stability_gate(
         }
     }
     Ok(stab)
-}
-
-/// The stability verdicts of the designs submitted lately. The verdict (Eq. 23, the closed
-/// loop's poles and the payload sweep: eight models built, eight eigenvalue problems) depends
-/// only on the plant, the arm, its sensors, the payload, the controller, its gains and the
-/// design model, not on the trajectory, the seed or the duration, so a class or a CI job
-/// submitting one design many times computes it once (issue 30: it was the larger part of a
-/// batch job's admission).
-#[derive(Debug, Default)]
-pub(crate) struct StabilityCache(std::sync::Mutex<std::collections::HashMap<String, StabilityDto>>);
-
-/// Designs remembered at most; the cache starts afresh when it is full.
-const STABILITY_CACHE: usize = 256;
-
-impl StabilityCache {
-    /// Everything the verdict depends on, exactly (`{:?}` prints each f64 so that it reads
-    /// back bit for bit).
-    fn key(spec: &ExperimentSpec, range: [f64; 2], points: u32) -> String {
-        format!(
-            "{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{range:?}|{points}",
-            spec.plant, spec.arm, spec.sensors, spec.payload, spec.controller, spec.gains, spec.design
-        )
-    }
-
-    fn get(&self, key: &str) -> Option<StabilityDto> {
-        self.0.lock().expect("stability cache").get(key).cloned()
-    }
-
-    fn put(&self, key: String, s: StabilityDto) {
-        let mut m = self.0.lock().expect("stability cache");
-        if m.len() >= STABILITY_CACHE {
-            m.clear();
-        }
-        m.insert(key, s);
-    }
 }
 
 fn stale(rig: &str, sent: u64, now: u64) -> String {

@@ -5,7 +5,6 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Instant;
 
-use rt_core::model::ModalModel;
 use rt_core::runner::run_with_model;
 
 use super::error::JobResult;
@@ -16,25 +15,16 @@ use crate::store::{Fault, Recorder};
 /// Samples per store batch from a batch worker.
 const BATCH: usize = 1000;
 
-/// The arms of the batch runs lately: their modal model (the beam's modes, a few hundred
-/// microseconds to build) depends only on the plant, the arm, its sensors and the payload,
-/// so runs of one arm share it (issue 30).
-#[derive(Debug, Default)]
-pub(crate) struct Models(std::sync::Mutex<std::collections::HashMap<String, Arc<ModalModel>>>);
-
-/// Arms remembered at most; the cache starts afresh when it is full.
-const MODELS: usize = 64;
-
 impl Jobs {
     /// `spec.model()`, built once per arm.
-    fn model_of(&self, spec: &rt_core::experiment::ExperimentSpec) -> Arc<ModalModel> {
+    fn model_of(&self, spec: &rt_core::experiment::ExperimentSpec) -> Arc<rt_core::model::ModalModel> {
         let key = format!("{:?}|{:?}|{:?}|{:?}", spec.plant, spec.arm, spec.sensors, spec.payload);
         if let Some(m) = self.models.0.lock().expect("models lock").get(&key) {
             return m.clone();
         }
         let m = Arc::new(spec.model());
         let mut all = self.models.0.lock().expect("models lock");
-        if all.len() >= MODELS {
+        if all.len() >= super::caches::MODELS {
             all.clear();
         }
         all.insert(key, m.clone());

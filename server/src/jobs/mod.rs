@@ -17,6 +17,7 @@
 
 mod admission;
 mod batch;
+mod caches;
 pub mod error;
 mod handover;
 pub mod heavy;

@@ -129,9 +129,9 @@ pub struct Jobs {
     /// Where batch jobs' time goes.
     pub(super) phases: BatchPhases,
     /// Recent designs' stability verdicts (`admission.rs`).
-    pub(super) stability: super::admission::StabilityCache,
+    pub(super) stability: super::caches::StabilityCache,
     /// Recent arms' modal models (`batch.rs`).
-    pub(super) models: super::batch::Models,
+    pub(super) models: super::caches::Models,
 }
 
 /// A long-poll waiting for its experiment to end, counted while it lives.
@@ -172,8 +172,8 @@ impl Jobs {
             camera_record: std::sync::OnceLock::new(),
             ended: std::sync::OnceLock::new(),
             phases: BatchPhases::default(),
-            stability: super::admission::StabilityCache::default(),
-            models: super::batch::Models::default(),
+            stability: super::caches::StabilityCache::default(),
+            models: super::caches::Models::default(),
         })
     }
 
