@@ -45,6 +45,8 @@ pub(crate) mod live;
 pub(crate) mod lti;
 pub(crate) mod queryable;
 pub(crate) mod rig;
+/// `main` keeps the gateway's threads off the loops' cores before its runtime starts.
+pub use rig::affinity;
 pub(crate) mod sample_schema;
 pub(crate) mod state;
 pub(crate) mod store;

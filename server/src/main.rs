@@ -78,6 +78,16 @@ fn raise_fd_limit() {
 fn serve(args: &ServeArgs) -> anyhow::Result<()> {
     let config = Config::load(args)?;
     raise_fd_limit();
+    // Before any thread is started: the gateway's own threads stay off the loops' cores.
+    let reserved: Vec<usize> = config.rigs.iter().filter_map(|r| r.cpu).collect();
+    match server::affinity::keep_off(&reserved) {
+        Ok(Some(left)) => tracing::info!(?reserved, ?left, "the gateway's threads are kept off the loops' CPUs"),
+        Ok(None) if !reserved.is_empty() => {
+            tracing::warn!(?reserved, "no CPU would be left for the gateway's threads: they share the loops' CPUs")
+        }
+        Ok(None) => {}
+        Err(e) => tracing::warn!(?reserved, error = %e, "could not keep the gateway's threads off the loops' CPUs"),
+    }
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     rt.block_on(async move {
         // SIGTERM and Ctrl-C are a safe stop from here on (before "listening on" is said).

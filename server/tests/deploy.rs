@@ -259,3 +259,66 @@ fn logs_carry_no_escape_codes_off_a_terminal_and_json_on_request() {
         }
     }
 }
+
+/// The CPUs in a `/proc` `Cpus_allowed_list` ("0-1", "0,2-3").
+fn cpu_list(s: &str) -> Vec<usize> {
+    s.trim()
+        .split(',')
+        .filter(|p| !p.is_empty())
+        .flat_map(|p| match p.split_once('-') {
+            Some((a, b)) => (a.parse().unwrap()..=b.parse().unwrap()).collect::<Vec<usize>>(),
+            None => vec![p.parse().unwrap()],
+        })
+        .collect()
+}
+
+/// Every thread of process `pid`: (name, CPUs it may run on).
+fn threads(pid: u32) -> Vec<(String, Vec<usize>)> {
+    let mut out = Vec::new();
+    for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap().flatten() {
+        let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default().trim().to_string();
+        let status = std::fs::read_to_string(t.path().join("status")).unwrap_or_default();
+        if let Some(l) = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:")) {
+            out.push((comm, cpu_list(l)));
+        }
+    }
+    out
+}
+
+/// `cpu = N` as a lab sets it for a quiet core: the rig's loop runs on N alone, and every
+/// other thread of the gateway (tokio's workers and blocking pool, the drain, SQLite's) is
+/// kept off N. A gateway with no pinned rig leaves its threads where they were.
+#[test]
+fn a_pinned_loop_has_its_core_to_itself() {
+    let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    assert!(cpus >= 2, "this test needs two CPUs to keep one for the loop (this machine has {cpus})");
+    let reserved = cpus - 1;
+    let dir = temp_dir("pinned");
+    let cfg = dir.join("gw.toml");
+    std::fs::write(&cfg, format!("[[rigs]]\nid = \"sim\"\ncpu = {reserved}\n")).unwrap();
+    let gw = Gateway::start_with(&dir, &["--config", cfg.to_str().unwrap(), "--zenoh-listen", "off"]);
+    // The loop thread pins itself as it starts; poll for it.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    let ts = loop {
+        let ts = threads(gw.pid());
+        if ts.iter().any(|(n, c)| n == "rt-loop" && c == &[reserved]) {
+            break ts;
+        }
+        assert!(std::time::Instant::now() < deadline, "no rt-loop thread pinned to CPU {reserved}: {ts:?}");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let others: Vec<_> = ts.iter().filter(|(n, _)| n != "rt-loop").collect();
+    assert!(others.len() >= 3, "{ts:?}");
+    assert!(others.iter().any(|(n, _)| n.starts_with("drain-")), "{ts:?}");
+    for (name, c) in &others {
+        assert!(!c.is_empty() && !c.contains(&reserved), "thread {name} may run on the loop's CPU {reserved}: {c:?}");
+    }
+    gw.stop();
+
+    let dir = temp_dir("unpinned");
+    let gw = Gateway::start_with(&dir, &["--zenoh-listen", "off"]);
+    let mine = threads(std::process::id()).into_iter().next().map(|(_, c)| c).unwrap();
+    let ts = threads(gw.pid());
+    assert!(ts.iter().all(|(_, c)| c == &mine), "an unpinned gateway narrowed its threads: {ts:?} (ours {mine:?})");
+    gw.stop();
+}

@@ -5,6 +5,7 @@
 
 #[path = "../../tests/common/mod.rs"]
 pub mod common;
+pub mod viewers;
 
 #[allow(unused_imports)] // each bench uses some of them
 pub use common::{client_with, free_port, submit, wait_done, Gateway};
