@@ -437,3 +437,41 @@ fn after_an_experiment_the_rig_gets_its_own_backend_back() {
     assert_eq!(h.lp.pacing(), Pacing::Paced, "and the rig's own (paced) arm is back once idle");
     assert_eq!(h.ports.snapshot.read().pacing, Some(Pacing::Paced));
 }
+
+/// A quiet consumer of an idle paced loop is rung every `QUIET_RING_TICKS` ticks, not every
+/// tick; an event (a payload change) rings at once; a run rings every tick however quiet the
+/// consumer is; and none of it changes a sample: the idle ones are all there, in batches.
+#[test]
+fn a_quiet_idle_loop_rings_in_batches_and_a_run_rings_every_tick() {
+    let mut h = Harness::new(LoopConfig::default(), Pacing::Paced);
+    let bell = h.ports.doorbell.clone();
+    let rings = |h: &mut Harness, ticks: u64| {
+        let before = bell.rings();
+        for _ in 0..ticks {
+            h.tick();
+        }
+        bell.rings() - before
+    };
+    assert_eq!(rings(&mut h, 100), 100, "someone watches: every tick rings");
+    bell.set_quiet(true);
+    let n = rings(&mut h, 10 * QUIET_RING_TICKS);
+    assert!((9..=11).contains(&n), "quiet and idle: {n} rings in {} ticks", 10 * QUIET_RING_TICKS);
+    let live_before = h.live.len();
+    rings(&mut h, QUIET_RING_TICKS);
+    assert_eq!(h.live.len() - live_before, QUIET_RING_TICKS as usize, "every idle sample is still pushed");
+
+    // An event rings on its tick, quiet or not.
+    rings(&mut h, QUIET_RING_TICKS); // line up just after a ring
+    let payload = Payload { mass_kg: 0.1, ..Payload::default() };
+    h.ports.send(RtCommand::SetPayload { payload, backend: None }).unwrap();
+    assert_eq!(rings(&mut h, 1), 1, "a payload change rings at once");
+    assert!(h.events.iter().any(|e| matches!(e, RtEvent::PayloadSet { .. })), "{:?}", h.events);
+
+    // A run rings every tick while the consumer is quiet.
+    let spec = ExperimentSpec { duration_s: 0.2, ..ExperimentSpec::default() };
+    h.start(1, &spec, Pacing::Paced);
+    assert_eq!(rings(&mut h, 50), 50, "arming and running: every tick rings");
+    h.run_until_ended(1, 2000, |_| 0);
+    bell.set_quiet(false);
+    assert_eq!(rings(&mut h, 10), 10);
+}

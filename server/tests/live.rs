@@ -594,3 +594,94 @@ async fn a_gateway_started_before_its_router_joins_it_and_rejoins_after_a_restar
     }
     assert!(gw.stop().success());
 }
+
+/// (doorbell rings, loop ticks) of the `sim` rig, from `/metrics`.
+async fn rings_and_ticks(c: &reqwest::Client, url: &str) -> (f64, f64) {
+    let m = c.get(format!("{url}/metrics")).send().await.unwrap().text().await.unwrap();
+    let rings = metric(&m, "rig_gateway_loop_doorbell_rings_total{rig=\"sim\"}").expect("the rings series");
+    (rings, metric(&m, "rig_gateway_loop_ticks_total{rig=\"sim\"}").expect("the ticks series"))
+}
+
+/// Rings per tick over the next `ticks` ticks (polled, bounded).
+async fn rings_per_tick(c: &reqwest::Client, url: &str, ticks: f64) -> f64 {
+    let (r0, t0) = rings_and_ticks(c, url).await;
+    let (r1, t1) = poll("the loop ticks on", 30, || async {
+        let (r, t) = rings_and_ticks(c, url).await;
+        (t - t0 >= ticks).then_some((r, t))
+    })
+    .await;
+    (r1 - r0) / (t1 - t0)
+}
+
+/// An idle rig nobody watches lets its drain sleep: its loop rings about once in 25 ticks.
+/// A WebSocket viewer, or a Zenoh subscriber through a router, wakes it to every tick and
+/// gets every idle sample; when they go it is quiet again.
+#[tokio::test(flavor = "multi_thread")]
+async fn an_unwatched_idle_rig_is_quiet_and_a_viewer_wakes_it() {
+    let port = free_port();
+    let session = zenoh::open(router(port)).await.unwrap();
+    let dir = temp_dir("quiet");
+    let gw = Gateway::start_with(&dir, &["--zenoh-connect", &format!("tcp/127.0.0.1:{port}")]);
+    let c = gw.client();
+    // Joined the router (its telemetry publisher is declared once the session is up).
+    poll("the gateway joins the router", 30, || async { (zenoh_gauges(&c, &gw.url).await.1 >= 1.0).then_some(()) })
+        .await;
+    let quiet = poll("the idle rig goes quiet", 30, || async {
+        let r = rings_per_tick(&c, &gw.url, 250.0).await;
+        (r < 0.1).then_some(r)
+    })
+    .await;
+    assert!(quiet > 0.0, "a quiet loop still rings now and then ({quiet})");
+
+    // A WebSocket viewer at full rate.
+    let mut ws = subscribe(&gw, json!({"op": "subscribe", "rig": "sim", "rate_hz": 500})).await;
+    let woken = poll("a viewer wakes the loop", 30, || async {
+        let r = rings_per_tick(&c, &gw.url, 250.0).await;
+        (r > 0.9).then_some(r)
+    })
+    .await;
+    // At most one ring a tick; the ticks come from the loop's snapshot, published every
+    // 10 ticks, so a window of 250 may count up to 10 ticks short.
+    assert!(woken <= 1.05, "{woken} rings a tick");
+    // Every idle tick reaches the viewer, in order, with no gap.
+    let (mut ticks, deadline) = (Vec::new(), Instant::now() + Duration::from_secs(30));
+    while ticks.len() < 1000 && Instant::now() < deadline {
+        let Ok(Some(Ok(Message::Text(t)))) = tokio::time::timeout(Duration::from_secs(5), ws.next()).await else {
+            continue;
+        };
+        let v: Value = serde_json::from_str(&t).unwrap();
+        if v["type"] == "samples" {
+            ticks.extend(v["samples"].as_array().unwrap().iter().map(|s| s["tick"].as_u64().unwrap()));
+        }
+    }
+    assert!(ticks.len() >= 1000, "{} idle samples in 30 s", ticks.len());
+    let gaps = ticks.windows(2).filter(|w| w[1] != w[0] + 1).count();
+    assert!(gaps <= 1, "{gaps} gaps in the idle samples a viewer got");
+    drop(ws);
+    poll("quiet again without the viewer", 30, || async {
+        (rings_per_tick(&c, &gw.url, 250.0).await < 0.1).then_some(())
+    })
+    .await;
+
+    // A Zenoh subscriber through the router.
+    let sub = session.declare_subscriber("lab/rigs/sim/telemetry").await.unwrap();
+    poll("a Zenoh subscriber wakes the loop", 30, || async {
+        (rings_per_tick(&c, &gw.url, 250.0).await > 0.9).then_some(())
+    })
+    .await;
+    let (mut n, deadline) = (0usize, Instant::now() + Duration::from_secs(30));
+    while n < 1000 && Instant::now() < deadline {
+        if let Ok(Ok(s)) = tokio::time::timeout(Duration::from_secs(5), sub.recv_async()).await {
+            let f: Value = serde_json::from_slice(&s.payload().to_bytes()).unwrap();
+            n += f["samples"].as_array().map_or(0, Vec::len);
+        }
+    }
+    assert!(n >= 1000, "{n} idle samples over Zenoh in 30 s");
+    drop(sub);
+    poll("quiet again without the subscriber", 30, || async {
+        (rings_per_tick(&c, &gw.url, 250.0).await < 0.1).then_some(())
+    })
+    .await;
+    gw.stop();
+    let _ = session.close().await;
+}

@@ -6,14 +6,27 @@
 //! really parked. It never blocks, allocates or locks, so it is allowed on the tick
 //! (checked by `tests/no_alloc.rs`). A ring before the consumer registers is a no-op: the
 //! consumer's park timeout covers it.
+//!
+//! **Quiet.** The consumer says when nobody needs the idle arm's samples as they come (no
+//! live viewer, no Zenoh subscriber, no camera): then an idle loop rings only every
+//! [`QUIET_RING_TICKS`] ticks or when it has an event, and the consumer takes the idle samples
+//! in batches. Fifty idle gateways on one machine wake 20 times a second each instead of 500
+//! (ARCHITECTURE.md, "Scale"). Anything but idle rings every tick.
 
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::OnceLock;
 use std::thread::Thread;
+
+/// How often a quiet, idle loop rings: 25 ticks (50 ms), well inside the shortest heartbeat
+/// the gateway allows (100 ms), so the consumer has beaten it when a run starts.
+pub const QUIET_RING_TICKS: u64 = 25;
 
 /// Shared between the loop (rings) and one consumer thread (waits).
 #[derive(Debug, Default)]
 pub struct Doorbell {
     consumer: OnceLock<Thread>,
+    quiet: AtomicBool,
+    rings: AtomicU64,
 }
 
 impl Doorbell {
@@ -26,9 +39,25 @@ impl Doorbell {
     /// Wakes the consumer if it is parked (or makes its next park return at once).
     #[inline]
     pub fn ring(&self) {
+        self.rings.fetch_add(1, Ordering::Relaxed);
         if let Some(t) = self.consumer.get() {
             t.unpark();
         }
+    }
+
+    /// Consumer side: nobody needs idle samples as they come (true), or someone does.
+    pub fn set_quiet(&self, quiet: bool) {
+        self.quiet.store(quiet, Ordering::Relaxed);
+    }
+
+    #[inline]
+    pub fn is_quiet(&self) -> bool {
+        self.quiet.load(Ordering::Relaxed)
+    }
+
+    /// Rings so far (for tests and figures).
+    pub fn rings(&self) -> u64 {
+        self.rings.load(Ordering::Relaxed)
     }
 
     /// Consumer side: sleeps until rung or `timeout` passes (spurious wake-ups possible).

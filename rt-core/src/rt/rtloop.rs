@@ -133,6 +133,9 @@ pub struct RtLoop<C: Clock> {
     timing: TimingStats,
     latency_log: Vec<u32>,
     shutting_down: bool,
+    /// Ticks since the doorbell last rang, and whether an event was pushed since (quiet).
+    since_ring: u64,
+    evented: bool,
 }
 
 impl<C: Clock> std::fmt::Debug for RtLoop<C> {
@@ -180,6 +183,8 @@ impl<C: Clock> RtLoop<C> {
             timing: TimingStats::default(),
             latency_log: Vec::with_capacity(cfg.latency_log),
             shutting_down: false,
+            since_ring: 0,
+            evented: false,
         };
         let ports = RtPorts {
             commands: cmd_tx,
@@ -239,11 +244,18 @@ impl<C: Clock> RtLoop<C> {
     /// One tick, woken at `wake_ns`; then, on a paced backend, rings the consumer's doorbell.
     /// An unpaced burst does not ring: its consumer polls and takes large batches, which is
     /// what a burst needs (a wake per tick would hand the live path thousands of one-sample
-    /// batches a second).
+    /// batches a second). A quiet consumer (`Doorbell::set_quiet`) of an idle loop is rung
+    /// every `QUIET_RING_TICKS` ticks, or at once for an event.
     pub fn step(&mut self, wake_ns: u64) {
         self.tick_once(wake_ns);
         if matches!(self.backend.pacing(), Pacing::Paced | Pacing::External) {
-            self.doorbell.ring();
+            self.since_ring += 1;
+            let quiet = self.phase == Phase::Idle && !self.evented && self.doorbell.is_quiet();
+            if !quiet || self.since_ring >= super::doorbell::QUIET_RING_TICKS {
+                self.doorbell.ring();
+                self.since_ring = 0;
+                self.evented = false;
+            }
         }
     }
 
@@ -638,6 +650,7 @@ impl<C: Clock> RtLoop<C> {
     }
 
     fn event(&mut self, e: RtEvent) {
+        self.evented = true;
         if self.events.push(e).is_err() {
             self.snap.events_dropped += 1;
         }

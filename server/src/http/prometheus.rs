@@ -77,6 +77,17 @@ pub async fn exposition(
             let _ = writeln!(body, "{name}{{rig=\"{r}\"}} {}", pick(s));
         }
     }
+    head(
+        &mut body,
+        "rig_gateway_loop_doorbell_rings_total",
+        "counter",
+        "Times the loop woke its drain (every tick while watched or running, every 25 while idle and unwatched).",
+    );
+    let mut rings: Vec<_> = state.jobs.rigs().values().map(|r| (r.id().to_string(), r.doorbell_rings())).collect();
+    rings.sort();
+    for (r, n) in rings {
+        let _ = writeln!(body, "rig_gateway_loop_doorbell_rings_total{{rig=\"{r}\"}} {n}");
+    }
     for (name, help, wake) in [
         ("rig_gateway_loop_wake_latency_seconds", "Wake-up latency of the loop (deadline to wake).", true),
         ("rig_gateway_loop_compute_seconds", "Time spent inside the tick.", false),

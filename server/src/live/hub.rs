@@ -104,6 +104,9 @@ pub struct RigLive {
     pub decimated: HashMap<u32, broadcast::Sender<Arc<Frame>>>,
     /// Full rate, one JSON message per sample (`live::foxglove`).
     pub per_sample: broadcast::Sender<Arc<SampleMessages>>,
+    /// Whether a Zenoh subscriber matches the rig's telemetry publisher (its matching
+    /// listener, `live::zenoh`): none, and the hub does not encode for Zenoh.
+    pub zenoh_watched: std::sync::atomic::AtomicBool,
 }
 
 /// All live streams of the gateway.
@@ -153,7 +156,8 @@ impl Live {
             .map(|r| {
                 let decimated = RATES.iter().map(|&hz| (hz, broadcast::channel(CAPACITY).0)).collect();
                 let per_sample = broadcast::channel(CAPACITY).0;
-                (r.clone(), RigLive { full: broadcast::channel(CAPACITY).0, decimated, per_sample })
+                let zenoh_watched = std::sync::atomic::AtomicBool::new(false);
+                (r.clone(), RigLive { full: broadcast::channel(CAPACITY).0, decimated, per_sample, zenoh_watched })
             })
             .collect();
         Arc::new(Self {
@@ -164,6 +168,18 @@ impl Live {
             guards: Arc::default(),
             audiences: std::sync::Mutex::new(HashMap::new()),
             unix_minus_mono_ns: unix_now_ns() - i128::from(rt_core::rt::clock::monotonic_ns()),
+        })
+    }
+
+    /// Whether anyone takes the rig's live samples now: a WebSocket or Foxglove viewer (at any
+    /// rate) or a Zenoh subscriber. Nobody, and the rig's drain lets an idle loop ring
+    /// quietly (`rt_core::rt::Doorbell::set_quiet`).
+    pub fn watched(&self, rig: &str) -> bool {
+        self.rigs.get(rig).is_some_and(|s| {
+            s.zenoh_watched.load(Ordering::Relaxed)
+                || s.full.receiver_count() > 0
+                || s.per_sample.receiver_count() > 0
+                || s.decimated.values().any(|d| d.receiver_count() > 0)
         })
     }
 
@@ -263,7 +279,8 @@ impl Live {
                 }
                 _ => batch.as_slice().into(),
             };
-            if let Some((lane, feed)) = zenoh.as_ref().filter(|_| !public.is_empty()) {
+            let zenoh_wanted = !public.is_empty() && streams.zenoh_watched.load(Ordering::Relaxed);
+            if let Some((lane, feed)) = zenoh.as_ref().filter(|_| zenoh_wanted) {
                 match lane.route(&public) {
                     // A paced tick: straight to the publisher, no further task hop.
                     Route::Direct(json) => lane.publish(json),

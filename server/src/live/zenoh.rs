@@ -121,6 +121,18 @@ impl ZenohIo {
                 .congestion_control(CongestionControl::Drop)
                 .express(true)
                 .await?;
+            // Whether anyone subscribes: the hub encodes for Zenoh, and the idle loop rings
+            // every tick, only while someone does (`Live::watched`).
+            let l = live.clone();
+            let rig = lane.rig().to_string();
+            p.matching_listener()
+                .callback(move |m| {
+                    if let Some(s) = l.rigs.get(&rig) {
+                        s.zenoh_watched.store(m.matching(), Ordering::Relaxed);
+                    }
+                })
+                .background()
+                .await?;
             lane.install(Some(p));
         }
         // Telemetry bursts (paced telemetry is published by the hubs, through the lanes).

@@ -79,6 +79,8 @@ pub struct Rig {
     last_tick: Mutex<(u64, Instant)>,
     /// The rig's camera, if it has one.
     camera: Option<Arc<Camera>>,
+    /// The loop's doorbell (its rings are a figure of `/metrics`).
+    doorbell: Arc<rt_core::rt::Doorbell>,
 }
 
 impl std::fmt::Debug for Rig {
@@ -135,12 +137,13 @@ impl Rig {
                 events,
                 garbage,
                 heartbeat,
-                doorbell,
+                doorbell: doorbell.clone(),
                 active: active.clone(),
                 stop: stop.clone(),
                 live_tx,
                 live: deps.live,
                 camera: camera.clone(),
+                rung: matches!(lp.pacing(), Pacing::Paced | Pacing::External),
             };
             std::thread::Builder::new().name(format!("drain-{}", cfg.id)).spawn(move || drain_loop(d))?
         };
@@ -168,6 +171,7 @@ impl Rig {
             stop_drain: stop,
             last_tick: Mutex::new((0, Instant::now())),
             camera,
+            doorbell,
         });
         // Wait (bounded) until the loop thread says what scheduling it got.
         let deadline = Instant::now() + Duration::from_secs(2);
@@ -183,6 +187,12 @@ impl Rig {
     /// The rig's camera, if it has one.
     pub fn camera(&self) -> Option<&Arc<Camera>> {
         self.camera.as_ref()
+    }
+
+    /// Times the loop has woken its drain: every tick while anyone watches or a run is on,
+    /// every `QUIET_RING_TICKS` ticks while idle and unwatched.
+    pub fn doorbell_rings(&self) -> u64 {
+        self.doorbell.rings()
     }
 
     pub fn kind(&self) -> RigKind {
