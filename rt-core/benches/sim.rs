@@ -3,6 +3,8 @@
 //!
 //! * `experiment_5s_irc`: the whole headless run of a 5 s IRC experiment (2 500 ticks):
 //!   model build, observer design, the ticks, metrics. Target <= 2 ms.
+//! * `model_build`, `observer_design`: the two parts of a run that depend only on the arm
+//!   (the gateway's batch workers build them once per arm: `runner::Prepared`).
 //! * `ticks_5s_irc`: the 2 500 ticks alone (plant + sensors + controller + observer).
 //! * `controller_tick`: one controller step (inner + outer loop). Target <= 1 us.
 //!
@@ -69,7 +71,15 @@ fn main() {
     });
     row("experiment_5s_irc", "ms", 1e6, &t);
 
+    let t = time(budget, 20, || {
+        black_box(black_box(&spec).model());
+    });
+    row("model_build", "ms", 1e6, &t);
     let model = spec.model();
+    let t = time(budget, 20, || {
+        black_box(rt_core::observer::Observer::new(black_box(&model), &spec.arm, &spec.sensors));
+    });
+    row("observer_design", "ms", 1e6, &t);
     let arm0 = SimArm::from_model(&model, &spec.arm, &spec.sensors, spec.seed, DEFAULT_SUBSTEPS);
     let pipe0 = Pipeline::new(&spec, &model).expect("the default pipeline");
     // The copies are made outside the timing, as criterion's `iter_batched_ref` did.

@@ -100,10 +100,17 @@ pub struct Pipeline {
 
 impl Pipeline {
     pub fn new(spec: &ExperimentSpec, model: &ModalModel) -> Result<Self, ParamError> {
+        Self::with_observer(spec, Observer::new(model, &spec.arm, &spec.sensors))
+    }
+
+    /// [`Pipeline::new`] with `observer`, which must be a fresh `Observer::new` of this
+    /// spec's model, arm and sensors (its Kalman design, a Riccati solution, is the same for
+    /// every run on one arm: `runner::Prepared`).
+    pub fn with_observer(spec: &ExperimentSpec, observer: Observer) -> Result<Self, ParamError> {
         Ok(Self {
             controller: Controller::new(spec.controller, &spec.gains, &spec.design)?,
             trajectory: Trajectory::new(spec.trajectory, spec.seed)?,
-            observer: Observer::new(model, &spec.arm, &spec.sensors),
+            observer,
             offset: 0.0,
             v_max: spec.arm.v_max,
         })

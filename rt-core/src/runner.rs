@@ -38,16 +38,55 @@ pub fn run_with(spec: &ExperimentSpec, sink: impl FnMut(&Sample) -> bool) -> Res
     run_with_model(spec, &spec.model(), sink)
 }
 
+/// What every run on one arm shares: its modal model and the observer designed for it (a
+/// Riccati solution). Both depend only on the plant, the arm, its sensors and the payload, so
+/// a caller running many experiments on one arm builds them once (the gateway's batch
+/// workers: `jobs/caches.rs`).
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    pub model: crate::model::ModalModel,
+    /// Fresh: cloned for each run.
+    pub observer: crate::observer::Observer,
+}
+
+impl Prepared {
+    pub fn new(spec: &ExperimentSpec) -> Self {
+        let model = spec.model();
+        let observer = crate::observer::Observer::new(&model, &spec.arm, &spec.sensors);
+        Self { model, observer }
+    }
+}
+
+/// [`run_with`] on `prep`, which must be `Prepared::new` of a spec with this one's plant,
+/// arm, sensors and payload. The same samples as `run_with`, bit for bit (tested).
+pub fn run_with_prepared(
+    spec: &ExperimentSpec,
+    prep: &Prepared,
+    sink: impl FnMut(&Sample) -> bool,
+) -> Result<DerivedGains, ParamError> {
+    spec.validate()?;
+    run_on(spec, &prep.model, Pipeline::with_observer(spec, prep.observer.clone())?, sink)
+}
+
 /// [`run_with`] on `model`, which must be `spec.model()` (a caller running many experiments
 /// on one arm builds it once). The spec is validated here too.
 pub fn run_with_model(
     spec: &ExperimentSpec,
     model: &crate::model::ModalModel,
-    mut sink: impl FnMut(&Sample) -> bool,
+    sink: impl FnMut(&Sample) -> bool,
 ) -> Result<DerivedGains, ParamError> {
     spec.validate()?;
+    run_on(spec, model, Pipeline::new(spec, model)?, sink)
+}
+
+/// The ticks of a validated spec on `model` with `pipe`.
+fn run_on(
+    spec: &ExperimentSpec,
+    model: &crate::model::ModalModel,
+    mut pipe: Pipeline,
+    mut sink: impl FnMut(&Sample) -> bool,
+) -> Result<DerivedGains, ParamError> {
     let mut arm = SimArm::from_model(model, &spec.arm, &spec.sensors, spec.seed, DEFAULT_SUBSTEPS);
-    let mut pipe = Pipeline::new(spec, model)?;
     for seq in 0..spec.ticks() {
         let m = arm.measure();
         let theta_t = arm.truth().theta_t;
@@ -58,4 +97,34 @@ pub fn run_with_model(
         }
     }
     Ok(spec.gains.derive(&spec.design))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `Prepared` made for another run on the same arm gives the samples `run_with` gives,
+    /// bit for bit (the observer it lends is fresh every time).
+    #[test]
+    fn a_prepared_arm_gives_the_same_samples_bit_for_bit() {
+        let first = ExperimentSpec { seed: 3, duration_s: 0.5, ..ExperimentSpec::default() };
+        let prep = Prepared::new(&first);
+        for seed in [3, 11, 12345] {
+            let spec = ExperimentSpec { seed, ..first.clone() };
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            run_with(&spec, |s| {
+                a.push(*s);
+                true
+            })
+            .unwrap();
+            run_with_prepared(&spec, &prep, |s| {
+                b.push(*s);
+                true
+            })
+            .unwrap();
+            assert_eq!(a.len(), spec.ticks() as usize);
+            assert!(a.iter().zip(&b).all(|(x, y)| format!("{x:?}") == format!("{y:?}")), "seed {seed}");
+            assert_eq!(a.len(), b.len());
+        }
+    }
 }

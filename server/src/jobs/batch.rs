@@ -5,7 +5,7 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Instant;
 
-use rt_core::runner::run_with_model;
+use rt_core::runner::{run_with_prepared, Prepared};
 
 use super::error::JobResult;
 use super::scheduler::{fail, finish, JobHandle, Jobs};
@@ -16,13 +16,13 @@ use crate::store::{Fault, Recorder};
 const BATCH: usize = 1000;
 
 impl Jobs {
-    /// `spec.model()`, built once per arm.
-    fn model_of(&self, spec: &rt_core::experiment::ExperimentSpec) -> Arc<rt_core::model::ModalModel> {
+    /// The arm's model and observer design (`Prepared::new(spec)`), built once per arm.
+    fn prepared(&self, spec: &rt_core::experiment::ExperimentSpec) -> Arc<Prepared> {
         let key = format!("{:?}|{:?}|{:?}|{:?}", spec.plant, spec.arm, spec.sensors, spec.payload);
         if let Some(m) = self.models.0.lock().expect("models lock").get(&key) {
             return m.clone();
         }
-        let m = Arc::new(spec.model());
+        let m = Arc::new(Prepared::new(spec));
         let mut all = self.models.0.lock().expect("models lock");
         if all.len() >= super::caches::MODELS {
             all.clear();
@@ -66,8 +66,8 @@ impl Jobs {
         let models = self.clone();
         let result = tokio::task::spawn_blocking(move || {
             let mut store_error = None;
-            let model = models.model_of(&job.spec);
-            let r = run_with_model(&job.spec, &model, |s| {
+            let prep = models.prepared(&job.spec);
+            let r = run_with_prepared(&job.spec, &prep, |s| {
                 if let Err(e) = rec.push(s) {
                     store_error = Some(e);
                     return false;

@@ -1,13 +1,12 @@
 //! What the jobs layer remembers between submissions of the same design or arm (issue 30):
-//! the stability verdict (`admission.rs`) and the modal model (`batch.rs`). Both are pure
-//! functions of the request's plant, arm, sensors and payload (and, for the verdict, its
-//! controller, gains and design model), so a class or a CI job submitting one design many
-//! times computes each once.
+//! the stability verdict (`admission.rs`) and the arm's model and observer design
+//! (`batch.rs`). Both are pure functions of the request's plant, arm, sensors and payload
+//! (and, for the verdict, its controller, gains and design model), so a class or a CI job
+//! submitting one design many times computes each once.
 
 use std::sync::Arc;
 
 use rt_core::experiment::ExperimentSpec;
-use rt_core::model::ModalModel;
 
 use crate::dto::StabilityDto;
 
@@ -46,11 +45,13 @@ impl StabilityCache {
     }
 }
 
-/// The arms of the batch runs lately: their modal model (the beam's modes, a few hundred
-/// microseconds to build) depends only on the plant, the arm, its sensors and the payload,
-/// so runs of one arm share it (issue 30).
+/// The arms of the batch runs lately: their modal model (the beam's modes) and observer
+/// design (a Riccati solution), a few hundred microseconds each to build, depend only on the
+/// plant, the arm, its sensors and the payload, so runs of one arm share them (issue 30).
 #[derive(Debug, Default)]
-pub(crate) struct Models(pub(super) std::sync::Mutex<std::collections::HashMap<String, Arc<ModalModel>>>);
+pub(crate) struct Models(
+    pub(super) std::sync::Mutex<std::collections::HashMap<String, Arc<rt_core::runner::Prepared>>>,
+);
 
 /// Arms remembered at most; the cache starts afresh when it is full.
 pub(super) const MODELS: usize = 64;
