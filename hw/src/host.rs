@@ -152,7 +152,7 @@ pub fn assess(f: &HostFacts) -> Vec<Check> {
             name: "isolated core",
             status: Status::Ok,
             found: format!("isolated: {}", f.isolated_cpus),
-            advice: "pin the loop there: rt_cpu in the config".into(),
+            advice: "pin the loop there: `cpu = N` in the rig's [[rigs]] entry".into(),
         }
     } else {
         Check {

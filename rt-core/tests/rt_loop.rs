@@ -474,4 +474,19 @@ fn a_quiet_idle_loop_rings_in_batches_and_a_run_rings_every_tick() {
     h.run_until_ended(1, 2000, |_| 0);
     bell.set_quiet(false);
     assert_eq!(rings(&mut h, 10), 10);
+
+    // An unpaced run does not ring, and says so: its consumer polls instead of waiting.
+    assert!(bell.ringing());
+    h.start(2, &spec, Pacing::Unpaced);
+    let mut silent = false;
+    for _ in 0..5000 {
+        h.tick();
+        silent |= !bell.ringing();
+        if h.ended(2).is_some() {
+            break;
+        }
+    }
+    assert!(silent && h.ended(2).is_some(), "an unpaced run says it does not ring");
+    rings(&mut h, 20);
+    assert!(bell.ringing(), "idle on the paced arm again: it rings");
 }

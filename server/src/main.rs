@@ -80,12 +80,16 @@ fn serve(args: &ServeArgs) -> anyhow::Result<()> {
     raise_fd_limit();
     // Before any thread is started: the gateway's own threads stay off the loops' cores.
     let reserved: Vec<usize> = config.rigs.iter().filter_map(|r| r.cpu).collect();
+    use server::affinity::KeptOff;
     match server::affinity::keep_off(&reserved) {
-        Ok(Some(left)) => tracing::info!(?reserved, ?left, "the gateway's threads are kept off the loops' CPUs"),
-        Ok(None) if !reserved.is_empty() => {
+        Ok(KeptOff::Narrowed(left)) => {
+            tracing::info!(?reserved, ?left, "the gateway's threads are kept off the loops' CPUs")
+        }
+        Ok(KeptOff::AlreadyOff) => tracing::info!(?reserved, "the loops' CPUs are outside the gateway's own already"),
+        Ok(KeptOff::NoneLeft) => {
             tracing::warn!(?reserved, "no CPU would be left for the gateway's threads: they share the loops' CPUs")
         }
-        Ok(None) => {}
+        Ok(KeptOff::Nothing) => {}
         Err(e) => tracing::warn!(?reserved, error = %e, "could not keep the gateway's threads off the loops' CPUs"),
     }
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;

@@ -296,7 +296,9 @@ fn a_pinned_loop_has_its_core_to_itself() {
     let dir = temp_dir("pinned");
     let cfg = dir.join("gw.toml");
     std::fs::write(&cfg, format!("[[rigs]]\nid = \"sim\"\ncpu = {reserved}\n")).unwrap();
-    let gw = Gateway::start_with(&dir, &["--config", cfg.to_str().unwrap(), "--zenoh-listen", "off"]);
+    // Zenoh on (a peer on loopback), so that its threads are among those checked.
+    let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+    let gw = Gateway::start_with(&dir, &["--config", cfg.to_str().unwrap(), "--zenoh-listen", &zenoh]);
     // The loop thread pins itself as it starts; poll for it.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
     let ts = loop {

@@ -613,7 +613,7 @@ async fn rings_per_tick(c: &reqwest::Client, url: &str, ticks: f64) -> f64 {
     (r1 - r0) / (t1 - t0)
 }
 
-/// An idle rig nobody watches lets its drain sleep: its loop rings about once in 25 ticks.
+/// An idle rig nobody watches lets its drain sleep: its loop rings about once in 10 ticks.
 /// A WebSocket viewer, or a Zenoh subscriber through a router, wakes it to every tick and
 /// gets every idle sample; when they go it is quiet again.
 #[tokio::test(flavor = "multi_thread")]
@@ -628,7 +628,7 @@ async fn an_unwatched_idle_rig_is_quiet_and_a_viewer_wakes_it() {
         .await;
     let quiet = poll("the idle rig goes quiet", 30, || async {
         let r = rings_per_tick(&c, &gw.url, 250.0).await;
-        (r < 0.1).then_some(r)
+        (r < 0.2).then_some(r)
     })
     .await;
     assert!(quiet > 0.0, "a quiet loop still rings now and then ({quiet})");
@@ -659,7 +659,7 @@ async fn an_unwatched_idle_rig_is_quiet_and_a_viewer_wakes_it() {
     assert!(gaps <= 1, "{gaps} gaps in the idle samples a viewer got");
     drop(ws);
     poll("quiet again without the viewer", 30, || async {
-        (rings_per_tick(&c, &gw.url, 250.0).await < 0.1).then_some(())
+        (rings_per_tick(&c, &gw.url, 250.0).await < 0.2).then_some(())
     })
     .await;
 
@@ -679,7 +679,7 @@ async fn an_unwatched_idle_rig_is_quiet_and_a_viewer_wakes_it() {
     assert!(n >= 1000, "{n} idle samples over Zenoh in 30 s");
     drop(sub);
     poll("quiet again without the subscriber", 30, || async {
-        (rings_per_tick(&c, &gw.url, 250.0).await < 0.1).then_some(())
+        (rings_per_tick(&c, &gw.url, 250.0).await < 0.2).then_some(())
     })
     .await;
     gw.stop();

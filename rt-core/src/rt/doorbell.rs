@@ -10,22 +10,29 @@
 //! **Quiet.** The consumer says when nobody needs the idle arm's samples as they come (no
 //! live viewer, no Zenoh subscriber, no camera): then an idle loop rings only every
 //! [`QUIET_RING_TICKS`] ticks or when it has an event, and the consumer takes the idle samples
-//! in batches. Fifty idle gateways on one machine wake 20 times a second each instead of 500
-//! (ARCHITECTURE.md, "Scale"). Anything but idle rings every tick.
+//! in batches: the drains of fifty idle gateways on one machine wake 50 times a second each
+//! instead of 500 (the loops still tick at 500 Hz; ARCHITECTURE.md, "Scale"). Anything but
+//! idle rings every tick.
+//!
+//! **Ringing.** The loop also says whether it rings at all now ([`Doorbell::ringing`]): an
+//! unpaced run does not, so its consumer must poll instead of waiting for a ring.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::OnceLock;
 use std::thread::Thread;
 
-/// How often a quiet, idle loop rings: 25 ticks (50 ms), well inside the shortest heartbeat
-/// the gateway allows (100 ms), so the consumer has beaten it when a run starts.
-pub const QUIET_RING_TICKS: u64 = 25;
+/// How often a quiet, idle loop rings: 10 ticks (20 ms at 500 Hz), a fifth of the shortest
+/// heartbeat the gateway allows (100 ms): the consumer beats the heartbeat on every ring, so
+/// it is fresh when a run starts and the heartbeat begins to count.
+pub const QUIET_RING_TICKS: u64 = 10;
 
 /// Shared between the loop (rings) and one consumer thread (waits).
 #[derive(Debug, Default)]
 pub struct Doorbell {
     consumer: OnceLock<Thread>,
     quiet: AtomicBool,
+    /// False while the loop does not ring (an unpaced run, an unpaced backend).
+    silent: AtomicBool,
     rings: AtomicU64,
 }
 
@@ -47,7 +54,22 @@ impl Doorbell {
 
     /// Consumer side: nobody needs idle samples as they come (true), or someone does.
     pub fn set_quiet(&self, quiet: bool) {
-        self.quiet.store(quiet, Ordering::Relaxed);
+        if self.quiet.load(Ordering::Relaxed) != quiet {
+            self.quiet.store(quiet, Ordering::Relaxed);
+        }
+    }
+
+    /// Loop side: whether it rings now (its backend is paced or external).
+    #[inline]
+    pub fn set_ringing(&self, ringing: bool) {
+        if self.silent.load(Ordering::Relaxed) == ringing {
+            self.silent.store(!ringing, Ordering::Relaxed);
+        }
+    }
+
+    /// Consumer side: whether a ring will come; if not, poll.
+    pub fn ringing(&self) -> bool {
+        !self.silent.load(Ordering::Relaxed)
     }
 
     #[inline]

@@ -248,7 +248,9 @@ impl<C: Clock> RtLoop<C> {
     /// every `QUIET_RING_TICKS` ticks, or at once for an event.
     pub fn step(&mut self, wake_ns: u64) {
         self.tick_once(wake_ns);
-        if matches!(self.backend.pacing(), Pacing::Paced | Pacing::External) {
+        let rings = matches!(self.backend.pacing(), Pacing::Paced | Pacing::External);
+        self.doorbell.set_ringing(rings);
+        if rings {
             self.since_ring += 1;
             let quiet = self.phase == Phase::Idle && !self.evented && self.doorbell.is_quiet();
             if !quiet || self.since_ring >= super::doorbell::QUIET_RING_TICKS {

@@ -37,7 +37,11 @@ impl Config {
                 let mut out = Vec::with_capacity(rs.len());
                 for (i, r) in rs.into_iter().enumerate() {
                     let hw = r.hw().map_err(|e| ConfigError::Invalid(format!("rigs[{i}].{e}")))?;
-                    let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+                    // The machine's CPUs, not this process's share of them: an isolated core
+                    // (`isolcpus`) is outside the mask and is the one to pin a loop to.
+                    // SAFETY: sysconf has no preconditions.
+                    let conf = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) };
+                    let cpus = usize::try_from(conf).unwrap_or(1).clamp(1, libc::CPU_SETSIZE as usize);
                     if let Some(c) = r.cpu.filter(|c| *c >= cpus) {
                         return Err(ConfigError::Invalid(format!(
                             "rigs[{i}].cpu: must be a CPU of this machine, 0..={}, got {c}",

@@ -81,7 +81,7 @@ pub async fn exposition(
         &mut body,
         "rig_gateway_loop_doorbell_rings_total",
         "counter",
-        "Times the loop woke its drain (every tick while watched or running, every 25 while idle and unwatched).",
+        "Times the loop woke its drain: every paced tick while watched or not idle, every 10 while idle and unwatched, none in an unpaced run.",
     );
     let mut rings: Vec<_> = state.jobs.rigs().values().map(|r| (r.id().to_string(), r.doorbell_rings())).collect();
     rings.sort();

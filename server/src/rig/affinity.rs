@@ -23,15 +23,34 @@ pub fn allowed() -> io::Result<Vec<usize>> {
     }
 }
 
+/// What [`keep_off`] did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum KeptOff {
+    /// No CPU was reserved.
+    Nothing,
+    /// The calling thread now runs on these CPUs only.
+    Narrowed(Vec<usize>),
+    /// None of the reserved CPUs was in the thread's mask (an `isolcpus` core, a cpuset):
+    /// nothing of the gateway runs there already.
+    AlreadyOff,
+    /// Keeping off them would leave no CPU (one core, or every core given to a loop): the
+    /// mask is unchanged and the loops share their CPUs with the gateway's threads.
+    NoneLeft,
+}
+
 /// Narrows the calling thread's CPUs (and so those of every thread it starts afterwards) to
-/// those it has now minus `reserved`. Returns the CPUs left, or `None` when there is nothing
-/// to do: no CPU reserved, none of them allowed here anyway, or none would be left (a
-/// one-core machine, or every core given to a loop), in which case the mask is unchanged.
-pub fn keep_off(reserved: &[usize]) -> io::Result<Option<Vec<usize>>> {
+/// those it has now minus `reserved`, unless that would leave none.
+pub fn keep_off(reserved: &[usize]) -> io::Result<KeptOff> {
+    if reserved.is_empty() {
+        return Ok(KeptOff::Nothing);
+    }
     let now = allowed()?;
     let left: Vec<usize> = now.iter().copied().filter(|c| !reserved.contains(c)).collect();
-    if left.len() == now.len() || left.is_empty() {
-        return Ok(None);
+    if left.len() == now.len() {
+        return Ok(KeptOff::AlreadyOff);
+    }
+    if left.is_empty() {
+        return Ok(KeptOff::NoneLeft);
     }
     // SAFETY: as above; CPU_SET writes inside the set for CPUs below CPU_SETSIZE.
     unsafe {
@@ -43,7 +62,7 @@ pub fn keep_off(reserved: &[usize]) -> io::Result<Option<Vec<usize>>> {
             return Err(io::Error::last_os_error());
         }
     }
-    Ok(Some(left))
+    Ok(KeptOff::Narrowed(left))
 }
 
 #[cfg(test)]
@@ -56,15 +75,15 @@ mod tests {
         std::thread::spawn(|| {
             let before = allowed().unwrap();
             assert!(!before.is_empty());
-            assert_eq!(keep_off(&[]).unwrap(), None, "nothing reserved, nothing changed");
-            assert_eq!(keep_off(&[usize::MAX]).unwrap(), None, "a CPU not allowed here changes nothing");
-            assert_eq!(keep_off(&before).unwrap(), None, "never leaves a thread with no CPU");
+            assert_eq!(keep_off(&[]).unwrap(), KeptOff::Nothing, "nothing reserved, nothing changed");
+            assert_eq!(keep_off(&[usize::MAX]).unwrap(), KeptOff::AlreadyOff, "a CPU not allowed here");
+            assert_eq!(keep_off(&before).unwrap(), KeptOff::NoneLeft, "never leaves a thread with no CPU");
             assert_eq!(allowed().unwrap(), before);
             if before.len() < 2 {
                 return; // one CPU: nothing can be kept off it (said, not skipped silently)
             }
             let reserved = before[before.len() - 1];
-            let left = keep_off(&[reserved]).unwrap().expect("a CPU is kept off");
+            let KeptOff::Narrowed(left) = keep_off(&[reserved]).unwrap() else { panic!("a CPU is kept off") };
             assert_eq!(left, before[..before.len() - 1]);
             assert_eq!(allowed().unwrap(), left);
             // A thread started afterwards inherits the narrower mask.

@@ -143,7 +143,6 @@ impl Rig {
                 live_tx,
                 live: deps.live,
                 camera: camera.clone(),
-                rung: matches!(lp.pacing(), Pacing::Paced | Pacing::External),
             };
             std::thread::Builder::new().name(format!("drain-{}", cfg.id)).spawn(move || drain_loop(d))?
         };
@@ -189,8 +188,9 @@ impl Rig {
         self.camera.as_ref()
     }
 
-    /// Times the loop has woken its drain: every tick while anyone watches or a run is on,
-    /// every `QUIET_RING_TICKS` ticks while idle and unwatched.
+    /// Times the loop has woken its drain: every paced tick while anyone watches or it is
+    /// not idle, every `QUIET_RING_TICKS` ticks while idle and unwatched, none while an
+    /// unpaced run goes (its drain polls).
     pub fn doorbell_rings(&self) -> u64 {
         self.doorbell.rings()
     }
@@ -388,6 +388,7 @@ impl Rig {
         // Let the drain see the final events, then stop it.
         std::thread::sleep(Duration::from_millis(20));
         self.stop_drain.store(true, Ordering::Release);
+        self.doorbell.ring(); // the loop has stopped: nothing else wakes the drain now
         if let Some(d) = self.drain.lock().expect("drain lock").take() {
             let _ = d.join();
         }

@@ -31,9 +31,10 @@ pub(super) const BATCH: usize = 500;
 /// Longest sleep between two passes: the polling period of unpaced bursts (which do not
 /// ring), and how often the heartbeat and stop flag are checked when nothing rings.
 const IDLE_WAKE: Duration = Duration::from_millis(1);
-/// Longest sleep of a drain whose loop rings (paced, hardware): the loop rings every tick,
-/// or every `QUIET_RING_TICKS` while quiet and idle, so this only bounds a stop's wait.
-const RUNG_WAKE: Duration = Duration::from_millis(100);
+/// Longest sleep while the loop rings (paced, hardware): it rings every tick, or every
+/// `QUIET_RING_TICKS` (20 ms) while quiet and idle; this bounds the heartbeat's age if a loop
+/// ticks slower than that (a hardware loop waiting for its node).
+const RUNG_WAKE: Duration = Duration::from_millis(20);
 /// How often the drain asks whether anyone takes the rig's live samples.
 const WATCH_CHECK: Duration = Duration::from_millis(20);
 
@@ -73,9 +74,6 @@ pub(super) struct Drain {
     pub live: Arc<Live>,
     /// The rig's camera: told the arm's pose and a run's start, once a pass.
     pub camera: Option<Arc<crate::live::camera::Camera>>,
-    /// The loop rings this drain's doorbell (a paced or hardware rig; an unpaced one does
-    /// not, and is polled every `IDLE_WAKE`).
-    pub rung: bool,
 }
 
 /// Moves every sample the loop has pushed so far to the store (a running experiment's) and
@@ -119,14 +117,15 @@ pub(super) fn drain_loop(mut d: Drain) {
         if stopping {
             break;
         }
-        if d.rung && checked.is_none_or(|t| t.elapsed() >= WATCH_CHECK) {
+        if checked.is_none_or(|t| t.elapsed() >= WATCH_CHECK) {
             checked = Some(std::time::Instant::now());
             // Nobody watching (no viewer, no Zenoh subscriber, no camera): the idle loop
             // rings in batches and this thread sleeps (rt-core's `Doorbell`, "Quiet").
             let wanted = d.live.watched(&d.rig) || d.camera.as_ref().is_some_and(|c| c.wanted());
             d.doorbell.set_quiet(!wanted);
         }
-        d.doorbell.wait(if d.rung { RUNG_WAKE } else { IDLE_WAKE });
+        // An unpaced run does not ring: poll it (`IDLE_WAKE`), as before quiet existed.
+        d.doorbell.wait(if d.doorbell.ringing() { RUNG_WAKE } else { IDLE_WAKE });
     }
 }
 

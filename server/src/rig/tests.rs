@@ -72,7 +72,6 @@ async fn an_experiment_that_ends_between_two_pumps_keeps_every_sample() {
         live_tx: live.start_hub("sim", None),
         live: live.clone(),
         camera: None,
-        rung: false,
     };
     // The events first, as if the pump before them had found the ring empty.
     tokio::task::spawn_blocking(move || handle_events(&mut d)).await.unwrap();
