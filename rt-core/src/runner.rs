@@ -35,7 +35,8 @@ pub fn run_experiment(spec: &ExperimentSpec) -> Result<ExperimentRun, ParamError
 /// stops early when `sink` returns false (cancellation).
 pub fn run_with(spec: &ExperimentSpec, sink: impl FnMut(&Sample) -> bool) -> Result<DerivedGains, ParamError> {
     spec.validate()?;
-    run_with_model(spec, &spec.model(), sink)
+    let model = spec.model();
+    run_on(spec, &model, Pipeline::new(spec, &model)?, sink)
 }
 
 /// What every run on one arm shares: its modal model and the observer designed for it (a
@@ -66,17 +67,6 @@ pub fn run_with_prepared(
 ) -> Result<DerivedGains, ParamError> {
     spec.validate()?;
     run_on(spec, &prep.model, Pipeline::with_observer(spec, prep.observer.clone())?, sink)
-}
-
-/// [`run_with`] on `model`, which must be `spec.model()` (a caller running many experiments
-/// on one arm builds it once). The spec is validated here too.
-pub fn run_with_model(
-    spec: &ExperimentSpec,
-    model: &crate::model::ModalModel,
-    sink: impl FnMut(&Sample) -> bool,
-) -> Result<DerivedGains, ParamError> {
-    spec.validate()?;
-    run_on(spec, model, Pipeline::new(spec, model)?, sink)
 }
 
 /// The ticks of a validated spec on `model` with `pipe`.

@@ -55,35 +55,12 @@ fn parse_cyclictest(out: &str) -> (Vec<u64>, u64) {
     (v, overflows)
 }
 
-/// The CPUs in a `/proc` `Cpus_allowed_list` ("0-1", "0,2-3").
-fn cpu_list(s: &str) -> Vec<usize> {
-    s.trim()
-        .split(',')
-        .filter(|p| !p.is_empty())
-        .flat_map(|p| match p.split_once('-') {
-            Some((a, b)) => (a.parse().unwrap_or(0)..=b.parse().unwrap_or(0)).collect::<Vec<usize>>(),
-            None => vec![p.parse().unwrap_or(0)],
-        })
-        .collect()
-}
-
 /// Threads of `pid`: (named rt-loop and on `cpu` alone, others kept off `cpu`, others in all).
 fn layout_seen(pid: u32, cpu: usize) -> (usize, usize, usize) {
-    let (mut pinned, mut off, mut all) = (0, 0, 0);
-    for t in std::fs::read_dir(format!("/proc/{pid}/task")).into_iter().flatten().flatten() {
-        let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
-        let status = std::fs::read_to_string(t.path().join("status")).unwrap_or_default();
-        let Some(c) = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:")).map(cpu_list) else {
-            continue;
-        };
-        all += 1;
-        if comm.trim() == "rt-loop" && c == [cpu] {
-            pinned += 1;
-        } else if !c.contains(&cpu) {
-            off += 1;
-        }
-    }
-    (pinned, off, all)
+    let ts = support::common::threads(pid);
+    let pinned = ts.iter().filter(|(n, c)| n == "rt-loop" && c == &[cpu]).count();
+    let off = ts.iter().filter(|(_, c)| !c.contains(&cpu)).count();
+    (pinned, off, ts.len())
 }
 
 /// Keeps `n` batch experiments in flight until `stop`; (succeeded, failed).

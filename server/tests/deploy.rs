@@ -260,31 +260,6 @@ fn logs_carry_no_escape_codes_off_a_terminal_and_json_on_request() {
     }
 }
 
-/// The CPUs in a `/proc` `Cpus_allowed_list` ("0-1", "0,2-3").
-fn cpu_list(s: &str) -> Vec<usize> {
-    s.trim()
-        .split(',')
-        .filter(|p| !p.is_empty())
-        .flat_map(|p| match p.split_once('-') {
-            Some((a, b)) => (a.parse().unwrap()..=b.parse().unwrap()).collect::<Vec<usize>>(),
-            None => vec![p.parse().unwrap()],
-        })
-        .collect()
-}
-
-/// Every thread of process `pid`: (name, CPUs it may run on).
-fn threads(pid: u32) -> Vec<(String, Vec<usize>)> {
-    let mut out = Vec::new();
-    for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap().flatten() {
-        let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default().trim().to_string();
-        let status = std::fs::read_to_string(t.path().join("status")).unwrap_or_default();
-        if let Some(l) = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:")) {
-            out.push((comm, cpu_list(l)));
-        }
-    }
-    out
-}
-
 /// `cpu = N` as a lab sets it for a quiet core: the rig's loop runs on N alone, and every
 /// other thread of the gateway (tokio's workers and blocking pool, the drain, SQLite's) is
 /// kept off N. A gateway with no pinned rig leaves its threads where they were.

@@ -301,3 +301,28 @@ pub fn cannot_run(test: &str, why: &str) -> bool {
     eprintln!("SKIPPED {test}: {why}");
     true
 }
+
+/// The CPUs in a `/proc` `Cpus_allowed_list` ("0-1", "0,2-3").
+pub fn cpu_list(s: &str) -> Vec<usize> {
+    s.trim()
+        .split(',')
+        .filter(|p| !p.is_empty())
+        .flat_map(|p| match p.split_once('-') {
+            Some((a, b)) => (a.parse().unwrap()..=b.parse().unwrap()).collect::<Vec<usize>>(),
+            None => vec![p.parse().unwrap()],
+        })
+        .collect()
+}
+
+/// Every thread of process `pid`: (name, CPUs it may run on).
+pub fn threads(pid: u32) -> Vec<(String, Vec<usize>)> {
+    let mut out = Vec::new();
+    for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap().flatten() {
+        let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default().trim().to_string();
+        let status = std::fs::read_to_string(t.path().join("status")).unwrap_or_default();
+        if let Some(l) = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:")) {
+            out.push((comm, cpu_list(l)));
+        }
+    }
+    out
+}
