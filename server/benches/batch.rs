@@ -124,6 +124,9 @@ async fn sums(admin: &reqwest::Client, base: &str) -> std::collections::HashMap<
             l.starts_with("rig_gateway_batch_")
                 || l.starts_with("rig_gateway_db_op")
                 || l.starts_with("rig_gateway_db_ops")
+                || l.starts_with("rig_gateway_db_commit_seconds_sum")
+                || l.starts_with("rig_gateway_db_commit_seconds_count")
+                || l.starts_with("rig_gateway_db_checkpoint")
         })
         .filter_map(|l| {
             let (k, v) = l.rsplit_once(' ')?;
@@ -227,6 +230,28 @@ fn driver_main() {
         ("  of which the writer: the record's end (status, digest)", op("finish")),
     ] {
         println!("| {what} | {ms:.3} | {:.4} |", per_s(ms));
+    }
+    let commits = d("rig_gateway_db_commit_seconds_count{}");
+    let commit_s = d("rig_gateway_db_commit_seconds_sum{}");
+    let wall = fig["seconds"].as_f64().unwrap_or(1.0);
+    println!(
+        "| the writer's group commits: {commits:.0} ({:.1} jobs each), mean {:.2} ms; busy {:.0} % of the run | {:.3} | {:.4} |",
+        jobs / commits.max(1.0),
+        commit_s * 1e3 / commits.max(1.0),
+        100.0 * commit_s / wall,
+        commit_s * 1e3 / jobs,
+        per_s(commit_s * 1e3 / jobs)
+    );
+    let ckpts = d("rig_gateway_db_checkpoint_seconds_count{}");
+    if ckpts > 0.0 {
+        let ck_s = d("rig_gateway_db_checkpoint_seconds_sum{}");
+        println!(
+            "| the checkpointer (its own connection, beside the writer): {ckpts:.0} checkpoints, mean {:.2} ms; busy {:.0} % of the run | {:.3} | {:.4} |",
+            ck_s * 1e3 / ckpts,
+            100.0 * ck_s / wall,
+            ck_s * 1e3 / jobs,
+            per_s(ck_s * 1e3 / jobs)
+        );
     }
     println!();
     let jps = done as f64 / fig["seconds"].as_f64().unwrap_or(1.0);

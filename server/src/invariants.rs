@@ -173,8 +173,10 @@ fn only_the_writer_opens_a_write_connection() {
         }
     }
     openers.sort();
-    let mut allowed: Vec<String> =
-        ["store/writer.rs", "store/db.rs", "store/integrity.rs"].iter().map(|s| s.to_string()).collect();
+    let mut allowed: Vec<String> = ["store/writer.rs", "store/db.rs", "store/integrity.rs", "store/checkpointer.rs"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     allowed.sort();
     for o in &openers {
         assert!(allowed.contains(o), "{o} opens a database connection outside the store's writer");
@@ -183,6 +185,18 @@ fn only_the_writer_opens_a_write_connection() {
     // the read-only pool.
     let db = std::fs::read_to_string(src().join("store/db.rs")).expect("db.rs");
     assert!(db.contains(".read_only(true)"), "store/db.rs's pool must be read-only");
+    // The checkpointer's connection copies the log into the database file and writes no
+    // row: its only statement is a passive checkpoint.
+    let cp = code(&std::fs::read_to_string(src().join("store/checkpointer.rs")).expect("checkpointer.rs"));
+    let statements: Vec<&str> = cp.match_indices("sqlx::query").map(|(i, _)| &cp[i..]).collect();
+    assert_eq!(statements.len(), 1, "the checkpointer runs one statement");
+    assert!(
+        statements[0].starts_with("sqlx::query(\"PRAGMA wal_checkpoint(PASSIVE)\")"),
+        "the checkpointer's one statement is a passive checkpoint"
+    );
+    for w in ["execute(", "begin(", "raw_sql", "query_as", "query_scalar"] {
+        assert!(!cp.contains(w), "the checkpointer must not call {w}");
+    }
 }
 
 /// The quoted names in the first `open`...`close` after `marker` in `text`.

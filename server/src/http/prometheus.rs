@@ -283,6 +283,13 @@ pub async fn exposition(
     }
     head(&mut body, "rig_gateway_db_commit_seconds", "histogram", "Duration of the store's group commits.");
     histogram(&mut body, "rig_gateway_db_commit_seconds", "", &state.jobs.store().commit_times());
+    head(
+        &mut body,
+        "rig_gateway_db_checkpoint_seconds",
+        "histogram",
+        "Duration of the checkpointer's passive checkpoints (the log copied into the database file beside the writer).",
+    );
+    histogram(&mut body, "rig_gateway_db_checkpoint_seconds", "", &state.jobs.store().checkpoint_times());
     phases(&mut body, &state);
     storage(&mut body, &state);
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body).into_response()

@@ -3,7 +3,8 @@
 //! All writes go through one writer task that owns one connection and commits whatever
 //! is waiting in one transaction (group commit): many concurrent jobs' sample batches cost
 //! one fsync. Writes are ordered, so an experiment's final status is committed only after
-//! all its samples are. Reads use a separate pool (WAL lets them run during writes).
+//! all its samples are. Reads use a separate pool (WAL lets them run during writes), and
+//! the checkpointer copies the log into the database file on a connection of its own.
 //!
 //! Crash safety: sample batches are committed as they come, so a kill loses at most the
 //! batch in flight; the final status, metrics and timing of an experiment are written in a
@@ -25,6 +26,7 @@ use sqlx::{Connection, Row, SqliteConnection, SqlitePool};
 use tokio::sync::{mpsc, oneshot};
 
 use super::blocks::{decode, BLOCK, LAYOUT};
+use super::checkpointer::{checkpointer, CheckpointTimes, CheckpointerDeps};
 use super::error::{StoreError, StoreResult};
 use super::fault::{Fault, Health};
 use super::ops::{Ack, ExecFn, WriteOp};
@@ -78,6 +80,7 @@ pub struct Store {
     pool: SqlitePool,
     writer: mpsc::Sender<WriteOp>,
     commits: CommitTimes,
+    checkpoints: CheckpointTimes,
     op_times: Arc<OpTimes>,
     health: Arc<Health>,
     space: Arc<Space>,
@@ -174,6 +177,14 @@ impl Store {
         let health = Arc::new(Health::default());
         let space = Space::new(dir, o.min_free_bytes, o.reserve_bytes);
         let (lost_tx, lost_rx) = mpsc::unbounded_channel();
+        let (commits_tx, commits_rx) = tokio::sync::watch::channel(0);
+        let checkpoints: CheckpointTimes = Arc::new(Mutex::new(Histogram::default()));
+        tokio::spawn(checkpointer(CheckpointerDeps {
+            opts: opts.clone(),
+            commits: commits_rx,
+            inject: o.fault_injection_file.clone(),
+            times: checkpoints.clone(),
+        }));
         let deps = WriterDeps {
             opts,
             health: health.clone(),
@@ -182,12 +193,14 @@ impl Store {
             inject: o.fault_injection_file.clone(),
             times: commits.clone(),
             op_times: op_times.clone(),
+            commits: commits_tx,
         };
         tokio::spawn(writer(conn, rx, deps));
         Ok(Self {
             pool,
             writer: tx,
             commits,
+            checkpoints,
             op_times,
             health,
             space,
@@ -266,6 +279,11 @@ impl Store {
     /// Durations of the group commits so far, ns.
     pub fn commit_times(&self) -> Histogram {
         self.commits.lock().map(|h| *h).unwrap_or_default()
+    }
+
+    /// Durations of the checkpointer's passive checkpoints so far, ns.
+    pub fn checkpoint_times(&self) -> Histogram {
+        self.checkpoints.lock().map(|h| *h).unwrap_or_default()
     }
 
     pub async fn counts_by_status(&self) -> StoreResult<Vec<(String, i64)>> {

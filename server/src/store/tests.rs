@@ -167,3 +167,38 @@ async fn the_running_digest_is_the_digest_of_what_is_stored() {
     // And a record with other samples has another digest.
     assert_ne!(one, record_in(&store, &[(0, 2499)]).await);
 }
+
+/// The checkpointer (issue 30) copies the log into the database file beside the writer,
+/// long before the writer's own checkpoint at the WAL limit would; an explicit checkpoint
+/// (a clean stop) still empties the log while it runs; and every record reads back whole.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_checkpointer_copies_the_log_beside_the_writer_and_a_stop_still_empties_it() {
+    let dir = TempDir::new("store-checkpointer");
+    let store = Store::open(&dir.0).await.expect("store");
+    let (db0, _) = store.file_sizes();
+    let mut digests = Vec::new();
+    // About 6 MB of samples: far below the WAL limit (40 MB), where the writer's own
+    // checkpoint would start.
+    for _ in 0..30 {
+        digests.push(record_in(&store, &[(0, 1000), (1000, 1000), (2000, 500)]).await);
+    }
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    loop {
+        let (db, _) = store.file_sizes();
+        if store.checkpoint_times().count > 0 && db > db0 + 4_000_000 {
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "the log never reached the database file: {db} bytes");
+        // More commits wake the checkpointer again.
+        digests.push(record_in(&store, &[(0, 500)]).await);
+    }
+    assert!(store.fault().is_none());
+    store.checkpoint().await.expect("the stop's checkpoint waits for the checkpointer");
+    assert_eq!(store.file_sizes().1, 0, "a clean stop leaves an empty log");
+    let ids: Vec<i64> =
+        sqlx::query_scalar("SELECT id FROM experiments ORDER BY id").fetch_all(store.reader()).await.expect("ids");
+    assert_eq!(ids.len(), digests.len());
+    for (id, d) in ids.into_iter().zip(&digests) {
+        assert_eq!(&read_back(&store, crate::domain::ExperimentId(id)).await, d);
+    }
+}

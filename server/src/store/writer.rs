@@ -49,6 +49,8 @@ const DEFER_FOR: Duration = Duration::from_secs(30 * 60);
 const RETRY_EVERY: Duration = Duration::from_secs(1);
 /// Immediate attempts at a busy database (each after SQLite's own busy timeout).
 const BUSY_TRIES: usize = 3;
+/// How long an explicit checkpoint (at a clean stop) waits for the log to be free.
+const CHECKPOINT_WAIT: Duration = Duration::from_secs(10);
 
 /// Durations of the group commits, ns (the loop's log-linear histogram), for /metrics.
 pub(crate) type CommitTimes = Arc<Mutex<Histogram>>;
@@ -96,6 +98,8 @@ pub(crate) struct WriterDeps {
     pub inject: Option<PathBuf>,
     pub times: CommitTimes,
     pub op_times: Arc<OpTimes>,
+    /// Commits so far, for the checkpointer ([`super::checkpointer`]), which they wake.
+    pub commits: tokio::sync::watch::Sender<u64>,
 }
 
 fn injected(deps: &WriterDeps) -> Result<(), Failure> {
@@ -246,6 +250,7 @@ impl Writer {
     }
 
     fn committed(&mut self, ops: &[WriteOp]) {
+        self.deps.commits.send_modify(|n| *n += 1);
         for op in ops {
             if let WriteOp::Finish(id, ..) = op {
                 self.lost.remove(id);
@@ -314,11 +319,26 @@ impl Writer {
         }
     }
 
-    /// `PRAGMA wal_checkpoint(TRUNCATE)`: waits (busy timeout) for readers to let go.
+    /// `PRAGMA wal_checkpoint(TRUNCATE)`: waits (busy timeout) for readers to let go, and
+    /// for the checkpointer's pass to end (SQLite answers a checkpoint that finds another
+    /// running "busy" at once, without its busy timeout).
     async fn checkpoint(&mut self) -> Result<(), StoreError> {
-        let conn = self.connection().await?;
-        sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)").execute(&mut *conn).await?;
-        Ok(())
+        let deadline = Instant::now() + CHECKPOINT_WAIT;
+        loop {
+            let conn = self.connection().await?;
+            let row = sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)").fetch_one(&mut *conn).await?;
+            let busy: i64 = sqlx::Row::try_get(&row, 0)?;
+            if busy == 0 {
+                return Ok(());
+            }
+            if Instant::now() >= deadline {
+                return Err(StoreError::Fault {
+                    fault: Fault::Busy,
+                    detail: "the WAL could not be emptied: another connection kept it busy".into(),
+                });
+            }
+            tokio::time::sleep(super::checkpointer::PACE / 5).await;
+        }
     }
 
     /// Experiment `id` lost a write: tell the jobs layer (once).
