@@ -24,6 +24,7 @@ const SIGMA_VEL: f64 = 1e-4;
 #[derive(Debug, Clone)]
 pub struct Observer {
     m: usize,
+    /// Column-major Phi (m x m) over one tick.
     phi: Vec<f64>,
     gam: Vec<f64>,
     /// Gain, row-major m x 2.
@@ -118,7 +119,8 @@ impl Observer {
         c_tip[..m - 1].copy_from_slice(ss.c_tip.as_slice());
         Self {
             m,
-            phi: (0..m).flat_map(|i| (0..m).map(move |j| (i, j))).map(|ij| d.phi[ij]).collect(),
+            // Column-major, as nalgebra keeps it.
+            phi: d.phi.iter().copied().collect(),
             gam: d.gam.iter().copied().collect(),
             k: (0..m).flat_map(|i| [d.k[(i, 0)], d.k[(i, 1)]]).collect(),
             c_tip,
@@ -146,10 +148,22 @@ impl Observer {
         }
         let est = self.c_tip.iter().zip(&self.x).map(|(c, x)| c * x).sum();
         let u = self.nk * applied_v;
-        let m = self.m;
-        for i in 0..m {
-            let row = &self.phi[i * m..(i + 1) * m];
-            self.tmp[i] = self.gam[i] * u + row.iter().zip(&self.x).map(|(p, x)| p * x).sum::<f64>();
+        // x' = gam u + (Phi x), each row's sum from its first term in the row's order (what
+        // `Iterator::sum`, a fold from -0.0, gives: -0.0 + a is a, bit for bit), done column
+        // by column for every row at once so that it vectorises (issue 30).
+        let mut cols = self.phi.chunks_exact(self.m).zip(&self.x);
+        if let Some((col, &x0)) = cols.next() {
+            for (t, p) in self.tmp.iter_mut().zip(col) {
+                *t = p * x0;
+            }
+        }
+        for (col, &xj) in cols {
+            for (t, p) in self.tmp.iter_mut().zip(col) {
+                *t += p * xj;
+            }
+        }
+        for (t, g) in self.tmp.iter_mut().zip(&self.gam) {
+            *t += g * u; // IEEE addition commutes exactly: gam u + sum, as before
         }
         std::mem::swap(&mut self.x, &mut self.tmp);
         est

@@ -44,7 +44,7 @@ pub struct RawReading {
 pub struct SimArm {
     n: usize,
     substeps: usize,
-    /// Row-major Phi (n x n) over one substep, and the input column.
+    /// Column-major Phi (n x n) over one substep, and the input column.
     phi: Vec<f64>,
     gam: Vec<f64>,
     x: Vec<f64>,
@@ -99,7 +99,8 @@ impl SimArm {
         let n = ss.a.nrows();
         let h = TS / substeps as f64;
         let (phi, gam) = ss.discretize(h);
-        let phi_rm: Vec<f64> = (0..n).flat_map(|i| (0..n).map(move |j| (i, j))).map(|ij| phi[ij]).collect();
+        // nalgebra stores column-major already: Phi's columns one after the other.
+        let phi_cm: Vec<f64> = phi.iter().copied().collect();
         let mut acc: Vec<f64> = ss.a.row(1).iter().copied().collect();
         acc[1] = 0.0; // the stick test is made at zero velocity
         let adc_levels = (1u64 << sensors.adc_bits) as f64;
@@ -107,7 +108,7 @@ impl SimArm {
         Self {
             n,
             substeps,
-            phi: phi_rm,
+            phi: phi_cm,
             gam: gam.iter().copied().collect(),
             x: vec![0.0; n],
             tmp: vec![0.0; n],
@@ -208,14 +209,17 @@ impl SimArm {
             (self.coulomb + (self.stiction - self.coulomb) * (-r * r).exp()).copysign(omega)
         };
         let tau = motor - friction;
-        let n = self.n;
-        for i in 0..n {
-            let row = &self.phi[i * n..(i + 1) * n];
-            let mut acc = self.gam[i] * tau;
-            for (p, x) in row.iter().zip(&self.x) {
-                acc += p * x;
+        // x' = gam tau + Phi x. Each row adds its terms in the row's order (gam tau first,
+        // then column 0, 1, ...), so the numbers are those of a row-by-row loop, bit for bit;
+        // going column by column does every row at once, which the compiler vectorises
+        // (issue 30: this product was a fifth of a batch job's CPU).
+        for (t, g) in self.tmp.iter_mut().zip(&self.gam) {
+            *t = g * tau;
+        }
+        for (col, &xj) in self.phi.chunks_exact(self.n).zip(&self.x) {
+            for (t, p) in self.tmp.iter_mut().zip(col) {
+                *t += p * xj;
             }
-            self.tmp[i] = acc;
         }
         std::mem::swap(&mut self.x, &mut self.tmp);
         if let Some(theta) = held {

@@ -226,3 +226,52 @@ fn identification_experiment_reproduces_fig5() {
         );
     }
 }
+
+/// FNV-1a over every field of every sample, bit for bit.
+fn fingerprint(r: &ExperimentRun) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |w: u64| {
+        for b in w.to_le_bytes() {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for s in &r.samples {
+        eat(s.t.to_bits());
+        eat(s.seq);
+        for x in s.signals() {
+            eat(x.to_bits());
+        }
+        eat(u64::from(s.flags));
+    }
+    h
+}
+
+/// The simulation's numbers are pinned: records already stored were made by them, and a
+/// replay or a digest check compares against them. A change that moves one bit of one sample
+/// (a reordered sum, another integration) must bump `rt_core::MODEL_VERSION` and re-pin
+/// these; a speed-up must not move any (issue 30 vectorised the two matrix-vector products
+/// across rows, keeping each row's order of additions).
+#[test]
+fn the_simulation_is_pinned_bit_for_bit() {
+    let cases = [
+        (ExperimentSpec::default(), 0x303e_9383_c8d6_aeb1_u64),
+        (ExperimentSpec { seed: 42, payload: Payload::new(0.3), ..ExperimentSpec::default() }, 0x45b9_4dce_6f8a_f2c8),
+        (
+            ExperimentSpec { seed: 7, controller: ControllerKind::Pd, ..ExperimentSpec::default() },
+            0x6dbc_2cda_ab37_c33c,
+        ),
+        (
+            ExperimentSpec {
+                seed: 3,
+                plant: PlantPreset::Eq24,
+                controller: ControllerKind::IrcClassic,
+                ..ExperimentSpec::default()
+            },
+            0x9012_9f16_00cf_da1c,
+        ),
+    ];
+    let got: Vec<u64> = cases.iter().map(|(spec, _)| fingerprint(&run_experiment(spec).expect("runs"))).collect();
+    let want: Vec<u64> = cases.iter().map(|c| c.1).collect();
+    assert_eq!(rt_core::MODEL_VERSION, "1", "re-pin the fingerprints below with the new version");
+    assert_eq!(got, want, "the simulation's samples changed (fingerprints {got:#x?})");
+}

@@ -1,6 +1,6 @@
 //! The batch path's overhead against rt-core alone (issue 30). Prints tables; no assertions.
 //!
-//!     cargo bench -p server --bench batch -- [--seconds 20] [--clients 32] [--duration 5]
+//!     cargo bench -p server --bench batch -- [--seconds 20] [--clients 32] [--duration 5] [--workers N]
 //!
 //! In one run:
 //! * rt-core alone, in this process: the paper's experiment (`ExperimentSpec::default()`,
@@ -163,7 +163,13 @@ fn driver_main() {
     let per_s = |ms: f64| ms / duration as f64;
 
     // The gateway, from outside.
-    let toml = "[[rigs]]\nid = \"sim\"\n[quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n";
+    // `--workers N` sets the gateway's batch workers (0: its default, the CPU count).
+    let workers = arg("--workers", 0);
+    let toml = format!(
+        "{}[[rigs]]\nid = \"sim\"\n[quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n",
+        if workers > 0 { format!("workers = {workers}\n") } else { String::new() }
+    );
+    let toml = toml.as_str();
     let gw = support::start("batch", toml, &["--zenoh-listen", "off"]);
     let admin = client_with(&gw.token);
     gw.cli(&["user", "add", "ada", "--role", "student"]);
@@ -205,7 +211,7 @@ fn driver_main() {
         "gateway pid {pid} (release, accounts on: a student's token, quotas lifted), {} batch workers; an outside \
          client process keeping {clients} jobs in flight for {secs} s; rt-core alone: median of {runs} runs, this \
          process's thread CPU time",
-        std::thread::available_parallelism().map_or(0, |n| n.get())
+        if workers > 0 { workers as usize } else { std::thread::available_parallelism().map_or(0, |n| n.get()) }
     );
     println!();
     println!("| what | ms per job | ms per simulated second | x real time |");

@@ -49,6 +49,57 @@ pub fn encode(samples: &[Sample]) -> Vec<u8> {
     v
 }
 
+/// A batch of one record's consecutive samples made ready for the writer by its producer
+/// (issue 30: encoding and hashing were half of the one writer's time on a batch job, and
+/// the writer is the path every job waits on): the blocks in layout 1, and, from a
+/// producer that hashed every sample it sent from the record's first, the digest state
+/// after this batch.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    pub first_seq: u64,
+    pub count: usize,
+    /// Blocks of up to [`BLOCK`] samples: (first seq, count, layout-1 bytes).
+    pub blocks: Vec<(u64, usize, Vec<u8>)>,
+    /// The record's digest over its samples up to this batch's last, if the producer kept
+    /// it; else the writer hashes the batch onto what it has.
+    pub digest: Option<Digest>,
+    /// The samples themselves, kept only when the writer must hash them.
+    pub samples: Vec<Sample>,
+    /// How many batches its producer sent before this one (a hashed batch's digest is the
+    /// record's only if the writer stored all of those).
+    pub index: u64,
+}
+
+impl Batch {
+    /// A batch the writer hashes itself (an out-of-order sender, a test).
+    pub fn unhashed(samples: Vec<Sample>) -> Self {
+        let mut b = Self::encoded(&samples);
+        b.samples = samples;
+        b
+    }
+
+    /// A batch hashed onto `running` (the producer's digest of the `index` batches it sent
+    /// before).
+    pub fn hashed(samples: &[Sample], running: &mut Digest, index: u64) -> Self {
+        running.update(samples);
+        let mut b = Self::encoded(samples);
+        b.digest = Some(running.clone());
+        b.index = index;
+        b
+    }
+
+    fn encoded(samples: &[Sample]) -> Self {
+        Self {
+            first_seq: samples.first().map_or(0, |s| s.seq),
+            count: samples.len(),
+            blocks: samples.chunks(BLOCK).map(|c| (c[0].seq, c.len(), encode(c))).collect(),
+            digest: None,
+            samples: Vec::new(),
+            index: 0,
+        }
+    }
+}
+
 /// Flags a digest leaves out: the host's timing (a tick that woke late), which no replay
 /// can reproduce and which does not change the physics.
 pub const DIGEST_MASK: u32 = !rt_core::sample::flags::OVERRUN;

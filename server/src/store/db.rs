@@ -25,7 +25,7 @@ use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, S
 use sqlx::{Connection, Row, SqliteConnection, SqlitePool};
 use tokio::sync::{mpsc, oneshot};
 
-use super::blocks::{decode, BLOCK, LAYOUT};
+use super::blocks::{decode, Batch, BLOCK, LAYOUT};
 use super::checkpointer::{checkpointer, CheckpointTimes, CheckpointerDeps};
 use super::error::{StoreError, StoreResult};
 use super::fault::{Fault, Health};
@@ -96,13 +96,20 @@ pub struct SampleSink {
 }
 
 impl SampleSink {
-    /// Queues a batch (waits while the writer is behind: back-pressure on batch jobs only).
-    pub fn blocking_send(&self, id: ExperimentId, batch: Vec<Sample>) -> StoreResult<()> {
+    /// Queues a batch made ready by its producer (waits while the writer is behind:
+    /// back-pressure on batch jobs only).
+    pub fn blocking_send_batch(&self, id: ExperimentId, batch: Batch) -> StoreResult<()> {
         self.tx.blocking_send(WriteOp::Samples(id, batch)).map_err(|_| StoreError::Closed)
     }
-    /// Queues a batch from async code (the ingest benchmark).
-    pub async fn send(&self, id: ExperimentId, batch: Vec<Sample>) -> StoreResult<()> {
+    /// Queues a batch made ready by its producer, from async code.
+    #[cfg(test)]
+    pub(crate) async fn send_batch(&self, id: ExperimentId, batch: Batch) -> StoreResult<()> {
         self.tx.send(WriteOp::Samples(id, batch)).await.map_err(|_| StoreError::Closed)
+    }
+    /// Queues a batch from async code, which the writer encodes and hashes (the ingest
+    /// benchmark, tests).
+    pub async fn send(&self, id: ExperimentId, batch: Vec<Sample>) -> StoreResult<()> {
+        self.tx.send(WriteOp::Samples(id, Batch::unhashed(batch))).await.map_err(|_| StoreError::Closed)
     }
 }
 

@@ -10,7 +10,7 @@ use rt_core::sample::Sample;
 use sqlx::{Connection, SqliteConnection};
 use tokio::sync::oneshot;
 
-use super::blocks::{decode, encode, Digest, BLOCK, LAYOUT};
+use super::blocks::{decode, encode, Batch, Digest, BLOCK, LAYOUT};
 use super::error::StoreError;
 use super::rows::{Finish, NewExperiment};
 use crate::domain::{ExperimentId, Status};
@@ -37,7 +37,7 @@ pub(crate) enum WriteOp {
     /// An identified model: (experiment, owner, model JSON); acks its id.
     Model(ExperimentId, String, String, Ack<i64>),
     Running(ExperimentId),
-    Samples(ExperimentId, Vec<Sample>),
+    Samples(ExperimentId, Batch),
     Finish(ExperimentId, Finish, Ack<()>),
     /// Removes a finished experiment, its history and its samples; acks whether it existed.
     Delete(ExperimentId, Ack<i64>),
@@ -102,13 +102,30 @@ async fn insert_blocks(
     Ok(())
 }
 
-async fn insert_samples(conn: &mut SqliteConnection, id: ExperimentId, samples: &[Sample]) -> Result<(), sqlx::Error> {
-    insert_blocks(conn, INSERT_SAMPLES, id, samples).await?;
-    sqlx::query("UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?")
-        .bind(samples.len() as i64)
-        .bind(id)
-        .execute(&mut *conn)
-        .await?;
+/// A batch's blocks and its count in one round trip to the connection's thread (issue 30:
+/// each statement is two thread hand-offs, and the one writer waited on them).
+async fn insert_samples(conn: &mut SqliteConnection, id: ExperimentId, b: &Batch) -> Result<(), sqlx::Error> {
+    const ONE: &str =
+        "INSERT INTO sample_blocks (experiment_id, first_seq, count, data, layout) VALUES (?, ?, ?, ?, ?); \
+         UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?";
+    let many;
+    let sql = if b.blocks.len() == 1 {
+        ONE
+    } else {
+        let mut q = String::new();
+        for _ in &b.blocks {
+            q.push_str(INSERT_SAMPLES);
+            q.push_str("; ");
+        }
+        q.push_str("UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?");
+        many = q;
+        many.as_str()
+    };
+    let mut query = sqlx::query(sql);
+    for (first, count, data) in &b.blocks {
+        query = query.bind(id).bind(*first as i64).bind(*count as i64).bind(data.as_slice()).bind(LAYOUT);
+    }
+    query.bind(b.count as i64).bind(id).execute(&mut *conn).await?;
     Ok(())
 }
 
@@ -120,19 +137,34 @@ pub(super) struct Running {
     digest: Digest,
     count: u64,
     next_seq: Option<u64>,
+    /// Batches applied.
+    batches: u64,
     /// A batch arrived out of order: read back at the end.
     broken: bool,
 }
 
 impl Running {
-    fn update(&mut self, samples: &[Sample]) {
-        let Some(first) = samples.first() else { return };
-        if self.next_seq.is_some_and(|n| n != first.seq) {
+    fn update(&mut self, b: &Batch) {
+        if b.count == 0 {
+            return;
+        }
+        if self.next_seq.is_some_and(|n| n != b.first_seq) {
             self.broken = true;
         }
-        self.next_seq = Some(samples[samples.len() - 1].seq + 1);
-        self.count += samples.len() as u64;
-        self.digest.update(samples);
+        // Its producer's digest covers every sample it sent from the record's first: it is
+        // the record's if the writer stored all of them, in order, which the count and the
+        // sequence check at the end confirm (else the record is read back).
+        if b.digest.is_some() && b.index != self.batches {
+            self.broken = true;
+        }
+        self.batches += 1;
+        let last = b.blocks.last().map_or(b.first_seq, |(f, n, _)| f + *n as u64 - 1);
+        self.next_seq = Some(last + 1);
+        self.count += b.count as u64;
+        match &b.digest {
+            Some(d) => self.digest = d.clone(),
+            None => self.digest.update(&b.samples),
+        }
     }
 }
 
@@ -146,10 +178,10 @@ pub(super) struct Digests<'a> {
 }
 
 impl Digests<'_> {
-    fn update(&mut self, id: ExperimentId, samples: &[Sample]) {
+    fn update(&mut self, id: ExperimentId, b: &Batch) {
         let committed = self.committed;
         let r = self.pending.entry(id).or_insert_with(|| Some(committed.get(&id).cloned().unwrap_or_default()));
-        r.get_or_insert_with(Running::default).update(samples);
+        r.get_or_insert_with(Running::default).update(b);
     }
 
     fn take(&mut self, id: ExperimentId) -> Option<Running> {
@@ -221,7 +253,9 @@ async fn apply_record(
             let now = now_rfc3339();
             let id: i64 = sqlx::query_scalar(
                 "INSERT INTO experiments (rig, owner, pacing, status, request, derived, stability, ticks, version, created_at, \
-                 model_version) VALUES (?, ?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+                 model_version) VALUES (?, ?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?) RETURNING id; \
+                 INSERT INTO status_history (experiment_id, at, status, detail) \
+                 VALUES (last_insert_rowid(), ?, 'queued', ?)",
             )
             .bind(&e.rig)
             .bind(&e.owner)
@@ -233,9 +267,14 @@ async fn apply_record(
             .bind(env!("CARGO_PKG_VERSION"))
             .bind(&now)
             .bind(rt_core::MODEL_VERSION)
-            .fetch_one(&mut *conn)
-            .await?;
-            history(conn, ExperimentId(id), Status::Queued, e.note.as_deref()).await?;
+            .bind(&now)
+            .bind(e.note.as_deref())
+            // Every statement runs (fetch_all: a fetch_one would stop after the first row).
+            .fetch_all(&mut *conn)
+            .await?
+            .first()
+            .copied()
+            .ok_or(sqlx::Error::RowNotFound)?;
             Ok(Some(id))
         }
         WriteOp::Model(experiment, owner, model, _) => {
@@ -251,12 +290,17 @@ async fn apply_record(
             Ok(Some(id))
         }
         WriteOp::Running(id) => {
-            sqlx::query("UPDATE experiments SET status = 'running', started_at = ? WHERE id = ? AND status = 'queued'")
-                .bind(now_rfc3339())
-                .bind(id)
-                .execute(&mut *conn)
-                .await?;
-            history(conn, *id, Status::Running, None).await?;
+            let now = now_rfc3339();
+            sqlx::query(
+                "UPDATE experiments SET status = 'running', started_at = ? WHERE id = ? AND status = 'queued'; \
+                 INSERT INTO status_history (experiment_id, at, status, detail) VALUES (?, ?, 'running', NULL)",
+            )
+            .bind(&now)
+            .bind(id)
+            .bind(id)
+            .bind(&now)
+            .execute(&mut *conn)
+            .await?;
             Ok(None)
         }
         WriteOp::Samples(id, s) => {
@@ -265,9 +309,9 @@ async fn apply_record(
             Ok(None)
         }
         WriteOp::Finish(id, f, _) => {
-            sqlx::query(
+            let stored: i64 = sqlx::query_scalar(
                 "UPDATE experiments SET status = ?, metrics = ?, timing = ?, error = ?, finished_at = ?, \
-                 started_at = COALESCE(started_at, ?) WHERE id = ?",
+                 started_at = COALESCE(started_at, ?) WHERE id = ? RETURNING sample_count",
             )
             .bind(f.status.as_str())
             .bind(&f.metrics)
@@ -276,13 +320,9 @@ async fn apply_record(
             .bind(now_rfc3339())
             .bind(now_rfc3339())
             .bind(id)
-            .execute(&mut *conn)
-            .await?;
-            let stored: i64 = sqlx::query_scalar("SELECT sample_count FROM experiments WHERE id = ?")
-                .bind(id)
-                .fetch_optional(&mut *conn)
-                .await?
-                .unwrap_or(-1);
+            .fetch_optional(&mut *conn)
+            .await?
+            .unwrap_or(-1);
             let digest = match d.take(*id) {
                 Some(r) if !r.broken && r.count as i64 == stored => r.digest.finish(),
                 _ => digest_of(conn, *id).await?,

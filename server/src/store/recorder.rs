@@ -8,6 +8,7 @@
 use rt_core::metrics::{Accumulator, Metrics};
 use rt_core::sample::Sample;
 
+use super::blocks::Batch;
 use super::db::SampleSink;
 use super::error::StoreResult;
 use crate::domain::ExperimentId;
@@ -21,6 +22,11 @@ pub struct Recorder {
     buf: Vec<Sample>,
     acc: Accumulator,
     count: u64,
+    /// The digest of every sample sent so far: each batch is encoded and hashed here, on
+    /// the producer's thread, not in the one writer.
+    digest: super::blocks::Digest,
+    /// Batches sent.
+    sent: u64,
 }
 
 /// What a recorder ends with.
@@ -37,7 +43,16 @@ impl Recorder {
     /// Records experiment `id` through `sink` in batches of `batch` samples, scoring
     /// against the trajectory's end `target`.
     pub fn new(id: ExperimentId, sink: SampleSink, target: f64, batch: usize) -> Self {
-        Self { id, sink, batch, buf: Vec::with_capacity(batch), acc: Accumulator::new(target), count: 0 }
+        Self {
+            id,
+            sink,
+            batch,
+            buf: Vec::with_capacity(batch),
+            acc: Accumulator::new(target),
+            count: 0,
+            digest: Default::default(),
+            sent: 0,
+        }
     }
 
     pub fn id(&self) -> ExperimentId {
@@ -61,17 +76,23 @@ impl Recorder {
         self.acc.push(s);
         self.count += 1;
         if self.buf.len() >= self.batch {
-            let b = std::mem::replace(&mut self.buf, Vec::with_capacity(self.batch));
-            self.sink.blocking_send(self.id, b)?;
+            self.send()?;
         }
         Ok(())
+    }
+
+    fn send(&mut self) -> StoreResult<()> {
+        let b = Batch::hashed(&self.buf, &mut self.digest, self.sent);
+        self.sent += 1;
+        self.buf.clear();
+        self.sink.blocking_send_batch(self.id, b)
     }
 
     /// Sends what is left and returns the count and the metrics.
     pub fn finish(mut self) -> Recorded {
         let error = match self.buf.is_empty() {
             true => None,
-            false => self.sink.blocking_send(self.id, std::mem::take(&mut self.buf)).err(),
+            false => self.send().err(),
         };
         Recorded { count: self.count, metrics: self.acc.finish(), error }
     }

@@ -202,3 +202,76 @@ async fn the_checkpointer_copies_the_log_beside_the_writer_and_a_stop_still_empt
         assert_eq!(&read_back(&store, crate::domain::ExperimentId(id)).await, d);
     }
 }
+
+async fn new_record(store: &Store) -> crate::domain::ExperimentId {
+    store
+        .insert(super::NewExperiment {
+            rig: "sim".into(),
+            owner: "ada".into(),
+            pacing: "batch".into(),
+            request: "{}".into(),
+            derived: "{}".into(),
+            stability: "{}".into(),
+            ticks: 3000,
+            note: None,
+        })
+        .await
+        .expect("insert")
+}
+
+async fn close(store: &Store, id: crate::domain::ExperimentId) -> String {
+    let f = super::Finish {
+        status: crate::domain::Status::Succeeded,
+        detail: None,
+        metrics: None,
+        timing: None,
+        error: None,
+        twin: None,
+    };
+    store.finish(id, f).await.expect("finish");
+    store.get(id).await.expect("get").expect("row").digest.expect("a digest")
+}
+
+/// A producer encodes and hashes its batches itself (issue 30: off the one writer). The
+/// digest it hands over is the record's when the writer stored every batch it sent, and is
+/// not trusted when one is missing: that record is read back.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_producers_own_digest_is_used_only_when_every_batch_it_sent_is_stored() {
+    use super::blocks::{Batch, Digest};
+    let dir = TempDir::new("store-producer-digest");
+    let store = Store::open(&dir.0).await.expect("store");
+    let writer_hashed = record_in(&store, &[(0, 1000), (1000, 1000), (2000, 500)]).await;
+
+    // Through a Recorder, as the batch workers and the drains send: the same digest.
+    let id = new_record(&store).await;
+    let sink = store.sink();
+    tokio::task::spawn_blocking(move || {
+        let mut rec = super::Recorder::new(id, sink, 0.5, 1000);
+        for s in samples(0, 2500) {
+            rec.push(&s).expect("queued");
+        }
+        assert!(rec.finish().error.is_none());
+    })
+    .await
+    .expect("recorder");
+    let recorded = close(&store, id).await;
+    assert_eq!(recorded, writer_hashed);
+    assert_eq!(recorded, read_back(&store, id).await);
+
+    // A producer whose first or middle batch never reached the store: its digest (which
+    // hashed that batch) must not become the record's.
+    for lost in [0, 1] {
+        let id = new_record(&store).await;
+        let mut running = Digest::default();
+        let sink = store.sink();
+        for (i, (seq, n)) in [(0, 1000), (1000, 1000), (2000, 500)].into_iter().enumerate() {
+            let b = Batch::hashed(&samples(seq, n), &mut running, i as u64);
+            if i != lost {
+                sink.send_batch(id, b).await.expect("queued");
+            }
+        }
+        let gap = close(&store, id).await;
+        assert_eq!(gap, read_back(&store, id).await, "batch {lost} lost: the record is read back, not taken on trust");
+        assert_ne!(gap, writer_hashed);
+    }
+}
