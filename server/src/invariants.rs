@@ -155,8 +155,10 @@ fn rt_core_does_no_io() {
 }
 
 /// Every connection that can write the database is opened by the store's writer (and
-/// `store/integrity.rs`, which checks or copies a file before the writer opens it): the
-/// accounts, sessions, bookings and the audit log write through it too (`Store::write`).
+/// `store/integrity.rs`, which checks or copies a file before the writer opens it, and
+/// `store/checkpointer.rs`, which copies the log into the file and writes no row): the
+/// accounts, sessions, bookings and the audit log write through the writer too
+/// (`Store::write`).
 #[test]
 fn only_the_writer_opens_a_write_connection() {
     let mut files = Vec::new();
@@ -194,8 +196,23 @@ fn only_the_writer_opens_a_write_connection() {
         statements[0].starts_with("sqlx::query(\"PRAGMA wal_checkpoint(PASSIVE)\")"),
         "the checkpointer's one statement is a passive checkpoint"
     );
-    for w in ["execute(", "begin(", "raw_sql", "query_as", "query_scalar"] {
+    for w in [
+        "execute(",
+        "begin(",
+        "raw_sql",
+        "query_as",
+        "query_scalar",
+        "fetch(",
+        "fetch_all(",
+        "fetch_many(",
+        "fetch_optional(",
+    ] {
         assert!(!cp.contains(w), "the checkpointer must not call {w}");
+    }
+    // Its one fetch is the checkpoint's row, and it names no other SQL.
+    assert_eq!(cp.matches("fetch_one(").count(), 1, "the checkpointer fetches one row, the checkpoint's");
+    for verb in ["INSERT", "UPDATE", "DELETE", "CREATE", "DROP", "ALTER", "REPLACE", "VACUUM", "ATTACH"] {
+        assert!(!cp.to_uppercase().contains(verb), "the checkpointer must not say {verb}");
     }
 }
 

@@ -57,6 +57,8 @@ pub fn encode(samples: &[Sample]) -> Vec<u8> {
 #[derive(Debug, Clone)]
 pub struct Batch {
     pub first_seq: u64,
+    /// The last sample's seq plus one (a realtime record may skip seqs within a batch).
+    pub next_seq: u64,
     pub count: usize,
     /// Blocks of up to [`BLOCK`] samples: (first seq, count, layout-1 bytes).
     pub blocks: Vec<(u64, usize, Vec<u8>)>,
@@ -91,6 +93,7 @@ impl Batch {
     fn encoded(samples: &[Sample]) -> Self {
         Self {
             first_seq: samples.first().map_or(0, |s| s.seq),
+            next_seq: samples.last().map_or(0, |s| s.seq + 1),
             count: samples.len(),
             blocks: samples.chunks(BLOCK).map(|c| (c[0].seq, c.len(), encode(c))).collect(),
             digest: None,

@@ -15,7 +15,8 @@
 //! the writer's checkpoint, which finds only the last [`PACE`]'s frames left to copy.
 //!
 //! A checkpoint that fails (a full disk, an injected fault) loses nothing: the frames stay
-//! in the log, which readers and the next checkpoint use.
+//! in the log, which readers and the next checkpoint use. While the store has a fault it
+//! copies nothing.
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -40,6 +41,9 @@ pub(crate) struct CheckpointerDeps {
     pub commits: watch::Receiver<u64>,
     /// The writer's fault-injection file: while it names a fault, nothing is copied.
     pub inject: Option<PathBuf>,
+    /// The store's health: while a fault is set (a full disk), nothing is copied, so that
+    /// what room is left goes to the records' ends.
+    pub health: Arc<super::fault::Health>,
     pub times: CheckpointTimes,
 }
 
@@ -59,8 +63,7 @@ async fn passive(conn: &mut SqliteConnection) -> Result<(i64, i64), sqlx::Error>
 pub(crate) async fn checkpointer(mut deps: CheckpointerDeps) {
     let mut conn: Option<SqliteConnection> = None;
     while deps.commits.changed().await.is_ok() {
-        deps.commits.borrow_and_update();
-        if injected(&deps.inject) {
+        if injected(&deps.inject) || deps.health.current().is_some() {
             tokio::time::sleep(PACE).await;
             continue;
         }

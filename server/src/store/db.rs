@@ -190,6 +190,7 @@ impl Store {
             opts: opts.clone(),
             commits: commits_rx,
             inject: o.fault_injection_file.clone(),
+            health: health.clone(),
             times: checkpoints.clone(),
         }));
         let deps = WriterDeps {

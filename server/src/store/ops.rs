@@ -13,7 +13,7 @@ use tokio::sync::oneshot;
 use super::blocks::{decode, encode, Batch, Digest, BLOCK, LAYOUT};
 use super::error::StoreError;
 use super::rows::{Finish, NewExperiment};
-use crate::domain::{ExperimentId, Status};
+use crate::domain::ExperimentId;
 use crate::time::now_rfc3339;
 
 /// Experiments pruned per transaction.
@@ -158,8 +158,7 @@ impl Running {
             self.broken = true;
         }
         self.batches += 1;
-        let last = b.blocks.last().map_or(b.first_seq, |(f, n, _)| f + *n as u64 - 1);
-        self.next_seq = Some(last + 1);
+        self.next_seq = Some(b.next_seq);
         self.count += b.count as u64;
         match &b.digest {
             Some(d) => self.digest = d.clone(),
@@ -207,22 +206,6 @@ async fn digest_of(conn: &mut SqliteConnection, id: ExperimentId) -> Result<Stri
         d.update(&page);
     }
     Ok(d.finish())
-}
-
-async fn history(
-    conn: &mut SqliteConnection,
-    id: ExperimentId,
-    status: Status,
-    detail: Option<&str>,
-) -> Result<(), sqlx::Error> {
-    sqlx::query("INSERT INTO status_history (experiment_id, at, status, detail) VALUES (?, ?, ?, ?)")
-        .bind(id)
-        .bind(now_rfc3339())
-        .bind(status.as_str())
-        .bind(detail)
-        .execute(&mut *conn)
-        .await?;
-    Ok(())
 }
 
 /// Applies one op inside the current transaction; returns what to acknowledge with.
@@ -327,11 +310,6 @@ async fn apply_record(
                 Some(r) if !r.broken && r.count as i64 == stored => r.digest.finish(),
                 _ => digest_of(conn, *id).await?,
             };
-            sqlx::query("UPDATE experiments SET digest = ? WHERE id = ?")
-                .bind(digest)
-                .bind(id)
-                .execute(&mut *conn)
-                .await?;
             if let Some(t) = &f.twin {
                 // A retried end must not insert the prediction twice.
                 sqlx::query("DELETE FROM twin_blocks WHERE experiment_id = ?").bind(id).execute(&mut *conn).await?;
@@ -343,7 +321,19 @@ async fn apply_record(
                     .execute(&mut *conn)
                     .await?;
             }
-            history(conn, *id, f.status, f.detail.as_deref()).await?;
+            // The digest and the history's last row in one round trip.
+            sqlx::query(
+                "UPDATE experiments SET digest = ? WHERE id = ?; \
+                 INSERT INTO status_history (experiment_id, at, status, detail) VALUES (?, ?, ?, ?)",
+            )
+            .bind(digest)
+            .bind(id)
+            .bind(id)
+            .bind(now_rfc3339())
+            .bind(f.status.as_str())
+            .bind(f.detail.as_deref())
+            .execute(&mut *conn)
+            .await?;
             Ok(None)
         }
         WriteOp::Delete(id, _) => {

@@ -49,8 +49,9 @@ const DEFER_FOR: Duration = Duration::from_secs(30 * 60);
 const RETRY_EVERY: Duration = Duration::from_secs(1);
 /// Immediate attempts at a busy database (each after SQLite's own busy timeout).
 const BUSY_TRIES: usize = 3;
-/// How long an explicit checkpoint (at a clean stop) waits for the log to be free.
-const CHECKPOINT_WAIT: Duration = Duration::from_secs(10);
+/// How long an explicit checkpoint (at a clean stop) retries while the checkpointer's pass
+/// holds the log (each attempt may also wait SQLite's busy timeout for readers, once).
+const CHECKPOINT_WAIT: Duration = Duration::from_secs(2);
 
 /// Durations of the group commits, ns (the loop's log-linear histogram), for /metrics.
 pub(crate) type CommitTimes = Arc<Mutex<Histogram>>;
@@ -326,12 +327,15 @@ impl Writer {
         let deadline = Instant::now() + CHECKPOINT_WAIT;
         loop {
             let conn = self.connection().await?;
+            let t0 = Instant::now();
             let row = sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)").fetch_one(&mut *conn).await?;
             let busy: i64 = sqlx::Row::try_get(&row, 0)?;
             if busy == 0 {
                 return Ok(());
             }
-            if Instant::now() >= deadline {
+            // Only the checkpointer's pass answers "busy" at once; a reader that kept the log
+            // past SQLite's busy timeout is not waited for again.
+            if Instant::now() >= deadline || t0.elapsed() > CHECKPOINT_WAIT {
                 return Err(StoreError::Fault {
                     fault: Fault::Busy,
                     detail: "the WAL could not be emptied: another connection kept it busy".into(),
