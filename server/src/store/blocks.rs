@@ -56,10 +56,8 @@ pub fn encode(samples: &[Sample]) -> Vec<u8> {
 /// after this batch.
 #[derive(Debug, Clone)]
 pub struct Batch {
-    pub first_seq: u64,
     /// The last sample's seq plus one (a realtime record may skip seqs within a batch).
     pub next_seq: u64,
-    pub count: usize,
     /// Blocks of up to [`BLOCK`] samples: (first seq, count, layout-1 bytes).
     pub blocks: Vec<(u64, usize, Vec<u8>)>,
     /// The record's digest over its samples up to this batch's last, if the producer kept
@@ -90,11 +88,19 @@ impl Batch {
         b
     }
 
+    /// The first sample's seq (0 for an empty batch).
+    pub fn first_seq(&self) -> u64 {
+        self.blocks.first().map_or(0, |b| b.0)
+    }
+
+    /// Samples in the batch.
+    pub fn count(&self) -> usize {
+        self.blocks.iter().map(|b| b.1).sum()
+    }
+
     fn encoded(samples: &[Sample]) -> Self {
         Self {
-            first_seq: samples.first().map_or(0, |s| s.seq),
             next_seq: samples.last().map_or(0, |s| s.seq + 1),
-            count: samples.len(),
             blocks: samples.chunks(BLOCK).map(|c| (c[0].seq, c.len(), encode(c))).collect(),
             digest: None,
             samples: Vec::new(),

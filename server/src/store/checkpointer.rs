@@ -47,12 +47,6 @@ pub(crate) struct CheckpointerDeps {
     pub times: CheckpointTimes,
 }
 
-fn injected(p: &Option<PathBuf>) -> bool {
-    p.as_ref()
-        .and_then(|p| std::fs::read_to_string(p).ok())
-        .is_some_and(|t| matches!(t.trim(), "full" | "io" | "read_only" | "busy"))
-}
-
 /// One passive checkpoint: (frames in the log, frames copied so far), or the error.
 async fn passive(conn: &mut SqliteConnection) -> Result<(i64, i64), sqlx::Error> {
     let row = sqlx::query("PRAGMA wal_checkpoint(PASSIVE)").fetch_one(&mut *conn).await?;
@@ -63,7 +57,7 @@ async fn passive(conn: &mut SqliteConnection) -> Result<(i64, i64), sqlx::Error>
 pub(crate) async fn checkpointer(mut deps: CheckpointerDeps) {
     let mut conn: Option<SqliteConnection> = None;
     while deps.commits.changed().await.is_ok() {
-        if injected(&deps.inject) || deps.health.current().is_some() {
+        if super::writer::injected_fault(deps.inject.as_deref()).is_some() || deps.health.current().is_some() {
             tokio::time::sleep(PACE).await;
             continue;
         }

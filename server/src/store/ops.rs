@@ -105,27 +105,17 @@ async fn insert_blocks(
 /// A batch's blocks and its count in one round trip to the connection's thread (issue 30:
 /// each statement is two thread hand-offs, and the one writer waited on them).
 async fn insert_samples(conn: &mut SqliteConnection, id: ExperimentId, b: &Batch) -> Result<(), sqlx::Error> {
-    const ONE: &str =
-        "INSERT INTO sample_blocks (experiment_id, first_seq, count, data, layout) VALUES (?, ?, ?, ?, ?); \
-         UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?";
-    let many;
-    let sql = if b.blocks.len() == 1 {
-        ONE
-    } else {
-        let mut q = String::new();
-        for _ in &b.blocks {
-            q.push_str(INSERT_SAMPLES);
-            q.push_str("; ");
-        }
-        q.push_str("UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?");
-        many = q;
-        many.as_str()
-    };
-    let mut query = sqlx::query(sql);
+    let mut sql = String::new();
+    for _ in &b.blocks {
+        sql.push_str(INSERT_SAMPLES);
+        sql.push_str("; ");
+    }
+    sql.push_str("UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?");
+    let mut query = sqlx::query(&sql);
     for (first, count, data) in &b.blocks {
         query = query.bind(id).bind(*first as i64).bind(*count as i64).bind(data.as_slice()).bind(LAYOUT);
     }
-    query.bind(b.count as i64).bind(id).execute(&mut *conn).await?;
+    query.bind(b.count() as i64).bind(id).execute(&mut *conn).await?;
     Ok(())
 }
 
@@ -145,10 +135,10 @@ pub(super) struct Running {
 
 impl Running {
     fn update(&mut self, b: &Batch) {
-        if b.count == 0 {
+        if b.count() == 0 {
             return;
         }
-        if self.next_seq.is_some_and(|n| n != b.first_seq) {
+        if self.next_seq.is_some_and(|n| n != b.first_seq()) {
             self.broken = true;
         }
         // Its producer's digest covers every sample it sent from the record's first: it is
@@ -159,7 +149,7 @@ impl Running {
         }
         self.batches += 1;
         self.next_seq = Some(b.next_seq);
-        self.count += b.count as u64;
+        self.count += b.count() as u64;
         match &b.digest {
             Some(d) => self.digest = d.clone(),
             None => self.digest.update(&b.samples),

@@ -122,32 +122,11 @@ async fn read_back(store: &Store, id: crate::domain::ExperimentId) -> String {
 }
 
 async fn record_in(store: &Store, batches: &[(u64, u64)]) -> String {
-    let id = store
-        .insert(super::NewExperiment {
-            rig: "sim".into(),
-            owner: "ada".into(),
-            pacing: "batch".into(),
-            request: "{}".into(),
-            derived: "{}".into(),
-            stability: "{}".into(),
-            ticks: 3000,
-            note: None,
-        })
-        .await
-        .expect("insert");
+    let id = new_record(store).await;
     for &(seq, n) in batches {
         store.sink().send(id, samples(seq, n)).await.expect("queued");
     }
-    let f = super::Finish {
-        status: crate::domain::Status::Succeeded,
-        detail: None,
-        metrics: None,
-        timing: None,
-        error: None,
-        twin: None,
-    };
-    store.finish(id, f).await.expect("finish");
-    let stored = store.get(id).await.expect("get").expect("row").digest.expect("a digest");
+    let stored = close(store, id).await;
     assert_eq!(stored, read_back(store, id).await, "batches {batches:?}");
     stored
 }

@@ -103,16 +103,21 @@ pub(crate) struct WriterDeps {
     pub commits: tokio::sync::watch::Sender<u64>,
 }
 
+/// The fault the test hook's file names now, if any (`storage.fault_injection_file`: `full`,
+/// `io`, `read_only` or `busy`); the checkpointer reads it too.
+pub(crate) fn injected_fault(inject: Option<&std::path::Path>) -> Option<Fault> {
+    let text = std::fs::read_to_string(inject?).ok()?;
+    match text.trim() {
+        "full" => Some(Fault::Full),
+        "io" => Some(Fault::Io),
+        "read_only" => Some(Fault::ReadOnly),
+        "busy" => Some(Fault::Busy),
+        _ => None,
+    }
+}
+
 fn injected(deps: &WriterDeps) -> Result<(), Failure> {
-    let Some(p) = &deps.inject else { return Ok(()) };
-    let Ok(text) = std::fs::read_to_string(p) else { return Ok(()) };
-    let fault = match text.trim() {
-        "full" => Fault::Full,
-        "io" => Fault::Io,
-        "read_only" => Fault::ReadOnly,
-        "busy" => Fault::Busy,
-        _ => return Ok(()),
-    };
+    let (Some(p), Some(fault)) = (&deps.inject, injected_fault(deps.inject.as_deref())) else { return Ok(()) };
     Err(Failure { fault, detail: format!("injected by {}", p.display()) })
 }
 
