@@ -1,6 +1,6 @@
 //! The batch path's overhead against rt-core alone (issue 30). Prints tables; no assertions.
 //!
-//!     cargo bench -p server --bench batch -- [--seconds 20] [--clients 32] [--duration 5] [--workers N]
+//!     cargo bench -p server --bench batch -- [--seconds 20] [--clients 32] [--duration 5] [--workers N] [--nice N]
 //!
 //! In one run:
 //! * rt-core alone, in this process: the paper's experiment (`ExperimentSpec::default()`,
@@ -163,10 +163,12 @@ fn driver_main() {
     let per_s = |ms: f64| ms / duration as f64;
 
     // The gateway, from outside.
-    // `--workers N` sets the gateway's batch workers (0: its default, the CPU count).
+    // `--workers N` sets the gateway's batch workers (0: its default, the CPU count);
+    // `--nice N` its batch_nice (default: the gateway's, 3).
     let workers = arg("--workers", 0);
+    let nice = arg("--nice", 3);
     let toml = format!(
-        "{}[[rigs]]\nid = \"sim\"\n[quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n",
+        "{}batch_nice = {nice}\n[[rigs]]\nid = \"sim\"\n[quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n",
         if workers > 0 { format!("workers = {workers}\n") } else { String::new() }
     );
     let toml = toml.as_str();
@@ -208,7 +210,8 @@ fn driver_main() {
     println!("# The batch path: the gateway against rt-core alone ({duration} s experiments)");
     println!();
     println!(
-        "gateway pid {pid} (release, accounts on: a student's token, quotas lifted), {} batch workers; an outside \
+        "gateway pid {pid} (release, accounts on: a student's token, quotas lifted), {} batch workers at batch_nice \
+         {nice}; an outside \
          client process keeping {clients} jobs in flight for {secs} s; rt-core alone: median of {runs} runs, this \
          process's thread CPU time",
         if workers > 0 { workers as usize } else { std::thread::available_parallelism().map_or(0, |n| n.get()) }

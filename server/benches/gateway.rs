@@ -84,6 +84,7 @@ async fn main() {
         listen: "127.0.0.1:0".parse().unwrap(),
         data_dir: dir.clone(),
         workers,
+        batch_nice: 3,
         max_body_bytes: 65536,
         rt_priority: None,
         heartbeat_ms: 1000,

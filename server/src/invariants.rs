@@ -226,15 +226,21 @@ fn quoted_list(text: &str, marker: &str, close: char) -> Vec<String> {
         .collect()
 }
 
-/// The seven signals have one order, rt-core's `Sample::SIGNALS`; the stored layout 1, the
-/// dashboard and the Python client follow it.
+/// The seven signals have one order, rt-core's `Sample::SIGNALS`; the stored layouts 1 and 2,
+/// the dashboard and the Python client follow it.
 #[test]
 fn one_signal_order_everywhere() {
     let want: Vec<String> = rt_core::sample::Sample::SIGNALS.iter().map(|s| s.to_string()).collect();
-    // Layout 1 of the stored blocks is on disk: a reorder must never change it silently.
+    // Layouts 1 and 2 of the stored blocks are on disk: a reorder must never change them
+    // silently.
     let layout1 = ["theta_t_ref", "theta_m_ref", "theta_m", "theta_t", "theta_t_est", "gamma_c", "voltage"];
     assert_eq!(want, layout1, "Sample::SIGNALS is stored as layout 1: a new order needs a new layout");
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let architecture = std::fs::read_to_string(root.join("ARCHITECTURE.md")).expect("ARCHITECTURE.md");
+    assert!(
+        architecture.contains(&format!("SIGNALS = {layout1:?}")),
+        "ARCHITECTURE.md's numpy recipe names the signals in their stored order"
+    );
     let js = std::fs::read_to_string(root.join("web-ui/js/plot.js")).expect("plot.js");
     assert_eq!(quoted_list(&js, "export const SIGNALS = [", ']'), want, "web-ui/js/plot.js SIGNALS");
     let py = std::fs::read_to_string(root.join("clients/python/src/rig_gateway/samples.py")).expect("samples.py");

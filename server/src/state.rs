@@ -149,7 +149,8 @@ impl AppState {
             .sso
             .clone()
             .map(|c| Arc::new(crate::auth::sso::Sso::new(c.clone(), c.client_secret.clone(), remote_keys.clone())));
-        let jobs = Jobs::new(store, rigs, config.workers, live.clone(), Arc::new(leases), config.quotas);
+        let jobs =
+            Jobs::new(store, rigs, (config.workers, config.batch_nice), live.clone(), Arc::new(leases), config.quotas);
         jobs.set_camera_record(config.camera_record);
         // Runs made for an assignment are scored as they end.
         let (ended_tx, ended_rx) = tokio::sync::mpsc::unbounded_channel();

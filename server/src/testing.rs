@@ -46,6 +46,7 @@ pub(crate) fn config(dir: PathBuf) -> Config {
         listen: "127.0.0.1:0".parse().expect("loopback"),
         data_dir: dir,
         workers: 2,
+        batch_nice: 3,
         max_body_bytes: 65536,
         rt_priority: None,
         heartbeat_ms: 1000,

@@ -299,3 +299,40 @@ fn a_pinned_loop_has_its_core_to_itself() {
     assert!(ts.iter().all(|(_, c)| c == &mine), "an unpinned gateway narrowed its threads: {ts:?} (ours {mine:?})");
     gw.stop();
 }
+
+/// Batch simulations run on one thread per worker at `batch_nice` below the gateway's
+/// priority (`jobs/sim_thread.rs`), and every other thread keeps the gateway's own; a batch
+/// job still runs to its end on them.
+#[test]
+fn batch_simulations_run_on_threads_of_their_own_at_a_lower_priority() {
+    let mine = thread_nice(std::process::id()).into_iter().next().map(|(_, n)| n).unwrap();
+    for nice in [7, 0] {
+        let dir = temp_dir("nice");
+        let cfg = dir.join("gw.toml");
+        std::fs::write(&cfg, format!("workers = 3\nbatch_nice = {nice}\n[[rigs]]\nid = \"sim\"\n")).unwrap();
+        user_add(&dir, "admin", "admin");
+        let gw = Gateway::start_with(&dir, &["--config", cfg.to_str().unwrap(), "--zenoh-listen", "off"]);
+        // The workers start their threads as the gateway starts; poll for all three.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+        let ts = loop {
+            let ts = thread_nice(gw.pid());
+            if ts.iter().filter(|(n, _)| n.starts_with("batch-sim-")).count() == 3 {
+                break ts;
+            }
+            assert!(std::time::Instant::now() < deadline, "not three batch-sim threads: {ts:?}");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        };
+        for (name, n) in &ts {
+            let want = if name.starts_with("batch-sim-") { (mine + nice).min(19) } else { mine };
+            assert_eq!(*n, want, "thread {name} at batch_nice {nice}: {ts:?}");
+        }
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        rt.block_on(async {
+            let c = gw.client();
+            let id = submit(&c, &gw.url, &serde_json::json!({"rig": "sim", "duration_s": 1})).await;
+            let done = wait_done(&c, &gw.url, id).await;
+            assert_eq!(done["status"], "succeeded", "{done}");
+        });
+        gw.stop();
+    }
+}

@@ -157,6 +157,33 @@ async fn replay(c: &reqwest::Client, base: &str, id: i64) -> Value {
     v
 }
 
+/// Runs the numpy recipe of ARCHITECTURE.md ("Sample blocks") on experiment `id` of the
+/// database `db` with the test venv's Python; the SHA-256 of the samples it read, with the
+/// overrun flag cleared, as a record's digest is written.
+fn numpy_recipe_digest(db: &std::path::Path, id: i64) -> String {
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../ARCHITECTURE.md")).unwrap();
+    let start = doc.find("Reading the file yourself (numpy").expect("the recipe's heading");
+    let code: Vec<&str> = doc[start..]
+        .lines()
+        .skip(2)
+        .take_while(|l| l.is_empty() || l.starts_with("    "))
+        .map(|l| l.strip_prefix("    ").unwrap_or(l))
+        .collect();
+    let code = code.join("\n");
+    assert!(code.contains("file:data/gateway.sqlite?mode=ro") && code.contains("(7,))"), "{code}");
+    let code = code
+        .replace("file:data/gateway.sqlite?mode=ro", &format!("file:{}?mode=ro", db.display()))
+        .replace("(7,))", &format!("({id},))"));
+    let script = format!(
+        "{code}\nimport hashlib\ns = samples.copy()\ns['flags'] &= ~np.uint32({})\n\
+         print('sha256:' + hashlib.sha256(s.tobytes()).hexdigest())\n",
+        rt_core::sample::flags::OVERRUN
+    );
+    let out = std::process::Command::new(venv_python()).args(["-c", &script]).output().unwrap();
+    assert!(out.status.success(), "the recipe failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap().trim().to_owned()
+}
+
 /// `rig-gateway verify ID`: its exit code and JSON.
 fn verify(dir: &std::path::Path, id: i64) -> (i32, Value) {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
@@ -177,10 +204,12 @@ async fn batch_and_realtime_records_replay_bit_for_bit_and_a_changed_model_is_na
     let c = gw.client();
     let batch = submit(&c, &gw.url, &json!({"rig": "sim", "seed": 9, "payload": {"mass_kg": 0.2}})).await;
     let rt = submit(&c, &gw.url, &json!({"rig": "sim", "pacing": "realtime", "duration_s": 2, "seed": 3})).await;
+    let mut digests = Vec::new();
     for id in [batch, rt] {
         let done = wait_done(&c, &gw.url, id).await;
         assert_eq!(done["status"], "succeeded", "{done}");
         let r = replay(&c, &gw.url, id).await;
+        digests.push(r["digest_stored"].as_str().unwrap_or_default().to_owned());
         assert_eq!((r["verdict"].as_str(), r["identical"].as_bool()), (Some("identical"), Some(true)), "{r}");
         assert_eq!(r["compared"], done["sample_count"], "{r}");
         assert_eq!(r["digest_stored"], r["digest_replayed"], "{r}");
@@ -195,20 +224,39 @@ async fn batch_and_realtime_records_replay_bit_for_bit_and_a_changed_model_is_na
     assert_eq!((code, v["verdict"].as_str()), (0, Some("identical")), "{v}");
     gw.stop();
 
+    // ARCHITECTURE.md's numpy recipe, as written, reads each record back bit for bit: the
+    // SHA-256 of what it reads (the overrun flag cleared) is the record's digest.
+    let db = dir.join("gateway.sqlite");
+    for (id, want) in [batch, rt].into_iter().zip(&digests) {
+        assert_eq!(numpy_recipe_digest(&db, id), *want, "experiment {id}");
+    }
+    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display())).await.unwrap();
+    let layouts: Vec<i64> = sqlx::query_scalar("SELECT DISTINCT layout FROM sample_blocks WHERE experiment_id = ?")
+        .bind(batch)
+        .fetch_all(&pool)
+        .await
+        .unwrap();
+    assert_eq!(layouts, [2], "a batch record is stored in the dense layout");
+    pool.close().await;
+
     // A record whose samples another model made: change one sample of each record, and for
     // the realtime one the model version it names too.
-    let db = dir.join("gateway.sqlite");
     let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display())).await.unwrap();
     for id in [batch, rt] {
-        let (first, mut data): (i64, Vec<u8>) = sqlx::query_as(
-            "SELECT first_seq, data FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq LIMIT 1",
+        let (first, mut data, layout): (i64, Vec<u8>, i64) = sqlx::query_as(
+            "SELECT first_seq, data, layout FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq LIMIT 1",
         )
         .bind(id)
         .fetch_one(&pool)
         .await
         .unwrap();
-        // Sample 7's theta_m (bytes 32..40 of its 76-byte record), one ulp away.
-        let at = 7 * 76 + 32;
+        // Sample 7's theta_m, one ulp away: bytes 32..40 of its 76-byte record in layout 1,
+        // 16..24 of its 56 bytes after the 16-byte header in layout 2 (ARCHITECTURE.md).
+        let at = match layout {
+            1 => 7 * 76 + 32,
+            2 => 16 + 7 * 56 + 16,
+            other => panic!("layout {other}"),
+        };
         let v = f64::from_le_bytes(data[at..at + 8].try_into().unwrap());
         data[at..at + 8].copy_from_slice(&f64::from_bits(v.to_bits() + 1).to_le_bytes());
         sqlx::query("UPDATE sample_blocks SET data = ? WHERE experiment_id = ? AND first_seq = ?")

@@ -23,7 +23,7 @@ pub struct ServeArgs {
     #[arg(long, env = "RIG_GATEWAY_DATA_DIR")]
     pub data_dir: Option<PathBuf>,
     /// Optional TOML file: the top-level keys listen, public_url, data_dir, workers,
-    /// max_body_bytes, rt_priority, heartbeat_ms, cors_origins, zenoh_listen, zenoh_connect,
+    /// batch_nice, max_body_bytes, rt_priority, heartbeat_ms, cors_origins, zenoh_listen, zenoh_connect,
     /// zenoh_prefix, zenoh_telemetry, and the sections [[rigs]], [limits], [storage],
     /// [bookings], [quotas], [fleet], [zenoh_security], [http]. `rig-gateway config example`
     /// prints them all with their defaults and what each does; `rig-gateway config check`

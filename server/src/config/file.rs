@@ -104,6 +104,8 @@ pub(super) struct Layers {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) workers: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) batch_nice: Option<i32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) max_body_bytes: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) rt_priority: Option<i32>,
@@ -160,10 +162,11 @@ pub(super) struct FileFleet {
 }
 
 /// Top-level keys, the only environment variables the config layer reads.
-pub(super) const KEYS: [&str; 21] = [
+pub(super) const KEYS: [&str; 22] = [
     "listen",
     "data_dir",
     "workers",
+    "batch_nice",
     "max_body_bytes",
     "rt_priority",
     "heartbeat_ms",
@@ -313,6 +316,7 @@ impl Layers {
             listen: a.listen,
             data_dir: a.data_dir.clone(),
             workers: a.workers,
+            batch_nice: None,
             max_body_bytes: a.max_body_bytes,
             rt_priority: a.rt_priority,
             heartbeat_ms: a.heartbeat_ms,

@@ -8,6 +8,11 @@ use rt_core::params::Payload;
 use super::file::*;
 use super::*;
 
+/// The batch simulations' default nice increment: measured on 2026-12-24 (BENCHMARKS.md,
+/// issue 30), 3 halves a submission's admission against 0 at the same jobs/s, while 10
+/// cost a quarter of the jobs/s (the writer's groups shrank to a fraction of a job each).
+const DEFAULT_BATCH_NICE: i32 = 3;
+
 impl Config {
     /// Merges flags over the environment over the TOML file over defaults, and validates.
     pub fn load(args: &ServeArgs) -> Result<Self, ConfigError> {
@@ -202,6 +207,7 @@ impl Config {
             listen: l.listen.unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080))),
             data_dir: l.data_dir.unwrap_or_else(|| PathBuf::from("./data")),
             workers: l.workers.unwrap_or(workers_default),
+            batch_nice: l.batch_nice.unwrap_or(DEFAULT_BATCH_NICE),
             max_body_bytes: l.max_body_bytes.unwrap_or(64 * 1024),
             rt_priority: (prio != 0).then_some(prio),
             heartbeat_ms: l.heartbeat_ms.unwrap_or(1000),
@@ -252,6 +258,9 @@ impl Config {
         }
         if !(1..=256).contains(&self.workers) {
             return bad(format!("workers: must be in [1, 256], got {}", self.workers));
+        }
+        if !(0..=19).contains(&self.batch_nice) {
+            return bad(format!("batch_nice: must be in [0, 19], got {}", self.batch_nice));
         }
         if !(1024..=16 * 1024 * 1024).contains(&self.max_body_bytes) {
             return bad(format!("max_body_bytes: must be in [1024, 16777216], got {}", self.max_body_bytes));
@@ -359,6 +368,12 @@ mod tests {
         assert_eq!(c.rigs[1].pacing, RigPacing::Unpaced);
         assert_eq!(c.limits.hold_s, 0.25);
         assert_eq!(c.data_dir, PathBuf::from("./data"));
+        assert_eq!(c.batch_nice, 3, "batch simulations yield by default");
+        std::fs::write(&f, "batch_nice = 0\n").unwrap();
+        assert_eq!(Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap().batch_nice, 0);
+        std::fs::write(&f, "batch_nice = 20\n").unwrap();
+        let e = Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap_err();
+        assert_eq!(e.to_string(), "batch_nice: must be in [0, 19], got 20");
         // A typo in an enum is an error naming the allowed values, never a silent default.
         std::fs::write(&f, "[[rigs]]\nid = \"x\"\npacing = \"pacde\"\n").unwrap();
         let e = Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap_err();

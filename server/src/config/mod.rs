@@ -283,6 +283,8 @@ pub struct Config {
     pub listen: SocketAddr,
     pub data_dir: PathBuf,
     pub workers: usize,
+    /// How much nicer than the gateway the batch simulations run, 0-19 (`jobs/sim_thread.rs`).
+    pub batch_nice: i32,
     pub max_body_bytes: usize,
     pub rt_priority: Option<i32>,
     pub heartbeat_ms: u64,

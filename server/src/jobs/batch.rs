@@ -1,5 +1,6 @@
 //! Batch runs: simulated rigs' experiments run unpaced on a pool of workers, concurrently,
-//! each on a blocking thread, their samples stored and scored as they are made.
+//! each worker on a thread of its own at a lower priority (`sim_thread.rs`), their samples
+//! stored and scored as they are made.
 
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -9,6 +10,7 @@ use rt_core::runner::{run_with_prepared, Prepared};
 
 use super::error::JobResult;
 use super::scheduler::{fail, finish, JobHandle, Jobs};
+use super::sim_thread::SimThread;
 use crate::dto::{Status, TimingDto};
 use crate::store::{Fault, Recorder};
 
@@ -31,7 +33,8 @@ impl Jobs {
         m
     }
 
-    pub(super) async fn batch_worker(self: Arc<Self>) {
+    pub(super) async fn batch_worker(self: Arc<Self>, n: usize) {
+        let sim = SimThread::spawn(format!("batch-sim-{n}"), self.batch_nice);
         loop {
             let next = self.batch.lock().expect("batch lock").pop_front();
             let Some(id) = next else {
@@ -42,13 +45,13 @@ impl Jobs {
                 self.batch_notify.notify_one();
             }
             let Some(h) = self.handle(id) else { continue };
-            if let Err(e) = self.run_batch(&h).await {
+            if let Err(e) = self.run_batch(&h, sim.as_ref()).await {
                 tracing::error!(id = id.0, error = %e, "batch job failed to record");
             }
         }
     }
 
-    async fn run_batch(self: &Arc<Self>, h: &Arc<JobHandle>) -> JobResult<()> {
+    async fn run_batch(self: &Arc<Self>, h: &Arc<JobHandle>, sim: Option<&SimThread>) -> JobResult<()> {
         if self.shutting_down.load(Ordering::Acquire) {
             return Ok(()); // stays queued; resumes after a restart
         }
@@ -64,7 +67,7 @@ impl Jobs {
         let job = h.clone();
         let t0 = Instant::now();
         let models = self.clone();
-        let result = tokio::task::spawn_blocking(move || {
+        let work = move || {
             let mut store_error = None;
             let prep = models.prepared(&job.spec);
             let r = run_with_prepared(&job.spec, &prep, |s| {
@@ -80,8 +83,11 @@ impl Jobs {
             let done = rec.finish();
             job.progress.store(done.count, Ordering::Relaxed);
             (r, (done.count, done.metrics), store_error.or(done.error))
-        })
-        .await;
+        };
+        let result = match sim {
+            Some(t) => t.run(work).await,
+            None => tokio::task::spawn_blocking(work).await.map_err(|e| e.to_string()),
+        };
         let ran = t0.elapsed();
         let wall = ran.as_secs_f64();
         let f = match result {

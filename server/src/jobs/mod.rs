@@ -4,8 +4,9 @@
 //! (`handover.rs`), retention (`retention.rs`); the view clients get of a record
 //! ([`view`]) and the typed errors ([`error`]).
 //!
-//! * Batch jobs (simulated rigs) run unpaced on a pool of workers, concurrently, each in
-//!   `spawn_blocking`, streaming samples to the store in batches.
+//! * Batch jobs (simulated rigs) run unpaced on a pool of workers, concurrently, each on a
+//!   thread of its own at a lower CPU priority (`sim_thread.rs`), streaming samples to the
+//!   store in batches.
 //! * Realtime jobs go to their rig's queue and run one at a time through its 500 Hz loop,
 //!   while the lease they were submitted under holds ([`lease`]: booked slots, walk-up).
 //! * Students' submissions count against per-user quotas ([`quota`]).
@@ -26,6 +27,7 @@ pub mod quota;
 mod realtime;
 mod retention;
 pub mod scheduler;
+mod sim_thread;
 pub mod twin;
 pub mod validate;
 pub mod view;

@@ -104,6 +104,8 @@ pub struct Jobs {
     pub(super) batch: Mutex<VecDeque<ExperimentId>>,
     pub(super) batch_notify: Notify,
     pub(super) workers: usize,
+    /// The batch simulations' nice increment (`sim_thread.rs`).
+    pub(super) batch_nice: i32,
     /// Mean wall seconds per simulated second of batch jobs (f64 bits), for ETAs.
     pub(super) batch_rate: AtomicU64,
     pub(super) shutting_down: AtomicBool,
@@ -148,7 +150,7 @@ impl Jobs {
     pub fn new(
         store: Store,
         rigs: HashMap<String, Arc<Rig>>,
-        workers: usize,
+        (workers, batch_nice): (usize, i32),
         live: Arc<Live>,
         leases: Arc<Leases>,
         quotas: Quotas,
@@ -162,6 +164,7 @@ impl Jobs {
             batch: Mutex::new(VecDeque::new()),
             batch_notify: Notify::new(),
             workers,
+            batch_nice,
             batch_rate: AtomicU64::new((0.0006f64).to_bits()),
             shutting_down: AtomicBool::new(false),
             closing: watch::channel(false).0,
@@ -232,9 +235,9 @@ impl Jobs {
         if !aborted.is_empty() {
             tracing::warn!(?aborted, "experiments that were running when the gateway stopped are marked aborted");
         }
-        for _ in 0..self.workers {
+        for n in 0..self.workers {
             let me = self.clone();
-            tokio::spawn(async move { me.batch_worker().await });
+            tokio::spawn(async move { me.batch_worker(n).await });
         }
         for rig in self.rigs.values() {
             let (me, rig) = (self.clone(), rig.clone());

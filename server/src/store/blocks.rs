@@ -1,34 +1,112 @@
-//! Stored sample blocks: consecutive samples as fixed little-endian records, bit-exact
-//! (NaN, signed zeros and subnormals survive). Layout 1 is 76 bytes per sample:
+//! Stored sample blocks: consecutive samples, little-endian, bit-exact (NaN, signed zeros
+//! and subnormals survive). A block row says which layout its bytes are in.
+//!
+//! Layout 1, 76 bytes per sample, every field:
 //!
 //! ```text
 //! t f64 | seq u64 | theta_t_ref f64 | theta_m_ref f64 | theta_m f64 | theta_t f64 |
 //! theta_t_est f64 | gamma_c f64 | voltage f64 | flags u32
 //! ```
 //!
-//! The numpy dtype for people who open the SQLite file themselves is in ARCHITECTURE.md.
+//! Layout 2, 56 bytes per sample (issue 30: every stored byte is written twice, to the log
+//! and to the database file, on the path every batch job waits on): `seq` runs on from the
+//! row's `first_seq`, `t` is `seq * 0.002` (bit for bit, as rt-core makes it), and the flags,
+//! nearly always one value for a whole block, are a block value plus exceptions:
+//!
+//! ```text
+//! header: count u32 | flags u32 | exceptions u32 | 0 u32
+//! count x (theta_t_ref f64 | theta_m_ref f64 | theta_m f64 | theta_t f64 | theta_t_est f64 |
+//!          gamma_c f64 | voltage f64)
+//! exceptions x (index u32 | flags u32), by index
+//! ```
+//!
+//! The encoder writes layout 2 for every block whose samples fit it and layout 1 for any
+//! other (a realtime record's skipped seq); readers take both. The numpy recipe for people
+//! who open the SQLite file themselves is in ARCHITECTURE.md. A record's digest is over the
+//! samples in layout 1 whatever layout they are stored in.
 
+use rt_core::params::TS;
 use rt_core::sample::Sample;
 
 /// Samples per stored block.
 pub const BLOCK: usize = 1000;
 /// Bytes per sample in a layout-1 block.
 pub const RECORD: usize = 76;
-/// The layout this build writes (column `sample_blocks.layout`).
-pub const LAYOUT: i64 = 1;
+/// Layout 1: every field of every sample.
+pub const LAYOUT_FULL: i64 = 1;
+/// Layout 2: the signals, with `t` and `seq` implied and the flags sparse.
+pub const LAYOUT_DENSE: i64 = 2;
+/// Bytes of a layout-2 block's header, and per sample.
+const DENSE_HEADER: usize = 16;
+const DENSE_RECORD: usize = 56;
 
-/// Appends the records of a block to `out`.
-pub fn decode(data: &[u8], out: &mut Vec<Sample>) {
-    let f = |b: &[u8], i: usize| f64::from_le_bytes(b[i..i + 8].try_into().expect("8 bytes"));
-    for b in data.chunks_exact(RECORD) {
-        let signals = std::array::from_fn(|i| f(b, 16 + 8 * i));
-        let seq = u64::from_le_bytes(b[8..16].try_into().expect("8 bytes"));
-        let flags = u32::from_le_bytes(b[72..76].try_into().expect("4 bytes"));
-        out.push(Sample::from_signals(f(b, 0), seq, signals, flags));
+/// Why a stored block does not decode.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum BlockError {
+    #[error("layout {0} is not one this build reads (1 or 2)")]
+    Layout(i64),
+    #[error("a layout-{layout} block of {len} bytes is not whole")]
+    Length { layout: i64, len: usize },
+    #[error("a layout-2 block's flag exception names sample {index} of {count}")]
+    Exception { index: u32, count: u32 },
+}
+
+/// Appends the samples of a block in `layout` whose first sample is `first_seq`.
+pub fn decode(layout: i64, first_seq: u64, data: &[u8], out: &mut Vec<Sample>) -> Result<(), BlockError> {
+    match layout {
+        LAYOUT_FULL => decode_full(data, out),
+        LAYOUT_DENSE => decode_dense(first_seq, data, out),
+        other => Err(BlockError::Layout(other)),
     }
 }
 
-/// One sample's record, with `flags` as given.
+fn f64_at(b: &[u8], i: usize) -> f64 {
+    f64::from_le_bytes(b[i..i + 8].try_into().expect("8 bytes"))
+}
+
+fn u32_at(b: &[u8], i: usize) -> u32 {
+    u32::from_le_bytes(b[i..i + 4].try_into().expect("4 bytes"))
+}
+
+fn decode_full(data: &[u8], out: &mut Vec<Sample>) -> Result<(), BlockError> {
+    if !data.len().is_multiple_of(RECORD) {
+        return Err(BlockError::Length { layout: LAYOUT_FULL, len: data.len() });
+    }
+    for b in data.chunks_exact(RECORD) {
+        let signals = std::array::from_fn(|i| f64_at(b, 16 + 8 * i));
+        let seq = u64::from_le_bytes(b[8..16].try_into().expect("8 bytes"));
+        out.push(Sample::from_signals(f64_at(b, 0), seq, signals, u32_at(b, 72)));
+    }
+    Ok(())
+}
+
+fn decode_dense(first_seq: u64, data: &[u8], out: &mut Vec<Sample>) -> Result<(), BlockError> {
+    let bad = || BlockError::Length { layout: LAYOUT_DENSE, len: data.len() };
+    if data.len() < DENSE_HEADER {
+        return Err(bad());
+    }
+    let (count, flags, exceptions) = (u32_at(data, 0), u32_at(data, 4), u32_at(data, 8));
+    let body = DENSE_HEADER + count as usize * DENSE_RECORD;
+    if data.len() != body + exceptions as usize * 8 {
+        return Err(bad());
+    }
+    let start = out.len();
+    for (i, b) in data[DENSE_HEADER..body].chunks_exact(DENSE_RECORD).enumerate() {
+        let seq = first_seq + i as u64;
+        out.push(Sample::from_signals(seq as f64 * TS, seq, std::array::from_fn(|k| f64_at(b, 8 * k)), flags));
+    }
+    for e in data[body..].chunks_exact(8) {
+        let index = u32_at(e, 0);
+        let Some(s) = out.get_mut(start + index as usize).filter(|_| index < count) else {
+            out.truncate(start);
+            return Err(BlockError::Exception { index, count });
+        };
+        s.flags = u32_at(e, 4);
+    }
+    Ok(())
+}
+
+/// One sample's layout-1 record, with `flags` as given.
 fn record(s: &Sample, flags: u32) -> [u8; RECORD] {
     let mut r = [0u8; RECORD];
     r[0..8].copy_from_slice(&s.t.to_le_bytes());
@@ -40,26 +118,52 @@ fn record(s: &Sample, flags: u32) -> [u8; RECORD] {
     r
 }
 
-/// Encodes samples as one block.
-pub fn encode(samples: &[Sample]) -> Vec<u8> {
-    let mut v = Vec::with_capacity(samples.len() * RECORD);
-    for s in samples {
-        v.extend_from_slice(&record(s, s.flags));
+/// Encodes samples (at most [`BLOCK`]) as one block: layout 2 if their seqs run on from the
+/// first and each `t` is its `seq * 0.002`, else layout 1. Returns the layout and the bytes.
+pub fn encode(samples: &[Sample]) -> (i64, Vec<u8>) {
+    let first = samples.first().map_or(0, |s| s.seq);
+    let dense = samples.iter().enumerate().all(|(i, s)| {
+        let seq = first.wrapping_add(i as u64);
+        s.seq == seq && s.t.to_bits() == (seq as f64 * TS).to_bits()
+    });
+    if !dense || samples.len() > u32::MAX as usize {
+        let mut v = Vec::with_capacity(samples.len() * RECORD);
+        for s in samples {
+            v.extend_from_slice(&record(s, s.flags));
+        }
+        return (LAYOUT_FULL, v);
     }
-    v
+    // The block's flags: the first sample's (a block whose first alone differs costs one
+    // exception more than the best choice, which is not worth a count).
+    let flags = samples.first().map_or(0, |s| s.flags);
+    let exceptions = samples.iter().filter(|s| s.flags != flags).count();
+    let mut v = Vec::with_capacity(DENSE_HEADER + samples.len() * DENSE_RECORD + exceptions * 8);
+    for x in [samples.len() as u32, flags, exceptions as u32, 0] {
+        v.extend_from_slice(&x.to_le_bytes());
+    }
+    for s in samples {
+        for x in s.signals() {
+            v.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+    for (i, s) in samples.iter().enumerate().filter(|(_, s)| s.flags != flags) {
+        v.extend_from_slice(&(i as u32).to_le_bytes());
+        v.extend_from_slice(&s.flags.to_le_bytes());
+    }
+    (LAYOUT_DENSE, v)
 }
 
 /// A batch of one record's consecutive samples made ready for the writer by its producer
 /// (issue 30: encoding and hashing were half of the one writer's time on a batch job, and
-/// the writer is the path every job waits on): the blocks in layout 1, and, from a
+/// the writer is the path every job waits on): the blocks, encoded, and, from a
 /// producer that hashed every sample it sent from the record's first, the digest state
 /// after this batch.
 #[derive(Debug, Clone)]
 pub struct Batch {
     /// The last sample's seq plus one (a realtime record may skip seqs within a batch).
     pub next_seq: u64,
-    /// Blocks of up to [`BLOCK`] samples: (first seq, count, layout-1 bytes).
-    pub blocks: Vec<(u64, usize, Vec<u8>)>,
+    /// Blocks of up to [`BLOCK`] samples.
+    pub blocks: Vec<Block>,
     /// The record's digest over its samples up to this batch's last, if the producer kept
     /// it; else the writer hashes the batch onto what it has.
     pub digest: Option<Digest>,
@@ -90,22 +194,39 @@ impl Batch {
 
     /// The first sample's seq (0 for an empty batch).
     pub fn first_seq(&self) -> u64 {
-        self.blocks.first().map_or(0, |b| b.0)
+        self.blocks.first().map_or(0, |b| b.first)
     }
 
     /// Samples in the batch.
     pub fn count(&self) -> usize {
-        self.blocks.iter().map(|b| b.1).sum()
+        self.blocks.iter().map(|b| b.count).sum()
     }
 
     fn encoded(samples: &[Sample]) -> Self {
         Self {
             next_seq: samples.last().map_or(0, |s| s.seq + 1),
-            blocks: samples.chunks(BLOCK).map(|c| (c[0].seq, c.len(), encode(c))).collect(),
+            blocks: samples.chunks(BLOCK).map(Block::of).collect(),
             digest: None,
             samples: Vec::new(),
             index: 0,
         }
+    }
+}
+
+/// One encoded block, as a `sample_blocks` row stores it.
+#[derive(Debug, Clone)]
+pub struct Block {
+    pub first: u64,
+    pub count: usize,
+    pub layout: i64,
+    pub data: Vec<u8>,
+}
+
+impl Block {
+    /// Encodes up to [`BLOCK`] consecutive samples (at least one).
+    pub fn of(samples: &[Sample]) -> Self {
+        let (layout, data) = encode(samples);
+        Self { first: samples[0].seq, count: samples.len(), layout, data }
     }
 }
 
@@ -141,33 +262,99 @@ impl Digest {
 mod tests {
     use super::*;
 
-    #[test]
-    fn blocks_round_trip_bit_for_bit() {
-        let s: Vec<Sample> = (0..7)
-            .map(|k| Sample {
-                t: k as f64 * 0.002,
-                seq: k,
-                theta_t_ref: -0.0,
-                theta_m_ref: f64::NAN,
-                theta_m: 1.0 / 3.0,
-                theta_t: -1e-300,
-                theta_t_est: f64::INFINITY,
-                gamma_c: 2.5,
-                voltage: -10.0,
-                flags: 0xdead_beef,
-            })
-            .collect();
-        let b = encode(&s);
-        assert_eq!(b.len(), 7 * RECORD);
+    /// Samples whose every field is awkward: NaN, signed zero, a subnormal, infinities.
+    fn odd(seqs: impl Iterator<Item = u64>) -> Vec<Sample> {
+        seqs.map(|k| Sample {
+            t: k as f64 * TS,
+            seq: k,
+            theta_t_ref: -0.0,
+            theta_m_ref: f64::from_bits(0x7ff8_0000_dead_beef),
+            theta_m: 1.0 / 3.0 + k as f64,
+            theta_t: -1e-310,
+            theta_t_est: f64::INFINITY,
+            gamma_c: 2.5,
+            voltage: -10.0,
+            flags: 0,
+        })
+        .collect()
+    }
+
+    fn bits(x: &Sample) -> ([u64; 8], u64, u32) {
+        let f = [x.t, x.theta_t_ref, x.theta_m_ref, x.theta_m, x.theta_t, x.theta_t_est, x.gamma_c, x.voltage];
+        (f.map(f64::to_bits), x.seq, x.flags)
+    }
+
+    fn round_trip(s: &[Sample]) -> (i64, usize) {
+        let (layout, b) = encode(s);
         let mut out = Vec::new();
-        decode(&b, &mut out);
-        let bits = |x: &Sample| {
-            [x.t, x.theta_t_ref, x.theta_m_ref, x.theta_m, x.theta_t, x.theta_t_est, x.gamma_c, x.voltage]
-                .map(f64::to_bits)
-        };
+        decode(layout, s[0].seq, &b, &mut out).expect("decodes");
+        assert_eq!(out.len(), s.len());
         for (a, b) in s.iter().zip(&out) {
-            assert_eq!(bits(a), bits(b));
-            assert_eq!((a.seq, a.flags), (b.seq, b.flags));
+            assert_eq!(bits(a), bits(b), "bit for bit, in layout {layout}");
         }
+        (layout, b.len())
+    }
+
+    #[test]
+    fn blocks_round_trip_bit_for_bit_in_both_layouts() {
+        // Consecutive seqs on the 2 ms grid: layout 2, 56 bytes a sample plus the header.
+        let mut s = odd(4000..5000);
+        assert_eq!(round_trip(&s), (LAYOUT_DENSE, 16 + 1000 * 56));
+        // Flags that change: the block's value and one exception per other sample.
+        s[0].flags = 0xdead_beef;
+        s[1].flags = 0xdead_beef;
+        s[999].flags = rt_core::sample::flags::OVERRUN;
+        assert_eq!(s.iter().filter(|x| x.flags != 0xdead_beef).count(), 998);
+        assert_eq!(round_trip(&s).0, LAYOUT_DENSE);
+        let mut s = odd(0..7);
+        s[3].flags = 4;
+        assert_eq!(round_trip(&s), (LAYOUT_DENSE, 16 + 7 * 56 + 8));
+        // A skipped seq, or a t off the grid by one ulp: layout 1, every field kept.
+        let gap = odd((0..3).chain(5..9));
+        assert_eq!(round_trip(&gap), (LAYOUT_FULL, 7 * RECORD));
+        let mut late = odd(10..20);
+        late[4].t = f64::from_bits(late[4].t.to_bits() + 1);
+        assert_eq!(round_trip(&late), (LAYOUT_FULL, 10 * RECORD));
+        // One sample.
+        assert_eq!(round_trip(&odd(7..8)).0, LAYOUT_DENSE);
+    }
+
+    #[test]
+    fn a_block_that_is_not_whole_is_an_error_not_a_guess() {
+        let (_, b) = encode(&odd(0..10));
+        let mut out = Vec::new();
+        assert_eq!(decode(3, 0, &b, &mut out), Err(BlockError::Layout(3)));
+        assert!(matches!(decode(LAYOUT_DENSE, 0, &b[..b.len() - 1], &mut out), Err(BlockError::Length { .. })));
+        assert!(matches!(decode(LAYOUT_DENSE, 0, &b[..8], &mut out), Err(BlockError::Length { .. })));
+        assert!(matches!(decode(LAYOUT_FULL, 0, &b, &mut out), Err(BlockError::Length { .. })));
+        // An exception past the block's end.
+        let mut s = odd(0..10);
+        s[9].flags = 1;
+        let (_, mut b) = encode(&s);
+        let at = b.len() - 8;
+        b[at..at + 4].copy_from_slice(&10u32.to_le_bytes());
+        assert_eq!(decode(LAYOUT_DENSE, 0, &b, &mut out), Err(BlockError::Exception { index: 10, count: 10 }));
+        assert!(out.is_empty(), "nothing of a bad block is kept");
+    }
+
+    #[test]
+    fn the_digest_is_over_layout_1_whatever_the_stored_layout() {
+        // The digest of the same samples read back from either layout is the same, and is
+        // SHA-256 over their layout-1 records (what `rig-gateway verify` and replays use).
+        let s = odd(0..50);
+        let mut via_dense = Vec::new();
+        let (l, b) = encode(&s);
+        assert_eq!(l, LAYOUT_DENSE);
+        decode(l, 0, &b, &mut via_dense).unwrap();
+        let full: Vec<u8> = s.iter().flat_map(|x| record(x, x.flags)).collect();
+        let mut via_full = Vec::new();
+        decode(LAYOUT_FULL, 0, &full, &mut via_full).unwrap();
+        let (mut a, mut c) = (Digest::default(), Digest::default());
+        a.update(&via_dense);
+        c.update(&via_full);
+        use sha2::Digest as _;
+        let want: String = sha2::Sha256::digest(&full).iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(a.finish(), format!("sha256:{want}"));
+        assert_eq!(c.finish(), format!("sha256:{want}"));
     }
 }

@@ -25,7 +25,7 @@ use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, S
 use sqlx::{Connection, Row, SqliteConnection, SqlitePool};
 use tokio::sync::{mpsc, oneshot};
 
-use super::blocks::{decode, Batch, BLOCK, LAYOUT};
+use super::blocks::{decode, Batch, BLOCK};
 use super::checkpointer::{checkpointer, CheckpointTimes, CheckpointerDeps};
 use super::error::{StoreError, StoreResult};
 use super::fault::{Fault, Health};
@@ -644,15 +644,12 @@ impl Store {
                 let mut last = after;
                 for r in &rows {
                     last = r.get(0);
-                    let layout: i64 = r.get(2);
-                    if layout != LAYOUT {
-                        return Err(StoreError::Corrupt {
-                            id: id.0,
-                            what: "sample block",
-                            detail: format!("layout {layout} is not one this build reads ({LAYOUT})"),
-                        });
-                    }
-                    decode(r.get::<&[u8], _>(1), &mut page);
+                    let first = u64::try_from(last).unwrap_or(0);
+                    decode(r.get(2), first, r.get::<&[u8], _>(1), &mut page).map_err(|e| StoreError::Corrupt {
+                        id: id.0,
+                        what: "sample block",
+                        detail: e.to_string(),
+                    })?;
                 }
                 let next = (rows.len() as i64 == PAGE).then_some(last);
                 Ok(Some((page, next)))

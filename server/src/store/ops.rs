@@ -10,7 +10,7 @@ use rt_core::sample::Sample;
 use sqlx::{Connection, SqliteConnection};
 use tokio::sync::oneshot;
 
-use super::blocks::{decode, encode, Batch, Digest, BLOCK, LAYOUT};
+use super::blocks::{decode, Batch, Block, Digest, BLOCK};
 use super::error::StoreError;
 use super::rows::{Finish, NewExperiment};
 use crate::domain::ExperimentId;
@@ -89,13 +89,13 @@ async fn insert_blocks(
     id: ExperimentId,
     samples: &[Sample],
 ) -> Result<(), sqlx::Error> {
-    for block in samples.chunks(BLOCK) {
+    for block in samples.chunks(BLOCK).map(Block::of) {
         sqlx::query(sql)
             .bind(id)
-            .bind(block[0].seq as i64)
-            .bind(block.len() as i64)
-            .bind(encode(block))
-            .bind(LAYOUT)
+            .bind(block.first as i64)
+            .bind(block.count as i64)
+            .bind(block.data)
+            .bind(block.layout)
             .execute(&mut *conn)
             .await?;
     }
@@ -112,8 +112,8 @@ async fn insert_samples(conn: &mut SqliteConnection, id: ExperimentId, b: &Batch
     }
     sql.push_str("UPDATE experiments SET sample_count = sample_count + ? WHERE id = ?");
     let mut query = sqlx::query(&sql);
-    for (first, count, data) in &b.blocks {
-        query = query.bind(id).bind(*first as i64).bind(*count as i64).bind(data.as_slice()).bind(LAYOUT);
+    for k in &b.blocks {
+        query = query.bind(id).bind(k.first as i64).bind(k.count as i64).bind(k.data.as_slice()).bind(k.layout);
     }
     query.bind(b.count() as i64).bind(id).execute(&mut *conn).await?;
     Ok(())
@@ -184,15 +184,24 @@ impl Digests<'_> {
 /// The digest of what is stored of experiment `id` (see [`Digest`]), read back inside the
 /// transaction that closes the record.
 async fn digest_of(conn: &mut SqliteConnection, id: ExperimentId) -> Result<String, sqlx::Error> {
-    let rows = sqlx::query("SELECT data FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq")
-        .bind(id)
-        .fetch_all(&mut *conn)
-        .await?;
+    use sqlx::Row as _;
+    let rows =
+        sqlx::query("SELECT first_seq, data, layout FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq")
+            .bind(id)
+            .fetch_all(&mut *conn)
+            .await?;
     let mut d = Digest::default();
     let mut page = Vec::with_capacity(BLOCK);
     for r in rows {
         page.clear();
-        decode(sqlx::Row::get::<&[u8], _>(&r, 0), &mut page);
+        let first = u64::try_from(r.get::<i64, _>(0)).unwrap_or(0);
+        // The blocks were written by this transaction's writer; one that does not decode
+        // (a file edited by hand) leaves the digest without it, and every read of the
+        // record reports the block as corrupt.
+        if let Err(e) = decode(r.get(2), first, r.get::<&[u8], _>(1), &mut page) {
+            tracing::error!(id = id.0, first, error = %e, "a stored sample block does not decode");
+            page.clear();
+        }
         d.update(&page);
     }
     Ok(d.finish())

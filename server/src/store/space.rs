@@ -15,8 +15,10 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
-/// Bytes a stored sample costs in the database: 76 bytes of data, plus its share of the
-/// block row and the B-tree pages (measured: see BENCHMARKS.md, "Storage figures").
+/// Bytes a stored sample costs in the database at most: 76 bytes of data in layout 1, plus
+/// its share of the block row and the B-tree pages (measured: see BENCHMARKS.md, "Storage
+/// figures"). A layout-2 block (every batch run's, `blocks.rs`) takes about 56, so this
+/// promises more room than it uses.
 pub const BYTES_PER_SAMPLE: u64 = 80;
 /// Bytes an experiment's rows cost besides its samples (request, history, metrics).
 pub const BYTES_PER_RECORD: u64 = 8 * 1024;

@@ -326,3 +326,18 @@ pub fn threads(pid: u32) -> Vec<(String, Vec<usize>)> {
     }
     out
 }
+
+/// Every thread of process `pid`: (name, nice value), from `/proc/PID/task/TID/stat`.
+pub fn thread_nice(pid: u32) -> Vec<(String, i32)> {
+    let mut out = Vec::new();
+    for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap().flatten() {
+        let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default().trim().to_string();
+        let stat = std::fs::read_to_string(t.path().join("stat")).unwrap_or_default();
+        // After the name's closing parenthesis: state is field 3, nice field 19.
+        let nice = stat.rsplit_once(')').and_then(|(_, rest)| rest.split_whitespace().nth(16)?.parse().ok());
+        if let Some(n) = nice {
+            out.push((comm, n));
+        }
+    }
+    out
+}
