@@ -91,7 +91,13 @@ else
   cargo clippy --release --workspace --all-targets --locked -- -D warnings
 fi
 echo "== cargo test --release (set-up and build took $((SECONDS - start)) s)"
-cargo test --release --workspace --locked
+# The tests' data directories (databases, reserve files, browsers' profiles: tens of MB each,
+# a few GB a run) go under one directory of this run's, removed when every test passed and
+# kept, named, when one failed.
+scratch="$(mktemp -d "${TMPDIR:-/tmp}/rig-gw-tests.XXXXXX")"
+TMPDIR="$scratch" cargo test --release --workspace --locked \
+  || { echo "== a test failed; its data directory is under $scratch" >&2; exit 1; }
+rm -rf "$scratch"
 echo "== all tests passed in $((SECONDS - start)) s"
 if [ -s "$skipped" ]; then
   echo "== SKIPPED (RIG_GATEWAY_ALLOW_SKIP=1):"

@@ -95,6 +95,7 @@ async fn main() {
             pacing: server::config::RigPacing::Paced,
             hw: None,
             cpu: None,
+            spin_us: 0,
             camera: None,
         }],
         zenoh: server::config::ZenohMode::Off,

@@ -1,7 +1,7 @@
 //! The loop pinned and isolated, against cyclictest, with the gateway under load (issue 30).
 //! Prints tables; no assertions.
 //!
-//!     cargo bench -p server --bench pinned -- [--seconds 30] [--viewers 200] [--batch 4] [--layouts 1,0]
+//!     cargo bench -p server --bench pinned -- [--seconds 30] [--viewers 200] [--batch 4] [--layouts 1,0] [--spin-us N]
 //!
 //! One run per layout, in the order given (by default the loop on CPU 1, then on CPU 0, so
 //! the cores are swapped between the two). In each, side by side:
@@ -19,7 +19,9 @@
 //! The loop's figures are the job's own record (`timing.wake_latency_us`, from the loop's
 //! histogram over the job: 8 buckets per octave). cyclictest's 1 us histogram is put through
 //! the same buckets (`rt_core::rt::timing::Histogram`) for the ratio; its exact figures are
-//! printed beside them.
+//! printed beside them. The loop's latency is when its tick starts against the deadline: a
+//! pinned loop wakes `spin_us` early and spins to the deadline (rt-core's `SpinClock`), which
+//! cyclictest does not; `--spin-us 0` measures the bare wake-up.
 #![allow(clippy::print_stdout)]
 
 mod support;
@@ -113,9 +115,9 @@ struct Run {
     gateway_cores: f64,
 }
 
-fn one_layout(loop_cpu: usize, other: usize, secs: u64, viewers: u64, batch: usize) -> Run {
+fn one_layout(loop_cpu: usize, other: usize, secs: u64, viewers: u64, batch: usize, spin_us: &str) -> Run {
     let toml = format!(
-        "rt_priority = 50\n[[rigs]]\nid = \"sim\"\ncpu = {loop_cpu}\n[quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n\
+        "rt_priority = 50\n[[rigs]]\nid = \"sim\"\ncpu = {loop_cpu}\n{spin_us}[quotas]\nmax_live_jobs = 0\njobs_per_hour = 0\n\
          [http]\nmax_connections_per_address = 8192\nmax_connections = 8192\n"
     );
     let gw = support::start("pinned", &toml, &["--zenoh-listen", "off"]);
@@ -204,18 +206,23 @@ fn driver_main() {
     assert!(cpus >= 2, "the loop needs a core of its own and cyclictest another: this machine has {cpus}");
     let layouts: Vec<usize> =
         sarg("--layouts").map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect()).unwrap_or_else(|| vec![1, 0]);
+    // `--spin-us N`: the rig's spin_us (default: the gateway's, 50 for a pinned loop).
+    let spin = sarg("--spin-us").and_then(|s| s.parse::<u32>().ok());
+    let spin_key = spin.map(|n| format!("spin_us = {n}\n")).unwrap_or_default();
 
     println!("# The loop pinned and isolated, against cyclictest, with the gateway under load");
     println!();
     println!(
         "{secs} s per layout ({} periods of 2 ms), SCHED_FIFO 50 and memory locked for both; load: {viewers} viewers \
-         of the rig (JSON, 500 Hz, own process) and {batch} batch experiments in flight; {cpus} cores",
-        secs * 500
+         of the rig (JSON, 500 Hz, own process) and {batch} batch experiments in flight; {cpus} cores; the loop's \
+         spin_us {}",
+        secs * 500,
+        spin.map_or("100 (the default)".to_owned(), |n| n.to_string())
     );
     let mut runs = Vec::new();
     for &l in &layouts {
         let other = (0..cpus).find(|&c| c != l).unwrap_or(0);
-        runs.push(one_layout(l, other, secs, viewers, batch));
+        runs.push(one_layout(l, other, secs, viewers, batch, &spin_key));
     }
     println!();
     println!("| layout | rig's loop | gateway threads kept off the loop's CPU | gateway cores | viewers' samples/s | viewers' lost | viewers' p99 ms | batch jobs/s |");

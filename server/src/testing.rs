@@ -57,6 +57,7 @@ pub(crate) fn config(dir: PathBuf) -> Config {
             pacing: RigPacing::Paced,
             hw: None,
             cpu: None,
+            spin_us: 0,
             camera: None,
         }],
         zenoh: ZenohMode::Off,

@@ -161,6 +161,29 @@ async fn replay(c: &reqwest::Client, base: &str, id: i64) -> Value {
 /// database `db` with the test venv's Python; the SHA-256 of the samples it read, with the
 /// overrun flag cleared, as a record's digest is written.
 fn numpy_recipe_digest(db: &std::path::Path, id: i64) -> String {
+    let tail = format!(
+        "import hashlib\ns = samples.copy()\ns['flags'] &= ~np.uint32({})\n\
+         print('sha256:' + hashlib.sha256(s.tobytes()).hexdigest())\n",
+        rt_core::sample::flags::OVERRUN
+    );
+    numpy_recipe(db, id, &tail)
+}
+
+/// Rewrites the first block of experiment `id` in layout 1, with the recipe's own reader;
+/// returns the layout it had.
+fn rewrite_first_block_in_layout_1(db: &std::path::Path, id: i64) -> String {
+    let tail = format!(
+        "first, data, layout = db.execute('SELECT first_seq, data, layout FROM sample_blocks WHERE experiment_id = ? \
+         ORDER BY first_seq LIMIT 1', ({id},)).fetchone()\nrw = sqlite3.connect({:?})\n\
+         rw.execute('UPDATE sample_blocks SET data = ?, layout = 1 WHERE experiment_id = ? AND first_seq = ?', \
+         (block(first, data, layout).tobytes(), {id}, first))\nrw.commit()\nprint(layout)\n",
+        db.display().to_string()
+    );
+    numpy_recipe(db, id, &tail)
+}
+
+/// The recipe, as written, on experiment `id` of `db`, then `tail`; what it printed.
+fn numpy_recipe(db: &std::path::Path, id: i64, tail: &str) -> String {
     let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../ARCHITECTURE.md")).unwrap();
     let start = doc.find("Reading the file yourself (numpy").expect("the recipe's heading");
     let code: Vec<&str> = doc[start..]
@@ -174,11 +197,7 @@ fn numpy_recipe_digest(db: &std::path::Path, id: i64) -> String {
     let code = code
         .replace("file:data/gateway.sqlite?mode=ro", &format!("file:{}?mode=ro", db.display()))
         .replace("(7,))", &format!("({id},))"));
-    let script = format!(
-        "{code}\nimport hashlib\ns = samples.copy()\ns['flags'] &= ~np.uint32({})\n\
-         print('sha256:' + hashlib.sha256(s.tobytes()).hexdigest())\n",
-        rt_core::sample::flags::OVERRUN
-    );
+    let script = format!("{code}\n{tail}");
     let out = std::process::Command::new(venv_python()).args(["-c", &script]).output().unwrap();
     assert!(out.status.success(), "the recipe failed: {}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8(out.stdout).unwrap().trim().to_owned()
@@ -238,6 +257,12 @@ async fn batch_and_realtime_records_replay_bit_for_bit_and_a_changed_model_is_na
         .unwrap();
     assert_eq!(layouts, [2], "a batch record is stored in the dense layout");
     pool.close().await;
+    // A record whose blocks are in both layouts (as a realtime record with a skipped seq
+    // is) reads back the same through the recipe and through the gateway.
+    assert_eq!(rewrite_first_block_in_layout_1(&db, batch), "2");
+    assert_eq!(numpy_recipe_digest(&db, batch), digests[0], "mixed layouts, by the recipe");
+    let (code, v) = verify(&dir, batch);
+    assert_eq!((code, v["verdict"].as_str()), (0, Some("identical")), "mixed layouts, by the gateway: {v}");
 
     // A record whose samples another model made: change one sample of each record, and for
     // the realtime one the model version it names too.

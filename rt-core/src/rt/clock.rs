@@ -37,6 +37,38 @@ impl Clock for MonotonicClock {
     }
 }
 
+/// CLOCK_MONOTONIC, waking `spin_ns` before each deadline and spinning the rest of the way:
+/// for a loop with a core of its own (`cpu = N`), where spinning costs nobody anything. An
+/// idle core's wake-up is slow: a virtual CPU that halted must be scheduled again by its
+/// host, a physical one must leave its idle state (measured on the project's VM,
+/// BENCHMARKS.md, issue 30: cyclictest woke 19-22 us late on an idle core and 6-7 us on a
+/// busy one). Waking early pays that cost before the deadline, not after it. The spin is
+/// bounded by `spin_ns` (the sleep ends at most that long before the deadline); with
+/// `spin_ns` 0 this is [`MonotonicClock`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SpinClock {
+    pub spin_ns: u64,
+}
+
+impl Clock for SpinClock {
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+
+    fn sleep_until(&self, deadline_ns: u64) {
+        if self.spin_ns == 0 {
+            return MonotonicClock.sleep_until(deadline_ns);
+        }
+        let early = deadline_ns.saturating_sub(self.spin_ns);
+        if monotonic_ns() < early {
+            MonotonicClock.sleep_until(early);
+        }
+        while monotonic_ns() < deadline_ns {
+            std::hint::spin_loop();
+        }
+    }
+}
+
 /// Current CLOCK_MONOTONIC time in nanoseconds.
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
@@ -67,5 +99,25 @@ impl Clock for ManualClock {
     }
     fn sleep_until(&self, deadline_ns: u64) {
         self.0.fetch_max(deadline_ns, Ordering::SeqCst);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_spinning_clock_never_returns_before_its_deadline() {
+        for spin_ns in [0, 1_000, 200_000, 5_000_000] {
+            let c = SpinClock { spin_ns };
+            for ahead in [0u64, 50_000, 300_000, 2_000_000] {
+                let d = monotonic_ns() + ahead;
+                c.sleep_until(d);
+                assert!(c.now_ns() >= d, "spin {spin_ns} ns, deadline {ahead} ns ahead");
+            }
+            // A deadline already past returns at once (no spin, no sleep that never ends).
+            c.sleep_until(monotonic_ns().saturating_sub(1_000_000));
+            c.sleep_until(0);
+        }
     }
 }

@@ -12,7 +12,7 @@ pub mod thread;
 pub mod timing;
 
 pub use backend::{Backend, BackendFault, Pacing, Reading, SimBackend};
-pub use clock::{Clock, ManualClock, MonotonicClock};
+pub use clock::{Clock, ManualClock, MonotonicClock, SpinClock};
 pub use doorbell::{Doorbell, QUIET_RING_TICKS};
 pub use messages::{
     CommandKind, Experiment, Garbage, LoopSample, Outcome, Phase, RtCommand, RtEvent, RtSched, Snapshot,

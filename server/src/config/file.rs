@@ -213,6 +213,8 @@ pub(super) struct FileRig {
     pub(super) applied_tolerance_mv: Option<u16>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) cpu: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) spin_us: Option<u32>,
     /// "none", "synthetic", "http://..." (MJPEG), "rtsp://..." (H.264) or "/dev/videoN".
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) camera: Option<String>,

@@ -13,6 +13,11 @@ use super::*;
 /// cost a quarter of the jobs/s (the writer's groups shrank to a fraction of a job each).
 const DEFAULT_BATCH_NICE: i32 = 3;
 
+/// A pinned loop's default early wake: above an idle core's wake-up on the project's VM at
+/// its 99th percentile (37-74 us with no spin; 50 left the p99 above cyclictest's in one
+/// layout of two, 100 in none: BENCHMARKS.md, issue 30), for 5 % of the reserved core.
+const DEFAULT_SPIN_US: u32 = 100;
+
 impl Config {
     /// Merges flags over the environment over the TOML file over defaults, and validates.
     pub fn load(args: &ServeArgs) -> Result<Self, ConfigError> {
@@ -53,8 +58,20 @@ impl Config {
                             cpus - 1
                         )));
                     }
+                    let spin_us = r.spin_us.unwrap_or(if r.cpu.is_some() { DEFAULT_SPIN_US } else { 0 });
+                    if spin_us > 500 {
+                        return Err(ConfigError::Invalid(format!(
+                            "rigs[{i}].spin_us: must be in [0, 500], got {spin_us}"
+                        )));
+                    }
+                    if spin_us > 0 && r.cpu.is_none() {
+                        return Err(ConfigError::Invalid(format!(
+                            "rigs[{i}].spin_us: needs cpu = N (a core of the loop's own to spin on), got spin_us = {spin_us} without cpu"
+                        )));
+                    }
                     let camera = r.camera().map_err(|e| ConfigError::Invalid(format!("rigs[{i}].{e}")))?;
                     out.push(RigConfig {
+                        spin_us,
                         camera,
                         id: r.id,
                         kind: r.kind,
@@ -73,6 +90,7 @@ impl Config {
                 pacing: RigPacing::Paced,
                 hw: None,
                 cpu: None,
+                spin_us: 0,
                 camera: Some(super::camera::CameraConfig {
                     source: super::camera::CameraSource::Synthetic,
                     fps: 15,
@@ -431,7 +449,8 @@ mod tests {
                 in_real_rig = false;
             }
             // Not those that need this machine's files or cores.
-            let here = ["zenoh_connect", "cpu", "root_ca", "certificate", "private_key", "client_secret_file"];
+            let here =
+                ["zenoh_connect", "cpu", "spin_us", "root_ca", "certificate", "private_key", "client_secret_file"];
             let opt = line
                 .strip_prefix("# ")
                 .filter(|l| !in_real_rig && l.contains(" = ") && !here.iter().any(|k| l.starts_with(k)));
@@ -499,8 +518,14 @@ mod tests {
         assert!(c.rigs[1].kind.is_hardware());
         assert_eq!(c.rigs[0].cpu, None);
         assert_eq!(load("[[rigs]]\nid = \"a\"\ncpu = 0\n").unwrap().rigs[0].cpu, Some(0));
+        assert_eq!(c.rigs[0].spin_us, 0, "an unpinned loop never spins");
+        assert_eq!(load("[[rigs]]\nid = \"a\"\ncpu = 0\n").unwrap().rigs[0].spin_us, 100);
+        assert_eq!(load("[[rigs]]\nid = \"a\"\ncpu = 0\nspin_us = 0\n").unwrap().rigs[0].spin_us, 0);
+        assert_eq!(load("[[rigs]]\nid = \"a\"\ncpu = 0\nspin_us = 120\n").unwrap().rigs[0].spin_us, 120);
         for (text, starts) in [
             ("[[rigs]]\nid = \"a\"\ncpu = 4096\n", "rigs[0].cpu: must be a CPU of this machine"),
+            ("[[rigs]]\nid = \"a\"\ncpu = 0\nspin_us = 501\n", "rigs[0].spin_us: must be in [0, 500], got 501"),
+            ("[[rigs]]\nid = \"a\"\nspin_us = 20\n", "rigs[0].spin_us: needs cpu = N"),
             ("[[rigs]]\nid = \"a\"\nkind = \"udp\"\n", "rigs[0].node: a udp rig needs"),
             ("[[rigs]]\nid = \"a\"\nkind = \"udp\"\nnode = \"nowhere\"\n", "rigs[0].node: must be HOST:PORT"),
             ("[[rigs]]\nid = \"a\"\nkind = \"serial\"\n", "rigs[0].device: a serial rig needs"),

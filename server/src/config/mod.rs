@@ -94,6 +94,9 @@ pub struct RigConfig {
     /// Pin the rig's loop thread to this CPU (`cpu = N`; an isolated core, see `check-rt`);
     /// None: the OS chooses.
     pub cpu: Option<usize>,
+    /// Microseconds before each tick the pinned loop wakes and spins to the deadline, 0-500
+    /// (`spin_us`; default 100 with `cpu`, 0 without; rt-core's `SpinClock`).
+    pub spin_us: u32,
     /// The rig's camera (`camera = ...`; a simulated rig's is synthetic unless "none").
     pub camera: Option<camera::CameraConfig>,
 }

@@ -85,14 +85,14 @@ impl Jobs {
             (r, (done.count, done.metrics), store_error.or(done.error))
         };
         let result = match sim {
-            Some(t) => t.run(work).await,
-            None => tokio::task::spawn_blocking(work).await.map_err(|e| e.to_string()),
+            Some(t) => t.run(work).await.map_err(|e| e.to_string()),
+            None => tokio::task::spawn_blocking(work).await.map_err(|e| format!("the simulation panicked: {e}")),
         };
         let ran = t0.elapsed();
         let wall = ran.as_secs_f64();
         let f = match result {
             _ if h.storage_fault().is_some() => fail(h.storage_fault().map_or("storage", Fault::cause)),
-            Err(e) => fail(&format!("the simulation panicked: {e}")),
+            Err(e) => fail(&e),
             Ok((Err(e), _, _)) => fail(&e.to_string()),
             Ok((_, _, Some(e))) => fail(&format!("samples could not be stored: {e}")),
             Ok((Ok(_), (ticks, m), None)) => {

@@ -6,19 +6,30 @@
 //! and every job then waited for the writer twice (its record stored, its end stored) behind
 //! the very simulations it was feeding (issue 30). Here each batch worker simulates on a
 //! thread of its own whose nice value is `batch_nice` (default 3) above the gateway's: when
-//! the CPU is short, the scheduler runs the writer, the requests and a loop without real-time
-//! scheduling first, and the simulations take what is left; when it is not, they run as fast
-//! as before. Too nice costs throughput: the writer then commits each job's writes alone
-//! instead of grouping them (BENCHMARKS.md, issue 30: 10 lost a quarter of the jobs/s, 3
-//! none). A thread of its own because a pool's threads are shared with work that must keep
-//! the normal priority, and an unprivileged thread that lowers its priority cannot raise it
-//! again.
+//! the CPU is short, the scheduler gives it a smaller share than the writer, the requests and
+//! a loop without real-time scheduling (nice 3 weighs 526 against a normal thread's 1 024, so
+//! about half; this is a share, not precedence), and a woken writer does not wait behind it
+//! for long; when the CPU is not short, the simulations run as fast as before. Too nice costs
+//! throughput: the writer then commits each job's writes alone instead of grouping them
+//! (BENCHMARKS.md, issue 30: 10 lost a quarter of the jobs/s, 3 none measurable). A thread of
+//! its own because a pool's threads are shared with work that must keep the normal priority,
+//! and an unprivileged thread that lowers its priority cannot raise it again.
 
 use std::sync::mpsc;
 
 use tokio::sync::oneshot;
 
 type Work = Box<dyn FnOnce() + Send>;
+
+/// Why a simulation sent to the thread gave no result.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub(super) enum SimError {
+    #[error("the simulation panicked: {0}")]
+    Panicked(String),
+    /// The thread ended (it never does while its `SimThread` lives: a panic is caught).
+    #[error("the simulation's thread is gone")]
+    Gone,
+}
 
 /// One worker's simulation thread; it ends when this is dropped.
 #[derive(Debug)]
@@ -49,16 +60,17 @@ impl SimThread {
 
     /// Runs `f` on this thread and waits for it; `Err` with the panic's message if it
     /// panicked (the thread lives on for the next job).
-    pub(super) async fn run<R: Send + 'static>(&self, f: impl FnOnce() -> R + Send + 'static) -> Result<R, String> {
+    pub(super) async fn run<R: Send + 'static>(&self, f: impl FnOnce() -> R + Send + 'static) -> Result<R, SimError> {
         let (tx, rx) = oneshot::channel();
         let w: Work = Box::new(move || {
-            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|p| panic_message(&*p));
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f))
+                .map_err(|p| SimError::Panicked(panic_message(&*p)));
             let _ = tx.send(r);
         });
         if self.work.send(w).is_err() {
-            return Err("the simulation thread is gone".into());
+            return Err(SimError::Gone);
         }
-        rx.await.unwrap_or_else(|_| Err("the simulation thread is gone".into()))
+        rx.await.unwrap_or(Err(SimError::Gone))
     }
 }
 
@@ -85,7 +97,10 @@ fn lower_own_priority(by: i32) {
     if by == 0 {
         return;
     }
-    let Some(now) = own_nice() else { return };
+    let Some(now) = own_nice() else {
+        tracing::warn!(error = %std::io::Error::last_os_error(), "a batch worker's thread keeps the normal priority");
+        return;
+    };
     let to = (now + by).min(19);
     // SAFETY: setpriority on the calling thread (who = 0), with a value in range.
     if unsafe { libc::setpriority(libc::PRIO_PROCESS as _, 0, to) } != 0 {
@@ -106,7 +121,7 @@ mod tests {
         assert_eq!(name.as_deref(), Some("batch-sim-test"));
         assert_eq!(own_nice(), Some(base), "the caller's priority is untouched");
         let e = t.run(|| -> u32 { panic!("the model blew up") }).await.unwrap_err();
-        assert_eq!(e, "the model blew up");
+        assert_eq!(e, SimError::Panicked("the model blew up".into()));
         assert_eq!(t.run(|| 7).await, Ok(7), "the thread serves the next job after a panic");
         let same = SimThread::spawn("batch-sim-test".into(), 0).expect("a thread");
         assert_eq!(same.run(own_nice).await, Ok(Some(base)), "batch_nice = 0 keeps the gateway's priority");

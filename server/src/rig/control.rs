@@ -14,8 +14,7 @@ use rt_core::experiment::ExperimentSpec;
 use rt_core::params::Payload;
 use rt_core::rt::thread::{RtThread, ThreadConfig};
 use rt_core::rt::{
-    Experiment, LoopConfig, MonotonicClock, Pacing, Phase, RtCommand, RtLoop, RtPorts, SafetyLimits, SimBackend,
-    Snapshot,
+    Experiment, LoopConfig, Pacing, Phase, RtCommand, RtLoop, RtPorts, SafetyLimits, SimBackend, Snapshot, SpinClock,
 };
 use rt_core::sim::SimArm;
 use tokio::sync::{oneshot, Notify};
@@ -72,7 +71,7 @@ pub struct Rig {
     /// The realtime job on the arm now.
     current: Mutex<Option<ExperimentId>>,
     payload: Mutex<Payload>,
-    thread: Mutex<Option<RtThread<MonotonicClock>>>,
+    thread: Mutex<Option<RtThread<SpinClock>>>,
     drain: Mutex<Option<JoinHandle<()>>>,
     stop_drain: Arc<AtomicBool>,
     /// (tick, when it last changed), for the health check.
@@ -126,7 +125,8 @@ impl Rig {
                 (Box::new(hw::HwBackend::new(link, h.calibration, h.limits, stats.clone())), Some(stats))
             }
         };
-        let (lp, ports) = RtLoop::new(backend, cfg.payload, lcfg, MonotonicClock);
+        let clock = SpinClock { spin_ns: u64::from(cfg.spin_us) * 1000 };
+        let (lp, ports) = RtLoop::new(backend, cfg.payload, lcfg, clock);
         let RtPorts { commands, samples, events, garbage, snapshot, heartbeat, doorbell } = ports;
         let active: Arc<Mutex<Option<Active>>> = Arc::new(Mutex::new(None));
         let stop = Arc::new(AtomicBool::new(false));

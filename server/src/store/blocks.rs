@@ -47,17 +47,35 @@ pub enum BlockError {
     Layout(i64),
     #[error("a layout-{layout} block of {len} bytes is not whole")]
     Length { layout: i64, len: usize },
-    #[error("a layout-2 block's flag exception names sample {index} of {count}")]
+    #[error("a layout-2 block's flag exceptions must name samples in order below {count}, got {index}")]
     Exception { index: u32, count: u32 },
+    #[error("the block holds {held} samples where its row says {row}")]
+    Count { held: u64, row: i64 },
+    #[error("a layout-2 block's reserved header word is {0}, not 0")]
+    Reserved(u32),
+    #[error("the block's first seq is {0}")]
+    FirstSeq(i64),
 }
 
-/// Appends the samples of a block in `layout` whose first sample is `first_seq`.
-pub fn decode(layout: i64, first_seq: u64, data: &[u8], out: &mut Vec<Sample>) -> Result<(), BlockError> {
-    match layout {
+/// Appends the samples of one stored block row: its `first_seq`, `count`, `layout` and
+/// `data` columns. Nothing of a block that does not decode is appended.
+pub fn decode(first_seq: i64, count: i64, layout: i64, data: &[u8], out: &mut Vec<Sample>) -> Result<(), BlockError> {
+    let first = u64::try_from(first_seq).map_err(|_| BlockError::FirstSeq(first_seq))?;
+    let start = out.len();
+    let r = match layout {
         LAYOUT_FULL => decode_full(data, out),
-        LAYOUT_DENSE => decode_dense(first_seq, data, out),
+        LAYOUT_DENSE => decode_dense(first, data, out),
         other => Err(BlockError::Layout(other)),
+    };
+    let held = (out.len() - start) as u64;
+    let r =
+        r.and_then(
+            |()| if i64::try_from(held) == Ok(count) { Ok(()) } else { Err(BlockError::Count { held, row: count }) },
+        );
+    if r.is_err() {
+        out.truncate(start);
     }
+    r
 }
 
 fn f64_at(b: &[u8], i: usize) -> f64 {
@@ -86,6 +104,9 @@ fn decode_dense(first_seq: u64, data: &[u8], out: &mut Vec<Sample>) -> Result<()
         return Err(bad());
     }
     let (count, flags, exceptions) = (u32_at(data, 0), u32_at(data, 4), u32_at(data, 8));
+    if u32_at(data, 12) != 0 {
+        return Err(BlockError::Reserved(u32_at(data, 12)));
+    }
     let body = DENSE_HEADER + count as usize * DENSE_RECORD;
     if data.len() != body + exceptions as usize * 8 {
         return Err(bad());
@@ -95,13 +116,15 @@ fn decode_dense(first_seq: u64, data: &[u8], out: &mut Vec<Sample>) -> Result<()
         let seq = first_seq + i as u64;
         out.push(Sample::from_signals(seq as f64 * TS, seq, std::array::from_fn(|k| f64_at(b, 8 * k)), flags));
     }
+    // Exceptions name samples in increasing order, each once.
+    let mut next = 0u32;
     for e in data[body..].chunks_exact(8) {
         let index = u32_at(e, 0);
-        let Some(s) = out.get_mut(start + index as usize).filter(|_| index < count) else {
-            out.truncate(start);
+        if index < next || index >= count {
             return Err(BlockError::Exception { index, count });
-        };
-        s.flags = u32_at(e, 4);
+        }
+        next = index + 1;
+        out[start + index as usize].flags = u32_at(e, 4);
     }
     Ok(())
 }
@@ -133,9 +156,9 @@ pub fn encode(samples: &[Sample]) -> (i64, Vec<u8>) {
         }
         return (LAYOUT_FULL, v);
     }
-    // The block's flags: the first sample's (a block whose first alone differs costs one
-    // exception more than the best choice, which is not worth a count).
-    let flags = samples.first().map_or(0, |s| s.flags);
+    // The block's flags: its most common value, so that the rest are the fewest exceptions
+    // (a step's first samples saturated, an overrun now and then).
+    let flags = most_common_flags(samples);
     let exceptions = samples.iter().filter(|s| s.flags != flags).count();
     let mut v = Vec::with_capacity(DENSE_HEADER + samples.len() * DENSE_RECORD + exceptions * 8);
     for x in [samples.len() as u32, flags, exceptions as u32, 0] {
@@ -151,6 +174,25 @@ pub fn encode(samples: &[Sample]) -> (i64, Vec<u8>) {
         v.extend_from_slice(&s.flags.to_le_bytes());
     }
     (LAYOUT_DENSE, v)
+}
+
+/// The flags value most samples have (the first such on a tie; 0 for none). Blocks hold a
+/// handful of distinct values at most, so a short list beats a map.
+fn most_common_flags(samples: &[Sample]) -> u32 {
+    let mut seen: Vec<(u32, usize)> = Vec::new();
+    for s in samples {
+        match seen.iter_mut().find(|(f, _)| *f == s.flags) {
+            Some((_, n)) => *n += 1,
+            None => seen.push((s.flags, 1)),
+        }
+    }
+    let mut best = (0, 0);
+    for &(f, n) in &seen {
+        if n > best.1 {
+            best = (f, n);
+        }
+    }
+    best.0
 }
 
 /// A batch of one record's consecutive samples made ready for the writer by its producer
@@ -234,8 +276,8 @@ impl Block {
 /// can reproduce and which does not change the physics.
 pub const DIGEST_MASK: u32 = !rt_core::sample::flags::OVERRUN;
 
-/// A record's digest: SHA-256 over its samples in the block layout, in order, with the
-/// timing flag cleared; `sha256:` and 64 hex digits.
+/// A record's digest: SHA-256 over its samples as layout-1 records (whatever layout they are
+/// stored in), in order, with the timing flag cleared; `sha256:` and 64 hex digits.
 #[derive(Debug, Clone, Default)]
 pub struct Digest(sha2::Sha256);
 
@@ -287,7 +329,7 @@ mod tests {
     fn round_trip(s: &[Sample]) -> (i64, usize) {
         let (layout, b) = encode(s);
         let mut out = Vec::new();
-        decode(layout, s[0].seq, &b, &mut out).expect("decodes");
+        decode(s[0].seq as i64, s.len() as i64, layout, &b, &mut out).expect("decodes");
         assert_eq!(out.len(), s.len());
         for (a, b) in s.iter().zip(&out) {
             assert_eq!(bits(a), bits(b), "bit for bit, in layout {layout}");
@@ -300,12 +342,16 @@ mod tests {
         // Consecutive seqs on the 2 ms grid: layout 2, 56 bytes a sample plus the header.
         let mut s = odd(4000..5000);
         assert_eq!(round_trip(&s), (LAYOUT_DENSE, 16 + 1000 * 56));
-        // Flags that change: the block's value and one exception per other sample.
+        // Flags that change: the most common value is the block's, one exception per other
+        // sample (a step's first samples saturated, an overrun at the end).
         s[0].flags = 0xdead_beef;
         s[1].flags = 0xdead_beef;
         s[999].flags = rt_core::sample::flags::OVERRUN;
-        assert_eq!(s.iter().filter(|x| x.flags != 0xdead_beef).count(), 998);
-        assert_eq!(round_trip(&s).0, LAYOUT_DENSE);
+        assert_eq!(round_trip(&s), (LAYOUT_DENSE, 16 + 1000 * 56 + 3 * 8));
+        for x in &mut s[..600] {
+            x.flags = 8;
+        }
+        assert_eq!(round_trip(&s), (LAYOUT_DENSE, 16 + 1000 * 56 + 400 * 8), "600 of 1000 carry 8");
         let mut s = odd(0..7);
         s[3].flags = 4;
         assert_eq!(round_trip(&s), (LAYOUT_DENSE, 16 + 7 * 56 + 8));
@@ -323,18 +369,35 @@ mod tests {
     fn a_block_that_is_not_whole_is_an_error_not_a_guess() {
         let (_, b) = encode(&odd(0..10));
         let mut out = Vec::new();
-        assert_eq!(decode(3, 0, &b, &mut out), Err(BlockError::Layout(3)));
-        assert!(matches!(decode(LAYOUT_DENSE, 0, &b[..b.len() - 1], &mut out), Err(BlockError::Length { .. })));
-        assert!(matches!(decode(LAYOUT_DENSE, 0, &b[..8], &mut out), Err(BlockError::Length { .. })));
-        assert!(matches!(decode(LAYOUT_FULL, 0, &b, &mut out), Err(BlockError::Length { .. })));
-        // An exception past the block's end.
+        let d = |b: &[u8], layout: i64, out: &mut Vec<Sample>| decode(0, 10, layout, b, out);
+        assert_eq!(d(&b, 3, &mut out), Err(BlockError::Layout(3)));
+        assert!(matches!(d(&b[..b.len() - 1], LAYOUT_DENSE, &mut out), Err(BlockError::Length { .. })));
+        assert!(matches!(d(&b[..8], LAYOUT_DENSE, &mut out), Err(BlockError::Length { .. })));
+        assert!(matches!(d(&b, LAYOUT_FULL, &mut out), Err(BlockError::Length { .. })));
+        assert_eq!(decode(0, 11, LAYOUT_DENSE, &b, &mut out), Err(BlockError::Count { held: 10, row: 11 }));
+        assert_eq!(decode(-1, 10, LAYOUT_DENSE, &b, &mut out), Err(BlockError::FirstSeq(-1)));
+        let mut r = b.clone();
+        r[12] = 1;
+        assert_eq!(d(&r, LAYOUT_DENSE, &mut out), Err(BlockError::Reserved(1)));
+        // Exceptions past the block's end, out of order, or twice.
         let mut s = odd(0..10);
+        s[3].flags = 1;
         s[9].flags = 1;
-        let (_, mut b) = encode(&s);
-        let at = b.len() - 8;
-        b[at..at + 4].copy_from_slice(&10u32.to_le_bytes());
-        assert_eq!(decode(LAYOUT_DENSE, 0, &b, &mut out), Err(BlockError::Exception { index: 10, count: 10 }));
+        let (_, b) = encode(&s);
+        let (e1, e2) = (b.len() - 16, b.len() - 8);
+        let with = |at: usize, index: u32| {
+            let mut b = b.clone();
+            b[at..at + 4].copy_from_slice(&index.to_le_bytes());
+            b
+        };
+        assert_eq!(d(&with(e2, 10), LAYOUT_DENSE, &mut out), Err(BlockError::Exception { index: 10, count: 10 }));
+        assert_eq!(d(&with(e2, 3), LAYOUT_DENSE, &mut out), Err(BlockError::Exception { index: 3, count: 10 }));
+        assert_eq!(d(&with(e1, 9), LAYOUT_DENSE, &mut out), Err(BlockError::Exception { index: 9, count: 10 }));
         assert!(out.is_empty(), "nothing of a bad block is kept");
+        // Beside a good block already read, a bad one leaves the good one whole.
+        d(&b, LAYOUT_DENSE, &mut out).unwrap();
+        assert!(d(&with(e2, 10), LAYOUT_DENSE, &mut out).is_err());
+        assert_eq!(out.len(), 10);
     }
 
     #[test]
@@ -345,10 +408,10 @@ mod tests {
         let mut via_dense = Vec::new();
         let (l, b) = encode(&s);
         assert_eq!(l, LAYOUT_DENSE);
-        decode(l, 0, &b, &mut via_dense).unwrap();
+        decode(0, 50, l, &b, &mut via_dense).unwrap();
         let full: Vec<u8> = s.iter().flat_map(|x| record(x, x.flags)).collect();
         let mut via_full = Vec::new();
-        decode(LAYOUT_FULL, 0, &full, &mut via_full).unwrap();
+        decode(0, 50, LAYOUT_FULL, &full, &mut via_full).unwrap();
         let (mut a, mut c) = (Digest::default(), Digest::default());
         a.update(&via_dense);
         c.update(&via_full);

@@ -644,12 +644,8 @@ impl Store {
                 let mut last = after;
                 for r in &rows {
                     last = r.get(0);
-                    let first = u64::try_from(last).unwrap_or(0);
-                    decode(r.get(2), first, r.get::<&[u8], _>(1), &mut page).map_err(|e| StoreError::Corrupt {
-                        id: id.0,
-                        what: "sample block",
-                        detail: e.to_string(),
-                    })?;
+                    decode(last, r.get(1), r.get(2), r.get::<&[u8], _>(3), &mut page)
+                        .map_err(|e| StoreError::Corrupt { id: id.0, what: "sample block", detail: e.to_string() })?;
                 }
                 let next = (rows.len() as i64 == PAGE).then_some(last);
                 Ok(Some((page, next)))
@@ -677,11 +673,11 @@ impl Series {
     fn query(self) -> &'static str {
         match self {
             Self::Measured => {
-                "SELECT first_seq, data, layout FROM sample_blocks WHERE experiment_id = ? AND first_seq > ? \
+                "SELECT first_seq, count, layout, data FROM sample_blocks WHERE experiment_id = ? AND first_seq > ? \
                  AND first_seq + count > ? ORDER BY first_seq LIMIT ?"
             }
             Self::Twin => {
-                "SELECT first_seq, data, layout FROM twin_blocks WHERE experiment_id = ? AND first_seq > ? \
+                "SELECT first_seq, count, layout, data FROM twin_blocks WHERE experiment_id = ? AND first_seq > ? \
                  AND first_seq + count > ? ORDER BY first_seq LIMIT ?"
             }
         }

@@ -185,23 +185,20 @@ impl Digests<'_> {
 /// transaction that closes the record.
 async fn digest_of(conn: &mut SqliteConnection, id: ExperimentId) -> Result<String, sqlx::Error> {
     use sqlx::Row as _;
-    let rows =
-        sqlx::query("SELECT first_seq, data, layout FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq")
-            .bind(id)
-            .fetch_all(&mut *conn)
-            .await?;
+    let rows = sqlx::query(
+        "SELECT first_seq, count, layout, data FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq",
+    )
+    .bind(id)
+    .fetch_all(&mut *conn)
+    .await?;
     let mut d = Digest::default();
     let mut page = Vec::with_capacity(BLOCK);
     for r in rows {
         page.clear();
-        let first = u64::try_from(r.get::<i64, _>(0)).unwrap_or(0);
-        // The blocks were written by this transaction's writer; one that does not decode
-        // (a file edited by hand) leaves the digest without it, and every read of the
-        // record reports the block as corrupt.
-        if let Err(e) = decode(r.get(2), first, r.get::<&[u8], _>(1), &mut page) {
-            tracing::error!(id = id.0, first, error = %e, "a stored sample block does not decode");
-            page.clear();
-        }
+        // A block that does not decode (the file edited by hand) fails the record's end
+        // rather than closing it with the digest of other samples.
+        decode(r.get(0), r.get(1), r.get(2), r.get::<&[u8], _>(3), &mut page)
+            .map_err(|e| sqlx::Error::Decode(Box::new(e)))?;
         d.update(&page);
     }
     Ok(d.finish())
