@@ -97,7 +97,7 @@ echo "== cargo test --release (set-up and build took $((SECONDS - start)) s)"
 scratch="$(mktemp -d "${TMPDIR:-/tmp}/rig-gw-tests.XXXXXX")"
 TMPDIR="$scratch" cargo test --release --workspace --locked \
   || { echo "== a test failed; its data directory is under $scratch" >&2; exit 1; }
-rm -rf "$scratch"
+rm -rf "$scratch" || echo "warning: could not remove $scratch" >&2
 echo "== all tests passed in $((SECONDS - start)) s"
 if [ -s "$skipped" ]; then
   echo "== SKIPPED (RIG_GATEWAY_ALLOW_SKIP=1):"

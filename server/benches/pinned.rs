@@ -206,7 +206,7 @@ fn driver_main() {
     assert!(cpus >= 2, "the loop needs a core of its own and cyclictest another: this machine has {cpus}");
     let layouts: Vec<usize> =
         sarg("--layouts").map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect()).unwrap_or_else(|| vec![1, 0]);
-    // `--spin-us N`: the rig's spin_us (default: the gateway's, 50 for a pinned loop).
+    // `--spin-us N`: the rig's spin_us (default: the gateway's, 100 for a pinned simulated loop).
     let spin = sarg("--spin-us").and_then(|s| s.parse::<u32>().ok());
     let spin_key = spin.map(|n| format!("spin_us = {n}\n")).unwrap_or_default();
 

@@ -76,7 +76,7 @@ fn raise_fd_limit() {
 }
 
 fn serve(args: &ServeArgs) -> anyhow::Result<()> {
-    let config = Config::load(args)?;
+    let mut config = Config::load(args)?;
     raise_fd_limit();
     // Before any thread is started: the gateway's own threads stay off the loops' cores.
     let reserved: Vec<usize> = config.rigs.iter().filter_map(|r| r.cpu).collect();
@@ -87,10 +87,14 @@ fn serve(args: &ServeArgs) -> anyhow::Result<()> {
         }
         Ok(KeptOff::AlreadyOff) => tracing::info!(?reserved, "the loops' CPUs are outside the gateway's own already"),
         Ok(KeptOff::NoneLeft) => {
-            tracing::warn!(?reserved, "no CPU would be left for the gateway's threads: they share the loops' CPUs")
+            tracing::warn!(?reserved, "no CPU would be left for the gateway's threads: they share the loops' CPUs");
+            no_spin(&mut config);
         }
         Ok(KeptOff::Nothing) => {}
-        Err(e) => tracing::warn!(?reserved, error = %e, "could not keep the gateway's threads off the loops' CPUs"),
+        Err(e) => {
+            tracing::warn!(?reserved, error = %e, "could not keep the gateway's threads off the loops' CPUs");
+            no_spin(&mut config);
+        }
     }
     let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     rt.block_on(async move {
@@ -115,4 +119,12 @@ fn serve(args: &ServeArgs) -> anyhow::Result<()> {
         server::run(listener, state, shutdown).await?;
         Ok(())
     })
+}
+
+/// A loop whose core is shared with the gateway's threads must not spin on it (`spin_us`).
+fn no_spin(config: &mut Config) {
+    for r in config.rigs.iter_mut().filter(|r| r.spin_us > 0) {
+        tracing::warn!(rig = %r.id, spin_us = r.spin_us, "the loop's core is shared: it sleeps to each tick instead of spinning");
+        r.spin_us = 0;
+    }
 }

@@ -10,6 +10,8 @@ pub trait Clock: Send {
     fn now_ns(&self) -> u64;
     /// Blocks until `deadline_ns` (absolute); returns at once if it has passed.
     fn sleep_until(&self, deadline_ns: u64);
+    /// Told by the loop thread, as it starts, whether it got the CPU it was to be pinned to.
+    fn pinned(&mut self, _pinned: bool) {}
 }
 
 /// CLOCK_MONOTONIC with TIMER_ABSTIME sleeps.
@@ -44,15 +46,32 @@ impl Clock for MonotonicClock {
 /// BENCHMARKS.md, issue 30: cyclictest woke 19-22 us late on an idle core and 6-7 us on a
 /// busy one). Waking early pays that cost before the deadline, not after it. The spin is
 /// bounded by `spin_ns` (the sleep ends at most that long before the deadline); with
-/// `spin_ns` 0 this is [`MonotonicClock`].
+/// `spin_ns` 0, or on a loop thread that could not be pinned (its core would be shared), this
+/// is [`MonotonicClock`].
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SpinClock {
-    pub spin_ns: u64,
+    spin_ns: u64,
+}
+
+impl SpinClock {
+    pub fn new(spin_ns: u64) -> Self {
+        Self { spin_ns }
+    }
+    /// The early wake in force.
+    pub fn spin_ns(&self) -> u64 {
+        self.spin_ns
+    }
 }
 
 impl Clock for SpinClock {
     fn now_ns(&self) -> u64 {
         monotonic_ns()
+    }
+
+    fn pinned(&mut self, pinned: bool) {
+        if !pinned {
+            self.spin_ns = 0;
+        }
     }
 
     fn sleep_until(&self, deadline_ns: u64) {
@@ -109,7 +128,7 @@ mod tests {
     #[test]
     fn a_spinning_clock_never_returns_before_its_deadline() {
         for spin_ns in [0, 1_000, 200_000, 5_000_000] {
-            let c = SpinClock { spin_ns };
+            let c = SpinClock::new(spin_ns);
             for ahead in [0u64, 50_000, 300_000, 2_000_000] {
                 let d = monotonic_ns() + ahead;
                 c.sleep_until(d);
@@ -119,5 +138,11 @@ mod tests {
             c.sleep_until(monotonic_ns().saturating_sub(1_000_000));
             c.sleep_until(0);
         }
+        // A loop thread that was not pinned does not spin.
+        let mut c = SpinClock::new(100_000);
+        c.pinned(true);
+        assert_eq!(c.spin_ns(), 100_000);
+        c.pinned(false);
+        assert_eq!(c.spin_ns(), 0);
     }
 }

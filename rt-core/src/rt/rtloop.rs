@@ -201,6 +201,9 @@ impl<C: Clock> RtLoop<C> {
     pub fn clock(&self) -> &C {
         &self.clock
     }
+    pub fn clock_mut(&mut self) -> &mut C {
+        &mut self.clock
+    }
     pub fn phase(&self) -> Phase {
         self.phase
     }

@@ -84,6 +84,8 @@ impl<C: Clock + 'static> RtThread<C> {
         let flag = stop.clone();
         let handle = std::thread::Builder::new().name("rt-loop".into()).spawn(move || {
             let st = make_realtime(&cfg);
+            // A clock that spins before each deadline does so only on a core of its own.
+            lp.clock_mut().pinned(cfg.cpu.is_some() && st.pinned);
             lp.set_rt_status(st);
             run(&mut lp, &flag);
             lp
@@ -125,7 +127,8 @@ fn run<C: Clock>(lp: &mut RtLoop<C>, stop: &AtomicBool) {
             }
             Pacing::Unpaced if lp.quiescent() => {
                 // Nothing to hurry for: idle ticks of an unpaced backend keep the 2 ms period
-                // (a real-time thread must never spin).
+                // (a real-time thread must not spin through it; a pinned loop's clock spins
+                // only its last `spin_us`, on a core of its own).
                 lp.clock().sleep_until(lp.clock().now_ns() + super::rtloop::TICK_NS);
             }
             Pacing::Unpaced => {

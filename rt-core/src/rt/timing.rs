@@ -144,7 +144,8 @@ impl From<&Histogram> for Summary {
 /// Everything the loop measures about its own timing.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct TimingStats {
-    /// Wake-up time minus deadline (paced ticks only).
+    /// The tick's start minus its deadline (paced ticks only): the wake-up's lateness, or,
+    /// for a loop whose clock wakes early and spins (`SpinClock`), what is left of it.
     pub wake_latency: Histogram,
     /// |actual period - Ts| between consecutive paced wake-ups.
     pub period_error: Histogram,

@@ -13,9 +13,10 @@ use super::*;
 /// cost a quarter of the jobs/s (the writer's groups shrank to a fraction of a job each).
 const DEFAULT_BATCH_NICE: i32 = 3;
 
-/// A pinned loop's default early wake: above an idle core's wake-up on the project's VM at
-/// its 99th percentile (37-74 us with no spin; 50 left the p99 above cyclictest's in one
-/// layout of two, 100 in none: BENCHMARKS.md, issue 30), for 5 % of the reserved core.
+/// A pinned simulated loop's default early wake: above an idle core's wake-up on the
+/// project's VM at its 99th percentile (37-74 us with no spin; with 50, two layouts of four
+/// were above cyclictest's 1.2x; with 100, none of four: BENCHMARKS.md, issue 30), for 5 % of
+/// the reserved core.
 const DEFAULT_SPIN_US: u32 = 100;
 
 impl Config {
@@ -58,7 +59,9 @@ impl Config {
                             cpus - 1
                         )));
                     }
-                    let spin_us = r.spin_us.unwrap_or(if r.cpu.is_some() { DEFAULT_SPIN_US } else { 0 });
+                    // A real rig's loop is paced by its I/O node's replies, not by a sleep.
+                    let paced_here = !r.kind.is_hardware();
+                    let spin_us = r.spin_us.unwrap_or(if r.cpu.is_some() && paced_here { DEFAULT_SPIN_US } else { 0 });
                     if spin_us > 500 {
                         return Err(ConfigError::Invalid(format!(
                             "rigs[{i}].spin_us: must be in [0, 500], got {spin_us}"
@@ -67,6 +70,19 @@ impl Config {
                     if spin_us > 0 && r.cpu.is_none() {
                         return Err(ConfigError::Invalid(format!(
                             "rigs[{i}].spin_us: needs cpu = N (a core of the loop's own to spin on), got spin_us = {spin_us} without cpu"
+                        )));
+                    }
+                    if spin_us > 0 && !paced_here {
+                        return Err(ConfigError::Invalid(format!(
+                            "rigs[{i}].spin_us: only for a simulated rig (a real rig's loop is paced by its I/O node), got {spin_us}"
+                        )));
+                    }
+                    let shared = out.iter().position(|o: &RigConfig| o.cpu.is_some() && o.cpu == r.cpu);
+                    if let Some(j) = shared.filter(|&j| spin_us > 0 || out[j].spin_us > 0) {
+                        return Err(ConfigError::Invalid(format!(
+                            "rigs[{i}].cpu: rigs[{j}] runs on cpu {} too, and a loop that spins needs its core to itself \
+                             (give each its own cpu, or spin_us = 0 on both)",
+                            r.cpu.unwrap_or(0)
                         )));
                     }
                     let camera = r.camera().map_err(|e| ConfigError::Invalid(format!("rigs[{i}].{e}")))?;
@@ -522,10 +538,24 @@ mod tests {
         assert_eq!(load("[[rigs]]\nid = \"a\"\ncpu = 0\n").unwrap().rigs[0].spin_us, 100);
         assert_eq!(load("[[rigs]]\nid = \"a\"\ncpu = 0\nspin_us = 0\n").unwrap().rigs[0].spin_us, 0);
         assert_eq!(load("[[rigs]]\nid = \"a\"\ncpu = 0\nspin_us = 120\n").unwrap().rigs[0].spin_us, 120);
+        let hw = load("[[rigs]]\nid = \"a\"\nkind = \"udp\"\nnode = \"127.0.0.1:1\"\ncpu = 0\n").unwrap();
+        assert_eq!(hw.rigs[0].spin_us, 0, "a real rig's loop is paced by its node: no spin");
+        // Two loops may share a core if neither spins.
+        let two =
+            load("[[rigs]]\nid = \"a\"\ncpu = 0\nspin_us = 0\n[[rigs]]\nid = \"b\"\ncpu = 0\nspin_us = 0\n").unwrap();
+        assert_eq!(two.rigs.len(), 2);
         for (text, starts) in [
             ("[[rigs]]\nid = \"a\"\ncpu = 4096\n", "rigs[0].cpu: must be a CPU of this machine"),
             ("[[rigs]]\nid = \"a\"\ncpu = 0\nspin_us = 501\n", "rigs[0].spin_us: must be in [0, 500], got 501"),
             ("[[rigs]]\nid = \"a\"\nspin_us = 20\n", "rigs[0].spin_us: needs cpu = N"),
+            (
+                "[[rigs]]\nid = \"a\"\nkind = \"udp\"\nnode = \"127.0.0.1:1\"\ncpu = 0\nspin_us = 20\n",
+                "rigs[0].spin_us: only for a simulated rig",
+            ),
+            (
+                "[[rigs]]\nid = \"a\"\ncpu = 0\n[[rigs]]\nid = \"b\"\ncpu = 0\n",
+                "rigs[1].cpu: rigs[0] runs on cpu 0 too",
+            ),
             ("[[rigs]]\nid = \"a\"\nkind = \"udp\"\n", "rigs[0].node: a udp rig needs"),
             ("[[rigs]]\nid = \"a\"\nkind = \"udp\"\nnode = \"nowhere\"\n", "rigs[0].node: must be HOST:PORT"),
             ("[[rigs]]\nid = \"a\"\nkind = \"serial\"\n", "rigs[0].device: a serial rig needs"),

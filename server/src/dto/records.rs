@@ -118,7 +118,9 @@ pub struct TimingDto {
     pub wall_s: f64,
     /// Simulated seconds per wall-clock second.
     pub realtime_factor: f64,
-    /// Realtime runs: the loop's figures over the run, microseconds.
+    /// Realtime runs: the loop's figures over the run, microseconds. `wake_latency_us` is
+    /// each tick's start against its deadline; a pinned loop wakes `spin_us` early and spins
+    /// to the deadline, so for it this is what a late early wake left (ARCHITECTURE.md).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wake_latency_us: Option<DistDto>,
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -89,7 +89,11 @@ pub async fn exposition(
         let _ = writeln!(body, "rig_gateway_loop_doorbell_rings_total{{rig=\"{r}\"}} {n}");
     }
     for (name, help, wake) in [
-        ("rig_gateway_loop_wake_latency_seconds", "Wake-up latency of the loop (deadline to wake).", true),
+        (
+            "rig_gateway_loop_wake_latency_seconds",
+            "Lateness of the loop's ticks (deadline to the tick's start; after the spin of a pinned loop).",
+            true,
+        ),
         ("rig_gateway_loop_compute_seconds", "Time spent inside the tick.", false),
     ] {
         head(&mut body, name, "histogram", help);

@@ -125,7 +125,7 @@ impl Rig {
                 (Box::new(hw::HwBackend::new(link, h.calibration, h.limits, stats.clone())), Some(stats))
             }
         };
-        let clock = SpinClock { spin_ns: u64::from(cfg.spin_us) * 1000 };
+        let clock = SpinClock::new(u64::from(cfg.spin_us) * 1000);
         let (lp, ports) = RtLoop::new(backend, cfg.payload, lcfg, clock);
         let RtPorts { commands, samples, events, garbage, snapshot, heartbeat, doorbell } = ports;
         let active: Arc<Mutex<Option<Active>>> = Arc::new(Mutex::new(None));

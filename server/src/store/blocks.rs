@@ -53,7 +53,7 @@ pub enum BlockError {
     Count { held: u64, row: i64 },
     #[error("a layout-2 block's reserved header word is {0}, not 0")]
     Reserved(u32),
-    #[error("the block's first seq is {0}")]
+    #[error("the block's first seq {0} is not its row's, or not a seq")]
     FirstSeq(i64),
 }
 
@@ -63,7 +63,10 @@ pub fn decode(first_seq: i64, count: i64, layout: i64, data: &[u8], out: &mut Ve
     let first = u64::try_from(first_seq).map_err(|_| BlockError::FirstSeq(first_seq))?;
     let start = out.len();
     let r = match layout {
-        LAYOUT_FULL => decode_full(data, out),
+        LAYOUT_FULL => decode_full(data, out).and_then(|()| match out.get(start) {
+            Some(s) if s.seq != first => Err(BlockError::FirstSeq(first_seq)),
+            _ => Ok(()),
+        }),
         LAYOUT_DENSE => decode_dense(first, data, out),
         other => Err(BlockError::Layout(other)),
     };
@@ -376,6 +379,13 @@ mod tests {
         assert!(matches!(d(&b, LAYOUT_FULL, &mut out), Err(BlockError::Length { .. })));
         assert_eq!(decode(0, 11, LAYOUT_DENSE, &b, &mut out), Err(BlockError::Count { held: 10, row: 11 }));
         assert_eq!(decode(-1, 10, LAYOUT_DENSE, &b, &mut out), Err(BlockError::FirstSeq(-1)));
+        let (l1, full) = encode(&odd((0..3).chain(5..8)));
+        assert_eq!(l1, LAYOUT_FULL);
+        assert_eq!(
+            decode(1, 6, LAYOUT_FULL, &full, &mut out),
+            Err(BlockError::FirstSeq(1)),
+            "a row that lies about its first seq"
+        );
         let mut r = b.clone();
         r[12] = 1;
         assert_eq!(d(&r, LAYOUT_DENSE, &mut out), Err(BlockError::Reserved(1)));

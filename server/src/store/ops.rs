@@ -182,8 +182,10 @@ impl Digests<'_> {
 }
 
 /// The digest of what is stored of experiment `id` (see [`Digest`]), read back inside the
-/// transaction that closes the record.
-async fn digest_of(conn: &mut SqliteConnection, id: ExperimentId) -> Result<String, sqlx::Error> {
+/// transaction that closes the record; none if a block does not decode (the file edited by
+/// hand): the record then closes without a digest rather than with one of other samples, and
+/// every read of its samples names the bad block.
+async fn digest_of(conn: &mut SqliteConnection, id: ExperimentId) -> Result<Option<String>, sqlx::Error> {
     use sqlx::Row as _;
     let rows = sqlx::query(
         "SELECT first_seq, count, layout, data FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq",
@@ -195,13 +197,13 @@ async fn digest_of(conn: &mut SqliteConnection, id: ExperimentId) -> Result<Stri
     let mut page = Vec::with_capacity(BLOCK);
     for r in rows {
         page.clear();
-        // A block that does not decode (the file edited by hand) fails the record's end
-        // rather than closing it with the digest of other samples.
-        decode(r.get(0), r.get(1), r.get(2), r.get::<&[u8], _>(3), &mut page)
-            .map_err(|e| sqlx::Error::Decode(Box::new(e)))?;
+        if let Err(e) = decode(r.get(0), r.get(1), r.get(2), r.get::<&[u8], _>(3), &mut page) {
+            tracing::error!(id = id.0, error = %e, "a stored sample block does not decode; the record closes without a digest");
+            return Ok(None);
+        }
         d.update(&page);
     }
-    Ok(d.finish())
+    Ok(Some(d.finish()))
 }
 
 /// Applies one op inside the current transaction; returns what to acknowledge with.
@@ -303,7 +305,7 @@ async fn apply_record(
             .await?
             .unwrap_or(-1);
             let digest = match d.take(*id) {
-                Some(r) if !r.broken && r.count as i64 == stored => r.digest.finish(),
+                Some(r) if !r.broken && r.count as i64 == stored => Some(r.digest.finish()),
                 _ => digest_of(conn, *id).await?,
             };
             if let Some(t) = &f.twin {

@@ -254,3 +254,58 @@ async fn a_producers_own_digest_is_used_only_when_every_batch_it_sent_is_stored(
         assert_ne!(gap, writer_hashed);
     }
 }
+
+/// A block that does not decode (the file edited by hand) closes its record without a
+/// digest, never with the digest of other samples, and is no storage fault (the writer does
+/// not retry the record's end, the store stays healthy); a read of the samples names it.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_block_that_does_not_decode_closes_its_record_without_a_digest_and_no_fault() {
+    use futures::StreamExt;
+    let dir = TempDir::new("store-bad-block");
+    let store = Store::open(&dir.0).await.expect("store");
+    let id = new_record(&store).await;
+    // Out of order, so that the end reads the record back.
+    for (seq, n) in [(1000, 1000), (0, 1000)] {
+        store.sink().send(id, samples(seq, n)).await.expect("queued");
+    }
+    let raw = id.0;
+    let damaged = store
+        .write(move |c| {
+            Box::pin(async move {
+                let n = sqlx::query(
+                    "UPDATE sample_blocks SET data = substr(data, 2) WHERE experiment_id = ? AND first_seq = 1000",
+                )
+                .bind(raw)
+                .execute(&mut *c)
+                .await?
+                .rows_affected();
+                Ok(Ok::<_, &'static str>(n))
+            })
+        })
+        .await;
+    assert_eq!(damaged.expect("no fault"), Ok(1), "the block was stored before the edit");
+    let f = super::Finish {
+        status: crate::domain::Status::Succeeded,
+        detail: None,
+        metrics: None,
+        timing: None,
+        error: None,
+        twin: None,
+    };
+    store.finish(id, f).await.expect("the record's end is stored");
+    let row = store.get(id).await.expect("get").expect("row");
+    assert_eq!(row.digest, None, "no digest of other samples");
+    assert!(store.fault().is_none(), "a damaged block is not a storage fault");
+    let mut s = std::pin::pin!(store.samples(id));
+    let mut err = None;
+    while let Some(b) = s.next().await {
+        if let Err(e) = b {
+            err = Some(e);
+            break;
+        }
+    }
+    let e = err.expect("the read reports the block");
+    assert!(matches!(e, StoreError::Corrupt { what: "sample block", .. }), "{e}");
+    // The next record is unaffected.
+    assert_eq!(record_in(&store, &[(0, 500)]).await.len(), 71);
+}
