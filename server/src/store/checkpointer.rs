@@ -57,7 +57,7 @@ async fn passive(conn: &mut SqliteConnection) -> Result<(i64, i64), sqlx::Error>
 pub(crate) async fn checkpointer(mut deps: CheckpointerDeps) {
     let mut conn: Option<SqliteConnection> = None;
     while deps.commits.changed().await.is_ok() {
-        if super::writer::injected_fault(deps.inject.as_deref()).is_some() || deps.health.current().is_some() {
+        if super::fault::injected(deps.inject.as_deref()).is_some() || deps.health.current().is_some() {
             tokio::time::sleep(PACE).await;
             continue;
         }

@@ -95,6 +95,20 @@ impl Fault {
     }
 }
 
+/// The fault the test hook's file names now, if any (`storage.fault_injection_file`: `full`,
+/// `io`, `read_only` or `busy`); the writer fails on it and the checkpointer
+/// copies nothing while it names one.
+pub(crate) fn injected(inject: Option<&std::path::Path>) -> Option<Fault> {
+    let text = std::fs::read_to_string(inject?).ok()?;
+    match text.trim() {
+        "full" => Some(Fault::Full),
+        "io" => Some(Fault::Io),
+        "read_only" => Some(Fault::ReadOnly),
+        "busy" => Some(Fault::Busy),
+        _ => None,
+    }
+}
+
 /// The store's health: the fault set by the last failed write (cleared by the next commit)
 /// and how many writes failed, per kind.
 #[derive(Debug, Default)]

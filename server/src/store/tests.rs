@@ -198,16 +198,20 @@ async fn new_record(store: &Store) -> crate::domain::ExperimentId {
         .expect("insert")
 }
 
-async fn close(store: &Store, id: crate::domain::ExperimentId) -> String {
-    let f = super::Finish {
+/// A succeeded end with nothing else.
+fn succeeded() -> super::Finish {
+    super::Finish {
         status: crate::domain::Status::Succeeded,
         detail: None,
         metrics: None,
         timing: None,
         error: None,
         twin: None,
-    };
-    store.finish(id, f).await.expect("finish");
+    }
+}
+
+async fn close(store: &Store, id: crate::domain::ExperimentId) -> String {
+    store.finish(id, succeeded()).await.expect("finish");
     store.get(id).await.expect("get").expect("row").digest.expect("a digest")
 }
 
@@ -284,15 +288,7 @@ async fn a_block_that_does_not_decode_closes_its_record_without_a_digest_and_no_
         })
         .await;
     assert_eq!(damaged.expect("no fault"), Ok(1), "the block was stored before the edit");
-    let f = super::Finish {
-        status: crate::domain::Status::Succeeded,
-        detail: None,
-        metrics: None,
-        timing: None,
-        error: None,
-        twin: None,
-    };
-    store.finish(id, f).await.expect("the record's end is stored");
+    store.finish(id, succeeded()).await.expect("the record's end is stored");
     let row = store.get(id).await.expect("get").expect("row");
     assert_eq!(row.digest, None, "no digest of other samples");
     assert!(store.fault().is_none(), "a damaged block is not a storage fault");

@@ -103,21 +103,8 @@ pub(crate) struct WriterDeps {
     pub commits: tokio::sync::watch::Sender<u64>,
 }
 
-/// The fault the test hook's file names now, if any (`storage.fault_injection_file`: `full`,
-/// `io`, `read_only` or `busy`); the checkpointer reads it too.
-pub(crate) fn injected_fault(inject: Option<&std::path::Path>) -> Option<Fault> {
-    let text = std::fs::read_to_string(inject?).ok()?;
-    match text.trim() {
-        "full" => Some(Fault::Full),
-        "io" => Some(Fault::Io),
-        "read_only" => Some(Fault::ReadOnly),
-        "busy" => Some(Fault::Busy),
-        _ => None,
-    }
-}
-
 fn injected(deps: &WriterDeps) -> Result<(), Failure> {
-    let (Some(p), Some(fault)) = (&deps.inject, injected_fault(deps.inject.as_deref())) else { return Ok(()) };
+    let (Some(p), Some(fault)) = (&deps.inject, super::fault::injected(deps.inject.as_deref())) else { return Ok(()) };
     Err(Failure { fault, detail: format!("injected by {}", p.display()) })
 }
 
