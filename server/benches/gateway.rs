@@ -169,6 +169,7 @@ async fn main() {
             stability: "{}".into(),
             ticks: 2_000_000,
             note: None,
+            audit: None,
         })
         .await
         .unwrap();

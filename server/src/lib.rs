@@ -71,6 +71,7 @@ pub use live::camera::mjpeg::Parser as MjpegParser;
 pub use live::camera::synthetic::read_stamp as read_camera_stamp;
 pub use live::foxglove::protocol::parse_message_data;
 pub use live::wire::{decode_binary, BinaryFrame};
+pub use store::blocks::Digest as SamplesDigest;
 pub use store::{NewExperiment, Store};
 
 /// Kernel send buffer of every client connection. A fixed size turns off the kernel's

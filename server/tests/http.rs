@@ -43,7 +43,9 @@ async fn the_papers_experiment_over_http_matches_the_headless_runner() {
         let (meta, header, rows) = parse_csv(&csv.text().await.unwrap());
         assert_eq!(header, rt_core::sample::Sample::FIELDS);
         assert_eq!(rows.len(), 2500);
-        for key in ["gains", "trajectory", "payload", "plant", "seed", "generator"] {
+        for key in
+            ["gains", "trajectory", "payload", "plant", "seed", "generator", "metrics", "digest", "model_version"]
+        {
             assert!(meta.iter().any(|l| l.starts_with(&format!("{key}: "))), "metadata has {key}: {meta:?}");
         }
         // Without the comment lines: the column names, then the same rows.
@@ -70,6 +72,9 @@ async fn the_papers_experiment_over_http_matches_the_headless_runner() {
             .unwrap();
         assert_eq!(j["samples"].as_array().unwrap().len(), 2500);
         assert_eq!(j["metadata"]["seed"], 3);
+        assert_eq!(j["metadata"]["metrics"], done["metrics"]);
+        assert_eq!(j["metadata"]["digest"], done["digest"]);
+        assert!(done["digest"].as_str().unwrap().starts_with("sha256:"), "{done}");
     }
     gw.stop();
 }
@@ -536,6 +541,16 @@ fn cli_run_prints_the_headless_metrics_and_writes_the_csv() {
     let (meta, _, rows) = parse_csv(&std::fs::read_to_string(&out).unwrap());
     assert_eq!(rows.len(), 2500);
     assert!(meta.iter().any(|l| l == "seed: 4"));
+    // The metadata carries the metrics and the digest a gateway's record of this run has.
+    // Strings are written bare, everything else as JSON.
+    let line = |k: &str| {
+        meta.iter().find_map(|l| l.strip_prefix(&format!("{k}: "))).unwrap_or_else(|| panic!("{k} in {meta:?}"))
+    };
+    assert_eq!(serde_json::from_str::<Value>(line("metrics")).unwrap(), m);
+    let mut d = server::SamplesDigest::default();
+    d.update(&run_experiment(&spec).unwrap().samples);
+    assert_eq!(line("digest"), d.finish());
+    assert_eq!(line("model_version"), rt_core::MODEL_VERSION);
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_rig-gateway"))
         .args(["run", "--payload-kg", "2"])
         .output()
@@ -588,5 +603,85 @@ async fn cli_submit_waits_and_sets_the_exit_code() {
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    gw.stop();
+}
+
+/// `POST /api/v1/experiments?wait=S` (what a CI job wants): one request runs the job and
+/// answers 201 with its ended record, metrics and digest as the headless runner makes them,
+/// equal to the record read after; a bad `wait` is refused before anything is queued; with
+/// `wait=0` a realtime run comes back as it is; each submission's audit entry names its
+/// record.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_submission_that_waits_answers_with_its_ended_record() {
+    let dir = temp_dir("post-wait");
+    let gw = Gateway::start(&dir);
+    let c = gw.client();
+    let u = |p: &str| format!("{}{p}", gw.url);
+    for bad in ["61", "-1", "soon"] {
+        let r = c.post(u(&format!("/api/v1/experiments?wait={bad}"))).json(&json!({"rig": "sim"})).send().await;
+        let r = r.unwrap();
+        let s = r.status().as_u16();
+        assert_eq!(r.headers()["content-type"], "application/problem+json", "wait={bad}");
+        let v: Value = r.json().await.unwrap();
+        assert!(s == 400 || s == 422, "wait={bad}: {s} {v}");
+        assert!(v["detail"].as_str().unwrap().contains("wait"), "wait={bad}: names the field: {v}");
+    }
+    let (_, page) = get(&c, &u("/api/v1/experiments")).await;
+    assert_eq!(page["items"], json!([]), "a refused wait queued nothing: {page}");
+
+    let mut ids = Vec::new();
+    for seed in [1u64, 7, 11] {
+        let r = c
+            .post(u("/api/v1/experiments?wait=30"))
+            .json(&json!({"rig": "sim", "duration_s": 2, "seed": seed}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 201, "seed {seed}");
+        let loc = r.headers()["location"].to_str().unwrap().to_string();
+        let v: Value = r.json().await.unwrap();
+        assert_eq!(v["status"], "succeeded", "seed {seed}: {v}");
+        let id = v["id"].as_i64().unwrap();
+        assert_eq!(loc, format!("/api/v1/experiments/{id}"));
+        let spec = ExperimentSpec { duration_s: 2.0, seed, ..ExperimentSpec::default() };
+        assert_eq!(v["metrics"], metrics_of(&spec), "seed {seed}: the metrics are the headless runner's");
+        let mut d = server::SamplesDigest::default();
+        d.update(&run_experiment(&spec).unwrap().samples);
+        assert_eq!(v["digest"], d.finish(), "seed {seed}: the digest is of the headless runner's samples");
+        assert_eq!(v["model_version"], rt_core::MODEL_VERSION);
+        let (s, again) = get(&c, &u(&loc)).await;
+        assert_eq!(s, 200);
+        assert_eq!(again, v, "seed {seed}: the answer is the record as stored");
+        ids.push(id);
+    }
+
+    // wait=0: the record as it is (a realtime run takes its time).
+    let r = c
+        .post(u("/api/v1/experiments?wait=0"))
+        .json(&json!({"rig": "sim", "pacing": "realtime", "duration_s": 1}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let v: Value = r.json().await.unwrap();
+    assert!(["queued", "running"].contains(&v["status"].as_str().unwrap()), "{v}");
+    assert!(v.get("digest").is_none(), "no digest before the end: {v}");
+    let id = v["id"].as_i64().unwrap();
+    assert_eq!(wait_done(&c, &gw.url, id).await["status"], "succeeded");
+    ids.push(id);
+
+    // The audit entries, stored with each record, name the record's own id.
+    let (_, log) = get(&c, &u("/api/v1/audit")).await;
+    let targets: Vec<&str> = log
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["action"] == "experiment.submit")
+        .map(|e| e["target"].as_str().unwrap())
+        .collect();
+    for id in ids {
+        let want = format!("experiment {id} on sim");
+        assert_eq!(targets.iter().filter(|t| **t == want).count(), 1, "{want} once in {targets:?}");
+    }
     gw.stop();
 }

@@ -34,6 +34,25 @@ pub fn cpu_s(pid: &str) -> f64 {
     ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
 }
 
+/// CPU seconds of each of `pid`'s threads now, by thread id: (name, seconds). A thread that
+/// ended meanwhile is missing from a later call (its time is in [`cpu_s`] only).
+pub fn thread_cpu_s(pid: &str) -> std::collections::HashMap<String, (String, f64)> {
+    let mut out = std::collections::HashMap::new();
+    let Ok(dir) = std::fs::read_dir(format!("/proc/{pid}/task")) else { return out };
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+    for t in dir.flatten() {
+        let tid = t.file_name().to_string_lossy().into_owned();
+        let s = std::fs::read_to_string(t.path().join("stat")).unwrap_or_default();
+        let (Some(open), Some(close)) = (s.find('('), s.rfind(')')) else { continue };
+        let name = s[open + 1..close].to_string();
+        let f: Vec<&str> = s[close + 1..].split_whitespace().collect();
+        let ticks: f64 = f.get(11..13).map_or(0.0, |v| v.iter().filter_map(|x| x.parse::<f64>().ok()).sum());
+        out.insert(tid, (name, ticks / hz));
+    }
+    out
+}
+
 /// The bench binary's two roles: the driver, and (`--client`) its load in a process of its own.
 pub fn driver_or_client(driver: fn(), client: fn()) {
     if std::env::args().any(|a| a == "--client") {

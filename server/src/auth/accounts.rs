@@ -622,44 +622,46 @@ impl Accounts {
         if action == "login-failed" && self.store.space().low().is_some() {
             return;
         }
-        // Each field bounded: whatever a caller sends, an entry stays small.
-        let cut = |v: &str| match v.char_indices().nth(200) {
-            Some((i, _)) => format!("{}...", &v[..i]),
-            None => v.to_string(),
-        };
-        let row = [Some(actor), Some(action), target, origin, detail].map(|v| v.map(cut));
-        let prune = self.audits.fetch_add(1, std::sync::atomic::Ordering::Relaxed).is_multiple_of(PRUNE_EVERY);
-        let oldest = later(-24 * AUDIT_DAYS);
+        let entry = self.audit_entry(actor, action, target, origin, detail);
         let r = self
             .store
             .write(move |c| {
-                let [actor, action, target, origin, detail] = row.clone();
-                let oldest = oldest.clone();
+                let entry = entry.clone();
                 Box::pin(async move {
-                    if prune {
-                        sqlx::query("DELETE FROM audit_log WHERE at < ? OR id <= (SELECT MAX(id) FROM audit_log) - ?")
-                            .bind(oldest)
-                            .bind(AUDIT_MAX_ROWS)
-                            .execute(&mut *c)
-                            .await?;
-                    }
-                    sqlx::query(
-                        "INSERT INTO audit_log (at, actor, action, target, origin, detail) VALUES (?, ?, ?, ?, ?, ?)",
-                    )
-                    .bind(now_rfc3339())
-                    .bind(actor)
-                    .bind(action)
-                    .bind(target)
-                    .bind(origin)
-                    .bind(detail)
-                    .execute(&mut *c)
-                    .await?;
+                    crate::store::audit::write(c, &entry).await?;
                     Ok(Ok::<_, AuthError>(()))
                 })
             })
             .await;
         if let Err(e) = r {
             tracing::error!(error = %e, action, "audit log write failed");
+        }
+    }
+
+    /// The entry [`Accounts::audit`] writes, for a write that stores it itself (a
+    /// submission's, with its record: `NewExperiment::audit`). Each field is cut to 200
+    /// characters, and every [`PRUNE_EVERY`]th entry prunes the log first.
+    pub fn audit_entry(
+        &self,
+        actor: &str,
+        action: &str,
+        target: Option<&str>,
+        origin: Option<&str>,
+        detail: Option<&str>,
+    ) -> crate::store::AuditEntry {
+        // Each field bounded: whatever a caller sends, an entry stays small.
+        let cut = |v: &str| match v.char_indices().nth(200) {
+            Some((i, _)) => format!("{}...", &v[..i]),
+            None => v.to_string(),
+        };
+        let prune = self.audits.fetch_add(1, std::sync::atomic::Ordering::Relaxed).is_multiple_of(PRUNE_EVERY);
+        crate::store::AuditEntry {
+            actor: cut(actor),
+            action: cut(action),
+            target: target.map(cut),
+            origin: origin.map(cut),
+            detail: detail.map(cut),
+            prune: prune.then(|| (later(-24 * AUDIT_DAYS), AUDIT_MAX_ROWS)),
         }
     }
 

@@ -72,6 +72,10 @@ pub fn run(args: &RunArgs) -> CliResult<i32> {
         }
     };
     if let Some(path) = &args.out {
+        // The digest a gateway's record of the same run carries (ARCHITECTURE.md, "Sample blocks").
+        let mut digest = crate::store::blocks::Digest::default();
+        digest.update(&run.samples);
+        let digest = digest.finish();
         let meta = serde_json::json!({
             "generator": format!("rig-gateway {} run", env!("CARGO_PKG_VERSION")),
             "controller": req.controller,
@@ -84,6 +88,9 @@ pub fn run(args: &RunArgs) -> CliResult<i32> {
             "duration_s": req.duration_s,
             "sample_period_s": rt_core::params::TS,
             "samples": run.samples.len(),
+            "metrics": MetricsDto::from(run.metrics),
+            "digest": digest,
+            "model_version": rt_core::MODEL_VERSION,
             "units": "SI: s, rad, N m, V",
         });
         let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(|source| CliError::File {
@@ -119,35 +126,47 @@ pub async fn submit(args: &SubmitArgs) -> CliResult<i32> {
         headers.insert(reqwest::header::AUTHORIZATION, v);
     }
     let client = reqwest::Client::builder().default_headers(headers).build()?;
+    let waits = args.wait || args.out.is_some();
+    // Waiting, the submission itself waits for the end (201 and the record); a gateway from
+    // before `?wait` on a submission ignores it and answers 202, then the long-poll waits.
     let resp = client
-        .post(format!("{base}/api/v1/experiments"))
+        .post(format!("{base}/api/v1/experiments{}", if waits { "?wait=30" } else { "" }))
+        .timeout(Duration::from_secs(40))
         .json(&req)
         .send()
         .await
         .map_err(|source| CliError::Unreachable { url: base.to_string(), source })?;
     let status = resp.status();
     let body: serde_json::Value = resp.json().await.unwrap_or_default();
-    if status.as_u16() != 202 {
+    if status.as_u16() != 202 && status.as_u16() != 201 {
         eprintln!("refused ({status}): {}", body["detail"].as_str().unwrap_or(&body.to_string()));
         return Ok(2);
     }
     let id = body["id"].as_i64().ok_or(CliError::NoId)?;
     eprintln!("submitted experiment {id}");
-    if !(args.wait || args.out.is_some()) {
+    if !waits {
         println!("{}", serde_json::to_string_pretty(&body)?);
         return Ok(0);
     }
-    let view = loop {
-        let v: ExperimentView = client
-            .get(format!("{base}/api/v1/experiments/{id}?wait=30"))
-            .timeout(Duration::from_secs(40))
-            .send()
-            .await?
-            .error_for_status()?
-            .json()
-            .await?;
-        if v.status.is_terminal() {
-            break v;
+    let ended = match status.as_u16() {
+        201 => Some(serde_json::from_value::<ExperimentView>(body)?).filter(|v| v.status.is_terminal()),
+        _ => None,
+    };
+    let view = if let Some(v) = ended {
+        v
+    } else {
+        loop {
+            let v: ExperimentView = client
+                .get(format!("{base}/api/v1/experiments/{id}?wait=30"))
+                .timeout(Duration::from_secs(40))
+                .send()
+                .await?
+                .error_for_status()?
+                .json()
+                .await?;
+            if v.status.is_terminal() {
+                break v;
+            }
         }
     };
     if let Some(path) = &args.out {

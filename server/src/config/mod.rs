@@ -5,11 +5,12 @@
 //! the key and the allowed values, never a silent default.
 //!
 //! [`Config`] and its parts are here; `args.rs` holds the flags of `serve`, `file.rs` the
-//! TOML file's layout (every key of every section), and `load.rs` the merge and the
-//! validation.
+//! TOML file's layout (every key of every section), `load.rs` the merge and the
+//! validation, and `errors.rs` figment's errors said as the validation says its own.
 
 mod args;
 pub mod camera;
+mod errors;
 mod file;
 mod load;
 pub mod sso;
@@ -370,7 +371,8 @@ impl Config {
 pub enum ConfigError {
     #[error("config file {0}: no such file")]
     Missing(PathBuf),
-    #[error("configuration: {0}")]
+    /// A value of the wrong type, an unknown key or variant: said by `errors.rs`.
+    #[error("{}", errors::describe(.0))]
     Parse(Box<figment::Error>),
     #[error("{0}")]
     Invalid(String),

@@ -190,6 +190,16 @@ pub struct ExperimentView {
     /// Users the owner shared it with (they may read it).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub shared_with: Vec<String>,
+    /// SHA-256 of its samples, `sha256:` and 64 hex digits, written when it ended: what
+    /// `rig-gateway verify` and the export's metadata carry (ARCHITECTURE.md, "Sample
+    /// blocks", says what it covers). None while it runs, and for a record whose samples
+    /// did not read back whole.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub digest: Option<String>,
+    /// The simulation model's version (rt-core's `MODEL_VERSION`) it was made with: a replay
+    /// by another version may differ. None for a record from before replays existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_version: Option<String>,
     pub links: LinksDto,
 }
 

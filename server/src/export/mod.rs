@@ -131,6 +131,10 @@ pub fn metadata(row: &ExperimentRow) -> Result<serde_json::Value, StoreError> {
         Some(t) => column(row, "digital twin", t)?,
         None => serde_json::Value::Null,
     };
+    let metrics: serde_json::Value = match &row.metrics {
+        Some(m) => column(row, "metrics", m)?,
+        None => serde_json::Value::Null,
+    };
     Ok(serde_json::json!({
         "generator": format!("rig-gateway {}", env!("CARGO_PKG_VERSION")),
         "experiment": row.id,
@@ -149,6 +153,9 @@ pub fn metadata(row: &ExperimentRow) -> Result<serde_json::Value, StoreError> {
         "pacing": req["pacing"],
         "sample_period_s": rt_core::params::TS,
         "samples": row.sample_count,
+        "metrics": metrics,
+        "digest": row.digest,
+        "model_version": row.model_version,
         "units": "SI: s, rad, N m, V",
         "twin_run": req["twin"],
         "twin": twin,

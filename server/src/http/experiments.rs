@@ -12,7 +12,7 @@ use utoipa::{IntoParams, ToSchema};
 use super::access::{from, lease_epoch, require, require_owner, require_visible};
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiQuery};
-use super::records::{load, record_for, submit_as, view};
+use super::records::{check_wait, ended, load, record_for, submit_as, view};
 use crate::auth::{Principal, Scope};
 use crate::domain::ExperimentId;
 use crate::dto::{AcceptedDto, ExperimentPage, ExperimentRequest, ExperimentView, LinksDto, Status};
@@ -50,15 +50,32 @@ async fn owned(state: &AppState, p: &Principal, id: &str) -> ApiResult<(Experime
     Ok((id, row))
 }
 
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct SubmitQuery {
+    /// Run and wait: once queued, wait up to this many seconds (0..=60) for the experiment to
+    /// end, and answer 201 with its record (metrics included), as `GET
+    /// /api/v1/experiments/{id}?wait=` would; a record still queued or running when the
+    /// time is up (or the gateway shuts down) comes as it is. Without it: 202 at once.
+    #[param(minimum = 0.0, maximum = 60.0)]
+    wait: Option<f64>,
+}
+
 /// Submit an experiment.
 ///
 /// Every field but `rig` has the paper's default. The design is checked by Eq. (23) and the
-/// closed-loop poles over [0, 0.3] kg before it is queued.
+/// closed-loop poles over [0, 0.3] kg before it is queued. With `?wait=S` the one request
+/// also waits for the end (what a CI job wants: one call, then the metrics).
 #[utoipa::path(post, path = "/api/v1/experiments", tag = "experiments", request_body = ExperimentRequest,
-    params(("Lease-Epoch" = Option<u64>, Header, description = "The lease epoch from GET /api/v1/rigs a realtime run belongs to; a stale one is refused (409)")),
+    params(SubmitQuery, ("Lease-Epoch" = Option<u64>, Header, description = "The lease epoch from GET /api/v1/rigs a realtime run belongs to; a stale one is refused (409)")),
     responses(
         (status = 202, body = AcceptedDto, description = "Queued",
             headers(("location" = String, description = "The experiment's URL"))),
+        (status = 201, body = ExperimentView,
+            description = "With `wait`: the record once it ended (or as it is when the wait was up)",
+            headers(("location" = String, description = "The experiment's URL"),
+                ("lease-epoch" = Option<u64>, description = "The lease epoch of a realtime run, as `lease_epoch` of a 202"))),
         (status = 400, body = Problem, content_type = "application/problem+json", description = "Malformed JSON"),
         (status = 403, body = Problem, content_type = "application/problem+json",
             description = "A realtime run on a rig booked by someone else (the detail names the slot), or a plant that is another user's identified model"),
@@ -82,15 +99,30 @@ pub async fn submit(
     State(state): State<AppState>,
     Extension(p): Extension<Principal>,
     headers: HeaderMap,
+    ApiQuery(q): ApiQuery<SubmitQuery>,
     ApiJson(req): ApiJson<ExperimentRequest>,
 ) -> ApiResult<Response> {
     require(&p, Scope::ExperimentsWrite)?;
+    // A bad `wait` is refused before anything is queued.
+    q.wait.map(check_wait).transpose()?;
     if !state.jobs.rigs().contains_key(&req.rig) && state.fleet.is_remote(&req.rig) {
-        return super::fleet::forward_submit(&state, &p, &headers, req).await;
+        return super::fleet::forward_submit(&state, &p, &headers, req, q.wait).await;
     }
     let body = submit_as(&state, &p, lease_epoch(&headers)?, from(&p), req).await?;
     let loc = format!("/api/v1/experiments/{}", body.id);
-    Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response())
+    let Some(wait) = q.wait else {
+        return Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response());
+    };
+    // The run is queued whatever happens next: if its record cannot be read now (a storage
+    // fault), the answer is the 202 with its id, to read later.
+    let Ok(record) = ended(&state, body.id, wait).await else {
+        return Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response());
+    };
+    let mut r = (StatusCode::CREATED, [(header::LOCATION, loc)], Json(record)).into_response();
+    if let Some(e) = body.lease_epoch {
+        r.headers_mut().insert("lease-epoch", e.into());
+    }
+    Ok(r)
 }
 
 #[derive(Debug, Deserialize, IntoParams)]
@@ -266,18 +298,16 @@ pub async fn twin(
         None => row.status.as_str().to_string(),
     };
     let note = format!("carries on from experiment {id} ({ended}) on the digital twin of rig {rig:?}");
-    let a = state.jobs.submit_noted(req, &p, epoch, Some(note)).await?;
+    let target = format!("experiment {} on the twin of {rig}", crate::store::audit::NEW_ID);
+    let audit = state.accounts.audit_entry(
+        &p.name,
+        "experiment.twin",
+        Some(&target),
+        from(&p).as_deref(),
+        Some(&format!("carries on from experiment {id}")),
+    );
+    let a = state.jobs.submit_noted(req, &p, epoch, Some(note), Some(audit)).await?;
     let new = a.id;
-    state
-        .accounts
-        .audit(
-            &p.name,
-            "experiment.twin",
-            Some(&format!("experiment {new} on the twin of {rig}")),
-            from(&p).as_deref(),
-            Some(&format!("carries on from experiment {id}")),
-        )
-        .await;
     let body = AcceptedDto {
         id: new,
         status: Status::Queued,

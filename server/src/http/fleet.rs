@@ -67,16 +67,30 @@ pub async fn forward_submit(
     p: &Principal,
     headers: &HeaderMap,
     req: ExperimentRequest,
+    wait: Option<f64>,
 ) -> ApiResult<Response> {
     let rig = req.rig.clone();
     let body = json!({"request": req, "lease_epoch": super::access::lease_epoch(headers)?});
     let a = state.fleet.forward(p, &rig, state.fleet.keys.forward(&rig), "submit", body).await?;
-    let mut r = relay(&rig, a.clone(), |b| fleet_ids(&rig, b));
-    if a.status == 202 {
-        if let Some(id) = a.body["id"].as_i64() {
-            if let Ok(v) = format!("/api/v1/experiments/{rig}:{id}").parse() {
-                r.headers_mut().insert(header::LOCATION, v);
+    let id = a.body["id"].as_i64().filter(|_| a.status == 202);
+    let mut r = match (id, wait) {
+        // Run and wait: the owner's record once it ended, as the long-poll gets it.
+        // If that read fails, the submission's own answer (202, its id) is the answer.
+        (Some(id), Some(w)) => match forward_get(state, p, &rig, id, Some(w)).await {
+            Ok(mut r) if r.status() == StatusCode::OK => {
+                *r.status_mut() = StatusCode::CREATED;
+                if let Some(e) = a.body["lease_epoch"].as_u64() {
+                    r.headers_mut().insert("lease-epoch", e.into());
+                }
+                r
             }
+            _ => relay(&rig, a, |b| fleet_ids(&rig, b)),
+        },
+        _ => relay(&rig, a, |b| fleet_ids(&rig, b)),
+    };
+    if let Some(id) = id {
+        if let Ok(v) = format!("/api/v1/experiments/{rig}:{id}").parse() {
+            r.headers_mut().insert(header::LOCATION, v);
         }
     }
     Ok(r)

@@ -19,7 +19,7 @@ pub(crate) async fn load(state: &AppState, id: ExperimentId) -> ApiResult<Experi
 
 /// Record `id`'s view now.
 pub(crate) async fn view(state: &AppState, id: ExperimentId) -> ApiResult<ExperimentView> {
-    Ok(state.jobs.view(load(state, id).await?).await?)
+    state.jobs.view_id(id).await?.ok_or_else(|| ApiError::NotFound(format!("no experiment {id}")))
 }
 
 /// A submission by `p` (from HTTP, or forwarded by another gateway of the fleet).
@@ -42,13 +42,10 @@ pub(crate) async fn submit_as(
         None => req.owner = Some(p.name.clone()),
     }
     crate::workflow::identify::resolve(state.jobs.store(), &mut req.plant, p).await?;
-    let rig = req.rig.clone();
-    let a = state.jobs.submit(req, p, lease_epoch).await?;
+    let target = format!("experiment {} on {}", crate::store::audit::NEW_ID, req.rig);
+    let audit = state.accounts.audit_entry(&p.name, "experiment.submit", Some(&target), from.as_deref(), None);
+    let a = state.jobs.submit_noted(req, p, lease_epoch, None, Some(audit)).await?;
     let id = a.id;
-    state
-        .accounts
-        .audit(&p.name, "experiment.submit", Some(&format!("experiment {id} on {rig}")), from.as_deref(), None)
-        .await;
     Ok(AcceptedDto {
         id,
         status: Status::Queued,
@@ -72,21 +69,33 @@ pub(crate) async fn record_for(
     let row = load(state, id).await?;
     require_visible(state, p, &row.owner, id).await?;
     if let Some(w) = wait {
-        if !(0.0..=60.0).contains(&w) {
-            return Err(ApiError::invalid("wait", format!("must be a number of seconds in [0, 60], got {w}")));
-        }
+        check_wait(w)?;
         if !row.status.is_terminal() {
-            if let Some(h) = state.jobs.handle(id) {
-                let mut rx = h.status.subscribe();
-                let mut closing = state.jobs.closing();
-                let _waiting = state.jobs.long_poll();
-                tokio::select! {
-                    _ = tokio::time::timeout(Duration::from_secs_f64(w), rx.wait_for(|s| s.is_terminal())) => {}
-                    _ = closing.wait_for(|c| *c) => {}
-                }
-            }
-            return view(state, id).await;
+            return ended(state, id, w).await;
         }
     }
     Ok(state.jobs.view(row).await?)
+}
+
+/// A long-poll's `wait`: seconds in [0, 60].
+pub(crate) fn check_wait(w: f64) -> ApiResult<()> {
+    if !(0.0..=60.0).contains(&w) {
+        return Err(ApiError::invalid("wait", format!("must be a number of seconds in [0, 60], got {w}")));
+    }
+    Ok(())
+}
+
+/// Record `id`'s view once it has ended, `wait` seconds passed or the gateway shuts down,
+/// whichever is first. For a record the caller may see.
+pub(crate) async fn ended(state: &AppState, id: ExperimentId, wait: f64) -> ApiResult<ExperimentView> {
+    if let Some(h) = state.jobs.handle(id) {
+        let mut rx = h.status.subscribe();
+        let mut closing = state.jobs.closing();
+        let _waiting = state.jobs.long_poll();
+        tokio::select! {
+            _ = tokio::time::timeout(Duration::from_secs_f64(wait), rx.wait_for(|s| s.is_terminal())) => {}
+            _ = closing.wait_for(|c| *c) => {}
+        }
+    }
+    view(state, id).await
 }

@@ -18,7 +18,7 @@ use crate::dto::{DerivedGainsDto, ExperimentRequest, RunMode, StabilityDto};
 use crate::live::wire::EventFrame;
 use crate::rig::Rig;
 use crate::store::space::record_bytes;
-use crate::store::NewExperiment;
+use crate::store::{AuditEntry, NewExperiment};
 
 /// What an admitted submission got: its id and place, and what the gate found.
 #[derive(Debug, Clone)]
@@ -56,18 +56,22 @@ impl Jobs {
         self.lease_for(rig, who, lease_epoch).map(|(_, e)| e)
     }
 
-    /// Validates, stores and queues a request by `who` (staff: no quota binds them, and they
-    /// drive a booked rig too), under the lease epoch the client believes in.
+    /// [`Jobs::submit_noted`] without a note or an audit entry (the unit tests').
+    #[cfg(test)]
     pub async fn submit(
         &self,
         req: ExperimentRequest,
         who: &Principal,
         lease_epoch: Option<u64>,
     ) -> JobResult<Admitted> {
-        self.submit_noted(req, who, lease_epoch, None).await
+        self.submit_noted(req, who, lease_epoch, None, None).await
     }
 
-    /// [`Jobs::submit`], with the detail of the record's first status (`note`).
+    /// Validates, stores and queues a request by `who` (staff: no quota binds them, and they
+    /// drive a booked rig too), under the lease epoch the client believes in, with the
+    /// detail of the record's first status (`note`) and the
+    /// audit-log entry of the submission (stored with the record, in one transaction; the
+    /// new record's id is written where its target says [`crate::store::audit::NEW_ID`]).
     ///
     /// The request is checked in this order, each refusal naming its field: the rig, the
     /// request itself ([`Jobs::checked_spec`]), the lease, the mounted payload, the stability
@@ -79,6 +83,7 @@ impl Jobs {
         who: &Principal,
         lease_epoch: Option<u64>,
         note: Option<String>,
+        audit: Option<AuditEntry>,
     ) -> JobResult<Admitted> {
         let t0 = std::time::Instant::now();
         if self.shutting_down.load(Ordering::Acquire) {
@@ -136,6 +141,7 @@ impl Jobs {
             stability: to_json(&stab)?,
             ticks: spec.ticks(),
             note,
+            audit,
         };
         // Room on disk for the whole record, its video too, promised before the row exists.
         let video = match (req.pacing, rig.camera()) {

@@ -14,8 +14,10 @@ use super::sim_thread::SimThread;
 use crate::dto::{Status, TimingDto};
 use crate::store::{Fault, Recorder};
 
-/// Samples per store batch from a batch worker.
-const BATCH: usize = 1000;
+/// Samples per store batch from a batch worker: five blocks, so that a run of up to 10 s is
+/// one write of the writer (issue 30: each is a round trip to SQLite's thread), and a long
+/// one holds at most this many in memory.
+const BATCH: usize = 5 * crate::store::blocks::BLOCK;
 
 impl Jobs {
     /// The arm's model and observer design (`Prepared::new(spec)`), built once per arm.

@@ -10,7 +10,7 @@ use crate::auth::Principal;
 use crate::domain::ExperimentId;
 use crate::dto::{ExperimentView, LinksDto, Status, StatusChangeDto};
 use crate::store::rows::column;
-use crate::store::ExperimentRow;
+use crate::store::{ExperimentRow, Viewed};
 
 impl Jobs {
     /// Whether `who` may read stored experiment `id` of `owner`, by the one visibility rule
@@ -23,6 +23,16 @@ impl Jobs {
     /// The API's view of a stored experiment.
     pub async fn view(&self, row: ExperimentRow) -> JobResult<ExperimentView> {
         let history = self.store().history(row.id).await?;
+        let shared_with = self.store().shares(row.id).await?;
+        self.view_of(Viewed { row, history, shared_with })
+    }
+
+    /// Record `id`'s view, read in one go; `None` if there is no such record.
+    pub async fn view_id(&self, id: ExperimentId) -> JobResult<Option<ExperimentView>> {
+        self.store().get_viewed(id).await?.map(|v| self.view_of(v)).transpose()
+    }
+
+    fn view_of(&self, Viewed { row, history, shared_with }: Viewed) -> JobResult<ExperimentView> {
         let live = self.handle(row.id);
         let progress = match (&live, row.status) {
             (_, Status::Succeeded) => 1.0,
@@ -56,7 +66,9 @@ impl Jobs {
                 .into_iter()
                 .map(|(status, at, detail)| StatusChangeDto { status, at, detail })
                 .collect(),
-            shared_with: self.store().shares(row.id).await?,
+            shared_with,
+            digest: row.digest.clone(),
+            model_version: row.model_version.clone(),
             links: LinksDto::new(row.id),
         })
     }

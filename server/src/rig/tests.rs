@@ -32,6 +32,7 @@ async fn an_experiment_that_ends_between_two_pumps_keeps_every_sample() {
         stability: "{}".into(),
         ticks: spec.ticks(),
         note: None,
+        audit: None,
     };
     let id = store.insert(new).await.unwrap();
 

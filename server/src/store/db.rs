@@ -30,7 +30,7 @@ use super::checkpointer::{checkpointer, CheckpointTimes, CheckpointerDeps};
 use super::error::{StoreError, StoreResult};
 use super::fault::{Fault, Health};
 use super::ops::{Ack, ExecFn, WriteOp};
-use super::rows::{ExperimentRow, Finish, ListFilter, NewExperiment};
+use super::rows::{ExperimentRow, Finish, ListFilter, NewExperiment, Viewed};
 use super::space::{Space, Ticket};
 use super::writer::{writer, CommitTimes, OpTimes, WriterDeps};
 use crate::domain::{ExperimentId, Status};
@@ -177,7 +177,13 @@ impl Store {
         sqlx::query(&format!("PRAGMA application_id = {}", super::integrity::APPLICATION_ID))
             .execute(&mut conn)
             .await?;
-        let pool = SqlitePoolOptions::new().max_connections(8).connect_with(opts.clone().read_only(true)).await?;
+        // No ping before each read (sqlx's default): a connection to a local file does not go
+        // stale, and the ping was one more round trip to its thread per read (issue 30).
+        let pool = SqlitePoolOptions::new()
+            .max_connections(8)
+            .test_before_acquire(false)
+            .connect_with(opts.clone().read_only(true))
+            .await?;
         let (tx, rx) = mpsc::channel(1024);
         let commits: CommitTimes = Arc::new(Mutex::new(Histogram::default()));
         let op_times = Arc::new(OpTimes::default());
@@ -417,6 +423,35 @@ impl Store {
     pub async fn get(&self, id: ExperimentId) -> StoreResult<Option<ExperimentRow>> {
         let row = sqlx::query("SELECT * FROM experiments WHERE id = ?").bind(id).fetch_optional(&self.pool).await?;
         Ok(row.map(|r| to_row(&r)).transpose()?)
+    }
+
+    /// A record with its status history and who it is shared with ([`Store::get`],
+    /// [`Store::history`], [`Store::shares`]) in one read: what a record's view needs, read
+    /// once per long-poll's answer (issue 30: each read is two thread hand-offs).
+    pub async fn get_viewed(&self, id: ExperimentId) -> StoreResult<Option<Viewed>> {
+        let row = sqlx::query(
+            "SELECT e.*, \
+             (SELECT json_group_array(json_array(status, at, detail)) FROM \
+               (SELECT status, at, detail FROM status_history WHERE experiment_id = e.id ORDER BY rowid)) AS history_json, \
+             (SELECT json_group_array(user) FROM \
+               (SELECT user FROM experiment_shares WHERE experiment_id = e.id ORDER BY user)) AS shares_json \
+             FROM experiments e WHERE e.id = ?",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?;
+        let Some(r) = row else { return Ok(None) };
+        let corrupt =
+            |what: &'static str, e: serde_json::Error| StoreError::Corrupt { id: id.0, what, detail: e.to_string() };
+        let history: Vec<(String, String, Option<String>)> =
+            serde_json::from_str(r.try_get("history_json")?).map_err(|e| corrupt("status history", e))?;
+        let shared_with: Vec<String> =
+            serde_json::from_str(r.try_get("shares_json")?).map_err(|e| corrupt("shares", e))?;
+        Ok(Some(Viewed {
+            row: to_row(&r)?,
+            history: history.into_iter().map(|(s, at, d)| (s.parse().unwrap_or(Status::Failed), at, d)).collect(),
+            shared_with,
+        }))
     }
 
     pub async fn history(&self, id: ExperimentId) -> StoreResult<Vec<(Status, String, Option<String>)>> {

@@ -10,6 +10,7 @@ use rt_core::sample::Sample;
 use sqlx::{Connection, SqliteConnection};
 use tokio::sync::oneshot;
 
+use super::audit;
 use super::blocks::{decode, Batch, Block, Digest, BLOCK};
 use super::error::StoreError;
 use super::rows::{Finish, NewExperiment};
@@ -76,6 +77,13 @@ impl std::fmt::Debug for WriteOp {
         f.write_str("WriteOp")
     }
 }
+
+/// A new record and its first status; binds rig, owner, pacing, request, derived, stability,
+/// ticks, version, created_at, model_version, then the status's at and detail.
+const INSERT_EXPERIMENT: &str =
+    "INSERT INTO experiments (rig, owner, pacing, status, request, derived, stability, ticks, version, created_at, \
+     model_version) VALUES (?, ?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?) RETURNING id; \
+     INSERT INTO status_history (experiment_id, at, status, detail) VALUES (last_insert_rowid(), ?, 'queued', ?)";
 
 const INSERT_SAMPLES: &str =
     "INSERT INTO sample_blocks (experiment_id, first_seq, count, data, layout) VALUES (?, ?, ?, ?, ?)";
@@ -232,30 +240,38 @@ async fn apply_record(
     match op {
         WriteOp::Insert(e, _) => {
             let now = now_rfc3339();
-            let id: i64 = sqlx::query_scalar(
-                "INSERT INTO experiments (rig, owner, pacing, status, request, derived, stability, ticks, version, created_at, \
-                 model_version) VALUES (?, ?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?) RETURNING id; \
-                 INSERT INTO status_history (experiment_id, at, status, detail) \
-                 VALUES (last_insert_rowid(), ?, 'queued', ?)",
-            )
-            .bind(&e.rig)
-            .bind(&e.owner)
-            .bind(&e.pacing)
-            .bind(&e.request)
-            .bind(&e.derived)
-            .bind(&e.stability)
-            .bind(e.ticks as i64)
-            .bind(env!("CARGO_PKG_VERSION"))
-            .bind(&now)
-            .bind(rt_core::MODEL_VERSION)
-            .bind(&now)
-            .bind(e.note.as_deref())
+            // The record, its first status and its submission's audit entry: one round trip.
+            let mut sql = String::from(INSERT_EXPERIMENT);
+            // (A DELETE leaves last_insert_rowid() alone: the entry still finds the record.)
+            if let Some(a) = &e.audit {
+                if a.prune.is_some() {
+                    sql.push_str("; ");
+                    sql.push_str(audit::PRUNE);
+                }
+                sql.push_str("; ");
+                sql.push_str(audit::INSERT_FOR_NEW);
+            }
+            let mut q = sqlx::query_scalar::<_, i64>(&sql)
+                .bind(&e.rig)
+                .bind(&e.owner)
+                .bind(&e.pacing)
+                .bind(&e.request)
+                .bind(&e.derived)
+                .bind(&e.stability)
+                .bind(e.ticks as i64)
+                .bind(env!("CARGO_PKG_VERSION"))
+                .bind(&now)
+                .bind(rt_core::MODEL_VERSION)
+                .bind(&now)
+                .bind(e.note.as_deref());
+            if let Some(a) = &e.audit {
+                if let Some((oldest, keep)) = &a.prune {
+                    q = q.bind(oldest).bind(*keep);
+                }
+                q = q.bind(now.clone()).bind(&a.actor).bind(&a.action).bind(&a.target).bind(&a.origin).bind(&a.detail);
+            }
             // Every statement runs (fetch_all: a fetch_one would stop after the first row).
-            .fetch_all(&mut *conn)
-            .await?
-            .first()
-            .copied()
-            .ok_or(sqlx::Error::RowNotFound)?;
+            let id = q.fetch_all(&mut *conn).await?.first().copied().ok_or(sqlx::Error::RowNotFound)?;
             Ok(Some(id))
         }
         WriteOp::Model(experiment, owner, model, _) => {

@@ -17,6 +17,18 @@ pub struct NewExperiment {
     pub ticks: u64,
     /// Detail of its first ("queued") status, e.g. which run a twin run carries on from.
     pub note: Option<String>,
+    /// The audit-log entry of its submission, stored in the same transaction.
+    pub audit: Option<super::AuditEntry>,
+}
+
+/// A record with what its view shows beside it ([`super::Store::get_viewed`]).
+#[derive(Debug, Clone)]
+pub struct Viewed {
+    pub row: ExperimentRow,
+    /// (status, at, detail), oldest first.
+    pub history: Vec<(Status, String, Option<String>)>,
+    /// Who it is shared with, by name.
+    pub shared_with: Vec<String>,
 }
 
 /// An experiment row.

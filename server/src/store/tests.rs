@@ -193,6 +193,7 @@ async fn new_record(store: &Store) -> crate::domain::ExperimentId {
             stability: "{}".into(),
             ticks: 3000,
             note: None,
+            audit: None,
         })
         .await
         .expect("insert")
@@ -304,4 +305,55 @@ async fn a_block_that_does_not_decode_closes_its_record_without_a_digest_and_no_
     assert!(matches!(e, StoreError::Corrupt { what: "sample block", .. }), "{e}");
     // The next record is unaffected.
     assert_eq!(record_in(&store, &[(0, 500)]).await.len(), 71);
+}
+
+/// (actor, target, origin) of an audit entry.
+type AuditRow = (String, Option<String>, Option<String>);
+
+/// A submission's audit entry is written by the record's insert: it names the new record's
+/// id, and when it prunes, the pruning runs before it (never removing the entry itself).
+#[tokio::test(flavor = "multi_thread")]
+async fn a_records_audit_entry_is_stored_with_it_and_names_its_id() {
+    let dir = TempDir::new("store-audit-entry");
+    let store = Store::open(&dir.0).await.expect("store");
+    let entry = |prune: Option<(String, i64)>| super::AuditEntry {
+        actor: "ada".into(),
+        action: "experiment.submit".into(),
+        target: Some(format!("experiment {} on sim", super::audit::NEW_ID)),
+        origin: Some("10.0.0.7".into()),
+        detail: None,
+        prune,
+    };
+    let insert = |audit| {
+        store.insert(super::NewExperiment {
+            rig: "sim".into(),
+            owner: "ada".into(),
+            pacing: "batch".into(),
+            request: "{}".into(),
+            derived: "{}".into(),
+            stability: "{}".into(),
+            ticks: 10,
+            note: None,
+            audit: Some(audit),
+        })
+    };
+    let plain = new_record(&store).await;
+    let a = insert(entry(None)).await.expect("insert");
+    let b = insert(entry(None)).await.expect("insert");
+    assert!(plain.0 < a.0 && a.0 < b.0);
+    let rows = || async {
+        let r: Result<Vec<AuditRow>, _> =
+            sqlx::query_as("SELECT actor, target, origin FROM audit_log ORDER BY id").fetch_all(store.reader()).await;
+        r.expect("read")
+    };
+    let on = |id: crate::domain::ExperimentId| Some(format!("experiment {id} on sim"));
+    assert_eq!(
+        rows().await,
+        [("ada".into(), on(a), Some("10.0.0.7".into())), ("ada".into(), on(b), Some("10.0.0.7".into()))],
+        "one entry per audited record, each naming its own id; none for the record without one"
+    );
+    // Pruning everything older than an hour from now, or beyond the newest one: only the
+    // new entry stays.
+    let c = insert(entry(Some((crate::time::hours_ago(-1), 1)))).await.expect("insert");
+    assert_eq!(rows().await, [("ada".into(), on(c), Some("10.0.0.7".into()))]);
 }
