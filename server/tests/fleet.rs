@@ -131,6 +131,22 @@ async fn three_gateways_through_a_router() {
     // The twin of both refusals: each reads their own, and the admin reads both.
     assert_eq!(get(&ana, &rec_of(&fid)).await.0, 200);
     assert_eq!(get(&admins[0], &rec_of(&bid)).await.0, 200);
+    // Submit and wait through the hub: 201 and the owner's ended record, under its fleet id.
+    let r = ben
+        .post(format!("{}/api/v1/experiments?wait=30", urls[0]))
+        .json(&json!({"rig": "armB", "duration_s": 0.5}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let loc = r.headers()["location"].to_str().unwrap().to_string();
+    let v: Value = r.json().await.unwrap();
+    assert_eq!((v["status"].as_str(), v["owner"].as_str()), (Some("succeeded"), Some("ben")), "{v}");
+    let wid = v["id"].as_str().unwrap();
+    assert!(wid.starts_with("armB:"), "{v}");
+    assert_eq!(loc, format!("/api/v1/experiments/{wid}"));
+    assert!(v["digest"].as_str().unwrap().starts_with("sha256:"), "{v}");
+    assert_eq!(get(&ben, &rec_of(wid)).await.1, v, "the answer is the record as its owner stores it");
     // A bad request is refused by the owner, with its problem relayed.
     let (st, p) =
         post(&ana, &format!("{}/api/v1/experiments", urls[0]), &json!({"rig": "armB", "duration_s": 1000})).await;
