@@ -64,11 +64,14 @@ fn one(e: &figment::Error) -> String {
         }
         words(expected)
     };
+    // A file that is not TOML at all has no key to name.
+    let at = if key.is_empty() { source.trim_start().to_string() } else { format!("{key}{source}") };
+    let at = if at.is_empty() { String::new() } else { format!(" {at}") };
     match &e.kind {
         Kind::InvalidType(actual, expected) | Kind::InvalidValue(actual, expected) => {
-            format!("configuration: {key}{source}: must be {}, got {}", wanted(expected), got(actual, expected))
+            format!("configuration:{at}: must be {}, got {}", wanted(expected), got(actual, expected, from_env))
         }
-        other => format!("configuration: {key}{source}: {other}"),
+        other => format!("configuration:{at}: {other}"),
     }
 }
 
@@ -110,21 +113,27 @@ fn words(expected: &str) -> String {
         "f32" | "f64" => "a number".into(),
         "a boolean" | "bool" => "true or false".into(),
         "a string" => "a string (in quotes)".into(),
-        e => e.to_string(),
+        e if e.starts_with("a ") || e.starts_with("an ") || e.starts_with("one of") => e.to_string(),
+        e if e.starts_with(['a', 'e', 'i', 'o', 'u']) => format!("an {e}"),
+        e => format!("a {e}"),
     }
 }
 
-/// What the key got, in words.
-fn got(a: &Actual, expected: &str) -> String {
+/// What the key got, in words. The quotes hint is for a number written in quotes in the
+/// file (`batch_nice = "3"`); an environment variable's value has none.
+fn got(a: &Actual, expected: &str, from_env: bool) -> String {
     let numeric = is_integer(expected) || matches!(expected, "f32" | "f64");
     match a {
-        Actual::Str(s) if numeric => format!("the string {s:?} (a number goes without quotes)"),
+        Actual::Str(s) if numeric && !from_env && s.trim().parse::<f64>().is_ok() => {
+            format!("the string {s:?} (a number goes without quotes)")
+        }
         Actual::Str(s) => format!("the string {s:?}"),
-        Actual::Float(v) => format!("the number {v}"),
+        // `1e3` is a float to TOML: written so (1000.0), not as the integer it looks like.
+        Actual::Float(v) => format!("the number {v:?}"),
         Actual::Unsigned(v) => format!("the number {v}"),
         Actual::Signed(v) => format!("the number {v}"),
-        Actual::Bool(v) => format!("{v}"),
-        other => other.to_string(),
+        Actual::Bool(v) => format!("the boolean {v}"),
+        other => format!("a {other}"),
     }
 }
 
@@ -152,16 +161,20 @@ mod tests {
             ),
             (
                 "[[rigs]]\nid = \"a\"\ncpu = \"one\"\n",
-                "rigs[0].cpu (in F): must be an integer, a CPU of this machine (0 is the first), got the string \
-                 \"one\" (a number goes without quotes)",
+                "rigs[0].cpu (in F): must be an integer, a CPU of this machine (0 is the first), got the string \"one\"",
             ),
             ("[storage]\nretention_days = 1.5\n", "storage.retention_days (in F): must be an integer in [1, 36500], got the number 1.5"),
             (
-                "[limits]\nhold_s = \"long\"\n",
-                "limits.hold_s (in F): must be a number in [0, 10], got the string \"long\" (a number goes without quotes)",
+                "[limits]\nhold_s = \"0.5\"\n",
+                "limits.hold_s (in F): must be a number in [0, 10], got the string \"0.5\" (a number goes without quotes)",
             ),
-            ("[[rigs]]\nid = \"a\"\n[[rigs]]\nid = \"b\"\nspin_us = true\n", "rigs[1].spin_us (in F): must be an integer in [0, 500], got true"),
-            ("listen = 8080\n", "listen (in F): must be "),
+            (
+                "[[rigs]]\nid = \"a\"\n[[rigs]]\nid = \"b\"\nspin_us = true\n",
+                "rigs[1].spin_us (in F): must be an integer in [0, 500], got the boolean true",
+            ),
+            ("listen = 8080\n", "listen (in F): must be a socket address, got the number 8080"),
+            ("heartbeat_ms = 1e3\n", "heartbeat_ms (in F): must be an integer in [100, 60000], got the number 1000.0"),
+            ("batch_nice = 99999999999999999999\n", "(in F): TOML parse error"),
         ] {
             let (e, f) = refused(&dir, toml);
             let want = format!("configuration: {}", want.replace('F', &f));

@@ -29,6 +29,11 @@ use crate::live::keys::Keys;
 /// How long a forwarded request may take before the fleet gateway gives up.
 pub const FORWARD_TIMEOUT: Duration = Duration::from_secs(15);
 
+/// The longest long-poll (`wait`) a forwarded read or submission waits at the owner: well
+/// inside [`FORWARD_TIMEOUT`], so that the owner's answer (the record as it is then) comes
+/// back rather than a timeout. A client that asked for longer asks again.
+pub const FORWARDED_WAIT_MAX_S: f64 = 10.0;
+
 /// A rig as its gateway describes it to the fleet (public: no user names).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Descriptor {

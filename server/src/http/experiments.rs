@@ -58,6 +58,7 @@ pub struct SubmitQuery {
     /// end, and answer 201 with its record (metrics included), as `GET
     /// /api/v1/experiments/{id}?wait=` would; a record still queued or running when the
     /// time is up (or the gateway shuts down) comes as it is. Without it: 202 at once.
+    /// Through a fleet hub, a run on another gateway waits at most 10 s per request.
     #[param(minimum = 0.0, maximum = 60.0)]
     wait: Option<f64>,
 }
@@ -115,8 +116,12 @@ pub async fn submit(
     };
     // The run is queued whatever happens next: if its record cannot be read now (a storage
     // fault), the answer is the 202 with its id, to read later.
-    let Ok(record) = ended(&state, body.id, wait).await else {
-        return Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response());
+    let record = match ended(&state, body.id, wait).await {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::warn!(id = body.id.0, error = %e, "a submission's wait ended without its record: answered 202");
+            return Ok((StatusCode::ACCEPTED, [(header::LOCATION, loc)], Json(body)).into_response());
+        }
     };
     let mut r = (StatusCode::CREATED, [(header::LOCATION, loc)], Json(record)).into_response();
     if let Some(e) = body.lease_epoch {

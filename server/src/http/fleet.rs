@@ -84,7 +84,14 @@ pub async fn forward_submit(
                 }
                 r
             }
-            _ => relay(&rig, a, |b| fleet_ids(&rig, b)),
+            other => {
+                let why = match other {
+                    Ok(r) => format!("the owner answered {}", r.status()),
+                    Err(e) => e.to_string(),
+                };
+                tracing::warn!(rig, id, why, "a forwarded submission's wait ended without its record: answered 202");
+                relay(&rig, a, |b| fleet_ids(&rig, b))
+            }
         },
         _ => relay(&rig, a, |b| fleet_ids(&rig, b)),
     };
@@ -104,6 +111,7 @@ pub async fn forward_get(
     id: i64,
     wait: Option<f64>,
 ) -> ApiResult<Response> {
+    let wait = wait.map(|w| w.min(crate::fleet::FORWARDED_WAIT_MAX_S));
     let a = state.fleet.forward(p, rig, state.fleet.keys.forward(rig), "get", json!({"id": id, "wait": wait})).await?;
     Ok(relay(rig, a, |b| fleet_ids(rig, b)))
 }

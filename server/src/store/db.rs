@@ -431,10 +431,10 @@ impl Store {
     pub async fn get_viewed(&self, id: ExperimentId) -> StoreResult<Option<Viewed>> {
         let row = sqlx::query(
             "SELECT e.*, \
-             (SELECT json_group_array(json_array(status, at, detail)) FROM \
-               (SELECT status, at, detail FROM status_history WHERE experiment_id = e.id ORDER BY rowid)) AS history_json, \
-             (SELECT json_group_array(user) FROM \
-               (SELECT user FROM experiment_shares WHERE experiment_id = e.id ORDER BY user)) AS shares_json \
+             (SELECT json_group_array(json_array(status, at, detail) ORDER BY rowid) FROM status_history \
+               WHERE experiment_id = e.id) AS history_json, \
+             (SELECT json_group_array(user ORDER BY user) FROM experiment_shares \
+               WHERE experiment_id = e.id) AS shares_json \
              FROM experiments e WHERE e.id = ?",
         )
         .bind(id)
