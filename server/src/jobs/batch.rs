@@ -14,10 +14,11 @@ use super::sim_thread::SimThread;
 use crate::dto::{Status, TimingDto};
 use crate::store::{Fault, Recorder};
 
-/// Samples per store batch from a batch worker: five blocks, so that a run of up to 10 s is
-/// one write of the writer (issue 30: each is a round trip to SQLite's thread), and a long
-/// one holds at most this many in memory.
-const BATCH: usize = 5 * crate::store::blocks::BLOCK;
+/// Samples per store batch from a batch worker: three blocks, so that the paper's 5 s run
+/// is one write of the writer (issue 30: each is a round trip to SQLite's thread). The
+/// writer's queue holds 1 024 writes, so a stalled disk holds at most about 170 MB of them
+/// (56 bytes a sample), three times what one block a write did.
+const BATCH: usize = 3 * crate::store::blocks::BLOCK;
 
 impl Jobs {
     /// The arm's model and observer design (`Prepared::new(spec)`), built once per arm.
