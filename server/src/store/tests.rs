@@ -183,6 +183,14 @@ async fn the_checkpointer_copies_the_log_beside_the_writer_and_a_stop_still_empt
 }
 
 async fn new_record(store: &Store) -> crate::domain::ExperimentId {
+    record_with(store, None).await.expect("insert")
+}
+
+/// A batch record of 3 000 ticks, with `audit` as its submission's entry.
+async fn record_with(
+    store: &Store,
+    audit: Option<super::AuditEntry>,
+) -> Result<crate::domain::ExperimentId, StoreError> {
     store
         .insert(super::NewExperiment {
             rig: "sim".into(),
@@ -193,10 +201,9 @@ async fn new_record(store: &Store) -> crate::domain::ExperimentId {
             stability: "{}".into(),
             ticks: 3000,
             note: None,
-            audit: None,
+            audit,
         })
         .await
-        .expect("insert")
 }
 
 /// A succeeded end with nothing else.
@@ -324,19 +331,7 @@ async fn a_records_audit_entry_is_stored_with_it_and_names_its_id() {
         detail: None,
         prune,
     };
-    let insert = |audit| {
-        store.insert(super::NewExperiment {
-            rig: "sim".into(),
-            owner: "ada".into(),
-            pacing: "batch".into(),
-            request: "{}".into(),
-            derived: "{}".into(),
-            stability: "{}".into(),
-            ticks: 10,
-            note: None,
-            audit: Some(audit),
-        })
-    };
+    let insert = |audit| record_with(&store, Some(audit));
     let plain = new_record(&store).await;
     let a = insert(entry(None)).await.expect("insert");
     let b = insert(entry(None)).await.expect("insert");
