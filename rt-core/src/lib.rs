@@ -13,6 +13,8 @@
 //!   [`controller`] (PD, IRC, IRC-classic; Eq. 10, 14, 19), [`observer`] (tip estimate).
 //! * Experiments: [`experiment`] (`ExperimentSpec`, the per-tick `Pipeline`),
 //!   [`runner`] (headless runs), [`metrics`] (settling, overshoot, residual vibration).
+//! * [`kernel`]: x' = gam u + Phi x, the product the plant and the observer spend their
+//!   time in, compiled per model size.
 //! * Analysis: [`analysis`] (modes, Eq. 23, closed-loop poles and FRFs, Welch H1).
 //! * Real time: [`rt`] (the loop, its messages, the `Backend` trait, clock, doorbell, safety
 //!   supervisor, timing histograms, the loop thread).
@@ -30,6 +32,7 @@ pub mod controller;
 pub mod error;
 pub mod experiment;
 pub mod filter;
+pub mod kernel;
 pub mod metrics;
 pub mod model;
 pub mod observer;

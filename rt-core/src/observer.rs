@@ -11,6 +11,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use crate::kernel::{self, Bias};
 use crate::model::ModalModel;
 use crate::params::{ArmParams, SensorParams, TS};
 use crate::signals::Measurement;
@@ -148,23 +149,9 @@ impl Observer {
         }
         let est = self.c_tip.iter().zip(&self.x).map(|(c, x)| c * x).sum();
         let u = self.nk * applied_v;
-        // x' = gam u + (Phi x), each row's sum from its first term in the row's order (what
-        // `Iterator::sum`, a fold from -0.0, gives: -0.0 + a is a, bit for bit), done column
-        // by column for every row at once so that it vectorises (issue 30).
-        let mut cols = self.phi.chunks_exact(self.m).zip(&self.x);
-        if let Some((col, &x0)) = cols.next() {
-            for (t, p) in self.tmp.iter_mut().zip(col) {
-                *t = p * x0;
-            }
-        }
-        for (col, &xj) in cols {
-            for (t, p) in self.tmp.iter_mut().zip(col) {
-                *t += p * xj;
-            }
-        }
-        for (t, g) in self.tmp.iter_mut().zip(&self.gam) {
-            *t += g * u; // IEEE addition commutes exactly: gam u + sum, as before
-        }
+        // x' = (Phi x) + gam u, each row's sum from its first term in the row's order (what
+        // `Iterator::sum`, a fold from -0.0, gives: -0.0 + a is a, bit for bit), then gam u.
+        kernel::affine(&mut self.tmp, &self.phi, &self.x, &self.gam, u, Bias::Last);
         std::mem::swap(&mut self.x, &mut self.tmp);
         est
     }

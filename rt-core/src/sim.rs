@@ -11,6 +11,7 @@
 //! Nothing here allocates after construction.
 
 use crate::error::ParamError;
+use crate::kernel::{self, Bias};
 use crate::model::ModalModel;
 use crate::params::{ArmParams, Payload, PlantPreset, SensorParams, TS};
 use crate::rng::Rng;
@@ -30,6 +31,21 @@ const STICK_BAND: f64 = 2e-3;
 /// Default substeps per tick (0.5 ms each).
 pub const DEFAULT_SUBSTEPS: usize = 4;
 
+/// exp(-r2), with the value it rounds to past the double's range given at once: libm's
+/// exp takes a slow path for a result that underflows, which a joint moving at speed (far
+/// out on the Stribeck curve) hits on every substep. exp(-x) is +0.0 from x = 745.2 on.
+#[inline]
+fn stribeck_decay(r2: f64) -> f64 {
+    if r2 > UNDERFLOWS {
+        0.0
+    } else {
+        (-r2).exp()
+    }
+}
+
+/// Past this, exp(-x) rounds to +0.0 (the smallest double is 2^-1074, about e^-744.4).
+const UNDERFLOWS: f64 = 750.0;
+
 /// One sample in the sensors' own units.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RawReading {
@@ -42,7 +58,6 @@ pub struct RawReading {
 /// Simulated flexible arm with instrumentation.
 #[derive(Debug, Clone)]
 pub struct SimArm {
-    n: usize,
     substeps: usize,
     /// Column-major Phi (n x n) over one substep, and the input column.
     phi: Vec<f64>,
@@ -106,7 +121,6 @@ impl SimArm {
         let adc_levels = (1u64 << sensors.adc_bits) as f64;
         let dac_levels = (1u64 << sensors.dac_bits) as f64;
         Self {
-            n,
             substeps,
             phi: phi_cm,
             gam: gam.iter().copied().collect(),
@@ -206,21 +220,13 @@ impl SimArm {
             self.stiction.copysign(self.holding_torque(motor))
         } else {
             let r = omega / self.stribeck;
-            (self.coulomb + (self.stiction - self.coulomb) * (-r * r).exp()).copysign(omega)
+            (self.coulomb + (self.stiction - self.coulomb) * stribeck_decay(r * r)).copysign(omega)
         };
         let tau = motor - friction;
-        // x' = gam tau + Phi x. Each row adds its terms in the row's order (gam tau first,
-        // then column 0, 1, ...), so the numbers are those of a row-by-row loop, bit for bit;
-        // going column by column does every row at once, which the compiler vectorises
-        // (issue 30: this product was a fifth of a batch job's CPU).
-        for (t, g) in self.tmp.iter_mut().zip(&self.gam) {
-            *t = g * tau;
-        }
-        for (col, &xj) in self.phi.chunks_exact(self.n).zip(&self.x) {
-            for (t, p) in self.tmp.iter_mut().zip(col) {
-                *t += p * xj;
-            }
-        }
+        // x' = gam tau + Phi x, each row's terms added in the row's order (gam tau first,
+        // then column 0, 1, ...): the numbers of a row-by-row loop, bit for bit, in a copy
+        // of the product compiled for this n (issue 30: it was a fifth of a batch job's CPU).
+        kernel::affine(&mut self.tmp, &self.phi, &self.x, &self.gam, tau, Bias::First);
         std::mem::swap(&mut self.x, &mut self.tmp);
         if let Some(theta) = held {
             // The holding torque was exact at the start of the substep; remove its drift.
@@ -263,6 +269,22 @@ impl SimArm {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The shortcut gives exp's own value everywhere, bit for bit: below the threshold it is
+    /// exp, and from there on exp is +0.0 (the whole range up to it checked in small steps,
+    /// and huge and infinite arguments).
+    #[test]
+    fn the_stribeck_shortcut_is_exps_value() {
+        let mut x = UNDERFLOWS - 10.0;
+        while x < 1e4 {
+            assert_eq!(stribeck_decay(x).to_bits(), (-x).exp().to_bits(), "x = {x}");
+            x += if x < UNDERFLOWS + 10.0 { 1e-3 } else { 1.0 };
+        }
+        for x in [0.0, 1e-300, 1.0, 700.0, 745.0, 745.2, 1e300, f64::MAX, f64::INFINITY] {
+            assert_eq!(stribeck_decay(x).to_bits(), (-x).exp().to_bits(), "x = {x}");
+        }
+        assert_eq!((-UNDERFLOWS).exp().to_bits(), 0.0f64.to_bits());
+    }
 
     fn arm(seed: u64) -> SimArm {
         SimArm::new(PlantPreset::Table1, &ArmParams::default(), &SensorParams::default(), &Payload::default(), seed)

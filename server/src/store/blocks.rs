@@ -144,6 +144,16 @@ fn record(s: &Sample, flags: u32) -> [u8; RECORD] {
     r
 }
 
+/// One sample's layout-2 record: its seven signals.
+#[inline]
+fn dense_record(s: &Sample) -> [u8; DENSE_RECORD] {
+    let mut r = [0u8; DENSE_RECORD];
+    for (d, x) in r.chunks_exact_mut(8).zip(s.signals()) {
+        d.copy_from_slice(&x.to_le_bytes());
+    }
+    r
+}
+
 /// Encodes samples (at most [`BLOCK`]) as one block: layout 2 if their seqs run on from the
 /// first and each `t` is its `seq * 0.002`, else layout 1. Returns the layout and the bytes.
 pub fn encode(samples: &[Sample]) -> (i64, Vec<u8>) {
@@ -168,9 +178,7 @@ pub fn encode(samples: &[Sample]) -> (i64, Vec<u8>) {
         v.extend_from_slice(&x.to_le_bytes());
     }
     for s in samples {
-        for x in s.signals() {
-            v.extend_from_slice(&x.to_le_bytes());
-        }
+        v.extend_from_slice(&dense_record(s));
     }
     for (i, s) in samples.iter().enumerate().filter(|(_, s)| s.flags != flags) {
         v.extend_from_slice(&(i as u32).to_le_bytes());
@@ -285,10 +293,18 @@ pub const DIGEST_MASK: u32 = !rt_core::sample::flags::OVERRUN;
 pub struct Digest(sha2::Sha256);
 
 impl Digest {
+    /// Hashes `samples` on. They go to SHA-256 a few dozen records at a time, not one by
+    /// one: each call would first copy its 76 bytes into the hasher's 64-byte buffer
+    /// (issue 30: that copying was a tenth of a batch job's simulation thread).
     pub fn update(&mut self, samples: &[Sample]) {
         use sha2::Digest as _;
-        for s in samples {
-            self.0.update(record(s, s.flags & DIGEST_MASK));
+        const AT_ONCE: usize = 64;
+        let mut buf = [0u8; AT_ONCE * RECORD];
+        for part in samples.chunks(AT_ONCE) {
+            for (d, s) in buf.chunks_exact_mut(RECORD).zip(part) {
+                d.copy_from_slice(&record(s, s.flags & DIGEST_MASK));
+            }
+            self.0.update(&buf[..part.len() * RECORD]);
         }
     }
     pub fn finish(self) -> String {
@@ -414,20 +430,26 @@ mod tests {
     fn the_digest_is_over_layout_1_whatever_the_stored_layout() {
         // The digest of the same samples read back from either layout is the same, and is
         // SHA-256 over their layout-1 records (what `rig-gateway verify` and replays use).
-        let s = odd(0..50);
+        // 150 samples: more than one of the digest's runs of 64 records, hashed whole and
+        // in uneven pieces.
+        let s = odd(0..150);
         let mut via_dense = Vec::new();
         let (l, b) = encode(&s);
         assert_eq!(l, LAYOUT_DENSE);
-        decode(0, 50, l, &b, &mut via_dense).unwrap();
+        decode(0, 150, l, &b, &mut via_dense).unwrap();
         let full: Vec<u8> = s.iter().flat_map(|x| record(x, x.flags)).collect();
         let mut via_full = Vec::new();
-        decode(0, 50, LAYOUT_FULL, &full, &mut via_full).unwrap();
-        let (mut a, mut c) = (Digest::default(), Digest::default());
+        decode(0, 150, LAYOUT_FULL, &full, &mut via_full).unwrap();
+        let (mut a, mut c, mut pieces) = (Digest::default(), Digest::default(), Digest::default());
         a.update(&via_dense);
         c.update(&via_full);
+        for part in [&s[..7], &s[7..71], &s[71..72], &s[72..]] {
+            pieces.update(part);
+        }
         use sha2::Digest as _;
         let want: String = sha2::Sha256::digest(&full).iter().map(|b| format!("{b:02x}")).collect();
         assert_eq!(a.finish(), format!("sha256:{want}"));
         assert_eq!(c.finish(), format!("sha256:{want}"));
+        assert_eq!(pieces.finish(), format!("sha256:{want}"));
     }
 }
