@@ -245,6 +245,12 @@ impl Batch {
         b
     }
 
+    /// A batch of blocks its producer encoded, `running` its digest after the last of
+    /// them; `next_seq` is the last sample's seq plus one.
+    pub fn of_blocks(blocks: Vec<Block>, next_seq: u64, running: &Digest, index: u64) -> Self {
+        Self { next_seq, blocks, digest: Some(running.clone()), samples: Vec::new(), index }
+    }
+
     /// The first sample's seq (0 for an empty batch).
     pub fn first_seq(&self) -> u64 {
         self.blocks.first().map_or(0, |b| b.first)

@@ -8,23 +8,35 @@
 use rt_core::metrics::{Accumulator, Metrics};
 use rt_core::sample::Sample;
 
-use super::blocks::Batch;
+use super::blocks::{Batch, Block, Digest, BLOCK};
 use super::db::SampleSink;
 use super::error::StoreResult;
 use crate::domain::ExperimentId;
 
 /// The samples of one run on their way to the store, and its metrics so far.
+///
+/// Samples are encoded and hashed a block at a time as they come (issue 30): the block being
+/// filled (at most [`BLOCK`] samples, 80 kB) stays in the CPU's cache, where a whole batch of
+/// samples kept until it was sent (600 kB for a batch worker's) was written and read back
+/// from memory. A batch still goes to the writer as the blocks `chunks(BLOCK)` of its
+/// samples would make, and the digest is over the same samples in the same order.
 #[derive(Debug)]
 pub struct Recorder {
     id: ExperimentId,
     sink: SampleSink,
     batch: usize,
+    /// The block being filled.
     buf: Vec<Sample>,
+    /// The batch's blocks so far, encoded, and how many samples they hold.
+    blocks: Vec<Block>,
+    in_blocks: usize,
+    /// The last sample's seq plus one.
+    next_seq: u64,
     acc: Accumulator,
     count: u64,
-    /// The digest of every sample sent so far: each batch is encoded and hashed here, on
+    /// The digest of every sample encoded so far: each block is encoded and hashed here, on
     /// the producer's thread, not in the one writer.
-    digest: super::blocks::Digest,
+    digest: Digest,
     /// Batches sent.
     sent: u64,
 }
@@ -43,11 +55,15 @@ impl Recorder {
     /// Records experiment `id` through `sink` in batches of `batch` samples, scoring
     /// against the trajectory's end `target`.
     pub fn new(id: ExperimentId, sink: SampleSink, target: f64, batch: usize) -> Self {
+        let batch = batch.max(1);
         Self {
             id,
             sink,
             batch,
-            buf: Vec::with_capacity(batch),
+            buf: Vec::with_capacity(batch.min(BLOCK)),
+            blocks: Vec::with_capacity(batch.div_ceil(BLOCK)),
+            in_blocks: 0,
+            next_seq: 0,
             acc: Accumulator::new(target),
             count: 0,
             digest: Default::default(),
@@ -75,22 +91,39 @@ impl Recorder {
         self.buf.push(*s);
         self.acc.push(s);
         self.count += 1;
-        if self.buf.len() >= self.batch {
+        self.next_seq = s.seq + 1;
+        if self.buf.len() >= BLOCK || self.in_blocks + self.buf.len() >= self.batch {
+            self.seal();
+        }
+        if self.in_blocks >= self.batch {
             self.send()?;
         }
         Ok(())
     }
 
-    fn send(&mut self) -> StoreResult<()> {
-        let b = Batch::hashed(&self.buf, &mut self.digest, self.sent);
-        self.sent += 1;
+    /// Encodes and hashes the block being filled.
+    fn seal(&mut self) {
+        if self.buf.is_empty() {
+            return;
+        }
+        self.digest.update(&self.buf);
+        self.blocks.push(Block::of(&self.buf));
+        self.in_blocks += self.buf.len();
         self.buf.clear();
+    }
+
+    fn send(&mut self) -> StoreResult<()> {
+        self.seal();
+        let blocks = std::mem::replace(&mut self.blocks, Vec::with_capacity(self.batch.div_ceil(BLOCK)));
+        let b = Batch::of_blocks(blocks, self.next_seq, &self.digest, self.sent);
+        self.sent += 1;
+        self.in_blocks = 0;
         self.sink.blocking_send_batch(self.id, b)
     }
 
     /// Sends what is left and returns the count and the metrics.
     pub fn finish(mut self) -> Recorded {
-        let error = match self.buf.is_empty() {
+        let error = match self.buf.is_empty() && self.blocks.is_empty() {
             true => None,
             false => self.send().err(),
         };

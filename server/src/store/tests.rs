@@ -267,6 +267,49 @@ async fn a_producers_own_digest_is_used_only_when_every_batch_it_sent_is_stored(
     }
 }
 
+/// A recorder encodes a block at a time as samples come (issue 30), yet stores the blocks
+/// that `chunks(BLOCK)` of each of its batches would make, whatever the batch size (below a
+/// block, not a multiple of one, above the run), with the samples' digest.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_recorders_blocks_are_each_batchs_chunks_of_a_block_whatever_the_batch() {
+    use super::blocks::BLOCK;
+    let dir = TempDir::new("store-recorder-blocks");
+    let store = Store::open(&dir.0).await.expect("store");
+    let want_digest = record_in(&store, &[(0, 2500)]).await;
+    for batch in [7, 250, 1000, 2500, 3000, 10_000] {
+        let id = new_record(&store).await;
+        let sink = store.sink();
+        tokio::task::spawn_blocking(move || {
+            let mut rec = super::Recorder::new(id, sink, 0.5, batch);
+            for s in samples(0, 2500) {
+                rec.push(&s).expect("queued");
+            }
+            let done = rec.finish();
+            assert!(done.error.is_none(), "batch {batch}");
+            assert_eq!(done.count, 2500, "batch {batch}");
+        })
+        .await
+        .expect("recorder");
+        let got = close(&store, id).await;
+        assert_eq!(got, want_digest, "batch {batch}");
+        assert_eq!(got, read_back(&store, id).await, "batch {batch}");
+        let blocks: Vec<(i64, i64)> =
+            sqlx::query_as("SELECT first_seq, count FROM sample_blocks WHERE experiment_id = ? ORDER BY first_seq")
+                .bind(id)
+                .fetch_all(store.reader())
+                .await
+                .expect("blocks");
+        let mut want = Vec::new();
+        for start in (0..2500).step_by(batch) {
+            let end = (start + batch).min(2500);
+            for b in (start..end).step_by(BLOCK) {
+                want.push((b as i64, ((b + BLOCK).min(end) - b) as i64));
+            }
+        }
+        assert_eq!(blocks, want, "batch {batch}");
+    }
+}
+
 /// A block that does not decode (the file edited by hand) closes its record without a
 /// digest, never with the digest of other samples, and is no storage fault (the writer does
 /// not retry the record's end, the store stays healthy); a read of the samples names it.
