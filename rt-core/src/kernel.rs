@@ -76,25 +76,38 @@ pub fn affine_plain(out: &mut [f64], phi: &[f64], x: &[f64], gam: &[f64], u: f64
     }
 }
 
+/// Runs CPU feature detection now, so that the first tick need not: its first call executes
+/// `cpuid`, which on a virtual machine is a trip to the hypervisor. The simulated arm and the
+/// observer call it when they are built; after it, the check in the tick is one load of a
+/// cached flag.
+pub fn prepare() {
+    #[cfg(target_arch = "x86_64")]
+    let _ = std::arch::is_x86_feature_detected!("avx");
+}
+
 /// Runs the copy for size `N` (the caller checked every length), with AVX where the CPU has
-/// it (detected once, then a load of a cached flag).
+/// it.
 #[inline]
 fn sized<const N: usize, const FIRST: bool>(out: &mut [f64], phi: &[f64], x: &[f64], gam: &[f64], u: f64) {
-    let (Ok(out), Ok(x), Ok(gam), Ok(phi)) = (
-        <&mut [f64; N]>::try_from(out),
+    if let (Ok(o), Ok(xa), Ok(g), Ok(p)) = (
+        <&mut [f64; N]>::try_from(&mut *out),
         <&[f64; N]>::try_from(x),
         <&[f64; N]>::try_from(gam),
         <&[[f64; N]; N]>::try_from(phi.as_chunks::<N>().0),
-    ) else {
-        return; // unreachable: `affine` checked the lengths
-    };
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx") {
-        // SAFETY: the CPU has AVX (checked just above), all `affine_avx` needs.
-        unsafe { affine_avx::<N, FIRST>(out, phi, x, gam, u) };
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX (checked just above), all `affine_avx` needs.
+            unsafe { affine_avx::<N, FIRST>(o, p, xa, g, u) };
+            return;
+        }
+        affine_n::<N, FIRST>(o, p, xa, g, u);
         return;
     }
-    affine_n::<N, FIRST>(out, phi, x, gam, u);
+    // Not reached (`affine` checked every length); were it, the plain loop still gives the
+    // right numbers rather than leaving `out` as it was.
+    debug_assert!(false, "kernel::sized::<{N}> called with other lengths");
+    affine_plain(out, phi, x, gam, u, if FIRST { Bias::First } else { Bias::Last });
 }
 
 /// The sized product: the sums in a local array the compiler keeps in registers. `FIRST`:
@@ -156,13 +169,36 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
-    /// Every size, both orders, values spread over many magnitudes (so that the order of the
-    /// additions shows in the last bits): the sized copies give the plain loop's bits.
+    /// A value's bits, every NaN as one: which NaN a product of two of them keeps depends on
+    /// the operands' order in the instruction, which Rust does not promise (a NaN state is a
+    /// fault whatever its bits).
+    fn bits(v: f64) -> u64 {
+        if v.is_nan() {
+            u64::MAX
+        } else {
+            v.to_bits()
+        }
+    }
+
+    /// Values spread over many magnitudes (so that the order of the additions shows in the
+    /// last bits), with NaN, infinities, zeros of both signs and subnormals among them.
+    fn draw(rng: &mut Rng) -> f64 {
+        const ODD: [f64; 7] = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 0.0, -0.0, 5e-324, -2.2e-308];
+        let g = rng.gaussian();
+        if g.abs() > 2.3 {
+            ODD[(g.abs() * 1e6) as usize % ODD.len()]
+        } else {
+            g * 10f64.powi((rng.gaussian() * 4.0) as i32)
+        }
+    }
+
+    /// Every size a copy is compiled for, both orders, the values of [`draw`]: the sized copies
+    /// (with AVX on a CPU that has it) give the plain loop's bits.
     #[test]
     fn every_size_gives_the_plain_loops_bits() {
         let mut rng = Rng::new(30);
-        let mut draw = || rng.gaussian() * 10f64.powi((rng.gaussian() * 4.0) as i32);
-        for n in 1..=26 {
+        let mut draw = || draw(&mut rng);
+        for n in 1..=24 {
             for bias in [Bias::First, Bias::Last] {
                 for _ in 0..20 {
                     let phi: Vec<f64> = (0..n * n).map(|_| draw()).collect();
@@ -172,18 +208,19 @@ mod tests {
                     let (mut want, mut got) = (vec![f64::NAN; n], vec![f64::NAN; n]);
                     affine_plain(&mut want, &phi, &x, &gam, u, bias);
                     affine(&mut got, &phi, &x, &gam, u, bias);
-                    let bits = |v: &[f64]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
-                    assert_eq!(bits(&got), bits(&want), "n = {n}, {bias:?}");
+                    let all = |v: &[f64]| v.iter().copied().map(bits).collect::<Vec<_>>();
+                    assert_eq!(all(&got), all(&want), "n = {n}, {bias:?}");
                 }
             }
         }
     }
 
-    /// The copy without AVX (what a CPU without it runs) gives the same bits as well.
+    /// The copy without AVX (what a CPU without it runs) gives the same bits as well, for
+    /// every size, with NaN, infinities, zeros of both signs and subnormals among the values.
     #[test]
     fn the_copies_without_avx_give_the_plain_loops_bits() {
         fn check<const N: usize>(rng: &mut Rng) {
-            let mut draw = || rng.gaussian() * 10f64.powi((rng.gaussian() * 4.0) as i32);
+            let mut draw = || draw(rng);
             let phi: Vec<[f64; N]> = (0..N).map(|_| std::array::from_fn(|_| draw())).collect();
             let (x, gam, u): ([f64; N], [f64; N], f64) =
                 (std::array::from_fn(|_| draw()), std::array::from_fn(|_| draw()), draw());
@@ -197,17 +234,15 @@ mod tests {
                 } else {
                     affine_n::<N, false>(&mut got, phi, &x, &gam, u);
                 }
-                assert_eq!(got.map(f64::to_bits), want.map(f64::to_bits), "n = {N}, {bias:?}");
+                assert_eq!(got.map(bits), want.map(bits), "n = {N}, {bias:?}");
             }
+        }
+        macro_rules! every {
+            ($rng:ident, $($n:literal)*) => { $(check::<$n>(&mut $rng);)* };
         }
         let mut rng = Rng::new(31);
         for _ in 0..20 {
-            check::<1>(&mut rng);
-            check::<6>(&mut rng);
-            check::<10>(&mut rng);
-            check::<12>(&mut rng);
-            check::<13>(&mut rng);
-            check::<20>(&mut rng);
+            every!(rng, 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18 19 20 21 22 23 24);
         }
     }
 

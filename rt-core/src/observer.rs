@@ -113,6 +113,7 @@ impl KalmanDesign {
 
 impl Observer {
     pub fn new(model: &ModalModel, arm: &ArmParams, sensors: &SensorParams) -> Self {
+        kernel::prepare();
         let d = KalmanDesign::new(model, arm, sensors);
         let m = d.phi.nrows();
         let ss = model.state_space();

@@ -110,6 +110,7 @@ impl SimArm {
     }
 
     pub fn from_model(model: &ModalModel, arm: &ArmParams, sensors: &SensorParams, seed: u64, substeps: usize) -> Self {
+        kernel::prepare();
         let ss = model.state_space();
         let n = ss.a.nrows();
         let h = TS / substeps as f64;

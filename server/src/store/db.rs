@@ -101,6 +101,13 @@ impl SampleSink {
     pub fn blocking_send_batch(&self, id: ExperimentId, batch: Batch) -> StoreResult<()> {
         self.tx.blocking_send(WriteOp::Samples(id, batch)).map_err(|_| StoreError::Closed)
     }
+    /// A sink whose batches arrive on the receiver it returns instead of at a writer (tests
+    /// of what producers send).
+    #[cfg(test)]
+    pub(crate) fn to_channel(capacity: usize) -> (Self, mpsc::Receiver<WriteOp>) {
+        let (tx, rx) = mpsc::channel(capacity);
+        (Self { tx }, rx)
+    }
     /// Queues a batch made ready by its producer, from async code.
     #[cfg(test)]
     pub(crate) async fn send_batch(&self, id: ExperimentId, batch: Batch) -> StoreResult<()> {

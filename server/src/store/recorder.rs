@@ -16,9 +16,9 @@ use crate::domain::ExperimentId;
 /// The samples of one run on their way to the store, and its metrics so far.
 ///
 /// Samples are encoded and hashed a block at a time as they come (issue 30): the block being
-/// filled (at most [`BLOCK`] samples, 80 kB) stays in the CPU's cache, where a whole batch of
-/// samples kept until it was sent (600 kB for a batch worker's) was written and read back
-/// from memory. A batch still goes to the writer as the blocks `chunks(BLOCK)` of its
+/// filled (at most [`BLOCK`] samples, 80 kB) stays in the CPU's L2, where a whole batch of
+/// samples kept until it was sent (240 kB for a batch worker's 3 000) was written, then read
+/// back twice (the digest, the encoding). A batch still goes to the writer as the blocks `chunks(BLOCK)` of its
 /// samples would make, and the digest is over the same samples in the same order.
 #[derive(Debug)]
 pub struct Recorder {

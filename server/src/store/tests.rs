@@ -267,6 +267,41 @@ async fn a_producers_own_digest_is_used_only_when_every_batch_it_sent_is_stored(
     }
 }
 
+/// A recorder hands the writer exactly the batches that hashing and encoding each batch's
+/// samples whole (`Batch::hashed`, what it did before encoding block by block) gives: the same
+/// blocks, next seq, index and digest, for runs that end on a block, inside one, and with a
+/// batch's blocks sealed but not yet sent.
+#[test]
+fn a_recorders_batches_are_those_of_each_batch_hashed_whole() {
+    use super::blocks::{Batch, Digest};
+    use super::ops::WriteOp;
+    let fields = |b: &Batch| {
+        let blocks: Vec<_> = b.blocks.iter().map(|k| (k.first, k.count, k.layout, k.data.clone())).collect();
+        (blocks, b.next_seq, b.index, b.digest.clone().map(Digest::finish), b.samples.len())
+    };
+    for (n, batch) in [(2500, 7), (2500, 1000), (2500, 3000), (2000, 3000), (3000, 3000), (2000, 1000), (10, 250)] {
+        let run = samples(0, n);
+        let (sink, mut rx) = super::SampleSink::to_channel(1 << 16);
+        let mut rec = super::Recorder::new(crate::domain::ExperimentId(1), sink, 0.5, batch);
+        for s in &run {
+            rec.push(s).expect("queued");
+        }
+        assert!(rec.finish().error.is_none());
+        let mut got = Vec::new();
+        while let Ok(op) = rx.try_recv() {
+            match op {
+                WriteOp::Samples(_, b) => got.push(fields(&b)),
+                _ => panic!("a recorder sends samples only"),
+            }
+        }
+        let mut running = Digest::default();
+        let want: Vec<_> =
+            run.chunks(batch).enumerate().map(|(i, c)| fields(&Batch::hashed(c, &mut running, i as u64))).collect();
+        assert_eq!(got.len(), want.len(), "{n} samples in batches of {batch}");
+        assert!(got == want, "{n} samples in batches of {batch}: the batches differ");
+    }
+}
+
 /// A recorder encodes a block at a time as samples come (issue 30), yet stores the blocks
 /// that `chunks(BLOCK)` of each of its batches would make, whatever the batch size (below a
 /// block, not a multiple of one, above the run), with the samples' digest.
