@@ -285,11 +285,6 @@ impl Config {
         if self.fleet.enabled && self.zenoh == ZenohMode::Off {
             return bad("fleet: a fleet needs Zenoh (zenoh_connect to the router, or zenoh_listen)".into());
         }
-        if !self.fleet.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-            || self.fleet.name.is_empty()
-        {
-            return bad(format!("fleet.name: letters, digits, - and _ only, got {:?}", self.fleet.name));
-        }
         if !(1..=256).contains(&self.workers) {
             return bad(format!("workers: must be in [1, 256], got {}", self.workers));
         }
@@ -374,6 +369,13 @@ impl Config {
                 return bad(format!("rigs[{i}].{e}"));
             }
         }
+        // After the rigs: without a `[fleet] name`, the name is the first rig's id, and a bad
+        // id is named as the rig's.
+        if !self.fleet.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+            || self.fleet.name.is_empty()
+        {
+            return bad(format!("fleet.name: letters, digits, - and _ only, got {:?}", self.fleet.name));
+        }
         Ok(())
     }
 }
@@ -415,6 +417,13 @@ mod tests {
         std::fs::write(&f, "[[rigs]]\nid = \"x\"\nkind = \"hardware\"\n").unwrap();
         let e = Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap_err();
         assert!(e.to_string().contains("kind") || e.to_string().contains("sim"), "{e}");
+        // A bad rig id is named as the rig's, not as the fleet name it also defaults.
+        std::fs::write(&f, "[[rigs]]\nid = \"arm 1\"\n").unwrap();
+        let e = Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap_err();
+        assert!(e.to_string().starts_with("rigs[0].id: "), "{e}");
+        std::fs::write(&f, "[fleet]\nname = \"gw 1\"\n").unwrap();
+        let e = Config::load(&ServeArgs { config: Some(f.clone()), ..ServeArgs::default() }).unwrap_err();
+        assert!(e.to_string().starts_with("fleet.name: "), "{e}");
         std::fs::write(&f, "colour = 1\n").unwrap();
         assert!(matches!(
             Config::load(&ServeArgs { config: Some(f), ..ServeArgs::default() }),

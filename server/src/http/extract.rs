@@ -21,11 +21,19 @@ pub struct ApiJson<T>(pub T);
 pub struct ApiQuery<T>(pub T);
 
 /// Field path of a serde error. The path of an unknown field already ends with the key;
-/// a missing field's path is its parent, so the key is appended.
+/// a missing field's path is its parent, so the key is appended; a field given twice (a
+/// repeated query parameter, a JSON key twice) is named whichever its path holds.
 fn field_path(path: &str, msg: &str) -> String {
     let base = if path == "." { "" } else { path };
-    let missing = msg.strip_prefix("missing field `").and_then(|r| r.split_once('`')).map(|(k, _)| k);
-    let unknown = msg.strip_prefix("unknown field `").and_then(|r| r.split_once('`')).map(|(k, _)| k);
+    let key = |prefix: &str| msg.strip_prefix(prefix).and_then(|r| r.split_once('`')).map(|(k, _)| k);
+    let (missing, unknown) = (key("missing field `"), key("unknown field `"));
+    if let Some(k) = key("duplicate field `") {
+        return match base {
+            "" => k.to_string(),
+            b if b == k || b.ends_with(&format!(".{k}")) => b.to_string(),
+            b => format!("{b}.{k}"),
+        };
+    }
     match (missing, unknown) {
         (Some(k), _) if base.is_empty() => k.to_string(),
         (Some(k), _) => format!("{base}.{k}"),
@@ -129,5 +137,12 @@ mod tests {
         let e = parse_query::<ModelQuery>("colour=red").unwrap_err();
         assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "colour"), "{e:?}");
         assert!(parse_query::<ModelQuery>("plant=eq24&payload_kg=0.3").is_ok());
+        // A parameter or key given twice is named, not "query" or "body".
+        let e = parse_query::<ModelQuery>("plant=eq24&plant=table1").unwrap_err();
+        assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "plant"), "{e:?}");
+        let e = parse::<ExperimentRequest>(br#"{"rig":"sim","rig":"sim"}"#).unwrap_err();
+        assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "rig"), "{e:?}");
+        let e = parse::<ExperimentRequest>(br#"{"rig":"sim","gains":{"alpha":0.1,"alpha":0.2}}"#).unwrap_err();
+        assert!(matches!(&e, ApiError::Invalid { field, .. } if field == "gains.alpha"), "{e:?}");
     }
 }
