@@ -236,7 +236,9 @@ impl Batch {
     }
 
     /// A batch hashed onto `running` (the producer's digest of the `index` batches it sent
-    /// before).
+    /// before), its samples hashed and encoded whole: what producers sent before the
+    /// recorder encoded block by block ([`Batch::of_blocks`]), kept as the tests' reference.
+    #[cfg(test)]
     pub fn hashed(samples: &[Sample], running: &mut Digest, index: u64) -> Self {
         running.update(samples);
         let mut b = Self::encoded(samples);
